@@ -1,0 +1,32 @@
+# Two commands on a fresh machine: `make demo` and `make test`.
+# The virtualenv is rebuilt only when pyproject.toml changes (the stamp file).
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+# torch first and pinned: here 2.13.0 is a CPU build on local disk; installing it before the
+# package keeps pip from resolving a multi-GB CUDA build for the `torch` requirement.
+TORCH   ?= torch==2.13.0
+
+.PHONY: setup demo test bench clean-venv
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet "$(TORCH)"
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+demo: setup
+	$(BIN)/kinedepth-viz serve --data demo_data/panda_random
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+bench: setup
+	for b in benchmarks/*.py; do $(BIN)/python $$b; done
+
+clean-venv:
+	rm -rf $(VENV)
