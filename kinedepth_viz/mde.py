@@ -20,6 +20,7 @@ the model file's SHA-256, so a recording with only RGB pays for the network once
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -31,6 +32,8 @@ from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
+
+from .types import Frame
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -412,3 +415,37 @@ def cached_relative_depth(
     cache = DepthCache(cache_dir, model)
     for index, rgb in frames:
         yield index, cache.get(index, rgb)
+
+
+def with_relative_depth(frame: Frame, cache: DepthCache) -> Frame:
+    """``frame`` itself if it has ``depth_rel``, else a copy with it filled in from ``cache``."""
+    if frame.depth_rel is not None:
+        return frame
+    return dataclasses.replace(frame, depth_rel=cache.get(frame.index, frame.rgb))
+
+
+def recording_relative_depth(
+    recording_dir: str | os.PathLike[str],
+    model: RelativeDepthModel,
+    *,
+    cache_dir: str | os.PathLike[str] | None = None,
+) -> Iterator[tuple[int, np.ndarray]]:
+    """Model relative depth of every frame of a recording (``kinedepth_viz.recording``), cached.
+
+    The recording is read, never written; any stored ``depth_rel`` is ignored (this is the model's).
+
+    Args:
+        recording_dir: a recording directory.
+        model: the relative depth model.
+        cache_dir: default ``default_cache_dir(recording_dir)`` (``<recording>.mde-cache``).
+
+    Yields:
+        (index, depth_rel (H, W) float32) for each frame in order.
+    """
+    from .recording import Recording  # only this wiring depends on the recording format
+
+    rec = Recording.open(recording_dir)
+    frames = ((i, rec[i].rgb) for i in range(len(rec)))
+    yield from cached_relative_depth(
+        frames, model, cache_dir=default_cache_dir(recording_dir) if cache_dir is None else cache_dir
+    )

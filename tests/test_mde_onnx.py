@@ -321,3 +321,32 @@ def test_sha256_of_file(models: dict[str, Path]) -> None:
 
     m = OnnxDepthModel(models["dynamic"])
     assert m.sha256 == hashlib.sha256(models["dynamic"].read_bytes()).hexdigest()
+
+
+def test_recording_wiring(models: dict[str, Path], tmp_path: Path) -> None:
+    rec_mod = pytest.importorskip("kinedepth_viz.recording")
+    from kinedepth_viz.camera import PinholeCamera
+    from kinedepth_viz.types import Frame
+
+    cam = PinholeCamera.look_at((1.0, 0.0, 0.5), (0.0, 0.0, 0.3), width=64, height=48, fx=60.0)
+    meta = rec_mod.RecordingMeta(
+        camera=cam, fps=10.0, joint_names=("j1",), robot="panda", keypoints_toml="", seg_labels={0: "background"},
+        has_rel=False, has_gt=False, has_seg=False,
+    )
+    path = tmp_path / "rec"
+    rgbs = [_image(48, 64, seed=20 + i) for i in range(2)]
+    with rec_mod.RecordingWriter(path, meta) as w:
+        for i, rgb in enumerate(rgbs):
+            w.append(Frame(index=i, t=0.1 * i, rgb=rgb, q=np.zeros(1), camera=cam))
+    model = CountingModel(OnnxDepthModel(models["dynamic"]))
+    got = dict(mde.recording_relative_depth(path, model))
+    assert model.calls == 2 and sorted(got) == [0, 1]
+    np.testing.assert_array_equal(got[1], model.inner.predict(rgbs[1]))  # PNG is lossless: same pixels
+    assert (default_cache_dir(path) / model.cache_key / "000001.npz").is_file()
+    assert dict(mde.recording_relative_depth(path, model)).keys() == got.keys() and model.calls == 2  # all from disk
+
+    frame = rec_mod.Recording.open(path)[0]
+    filled = mde.with_relative_depth(frame, DepthCache(default_cache_dir(path), model))
+    assert model.calls == 2 and filled.depth_rel is not None
+    np.testing.assert_array_equal(filled.depth_rel, got[0])
+    assert mde.with_relative_depth(filled, DepthCache(default_cache_dir(path), model)) is filled
