@@ -1,0 +1,236 @@
+"""Tests of the simulated MDE against an analytic tabletop scene (exact ray-primitive depth)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from kinedepth_viz.camera import PinholeCamera
+from kinedepth_viz.sim.mde_sim import MdeErrorParams, SimulatedMde, aligned_abs_rel
+
+# ----------------------------------------------------------------------------- analytic scene
+SEG_TABLE, SEG_WALL, SEG_FLOOR, SEG_GLASS, SEG_POLE = 1, 2, 3, 5, 7
+
+
+def _hit_box(o: np.ndarray, d: np.ndarray, lo, hi) -> np.ndarray:
+    """Slab method: ray parameter of the first hit of an axis-aligned box (inf on a miss)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (np.asarray(lo) - o) / d
+        t2 = (np.asarray(hi) - o) / d
+    tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+    hit = (tmax >= tmin) & (tmin > 0)
+    return np.where(hit, tmin, np.inf)
+
+
+def _hit_cylinder(o: np.ndarray, d: np.ndarray, cx: float, cy: float, r: float, z0: float, z1: float) -> np.ndarray:
+    """First hit of a closed vertical cylinder (side + top cap; the bottom is never seen from above)."""
+    ox, oy = o[0] - cx, o[1] - cy
+    a = d[:, 0] ** 2 + d[:, 1] ** 2
+    b = 2 * (ox * d[:, 0] + oy * d[:, 1])
+    c = ox**2 + oy**2 - r**2
+    disc = b**2 - 4 * a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_side = (-b - np.sqrt(disc)) / (2 * a)
+        zs = o[2] + t_side * d[:, 2]
+        t_side = np.where((disc >= 0) & (t_side > 0) & (zs >= z0) & (zs <= z1), t_side, np.inf)
+        t_cap = (z1 - o[2]) / d[:, 2]
+    px, py = o[0] + t_cap * d[:, 0] - cx, o[1] + t_cap * d[:, 1] - cy
+    t_cap = np.where((t_cap > 0) & (px**2 + py**2 <= r**2), t_cap, np.inf)
+    return np.minimum(t_side, t_cap)
+
+
+def tabletop_camera(width: int = 320, height: int = 240) -> PinholeCamera:
+    return PinholeCamera.look_at((1.3, 0.0, 0.8), (0.4, 0.0, 0.2), width=width, height=height,
+                                 fx=300.0 * width / 320)  # fmt: skip
+
+
+def tabletop_scene(camera: PinholeCamera, *, exclude: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """Exact camera-z depth (inf = sky) and segment ids of a table with objects, a wall and a pole.
+
+    ``exclude`` drops primitives by segment id (the scene "behind" them).
+    """
+    uv = camera.pixel_grid().reshape(-1, 2)
+    # Rays with camera z = 1, so the ray parameter of a hit IS the camera-z depth.
+    rays = camera.rays_cam(uv) @ camera.T_base_cam[:3, :3].T
+    o = camera.position_base
+    prims = [
+        (SEG_TABLE, _hit_box(o, rays, (-0.3, -0.7, -0.05), (1.1, 0.7, 0.0))),
+        (SEG_WALL, _hit_box(o, rays, (-0.7, -1.5, -0.75), (-0.6, 1.5, 0.3))),
+        (SEG_FLOOR, _hit_box(o, rays, (-0.6, -1.5, -0.8), (3.0, 1.5, -0.75))),
+        (4, _hit_box(o, rays, (0.39, -0.26, 0.0), (0.51, -0.14, 0.12))),
+        (6, _hit_box(o, rays, (0.15, 0.12, 0.0), (0.25, 0.28, 0.2))),
+        (8, _hit_cylinder(o, rays, 0.8, -0.3, 0.035, 0.0, 0.1)),
+        (SEG_POLE, _hit_cylinder(o, rays, 0.35, -0.42, 0.007, 0.0, 0.5)),
+        (SEG_GLASS, _hit_cylinder(o, rays, 0.65, 0.15, 0.04, 0.0, 0.12)),
+    ]
+    prims = [(s, t) for s, t in prims if s not in exclude]
+    ts = np.stack([t for _, t in prims])
+    first = np.argmin(ts, axis=0)
+    depth = ts[first, np.arange(ts.shape[1])]
+    seg = np.array([s for s, _ in prims])[first]
+    seg[~np.isfinite(depth)] = 0
+    shape = (camera.height, camera.width)
+    return depth.reshape(shape).astype(np.float32), seg.reshape(shape).astype(np.int32)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cam = tabletop_camera()
+    depth, seg = tabletop_scene(cam)
+    behind, _ = tabletop_scene(cam, exclude=(SEG_GLASS,))
+    return cam, depth, seg, behind
+
+
+# ----------------------------------------------------------------------------- tests
+def test_scene_is_sane(scene):
+    _, depth, seg, _ = scene
+    on_table = seg == SEG_TABLE
+    assert 0.5 < depth[on_table].min() and depth[on_table].max() < 2.5
+    assert (seg == SEG_POLE).sum() > 100 and (seg == SEG_GLASS).sum() > 100
+    assert np.isinf(depth).any()  # some sky above the wall
+
+
+def test_ideal_is_exactly_affine_in_disparity(scene):
+    _, depth, _, _ = scene
+    mde = SimulatedMde(MdeErrorParams.ideal(scale_init=3.0, shift_init=0.2), seed=0)
+    for _ in range(3):
+        out = mde.predict(depth)
+        st = mde.last_state
+        assert st.scale == pytest.approx(3.0, rel=1e-12) and st.shift == 0.2
+        expected = np.where(np.isfinite(depth), 3.0 / depth, 0.0) + 0.2
+        np.testing.assert_allclose(out, expected, rtol=1e-6, atol=1e-6)
+
+
+def test_ideal_with_walk_follows_last_state(scene):
+    _, depth, _, _ = scene
+    params = dataclasses.replace(MdeErrorParams.ideal(), log_scale_walk_std=0.05, shift_walk_std=0.05, jump_prob=0.2)
+    mde = SimulatedMde(params, seed=3)
+    valid = np.isfinite(depth)
+    for _ in range(10):
+        out = mde.predict(depth)
+        st = mde.last_state
+        np.testing.assert_allclose(out[valid], st.scale / depth[valid] + st.shift, rtol=1e-5)
+
+
+def test_output_finite_nonnegative_and_deterministic(scene):
+    _, depth, seg, behind = scene
+    kwargs = dict(seg=seg, transparent_mask=seg == SEG_GLASS, behind_depth_m=behind)
+    a, b = SimulatedMde(MdeErrorParams(), seed=7), SimulatedMde(MdeErrorParams(), seed=7)
+    outs_a = [a.predict(depth, **kwargs) for _ in range(5)]
+    outs_b = [b.predict(depth, **kwargs) for _ in range(5)]
+    for x, y in zip(outs_a, outs_b):
+        assert x.dtype == np.float32 and x.shape == depth.shape
+        assert np.all(np.isfinite(x)) and np.all(x >= 0)
+        np.testing.assert_array_equal(x, y)
+    a.reset()
+    np.testing.assert_array_equal(a.predict(depth, **kwargs), outs_a[0])
+    c = SimulatedMde(MdeErrorParams(), seed=8)
+    assert not np.array_equal(c.predict(depth, **kwargs), outs_a[0])
+    # Raw range like DA-V2: sky small, workspace of order 1..10.
+    valid = np.isfinite(depth)
+    assert np.median(outs_a[0][~valid]) < 0.8 and 1.0 < np.median(outs_a[0][valid]) < 10.0
+
+
+def test_abs_rel_after_alignment_in_published_range(scene):
+    _, depth, seg, behind = scene
+    mde = SimulatedMde(MdeErrorParams(), seed=11)
+    mask = seg == SEG_GLASS
+    errs = [aligned_abs_rel(mde.predict(depth, seg=seg, transparent_mask=mask, behind_depth_m=behind), depth)[0]
+            for _ in range(40)]  # fmt: skip
+    assert 0.04 <= np.mean(errs) <= 0.08, np.mean(errs)
+
+
+def test_scale_shift_random_walk_statistics():
+    p = dataclasses.replace(MdeErrorParams(), log_scale_walk_std=0.02, shift_walk_std=0.01, jump_prob=0.02,
+                            affine_reversion_frames=0.0)  # fmt: skip
+    mde = SimulatedMde(p, seed=5, image_size=(24, 32))
+    z = np.ones((24, 32), np.float32)
+    states = []
+    for _ in range(4000):
+        mde.predict(z)
+        states.append(mde.last_state)
+    log_s = np.log([s.scale for s in states])
+    shift = np.array([s.shift for s in states])
+    jumped = np.array([s.jumped for s in states])[1:]
+    ds, dt = np.diff(log_s)[~jumped], np.diff(shift)[~jumped]
+    assert np.std(ds) == pytest.approx(0.02, rel=0.05)
+    # The shift reflects at 0; ignore steps near it.
+    assert np.std(dt[shift[1:][~jumped] > 0.05]) == pytest.approx(0.01, rel=0.05)
+    n = len(jumped)
+    assert abs(jumped.sum() - 0.02 * n) < 4 * np.sqrt(0.02 * n)
+    # Jumps are visible as large steps: most jump frames exceed 3 walk sigmas.
+    big = np.abs(np.diff(log_s)) > 3 * 0.02
+    assert big[jumped].mean() > 0.6 and big[~jumped].mean() < 0.01
+
+
+def test_mean_reversion_keeps_scale_bounded():
+    mde = SimulatedMde(MdeErrorParams(), seed=2, image_size=(8, 8))
+    z = np.ones((8, 8), np.float32)
+    scales = []
+    for _ in range(3000):
+        mde.predict(z)
+        scales.append(mde.last_state.scale)
+    assert 0.5 < np.median(scales) / 2.5 < 2.0
+    assert np.all(np.array(scales) > 0)
+
+
+def test_transparent_gets_background_depth(scene):
+    _, depth, seg, behind = scene
+    mask = seg == SEG_GLASS
+    p = dataclasses.replace(MdeErrorParams.ideal())
+    p_tr = dataclasses.replace(p, transparent_strength=1.0)
+    given = SimulatedMde(p_tr, seed=0).predict(depth, transparent_mask=mask, behind_depth_m=behind)
+    np.testing.assert_allclose(given[mask], 2.5 / behind[mask] + 0.3, rtol=1e-5)
+    # Without a behind-depth the plane under the glass (the table) is fitted from its surroundings;
+    # the table is a plane, so this is the exact depth behind the glass where the table is behind it.
+    planar = SimulatedMde(p_tr, seed=0).predict(depth, transparent_mask=mask)
+    table_behind = mask & (tabletop_scene(tabletop_camera(), exclude=(SEG_GLASS,))[1] == SEG_TABLE)
+    np.testing.assert_allclose(planar[table_behind], 2.5 / behind[table_behind] + 0.3, rtol=1e-3)
+    # With all default effects, the glass reads much nearer to the background than to the glass.
+    full = SimulatedMde(MdeErrorParams(), seed=1).predict(depth, seg=seg, transparent_mask=mask, behind_depth_m=behind)
+    # Align on the rest of the scene, then read the glass's depth with the same alignment.
+    valid = np.isfinite(depth) & (seg != SEG_GLASS)
+    A = np.stack([full[valid], np.ones(valid.sum())], axis=1)
+    (s, t), *_ = np.linalg.lstsq(A, 1.0 / depth[valid], rcond=None)
+    with np.errstate(invalid="ignore"):  # inf - inf in the sky
+        inner = mask & np.isfinite(behind) & (np.abs(behind - depth) > 0.05)
+    assert inner.sum() > 100
+    z_glass = 1.0 / (s * full[inner] + t)
+    assert np.median(np.abs(z_glass - behind[inner])) < 0.3 * np.median(np.abs(depth[inner] - behind[inner]))
+
+
+def test_thin_pole_partly_vanishes(scene):
+    cam, depth, seg, _ = scene
+    pole = seg == SEG_POLE
+    behind_pole, _ = tabletop_scene(cam, exclude=(SEG_POLE,))
+    for use_seg in (True, False):
+        p = dataclasses.replace(MdeErrorParams.ideal(), thin_strength=0.7)
+        out = SimulatedMde(p, seed=0).predict(depth, seg=seg if use_seg else None)
+        d_true = 2.5 / depth[pole] + 0.3
+        d_behind = 2.5 / behind_pole[pole] + 0.3
+        # Fraction of the way, in disparity, from the pole to what lies behind it (0.7 configured).
+        moved = (d_true - out[pole]) / (d_true - d_behind)
+        assert np.median(moved) == pytest.approx(0.7, abs=0.1)
+        assert (moved > 0.3).mean() > 0.8  # most of the 4-5 px wide pole smears into the background
+        off_pole = np.isfinite(depth) & ~pole
+        changed = np.abs(out[off_pole] - (2.5 / depth[off_pole] + 0.3)) > 1e-4
+        assert changed.mean() < 0.01  # the rest of the scene is (almost) untouched
+
+
+def test_quadratic_beats_linear_fit_of_depth_from_r(scene):
+    """Paper's curve-fit table: Z = b2 r^2 + b1 r + b0 fits better than linear over 0.5-2 m."""
+    _, depth, seg, behind = scene
+    mde = SimulatedMde(MdeErrorParams(), seed=4)
+    r = mde.predict(depth, seg=seg, transparent_mask=seg == SEG_GLASS, behind_depth_m=behind)
+    band = np.isfinite(depth) & (depth > 0.5) & (depth < 2.0)
+    x, y = r[band].astype(np.float64), depth[band].astype(np.float64)
+
+    def r2(deg: int) -> float:
+        res = y - np.polyval(np.polyfit(x, y, deg), x)
+        return 1.0 - res.var() / y.var()
+
+    assert r2(2) > r2(1) + 0.02
+    assert r2(2) > 0.9
