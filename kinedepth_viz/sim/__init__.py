@@ -1,0 +1,1 @@
+"""Simulation: scenes, ground-truth rendering, a simulated monocular depth model, trajectories."""
