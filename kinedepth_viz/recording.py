@@ -405,7 +405,7 @@ class Recording:
                 got = f"{arr.shape[1]}x{arr.shape[0]}" + (f"x{arr.shape[2]}" if arr.ndim == 3 else "")
                 raise _fail(self.path, where, f"{stream}: size {got}, expected {w}x{h}" + ("x3" if stream == "rgb" else ""))
             if arr.dtype not in dtypes:
-                raise _fail(self.path, where, f"{stream}: dtype {arr.dtype}, expected {' or '.join(map(str, dtypes))}")
+                raise _fail(self.path, where, f"{stream}: dtype {arr.dtype}, expected {' or '.join(np.dtype(d).name for d in dtypes)}")
             arrays[stream] = arr
         gt = None
         if "depth_gt" in arrays:
