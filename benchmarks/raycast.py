@@ -1,0 +1,71 @@
+"""Benchmark MeshScene.render: Panda + table + 3 objects, a new robot pose every render.
+
+Prints JSON: median ms per render (BVH rebuild included, since the pose changes) and per cast
+(same pose, BVH reused), at 320x240 and 640x480, for collision and visual meshes.
+
+    .venv/bin/python benchmarks/raycast.py [--repeats 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+import trimesh
+
+from kinedepth_viz.camera import PinholeCamera
+from kinedepth_viz.raycast import MeshScene, add_robot, update_robot
+from kinedepth_viz.robot import RobotModel
+
+
+def _scene(robot: RobotModel) -> MeshScene:
+    scene = MeshScene()
+    add_robot(scene, robot, robot.home_q)
+    T_table = trimesh.transformations.translation_matrix([0.4, 0.0, -0.025])
+    scene.add("table", trimesh.creation.box((1.6, 1.2, 0.05)), seg_id=100, T_base_part=T_table)
+    for i in range(3):
+        T = trimesh.transformations.translation_matrix([0.55, -0.25 + 0.25 * i, 0.04])
+        scene.add(f"object{i}", trimesh.creation.icosphere(3, 0.04), seg_id=101 + i, T_base_part=T)
+    return scene
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=10)
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    out: dict = {"cpu_count": os.cpu_count(), "load_avg_1min": os.getloadavg()[0], "results": []}
+    for kind in ("collision", "visual"):
+        robot = RobotModel.load(mesh_kind=kind)
+        scene = _scene(robot)
+        qs = robot.random_configuration(rng, args.repeats + 1)
+        for w, h in ((320, 240), (640, 480)):
+            cam = PinholeCamera.look_at([1.6, 0.9, 1.1], [0.35, 0.0, 0.35], width=w, height=h, fx=0.9 * w)
+            scene.render(cam)  # warm-up: ray cache, thread pool
+            moved, same = [], []
+            for q in qs[1:]:
+                update_robot(scene, robot, q)
+                t0 = time.perf_counter()
+                hits = scene.render(cam)
+                moved.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                scene.render(cam)
+                same.append(time.perf_counter() - t0)
+            out["results"].append(
+                {
+                    "mesh_kind": kind,
+                    "size": f"{w}x{h}",
+                    "triangles": int(sum(len(m.faces) for m in robot.link_meshes().values())),
+                    "ms_per_render_new_pose": round(1e3 * float(np.median(moved)), 1),
+                    "ms_per_render_same_pose": round(1e3 * float(np.median(same)), 1),
+                    "hit_fraction": round(float(np.isfinite(hits.depth_m).mean()), 3),
+                }
+            )
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

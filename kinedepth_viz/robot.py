@@ -1,0 +1,412 @@
+"""The robot: URDF model, batched forward kinematics, link geometry and keypoint specs.
+
+Upstream of the keypoint source (DESIGN.md, "Data flow"): joint angles q -> link poses
+``T_base_link`` (the product of joint transforms in paper eq. observation) -> keypoint positions
+``T_base_link p^i`` in the base frame. The default robot is the Franka Panda shipped by the PyPI
+package ``example-robot-data``; any URDF works.
+
+FK runs in pytorch-kinematics (float64). pytorch-kinematics ignores ``<mimic>``, so the actuated
+joint vector (yourdfpy's order, e.g. 8 values for the Panda) is expanded here to the chain's joint
+vector (9 for the Panda) with each mimic joint's multiplier and offset.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import importlib.metadata
+import io
+import os
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+import trimesh
+import yourdfpy
+
+PANDA_HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04])
+"""A neutral Panda configuration (7 arm joints in rad + finger opening in m), inside the limits."""
+
+DEFAULT_KEYPOINT_SPEC = Path(__file__).resolve().parent.parent / "urdf" / "panda_keypoints.toml"
+"""The 7 DREAM/CtRNet Panda keypoints (link-frame origins)."""
+
+_PANDA_RELATIVE = "robots/panda_description/urdf/panda.urdf"
+
+
+def _erd_share_dir() -> Path:
+    """The ``share/`` folder of the installed ``example-robot-data`` distribution."""
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as e:
+        raise FileNotFoundError("the Panda needs the PyPI package example-robot-data (pip install example-robot-data)") from e
+    for f in dist.files or ():
+        s = str(f).replace(os.sep, "/")
+        if s.endswith("example-robot-data/" + _PANDA_RELATIVE):
+            urdf = Path(dist.locate_file(f))
+            # .../share/example-robot-data/robots/panda_description/urdf/panda.urdf -> .../share
+            return urdf.parents[4]
+    raise FileNotFoundError("example-robot-data is installed but ships no panda_description/urdf/panda.urdf")
+
+
+def _make_filename_handler(urdf_path: Path, share_dir: Path | None):
+    """Map URDF mesh filenames to files: ``package://PKG/rest`` -> ``share_dir/PKG/rest`` (or
+    ``PKG`` searched upwards from the URDF), ``file://`` and relative paths -> relative to the URDF."""
+
+    def handler(fname: str) -> str:
+        if fname.startswith("package://"):
+            rest = fname[len("package://") :]
+            if share_dir is not None and (share_dir / rest).is_file():
+                return str(share_dir / rest)
+            pkg, _, sub = rest.partition("/")
+            for parent in urdf_path.parents:  # a ROS-style package folder above the URDF
+                if parent.name == pkg and (parent / sub).is_file():
+                    return str(parent / sub)
+            return str(urdf_path.parent / sub)
+        if fname.startswith("file://"):
+            fname = fname[len("file://") :]
+        p = Path(fname)
+        return str(p if p.is_absolute() else urdf_path.parent / p)
+
+    return handler
+
+
+@dataclasses.dataclass(frozen=True)
+class KeypointSpec:
+    """One robot keypoint: a point fixed in a link frame (paper eq. observation, offset p^i)."""
+
+    name: str
+    """Unique keypoint name."""
+    link: str
+    """Name of the URDF link the keypoint is attached to."""
+    offset_m: np.ndarray
+    """(3,) float64 position of the keypoint in the link frame, metres."""
+
+    def __post_init__(self) -> None:
+        off = np.asarray(self.offset_m, dtype=np.float64)
+        if off.shape != (3,) or not np.all(np.isfinite(off)):
+            raise ValueError(f"keypoint {self.name!r}: offset_m must be 3 finite numbers, got {self.offset_m!r}")
+        object.__setattr__(self, "offset_m", off)
+
+
+def load_keypoint_spec(path: str | Path, *, link_names: tuple[str, ...] | None = None) -> tuple[KeypointSpec, ...]:
+    """Read keypoints from a TOML file with ``[[keypoint]]`` tables (name, link, offset_m).
+
+    Args:
+        path: the TOML file.
+        link_names: if given, every keypoint's link must be one of these.
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: malformed file, naming the bad entry.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"keypoint spec {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML ({e})") from None
+    entries = data.get("keypoint")
+    if not isinstance(entries, list) or not entries:
+        raise ValueError(f"{path}: needs at least one [[keypoint]] table")
+    specs: list[KeypointSpec] = []
+    for i, e in enumerate(entries):
+        label = f"{path}: keypoint #{i}" + (f" ({e['name']!r})" if isinstance(e, dict) and "name" in e else "")
+        for key in ("name", "link"):
+            if not isinstance(e.get(key), str) or not e[key]:
+                raise ValueError(f"{label}: missing or non-string field {key!r}")
+        off = e.get("offset_m", [0.0, 0.0, 0.0])
+        if (
+            not isinstance(off, list)
+            or len(off) != 3
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in off)
+        ):
+            raise ValueError(f"{label}: offset_m must be a list of 3 numbers, got {off!r}")
+        if link_names is not None and e["link"] not in link_names:
+            raise ValueError(f"{label}: unknown link {e['link']!r}")
+        unknown = set(e) - {"name", "link", "offset_m"}
+        if unknown:
+            raise ValueError(f"{label}: unknown field(s) {sorted(unknown)}")
+        specs.append(KeypointSpec(name=e["name"], link=e["link"], offset_m=np.array(off, dtype=np.float64)))
+    names = [s.name for s in specs]
+    dupes = {n for n in names if names.count(n) > 1}
+    if dupes:
+        raise ValueError(f"{path}: duplicate keypoint name(s) {sorted(dupes)}")
+    return tuple(specs)
+
+
+class RobotModel:
+    """A URDF robot: joint limits, batched FK (pytorch-kinematics) and per-link meshes.
+
+    Build with :meth:`RobotModel.load`.
+    """
+
+    def __init__(self, urdf: yourdfpy.URDF, urdf_path: Path, mesh_kind: Literal["collision", "visual"]) -> None:
+        import pytorch_kinematics as pk
+        import torch
+
+        self._torch = torch
+        self._urdf = urdf
+        self._urdf_path = urdf_path
+        self._mesh_kind = mesh_kind
+        self._link_meshes: dict[str, trimesh.Trimesh] | None = None
+        self._actuated = tuple(urdf.actuated_joint_names)
+        self._links = tuple(link.name for link in urdf.robot.links)
+        lim = []
+        for name in self._actuated:
+            j = urdf.joint_map[name]
+            lo, hi = (-np.pi, np.pi) if j.type == "continuous" else (-1.0, 1.0) if j.type == "prismatic" else (-np.pi, np.pi)
+            if j.limit is not None and j.type != "continuous" and j.limit.lower is not None and j.limit.upper is not None:
+                lo, hi = float(j.limit.lower), float(j.limit.upper)
+            lim.append((lo, hi))
+        self._limits = np.array(lim, dtype=np.float64).reshape(-1, 2)
+        # pytorch-kinematics prints "Unknown attribute" lines for tags it skips; keep the console clean.
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            self._chain = pk.build_chain_from_urdf(urdf_path.read_bytes()).to(dtype=torch.float64)
+        # chain joint i <- actuated column src[i] * mult[i] + off[i] (mimic joints; see module doc)
+        chain_joints = self._chain.get_joint_parameter_names()
+        src, mult, off = [], [], []
+        for name in chain_joints:
+            j = urdf.joint_map[name]
+            if j.mimic is not None:
+                if j.mimic.joint not in self._actuated:
+                    raise ValueError(f"{urdf_path}: joint {name!r} mimics {j.mimic.joint!r}, which is not actuated")
+                src.append(self._actuated.index(j.mimic.joint))
+                mult.append(1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier))
+                off.append(0.0 if j.mimic.offset is None else float(j.mimic.offset))
+            else:
+                src.append(self._actuated.index(name))
+                mult.append(1.0)
+                off.append(0.0)
+        self._src = np.array(src, dtype=np.int64)
+        self._mult = np.array(mult)
+        self._off = np.array(off)
+
+    # ----------------------------------------------------------------- construction
+    @staticmethod
+    def load(
+        urdf_path: str | Path | None = None,
+        *,
+        mesh_kind: Literal["collision", "visual"] = "collision",
+    ) -> RobotModel:
+        """Load a URDF (None: the Franka Panda from ``example-robot-data``).
+
+        Args:
+            urdf_path: the URDF file, or None for the Panda.
+            mesh_kind: which geometry :meth:`link_meshes` returns (and rendering uses).
+
+        Raises:
+            FileNotFoundError: the URDF or one of its meshes does not exist.
+            ValueError: the file is not a valid URDF.
+        """
+        if mesh_kind not in ("collision", "visual"):
+            raise ValueError(f"mesh_kind must be 'collision' or 'visual', got {mesh_kind!r}")
+        share = None
+        if urdf_path is None:
+            share = _erd_share_dir()
+            path = share / "example-robot-data" / _PANDA_RELATIVE
+        else:
+            path = Path(urdf_path).expanduser().resolve()
+        if not path.is_file():
+            raise FileNotFoundError(f"URDF {path} does not exist")
+        handler = _make_filename_handler(path, share)
+        try:
+            parsed = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False, filename_handler=handler)
+        except Exception as e:  # lxml / yourdfpy raise many types; the user needs one clear line
+            raise ValueError(f"{path}: not a valid URDF ({type(e).__name__}: {e})") from None
+        _validate_structure(parsed.robot, path)
+        for link in parsed.robot.links:
+            for g in list(link.visuals) + list(link.collisions):
+                if g.geometry is not None and g.geometry.mesh is not None:
+                    resolved = handler(g.geometry.mesh.filename)
+                    if not os.path.isfile(resolved):
+                        raise FileNotFoundError(
+                            f"{path}: link {link.name!r} mesh {g.geometry.mesh.filename!r} not found (looked at {resolved})"
+                        )
+        urdf = yourdfpy.URDF(
+            robot=parsed.robot,
+            build_scene_graph=True,
+            load_meshes=True,
+            build_collision_scene_graph=True,
+            load_collision_meshes=True,
+            filename_handler=handler,
+        )
+        return RobotModel(urdf, path, mesh_kind)
+
+    # ----------------------------------------------------------------- properties
+    @property
+    def urdf(self) -> yourdfpy.URDF:
+        """The yourdfpy model (visual and collision scene graphs with meshes loaded), e.g. for viser."""
+        return self._urdf
+
+    @property
+    def urdf_path(self) -> Path:
+        """Absolute path of the URDF file."""
+        return self._urdf_path
+
+    @property
+    def mesh_kind(self) -> str:
+        """'collision' or 'visual': the geometry of :meth:`link_meshes`."""
+        return self._mesh_kind
+
+    @property
+    def actuated_joint_names(self) -> tuple[str, ...]:
+        """Names of the J actuated joints, in the order of q (yourdfpy's order; mimic joints excluded)."""
+        return self._actuated
+
+    @property
+    def num_joints(self) -> int:
+        """J, the length of q."""
+        return len(self._actuated)
+
+    @property
+    def joint_limits(self) -> np.ndarray:
+        """(J, 2) float64 [lower, upper] per actuated joint (continuous / unlimited: ±π rad, ±1 m)."""
+        return self._limits.copy()
+
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        """All link names (including frames on fixed joints), in URDF order."""
+        return self._links
+
+    @property
+    def home_q(self) -> np.ndarray:
+        """(J,) a neutral configuration: the Panda's ``PANDA_HOME_Q``, else zeros clipped to the limits."""
+        if self._actuated == tuple([f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1"]):
+            return PANDA_HOME_Q.copy()
+        return self.clip_to_limits(np.zeros(self.num_joints))
+
+    # ----------------------------------------------------------------- joint space
+    def check_q(self, q: npt.ArrayLike) -> np.ndarray:
+        """Validate q: shape (J,) or (B, J), finite. Returns it as float64. Raises ValueError."""
+        arr = np.asarray(q, dtype=np.float64)
+        if arr.ndim not in (1, 2) or arr.shape[-1] != self.num_joints:
+            raise ValueError(f"q must have shape ({self.num_joints},) or (B, {self.num_joints}), got {arr.shape}")
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            idx = np.argwhere(bad)[0]
+            kind = "NaN" if np.isnan(arr[tuple(idx)]) else "inf"
+            where = f" (batch row {idx[0]})" if arr.ndim == 2 else ""
+            raise ValueError(f"q contains {kind} at joint {self._actuated[idx[-1]]}{where}")
+        return arr
+
+    def clip_to_limits(self, q: npt.ArrayLike) -> np.ndarray:
+        """q (J,) or (B, J) clipped into the joint limits."""
+        arr = self.check_q(q)
+        return np.clip(arr, self._limits[:, 0], self._limits[:, 1])
+
+    def random_configuration(self, rng: np.random.Generator, n: int | None = None, *, margin: float = 0.05) -> np.ndarray:
+        """Uniform random q within the limits, ``margin`` (a fraction of each joint's range) away from them.
+
+        Returns:
+            (J,) if ``n`` is None else (n, J) float64.
+        """
+        if not 0.0 <= margin < 0.5:
+            raise ValueError(f"margin is a fraction of the joint range in [0, 0.5), got {margin}")
+        lo, hi = self._limits[:, 0], self._limits[:, 1]
+        pad = margin * (hi - lo)
+        shape = (self.num_joints,) if n is None else (int(n), self.num_joints)
+        return rng.uniform(lo + pad, hi - pad, size=shape)
+
+    # ----------------------------------------------------------------- kinematics
+    def fk(self, q: npt.ArrayLike) -> dict[str, np.ndarray]:
+        """Forward kinematics of every link (fixed frames included).
+
+        Args:
+            q: (J,) or (B, J) actuated joint values.
+
+        Returns:
+            link name -> (4, 4) float64 ``T_base_link`` for 1-D q, else (B, 4, 4).
+        """
+        arr = self.check_q(q)
+        batch = np.atleast_2d(arr)
+        th = batch[:, self._src] * self._mult + self._off
+        out = self._chain.forward_kinematics(self._torch.from_numpy(np.ascontiguousarray(th)))
+        res = {name: tf.get_matrix().detach().numpy().astype(np.float64, copy=False) for name, tf in out.items()}
+        return {k: v[0] for k, v in res.items()} if arr.ndim == 1 else res
+
+    def keypoint_positions(self, q: npt.ArrayLike, spec: tuple[KeypointSpec, ...]) -> np.ndarray:
+        """Keypoints in the base frame: ``T_base_link(q) p^i`` (paper eq. observation, before T_c^b).
+
+        Returns:
+            (M, 3) float64 for 1-D q, else (B, M, 3).
+        """
+        for s in spec:
+            if s.link not in self._links:
+                raise ValueError(f"keypoint {s.name!r}: unknown link {s.link!r}")
+        T = self.fk(q)
+        pts = [T[s.link][..., :3, :3] @ s.offset_m + T[s.link][..., :3, 3] for s in spec]
+        return np.stack(pts, axis=-2)
+
+    # ----------------------------------------------------------------- geometry
+    def link_meshes(self) -> dict[str, trimesh.Trimesh]:
+        """Each link's geometry (``mesh_kind``) merged into one mesh in the link frame (cached).
+
+        Links without geometry are absent. Origins and mesh scales of the URDF are applied.
+        """
+        if self._link_meshes is None:
+            scene = self._urdf.collision_scene if self._mesh_kind == "collision" else self._urdf.scene
+            parents = scene.graph.transforms.parents
+            pieces: dict[str, list[trimesh.Trimesh]] = {}
+            for node in scene.graph.nodes_geometry:
+                link = parents[node]
+                T_link_geom, geom_name = scene.graph.get(frame_to=node, frame_from=link)
+                geom = scene.geometry[geom_name]
+                if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+                    continue
+                m = geom.copy()
+                m.apply_transform(T_link_geom)
+                pieces.setdefault(link, []).append(m)
+            self._link_meshes = {
+                link: (ms[0] if len(ms) == 1 else trimesh.util.concatenate(ms)) for link, ms in pieces.items()
+            }
+        return self._link_meshes
+
+    def rigid_neighbours(self, link: str) -> frozenset[str]:
+        """Links rigidly attached to ``link`` (via fixed joints) plus those one movable joint away
+        from that rigid group: the links whose surface may show at a keypoint of ``link``."""
+
+        def group(start: str) -> set[str]:
+            seen, todo = {start}, [start]
+            while todo:
+                cur = todo.pop()
+                for j in self._urdf.robot.joints:
+                    if j.type == "fixed" and cur in (j.parent, j.child):
+                        other = j.child if cur == j.parent else j.parent
+                        if other not in seen:
+                            seen.add(other)
+                            todo.append(other)
+            return seen
+
+        own = group(link)
+        out = set(own)
+        for j in self._urdf.robot.joints:
+            if j.type != "fixed" and (j.parent in own) != (j.child in own):
+                out |= group(j.child if j.parent in own else j.parent)
+        return frozenset(out)
+
+
+def _validate_structure(robot: yourdfpy.Robot, path: Path) -> None:
+    """A URDF must be a tree of named links joined by joints that name existing links."""
+    names = [link.name for link in robot.links]
+    if not names:
+        raise ValueError(f"{path}: URDF has no <link>")
+    if any(not n for n in names):
+        raise ValueError(f"{path}: a <link> has no name")
+    known = set(names)
+    children = set()
+    for j in robot.joints:
+        if not j.name:
+            raise ValueError(f"{path}: a <joint> has no name")
+        for role, ln in (("parent", j.parent), ("child", j.child)):
+            if ln not in known:
+                raise ValueError(f"{path}: joint {j.name!r} {role} link {ln!r} is not defined")
+        if j.type not in ("revolute", "continuous", "prismatic", "fixed", "floating", "planar"):
+            raise ValueError(f"{path}: joint {j.name!r} has invalid type {j.type!r}")
+        if j.type in ("floating", "planar"):
+            raise ValueError(f"{path}: joint {j.name!r}: {j.type} joints are not supported")
+        children.add(j.child)
+    roots = known - children
+    if len(roots) != 1:
+        raise ValueError(f"{path}: URDF must have exactly one root link, found {sorted(roots)}")
