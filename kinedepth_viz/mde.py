@@ -139,13 +139,20 @@ class OnnxDepthModel:
             keys ``preprocess``, ``inference``, ``postprocess``, ``total``.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, providers: Sequence[str] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        providers: Sequence[str] | None = None,
+        session_options: object | None = None,
+    ) -> None:
         """Loads and validates the model.
 
         Args:
             path: an ONNX file.
             providers: onnxruntime execution providers, in order of preference; default CUDA when
                 onnxruntime offers it, else CPU.
+            session_options: an ``onnxruntime.SessionOptions`` (threads, graph optimisation level).
 
         Raises:
             FileNotFoundError: no file at ``path``.
@@ -162,7 +169,7 @@ class OnnxDepthModel:
             if "CUDAExecutionProvider" in available:
                 providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
         try:
-            self._session = ort.InferenceSession(str(self.path), providers=list(providers))
+            self._session = ort.InferenceSession(str(self.path), sess_options=session_options, providers=list(providers))
         except Exception as e:  # onnxruntime raises its own pybind exception types
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             raise ValueError(f"cannot load ONNX model {self.path}: {first}") from e

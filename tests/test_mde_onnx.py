@@ -43,6 +43,9 @@ def build_model(
     out_4d_channels: int | None = None,
     extra_input: bool = False,
     seed: int | None = None,
+    batch_dim: str | int = "batch",
+    channel_dim: str | None = None,
+    fp16_input: bool = False,
 ) -> Path:
     """Conv(3x3, pad 1) -> ReLU -> Squeeze to (N, H, W); or kept 4-D with ``out_4d_channels`` channels."""
     h, w = hw if hw is not None else ("height", "width")
@@ -51,17 +54,24 @@ def build_model(
     if seed is not None:  # a different model file (another hash) with otherwise the same graph
         weights = weights + np.float32(seed * 1e-3)
     inits = [numpy_helper.from_array(weights, "W"), numpy_helper.from_array(_B[:out_c], "B")]
-    nodes = [
-        helper.make_node("Conv", [input_name, "W", "B"], ["conv"], pads=[1, 1, 1, 1]),
+    conv_in = input_name
+    nodes = []
+    if fp16_input:  # half-precision exports: the model casts, the runtime must feed float16
+        nodes.append(helper.make_node("Cast", [input_name], ["x32"], to=TensorProto.FLOAT))
+        conv_in = "x32"
+    nodes += [
+        helper.make_node("Conv", [conv_in, "W", "B"], ["conv"], pads=[1, 1, 1, 1]),
         helper.make_node("Relu", ["conv"], ["relu" if out_4d_channels is None else output_name]),
     ]
     if out_4d_channels is None:
         inits.append(numpy_helper.from_array(np.array([1], dtype=np.int64), "axes"))
         nodes.append(helper.make_node("Squeeze", ["relu", "axes"], [output_name]))
-        out_shape = ["batch", h, w]
+        out_shape = [batch_dim, h, w]
     else:
-        out_shape = ["batch", out_4d_channels, h, w]
-    inputs = [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, ["batch", in_channels, h, w])]
+        out_shape = [batch_dim, out_4d_channels, h, w]
+    in_type = TensorProto.FLOAT16 if fp16_input else TensorProto.FLOAT
+    in_shape = [batch_dim, channel_dim or in_channels, h, w]
+    inputs = [helper.make_tensor_value_info(input_name, in_type, in_shape)]
     if extra_input:
         inputs.append(helper.make_tensor_value_info("scale", TensorProto.FLOAT, [1]))
         nodes.append(helper.make_node("Identity", ["scale"], ["scale_out"]))
@@ -151,15 +161,16 @@ def test_input_size_for_fixed_and_dynamic(models: dict[str, Path]) -> None:
 # --- preprocessing ----------------------------------------------------------------------------
 
 
-def test_preprocess_constant_colour_exact(models: dict[str, Path]) -> None:
+@pytest.mark.parametrize("colour", [(200, 50, 120), (0, 0, 0), (255, 255, 255), (17, 99, 254)])
+@pytest.mark.parametrize(("hw", "size_in"), [((480, 640), (518, 686)), ((1080, 1920), (518, 924)), ((100, 37), (1400, 518))])
+def test_preprocess_constant_colour_exact(models: dict[str, Path], colour, hw, size_in) -> None:
     m = OnnxDepthModel(models["dynamic"])
-    colour = np.array([200, 50, 120], dtype=np.uint8)
-    rgb = np.broadcast_to(colour, (480, 640, 3)).copy()
+    rgb = np.broadcast_to(np.array(colour, dtype=np.uint8), (*hw, 3)).copy()
     x = m.preprocess(rgb)
-    assert x.shape == (1, 3, 518, 686) and x.dtype == np.float32
-    expected = (colour / 255.0 - MEAN) / STD
+    assert x.shape == (1, 3, *size_in) and x.dtype == np.float32
+    expected = ((np.array(colour) / 255.0 - MEAN) / STD).astype(np.float32)
     for c in range(3):
-        np.testing.assert_allclose(x[0, c], expected[c].astype(np.float32), rtol=0, atol=1e-6)
+        assert np.all(x[0, c] == expected[c])  # bit-exact: cubic weights sum to 1 on a flat image
 
 
 def test_preprocess_matches_official_float64(models: dict[str, Path]) -> None:
@@ -222,6 +233,29 @@ def test_names_read_from_session(models: dict[str, Path]) -> None:
     assert (b.input_name, b.output_name) == ("pixel_values", "predicted_depth")
     rgb = _image(120, 160, seed=2)
     np.testing.assert_array_equal(a.predict(rgb), b.predict(rgb))  # same weights, other names
+
+
+def test_symbolic_channels_and_fp16_input(tmp_path: Path, models: dict[str, Path]) -> None:
+    # Hugging Face exports name every axis, the channel one included ("num_channels").
+    hf = OnnxDepthModel(build_model(tmp_path / "hf_sym.onnx", input_name="pixel_values", output_name="predicted_depth",
+                                    batch_dim="batch_size", channel_dim="num_channels"))
+    half = OnnxDepthModel(build_model(tmp_path / "half.onnx", fp16_input=True))
+    ref = OnnxDepthModel(models["dynamic"])
+    rgb = _image(60, 80, seed=4)
+    np.testing.assert_array_equal(hf.predict(rgb), ref.predict(rgb))
+    # float16 input rounding (relative 2^-11 of |x| <= ~2.6) bounds the difference.
+    np.testing.assert_allclose(half.predict(rgb), ref.predict(rgb), rtol=0, atol=5e-3)
+
+
+def test_error_fixed_batch_and_mixed_axes(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="fixed batch size 2"):
+        OnnxDepthModel(build_model(tmp_path / "b2.onnx", batch_dim=2))
+    m = build_model(tmp_path / "mixed.onnx")
+    proto = onnx.load(str(m))
+    proto.graph.input[0].type.tensor_type.shape.dim[2].dim_value = 518  # fixed H, dynamic W
+    onnx.save(proto, str(m))
+    with pytest.raises(ValueError, match="both fixed or both dynamic"):
+        OnnxDepthModel(m)
 
 
 def test_default_providers_cpu(models: dict[str, Path]) -> None:

@@ -1,0 +1,116 @@
+"""Time per frame of the ONNX relative-depth path, stage by stage, printed as JSON.
+
+The network is a tiny stand-in (3x3 conv 3->1 + ReLU, the test model's signature: no weights can be
+downloaded here), so ``inference`` is close to zero and the numbers show the overhead of everything
+else: preprocessing (resize to the 14-multiple input, normalisation), onnxruntime's call overhead,
+and the bilinear upsampling back to the image. Also times a cached frame (read from disk).
+
+Run: ``.venv/bin/python benchmarks/mde.py [--runs 20]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime
+from onnx import TensorProto, helper, numpy_helper
+
+from kinedepth_viz.mde import DepthCache, OnnxDepthModel
+
+
+def build_tiny_model(path: Path, *, hw: tuple[int, int] | None = None) -> Path:
+    """Conv(3x3, 3->1, pad 1) -> ReLU -> Squeeze: input ``image`` (N,3,H,W), output ``depth`` (N,H,W)."""
+    h, w = hw if hw is not None else ("height", "width")
+    rng = np.random.default_rng(0)
+    inits = [
+        numpy_helper.from_array(rng.normal(size=(1, 3, 3, 3)).astype(np.float32) * 0.2, "W"),
+        numpy_helper.from_array(np.array([0.3], np.float32), "B"),
+        numpy_helper.from_array(np.array([1], np.int64), "axes"),
+    ]
+    nodes = [
+        helper.make_node("Conv", ["image", "W", "B"], ["conv"], pads=[1, 1, 1, 1]),
+        helper.make_node("Relu", ["conv"], ["relu"]),
+        helper.make_node("Squeeze", ["relu", "axes"], ["depth"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "tiny_depth",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["batch", 3, h, w])],
+        [helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["batch", h, w])],
+        initializer=inits,
+    )
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8), str(path))
+    return path
+
+
+def time_predict(model: OnnxDepthModel, rgb: np.ndarray, runs: int) -> dict[str, float]:
+    """Median per-stage times (ms) over ``runs`` calls, after two warm-up calls."""
+    for _ in range(2):
+        model.predict(rgb)
+    samples: dict[str, list[float]] = {}
+    for _ in range(runs):
+        model.predict(rgb)
+        for k, v in model.last_timings_ms.items():
+            samples.setdefault(k, []).append(v)
+    return {f"{k}_ms": round(statistics.median(v), 3) for k, v in samples.items()}
+
+
+def time_cache_hit(model: OnnxDepthModel, rgb: np.ndarray, cache_dir: Path, runs: int) -> float:
+    """Median ms to serve one frame from the cache (hash of the RGB + npz read)."""
+    cache = DepthCache(cache_dir, model)
+    cache.get(0, rgb)
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        cache.get(0, rgb)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return round(statistics.median(times), 3)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20, help="timed calls per case (median reported)")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    load_before = os.getloadavg()[0]  # other processes on a shared machine inflate the medians
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        dynamic = OnnxDepthModel(build_tiny_model(d / "dynamic.onnx"))
+        fixed = OnnxDepthModel(build_tiny_model(d / "fixed.onnx", hw=(518, 518)))
+        for name, model, (h, w) in [
+            ("dynamic axes", dynamic, (480, 640)),
+            ("fixed 518x518", fixed, (480, 640)),
+            ("dynamic axes", dynamic, (1080, 1920)),
+        ]:
+            rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+            h_in, w_in = model.input_size_for(h, w)
+            row = {"model": name, "image": f"{w}x{h}", "network_input": f"{w_in}x{h_in}"}
+            row.update(time_predict(model, rgb, args.runs))
+            if (h, w) == (480, 640) and model is dynamic:
+                row["cache_hit_ms"] = time_cache_hit(model, rgb, d / "cache", args.runs)
+            results.append(row)
+    print(json.dumps({
+        "benchmark": "mde_onnx_overhead",
+        "runs": args.runs,
+        "statistic": "median",
+        "note": "tiny 3x3-conv stand-in network: times are the overhead around a real Depth Anything V2",
+        "onnxruntime": onnxruntime.__version__,
+        "providers": dynamic._session.get_providers(),
+        "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "load_average_1min_before_after": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+        "results": results,
+    }, indent=2))
+
+
+if __name__ == "__main__":
+    main()
