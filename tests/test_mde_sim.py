@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
 from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.sim.mde_sim import MdeErrorParams, SimulatedMde, aligned_abs_rel
+from kinedepth_viz.sim.mde_sim import MdeErrorParams, SimulatedMde, _thin_parts, aligned_abs_rel
 
 # ----------------------------------------------------------------------------- analytic scene
 SEG_TABLE, SEG_WALL, SEG_FLOOR, SEG_GLASS, SEG_POLE = 1, 2, 3, 5, 7
@@ -234,3 +235,19 @@ def test_quadratic_beats_linear_fit_of_depth_from_r(scene):
 
     assert r2(2) > r2(1) + 0.02
     assert r2(2) > 0.9
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_thin_parts_equals_per_segment_binary_opening(seed):
+    rng = np.random.default_rng(seed)
+    # Blocky random labels plus thin lines: a mix of thick and thin parts.
+    seg = np.kron(rng.integers(0, 5, (8, 10)), np.ones((7, 7), np.int32))[:50, :64].copy()
+    seg[10, :] = 7
+    seg[:, 30:32] = 9
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (5, 5))
+    expected = np.zeros(seg.shape, bool)
+    for sid in np.unique(seg):
+        m = (seg == sid).astype(np.uint8)
+        expected |= (m > 0) & (cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) == 0)
+    np.testing.assert_array_equal(_thin_parts(seg, kernel), expected)
+    assert expected[10, 3:20].all() and expected.any()

@@ -162,6 +162,17 @@ class _SmoothField:
         return cv2.resize(inner, (self._w, self._h), interpolation=cv2.INTER_LINEAR)
 
 
+def _thin_parts(seg: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels removed by a binary opening of their own segment, all segments at once.
+
+    A pixel survives the opening of its segment iff some kernel window holding it lies entirely in
+    that segment, i.e. has one id only (window min == max): three morphology passes, not one per id.
+    """
+    s = seg.astype(np.float32)  # ids up to 2^24 stay exact
+    uniform = (cv2.erode(s, kernel) == cv2.dilate(s, kernel)).astype(np.uint8)
+    return cv2.dilate(uniform, kernel) == 0
+
+
 class SimulatedMde:
     """A seeded, stateful simulated relative-depth model; call ``reset()`` then ``predict()`` per frame."""
 
@@ -189,8 +200,9 @@ class SimulatedMde:
         self._bias = _SmoothField(h, w, p.bias_field_corr_frac * short, p.bias_field_tau_frames, self._rng)
         self._noise = _SmoothField(h, w, max(p.noise_corr_frac * short, 0.5), 0.0, self._rng)
         # Odd size: an even kernel's off-centre anchor makes cv2's erode+dilate shift by a pixel.
+        # A square (not a disc) because cv2 runs rectangular morphology separably: ~10x faster.
         k = int(round(p.thin_kernel_frac * short)) | 1
-        self._thin_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)) if k >= 3 else None
+        self._thin_kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)) if k >= 3 else None
         if p.patch_px > 0:
             cells = p.network_short_side_px / p.patch_px
             px_per_cell = short / cells
@@ -252,16 +264,13 @@ class SimulatedMde:
 
     def _smear_thin(self, d: np.ndarray, seg: np.ndarray | None) -> np.ndarray:
         """Thin near structures -> the background behind them (grey opening = the surroundings)."""
-        opened = cv2.morphologyEx(d, cv2.MORPH_OPEN, self._thin_kernel)
+        k = self._thin_kernel
+        opened = cv2.morphologyEx(d, cv2.MORPH_OPEN, k)
         thin = (d - opened) > self.params.thin_rel_threshold * d
         if seg is not None:
-            # With segments: only pixels in a thin part of their own object (binary opening per id),
-            # so the rounded edges of large objects are left alone.
-            part = np.zeros(d.shape, bool)
-            for sid in np.unique(seg):
-                m = (seg == sid).astype(np.uint8)
-                part |= (m > 0) & (cv2.morphologyEx(m, cv2.MORPH_OPEN, self._thin_kernel) == 0)
-            thin &= part
+            # With segments: only pixels in a thin part of their own object, so the rounded edges
+            # of large objects are left alone.
+            thin &= _thin_parts(seg, k)
         return np.where(thin, d + self.params.thin_strength * (opened - d), d).astype(np.float32)
 
     # ----------------------------------------------------------------- public
