@@ -1,0 +1,93 @@
+"""Static export: replay a recording into a ``.viser`` file that viser's client plays without Python.
+
+The replay drives the same ``SceneView`` as the live app on a private server (127.0.0.1, free port,
+no browser); ``server.get_scene_serializer()`` records every scene message with one frame period of
+sleep between frames. GUI panels are not part of a scene recording.
+
+To watch the file, serve viser's bundled client next to it and open it with ``?playbackPath=``::
+
+    kinedepth-viz export --data demo_data/panda_random --out static/demo.viser --client-dir static/
+    python -m http.server -d static 8000
+    # browser: http://127.0.0.1:8000/?playbackPath=demo.viser
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+from pathlib import Path
+
+import viser
+
+from .config import DisplayConfig, EstimatorConfig
+from .scene_view import SceneView
+from .session import ReplaySession
+
+log = logging.getLogger(__name__)
+
+
+def client_build_dir() -> Path:
+    """The folder of viser's prebuilt browser client (``index.html``) inside the installed package."""
+    return Path(viser.__file__).resolve().parent / "client" / "build"
+
+
+def export_static(
+    data: str | Path,
+    out: str | Path,
+    *,
+    method: str = "kf",
+    max_points: int = 20_000,
+    max_frames: int | None = None,
+    mesh_kind: str = "collision",
+    client_dir: str | Path | None = None,
+) -> Path:
+    """Write a ``.viser`` scene recording of a replay of ``data``.
+
+    Args:
+        data: the recording folder.
+        out: the ``.viser`` file to write (parent folders are created).
+        method: estimator name.
+        max_points: points per frame of the metric cloud (file size grows with it: 15 bytes/point/frame).
+        max_frames: export only the first frames (None: all).
+        mesh_kind: robot meshes, "collision" (small file) or "visual" (~10 MB more).
+        client_dir: if given, also copy viser's client (``index.html``) there to play the file offline.
+
+    Returns:
+        The path written.
+
+    Raises:
+        SessionError: the recording cannot be replayed.
+    """
+    session = ReplaySession.open(data, config=EstimatorConfig(method=method), mesh_kind=mesh_kind)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    display = DisplayConfig(max_points=max_points).clamped(has_gt=session.has_gt)
+    n = len(session) if max_frames is None else max(1, min(len(session), int(max_frames)))
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        view = SceneView(server, session)
+        serializer = server.get_scene_serializer()
+        period = 1.0 / session.fps
+        for i in range(n):
+            try:
+                res = session.result(i, display)
+            except Exception:
+                log.exception("frame %d failed; skipped in the export", i)
+                continue
+            view.update(res, display, frustum_image=_small(res.rgb))
+            serializer.insert_sleep(period)
+        out.write_bytes(serializer.serialize())
+    finally:
+        server.stop()
+    if client_dir is not None:
+        dest = Path(client_dir)
+        dest.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(client_build_dir() / "index.html", dest / "index.html")
+    return out
+
+
+def _small(rgb):
+    import cv2
+
+    h, w = rgb.shape[:2]
+    return cv2.resize(rgb, (160, max(1, round(160 * h / w))), interpolation=cv2.INTER_AREA)

@@ -1,0 +1,136 @@
+"""The control panel: playback, estimator, display, live numbers and 2D views.
+
+Callbacks only write ``AppState`` (tiny, thread-safe); the server loop reads it and owns the
+estimator. Values the loop pushes back into a control (the frame slider during playback) arrive with
+``event.client is None`` and are ignored, so they never feed back into the state.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from .config import COLOR_MODES, LOG10_RANGES, METHODS, REGRESSOR_FAMILIES, TAU_RANGE
+from .session import ReplaySession
+from .state import AppState
+
+HELP_PATH = Path(__file__).resolve().parents[2] / "static" / "help.md"
+
+
+def _from_user(event: viser.GuiEvent) -> bool:
+    return event.client is not None
+
+
+class Controls:
+    """All GUI handles of the app, wired to an ``AppState``."""
+
+    def __init__(self, server: viser.ViserServer, session: ReplaySession, state: AppState) -> None:
+        gui = server.gui
+        self._state = state
+        self._session = session
+        cfg = state.config
+        disp = state.display
+        n = len(session)
+        tabs = gui.add_tab_group()
+
+        # ------------------------------------------------------------- playback
+        with tabs.add_tab("Replay", viser.Icon.PLAYER_PLAY):
+            self.play = gui.add_button("Play / pause", icon=viser.Icon.PLAYER_PAUSE)
+            self.frame = gui.add_slider("Frame", min=0, max=max(n - 1, 1), step=1, initial_value=0)
+            self.steps = gui.add_button_group("Step", options=("-10", "-1", "+1", "+10"))
+            self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
+            self.loop = gui.add_checkbox("Loop", initial_value=True)
+            self.numbers = gui.add_markdown("*starting...*")
+            with gui.add_folder("Estimator"):
+                self.method = gui.add_dropdown("Method", METHODS, initial_value=cfg.method)
+                self.regressor = gui.add_dropdown("Regressor", REGRESSOR_FAMILIES, initial_value=cfg.regressor)
+                self.sigma0 = self._log_slider(gui, "Σ0", "sigma0", cfg.sigma0, "log10 of the initial β variance")
+                self.sigma_t = self._log_slider(gui, "Σt", "sigma_t", cfg.sigma_t, "log10 of the process noise variance")
+                self.sigma_o = self._log_slider(gui, "Σo", "sigma_o", cfg.sigma_o, "log10 of the observation noise variance (m²)")
+                self.lstm_lr = self._log_slider(gui, "LSTM lr", "lstm_lr", cfg.lstm_lr, "log10 of the LSTM learning rate")
+                self.tau = gui.add_slider("τ", min=TAU_RANGE[0], max=TAU_RANGE[1], step=1, initial_value=cfg.tau,
+                                          hint="LSTM optimisation steps per frame")
+                self.reset = gui.add_button("Reset estimator", icon=viser.Icon.REFRESH)
+                self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+                self.rerun_info = gui.add_markdown("")
+
+        # ------------------------------------------------------------- display
+        with tabs.add_tab("Display", viser.Icon.EYE):
+            modes = COLOR_MODES if session.has_gt else tuple(m for m in COLOR_MODES if m != "error")
+            self.color_mode = gui.add_dropdown("Colour", modes, initial_value=disp.color_mode)
+            self.point_size = gui.add_slider("Point size", min=0.001, max=0.03, step=0.001, initial_value=disp.point_size)
+            self.max_points = gui.add_slider("Max points", min=1_000, max=100_000, step=1_000, initial_value=disp.max_points)
+            self.show_cloud = gui.add_checkbox("Metric cloud", initial_value=disp.show_cloud)
+            self.show_gt = gui.add_checkbox("GT cloud", initial_value=disp.show_gt_cloud, visible=session.has_gt)
+            self.show_baseline = gui.add_checkbox("Affine baseline cloud", initial_value=disp.show_baseline_cloud)
+            self.show_robot = gui.add_checkbox("Robot", initial_value=disp.show_robot)
+            self.show_keypoints = gui.add_checkbox("Keypoints", initial_value=disp.show_keypoints)
+            self.show_frustum = gui.add_checkbox("Camera", initial_value=disp.show_frustum)
+
+        # ------------------------------------------------------------- 2D views
+        with tabs.add_tab("Images", viser.Icon.PHOTO):
+            blank = np.zeros((24, 32, 3), dtype=np.uint8)
+            self.img_rgb = gui.add_image(blank, label="RGB + keypoints", format="jpeg")
+            self.img_rel = gui.add_image(blank, label="relative depth", format="jpeg")
+            lo, hi = session.depth_range_m
+            self.img_metric = gui.add_image(blank, label=f"metric depth [{lo:.1f}, {hi:.1f}] m", format="jpeg")
+            self.img_sigma = gui.add_image(blank, label="σ [0, 0.1] m", format="jpeg")
+
+        self.plots_tab = tabs.add_tab("Plots", viser.Icon.CHART_LINE)
+        with tabs.add_tab("Help", viser.Icon.HELP):
+            gui.add_markdown(HELP_PATH.read_text() if HELP_PATH.is_file() else "See the README.")
+        self._wire()
+
+    @staticmethod
+    def _log_slider(gui: viser.GuiApi, label: str, key: str, value: float, hint: str) -> viser.GuiSliderHandle:
+        lo, hi = LOG10_RANGES[key]
+        v = min(max(math.log10(value), lo), hi)
+        return gui.add_slider(label, min=lo, max=hi, step=0.1, initial_value=round(v, 1), hint=hint)
+
+    def _wire(self) -> None:
+        st = self._state
+
+        @self.play.on_click
+        def _(_: viser.GuiEvent) -> None:
+            st.toggle_playing()
+
+        @self.frame.on_update
+        def _(e: viser.GuiEvent) -> None:
+            if _from_user(e):
+                st.set_playing(False)
+                st.seek(self.frame.value)
+
+        @self.steps.on_click
+        def _(_: viser.GuiEvent) -> None:
+            try:
+                st.step(int(self.steps.value))
+            except ValueError:
+                pass
+
+        self.speed.on_update(lambda _: st.set_speed(self.speed.value))
+        self.loop.on_update(lambda _: st.set_loop(self.loop.value))
+        self.method.on_update(lambda _: st.update_config(method=self.method.value))
+        self.regressor.on_update(lambda _: st.update_config(regressor=self.regressor.value))
+        for handle, key in ((self.sigma0, "sigma0"), (self.sigma_t, "sigma_t"), (self.sigma_o, "sigma_o"),
+                            (self.lstm_lr, "lstm_lr")):
+            handle.on_update(lambda _, h=handle, k=key: st.update_config(**{k: _pow10(h.value)}))
+        self.tau.on_update(lambda _: st.update_config(tau=int(self.tau.value)))
+        self.reset.on_click(lambda _: st.request_reset())
+
+        self.color_mode.on_update(lambda _: st.update_display(color_mode=self.color_mode.value))
+        self.point_size.on_update(lambda _: st.update_display(point_size=self.point_size.value))
+        self.max_points.on_update(lambda _: st.update_display(max_points=int(self.max_points.value)))
+        for handle, field in ((self.show_cloud, "show_cloud"), (self.show_gt, "show_gt_cloud"),
+                              (self.show_baseline, "show_baseline_cloud"), (self.show_robot, "show_robot"),
+                              (self.show_keypoints, "show_keypoints"), (self.show_frustum, "show_frustum")):
+            handle.on_update(lambda _, h=handle, f=field: st.update_display(**{f: bool(h.value)}))
+
+
+def _pow10(x: float) -> float:
+    try:
+        return 10.0 ** float(x)
+    except (TypeError, ValueError, OverflowError):
+        return float("nan")  # clamped to the default by EstimatorConfig.clamped

@@ -1,0 +1,82 @@
+"""uPlot charts of a whole-recording re-run: β with ±2σ bands, keypoint/scene error, NIS.
+
+The curves come from ``tuning.TuningResult`` (the estimator re-run over every frame with the current
+settings), so moving a Σ slider redraws the whole history at once. uPlot has no append: each refresh
+reassigns ``data``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+import viser.uplot as up
+
+from .tuning import TuningResult
+
+MAX_PARAMS = 3
+_X = {"x": up.Scale(time=False, auto=True)}
+_COLORS = ("#1f77b4", "#d62728", "#2ca02c")
+
+
+def _nan_to_none_safe(a: np.ndarray) -> np.ndarray:
+    # uPlot draws gaps for NaN (sent as null by viser's float64 path): keep NaN, but no infinities.
+    a = np.asarray(a, dtype=np.float64)
+    return np.where(np.isfinite(a), a, np.nan)
+
+
+class Plots:
+    """The chart handles, created once inside the "Plots" tab."""
+
+    def __init__(self, server: viser.ViserServer, tab: viser.GuiTabHandle, *, has_gt: bool) -> None:
+        gui = server.gui
+        x0 = np.array([0.0, 1.0])
+        y0 = np.array([np.nan, np.nan])
+        self.has_gt = has_gt
+        with tab:
+            self.beta: list[viser.GuiUplotHandle] = []
+            for k in range(MAX_PARAMS):
+                self.beta.append(
+                    gui.add_uplot(
+                        data=(x0, y0, y0, y0),
+                        series=(
+                            up.Series(label="t [s]"),
+                            up.Series(label=f"β[{k}]", stroke=_COLORS[k], width=2),
+                            up.Series(label="+2σ", stroke="#999999", width=1),
+                            up.Series(label="-2σ", stroke="#999999", width=1),
+                        ),
+                        bands=(up.Band(series=(2, 3), fill="rgba(120,120,120,0.2)"),),
+                        scales=_X, title=f"β[{k}]", aspect=2.0,
+                    )
+                )
+            self.error = gui.add_uplot(
+                data=(x0, y0, y0),
+                series=(
+                    up.Series(label="t [s]"),
+                    up.Series(label="keypoint [m]", stroke="#d62728", width=2),
+                    up.Series(label="scene [m]", stroke="#1f77b4", width=2),
+                ),
+                scales=_X, title="depth error vs GT", aspect=2.0, visible=has_gt,
+            )
+            self.nis = gui.add_uplot(
+                data=(x0, y0),
+                series=(up.Series(label="t [s]"), up.Series(label="NIS", stroke="#9467bd", width=1)),
+                scales=_X, title="NIS", aspect=2.0,
+            )
+
+    def show(self, res: TuningResult) -> None:
+        """Redraw every chart from one re-run."""
+        t = _nan_to_none_safe(res.t)
+        p = res.beta.shape[1]
+        for k, h in enumerate(self.beta):
+            if k >= p:
+                h.visible = False
+                continue
+            m = _nan_to_none_safe(res.beta[:, k])
+            s = _nan_to_none_safe(res.beta_std[:, k])
+            name = res.param_names[k] if k < len(res.param_names) else f"β[{k}]"
+            h.title = name
+            h.data = (t, m, m + 2 * s, m - 2 * s)
+            h.visible = True
+        if self.has_gt and res.kp_error_m is not None and res.scene_error_m is not None:
+            self.error.data = (t, _nan_to_none_safe(res.kp_error_m), _nan_to_none_safe(res.scene_error_m))
+        self.nis.data = (t, _nan_to_none_safe(res.nis))

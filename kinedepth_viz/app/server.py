@@ -1,0 +1,204 @@
+"""The app's server loop: replay a recording at its frame rate and draw each frame in the browser.
+
+``App`` wires a ``ReplaySession`` (viser-free core) to one viser server: scene nodes, controls,
+plots and the background re-run. The loop thread owns the live estimator; GUI callbacks only write
+``AppState``. A frame that fails is logged and skipped; the loop keeps going.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import viser
+
+from .config import DisplayConfig, EstimatorConfig
+from .gui import Controls
+from .plots import Plots
+from .scene_view import SceneView
+from .session import FrameResult, ReplaySession, _one_line
+from .state import AppState
+from .tuning import Tuner
+
+log = logging.getLogger(__name__)
+
+
+class App:
+    """One running app: a viser server showing a replay session."""
+
+    def __init__(
+        self,
+        session: ReplaySession,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        config: EstimatorConfig | None = None,
+        display: DisplayConfig | None = None,
+        image_width: int = 320,
+    ) -> None:
+        self.session = session
+        self.state = AppState(len(session), config or session.config, display)
+        session.set_config(self.state.config)
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        try:
+            self.server.gui.configure_theme(show_share_button=False, control_width="large")
+            self.server.gui.set_panel_label("KineDepth-Viz")
+            self.scene = SceneView(self.server, session)
+            self.controls = Controls(self.server, session, self.state)
+            self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt)
+            self.tuner = Tuner(session, on_progress=self._on_progress)
+        except Exception:
+            self.server.stop()
+            raise
+        self._image_width = image_width
+        self._stop = threading.Event()
+        self._config_version = -1
+        self._plot_generation = -1
+        self._shown: tuple | None = None
+        self._fps = 0.0
+        self.frames_shown = 0
+        self.frames_failed = 0
+        self.last_result: FrameResult | None = None
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def error_views_visible(self) -> bool:
+        """Whether any ground-truth error view is shown (False for a recording without GT)."""
+        return bool(self.plots.error.visible or self.controls.show_gt.visible)
+
+    # ----------------------------------------------------------------- loop
+    def run(self, *, max_frames: int | None = None, stop_event: threading.Event | None = None) -> None:
+        """Run the loop until ``stop()``, ``stop_event`` or ``max_frames`` frames shown."""
+        next_time = time.perf_counter()
+        while not self._stop.is_set() and not (stop_event is not None and stop_event.is_set()):
+            if max_frames is not None and self.frames_shown + self.frames_failed >= max_frames:
+                break
+            snap = self.state.snapshot()
+            self._apply_config(snap)
+            key = (snap.frame, snap.display, snap.config_version)
+            if snap.playing or key != self._shown:
+                self._show_frame(snap.frame, snap.display)
+                self._shown = key
+            self._refresh_plots()
+            period = 1.0 / (self.session.fps * snap.speed)
+            if snap.playing:
+                self.state.advance(snap.frame)
+                next_time = max(next_time + period, time.perf_counter() - period)
+                delay = next_time - time.perf_counter()
+            else:
+                next_time = time.perf_counter()
+                delay = 0.02
+            if delay > 0:
+                self._stop.wait(delay)
+
+    def stop(self) -> None:
+        """End the loop, the re-run thread and the server."""
+        self._stop.set()
+        try:
+            self.tuner.stop()
+        finally:
+            self.server.stop()
+
+    # ----------------------------------------------------------------- steps
+    def _apply_config(self, snap) -> None:
+        if snap.config_version == self._config_version:
+            return
+        self._config_version = snap.config_version
+        try:
+            self.session.set_config(snap.config)
+            if snap.reset_requested:
+                self.session.reset()
+        except Exception as e:
+            log.error("estimator settings rejected: %s", _one_line(e))
+            self.controls.rerun_info.content = f"**settings rejected:** {_one_line(e)}"
+            return
+        self.controls.progress.value = 0.0
+        self.controls.progress.visible = True
+        self.controls.rerun_info.content = f"re-running `{snap.config.method}` over {len(self.session)} frames..."
+        self._rerun_started = time.perf_counter()
+        self.tuner.submit(snap.config)
+
+    def _on_progress(self, fraction: float) -> None:
+        self.controls.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
+
+    def _refresh_plots(self) -> None:
+        generation, res = self.tuner.latest()
+        if res is None or generation == self._plot_generation:
+            return
+        self._plot_generation = generation
+        try:
+            self.plots.show(res)
+        except Exception as e:
+            log.warning("plot refresh failed: %s", _one_line(e))
+        self.controls.progress.visible = False
+        took = time.perf_counter() - getattr(self, "_rerun_started", time.perf_counter())
+        self.controls.rerun_info.content = (
+            f"re-run `{res.config.method}`/`{res.config.regressor}`: {res.seconds:.2f} s compute, "
+            f"{took:.2f} s to plot"
+        )
+
+    def _show_frame(self, i: int, display: DisplayConfig) -> None:
+        t0 = time.perf_counter()
+        try:
+            res = self.session.result(i, display)
+            imgs = self.session.images(res, width=self._image_width)
+            frustum = cv2.resize(res.rgb, (160, max(1, round(160 * res.rgb.shape[0] / res.rgb.shape[1]))),
+                                 interpolation=cv2.INTER_AREA)
+            disp = display.clamped(has_gt=self.session.has_gt)
+            self.scene.update(res, disp, frustum_image=frustum)
+            c = self.controls
+            c.img_rgb.image = imgs["rgb"]
+            c.img_rel.image = imgs["rel"]
+            c.img_metric.image = imgs["metric"]
+            c.img_sigma.image = imgs["sigma"]
+            c.frame.value = i  # server-side set: the callback ignores it (client is None)
+        except Exception:
+            self.frames_failed += 1
+            log.exception("frame %d failed; skipped", i)
+            return
+        dt = time.perf_counter() - t0
+        self._fps = 0.9 * self._fps + 0.1 / max(dt, 1e-6) if self._fps else 1.0 / max(dt, 1e-6)
+        self.frames_shown += 1
+        self.last_result = res
+        self.controls.numbers.content = _numbers_markdown(res, dt, self._fps, len(self.session))
+
+
+def _numbers_markdown(res: FrameResult, dt: float, fps: float, n: int) -> str:
+    lines = [f"**frame** {res.index + 1}/{n}, t = {res.t:.2f} s  ", f"**frame time** {1e3 * dt:.1f} ms ({fps:.0f} fps max)  "]
+    if res.estimate is not None:
+        b = ", ".join(f"{x:.4g}" for x in res.estimate.mean)
+        nis = "-" if res.estimate.nis is None else f"{res.estimate.nis:.2f}"
+        lines.append(f"**β** [{b}], keypoints used {res.estimate.num_used}, NIS {nis}  ")
+    else:
+        lines.append("**β** estimator failed on this frame (previous β shown)  ")
+    if res.scene_error_m is not None:
+        lines.append(f"**scene error** {100 * res.scene_error_m:.1f} cm  ")
+    if res.kp_error_m is not None:
+        cells = " ".join("-" if not np.isfinite(e) else f"{100 * e:.1f}" for e in res.kp_error_m)
+        lines.append(f"**keypoint error (cm)** {cells}")
+    return "\n".join(lines)
+
+
+def serve(
+    data: str | Path,
+    *,
+    method: str = "kf",
+    host: str = "127.0.0.1",
+    port: int = 8080,
+) -> None:
+    """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C."""
+    session = ReplaySession.open(data, config=EstimatorConfig(method=method))
+    app = App(session, host=host, port=port, config=EstimatorConfig(method=method))
+    print(f"KineDepth-Viz: http://{host}:{app.port} ({len(session)} frames, {session.fps:g} fps)", flush=True)
+    try:
+        app.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()

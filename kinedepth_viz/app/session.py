@@ -1,0 +1,367 @@
+"""The app's viser-free core: replay a recording through the estimator, one ``FrameResult`` per frame.
+
+``ReplaySession`` owns the recording, the robot, the keypoint projector and the live estimator.
+The server loop asks it for ``result(i)``; the viser layer only draws what comes back. Observations
+do not depend on the estimator (keypoint projection is kinematic), so ``ObservationCache`` computes
+each frame's once and shares it with the background re-run (``tuning.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..evaluation import TaskRegion, keypoint_abs_errors, sample_nearest
+from ..types import BetaEstimate, Frame, Observation
+from . import views
+from .config import DisplayConfig, EstimatorConfig, build_estimator
+
+log = logging.getLogger(__name__)
+
+SCENE_STRIDE = 8
+"""Pixel stride of the cached (rel, GT) samples used for the scene error of whole-recording re-runs."""
+LIVE_SCENE_STRIDE = 4
+"""Pixel stride of the live scene error (the full-resolution metric is ``evaluation.scene_abs_error``)."""
+SIGMA_RANGE_M = (0.0, 0.1)
+ERROR_RANGE_M = (0.0, 0.1)
+
+
+class SessionError(ValueError):
+    """A recording the app cannot replay (one-line reason)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameCache:
+    """What one frame contributes to a whole-recording re-run (estimator-independent)."""
+
+    obs: Observation
+    """The frame's keypoint observation."""
+    gt_at_kp_m: np.ndarray | None
+    """(M,) ground-truth depth at the keypoint pixels (NaN outside / not visible), if GT exists."""
+    rel_sub: np.ndarray
+    """(K,) relative depth at a strided pixel subset with finite GT (or all, without GT)."""
+    gt_sub_m: np.ndarray | None
+    """(K,) ground-truth depth at those pixels, if GT exists."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameResult:
+    """Everything the app shows for one frame."""
+
+    index: int
+    t: float
+    q: np.ndarray
+    """(J,) joint angles, actuated order."""
+    rgb: np.ndarray
+    """(H, W, 3) uint8 camera image."""
+    obs: Observation
+    estimate: BetaEstimate | None
+    """None when the estimator failed on this frame."""
+    depth_rel: np.ndarray
+    """(H, W) float32 relative depth."""
+    depth_m: np.ndarray
+    """(H, W) metric depth from β (NaN where the regressor is undefined)."""
+    sigma_m: np.ndarray
+    """(H, W) predicted std of ``depth_m``."""
+    depth_gt_m: np.ndarray | None
+    cloud_points: np.ndarray
+    """(N, 3) float32 metric point cloud, base frame, N <= ``DisplayConfig.max_points``."""
+    cloud_colors: np.ndarray
+    """(N, 3) uint8 colours in the chosen mode."""
+    gt_points: np.ndarray | None
+    gt_colors: np.ndarray | None
+    baseline_points: np.ndarray | None
+    """(N', 3) float32 cloud of the per-frame affine baseline, if requested."""
+    kp_kinematic: np.ndarray
+    """(M, 3) keypoints at their kinematic positions (FK), base frame."""
+    kp_estimated: np.ndarray
+    """(M, 3) keypoints back-projected with the estimated metric depth (NaN where unknown)."""
+    kp_error_m: np.ndarray | None
+    """(M,) |Z(γ^i) - GT(γ^i)| (NaN where unknown); None without GT."""
+    scene_error_m: float | None
+    """Mean |Z - GT| over the task-space region (``evaluation.TaskRegion``), every 4th pixel; None without GT."""
+    compute_s: float
+    """Seconds spent computing this result."""
+
+
+def keypoint_error(depth_at_kp_m: np.ndarray, gt_at_kp_m: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """(M,) |Ẑ(γ^i) - Z_gt(γ^i)| from values already sampled at the keypoint pixels.
+
+    The same metric as ``evaluation.keypoint_abs_errors`` (paper Table I columns γ^i), NaN where a
+    keypoint is not visible or either depth is not finite.
+    """
+    with np.errstate(invalid="ignore"):
+        err = np.abs(np.asarray(depth_at_kp_m, dtype=np.float64) - gt_at_kp_m)
+    return np.where(visible & np.isfinite(err), err, np.nan)
+
+
+def region_samples(
+    camera: Any, depth_gt_m: np.ndarray, stride: int, region: TaskRegion
+) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of every ``stride``-th pixel whose GT point lies in the task-space region."""
+    g = np.asarray(depth_gt_m, dtype=np.float64)[::stride, ::stride]
+    rows, cols = np.nonzero(np.isfinite(g) & (g > 0))
+    uv = np.stack([cols * stride, rows * stride], axis=1).astype(np.float64)
+    keep = region.contains(camera.backproject(uv, g[rows, cols]))
+    return rows[keep] * stride, cols[keep] * stride
+
+
+class ReplaySession:
+    """Replays a recording: frames -> observations -> live estimator -> ``FrameResult``.
+
+    Use ``ReplaySession.open(path)``; it fails with ``SessionError`` (one line) before any server
+    starts. Thread-safety: ``result`` and ``set_config`` are called by the loop thread only; the
+    observation cache may be filled concurrently by the re-run thread.
+    """
+
+    def __init__(self, recording: Any, robot: Any, spec: Any, projector: Any, config: EstimatorConfig) -> None:
+        self.recording = recording
+        self.meta = recording.meta
+        self.robot = robot
+        self.spec = spec
+        self.projector = projector
+        self.camera = self.meta.camera
+        self.has_gt = bool(self.meta.has_gt)
+        self.region = TaskRegion()
+        self._cache: list[FrameCache | None] = [None] * len(recording)
+        self._cache_lock = threading.Lock()
+        self._read_lock = threading.Lock()
+        self.config = config.clamped()
+        self.estimator = build_estimator(self.config)
+        self.estimator.reset()
+        self._baseline = build_estimator(EstimatorConfig(method="affine", regressor=self.config.regressor))
+        self._est_index = -1  # last frame the live estimator consumed
+        self._last_estimate: BetaEstimate | None = None
+        self.depth_range_m, self.rel_range = self._ranges()
+
+    # ----------------------------------------------------------------- construction
+    @staticmethod
+    def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "visual") -> ReplaySession:
+        """Open and validate a recording and everything needed to replay it.
+
+        Raises:
+            SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
+        """
+        from ..keypoints import KeypointProjector
+        from ..recording import Recording
+        from ..robot import RobotModel, load_keypoint_spec
+
+        path = Path(path)
+        if not path.exists():
+            raise SessionError(f"{path}: no such recording")
+        try:
+            rec = Recording.open(path)
+        except Exception as e:  # RecordingError or any read failure: one line for the user
+            raise SessionError(_one_line(e)) from None
+        meta = rec.meta
+        if len(rec) == 0:
+            raise SessionError(f"{path}: recording has no frames")
+        if not meta.has_rel:
+            raise SessionError(f"{path}: recording has no relative depth (depth_rel); the app needs it")
+        try:
+            urdf = None if meta.robot in ("", "panda") else meta.robot
+            robot = RobotModel.load(urdf, mesh_kind=mesh_kind)
+            with tempfile.TemporaryDirectory() as d:
+                spec_path = Path(d) / "keypoints.toml"
+                spec_path.write_text(meta.keypoints_toml)
+                spec = load_keypoint_spec(spec_path, link_names=tuple(robot.link_names))
+            projector = KeypointProjector(robot, spec)
+        except Exception as e:
+            raise SessionError(f"{path}: robot/keypoints: {_one_line(e)}") from None
+        try:
+            return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig())
+        except Exception as e:
+            raise SessionError(f"{path}: {_one_line(e)}") from None
+
+    def __len__(self) -> int:
+        return len(self.recording)
+
+    @property
+    def fps(self) -> float:
+        fps = float(self.meta.fps)
+        return fps if math.isfinite(fps) and fps > 0 else 30.0
+
+    def frame(self, i: int) -> Frame:
+        """Frame ``i`` of the recording (reads are serialised: the reader is not thread-safe)."""
+        with self._read_lock:
+            return self.recording[int(i)]
+
+    def _ranges(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Fixed colour ranges of the metric and relative depth views, from frame 0."""
+        f = self.frame(0)
+        depth = (0.0, max(1.0, 2.5 * float(np.linalg.norm(self.camera.position_base))))
+        if f.depth_gt_m is not None:
+            d = f.depth_gt_m[np.isfinite(f.depth_gt_m)]
+            if d.size:
+                depth = (0.0, float(np.percentile(d, 99)) * 1.05)
+        r = np.asarray(f.depth_rel, dtype=np.float64)
+        r = r[np.isfinite(r)]
+        lo, hi = (float(np.percentile(r, 1)), float(np.percentile(r, 99))) if r.size else (0.0, 1.0)
+        return depth, (lo, hi if hi > lo else lo + 1.0)
+
+    # ----------------------------------------------------------------- observations
+    def cached(self, i: int, frame: Frame | None = None) -> FrameCache:
+        """The estimator-independent data of frame ``i`` (computed once)."""
+        c = self._cache[i]
+        if c is not None:
+            return c
+        frame = frame if frame is not None else self.frame(i)
+        obs = self.projector.observe(frame.q, frame.camera, frame.depth_rel)
+        rel = np.asarray(frame.depth_rel, dtype=np.float32)
+        gt_kp = gt_sub = None
+        if frame.depth_gt_m is not None:
+            gt_kp = sample_nearest(frame.depth_gt_m, obs.uv_px) if obs.uv_px is not None else None
+            r, c = region_samples(self.camera, frame.depth_gt_m, SCENE_STRIDE, self.region)
+            rel_sub, gt_sub = rel[r, c], np.asarray(frame.depth_gt_m, dtype=np.float32)[r, c]
+        else:
+            rel_sub = rel[::SCENE_STRIDE, ::SCENE_STRIDE]
+        c = FrameCache(obs=obs, gt_at_kp_m=gt_kp, rel_sub=rel_sub.ravel(), gt_sub_m=gt_sub)
+        with self._cache_lock:
+            self._cache[i] = c
+        return c
+
+    # ----------------------------------------------------------------- estimator
+    def set_config(self, config: EstimatorConfig) -> None:
+        """Switch estimator settings; the live estimator restarts and catches up on the next frame."""
+        config = config.clamped()
+        if config == self.config:
+            return
+        estimator = build_estimator(config)  # may raise: keep the old one then
+        self.config, self.estimator = config, estimator
+        self._baseline = build_estimator(EstimatorConfig(method="affine", regressor=config.regressor))
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart the live estimator from its prior (Algorithm 1, lines 1-6)."""
+        self.estimator.reset()
+        self._est_index = -1
+        self._last_estimate = None
+
+    def _estimate_through(self, i: int, frame: Frame) -> BetaEstimate | None:
+        """The live estimate after frame ``i``; steps in frame order (restarts on a backward jump)."""
+        if i <= self._est_index:
+            self.reset()
+        for j in range(self._est_index + 1, i):  # catch up on skipped frames (cached observations)
+            self._last_estimate = self._safe_step(self.cached(j).obs, j) or self._last_estimate
+        self._est_index = i - 1
+        est = self._safe_step(self.cached(i, frame).obs, i)
+        self._est_index = i
+        if est is not None:
+            self._last_estimate = est
+        return est
+
+    def _safe_step(self, obs: Observation, i: int) -> BetaEstimate | None:
+        try:
+            est = self.estimator.step(obs)
+        except Exception:
+            log.exception("frame %d: estimator step failed; frame skipped", i)
+            return None
+        if not (np.all(np.isfinite(est.mean)) and np.all(np.isfinite(est.cov))):
+            log.warning("frame %d: non-finite estimate ignored", i)
+            return None
+        return est
+
+    # ----------------------------------------------------------------- one frame
+    def result(self, i: int, display: DisplayConfig | None = None) -> FrameResult:
+        """Compute everything the app shows for frame ``i`` (steps the live estimator)."""
+        from ..pipeline import metric_depth
+
+        t0 = time.perf_counter()
+        display = (display or DisplayConfig()).clamped(has_gt=self.has_gt)
+        frame = self.frame(i)
+        obs = self.cached(i, frame).obs
+        est = self._estimate_through(i, frame)
+        use = est if est is not None else self._last_estimate
+        rel = np.asarray(frame.depth_rel, dtype=np.float32)
+        if use is not None:
+            depth_m, sigma_m = metric_depth(rel, use)
+            depth_m = np.asarray(depth_m, dtype=np.float32)
+            sigma_m = np.asarray(sigma_m, dtype=np.float32)
+        else:
+            depth_m = np.full(rel.shape, np.nan, np.float32)
+            sigma_m = np.full(rel.shape, np.nan, np.float32)
+        gt = frame.depth_gt_m
+        stride = max(1, math.ceil(math.sqrt(rel.size / display.max_points)))
+
+        # Metric cloud, coloured by the chosen mode.
+        pts, idx = self.camera.depth_to_points(depth_m, stride=stride)
+        r, c = idx[:, 0], idx[:, 1]
+        if display.color_mode == "sigma":
+            colors = views.map_colors(sigma_m[r, c], *SIGMA_RANGE_M)
+        elif display.color_mode == "error" and gt is not None:
+            colors = views.map_colors(np.abs(depth_m[r, c] - gt[r, c]), *ERROR_RANGE_M)
+        else:
+            colors = frame.rgb[r, c]
+
+        gt_pts = gt_cols = None
+        if display.show_gt_cloud and gt is not None:
+            p, gi = self.camera.depth_to_points(gt, stride=stride)
+            gt_pts, gt_cols = p.astype(np.float32), frame.rgb[gi[:, 0], gi[:, 1]]
+
+        base_pts = None
+        if display.show_baseline_cloud:
+            base_pts = self._baseline_cloud(obs, rel, stride)
+
+        # Keypoints: kinematic (FK) vs back-projected from the estimated depth at γ^i.
+        kp_kin = self.robot.keypoint_positions(frame.q, self.spec)
+        z_kp = sample_nearest(depth_m, obs.uv_px) if obs.uv_px is not None else np.full(len(kp_kin), np.nan)
+        kp_est = np.full_like(kp_kin, np.nan)
+        ok = obs.visible & np.isfinite(z_kp)
+        if obs.uv_px is not None and ok.any():
+            kp_est[ok] = self.camera.backproject(obs.uv_px[ok], z_kp[ok])
+
+        kp_err = scene_err = None
+        if gt is not None:
+            if obs.uv_px is not None:
+                kp_err = keypoint_abs_errors(depth_m, gt, obs.uv_px, obs.visible)
+            rr, cc = region_samples(self.camera, gt, LIVE_SCENE_STRIDE, self.region)
+            e = np.abs(depth_m[rr, cc] - gt[rr, cc])
+            e = e[np.isfinite(e)]
+            scene_err = float(e.mean()) if e.size else float("nan")
+
+        return FrameResult(
+            index=i, t=float(frame.t), q=frame.q, rgb=frame.rgb, obs=obs, estimate=est,
+            depth_rel=rel, depth_m=depth_m, sigma_m=sigma_m, depth_gt_m=gt,
+            cloud_points=pts.astype(np.float32), cloud_colors=np.ascontiguousarray(colors, dtype=np.uint8),
+            gt_points=gt_pts, gt_colors=gt_cols, baseline_points=base_pts,
+            kp_kinematic=kp_kin, kp_estimated=kp_est, kp_error_m=kp_err, scene_error_m=scene_err,
+            compute_s=time.perf_counter() - t0,
+        )
+
+    def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int) -> np.ndarray | None:
+        """The naive per-frame affine alignment's cloud (estimator "affine"), for comparison."""
+        from ..pipeline import metric_depth
+
+        try:
+            self._baseline.reset()
+            b = self._baseline.step(obs)
+            d, _ = metric_depth(rel, b)
+        except Exception as e:
+            log.warning("baseline failed: %s", _one_line(e))
+            return None
+        p, _ = self.camera.depth_to_points(np.asarray(d, dtype=np.float32), stride=stride)
+        return p.astype(np.float32)
+
+    # ----------------------------------------------------------------- 2D views
+    def images(self, res: FrameResult, *, width: int = 320) -> dict[str, np.ndarray]:
+        """The 2D views (uint8 RGB, at most ``width`` wide) with fixed colour ranges."""
+        out = {
+            "rgb": views.rgb_with_keypoints(res.rgb, res.obs.uv_px, res.obs.visible, width=width),
+            "rel": views.colormap_image(res.depth_rel, *self.rel_range, width=width),
+            "metric": views.colormap_image(res.depth_m, *self.depth_range_m, width=width),
+            "sigma": views.colormap_image(res.sigma_m, *SIGMA_RANGE_M, width=width),
+        }
+        return out
+
+
+def _one_line(e: BaseException) -> str:
+    msg = str(e).strip().splitlines()
+    return msg[0] if msg else type(e).__name__

@@ -1,0 +1,173 @@
+"""Interactive tuning: re-run an estimator over the whole recording in a background thread.
+
+A new request cancels the one running (checked between frames). Each run uses its own estimator
+instance and the session's cached observations, so playback goes on meanwhile. The result holds the
+curves the plots show: β with its std, keypoint and scene error, NIS.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from .config import EstimatorConfig, build_estimator
+from .session import ReplaySession, keypoint_error
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class TuningResult:
+    """One complete re-run of ``config`` over all T frames."""
+
+    config: EstimatorConfig
+    t: np.ndarray
+    """(T,) timestamps, seconds."""
+    beta: np.ndarray
+    """(T, P) β after each frame (NaN where the step failed)."""
+    beta_std: np.ndarray
+    """(T, P) marginal std of β from its covariance P."""
+    param_names: tuple[str, ...]
+    kp_error_m: np.ndarray | None
+    """(T,) mean keypoint depth error vs GT, None without GT."""
+    scene_error_m: np.ndarray | None
+    """(T,) mean scene depth error vs GT on a strided pixel subset, None without GT."""
+    nis: np.ndarray
+    """(T,) normalised innovation squared (NaN where none)."""
+    seconds: float
+    """Wall time of the run."""
+
+
+class Tuner:
+    """Runs ``TuningResult`` computations in one daemon thread; the newest request wins."""
+
+    def __init__(self, session: ReplaySession, *, on_progress: Callable[[float], None] | None = None) -> None:
+        self._session = session
+        self._on_progress = on_progress
+        self._cond = threading.Condition()
+        self._pending: EstimatorConfig | None = None
+        self._generation = 0
+        self._result: TuningResult | None = None
+        self._result_generation = -1
+        self._busy = False
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="kinedepth-tuner", daemon=True)
+        self._thread.start()
+
+    def submit(self, config: EstimatorConfig) -> int:
+        """Ask for a re-run of ``config``; cancels a running one. Returns the request's generation."""
+        with self._cond:
+            self._generation += 1
+            self._pending = config.clamped()
+            self._cond.notify_all()
+            return self._generation
+
+    def latest(self) -> tuple[int, TuningResult | None]:
+        """(generation, result) of the newest finished run."""
+        with self._cond:
+            return self._result_generation, self._result
+
+    @property
+    def busy(self) -> bool:
+        with self._cond:
+            return self._busy or self._pending is not None
+
+    def wait(self, generation: int, timeout: float = 60.0) -> TuningResult | None:
+        """Block until the run of ``generation`` (or a newer one) has finished."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._result_generation < generation and not self._stop:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._result
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        self._thread.join(timeout=5.0)
+
+    # ----------------------------------------------------------------- worker
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None and not self._stop:
+                    self._cond.wait()
+                if self._stop:
+                    return
+                config, generation = self._pending, self._generation
+                self._pending = None
+                self._busy = True
+            try:
+                result = self._rerun(config, generation)
+            except Exception:
+                log.exception("re-run of %s failed", config)
+                result = None
+            with self._cond:
+                self._busy = False
+                if result is not None and generation == self._generation:
+                    self._result, self._result_generation = result, generation
+                elif result is None and generation == self._generation:
+                    self._result_generation = generation  # finished (failed): do not keep waiters hanging
+                self._cond.notify_all()
+
+    def _cancelled(self, generation: int) -> bool:
+        with self._cond:
+            return self._stop or generation != self._generation
+
+    def _rerun(self, config: EstimatorConfig, generation: int) -> TuningResult | None:
+        from ..regressors import get_regressor
+
+        t0 = time.perf_counter()
+        s = self._session
+        n = len(s)
+        estimator = build_estimator(config)
+        estimator.reset()
+        # β's family comes from the estimator (the affine baselines ignore the regressor choice).
+        reg = get_regressor(getattr(estimator, "family", config.regressor))
+        p = int(reg.num_params)
+        beta = np.full((n, p), np.nan)
+        beta_std = np.full((n, p), np.nan)
+        nis = np.full(n, np.nan)
+        kp_err = np.full(n, np.nan) if s.has_gt else None
+        scene_err = np.full(n, np.nan) if s.has_gt else None
+        times = s.recording.timestamps() if hasattr(s.recording, "timestamps") else np.arange(n) / s.fps
+        last = None
+        report_every = max(1, n // 50)
+        for i in range(n):
+            if self._cancelled(generation):
+                return None
+            c = s.cached(i)
+            try:
+                est = estimator.step(c.obs)
+                if np.all(np.isfinite(est.mean)):
+                    last = est
+            except Exception as e:
+                log.warning("re-run frame %d: %s", i, e)
+            if last is not None:
+                beta[i], beta_std[i] = last.mean[:p], last.std[:p]
+                if last is not None and last.nis is not None:
+                    nis[i] = float(last.nis)
+                if kp_err is not None and scene_err is not None:
+                    z = np.asarray(reg.apply(c.obs.rel, last.mean), dtype=np.float64)
+                    e = keypoint_error(z, c.gt_at_kp_m, c.obs.visible) if c.gt_at_kp_m is not None else z * np.nan
+                    kp_err[i] = float(np.nanmean(e)) if np.isfinite(e).any() else np.nan
+                    zs = np.asarray(reg.apply(c.rel_sub, last.mean), dtype=np.float64)
+                    es = np.abs(zs - c.gt_sub_m)
+                    es = es[np.isfinite(es)]
+                    scene_err[i] = float(es.mean()) if es.size else np.nan
+            if self._on_progress is not None and (i % report_every == 0 or i == n - 1):
+                self._on_progress((i + 1) / n)
+        names = tuple(getattr(reg, "param_names", ())) or tuple(f"β[{k}]" for k in range(p))
+        return TuningResult(
+            config=config, t=np.asarray(times, dtype=np.float64)[:n], beta=beta, beta_std=beta_std,
+            param_names=names, kp_error_m=kp_err, scene_error_m=scene_err, nis=nis,
+            seconds=time.perf_counter() - t0,
+        )

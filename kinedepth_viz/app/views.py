@@ -1,0 +1,86 @@
+"""Pixels for the app: point-cloud colours and the 2D views (RGB + keypoints, colour-mapped depth).
+
+Fixed colour ranges (chosen once per session) keep colours comparable from frame to frame.
+No viser here; everything returns uint8 numpy arrays.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+_LUT_CACHE: dict[int, np.ndarray] = {}
+
+
+def colormap_lut(colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """(256, 3) uint8 RGB colours of an OpenCV colour map."""
+    if colormap not in _LUT_CACHE:
+        bgr = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], colormap)[:, 0]
+        _LUT_CACHE[colormap] = np.ascontiguousarray(bgr[:, ::-1])
+    return _LUT_CACHE[colormap]
+
+
+def _to_index(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    scale = 255.0 / max(hi - lo, 1e-12)
+    v = np.nan_to_num(np.asarray(values, dtype=np.float32), nan=lo, posinf=hi, neginf=lo)
+    return np.clip((v - lo) * scale, 0, 255).astype(np.uint8)
+
+
+def map_colors(values: np.ndarray, lo: float, hi: float, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """(N,) values -> (N, 3) uint8 RGB through a colour map over the fixed range [lo, hi]."""
+    return colormap_lut(colormap)[_to_index(values, lo, hi)]
+
+
+def colormap_image(
+    values: np.ndarray,
+    lo: float,
+    hi: float,
+    *,
+    colormap: int = cv2.COLORMAP_TURBO,
+    width: int | None = None,
+) -> np.ndarray:
+    """(H, W) values -> (H', W', 3) uint8 RGB, non-finite pixels black, resized to ``width``."""
+    values = np.asarray(values, dtype=np.float32)
+    if width is not None and values.shape[1] > width:
+        h = max(1, round(values.shape[0] * width / values.shape[1]))
+        values = cv2.resize(values, (width, h), interpolation=cv2.INTER_NEAREST)
+    img = colormap_lut(colormap)[_to_index(values, lo, hi)]
+    img[~np.isfinite(values)] = 0
+    return img
+
+
+def rgb_with_keypoints(
+    rgb: np.ndarray,
+    uv_px: np.ndarray | None,
+    visible: np.ndarray | None,
+    *,
+    width: int | None = None,
+) -> np.ndarray:
+    """The camera image with each keypoint drawn: green = used, grey = not visible.
+
+    Args:
+        rgb: (H, W, 3) uint8.
+        uv_px: (M, 2) keypoint pixels or None.
+        visible: (M,) bool or None.
+        width: resize so the image is at most this wide.
+    """
+    img = np.ascontiguousarray(rgb)
+    s = 1.0
+    if width is not None and img.shape[1] > width:
+        s = width / img.shape[1]
+        img = cv2.resize(img, (width, max(1, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA)
+    else:
+        img = img.copy()
+    if uv_px is None:
+        return img
+    vis = np.ones(len(uv_px), dtype=bool) if visible is None else np.asarray(visible, dtype=bool)
+    radius = max(2, round(4 * max(s, 0.5)))
+    for i, (uv, ok) in enumerate(zip(uv_px, vis)):
+        if not np.all(np.isfinite(uv)):
+            continue
+        c = (int(round((uv[0] + 0.5) * s - 0.5)), int(round((uv[1] + 0.5) * s - 0.5)))
+        color = (40, 220, 60) if ok else (150, 150, 150)
+        cv2.circle(img, c, radius, color, thickness=-1 if ok else 1, lineType=cv2.LINE_AA)
+        cv2.putText(img, str(i), (c[0] + radius + 1, c[1] - radius), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.35, color, 1, cv2.LINE_AA)
+    return img
