@@ -1,0 +1,119 @@
+"""Simulated recordings: scenario -> frames (RGB, GT depth, segmentation, simulated MDE) -> disk.
+
+:class:`Simulation` is the simulator's FrameSource: it renders each frame of the scenario's
+trajectory (``render.Renderer``), runs the simulated monocular depth model on the ground truth
+(``mde_sim.SimulatedMde``, which sees through transparent and reflective objects: it gets their
+mask and the depth behind them) and yields :class:`~kinedepth_viz.types.Frame` objects.
+:func:`generate` writes them with :class:`~kinedepth_viz.recording.RecordingWriter`, storing the
+scenario text, the keypoint spec text and the command in the metadata, so a recording is
+self-contained and reproducible.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from ..recording import RecordingMeta, RecordingWriter
+from ..robot import DEFAULT_KEYPOINT_SPEC, RobotModel
+from ..types import Frame
+from .mde_sim import SimulatedMde
+from .render import Renderer
+from .scenario import Scenario
+from .scene import SimScene
+from .trajectories import Trajectory, make_trajectory
+
+
+class Simulation:
+    """A scenario, ready to produce frames in order.
+
+    Randomness: one ``numpy.random.SeedSequence(scenario.seed)`` spawns the trajectory's and the
+    MDE's streams, so a seed fixes the whole recording.
+
+    Args:
+        scenario: what to simulate.
+        robot: an already loaded robot model to reuse (must match ``scenario.robot``).
+    """
+
+    def __init__(self, scenario: Scenario, *, robot: RobotModel | None = None) -> None:
+        self.scenario = scenario
+        self.scene = SimScene(scenario, robot)
+        self.renderer = Renderer(self.scene)
+        self.camera = self.scene.camera
+        traj_seed, mde_seed = np.random.SeedSequence(scenario.seed).spawn(2)
+        self.trajectory: Trajectory = make_trajectory(self.scene.robot, scenario, np.random.default_rng(traj_seed))
+        self.mde = SimulatedMde(scenario.mde, seed=int(mde_seed.generate_state(1)[0]),
+                                image_size=(self.camera.height, self.camera.width))
+
+    @property
+    def robot(self) -> RobotModel:
+        """The robot model."""
+        return self.scene.robot
+
+    def __len__(self) -> int:
+        return len(self.trajectory.t)
+
+    def keypoints_path(self) -> Path:
+        """The keypoint spec file of the scenario (default: ``urdf/panda_keypoints.toml``)."""
+        kp = self.scenario.robot.keypoints
+        return self.scenario.resolve(kp) if kp else DEFAULT_KEYPOINT_SPEC
+
+    def meta(self, *, source: str = "") -> RecordingMeta:
+        """The recording metadata of this simulation."""
+        urdf = self.scenario.robot.urdf
+        return RecordingMeta(
+            camera=self.camera, fps=self.scenario.fps, joint_names=self.robot.actuated_joint_names,
+            robot=str(self.scenario.resolve(urdf)) if urdf else "panda",
+            keypoints_toml=self.keypoints_path().read_text(encoding="utf-8"),
+            seg_labels=dict(self.scene.seg_labels), has_rel=True, has_gt=True, has_seg=True,
+            scenario_toml=self.scenario.text or None, source=source,
+        )
+
+    def frame(self, i: int) -> Frame:
+        """Render frame ``i``. Frames must be requested in order 0, 1, ... (the MDE has state)."""
+        tr = self.trajectory
+        poses = {name: T[i] for name, T in tr.object_poses.items()}
+        out = self.renderer.render(tr.q[i], poses)
+        mask = out.see_through_mask if out.behind_depth_m is not None else None
+        rel = self.mde.predict(out.depth_m, seg=out.seg, transparent_mask=mask, behind_depth_m=out.behind_depth_m)
+        return Frame(index=i, t=float(tr.t[i]), rgb=out.rgb, q=tr.q[i], camera=self.camera,
+                     depth_rel=rel, depth_gt_m=out.depth_m, seg=out.seg)
+
+    def __iter__(self) -> Iterator[Frame]:
+        self.mde.reset()
+        for i in range(len(self)):
+            yield self.frame(i)
+
+
+def generate(out: str | Path, scenario: Scenario, *, force: bool = False, progress: bool = True,
+             source: str = "", robot: RobotModel | None = None, rgb_format: str = "png") -> Path:
+    """Simulate a scenario and write it as a recording.
+
+    Args:
+        out: the recording folder to create.
+        scenario: what to simulate (``frames``, ``fps``, ``seed`` inside).
+        force: replace an existing recording at ``out``.
+        progress: show a tqdm progress bar on stderr.
+        source: free text stored in the metadata (the command line).
+        robot: a loaded robot model to reuse.
+        rgb_format: "png" (lossless) or "jpeg".
+
+    Returns:
+        The path of the written recording.
+
+    Raises:
+        FileExistsError: ``out`` exists and ``force`` is False (checked before any rendering).
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    if out.exists() and not force:
+        raise FileExistsError(f"{out}: exists (pass --force to replace it)")
+    sim = Simulation(scenario, robot=robot)
+    with RecordingWriter(out, sim.meta(source=source), force=force, rgb_format=rgb_format) as writer:  # type: ignore[arg-type]
+        for frame in tqdm(sim, total=len(sim), desc=f"generate {out.name}", unit="frame",
+                          disable=not progress, dynamic_ncols=True):
+            writer.append(frame)
+    return out

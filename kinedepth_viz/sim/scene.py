@@ -1,0 +1,199 @@
+"""The simulated workspace: the robot on a table with a cup, a marker and clutter.
+
+Builds a :class:`~kinedepth_viz.raycast.MeshScene` (exact embree ray casting) from a
+:class:`~kinedepth_viz.sim.scenario.Scenario`: one part per robot link (posed by FK), the table
+(a box whose top face is z = ``table.top_z``) and one part per object, made from trimesh
+primitives (box, cylinder, sphere; a cup is an annulus with a bottom disc). Segmentation ids:
+robot links ``1..`` (``raycast.robot_seg_ids``), then the table, then the objects in file order.
+
+See-through objects (material "transparent" or "reflective") need the depth *behind* them for
+the simulated MDE, which reports what lies behind glass and mirrors. A second scene without them
+(static opaque parts and the robot's collision meshes, which are cheap to re-pose) answers that
+for the few pixels they cover.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from ..camera import PinholeCamera
+from ..raycast import MeshScene, add_robot, robot_seg_ids, update_robot
+from ..robot import RobotModel
+from .scenario import ObjectSpec, Scenario
+
+# Panda-like palette for meshes without colours (the collision meshes): white links, light grey
+# alternating so neighbouring links stay distinct, dark fingers.
+_LINK_WHITE = np.array([236, 236, 232], dtype=np.uint8)
+_LINK_GREY = np.array([196, 198, 200], dtype=np.uint8)
+_LINK_DARK = np.array([64, 64, 66], dtype=np.uint8)
+SEE_THROUGH = ("transparent", "reflective")
+
+
+def object_mesh(spec: ObjectSpec) -> trimesh.Trimesh:
+    """The trimesh primitive of an object, in its own frame (centred; cylinders along z)."""
+    if spec.kind == "box":
+        return trimesh.creation.box(extents=spec.size)
+    if spec.kind == "sphere":
+        return trimesh.creation.icosphere(subdivisions=3, radius=spec.size[0])
+    if spec.kind == "cylinder":
+        return trimesh.creation.cylinder(radius=spec.size[0], height=spec.size[1], sections=48)
+    radius, height, wall = spec.size  # cup: open tube with a bottom disc, total height `height`
+    tube = trimesh.creation.annulus(r_min=radius - wall, r_max=radius, height=height, sections=48)
+    bottom = trimesh.creation.cylinder(radius=radius - wall, height=wall, sections=48)
+    bottom.apply_translation([0.0, 0.0, -0.5 * height + 0.5 * wall])
+    return trimesh.util.concatenate([tube, bottom])
+
+
+def table_mesh(scenario: Scenario) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """The table box and its pose ``T_base_table`` (top face at z = top_z)."""
+    t = scenario.table
+    T = np.eye(4)
+    T[:3, 3] = [t.center_xy[0], t.center_xy[1], t.top_z - 0.5 * t.size[2]]
+    return trimesh.creation.box(extents=t.size), T
+
+
+def _palette_color(link: str, index: int) -> np.ndarray:
+    if "finger" in link:
+        return _LINK_DARK
+    return _LINK_WHITE if index % 2 == 0 else _LINK_GREY
+
+
+def _visual_face_colors(robot: RobotModel) -> dict[str, np.ndarray]:
+    """Per-face material colours of each link's visual mesh, in ``robot.link_meshes()`` face order.
+
+    ``RobotModel.link_meshes`` concatenates a link's pieces and loses their COLLADA materials; the
+    same walk over the yourdfpy scene recovers each piece's main colour (face counts are checked,
+    a mismatch falls back to the palette).
+    """
+    scene = robot.urdf.scene
+    parents = scene.graph.transforms.parents
+    pieces: dict[str, list[np.ndarray]] = {}
+    for node in scene.graph.nodes_geometry:
+        link = parents[node]
+        _, geom_name = scene.graph.get(frame_to=node, frame_from=link)
+        geom = scene.geometry[geom_name]
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        try:
+            c = np.asarray(geom.visual.material.main_color[:3], dtype=np.uint8)
+        except AttributeError:
+            try:
+                c = np.asarray(geom.visual.face_colors[:, :3].mean(axis=0), dtype=np.uint8)
+            except Exception:  # colour is cosmetic
+                c = _LINK_WHITE
+        pieces.setdefault(link, []).append(np.tile(c, (len(geom.faces), 1)))
+    return {link: np.concatenate(cs) for link, cs in pieces.items()}
+
+
+def robot_part_meshes(robot: RobotModel) -> dict[str, trimesh.Trimesh]:
+    """Each link's mesh with per-face colours (materials for visual meshes, palette otherwise)."""
+    meshes = robot.link_meshes()
+    visual = _visual_face_colors(robot) if robot.mesh_kind == "visual" else {}
+    out = {}
+    for i, name in enumerate(robot.link_names):
+        if name not in meshes:
+            continue
+        m = meshes[name]
+        fc = visual.get(name)
+        if fc is None or len(fc) != len(m.faces):
+            fc = np.tile(_palette_color(name, i), (len(m.faces), 1))
+        colored = trimesh.Trimesh(vertices=m.vertices, faces=m.faces, process=False, validate=False)
+        colored.visual = trimesh.visual.ColorVisuals(colored, face_colors=np.c_[fc, np.full(len(fc), 255)])
+        out[name] = colored
+    return out
+
+
+class SimScene:
+    """The robot, table and objects of a scenario as ray-castable scenes.
+
+    Attributes:
+        scenario: the scenario it was built from.
+        robot: the robot model (meshes of ``scenario.robot.mesh_kind``).
+        camera: the scenario's fixed camera.
+        mesh_scene: the full scene (what the camera sees).
+        seg_labels: segmentation id -> name ("background" = 0, link names, "table", objects).
+        materials: part name -> material ("diffuse" for robot links and table).
+        table_seg_id: segmentation id of the table.
+    """
+
+    def __init__(self, scenario: Scenario, robot: RobotModel | None = None) -> None:
+        """Args:
+        scenario: camera, table, objects, robot choice.
+        robot: a loaded robot model to reuse; None loads ``scenario.robot``.
+        """
+        self.scenario = scenario
+        if robot is None:
+            urdf = scenario.resolve(scenario.robot.urdf) if scenario.robot.urdf else None
+            robot = RobotModel.load(urdf, mesh_kind=scenario.robot.mesh_kind)
+        self.robot = robot
+        self.camera: PinholeCamera = scenario.camera.to_camera()
+        self.q = robot.home_q
+        self.mesh_scene = MeshScene()
+        ids = robot_seg_ids(robot)
+        colored = robot_part_meshes(robot)
+        for link, sid in ids.items():
+            self.mesh_scene.add(link, colored[link], seg_id=sid, T_base_part=robot.fk(self.q)[link])
+        self.seg_labels: dict[int, str] = {0: "background", **{sid: link for link, sid in ids.items()}}
+        self.materials: dict[str, str] = {link: "diffuse" for link in ids}
+        next_id = max(ids.values(), default=0) + 1
+        table, T_table = table_mesh(scenario)
+        self.table_seg_id = next_id
+        self.mesh_scene.add("table", table, seg_id=next_id, T_base_part=T_table,
+                            color=np.round(np.asarray(scenario.table.color) * 255).astype(np.uint8))
+        self.seg_labels[next_id] = "table"
+        self.materials["table"] = "diffuse"
+        self.object_seg_ids: dict[str, int] = {}
+        for obj in scenario.objects:
+            next_id += 1
+            self.mesh_scene.add(obj.name, object_mesh(obj), seg_id=next_id, T_base_part=obj.T_base_object(),
+                                color=np.round(np.asarray(obj.color) * 255).astype(np.uint8))
+            self.seg_labels[next_id] = obj.name
+            self.materials[obj.name] = obj.material
+            self.object_seg_ids[obj.name] = next_id
+        self.see_through_ids = np.array(
+            [self.object_seg_ids[o.name] for o in scenario.objects if o.material in SEE_THROUGH], dtype=np.int32)
+        self.behind_scene: MeshScene | None = None
+        if len(self.see_through_ids):
+            self._build_behind_scene(table, T_table)
+
+    def _build_behind_scene(self, table: trimesh.Trimesh, T_table: np.ndarray) -> None:
+        robot = self.robot
+        if robot.mesh_kind != "collision":  # coarse meshes are enough behind glass, and cheap to re-pose
+            urdf = self.scenario.resolve(self.scenario.robot.urdf) if self.scenario.robot.urdf else None
+            robot = RobotModel.load(urdf, mesh_kind="collision")
+        self._behind_robot = robot
+        scene = MeshScene()
+        add_robot(scene, robot, self.q)
+        scene.add("table", table, seg_id=self.table_seg_id, T_base_part=T_table)
+        for obj in self.scenario.objects:
+            if obj.material not in SEE_THROUGH:
+                scene.add(obj.name, object_mesh(obj), seg_id=self.object_seg_ids[obj.name],
+                          T_base_part=obj.T_base_object())
+        self.behind_scene = scene
+
+    def set_state(self, q: np.ndarray, object_poses: dict[str, np.ndarray] | None = None) -> None:
+        """Pose the robot at ``q`` (J,) and move objects (name -> (4, 4) ``T_base_object``)."""
+        self.q = np.asarray(q, dtype=np.float64)
+        update_robot(self.mesh_scene, self.robot, self.q)
+        if object_poses:
+            self.mesh_scene.set_poses(object_poses)
+        if self.behind_scene is not None:
+            self._behind_dirty = True
+            self._behind_poses = object_poses
+
+    def cast_behind(self, uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the rays through ``uv_px`` (N, 2) hit once see-through objects are removed.
+
+        Returns:
+            depth_m (N,), seg (N,) int32, point_base (N, 3), as :meth:`MeshScene.cast`.
+        """
+        if self.behind_scene is None:
+            raise RuntimeError("the scene has no transparent or reflective objects")
+        if getattr(self, "_behind_dirty", True):
+            update_robot(self.behind_scene, self._behind_robot, self.q)
+            poses = {k: v for k, v in (getattr(self, "_behind_poses", None) or {}).items()
+                     if k in self.behind_scene.names}
+            self.behind_scene.set_poses(poses)
+            self._behind_dirty = False
+        return self.behind_scene.cast(self.camera, uv_px)
