@@ -207,17 +207,21 @@ def _encode_rel(rel: np.ndarray, precision: str) -> bytes:
     """Relative depth -> npz bytes.
 
     float16 keeps a relative error <= 2^-11 (4.9e-4) for |r| >= 2^-14 and an absolute error <= 2^-25
-    below; far finer than any monocular depth model's own error (several %). Its bit patterns are
-    monotonic in r for r >= 0, so a smooth map has small row differences, which deflate compresses
-    well (measured: 40-60 % of plain float16). Values beyond float16's range fall back to float32.
+    below, far finer than any monocular depth model's own error (several %). Its bit patterns are
+    monotonic in r for r >= 0, so a smooth map has small row differences; zigzag-coding them and
+    splitting low and high bytes lets deflate compress them (measured: 60 % of plain float16).
+    Values beyond float16's range fall back to float32.
     """
     rel32 = np.asarray(rel, dtype=np.float32)
     buf = io.BytesIO()
     finite = rel32[np.isfinite(rel32)]
     if precision == "float16" and (finite.size == 0 or np.abs(finite).max() <= _F16_MAX):
         bits = rel32.astype(np.float16).view(np.uint16)
-        # uint16 differences wrap modulo 2^16; cumsum in uint16 undoes them exactly.
-        np.savez_compressed(buf, f16_row_delta=np.diff(bits, axis=1, prepend=np.uint16(0)))
+        # uint16 differences wrap modulo 2^16 (undone exactly by a uint16 cumsum); zigzag maps the
+        # signed difference s to 2|s| (- 1 if negative) so small steps either way have a zero high byte.
+        s = np.diff(bits, axis=1, prepend=np.uint16(0)).view(np.int16).astype(np.int32)
+        zz = ((s << 1) ^ (s >> 31)) & 0xFFFF
+        np.savez_compressed(buf, f16_zigzag_lo=(zz & 0xFF).astype(np.uint8), f16_zigzag_hi=(zz >> 8).astype(np.uint8))
     else:
         np.savez_compressed(buf, f32=rel32)
     return buf.getvalue()
@@ -225,17 +229,20 @@ def _encode_rel(rel: np.ndarray, precision: str) -> bytes:
 
 def _decode_rel(data: bytes) -> np.ndarray:
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        if "f16_row_delta" in z.files:
-            d = z["f16_row_delta"]
-            if d.dtype != np.uint16 or d.ndim != 2:
-                raise ValueError(f"f16_row_delta: expected 2-D uint16, got {d.ndim}-D {d.dtype}")
-            return np.cumsum(d, axis=1, dtype=np.uint16).view(np.float16).astype(np.float32)
+        if "f16_zigzag_lo" in z.files and "f16_zigzag_hi" in z.files:
+            lo, hi = z["f16_zigzag_lo"], z["f16_zigzag_hi"]
+            if lo.dtype != np.uint8 or hi.dtype != np.uint8 or lo.ndim != 2 or lo.shape != hi.shape:
+                raise ValueError(f"f16_zigzag: expected two equal 2-D uint8 arrays, got {lo.shape} {lo.dtype}, "
+                                 f"{hi.shape} {hi.dtype}")
+            zz = lo.astype(np.int32) | (hi.astype(np.int32) << 8)
+            s = ((zz >> 1) ^ -(zz & 1)).astype(np.int16).view(np.uint16)
+            return np.cumsum(s, axis=1, dtype=np.uint16).view(np.float16).astype(np.float32)
         if "f32" in z.files:
             a = z["f32"]
             if a.dtype != np.float32 or a.ndim != 2:
                 raise ValueError(f"f32: expected 2-D float32, got {a.ndim}-D {a.dtype}")
             return a
-        raise ValueError(f"no 'f16_row_delta' or 'f32' array (found {z.files})")
+        raise ValueError(f"no 'f16_zigzag_lo/hi' or 'f32' arrays (found {z.files})")
 
 
 def _encode_depth_gt(depth_m: np.ndarray, unit_m: float) -> bytes:
@@ -259,7 +266,8 @@ def _encode_depth_gt(depth_m: np.ndarray, unit_m: float) -> bytes:
 
 
 def _png(img: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", img)
+    # Level 6 halves OpenCV's default output on rendered frames at about the same speed (measured).
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 6])
     if not ok:
         raise ValueError("PNG encoding failed")
     return buf.tobytes()
@@ -476,7 +484,7 @@ class RecordingWriter:
                 raise FileExistsError(f"{self._partial}: exists and is not a partial recording; remove it")
             shutil.rmtree(self._partial)  # left by an interrupted write: never a valid recording
         self._rgb_ext = ".png" if rgb_format == "png" else ".jpg"
-        self._rgb_params = [] if rgb_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
+        self._rgb_params = [cv2.IMWRITE_PNG_COMPRESSION, 6] if rgb_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
         self._rel_precision = rel_precision
         self._unit = float(depth_gt_unit_m)
         self._encoding = {"rgb": rgb_format, "jpeg_quality": int(jpeg_quality) if rgb_format == "jpeg" else None,

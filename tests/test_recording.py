@@ -234,7 +234,7 @@ def _flip_middle(p: Path) -> None:
         (lambda r: (r / "depth_rel/000002.npz").write_bytes((r / "depth_rel/000002.npz").read_bytes()[:100]),
          "frame 2: depth_rel: corrupt"),
         (lambda r: _flip_middle(r / "depth_rel/000002.npz"), "frame 2: depth_rel: corrupt"),
-        (lambda r: np.savez(r / "depth_rel/000002.npz", other=np.zeros(3)), "frame 2: depth_rel: no 'f16_row_delta'"),
+        (lambda r: np.savez(r / "depth_rel/000002.npz", other=np.zeros(3)), "frame 2: depth_rel: no 'f16_zigzag_lo/hi'"),
         (lambda r: cv2.imwrite(str(r / "rgb/000002.png"), np.zeros((12, 16, 3), np.uint8)),
          "frame 2: rgb: size 16x12x3, expected 32x24x3"),
         (lambda r: cv2.imwrite(str(r / "depth_gt/000002.png"), np.zeros((H, W), np.uint8)),
