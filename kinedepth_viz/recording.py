@@ -5,7 +5,7 @@ A recording is a directory (schema and measured sizes: ``demo_data/README.md``):
     meta.json            format_version, camera, fps, robot, keypoint spec text, labels, flags, num_frames
     joints.npz           t (T,) float64 s, q (T, J) float64: the whole trajectory, read at open
     rgb/000000.png       (H, W, 3) uint8, lossless PNG (or .jpg when written with rgb_format="jpeg")
-    depth_rel/000000.npz float16 bit patterns, row-delta coded (or float32), see ``_encode_rel``
+    depth_rel/000000.npz float16 bits, row-differenced, zigzag, byte-split (or float32): ``_encode_rel``
     depth_gt/000000.png  uint16 in units of depth_gt_unit_m (default 0.1 mm), 0 = no surface
     seg/000000.png       uint8 (or uint16 when an id exceeds 255) segmentation ids
 
@@ -298,7 +298,7 @@ class Recording:
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self._enc: dict[str, Any] = {}
-        name = str(path)
+        self._name = name = str(path)  # errors quote the path as the caller wrote it
         if self.path.name.endswith(PARTIAL_SUFFIX):
             raise _fail(name, "path", f"'*{PARTIAL_SUFFIX}' is a recording being written or left by an "
                         "interrupted write; it is never opened")
@@ -402,18 +402,18 @@ class Recording:
                 data = (self.path / stream / _frame_name(i, ext)).read_bytes()
                 arr = _decode_rel(data) if stream == "depth_rel" else _decode_image(data, ext, stream)
             except OSError as e:
-                raise _fail(self.path, where, f"{stream}: unreadable ({e.strerror or e})") from None
+                raise _fail(self._name, where, f"{stream}: unreadable ({e.strerror or e})") from None
             except Exception as e:  # npz/zlib/cv2 failures: a damaged file
-                raise _fail(self.path, where, f"{stream}: {e}" if isinstance(e, ValueError)
+                raise _fail(self._name, where, f"{stream}: {e}" if isinstance(e, ValueError)
                             else f"{stream}: corrupt ({type(e).__name__}: {e})") from None
             want = (h, w, 3) if stream == "rgb" else (h, w)
             dtypes = {"rgb": (np.uint8,), "depth_gt": (np.uint16,), "seg": (np.uint8, np.uint16),
                       "depth_rel": (np.float32,)}[stream]
             if arr.shape != want:
                 got = f"{arr.shape[1]}x{arr.shape[0]}" + (f"x{arr.shape[2]}" if arr.ndim == 3 else "")
-                raise _fail(self.path, where, f"{stream}: size {got}, expected {w}x{h}" + ("x3" if stream == "rgb" else ""))
+                raise _fail(self._name, where, f"{stream}: size {got}, expected {w}x{h}" + ("x3" if stream == "rgb" else ""))
             if arr.dtype not in dtypes:
-                raise _fail(self.path, where, f"{stream}: dtype {arr.dtype}, expected {' or '.join(np.dtype(d).name for d in dtypes)}")
+                raise _fail(self._name, where, f"{stream}: dtype {arr.dtype}, expected {' or '.join(np.dtype(d).name for d in dtypes)}")
             arrays[stream] = arr
         gt = None
         if "depth_gt" in arrays:
