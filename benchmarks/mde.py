@@ -5,7 +5,7 @@ downloaded here), so ``inference`` is close to zero and the numbers show the ove
 else: preprocessing (resize to the 14-multiple input, normalisation), onnxruntime's call overhead,
 and the bilinear upsampling back to the image. Also times a cached frame (read from disk).
 
-Run: ``.venv/bin/python benchmarks/mde.py [--runs 20]``
+Run: ``.venv/bin/python benchmarks/mde.py [--runs 20] [--threads N]``
 """
 
 from __future__ import annotations
@@ -78,14 +78,17 @@ def time_cache_hit(model: OnnxDepthModel, rgb: np.ndarray, cache_dir: Path, runs
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="timed calls per case (median reported)")
+    parser.add_argument("--threads", type=int, default=0, help="onnxruntime intra-op threads (0: its default)")
     args = parser.parse_args()
+    opts = onnxruntime.SessionOptions()
+    opts.intra_op_num_threads = args.threads
     rng = np.random.default_rng(0)
     load_before = os.getloadavg()[0]  # other processes on a shared machine inflate the medians
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        dynamic = OnnxDepthModel(build_tiny_model(d / "dynamic.onnx"))
-        fixed = OnnxDepthModel(build_tiny_model(d / "fixed.onnx", hw=(518, 518)))
+        dynamic = OnnxDepthModel(build_tiny_model(d / "dynamic.onnx"), session_options=opts)
+        fixed = OnnxDepthModel(build_tiny_model(d / "fixed.onnx", hw=(518, 518)), session_options=opts)
         for name, model, (h, w) in [
             ("dynamic axes", dynamic, (480, 640)),
             ("fixed 518x518", fixed, (480, 640)),
@@ -101,6 +104,7 @@ def main() -> None:
     print(json.dumps({
         "benchmark": "mde_onnx_overhead",
         "runs": args.runs,
+        "ort_intra_op_threads": args.threads,
         "statistic": "median",
         "note": "tiny 3x3-conv stand-in network: times are the overhead around a real Depth Anything V2",
         "onnxruntime": onnxruntime.__version__,
