@@ -78,8 +78,112 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- serve / export (app)
+def _serve_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", type=str, required=True, help="recording folder to replay")
+    p.add_argument("--method", type=str, default="kf", help="estimator: kf, hybrid, lstm, lsq, affine, kf_disparity")
+    p.add_argument("--host", type=str, default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from .app.config import METHODS
+    from .app.server import serve
+
+    if args.method not in METHODS:
+        raise CliError(f"--method: unknown estimator {args.method!r}; valid: {', '.join(METHODS)}")
+    if not 0 <= args.port <= 65535:
+        raise CliError("--port: must be in 0..65535")
+    serve(args.data, method=args.method, host=args.host, port=args.port)
+    return 0
+
+
+def _export_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", type=str, required=True, help="recording folder to replay")
+    p.add_argument("--out", type=str, required=True, help="the .viser file to write, e.g. static/demo.viser")
+    p.add_argument("--method", type=str, default="kf", help="estimator (as for serve)")
+    p.add_argument("--max-points", type=int, default=20_000, help="metric cloud points per frame (file size)")
+    p.add_argument("--frames", type=int, default=None, help="export only the first N frames")
+    p.add_argument("--client-dir", type=str, default=None, help="also copy viser's client index.html here")
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .app.config import METHODS
+    from .app.export import export_static
+
+    if args.method not in METHODS:
+        raise CliError(f"--method: unknown estimator {args.method!r}; valid: {', '.join(METHODS)}")
+    if args.max_points <= 0 or (args.frames is not None and args.frames <= 0):
+        raise CliError("--max-points and --frames must be > 0")
+    out = export_static(args.data, args.out, method=args.method, max_points=args.max_points,
+                        max_frames=args.frames, client_dir=args.client_dir)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB); play: python -m http.server -d DIR_WITH_index.html "
+          f"then open http://127.0.0.1:8000/?playbackPath={out.name}", file=sys.stderr)
+    return 0
+
+
+# ----------------------------------------------------------------------------- eval, fit-table
+def _region_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--region", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+                   default=None, help="task-space box in the base frame, metres (default: the default table)")
+
+
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="recording folder (needs relative and GT depth)")
+    p.add_argument("--method", nargs="+", default=None, help="estimators (default: kf lstm hybrid lsq affine)")
+    p.add_argument("--no-oracles", action="store_true", help="skip oracle_poly2 and oracle_affine")
+    p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    p.add_argument("--skip-frames", type=int, default=0, help="step but do not score the first N frames")
+    _region_arg(p)
+    p.add_argument("--json", required=True, help="output JSON file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _region(args: argparse.Namespace):  # -> TaskRegion
+    from .evaluation import TaskRegion
+
+    return TaskRegion() if args.region is None else TaskRegion(tuple(args.region[:3]), tuple(args.region[3:]))
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from .evaluation import DEFAULT_METHODS, evaluate_recording, write_json
+
+    res = evaluate_recording(args.data, args.method or DEFAULT_METHODS, oracles=not args.no_oracles,
+                             region=_region(args), max_frames=args.frames, skip_frames=args.skip_frames,
+                             progress=not args.no_progress)
+    write_json(res, args.json)
+    for name, m in res["methods"].items():
+        print(f"{name:>16}: scene error {m['scene_error_m']} m", file=sys.stderr)
+    return 0
+
+
+def _fit_table_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="recording folder (needs relative and GT depth)")
+    p.add_argument("--stride", type=int, default=4, help="use every N-th pixel row and column (default 4)")
+    p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    _region_arg(p)
+    p.add_argument("--json", required=True, help="output JSON file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _fit_table(args: argparse.Namespace) -> int:
+    from .evaluation import fit_table, write_json
+
+    res = fit_table(args.data, region=_region(args), stride=args.stride, max_frames=args.frames,
+                    progress=not args.no_progress)
+    write_json(res, args.json)
+    for name, f in res["families"].items():
+        print(f"{name:>16}: fit {f['fit_percent']} % (per frame {f['fit_percent_per_frame']} %)", file=sys.stderr)
+    return 0
+
+
 SUBCOMMANDS: dict[str, Subcommand] = {
     "generate": Subcommand("simulate a scenario and write a recording", _generate_args, _generate),
+    "eval": Subcommand("keypoint and scene depth error of each method on a recording", _eval_args, _eval),
+    "fit-table": Subcommand("fit% of each regressor family on a recording (paper's curve-fit table)",
+                            _fit_table_args, _fit_table),
+    "serve": Subcommand("the browser app: replay a recording with live metric depth", _serve_args, _serve),
+    "export": Subcommand("write a static .viser scene of a replay (no Python server needed)", _export_args, _export),
 }
 
 
@@ -112,6 +216,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         args.argv = argv
         code = args._run(args)
         return 0 if code is None else int(code)
+    except SystemExit as exc:  # --help and --version exit through argparse
+        return exc.code if isinstance(exc.code, int) else 0
     except CliError as exc:
         print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
