@@ -411,9 +411,11 @@ class Recording:
                       "depth_rel": (np.float32,)}[stream]
             if arr.shape != want:
                 got = f"{arr.shape[1]}x{arr.shape[0]}" + (f"x{arr.shape[2]}" if arr.ndim == 3 else "")
-                raise _fail(self._name, where, f"{stream}: size {got}, expected {w}x{h}" + ("x3" if stream == "rgb" else ""))
+                exp = f"{w}x{h}" + ("x3" if stream == "rgb" else "")
+                raise _fail(self._name, where, f"{stream}: size {got}, expected {exp}")
             if arr.dtype not in dtypes:
-                raise _fail(self._name, where, f"{stream}: dtype {arr.dtype}, expected {' or '.join(np.dtype(d).name for d in dtypes)}")
+                exp = " or ".join(np.dtype(d).name for d in dtypes)
+                raise _fail(self._name, where, f"{stream}: dtype {arr.dtype}, expected {exp}")
             arrays[stream] = arr
         gt = None
         if "depth_gt" in arrays:
@@ -484,7 +486,8 @@ class RecordingWriter:
                 raise FileExistsError(f"{self._partial}: exists and is not a partial recording; remove it")
             shutil.rmtree(self._partial)  # left by an interrupted write: never a valid recording
         self._rgb_ext = ".png" if rgb_format == "png" else ".jpg"
-        self._rgb_params = [cv2.IMWRITE_PNG_COMPRESSION, 6] if rgb_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
+        self._rgb_params = ([cv2.IMWRITE_PNG_COMPRESSION, 6] if rgb_format == "png"
+                            else [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
         self._rel_precision = rel_precision
         self._unit = float(depth_gt_unit_m)
         self._encoding = {"rgb": rgb_format, "jpeg_quality": int(jpeg_quality) if rgb_format == "jpeg" else None,
@@ -534,7 +537,8 @@ class RecordingWriter:
         fc = frame.camera
         if (fc.width, fc.height) != (cam.width, cam.height):
             raise fail("camera", f"size {fc.width}x{fc.height}, recording is {cam.width}x{cam.height}")
-        if not (np.allclose(fc.K, cam.K, rtol=0, atol=1e-9) and np.allclose(fc.T_cam_base, cam.T_cam_base, rtol=0, atol=1e-9)):
+        same = np.allclose(fc.K, cam.K, rtol=0, atol=1e-9) and np.allclose(fc.T_cam_base, cam.T_cam_base, rtol=0, atol=1e-9)
+        if not same:
             raise fail("camera", "K or T_cam_base differs from the recording's (fixed) camera")
         q = frame.q
         if q.shape != (len(meta.joint_names),):
