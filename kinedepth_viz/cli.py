@@ -177,66 +177,8 @@ def _fit_table(args: argparse.Namespace) -> int:
     return 0
 
 
-# ----------------------------------------------------------------------------- eval, fit-table
-def _region_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--region", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
-                   default=None, help="task-space box in the base frame, metres (default: the default table)")
-
-
-def _eval_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="recording folder (needs relative and GT depth)")
-    p.add_argument("--method", nargs="+", default=None, help="estimators (default: kf lstm hybrid lsq affine)")
-    p.add_argument("--no-oracles", action="store_true", help="skip oracle_poly2 and oracle_affine")
-    p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
-    p.add_argument("--skip-frames", type=int, default=0, help="step but do not score the first N frames")
-    _region_arg(p)
-    p.add_argument("--json", required=True, help="output JSON file")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _region(args: argparse.Namespace):  # -> TaskRegion
-    from .evaluation import TaskRegion
-
-    return TaskRegion() if args.region is None else TaskRegion(tuple(args.region[:3]), tuple(args.region[3:]))
-
-
-def _eval(args: argparse.Namespace) -> int:
-    from .evaluation import DEFAULT_METHODS, evaluate_recording, write_json
-
-    res = evaluate_recording(args.data, args.method or DEFAULT_METHODS, oracles=not args.no_oracles,
-                             region=_region(args), max_frames=args.frames, skip_frames=args.skip_frames,
-                             progress=not args.no_progress)
-    write_json(res, args.json)
-    for name, m in res["methods"].items():
-        print(f"{name:>16}: scene error {m['scene_error_m']} m", file=sys.stderr)
-    return 0
-
-
-def _fit_table_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="recording folder (needs relative and GT depth)")
-    p.add_argument("--stride", type=int, default=4, help="use every N-th pixel row and column (default 4)")
-    p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
-    _region_arg(p)
-    p.add_argument("--json", required=True, help="output JSON file")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _fit_table(args: argparse.Namespace) -> int:
-    from .evaluation import fit_table, write_json
-
-    res = fit_table(args.data, region=_region(args), stride=args.stride, max_frames=args.frames,
-                    progress=not args.no_progress)
-    write_json(res, args.json)
-    for name, f in res["families"].items():
-        print(f"{name:>16}: fit {f['fit_percent']} % (per frame {f['fit_percent_per_frame']} %)", file=sys.stderr)
-    return 0
-
-
 SUBCOMMANDS: dict[str, Subcommand] = {
     "generate": Subcommand("simulate a scenario and write a recording", _generate_args, _generate),
-    "eval": Subcommand("keypoint and scene depth error of each method on a recording", _eval_args, _eval),
-    "fit-table": Subcommand("fit% of each regressor family on a recording (paper's curve-fit table)",
-                            _fit_table_args, _fit_table),
     "eval": Subcommand("keypoint and scene depth error of each method on a recording", _eval_args, _eval),
     "fit-table": Subcommand("fit% of each regressor family on a recording (paper's curve-fit table)",
                             _fit_table_args, _fit_table),
