@@ -180,7 +180,7 @@ def _fit_table(args: argparse.Namespace) -> int:
 SUBCOMMANDS: dict[str, Subcommand] = {
     "generate": Subcommand("simulate a scenario and write a recording", _generate_args, _generate),
     "eval": Subcommand("keypoint and scene depth error of each method on a recording", _eval_args, _eval),
-    "fit-table": Subcommand("fit% of each regressor family on a recording (paper's curve-fit table)",
+    "fit-table": Subcommand("fit percentage of each regressor family on a recording (paper curve-fit table)",
                             _fit_table_args, _fit_table),
     "serve": Subcommand("the browser app: replay a recording with live metric depth", _serve_args, _serve),
     "export": Subcommand("write a static .viser scene of a replay (no Python server needed)", _export_args, _export),
