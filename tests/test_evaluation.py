@@ -142,3 +142,81 @@ def test_fit_percent_exact_and_misspecified() -> None:
     p = np.polyfit(r, z, 1)
     assert lin == pytest.approx(100.0 * r_squared(np.polyval(p, r), z), rel=1e-9)
     assert lin < 100.0
+
+
+# ----------------------------------------------------------------------------- on a recording
+@pytest.fixture(scope="module")
+def tiny_recording(tmp_path_factory):
+    from kinedepth_viz.sim.generate import generate
+    from kinedepth_viz.sim.scenario import default_scenario, with_overrides
+
+    out = tmp_path_factory.mktemp("rec") / "tiny"
+    scenario = with_overrides(default_scenario(), frames=4, seed=3, width=160, height=120)
+    return generate(out, scenario, progress=False)
+
+
+def test_eval_cli_json_and_oracle_against_independent_fit(tiny_recording, tmp_path) -> None:
+    from kinedepth_viz.cli import run
+    from kinedepth_viz.recording import Recording
+
+    out = tmp_path / "eval.json"
+    rc = run(["eval", "--data", str(tiny_recording), "--method", "kf", "lsq", "affine", "--json", str(out), "--no-progress"])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["frames"] == 4
+    assert set(res["methods"]) == {"kf", "lsq", "affine", "oracle_poly2", "oracle_affine"}
+    m = len(res["keypoint_names"])
+    for name, r in res["methods"].items():
+        assert len(r["keypoint_error_m"]) == m, name
+        assert r["scene_error_m"] is not None and 0.0 <= r["scene_error_m"] < 5.0, name
+        assert 0.0 < r["scene_coverage"] <= 1.0
+    assert any(e is not None for e in res["methods"]["kf"]["keypoint_error_m"])
+
+    # Truth computed another way: numpy's polyfit on the region of each frame, then the MAE.
+    rec = Recording.open(tiny_recording)
+    region = TaskRegion()
+    maes = []
+    for f in rec:
+        mask = region.mask(f.camera, f.depth_gt_m) & np.isfinite(f.depth_rel)
+        r = f.depth_rel[mask].astype(np.float64)
+        z = f.depth_gt_m[mask].astype(np.float64)
+        maes.append(np.mean(np.abs(np.polyval(np.polyfit(r, z, 2), r) - z)))
+    assert res["methods"]["oracle_poly2"]["scene_error_m"] == pytest.approx(np.mean(maes), rel=1e-6)
+
+
+def test_fit_table_cli_nested_families_and_independent_r2(tiny_recording, tmp_path) -> None:
+    from kinedepth_viz.cli import run
+    from kinedepth_viz.evaluation import PAPER_FIT_FAMILIES
+    from kinedepth_viz.recording import Recording
+
+    out = tmp_path / "fit.json"
+    assert run(["fit-table", "--data", str(tiny_recording), "--json", str(out), "--no-progress", "--stride", "4"]) == 0
+    res = json.loads(out.read_text())
+    fams = res["families"]
+    assert set(PAPER_FIT_FAMILIES) <= set(fams)
+    # poly2 contains the linear model: its least-squares R² cannot be lower.
+    assert fams["poly2"]["fit_percent"] >= fams["linear"]["fit_percent"] - 1e-9
+    # Independent pooled R² of the polynomial with numpy.
+    rec = Recording.open(tiny_recording)
+    rs, zs = [], []
+    for f in rec:
+        mask = TaskRegion().mask(f.camera, f.depth_gt_m)[::4, ::4]
+        rel, gt = f.depth_rel[::4, ::4], f.depth_gt_m[::4, ::4]
+        keep = mask & np.isfinite(rel)
+        rs.append(rel[keep].astype(np.float64))
+        zs.append(gt[keep].astype(np.float64))
+    r, z = np.concatenate(rs), np.concatenate(zs)
+    assert res["samples"] == r.size
+    expected = 100.0 * r_squared(np.polyval(np.polyfit(r, z, 2), r), z)
+    assert fams["poly2"]["fit_percent"] == pytest.approx(expected, rel=1e-6)
+
+
+def test_eval_cli_bad_input_one_line(tmp_path, capsys) -> None:
+    from kinedepth_viz.cli import run
+
+    rc = run(["eval", "--data", str(tmp_path / "missing"), "--json", str(tmp_path / "x.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1 and err[0].startswith("kinedepth-viz: error:")
+    rc = run(["eval", "--data", str(tmp_path), "--method", "nope", "--json", str(tmp_path / "x.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1 and "nope" in err[0]
