@@ -162,10 +162,15 @@ class RobotModel:
             lim.append((lo, hi))
         self._limits = np.array(lim, dtype=np.float64).reshape(-1, 2)
         # pytorch-kinematics prints "Unknown attribute" lines for tags it skips; keep the console clean.
-        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-            self._chain = pk.build_chain_from_urdf(urdf_path.read_bytes()).to(dtype=torch.float64)
+        self._chain = None  # a robot without joints is a single rigid body: FK is the identity
+        try:
+            if urdf.robot.joints:
+                with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                    self._chain = pk.build_chain_from_urdf(urdf_path.read_bytes()).to(dtype=torch.float64)
+        except Exception as e:  # one clear line instead of a parser traceback
+            raise ValueError(f"{urdf_path}: pytorch-kinematics cannot build a chain ({type(e).__name__}: {e})") from None
         # chain joint i <- actuated column src[i] * mult[i] + off[i] (mimic joints; see module doc)
-        chain_joints = self._chain.get_joint_parameter_names()
+        chain_joints = [] if self._chain is None else self._chain.get_joint_parameter_names()
         src, mult, off = [], [], []
         for name in chain_joints:
             j = urdf.joint_map[name]
@@ -211,6 +216,12 @@ class RobotModel:
         if not path.is_file():
             raise FileNotFoundError(f"URDF {path} does not exist")
         handler = _make_filename_handler(path, share)
+        try:  # strict first: yourdfpy silently "recovers" broken XML, which pytorch-kinematics then rejects
+            from lxml import etree
+
+            etree.parse(str(path))
+        except etree.XMLSyntaxError as e:
+            raise ValueError(f"{path}: not valid XML ({e})") from None
         try:
             parsed = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False, filename_handler=handler)
         except Exception as e:  # lxml / yourdfpy raise many types; the user needs one clear line
@@ -321,9 +332,12 @@ class RobotModel:
         """
         arr = self.check_q(q)
         batch = np.atleast_2d(arr)
-        th = batch[:, self._src] * self._mult + self._off
-        out = self._chain.forward_kinematics(self._torch.from_numpy(np.ascontiguousarray(th)))
-        res = {name: tf.get_matrix().detach().numpy().astype(np.float64, copy=False) for name, tf in out.items()}
+        if self._chain is None:
+            res = {name: np.tile(np.eye(4), (len(batch), 1, 1)) for name in self._links}
+        else:
+            th = batch[:, self._src] * self._mult + self._off
+            out = self._chain.forward_kinematics(self._torch.from_numpy(np.ascontiguousarray(th)))
+            res = {name: tf.get_matrix().detach().numpy().astype(np.float64, copy=False) for name, tf in out.items()}
         return {k: v[0] for k, v in res.items()} if arr.ndim == 1 else res
 
     def keypoint_positions(self, q: npt.ArrayLike, spec: tuple[KeypointSpec, ...]) -> np.ndarray:
@@ -355,7 +369,8 @@ class RobotModel:
                 geom = scene.geometry[geom_name]
                 if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
                     continue
-                m = geom.copy()
+                # primitives (Box, Cylinder...) refuse the slightly non-rigid float32-parsed transforms
+                m = geom.to_mesh() if isinstance(geom, trimesh.primitives.Primitive) else geom.copy()
                 m.apply_transform(T_link_geom)
                 pieces.setdefault(link, []).append(m)
             self._link_meshes = {
