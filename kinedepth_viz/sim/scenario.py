@@ -60,17 +60,17 @@ class CameraSpec:
     """Image width in pixels."""
     height: int = 240
     """Image height in pixels."""
-    fx: float = 280.0
+    fx: float = 260.0
     """Focal length in pixels along u."""
-    fy: float = 280.0
+    fy: float = 260.0
     """Focal length in pixels along v."""
     cx: float = 159.5
     """Principal point u in pixels (pixel centres at integers)."""
     cy: float = 119.5
     """Principal point v in pixels."""
-    eye: Vec3 = (1.35, 0.55, 0.75)
+    eye: Vec3 = (1.5, 0.6, 1.0)
     """Optical centre in the robot base frame, metres."""
-    target: Vec3 = (0.3, 0.0, 0.25)
+    target: Vec3 = (0.35, 0.0, 0.3)
     """Point the optical axis passes through, base frame, metres."""
     up: Vec3 = (0.0, 0.0, 1.0)
     """Base-frame direction that appears "up" in the image."""
@@ -172,7 +172,7 @@ class Scenario:
     robot: RobotSpec = RobotSpec()
     trajectory: TrajectorySpec = TrajectorySpec()
     mde: MdeErrorParams = dataclasses.field(default_factory=MdeErrorParams)
-    frames: int = 225
+    frames: int = 180
     """Number of frames."""
     fps: float = 15.0
     """Frame rate, frames per second."""
@@ -500,7 +500,10 @@ def default_scenario_text() -> str:
 
 def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int | None = None,
                    width: int | None = None, height: int | None = None) -> Scenario:
-    """The scenario with frame count, seed or image size replaced (intrinsics scaled with size)."""
+    """The scenario with frame count, seed or image size replaced.
+
+    A new size scales the intrinsics (same field of view) and the trajectory's pixel margin.
+    """
     out = scenario
     if frames is not None:
         if frames <= 0:
@@ -516,7 +519,8 @@ def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int |
         sx, sy = w / c.width, h / c.height
         out = dataclasses.replace(out, camera=dataclasses.replace(
             c, width=w, height=h, fx=c.fx * sx, fy=c.fy * sy,
-            cx=(c.cx + 0.5) * sx - 0.5, cy=(c.cy + 0.5) * sy - 0.5))
+            cx=(c.cx + 0.5) * sx - 0.5, cy=(c.cy + 0.5) * sy - 0.5),
+            trajectory=dataclasses.replace(out.trajectory, margin_px=out.trajectory.margin_px * min(sx, sy)))
     return out
 
 
