@@ -1,0 +1,155 @@
+"""Scenario files and the `generate` command, end to end through the CLI function."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from kinedepth_viz.cli import run
+from kinedepth_viz.recording import Recording
+from kinedepth_viz.sim.generate import Simulation
+from kinedepth_viz.sim.mde_sim import MdeErrorParams
+from kinedepth_viz.sim.scenario import (
+    CameraSpec,
+    ScenarioError,
+    TrajectorySpec,
+    default_scenario,
+    default_scenario_text,
+    load_scenario,
+    parse_scenario,
+    with_overrides,
+)
+
+
+def test_dump_scenario_parses_back_to_the_default(capsys):
+    assert run(["generate", "--dump-scenario"]) == 0
+    text = capsys.readouterr().out
+    assert text == default_scenario_text()
+    assert "#" in text  # commented
+    parsed = parse_scenario(text)
+    assert parsed == default_scenario()
+    # the code defaults (missing keys) equal the file's values
+    empty = parse_scenario("")
+    assert empty.camera == parsed.camera == CameraSpec()
+    assert empty.trajectory == parsed.trajectory == TrajectorySpec()
+    assert empty.mde == parsed.mde == MdeErrorParams()
+    assert (empty.frames, empty.fps, empty.seed, empty.table) == (parsed.frames, parsed.fps, parsed.seed, parsed.table)
+    assert {o.material for o in parsed.objects} >= {"diffuse", "reflective", "transparent"}
+    assert {"cup", "marker"} <= {o.name for o in parsed.objects}
+
+
+def test_intrinsics_as_K_and_camera_pose():
+    s = parse_scenario("[camera]\nwidth = 64\nheight = 48\nK = [[50.0, 0, 31.5], [0, 55.0, 23.5], [0, 0, 1]]\n"
+                       "eye = [1.0, 0.0, 0.5]\ntarget = [0.0, 0.0, 0.5]\n")
+    cam = s.camera.to_camera()
+    np.testing.assert_allclose(cam.K, [[50, 0, 31.5], [0, 55, 23.5], [0, 0, 1]])
+    uv, z = cam.project(np.array([[0.0, 0.0, 0.5]]))
+    np.testing.assert_allclose(uv[0], [31.5, 23.5], atol=1e-9)
+    assert np.isclose(z[0], 1.0)
+    scaled = with_overrides(s, width=128, height=96).camera.to_camera()
+    np.testing.assert_allclose(scaled.K, cam.scaled(2.0).K)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[camera]\nfx = -1.0\n", "bad.toml: camera.fx: must be > 0"),
+        ("[camera]\nwidth = 1.5\n", "bad.toml: camera.width: must be an integer"),
+        ("[camera]\nfocal = 3.0\n", "bad.toml: camera.focal: unknown key"),
+        ("[camera]\neye = [1, 2]\n", "bad.toml: camera.eye: must have 3 numbers"),
+        ("frames = 0\n", "bad.toml: frames: must be > 0"),
+        ("[mde]\ngamma = 5.0\n", "bad.toml: mde.: gamma must be in [0.5, 2]"),
+        ("[mde]\nnoise = 1.0\n", "bad.toml: mde.noise: unknown key"),
+        ("[[objects]]\nname = 'a'\nkind = 'cone'\nsize = [1]\nposition = [0, 0, 0]\n",
+         "bad.toml: objects[0].kind: must be one of"),
+        ("[[objects]]\nname = 'a'\nkind = 'box'\nsize = [1, 1]\nposition = [0, 0, 0]\n",
+         "bad.toml: objects[0].size: must have 3 numbers"),
+        ("[[objects]]\nname = 'a'\nkind = 'box'\nsize = [1, 1, 1]\n", "bad.toml: objects[0].position: is required"),
+        ("[[objects]]\nname = 'a'\nkind = 'box'\nsize = [1, 1, 1]\nposition = [0, 0, 0]\nmaterial = 'glass'\n",
+         "bad.toml: objects[0].material: must be one of"),
+        ("[trajectory]\nkind = 'pick_place'\n", "bad.toml: trajectory.pick_object: no object named 'marker'"),
+        ("frames = [\n", "bad.toml: invalid TOML"),
+    ],
+)
+def test_bad_scenario_gives_one_line_error(tmp_path, capsys, text, message):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario(text, source="bad.toml")
+    assert str(exc.value).startswith(message)
+    code = run(["generate", "--scenario", str(bad), "--out", str(tmp_path / "rec"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code != 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("kinedepth-viz: error: ") and message.split(": ", 1)[1] in lines[0]
+    assert "Traceback" not in err
+    assert not (tmp_path / "rec").exists()
+
+
+def test_cli_usage_errors_are_one_line(tmp_path, capsys):
+    for argv in (["generate"], ["generate", "--frames", "x", "--out", "o"], ["nope"], [],
+                 ["generate", "--out", str(tmp_path / "r"), "--frames", "-3"],
+                 ["generate", "--out", str(tmp_path / "r"), "--scenario", str(tmp_path / "missing.toml")]):
+        assert run(argv) != 0
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("kinedepth-viz: error: "), (argv, lines)
+    assert run(["generate", "--help"]) == 0
+    assert "--dump-scenario" in capsys.readouterr().out
+    assert run(["--help"]) == 0
+    assert "generate" in capsys.readouterr().out
+
+
+def test_generate_tiny_recording_end_to_end(tmp_path, capsys):
+    out = tmp_path / "tiny"
+    argv = ["generate", "--out", str(out), "--frames", "4", "--width", "96", "--height", "72", "--seed", "5",
+            "--no-progress"]
+    assert run(argv) == 0
+    rec = Recording.open(out)
+    assert len(rec) == 4
+    meta = rec.meta
+    assert meta.scenario_toml == default_scenario_text()
+    assert "generate" in meta.source and "--seed 5" in meta.source
+    assert meta.robot == "panda" and "[[keypoint]]" in meta.keypoints_toml
+    assert meta.has_rel and meta.has_gt and meta.has_seg
+    assert meta.seg_labels[0] == "background" and "table" in meta.seg_labels.values()
+    assert (meta.camera.width, meta.camera.height) == (96, 72)
+    np.testing.assert_allclose(rec.timestamps(), np.arange(4) / default_scenario().fps)
+
+    # the stored frames equal a fresh simulation of the same scenario (depth to the 0.1 mm quantum)
+    scenario = with_overrides(load_scenario(), frames=4, seed=5, width=96, height=72)
+    sim = Simulation(scenario)
+    for stored, fresh in zip(rec, sim):
+        np.testing.assert_array_equal(stored.rgb, fresh.rgb)
+        np.testing.assert_array_equal(stored.seg, fresh.seg)
+        np.testing.assert_allclose(stored.q, fresh.q)
+        finite = np.isfinite(fresh.depth_gt_m)
+        np.testing.assert_array_equal(np.isfinite(stored.depth_gt_m), finite)
+        assert np.max(np.abs(stored.depth_gt_m[finite] - fresh.depth_gt_m[finite])) < 1e-4
+        np.testing.assert_allclose(stored.depth_rel, fresh.depth_rel, rtol=2e-3, atol=1e-3)
+        assert stored.depth_rel[stored.seg > 0].min() > 0
+
+    # existing output: refused without --force, replaced with it
+    assert run(argv) == 1
+    assert "--force" in capsys.readouterr().err
+    assert run([*argv[:-1], "--frames", "2", "--force", "--no-progress"]) == 0
+    assert len(Recording.open(out)) == 2
+
+
+def test_pick_place_scenario_moves_the_marker(tmp_path):
+    text = default_scenario_text().replace('kind = "random"', 'kind = "pick_place"')
+    scenario = with_overrides(parse_scenario(text), frames=220, width=64, height=48)
+    sim = Simulation(scenario)
+    poses = sim.trajectory.object_poses["marker"]
+    assert np.linalg.norm(poses[-1][:3, 3] - poses[0][:3, 3]) > 0.2
+    sid = next(k for k, v in sim.scene.seg_labels.items() if v == "marker")
+    uv, _ = sim.camera.project(poses[0][None, :3, 3])
+    u, v = np.round(uv[0]).astype(int)
+    first = sim.frame(0)
+    for i in range(1, len(sim)):
+        last = sim.frame(i)
+    # the marker's first pixel shows the marker, and the table once it has been carried away
+    assert first.seg[v, u] == sid
+    assert sim.scene.seg_labels[int(last.seg[v, u])] == "table"
+    assert dataclasses.replace(scenario, text="") == scenario  # text does not take part in equality
