@@ -136,12 +136,18 @@ def test_output_finite_nonnegative_and_deterministic(scene):
 
 
 def test_abs_rel_after_alignment_in_published_range(scene):
+    """MiDaS evaluation (disparity LSQ) gives DA-V2's published AbsRel (NYUv2 0.045, KITTI 0.074)."""
     _, depth, seg, behind = scene
-    mde = SimulatedMde(MdeErrorParams(), seed=11)
     mask = seg == SEG_GLASS
-    errs = [aligned_abs_rel(mde.predict(depth, seg=seg, transparent_mask=mask, behind_depth_m=behind), depth)[0]
-            for _ in range(40)]  # fmt: skip
-    assert 0.04 <= np.mean(errs) <= 0.08, np.mean(errs)
+    errs = []
+    # Many seeds, few frames each: the bias field drifts slowly, so frames of one seed are correlated.
+    for seed in range(12):
+        mde = SimulatedMde(MdeErrorParams(), seed=seed)
+        for _ in range(4):
+            out = mde.predict(depth, seg=seg, transparent_mask=mask, behind_depth_m=behind)
+            errs.append(aligned_abs_rel(out, depth)[0])
+    assert 0.04 <= np.mean(errs) <= 0.075, np.mean(errs)
+    assert np.all(np.array(errs) < 0.15)
 
 
 def test_scale_shift_random_walk_statistics():
@@ -251,3 +257,42 @@ def test_thin_parts_equals_per_segment_binary_opening(seed):
         expected |= (m > 0) & (cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) == 0)
     np.testing.assert_array_equal(_thin_parts(seg, kernel), expected)
     assert expected[10, 3:20].all() and expected.any()
+
+
+def _multiplicative_field(params: MdeErrorParams, frames: int, size=(120, 160)) -> np.ndarray:
+    """(frames, H, W) relative disparity error of a flat unit-depth wall (only that effect on)."""
+    mde = SimulatedMde(params, seed=9, image_size=size)
+    z = np.ones(size, np.float32)
+    rel = []
+    for _ in range(frames):
+        out = mde.predict(z)
+        st = mde.last_state
+        rel.append((out - st.shift) / st.scale - 1.0)
+    return np.stack(rel)
+
+
+def test_bias_field_amplitude_and_drift():
+    # Fast drift (tau = 1 frame) for many nearly independent samples of the amplitude.
+    rel = _multiplicative_field(dataclasses.replace(MdeErrorParams.ideal(), bias_field_amp=0.05,
+                                                    bias_field_tau_frames=1.0), 150)  # fmt: skip
+    assert np.std(rel) == pytest.approx(0.05, rel=0.1)
+    assert abs(np.mean(rel)) < 0.005
+    # Slow drift: frame-to-frame correlation exp(-1/tau); smooth in space (lag 20 px still correlated).
+    p = dataclasses.replace(MdeErrorParams.ideal(), bias_field_amp=0.05, bias_field_tau_frames=20.0)
+    rel = _multiplicative_field(p, 200)
+    assert np.corrcoef(rel[:-1].ravel(), rel[1:].ravel())[0, 1] == pytest.approx(np.exp(-1 / 20), abs=0.02)
+    assert np.corrcoef(rel[:, :, :-20].ravel(), rel[:, :, 20:].ravel())[0, 1] > 0.7
+    # tau = 0 freezes the field.
+    frozen = _multiplicative_field(dataclasses.replace(p, bias_field_tau_frames=0.0), 3)
+    np.testing.assert_allclose(frozen[0], frozen[2], atol=1e-6)
+
+
+def test_noise_amplitude_and_correlation():
+    rel = _multiplicative_field(dataclasses.replace(MdeErrorParams.ideal(), noise_std=0.05), 20)
+    assert np.std(rel) == pytest.approx(0.05, rel=0.1)
+    assert abs(np.mean(rel)) < 0.005
+    # Fresh every frame, correlated over ~noise_corr_frac * short side = 1.8 px here.
+    assert abs(np.corrcoef(rel[:-1].ravel(), rel[1:].ravel())[0, 1]) < 0.05
+    lag1 = np.corrcoef(rel[:, :, :-1].ravel(), rel[:, :, 1:].ravel())[0, 1]
+    lag20 = np.corrcoef(rel[:, :, :-20].ravel(), rel[:, :, 20:].ravel())[0, 1]
+    assert lag1 > 0.7 and abs(lag20) < 0.05

@@ -66,7 +66,10 @@ class MdeErrorParams:
     """ViT patch size in network-input pixels; the map is computed on this grid then upsampled
     bilinearly (edge smoothing, flying pixels). 0 = no smoothing."""
     network_short_side_px: float = 518.0
-    """Network input's shorter side (DA-V2: 518); grid cells along the short side = this / patch_px."""
+    """Network input's shorter side (DA-V2: 518)."""
+    head_upsample: float = 4.0
+    """Resolution the DPT head recovers over the patch grid (its finest fusion level is 4x; 1 = the raw
+    1/14 token grid). Grid cells along the short side = network_short_side_px / patch_px * this."""
     thin_kernel_frac: float = 0.025
     """Width (fraction of the short side) below which structures are smeared into the background."""
     thin_strength: float = 0.7
@@ -96,8 +99,8 @@ class MdeErrorParams:
                 raise ValueError(f"{f.name} must be finite and >= 0, got {v}")
         if not 0.5 <= self.gamma <= 2.0:
             raise ValueError(f"gamma must be in [0.5, 2], got {self.gamma}")
-        if self.gamma_ref_depth_m <= 0 or self.near_bias_decay_m <= 0 or self.network_short_side_px <= 0:
-            raise ValueError("gamma_ref_depth_m, near_bias_decay_m and network_short_side_px must be > 0")
+        if min(self.gamma_ref_depth_m, self.near_bias_decay_m, self.network_short_side_px, self.head_upsample) <= 0:
+            raise ValueError("gamma_ref_depth_m, near_bias_decay_m, network_short_side_px, head_upsample must be > 0")
 
     @staticmethod
     def ideal(*, scale_init: float = 2.5, shift_init: float = 0.3) -> MdeErrorParams:
@@ -128,13 +131,13 @@ class _SmoothField:
 
     White noise on a grid of spacing sigma/2 px (plus a margin so the border is not special),
     Gaussian-blurred (sigma = 2 cells) then bilinearly upsampled: the blur fixes the correlation, and
-    the kernel's energy gives the exact normalisation. With ``tau_frames`` > 0 the white grid follows
-    an AR(1) process so the field drifts slowly but keeps unit variance.
+    the kernel's energy gives the exact normalisation. Per frame the white grid follows an AR(1)
+    process with coefficient ``rho`` (0 = fresh noise, 1 = frozen), so it keeps unit variance.
     """
 
     _SIGMA_CELLS = 2.0
 
-    def __init__(self, h: int, w: int, sigma_px: float, tau_frames: float, rng: np.random.Generator) -> None:
+    def __init__(self, h: int, w: int, sigma_px: float, rho: float, rng: np.random.Generator) -> None:
         self._h, self._w, self._rng = h, w, rng
         cell = max(sigma_px / self._SIGMA_CELLS, 1.0)
         sigma_cells = sigma_px / cell
@@ -145,17 +148,14 @@ class _SmoothField:
         self._sigma_cells = sigma_cells
         k1 = cv2.getGaussianKernel(self._ksize, sigma_cells).ravel()
         self._norm = float(1.0 / np.sum(k1**2))  # std of blurred white noise = sum(k1^2) (separable)
-        self._rho = math.exp(-1.0 / tau_frames) if tau_frames > 0 else None
+        self._rho = float(rho)
         self._white = rng.standard_normal(shape).astype(np.float32)
 
     def sample(self, *, advance: bool) -> np.ndarray:
         """(H, W) float32 field; ``advance`` draws new white noise (or one AR(1) step) first."""
-        if advance:
+        if advance and self._rho < 1.0:
             new = self._rng.standard_normal(self._white.shape).astype(np.float32)
-            if self._rho is None:
-                self._white = new
-            else:
-                self._white = self._rho * self._white + math.sqrt(1 - self._rho**2) * new
+            self._white = self._rho * self._white + math.sqrt(1 - self._rho**2) * new
         blurred = cv2.GaussianBlur(self._white, (self._ksize, self._ksize), self._sigma_cells)
         m = self._margin
         inner = blurred[m : m + self._inner[0], m : m + self._inner[1]] * self._norm
@@ -197,14 +197,15 @@ class SimulatedMde:
         self._log_scale = math.log(p.scale_init)
         self._shift = p.shift_init
         self._frame = -1
-        self._bias = _SmoothField(h, w, p.bias_field_corr_frac * short, p.bias_field_tau_frames, self._rng)
+        rho = math.exp(-1.0 / p.bias_field_tau_frames) if p.bias_field_tau_frames > 0 else 1.0
+        self._bias = _SmoothField(h, w, p.bias_field_corr_frac * short, rho, self._rng)
         self._noise = _SmoothField(h, w, max(p.noise_corr_frac * short, 0.5), 0.0, self._rng)
         # Odd size: an even kernel's off-centre anchor makes cv2's erode+dilate shift by a pixel.
         # A square (not a disc) because cv2 runs rectangular morphology separably: ~10x faster.
         k = int(round(p.thin_kernel_frac * short)) | 1
         self._thin_kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)) if k >= 3 else None
         if p.patch_px > 0:
-            cells = p.network_short_side_px / p.patch_px
+            cells = p.network_short_side_px / p.patch_px * p.head_upsample
             px_per_cell = short / cells
             self._grid = (max(int(round(w / px_per_cell)), 1), max(int(round(h / px_per_cell)), 1))
         else:
