@@ -54,7 +54,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100, help="frames per seed")
     ap.add_argument("--seeds", type=int, default=5, help="independent MDE seeds (the bias field drifts slowly)")
     args = ap.parse_args()
-    results = [bench(w, h, args.frames, with_masks=m, seeds=args.seeds) for (w, h) in ((320, 240), (640, 480)) for m in (True, False)]
+    sizes = ((320, 240), (640, 480))
+    results = [bench(w, h, args.frames, with_masks=m, seeds=args.seeds) for (w, h) in sizes for m in (True, False)]
     print(json.dumps({"benchmark": "mde_sim", "results": results}, indent=2))
 
 

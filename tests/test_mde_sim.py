@@ -296,3 +296,34 @@ def test_noise_amplitude_and_correlation():
     lag1 = np.corrcoef(rel[:, :, :-1].ravel(), rel[:, :, 1:].ravel())[0, 1]
     lag20 = np.corrcoef(rel[:, :, :-20].ravel(), rel[:, :, 20:].ravel())[0, 1]
     assert lag1 > 0.7 and abs(lag20) < 0.05
+
+
+def test_gamma_and_near_bias_closed_form():
+    z = np.array([[0.3, 0.5, 0.8, 1.0, 1.5, 2.0, np.inf]], np.float32)
+    d = np.where(np.isfinite(z), 1.0 / z, 0.0)
+    p = dataclasses.replace(MdeErrorParams.ideal(), gamma=1.1, gamma_ref_depth_m=1.0)
+    out = SimulatedMde(p, seed=0, image_size=z.shape).predict(z)
+    np.testing.assert_allclose(out, 2.5 * d**1.1 + 0.3, rtol=1e-5)
+    # Near objects worse than far: bias = frac * exp(-(Z - ref) / decay), capped at 3 frac.
+    p = dataclasses.replace(MdeErrorParams.ideal(), near_bias_frac=0.04, near_bias_ref_m=0.5, near_bias_decay_m=0.3)
+    out = SimulatedMde(p, seed=0, image_size=z.shape).predict(z)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel_err = ((out - 0.3) / 2.5) / d - 1.0
+    expected = np.minimum(0.04 * np.exp(-(z[0, :-1] - 0.5) / 0.3), 0.12)
+    np.testing.assert_allclose(rel_err[0, :-1], expected, rtol=1e-4, atol=1e-6)
+    assert out[0, -1] == pytest.approx(0.3)  # sky keeps the shift
+    assert np.all(np.diff(rel_err[0, :-1]) <= 0)
+
+
+def test_bad_inputs_raise():
+    with pytest.raises(ValueError):
+        MdeErrorParams(thin_strength=1.5)
+    with pytest.raises(ValueError):
+        MdeErrorParams(gamma=0.1)
+    with pytest.raises(ValueError):
+        MdeErrorParams(noise_std=-0.1)
+    mde = SimulatedMde(MdeErrorParams(), seed=0, image_size=(4, 5))
+    with pytest.raises(ValueError, match="image_size"):
+        mde.predict(np.ones((5, 4), np.float32))
+    with pytest.raises(ValueError, match="transparent_mask"):
+        mde.predict(np.ones((4, 5), np.float32), transparent_mask=np.ones((2, 2), bool))

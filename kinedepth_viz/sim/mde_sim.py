@@ -10,6 +10,11 @@ correlated noise. The paper's regressor (eq. ``depth_regressor``) is then fitted
 Order of the error model, per frame (d = 1/Z in 1/m, 0 where there is no surface):
     transparent fill -> thin-structure opening -> gamma -> near bias -> bias field
     -> patch-grid smoothing -> correlated noise -> raw = scale_t * d + shift_t, clipped at 0.
+
+Calibration of the defaults (MiDaS evaluation: per-frame least-squares scale and shift in disparity,
+then AbsRel in depth): ~0.055 +- 0.014 (60 seeds x 5 frames) on the analytic tabletop of
+``tests/test_mde_sim.py`` and on frames of the default scenario rendered by ``sim.render``, inside
+DA-V2's published 0.045 (NYUv2) .. 0.074 (KITTI). The slow bias field dominates it.
 """
 
 from __future__ import annotations
