@@ -38,7 +38,7 @@ def export_static(
     method: str = "kf",
     max_points: int = 20_000,
     max_frames: int | None = None,
-    mesh_kind: str = "collision",
+    robot_meshes: str = "collision",
     client_dir: str | Path | None = None,
 ) -> Path:
     """Write a ``.viser`` scene recording of a replay of ``data``.
@@ -49,7 +49,7 @@ def export_static(
         method: estimator name.
         max_points: points per frame of the metric cloud (file size grows with it: 15 bytes/point/frame).
         max_frames: export only the first frames (None: all).
-        mesh_kind: robot meshes, "collision" (small file) or "visual" (~10 MB more).
+        robot_meshes: robot meshes, "collision" (small file) or "visual" (~10 MB more).
         client_dir: if given, also copy viser's client (``index.html``) there to play the file offline.
 
     Returns:
@@ -58,14 +58,14 @@ def export_static(
     Raises:
         SessionError: the recording cannot be replayed.
     """
-    session = ReplaySession.open(data, config=EstimatorConfig(method=method), mesh_kind=mesh_kind)
+    session = ReplaySession.open(data, config=EstimatorConfig(method=method))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     display = DisplayConfig(max_points=max_points).clamped(has_gt=session.has_gt)
     n = len(session) if max_frames is None else max(1, min(len(session), int(max_frames)))
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        view = SceneView(server, session)
+        view = SceneView(server, session, robot_meshes=robot_meshes)
         serializer = server.get_scene_serializer()
         period = 1.0 / session.fps
         for i in range(n):
@@ -79,6 +79,7 @@ def export_static(
         out.write_bytes(serializer.serialize())
     finally:
         server.stop()
+        session.close()
     if client_dir is not None:
         dest = Path(client_dir)
         dest.mkdir(parents=True, exist_ok=True)

@@ -27,16 +27,24 @@ BASELINE_RGB = (255, 170, 0)
 class SceneView:
     """Scene nodes of one replay session on one viser server (shared by all connected browsers)."""
 
-    def __init__(self, server: viser.ViserServer, session: ReplaySession, *, frustum_image_width: int = 160) -> None:
+    def __init__(self, server: viser.ViserServer, session: ReplaySession, *, robot_meshes: str = "visual") -> None:
+        """Create every node.
+
+        Args:
+            robot_meshes: "visual" (~135k triangles, ~10 MB on first connect) or "collision"
+                (~2k triangles; used for small static exports).
+        """
         self._server = server
         self._session = session
-        self._frustum_width = frustum_image_width
+        self._collision = robot_meshes == "collision"
         scene = server.scene
         scene.set_up_direction("+z")
         cam = session.camera
         T = cam.T_base_cam
         wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
-        self.urdf = ViserUrdf(server, session.robot.urdf, root_node_name="/robot")
+        collision = robot_meshes == "collision"
+        self.urdf = ViserUrdf(server, session.robot.urdf, root_node_name="/robot", load_meshes=not collision,
+                              load_collision_meshes=collision, collision_mesh_color_override=(0.85, 0.85, 0.88))
         self.grid = scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, 0.0))
         fov = 2.0 * math.atan(cam.height / (2.0 * cam.K[1, 1]))
         self.frustum = scene.add_camera_frustum(
@@ -66,9 +74,12 @@ class SceneView:
         self.kp_error = scene.add_line_segments(
             "/keypoints/error", np.zeros((m, 2, 3), dtype=np.float32), (230, 40, 40), thickness=0.004,
         )
-        # Start the browser camera behind the real camera, looking at the robot.
-        server.initial_camera.position = tuple(cam.position_base + 0.3 * (cam.position_base - np.array([0, 0, 0.4])))
-        server.initial_camera.look_at = (0.0, 0.0, 0.4)
+        # Start the browser camera beside the real one (rotated 35° about +Z, a bit further and higher),
+        # looking at the robot, so the frustum and the cloud are both in view.
+        c, s_ = math.cos(math.radians(35)), math.sin(math.radians(35))
+        eye = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]]) @ cam.position_base * 1.4 + np.array([0, 0, 0.3])
+        server.initial_camera.position = tuple(float(x) for x in eye)
+        server.initial_camera.look_at = (0.2, 0.0, 0.3)
         server.initial_camera.up = (0.0, 0.0, 1.0)
 
     def update(self, res: FrameResult, display: DisplayConfig, *, frustum_image: np.ndarray | None = None) -> None:
@@ -86,7 +97,10 @@ class SceneView:
         q = np.asarray(res.q, dtype=np.float64)
         with self._server.atomic():
             self.urdf.update_cfg(q)
-            self.urdf.show_visual = display.show_robot
+            if self._collision:
+                self.urdf.show_collision = display.show_robot
+            else:
+                self.urdf.show_visual = display.show_robot
             self.cloud.points = pts
             self.cloud.colors = cols
             self.cloud.point_size = display.point_size

@@ -41,7 +41,8 @@ class App:
         image_width: int = 320,
     ) -> None:
         self.session = session
-        self.state = AppState(len(session), config or session.config, display)
+        self.state = AppState(len(session), config or session.config,
+                              (display or DisplayConfig()).clamped(has_gt=session.has_gt))
         session.set_config(self.state.config)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         try:
@@ -56,6 +57,9 @@ class App:
             raise
         self._image_width = image_width
         self._stop = threading.Event()
+        self._running = threading.Event()
+        self._done = threading.Event()
+        self._loop_thread: threading.Thread | None = None
         self._config_version = -1
         self._plot_generation = -1
         self._shown: tuple | None = None
@@ -75,6 +79,16 @@ class App:
     # ----------------------------------------------------------------- loop
     def run(self, *, max_frames: int | None = None, stop_event: threading.Event | None = None) -> None:
         """Run the loop until ``stop()``, ``stop_event`` or ``max_frames`` frames shown."""
+        self._loop_thread = threading.current_thread()
+        self._running.set()
+        self._done.clear()
+        try:
+            self._run(max_frames, stop_event)
+        finally:
+            self._done.set()
+            self._running.clear()
+
+    def _run(self, max_frames: int | None, stop_event: threading.Event | None) -> None:
         next_time = time.perf_counter()
         while not self._stop.is_set() and not (stop_event is not None and stop_event.is_set()):
             if max_frames is not None and self.frames_shown + self.frames_failed >= max_frames:
@@ -100,8 +114,11 @@ class App:
     def stop(self) -> None:
         """End the loop, the re-run thread and the server."""
         self._stop.set()
+        if self._running.is_set() and threading.current_thread() is not self._loop_thread:
+            self._done.wait(timeout=10.0)  # let the loop finish its frame before the server goes
         try:
             self.tuner.stop()
+            self.session.close()
         finally:
             self.server.stop()
 
@@ -193,6 +210,11 @@ def serve(
     port: int = 8080,
 ) -> None:
     """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C."""
+    from .config import METHODS
+    from .session import SessionError
+
+    if method not in METHODS:
+        raise SessionError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
     session = ReplaySession.open(data, config=EstimatorConfig(method=method))
     app = App(session, host=host, port=port, config=EstimatorConfig(method=method))
     print(f"KineDepth-Viz: http://{host}:{app.port} ({len(session)} frames, {session.fps:g} fps)", flush=True)

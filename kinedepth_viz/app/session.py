@@ -14,12 +14,13 @@ import math
 import tempfile
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..evaluation import TaskRegion, keypoint_abs_errors, sample_nearest
+from ..evaluation import TaskRegion, sample_nearest
 from ..types import BetaEstimate, Frame, Observation
 from . import views
 from .config import DisplayConfig, EstimatorConfig, build_estimator
@@ -65,13 +66,16 @@ class FrameResult:
     obs: Observation
     estimate: BetaEstimate | None
     """None when the estimator failed on this frame."""
+    stride: int
+    """Pixel stride of the maps below (and of the cloud) relative to the full image."""
     depth_rel: np.ndarray
-    """(H, W) float32 relative depth."""
+    """(H', W') float32 relative depth, every ``stride``-th pixel."""
     depth_m: np.ndarray
-    """(H, W) metric depth from β (NaN where the regressor is undefined)."""
+    """(H', W') float32 metric depth from β (NaN where the regressor is undefined)."""
     sigma_m: np.ndarray
-    """(H, W) predicted std of ``depth_m``."""
+    """(H', W') float32 predicted std of ``depth_m``."""
     depth_gt_m: np.ndarray | None
+    """(H', W') float32 ground truth, if known."""
     cloud_points: np.ndarray
     """(N, 3) float32 metric point cloud, base frame, N <= ``DisplayConfig.max_points``."""
     cloud_colors: np.ndarray
@@ -103,14 +107,52 @@ def keypoint_error(depth_at_kp_m: np.ndarray, gt_at_kp_m: np.ndarray, visible: n
     return np.where(visible & np.isfinite(err), err, np.nan)
 
 
-def region_samples(
-    camera: Any, depth_gt_m: np.ndarray, stride: int, region: TaskRegion
-) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols) of every ``stride``-th pixel whose GT point lies in the task-space region."""
-    g = np.asarray(depth_gt_m, dtype=np.float64)[::stride, ::stride]
-    rows, cols = np.nonzero(np.isfinite(g) & (g > 0))
-    uv = np.stack([cols * stride, rows * stride], axis=1).astype(np.float64)
-    keep = region.contains(camera.backproject(uv, g[rows, cols]))
+class RayGrid:
+    """Per-pixel ray directions in the base frame for a fixed camera, cached per stride.
+
+    ``PinholeCamera.depth_to_points`` recomputes K⁻¹ rays for every call; the recording's camera is
+    fixed, so the app computes them once (with ``rays_cam``) and back-projects by one multiply-add:
+    p_base = R_base_cam (z ray) + t = z (R_base_cam ray) + t.
+    """
+
+    def __init__(self, camera: Any) -> None:
+        self._camera = camera
+        self._dirs: dict[int, np.ndarray] = {}
+        self._t = camera.T_base_cam[:3, 3].astype(np.float32)
+
+    def dirs(self, stride: int) -> np.ndarray:
+        """(H', W', 3) float32 base-frame directions with camera z = 1."""
+        if stride not in self._dirs:
+            grid = self._camera.pixel_grid(stride)
+            rays = self._camera.rays_cam(grid.reshape(-1, 2)) @ self._camera.T_base_cam[:3, :3].T
+            self._dirs[stride] = rays.reshape(grid.shape[0], grid.shape[1], 3).astype(np.float32)
+        return self._dirs[stride]
+
+    def points(self, depth_m: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Back-project a depth map already sampled at every ``stride``-th pixel.
+
+        Args:
+            depth_m: (H', W') = ``full[::stride, ::stride]``; non-finite or <= 0 pixels are dropped.
+
+        Returns:
+            p_base (N, 3) float32, rows (N,), cols (N,) indices into ``depth_m`` (multiply by
+            ``stride`` for full-resolution pixels).
+        """
+        dirs = self.dirs(stride)
+        d = np.asarray(depth_m, dtype=np.float32)
+        if d.shape != dirs.shape[:2]:
+            raise ValueError(f"depth map {d.shape} does not match the stride-{stride} grid {dirs.shape[:2]}")
+        with np.errstate(invalid="ignore"):
+            keep = np.isfinite(d) & (d > 0)
+        rows, cols = np.nonzero(keep)
+        p = dirs[rows, cols] * d[rows, cols, None] + self._t
+        return p, rows, cols
+
+
+def region_samples(grid: RayGrid, depth_gt_m: np.ndarray, stride: int, region: TaskRegion) -> tuple[np.ndarray, np.ndarray]:
+    """Full-resolution (rows, cols) of every ``stride``-th pixel whose GT point lies in the task-space region."""
+    p, rows, cols = grid.points(np.asarray(depth_gt_m)[::stride, ::stride], stride)
+    keep = region.contains(p)
     return rows[keep] * stride, cols[keep] * stride
 
 
@@ -131,9 +173,14 @@ class ReplaySession:
         self.camera = self.meta.camera
         self.has_gt = bool(self.meta.has_gt)
         self.region = TaskRegion()
+        self.grid = RayGrid(self.camera)
         self._cache: list[FrameCache | None] = [None] * len(recording)
         self._cache_lock = threading.Lock()
         self._read_lock = threading.Lock()
+        # Read-ahead of the next frame on one worker: image decoding releases the GIL, so frame
+        # i + 1 loads on the second core while frame i is computed and sent.
+        self._prefetch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-prefetch")
+        self._prefetch: tuple[int, Future] | None = None
         self.config = config.clamped()
         self.estimator = build_estimator(self.config)
         self.estimator.reset()
@@ -144,8 +191,14 @@ class ReplaySession:
 
     # ----------------------------------------------------------------- construction
     @staticmethod
-    def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "visual") -> ReplaySession:
+    def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "collision") -> ReplaySession:
         """Open and validate a recording and everything needed to replay it.
+
+        Args:
+            path: the recording folder.
+            config: estimator settings (default: the paper's).
+            mesh_kind: robot geometry for keypoint visibility ray casts ("collision" is ~50x fewer
+                triangles than "visual"; the browser always shows the visual meshes).
 
         Raises:
             SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
@@ -194,6 +247,28 @@ class ReplaySession:
         with self._read_lock:
             return self.recording[int(i)]
 
+    def frame_ahead(self, i: int) -> Frame:
+        """Frame ``i`` (from the read-ahead if it guessed right), then start reading ``i + 1``."""
+        pending, self._prefetch = self._prefetch, None
+        frame = None
+        if pending is not None and pending[0] == i:
+            try:
+                frame = pending[1].result()
+            except Exception:
+                frame = None  # read again below, so the error surfaces in this thread
+        if frame is None:
+            frame = self.frame(i)
+        nxt = (i + 1) % len(self)
+        try:
+            self._prefetch = (nxt, self._prefetch_pool.submit(self.frame, nxt))
+        except RuntimeError:  # pool shut down (session closed)
+            pass
+        return frame
+
+    def close(self) -> None:
+        """Stop the read-ahead worker."""
+        self._prefetch_pool.shutdown(wait=True, cancel_futures=True)
+
     def _ranges(self) -> tuple[tuple[float, float], tuple[float, float]]:
         """Fixed colour ranges of the metric and relative depth views, from frame 0."""
         f = self.frame(0)
@@ -219,7 +294,7 @@ class ReplaySession:
         gt_kp = gt_sub = None
         if frame.depth_gt_m is not None:
             gt_kp = sample_nearest(frame.depth_gt_m, obs.uv_px) if obs.uv_px is not None else None
-            r, c = region_samples(self.camera, frame.depth_gt_m, SCENE_STRIDE, self.region)
+            r, c = region_samples(self.grid, frame.depth_gt_m, SCENE_STRIDE, self.region)
             rel_sub, gt_sub = rel[r, c], np.asarray(frame.depth_gt_m, dtype=np.float32)[r, c]
         else:
             rel_sub = rel[::SCENE_STRIDE, ::SCENE_STRIDE]
@@ -271,66 +346,69 @@ class ReplaySession:
 
     # ----------------------------------------------------------------- one frame
     def result(self, i: int, display: DisplayConfig | None = None) -> FrameResult:
-        """Compute everything the app shows for frame ``i`` (steps the live estimator)."""
-        from ..pipeline import metric_depth
+        """Compute everything the app shows for frame ``i`` (steps the live estimator).
 
+        Metric depth and σ are computed on the pixel grid the cloud uses (every ``stride``-th pixel,
+        ``stride`` chosen so the cloud has at most ``max_points``): the display never needs more, and
+        it keeps a 640x480 frame cheap. Keypoint depths use the full-resolution pixel nearest γ^i,
+        as ``evaluation.keypoint_abs_errors`` does.
+        """
         t0 = time.perf_counter()
         display = (display or DisplayConfig()).clamped(has_gt=self.has_gt)
-        frame = self.frame(i)
+        frame = self.frame_ahead(i)
         obs = self.cached(i, frame).obs
         est = self._estimate_through(i, frame)
         use = est if est is not None else self._last_estimate
-        rel = np.asarray(frame.depth_rel, dtype=np.float32)
-        if use is not None:
-            depth_m, sigma_m = metric_depth(rel, use)
-            depth_m = np.asarray(depth_m, dtype=np.float32)
-            sigma_m = np.asarray(sigma_m, dtype=np.float32)
-        else:
-            depth_m = np.full(rel.shape, np.nan, np.float32)
-            sigma_m = np.full(rel.shape, np.nan, np.float32)
-        gt = frame.depth_gt_m
-        stride = max(1, math.ceil(math.sqrt(rel.size / display.max_points)))
+        rel_full = np.asarray(frame.depth_rel, dtype=np.float32)
+        stride = max(1, math.ceil(math.sqrt(rel_full.size / display.max_points)))
+        rel = rel_full[::stride, ::stride]
+        depth_m, sigma_m = _metric(rel, use)
+        gt_full = frame.depth_gt_m
+        gt = None if gt_full is None else np.asarray(gt_full, dtype=np.float32)[::stride, ::stride]
+        rgb = frame.rgb[::stride, ::stride]
 
-        # Metric cloud, coloured by the chosen mode.
-        pts, idx = self.camera.depth_to_points(depth_m, stride=stride)
-        r, c = idx[:, 0], idx[:, 1]
+        # Metric cloud, coloured by the chosen mode (indices into the strided maps).
+        pts, r, c = self.grid.points(depth_m, stride)
         if display.color_mode == "sigma":
             colors = views.map_colors(sigma_m[r, c], *SIGMA_RANGE_M)
         elif display.color_mode == "error" and gt is not None:
             colors = views.map_colors(np.abs(depth_m[r, c] - gt[r, c]), *ERROR_RANGE_M)
         else:
-            colors = frame.rgb[r, c]
+            colors = rgb[r, c]
 
         gt_pts = gt_cols = None
         if display.show_gt_cloud and gt is not None:
-            p, gi = self.camera.depth_to_points(gt, stride=stride)
-            gt_pts, gt_cols = p.astype(np.float32), frame.rgb[gi[:, 0], gi[:, 1]]
+            gt_pts, gr, gc = self.grid.points(gt, stride)
+            gt_cols = rgb[gr, gc]
 
-        base_pts = None
-        if display.show_baseline_cloud:
-            base_pts = self._baseline_cloud(obs, rel, stride)
+        base_pts = self._baseline_cloud(obs, rel, stride) if display.show_baseline_cloud else None
 
         # Keypoints: kinematic (FK) vs back-projected from the estimated depth at γ^i.
-        kp_kin = self.robot.keypoint_positions(frame.q, self.spec)
-        z_kp = sample_nearest(depth_m, obs.uv_px) if obs.uv_px is not None else np.full(len(kp_kin), np.nan)
+        kp_kin = self.projector.keypoints_base(frame.q)
+        m = len(kp_kin)
         kp_est = np.full_like(kp_kin, np.nan)
-        ok = obs.visible & np.isfinite(z_kp)
-        if obs.uv_px is not None and ok.any():
-            kp_est[ok] = self.camera.backproject(obs.uv_px[ok], z_kp[ok])
+        z_kp = np.full(m, np.nan)
+        if obs.uv_px is not None:
+            z_kp = _metric(sample_nearest(rel_full, obs.uv_px).reshape(1, m), use)[0].reshape(m).astype(np.float64)
+            ok = obs.visible & np.isfinite(z_kp)
+            if ok.any():
+                kp_est[ok] = self.camera.backproject(obs.uv_px[ok], z_kp[ok])
 
         kp_err = scene_err = None
-        if gt is not None:
+        if gt_full is not None:
             if obs.uv_px is not None:
-                kp_err = keypoint_abs_errors(depth_m, gt, obs.uv_px, obs.visible)
-            rr, cc = region_samples(self.camera, gt, LIVE_SCENE_STRIDE, self.region)
-            e = np.abs(depth_m[rr, cc] - gt[rr, cc])
+                kp_err = keypoint_error(z_kp, sample_nearest(gt_full, obs.uv_px), obs.visible)
+            # Scene error on the task-space pixels of the strided grid (LIVE_SCENE_STRIDE at least).
+            sub = max(1, LIVE_SCENE_STRIDE // stride)
+            rr, cc = region_samples(self.grid, gt_full, stride * sub, self.region)
+            e = np.abs(depth_m[rr // stride, cc // stride] - gt_full[rr, cc])
             e = e[np.isfinite(e)]
             scene_err = float(e.mean()) if e.size else float("nan")
 
         return FrameResult(
-            index=i, t=float(frame.t), q=frame.q, rgb=frame.rgb, obs=obs, estimate=est,
+            index=i, t=float(frame.t), q=frame.q, rgb=frame.rgb, obs=obs, estimate=est, stride=stride,
             depth_rel=rel, depth_m=depth_m, sigma_m=sigma_m, depth_gt_m=gt,
-            cloud_points=pts.astype(np.float32), cloud_colors=np.ascontiguousarray(colors, dtype=np.uint8),
+            cloud_points=pts, cloud_colors=np.ascontiguousarray(colors, dtype=np.uint8),
             gt_points=gt_pts, gt_colors=gt_cols, baseline_points=base_pts,
             kp_kinematic=kp_kin, kp_estimated=kp_est, kp_error_m=kp_err, scene_error_m=scene_err,
             compute_s=time.perf_counter() - t0,
@@ -338,17 +416,14 @@ class ReplaySession:
 
     def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int) -> np.ndarray | None:
         """The naive per-frame affine alignment's cloud (estimator "affine"), for comparison."""
-        from ..pipeline import metric_depth
-
         try:
             self._baseline.reset()
-            b = self._baseline.step(obs)
-            d, _ = metric_depth(rel, b)
+            d, _ = _metric(rel, self._baseline.step(obs))
         except Exception as e:
             log.warning("baseline failed: %s", _one_line(e))
             return None
-        p, _ = self.camera.depth_to_points(np.asarray(d, dtype=np.float32), stride=stride)
-        return p.astype(np.float32)
+        p, _, _ = self.grid.points(np.asarray(d, dtype=np.float32), stride)
+        return p
 
     # ----------------------------------------------------------------- 2D views
     def images(self, res: FrameResult, *, width: int = 320) -> dict[str, np.ndarray]:
@@ -360,6 +435,17 @@ class ReplaySession:
             "sigma": views.colormap_image(res.sigma_m, *SIGMA_RANGE_M, width=width),
         }
         return out
+
+
+def _metric(rel: np.ndarray, estimate: BetaEstimate | None) -> tuple[np.ndarray, np.ndarray]:
+    """(depth_m, sigma_m) float32 maps of ``rel`` (NaN everywhere without an estimate)."""
+    from ..pipeline import metric_depth
+
+    if estimate is None:
+        nan = np.full(rel.shape, np.nan, np.float32)
+        return nan, nan.copy()
+    depth_m, sigma_m = metric_depth(rel, estimate)
+    return np.asarray(depth_m, dtype=np.float32), np.asarray(sigma_m, dtype=np.float32)
 
 
 def _one_line(e: BaseException) -> str:

@@ -1,0 +1,240 @@
+"""The app without a browser: the replay core against independent geometry, the loop, robustness.
+
+Recordings are written here with ``RecordingWriter``: the Panda at known joint angles, a camera
+looking at it and, as ground truth, the table plane z = 0 (closed-form depth per pixel), with
+relative depth = 1 / GT (exact disparity) so the regressor has something to fit.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinedepth_viz.camera import PinholeCamera
+from kinedepth_viz.recording import RecordingMeta, RecordingWriter
+from kinedepth_viz.robot import DEFAULT_KEYPOINT_SPEC, PANDA_HOME_Q
+from kinedepth_viz.types import Frame
+
+JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",)
+
+
+def plane_depth(cam: PinholeCamera) -> np.ndarray:
+    """(H, W) camera z of the plane z = 0 along each pixel ray (inf where the ray goes up)."""
+    rays = cam.rays_cam(cam.pixel_grid().reshape(-1, 2)) @ cam.T_base_cam[:3, :3]  # base-frame dirs, z_cam = 1
+    t = -cam.position_base[2] / rays[:, 2]
+    return np.where(t > 0, t, np.inf).reshape(cam.height, cam.width).astype(np.float32)
+
+
+def make_recording(path: Path, *, frames: int = 8, width: int = 160, height: int = 120, gt: bool = True) -> Path:
+    """A small deterministic recording of the Panda moving its joints sinusoidally."""
+    cam = PinholeCamera.look_at([1.6, 0.6, 0.9], [0.3, 0.0, 0.35], width=width, height=height, fx=0.9 * width)
+    meta = RecordingMeta(
+        camera=cam, fps=30.0, joint_names=JOINTS, robot="panda", keypoints_toml=DEFAULT_KEYPOINT_SPEC.read_text(),
+        seg_labels={0: "background"}, has_rel=True, has_gt=gt, has_seg=False,
+    )
+    depth = np.minimum(plane_depth(cam), 4.0)
+    rel = (1.0 / depth).astype(np.float32)
+    rgb = np.zeros((height, width, 3), np.uint8)
+    rgb[..., 0] = np.linspace(0, 255, width)[None]
+    rgb[..., 1] = np.linspace(0, 255, height)[:, None]
+    with RecordingWriter(path, meta) as w:
+        for i in range(frames):
+            q = PANDA_HOME_Q + 0.3 * np.sin(0.2 * i + np.arange(8)) * np.r_[np.ones(7), 0.0]
+            w.append(Frame(index=i, t=i / 30.0, rgb=rgb, q=q, camera=cam, depth_rel=rel,
+                           depth_gt_m=depth if gt else None))
+    return path
+
+
+@pytest.fixture(scope="module")
+def rec(tmp_path_factory) -> Path:
+    return make_recording(tmp_path_factory.mktemp("app") / "rec", frames=8)
+
+
+@pytest.fixture(scope="module")
+def rec_nogt(tmp_path_factory) -> Path:
+    return make_recording(tmp_path_factory.mktemp("app") / "rec_nogt", frames=4, gt=False)
+
+
+@pytest.fixture(scope="module")
+def session(rec):
+    from kinedepth_viz.app import ReplaySession
+
+    s = ReplaySession.open(rec)
+    yield s
+    s.close()
+
+
+def run_app(app, frames: int) -> None:
+    t = threading.Thread(target=app.run, kwargs={"max_frames": frames}, daemon=True)
+    t.start()
+    t.join(timeout=60)
+    assert not t.is_alive(), "loop did not finish"
+
+
+# ----------------------------------------------------------------------------- opening
+def test_missing_or_invalid_recording_fails_before_server(tmp_path, capsys):
+    from kinedepth_viz.app import ReplaySession, SessionError
+    from kinedepth_viz.cli import run
+
+    with pytest.raises(SessionError) as e:
+        ReplaySession.open(tmp_path / "nope")
+    assert "\n" not in str(e.value)
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "meta.json").write_text("{not json")
+    for target in (tmp_path / "nope", tmp_path / "bad"):
+        code = run(["serve", "--data", str(target), "--port", "0"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code != 0 and len(err) == 1 and err[0].startswith("kinedepth-viz: error:"), err
+    assert run(["serve", "--data", str(tmp_path / "nope"), "--method", "bogus"]) == 2
+
+
+# ----------------------------------------------------------------------------- geometry of one frame
+def test_cloud_matches_camera_backprojection_of_pipeline_depth(session):
+    """The cloud equals PinholeCamera.depth_to_points of pipeline.metric_depth on the full image."""
+    from kinedepth_viz.app import DisplayConfig
+    from kinedepth_viz.pipeline import metric_depth
+
+    session.reset()
+    res = session.result(0, DisplayConfig(max_points=5_000))
+    frame = session.frame(0)
+    full, _ = metric_depth(frame.depth_rel, res.estimate)
+    p_ref, idx = session.camera.depth_to_points(full, stride=res.stride)
+    assert len(res.cloud_points) <= 5_000 and res.cloud_points.dtype == np.float32
+    np.testing.assert_allclose(res.cloud_points, p_ref, atol=1e-4)
+    np.testing.assert_array_equal(res.cloud_colors, frame.rgb[idx[:, 0], idx[:, 1]])
+
+
+def test_estimated_keypoints_lie_on_their_pixel_rays(session):
+    session.reset()
+    res = session.result(0)
+    ok = np.isfinite(res.kp_estimated).all(axis=1)
+    assert ok.any()
+    uv, z = session.camera.project(res.kp_estimated[ok])
+    np.testing.assert_allclose(uv, res.obs.uv_px[ok], atol=1e-6)
+    assert np.all(z > 0)
+    # The error against the analytic GT plane is |Ẑ - plane depth| at the nearest pixel.
+    gt = plane_depth(session.camera)
+    col, row = np.floor(res.obs.uv_px[ok] + 0.5).astype(int).T
+    np.testing.assert_allclose(res.kp_error_m[ok], np.abs(z - np.minimum(gt[row, col], 4.0)), atol=1e-4)
+
+
+def test_sigma_and_error_colour_modes(session):
+    from kinedepth_viz.app import DisplayConfig
+
+    for mode in ("sigma", "error"):
+        session.reset()
+        res = session.result(0, DisplayConfig(color_mode=mode, max_points=2_000, show_gt_cloud=True,
+                                              show_baseline_cloud=True))
+        assert res.cloud_colors.shape == res.cloud_points.shape
+        assert res.gt_points is not None and res.baseline_points is not None
+
+
+# ----------------------------------------------------------------------------- the loop
+def test_loop_runs_frames_on_free_port_and_stops(session):
+    from kinedepth_viz.app.server import App
+
+    app = App(session, port=0)
+    try:
+        assert app.port > 0
+        run_app(app, 6)
+        assert app.frames_shown == 6 and app.frames_failed == 0
+        assert app.error_views_visible()
+        gen, res = app.tuner.latest()
+        res = app.tuner.wait(max(gen, 1), timeout=30)
+        assert res is not None and res.beta.shape == (len(session), 3)
+        assert res.kp_error_m is not None and np.isfinite(res.scene_error_m).all()
+    finally:
+        app.stop()
+
+
+def test_no_ground_truth_hides_error_views(rec_nogt):
+    from kinedepth_viz.app import DisplayConfig, ReplaySession
+    from kinedepth_viz.app.server import App
+
+    s = ReplaySession.open(rec_nogt)
+    app = App(s, port=0, display=DisplayConfig(color_mode="error", show_gt_cloud=True))
+    try:
+        assert not app.error_views_visible()
+        assert "error" not in app.controls.color_mode.options
+        run_app(app, 3)
+        assert app.frames_shown == 3
+        assert app.last_result.kp_error_m is None and app.last_result.scene_error_m is None
+        res = app.tuner.wait(1, timeout=30)
+        assert res is not None and res.kp_error_m is None
+    finally:
+        app.stop()
+
+
+@pytest.mark.parametrize("changes", [
+    {"sigma_o": 1e300, "sigma_t": 0.0, "sigma0": float("nan")},
+    {"sigma_o": -1.0, "sigma_t": float("inf"), "sigma0": 1e-300, "tau": -5, "lstm_lr": 1e9},
+    {"method": "bogus", "regressor": "nope"},
+    {"method": "kf", "regressor": "power"},  # a KF needs a family linear in β: rejected, old one kept
+])
+def test_extreme_settings_do_not_break_the_loop(session, changes):
+    from kinedepth_viz.app.config import LOG10_RANGES
+    from kinedepth_viz.app.server import App
+
+    app = App(session, port=0)
+    try:
+        cfg = app.state.update_config(**changes)
+        for key, (lo, hi) in LOG10_RANGES.items():
+            assert 10**lo <= getattr(cfg, key) <= 10**hi
+        run_app(app, 3)
+        assert app.frames_shown + app.frames_failed == 3 and app.frames_shown >= 1
+        assert np.all(np.isfinite(app.last_result.cloud_points))
+    finally:
+        app.stop()
+
+
+def test_a_failing_frame_is_skipped_and_the_loop_goes_on(session, monkeypatch):
+    from kinedepth_viz.app.server import App
+
+    app = App(session, port=0)
+    real = session.result
+
+    def flaky(i, display=None):
+        if i == 1:
+            raise RuntimeError("boom")
+        return real(i, display)
+
+    monkeypatch.setattr(session, "result", flaky)
+    try:
+        run_app(app, 4)
+        assert app.frames_failed == 1 and app.frames_shown == 3
+    finally:
+        app.stop()
+        monkeypatch.undo()
+
+    # An estimator exception inside a frame: logged, the frame still drawn with the previous β.
+    session.reset()
+    session.result(0)
+    monkeypatch.setattr(session.estimator, "step", lambda obs: (_ for _ in ()).throw(ValueError("bad")))
+    res = session.result(1)
+    assert res.estimate is None and np.isfinite(res.cloud_points).all() and len(res.cloud_points) > 0
+
+
+def test_newer_tuning_request_wins(session):
+    from kinedepth_viz.app import EstimatorConfig
+    from kinedepth_viz.app.tuning import Tuner
+
+    tuner = Tuner(session)
+    try:
+        tuner.submit(EstimatorConfig(sigma_o=1e-1))
+        gen = tuner.submit(EstimatorConfig(sigma_o=1e-4))
+        res = tuner.wait(gen, timeout=30)
+        assert res is not None and res.config.sigma_o == pytest.approx(1e-4)
+        assert tuner.latest()[0] == gen
+    finally:
+        tuner.stop()
+
+
+def test_static_export_writes_a_viser_file(rec, tmp_path):
+    from kinedepth_viz.app.export import export_static
+
+    out = export_static(rec, tmp_path / "demo.viser", max_points=2_000, max_frames=3, client_dir=tmp_path)
+    assert out.stat().st_size > 10_000
+    assert (tmp_path / "index.html").stat().st_size > 100_000
