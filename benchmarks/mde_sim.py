@@ -51,8 +51,8 @@ def bench(width: int, height: int, frames: int, *, with_masks: bool, seeds: int)
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=100, help="frames per seed")
-    ap.add_argument("--seeds", type=int, default=5, help="independent MDE seeds (the bias field drifts slowly)")
+    ap.add_argument("--frames", type=int, default=25, help="frames per seed")
+    ap.add_argument("--seeds", type=int, default=20, help="independent MDE seeds (the bias field drifts slowly)")
     args = ap.parse_args()
     sizes = ((320, 240), (640, 480))
     results = [bench(w, h, args.frames, with_masks=m, seeds=args.seeds) for (w, h) in sizes for m in (True, False)]
