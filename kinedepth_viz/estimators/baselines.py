@@ -138,8 +138,9 @@ class AffineEstimator(_HoldingEstimator):
         r, o = obs.rel[idx], obs.depth_m[idx]
         d = 1.0 / o
         n = float(idx.size)
-        s_r, s_rr, s_d, s_rd = r.sum(), (r * r).sum(), d.sum(), (r * d).sum()
-        det = s_rr * n - s_r * s_r
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow -> non-finite det -> hold
+            s_r, s_rr, s_d, s_rd = r.sum(), (r * r).sum(), d.sum(), (r * d).sum()
+            det = s_rr * n - s_r * s_r
         if not np.isfinite(det) or det <= 1e-12 * max(1.0, s_rr * n):
             return self._hold()  # all keypoints at (nearly) the same r: scale and shift not separable
         a = (n * s_rd - s_r * s_d) / det

@@ -35,9 +35,18 @@ def kalman_update(
         x: (P,) prior mean. P: (P, P) prior covariance.
         z: (n,) measurements. H: (n, P) observation rows. R: (n, n) measurement noise.
     """
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _update(x, P, z, H, R)
+
+
+def _update(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float] | None:
     y = z - H @ x
     PHt = P @ H.T
     S = H @ PHt + R
+    if not np.all(np.isfinite(S)):
+        return None
     try:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
