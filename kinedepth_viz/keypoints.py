@@ -200,3 +200,96 @@ class KeypointProjector:
         if depth_rel is not None and visible.any():
             rel[visible] = sample_bilinear(depth_rel, uv[visible])
         return Observation(rel=rel, depth_m=depth_m, visible=visible, uv_px=uv)
+
+
+class RobotSurfaceSampler:
+    """Dense kinematic observations: many pixels of the robot's own surface, not only M keypoints.
+
+    A second KeypointSource. FK poses the robot meshes, a ray cast of the robot alone (every
+    ``stride``-th pixel) gives the pixels that show the robot and the camera z of the surface
+    there: metric depth from kinematics, with exact self-occlusion. Only *interior* pixels are kept
+    (all pixels within ``erode_px`` also show the robot, at a depth within ``edge_depth_m``),
+    because a depth model smooths silhouettes and depth steps over several pixels, so r at an edge
+    mixes arm and background. ``num_samples`` of them are drawn at random (``rng``) each frame.
+
+    Objects that are not part of the robot are unknown to it: a robot pixel hidden by an object
+    (a grasped or passing object) still counts as robot. Each returned entry behaves like a
+    keypoint (``visible`` True), so every estimator whose update takes a varying number of
+    keypoints (the Kalman filters, the per-frame baselines) accepts the Observation as is; its
+    entries are strongly spatially correlated, which a caller should reflect in Σo.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        *,
+        num_samples: int = 256,
+        stride: int = 2,
+        erode_px: float = 4.0,
+        edge_depth_m: float = 0.03,
+        rng: np.random.Generator | int | None = 0,
+    ) -> None:
+        """
+        Args:
+            robot: the robot (its ``mesh_kind`` geometry is what the camera is assumed to see).
+            num_samples: pixels per frame (fewer when fewer interior pixels exist).
+            stride: ray-cast every ``stride``-th pixel row and column.
+            erode_px: half-width (pixels) of the neighbourhood that must show the robot too.
+            edge_depth_m: largest depth difference to a neighbour of an interior pixel (metres).
+            rng: generator or seed of the per-frame draw (None: fresh OS entropy, not reproducible).
+        """
+        if num_samples < 1 or int(stride) < 1 or not erode_px >= 0 or not edge_depth_m > 0:
+            raise ValueError(
+                f"need num_samples >= 1, stride >= 1, erode_px >= 0, edge_depth_m > 0; got "
+                f"{num_samples}, {stride}, {erode_px}, {edge_depth_m}"
+            )
+        self._robot = robot
+        self._n = int(num_samples)
+        self._stride = int(stride)
+        self._k = int(np.ceil(erode_px / self._stride))
+        self._edge = float(edge_depth_m)
+        self._rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        self._scene = MeshScene()
+        add_robot(self._scene, robot, robot.home_q)
+
+    def interior_mask(self, depth_m: np.ndarray) -> np.ndarray:
+        """(H', W') bool: grid cells on the robot whose (2k+1)² neighbourhood is robot at a close depth."""
+        k = self._k
+        hit = np.isfinite(depth_m)
+        if k == 0:
+            return hit
+        h, w = depth_m.shape
+        pad = np.pad(np.where(hit, depth_m, np.inf), k, constant_values=np.inf)
+        lo = np.full((h, w), np.inf)
+        hi = np.full((h, w), -np.inf)
+        for dv in range(2 * k + 1):
+            for du in range(2 * k + 1):
+                win = pad[dv : dv + h, du : du + w]
+                lo = np.minimum(lo, win)
+                hi = np.maximum(hi, win)
+        with np.errstate(invalid="ignore"):
+            return hit & np.isfinite(hi) & (hi - lo <= self._edge)
+
+    def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray | None = None) -> Observation:
+        """Up to ``num_samples`` interior robot pixels of one frame.
+
+        Returns:
+            Observation with N entries: uv_px (N, 2) pixel centres, depth_m the robot surface's
+            camera z there (exact), rel = r at those pixels (NaN without a map), visible all True.
+            N = 0 when the robot is not in view.
+        """
+        q = self._robot.check_q(q)
+        if q.ndim != 1:
+            raise ValueError(f"observe takes one configuration of shape ({self._robot.num_joints},), got {q.shape}")
+        if depth_rel is not None and np.shape(depth_rel) != (camera.height, camera.width):
+            raise ValueError(f"depth_rel shape {np.shape(depth_rel)} != camera size {(camera.height, camera.width)}")
+        update_robot(self._scene, self._robot, q)
+        hits = self._scene.render(camera, stride=self._stride)
+        depth = hits.depth_m.astype(np.float64)
+        idx = np.flatnonzero(self.interior_mask(depth).ravel())
+        if idx.size > self._n:
+            idx = np.sort(self._rng.choice(idx, size=self._n, replace=False))
+        uv = hits.uv_px.reshape(-1, 2)[idx]
+        z = depth.ravel()[idx]
+        rel = np.full(idx.size, np.nan) if depth_rel is None else sample_bilinear(depth_rel, uv)
+        return Observation(rel=rel, depth_m=z, visible=np.ones(idx.size, dtype=bool), uv_px=uv)
