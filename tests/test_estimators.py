@@ -327,3 +327,17 @@ def test_hybrid_prior_is_lstm_mean_with_sigma_t() -> None:
     K = P @ H.T @ np.linalg.inv(H @ P @ H.T + 0.03 * np.eye(7))
     np.testing.assert_allclose(h.mean, b_lstm.mean + K @ (obs[-1].depth_m - H @ b_lstm.mean), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(h.cov, (np.eye(3) - K @ H) @ P, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_public_call_shape(name: str) -> None:
+    """The documented call: same Σ options for every estimator, then the map through the regressor."""
+    from kinedepth_viz.regressors import get_regressor
+
+    kw = FAST_LSTM if name in ("lstm", "hybrid") else {}
+    est = make_estimator(name, sigma0=1.0, sigma_t=0.5, sigma_o=0.03, **kw)
+    b = est.step(Observation(rel=np.linspace(0.5, 3.0, 7), depth_m=np.polyval(BETA, np.linspace(0.5, 3.0, 7))))
+    p = get_regressor(est.family).num_params
+    assert b.mean.shape == (p,) and b.cov.shape == (p, p) and b.family == est.family
+    depth_m = get_regressor(b.family).apply(np.full((4, 5), 1.5), b.mean)
+    assert depth_m.shape == (4, 5) and np.all(np.isfinite(depth_m))
