@@ -384,9 +384,6 @@ class InverseAffineRegressor(_NonlinearRegressor):
         beta, *_ = np.linalg.lstsq(self.disparity_design(r[keep]), 1.0 / z[keep], rcond=None)
         return beta
 
-    def _initial_guess(self, r: np.ndarray, z: np.ndarray) -> np.ndarray:  # pragma: no cover - fit is closed form
-        return self.fit(r, z)
-
 
 REGRESSORS: dict[str, Regressor] = {
     reg.name: reg

@@ -110,3 +110,17 @@ def test_pipeline_end_to_end_recovers_metric_depth() -> None:
     assert np.mean(err < 3 * res.sigma_m + 1e-3) > 0.95  # σ map is a credible error bound
     with pytest.raises(ValueError, match="does not match"):
         DepthPipeline(make_estimator("kf"), regressor="linear")
+
+
+def test_oracle_recovers_the_generating_model() -> None:
+    from kinedepth_viz.estimators import oracle_estimate
+
+    rng = np.random.default_rng(5)
+    rel = rng.uniform(0.5, 3.0, (40, 50))
+    gt = 1.0 / (0.5 * rel + 0.3)
+    gt[:5] = np.inf  # unknown depth rows are ignored
+    est = oracle_estimate(rel, gt * (1 + rng.normal(0, 1e-3, gt.shape)), regressor="inverse_affine")
+    np.testing.assert_allclose(est.mean, [0.5, 0.3], atol=2e-3)
+    assert est.num_used == 35 * 50 and est.family == "inverse_affine"
+    with pytest.raises(ValueError, match="same shape"):
+        oracle_estimate(rel, gt[:3])

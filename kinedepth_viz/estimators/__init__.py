@@ -25,6 +25,7 @@ from .baselines import AffineConfig as AffineConfig
 from .baselines import AffineEstimator as AffineEstimator
 from .baselines import LsqConfig as LsqConfig
 from .baselines import LsqEstimator as LsqEstimator
+from .baselines import oracle_estimate as oracle_estimate
 from .hybrid import HybridConfig as HybridConfig
 from .hybrid import HybridEstimator as HybridEstimator
 from .kalman import DisparityKalmanConfig as DisparityKalmanConfig
@@ -93,4 +94,5 @@ __all__ = [
     "as_covariance",
     "kalman_update",
     "make_estimator",
+    "oracle_estimate",
 ]

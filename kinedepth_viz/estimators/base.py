@@ -105,15 +105,3 @@ def usable_keypoints(obs: Observation, design: npt.ArrayLike | None = None) -> n
     if design is not None:
         ok &= np.all(np.isfinite(np.asarray(design)), axis=-1)
     return np.flatnonzero(ok)
-
-
-def config_fields(config_cls: type) -> list[str]:
-    """Field names of a config dataclass (for error messages)."""
-    import dataclasses
-
-    return [f.name for f in dataclasses.fields(config_cls)]
-
-
-def finite_estimate(estimate: BetaEstimate) -> bool:
-    """True when mean and covariance are finite (a guard before committing a new state)."""
-    return bool(np.all(np.isfinite(estimate.mean)) and np.all(np.isfinite(estimate.cov)))

@@ -7,6 +7,9 @@
   1/o = a r + b by the 2x2 normal equations (unweighted, as the field does). Its covariance is the
   sandwich (XᵀX)⁻¹ Xᵀ D X (XᵀX)⁻¹ with D = diag(Σo / o⁴), the depth noise carried to disparity.
 
+- ``oracle_estimate``: not an online estimator; the family's best β for one frame, fitted to
+  ground-truth depth pixels (the upper bound an evaluation compares against).
+
 With fewer usable keypoints than parameters (or a degenerate set) a baseline holds its last
 estimate (initially the regressor's default with covariance ``sigma0``) and reports num_used = 0.
 """
@@ -156,3 +159,51 @@ class AffineEstimator(_HoldingEstimator):
         var_d = np.diag(observation_noise(self._sigma_o, idx, obs.num_keypoints)) / o**4
         cov = XtX_inv @ (X.T @ (var_d[:, None] * X)) @ XtX_inv
         return self._commit(np.array([a, b]), cov, idx.size)
+
+
+def oracle_estimate(
+    depth_rel: np.ndarray,
+    depth_gt_m: np.ndarray,
+    *,
+    regressor: str = "poly2",
+    mask: np.ndarray | None = None,
+    max_samples: int = 20000,
+    seed: int = 0,
+) -> BetaEstimate:
+    """The best β of a family for one frame, fitted to ground-truth depth (an upper bound).
+
+    Args:
+        depth_rel: (H, W) relative depth map.
+        depth_gt_m: (H, W) ground-truth metric depth (inf / NaN / <= 0 where unknown).
+        regressor: family to fit.
+        mask: optional (H, W) bool of the pixels to use (e.g. the workspace).
+        max_samples: a seeded random subset of at most this many pixels is fitted (speed).
+        seed: seed of that subset.
+
+    Returns:
+        β and its covariance σ̂² (JᵀJ)⁻¹ from the fit's residual variance.
+
+    Raises:
+        ValueError: shapes differ or too few usable pixels.
+    """
+    rel = np.asarray(depth_rel, dtype=np.float64)
+    gt = np.asarray(depth_gt_m, dtype=np.float64)
+    if rel.shape != gt.shape or (mask is not None and np.shape(mask) != rel.shape):
+        raise ValueError(f"depth_rel {rel.shape}, depth_gt_m {gt.shape} and mask must have the same shape")
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(rel) & np.isfinite(gt) & (gt > 0)
+    if mask is not None:
+        ok &= np.asarray(mask, dtype=bool)
+    idx = np.flatnonzero(ok)
+    if idx.size > max_samples:
+        idx = np.random.default_rng(seed).choice(idx, max_samples, replace=False)
+    reg = get_regressor(regressor)
+    r, z = rel.ravel()[idx], gt.ravel()[idx]
+    beta = reg.fit(r, z)
+    J = reg.jacobian(r, beta)
+    res = reg.apply(r, beta) - z
+    keep = np.isfinite(res) & np.all(np.isfinite(J), axis=1)
+    dof = max(int(keep.sum()) - reg.num_params, 1)
+    s2 = float(res[keep] @ res[keep]) / dof
+    cov = max(s2, 1e-12) * np.linalg.pinv(J[keep].T @ J[keep])
+    return BetaEstimate(mean=beta, cov=0.5 * (cov + cov.T), family=reg.name, num_used=int(keep.sum()))

@@ -65,7 +65,7 @@ class HybridEstimator:
     def reset(self) -> None:
         """Fresh LSTM; posterior ← (β0, Σ0)."""
         self.lstm.reset()
-        self._x = self.lstm._beta0.copy()
+        self._x = self.lstm.initial_beta
         self._P = self._P0.copy()
 
     def step(self, obs: Observation) -> BetaEstimate:
@@ -78,9 +78,7 @@ class HybridEstimator:
         if out is None:
             self._P = self._P + self._Q
             return BetaEstimate(mean=self._x.copy(), cov=self._P.copy(), family=self.family, num_used=0)
-        lstm_est = out[0]
-        self.lstm._last = lstm_est
-        prior_mean = lstm_est.mean
+        prior_mean = out[0].mean
         prior_cov = self._Q if self.config.prior_cov == "sigma_t" else self._P + self._Q
         upd = kalman_update(prior_mean, prior_cov, obs.depth_m[idx], design[idx], R)
         if upd is None:

@@ -168,6 +168,11 @@ class LstmEstimator:
         self._P0_inv = np.linalg.inv(self._P0)
         self.reset()
 
+    @property
+    def initial_beta(self) -> np.ndarray:
+        """(P,) β0, the offset of the β head (β before any training)."""
+        return self._beta0.copy()
+
     def reset(self) -> None:
         """Fresh weights (seeded), zero states, empty histories (Algorithm 1, lines 4-5)."""
         cfg = self.config
@@ -211,7 +216,8 @@ class LstmEstimator:
     def train_step(self, obs: Observation) -> tuple[BetaEstimate, np.ndarray, np.ndarray] | None:
         """τ online optimisation steps on this frame; returns (estimate, H, o) of the used keypoints.
 
-        None when no keypoint is usable (nothing to train on; states untouched).
+        None when no keypoint is usable or the result is not finite (states and last estimate
+        untouched).
         """
         if self._num_keypoints != obs.num_keypoints:
             self._init_keypoints(obs.num_keypoints)
@@ -253,13 +259,12 @@ class LstmEstimator:
             return None
         self._h[idx_t], self._c[idx_t] = h1, c1
         cov = self._covariance(H_np, H_np @ beta_np - o_np)
-        est = BetaEstimate(mean=beta_np, cov=cov, family=self.family, nis=None, num_used=int(idx.size))
-        return est, H_np, o_np
+        self._last = BetaEstimate(mean=beta_np, cov=cov, family=self.family, nis=None, num_used=int(idx.size))
+        return self._last, H_np, o_np
 
     def step(self, obs: Observation) -> BetaEstimate:
         """Train τ steps on the frame, return β_t = MLP(h_t); with nothing usable, hold the last β."""
         out = self.train_step(obs)
         if out is None:
             return dataclasses.replace(self._last, nis=None, num_used=0)
-        self._last = out[0]
-        return self._last
+        return out[0]
