@@ -177,6 +177,38 @@ def _fit_table(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- benchmark
+def _benchmark_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trajectories", type=int, default=25, help="random trajectories, seeds S..S+N-1 (default 25)")
+    p.add_argument("--frames", type=int, default=90, help="frames per trajectory (default 90)")
+    p.add_argument("--seed", type=int, default=0, help="first seed S (default 0)")
+    p.add_argument("--width", type=int, default=320, help="image width (default 320)")
+    p.add_argument("--height", type=int, default=240, help="image height (default 240)")
+    p.add_argument("--method", nargs="+", default=None, help="method presets (default: all; oracles always)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes, one trajectory each (default 1)")
+    p.add_argument("--out", required=True, help="folder for benchmark.json, benchmark.md and the PNG figures")
+    p.add_argument("--markdown", default=None, help="write the markdown page here instead of OUT/benchmark.md")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    from .benchmark import run_benchmark
+    from .report import best_method, write_report
+
+    for name in ("trajectories", "frames", "width", "height", "workers"):
+        if getattr(args, name) <= 0:
+            raise CliError(f"--{name}: must be > 0")
+    if args.seed < 0:
+        raise CliError("--seed: must be >= 0")
+    res = run_benchmark(args.method, trajectories=args.trajectories, seed=args.seed, frames=args.frames,
+                        width=args.width, height=args.height, workers=args.workers, progress=not args.no_progress)
+    paths = write_report(res, args.out, markdown=args.markdown, command=shlex.join([PROG, *args.argv]))
+    for name, m in res["methods"].items():
+        print(f"{name:>22}: scene error {100 * (m['scene_error_m'] or float('nan')):.1f} cm", file=sys.stderr)
+    print(f"best: {best_method(res)}; {res['wall_s']:.0f} s; wrote {paths['markdown']} and {args.out}", file=sys.stderr)
+    return 0
+
+
 SUBCOMMANDS: dict[str, Subcommand] = {
     "generate": Subcommand("simulate a scenario and write a recording", _generate_args, _generate),
     "eval": Subcommand("keypoint and scene depth error of each method on a recording", _eval_args, _eval),
@@ -184,6 +216,8 @@ SUBCOMMANDS: dict[str, Subcommand] = {
                             _fit_table_args, _fit_table),
     "serve": Subcommand("the browser app: replay a recording with live metric depth", _serve_args, _serve),
     "export": Subcommand("write a static .viser scene of a replay (no Python server needed)", _export_args, _export),
+    "benchmark": Subcommand("Table I over many simulated trajectories: markdown, JSON, PNG figures",
+                            _benchmark_args, _benchmark),
 }
 
 

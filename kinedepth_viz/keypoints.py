@@ -227,6 +227,7 @@ class RobotSurfaceSampler:
         stride: int = 2,
         erode_px: float = 4.0,
         edge_depth_m: float = 0.03,
+        depth_bins: int = 0,
         rng: np.random.Generator | int | None = 0,
     ) -> None:
         """
@@ -236,9 +237,12 @@ class RobotSurfaceSampler:
             stride: ray-cast every ``stride``-th pixel row and column.
             erode_px: half-width (pixels) of the neighbourhood that must show the robot too.
             edge_depth_m: largest depth difference to a neighbour of an interior pixel (metres).
+            depth_bins: 0: draw uniformly over the interior pixels; B > 0: split their depth range
+                into B equal bins and draw up to num_samples / B from each, so the rare nearest and
+                farthest parts of the arm (the leverage of scale against shift) are not outnumbered.
             rng: generator or seed of the per-frame draw (None: fresh OS entropy, not reproducible).
         """
-        if num_samples < 1 or int(stride) < 1 or not erode_px >= 0 or not edge_depth_m > 0:
+        if num_samples < 1 or int(stride) < 1 or not erode_px >= 0 or not edge_depth_m > 0 or depth_bins < 0:
             raise ValueError(
                 f"need num_samples >= 1, stride >= 1, erode_px >= 0, edge_depth_m > 0; got "
                 f"{num_samples}, {stride}, {erode_px}, {edge_depth_m}"
@@ -248,6 +252,7 @@ class RobotSurfaceSampler:
         self._stride = int(stride)
         self._k = int(np.ceil(erode_px / self._stride))
         self._edge = float(edge_depth_m)
+        self._bins = int(depth_bins)
         self._rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         self._scene = MeshScene()
         add_robot(self._scene, robot, robot.home_q)
@@ -270,6 +275,16 @@ class RobotSurfaceSampler:
         with np.errstate(invalid="ignore"):
             return hit & np.isfinite(hi) & (hi - lo <= self._edge)
 
+    def _draw(self, idx: np.ndarray, z: np.ndarray) -> np.ndarray:
+        if self._bins == 0:
+            return self._rng.choice(idx, size=self._n, replace=False)
+        edges = np.linspace(z.min(), z.max(), self._bins + 1)
+        which = np.clip(np.searchsorted(edges, z, side="right") - 1, 0, self._bins - 1)
+        per = self._n // self._bins
+        out = [self._rng.choice(idx[which == b], size=min(per, int((which == b).sum())), replace=False)
+               for b in range(self._bins)]
+        return np.concatenate(out)
+
     def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray | None = None) -> Observation:
         """Up to ``num_samples`` interior robot pixels of one frame.
 
@@ -288,7 +303,7 @@ class RobotSurfaceSampler:
         depth = hits.depth_m.astype(np.float64)
         idx = np.flatnonzero(self.interior_mask(depth).ravel())
         if idx.size > self._n:
-            idx = np.sort(self._rng.choice(idx, size=self._n, replace=False))
+            idx = np.sort(self._draw(idx, depth.ravel()[idx]))
         uv = hits.uv_px.reshape(-1, 2)[idx]
         z = depth.ravel()[idx]
         rel = np.full(idx.size, np.nan) if depth_rel is None else sample_bilinear(depth_rel, uv)

@@ -1,0 +1,246 @@
+"""Reports of a benchmark result: a markdown page (the paper's Table I, targets, ablation) and PNG figures.
+
+Where it sits: after ``benchmark.run_benchmark``; reads only its JSON-ready dict, so a saved
+``benchmark.json`` can be re-plotted. Figures (matplotlib, Agg backend, no display needed):
+
+- ``scene_error_over_time.png``: scene error per frame, mean over trajectories, per method;
+- ``ee_depth.png``: the paper's trajectory figure: depth of the end effector (the ``hand``
+  keypoint) over time in the first trajectory, ground truth (GT depth image at γ^hand) against
+  each method's estimate (its metric depth map at γ^hand, i.e. the regressor applied to r there);
+- ``rel_vs_depth.png``: the correlation figure: relative depth r against GT depth for task-region
+  pixels of one frame, the keypoint (and robot-surface) observations, and each method's curve;
+- ``scene_error_bars.png``: mean ± std scene error per method.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ABLATION", "best_method", "markdown_report", "write_figures", "write_report"]
+
+ABLATION: tuple[tuple[str, str], ...] = (
+    ("paper KF (reference)", "kf"),
+    ("Σt 0.5 I -> 1e-4 I (memory over frames)", "kf_slow"),
+    ("regressor poly2 -> inverse_affine (disparity KF)", "kf_disparity"),
+    ("inverse_affine + Σt 1e-4 I", "kf_disparity_slow"),
+    ("robot-surface pixels, per-frame poly2 LSQ", "lsq_surface"),
+    ("robot-surface pixels, per-frame disparity scale+shift", "affine_surface"),
+    ("robot-surface pixels + poly2 KF, Σt 1e-4 I", "kf_surface"),
+    ("robot-surface pixels + disparity KF, Σt 1e-4 I", "kf_disparity_surface"),
+)
+"""(change, method) rows of the ablation table, each against the paper's KF."""
+
+_FIGURES = ("scene_error_over_time.png", "ee_depth.png", "rel_vs_depth.png", "scene_error_bars.png")
+
+
+def _cm(x: float | None, s: float | None = None) -> str:
+    if x is None:
+        return "–"
+    return f"{100 * x:.1f}" if s is None else f"{100 * x:.1f} ± {100 * s:.1f}"
+
+
+def best_method(result: dict[str, Any]) -> str | None:
+    """The non-oracle method with the smallest mean scene error."""
+    cands = [(v["scene_error_m"], m) for m, v in result["methods"].items()
+             if not v["oracle"] and v["scene_error_m"] is not None]  # fmt: skip
+    return min(cands)[1] if cands else None
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None or b == 0 else a / b
+
+
+def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: str | None = None) -> str:
+    """The markdown page of a benchmark result (figure links relative to ``figure_dir``)."""
+    cfg, meth, names = result["config"], result["methods"], result["keypoint_names"]
+    mach = result["machine"]
+    lines = ["# Benchmark: keypoint and scene depth error (paper Table I, simulated)", ""]
+    lines += [
+        f"{cfg['trajectories']} random trajectories of the default scenario (seeds {cfg['seed']}.."
+        f"{cfg['seed'] + cfg['trajectories'] - 1}), {cfg['frames']} frames each at {cfg['width']}x{cfg['height']}, "
+        f"every frame scored. Each number: mean ± std **across trajectories** of the trajectory's mean over "
+        "its frames, in **cm**. Keypoint error γ^i: |Ẑ - Z_gt| at the keypoint pixel where it is visible; "
+        "scene error: mean |Ẑ - Z_gt| over the task-space region (table, objects, robot). Oracles fit each "
+        "frame's own ground truth (bounds, not methods).",
+        "",
+        f"Machine: {mach['cpus']} CPU cores, no GPU ({mach['platform']}, Python {mach['python']}); "
+        f"{cfg['workers']} worker process(es); wall time **{result['wall_s']:.0f} s** "
+        f"({result['wall_s'] / 60:.1f} min) for the whole table.",
+        "",
+    ]  # fmt: skip
+    if command:
+        lines += ["Command:", "", "```", command, "```", ""]
+    lines += ["## Table I", ""]
+    head = ["method"] + [f"γ^{i + 1} {n}" for i, n in enumerate(names)] + ["scene", "ms/frame"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m, v in meth.items():
+        row = [f"`{m}`"] + [_cm(a, s) for a, s in zip(v["keypoint_error_m"], v["keypoint_error_std_m"])]
+        row += [f"**{_cm(v['scene_error_m'], v['scene_error_std_m'])}**", f"{v['ms_per_frame']:.1f}"]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "Methods:", ""]
+    lines += [f"- `{m}`: {v['description']}" for m, v in meth.items()]
+    best = best_method(result)
+    lines += ["", "## Targets", ""]
+    if best is not None:
+        e = meth[best]["scene_error_m"]
+        o = meth.get("oracle_poly2", {}).get("scene_error_m")
+        a = meth.get("affine", {}).get("scene_error_m")
+        r_o, r_a = _ratio(e, o), _ratio(e, a)
+        lines.append(f"Best estimator: `{best}`, scene error {_cm(e)} cm.")
+        lines.append("")
+        if r_o is not None:
+            lines.append(f"- within 1.3x of `oracle_poly2` ({_cm(o)} cm): ratio **{r_o:.2f}** -> "
+                         f"{'met' if r_o <= 1.3 else 'not met'}")
+        if r_a is not None:
+            lines.append(f"- at least 20 % below `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
+                         f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= 0.8 else 'not met'}")
+        paper = [m for m in ("kf", "lstm", "hybrid") if m in meth and meth[m]["scene_error_m"] is not None]
+        if paper:
+            pb = min(paper, key=lambda m: meth[m]["scene_error_m"])
+            lines.append(f"- best paper variant: `{pb}`, {_cm(meth[pb]['scene_error_m'])} cm "
+                         f"({_ratio(meth[pb]['scene_error_m'], o) or float('nan'):.2f}x oracle_poly2)")
+    rows = [(c, m) for c, m in ABLATION if m in meth]
+    if rows and "kf" in meth:
+        ref = meth["kf"]["scene_error_m"]
+        o = meth.get("oracle_poly2", {}).get("scene_error_m")
+        a = meth.get("affine", {}).get("scene_error_m")
+        lines += ["", "## What each change does (scene error, cm)", "",
+                  "| change | method | scene | vs paper KF | / oracle_poly2 | / affine |", "|---|---|---|---|---|---|"]
+        for change, m in rows:
+            e = meth[m]["scene_error_m"]
+            cells = [change, f"`{m}`", _cm(e, meth[m]["scene_error_std_m"])]
+            cells.append("–" if e is None or ref is None else f"{100 * (e - ref):+.1f}")
+            cells += ["–" if _ratio(e, x) is None else f"{_ratio(e, x):.2f}" for x in (o, a)]
+            lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "## Figures", ""]
+    for f in _FIGURES:
+        lines += [f"![{f[:-4]}]({figure_dir.rstrip('/')}/{f})", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _style(m: str) -> dict[str, Any]:
+    if m.startswith("oracle"):
+        return {"linestyle": "--", "linewidth": 1.2}
+    if m in ("kf", "lstm", "hybrid"):
+        return {"linewidth": 1.8}
+    return {"linewidth": 1.0, "alpha": 0.85}
+
+
+def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Sequence[str] | None = None) -> list[Path]:
+    """Write the four PNG figures into ``out_dir``; ``methods`` limits the curves (default: all)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    names = [m for m in (methods or result["methods"]) if m in result["methods"]]
+    tr = result["traces"]
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for m in names:
+        y = np.array(tr["scene_error_m"][m], dtype=float)
+        ax.plot(np.arange(len(y)), 100 * y, label=m, **_style(m))
+    ax.set(xlabel="frame", ylabel="scene error (cm)", yscale="log",
+           title=f"Scene error per frame, mean over {result['config']['trajectories']} trajectories")
+    ax.legend(fontsize=7, ncol=3)
+    paths.append(_save(fig, out / _FIGURES[0]))
+
+    kn = result["keypoint_names"]
+    j = kn.index("hand") if "hand" in kn else len(kn) - 1
+    gt = np.array([np.nan if r[j] is None else r[j] for r in tr["keypoint_gt_m"]], dtype=float)
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    ax.plot(gt, color="k", linewidth=2.5, label="ground truth")
+    for m in names:
+        y = np.array([np.nan if r[j] is None else r[j] for r in tr["keypoint_pred_m"][m]], dtype=float)
+        ax.plot(y, label=m, **_style(m))
+    ax.set(xlabel="frame", ylabel=f"depth of keypoint '{kn[j]}' (m)",
+           title=f"End-effector depth, trajectory seed {tr['seed']}")
+    lo, hi = np.nanmin(gt) if np.isfinite(gt).any() else 0.5, np.nanmax(gt) if np.isfinite(gt).any() else 2.0
+    ax.set_ylim(lo - 0.3, hi + 0.3)
+    ax.legend(fontsize=7, ncol=3)
+    paths.append(_save(fig, out / _FIGURES[1]))
+
+    paths.append(_correlation_figure(result, names, out / _FIGURES[2], plt))
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    means = [100 * (result["methods"][m]["scene_error_m"] or np.nan) for m in names]
+    stds = [100 * (result["methods"][m]["scene_error_std_m"] or 0.0) for m in names]
+    ax.bar(range(len(names)), means, yerr=stds, capsize=3,
+           color=["0.6" if m.startswith("oracle") else "C0" for m in names])
+    ax.set_xticks(range(len(names)), names, rotation=40, ha="right", fontsize=8)
+    ax.set(ylabel="scene error (cm)", yscale="log", title="Scene error, mean ± std across trajectories")
+    paths.append(_save(fig, out / _FIGURES[3]))
+    return paths
+
+
+def _correlation_figure(result: dict[str, Any], names: list[str], path: Path, plt) -> Path:
+    from .regressors import get_regressor
+
+    c = result["correlation"]
+    fig, ax = plt.subplots(figsize=(7, 5))
+    if c is not None:
+        ax.scatter(c["rel"], c["depth_gt_m"], s=2, color="0.7", label="task-region pixels (GT)")
+        if c["surface_rel"]:
+            ax.scatter(c["surface_rel"], c["surface_depth_m"], s=4, color="C2", label="robot-surface samples")
+        ax.scatter(c["keypoint_rel"], c["keypoint_depth_m"], s=40, color="C3", marker="x", label="keypoints o^i")
+        rel = np.asarray(c["rel"], dtype=float)
+        if rel.size:
+            r = np.linspace(np.percentile(rel, 0.5), np.percentile(rel, 99.5), 200)
+            for m in names:
+                b = c["betas"].get(m)
+                if b is None:
+                    continue
+                with np.errstate(all="ignore"):
+                    z = get_regressor(b["family"]).apply(r, np.asarray(b["beta"], dtype=float))
+                ax.plot(r, z, label=m, **_style(m))
+            gt = np.asarray(c["depth_gt_m"], dtype=float)
+            ax.set_ylim(0.0, 1.3 * float(np.nanmax(gt)) if gt.size else 3.0)
+        ax.set_title(f"Relative vs true depth, seed {result['traces']['seed']}, frame {c['frame']}")
+    ax.set(xlabel="relative depth r (disparity-like)", ylabel="metric depth (m)")
+    ax.legend(fontsize=6, ncol=2)
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def write_report(result: dict[str, Any], out_dir: str | Path, *, markdown: str | Path | None = None,
+                 command: str | None = None) -> dict[str, Path]:
+    """Write ``benchmark.json``, the figures and the markdown page.
+
+    Args:
+        result: ``run_benchmark``'s dict.
+        out_dir: folder of the JSON and the PNGs.
+        markdown: the markdown file (default ``out_dir/benchmark.md``); its figure links are relative.
+        command: the command line, quoted in the page.
+
+    Returns:
+        {"json", "markdown", <figure name>: path}.
+    """
+    from .evaluation import write_json
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md = Path(markdown) if markdown is not None else out / "benchmark.md"
+    write_json(result, out / "benchmark.json")
+    figs = write_figures(result, out)
+    rel = os.path.relpath(out.resolve(), md.resolve().parent)
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text(markdown_report(result, figure_dir=rel, command=command))
+    paths = {"json": out / "benchmark.json", "markdown": md}
+    paths.update({p.stem: p for p in figs})
+    return paths
