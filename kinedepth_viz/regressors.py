@@ -367,9 +367,12 @@ class InverseAffineRegressor(_NonlinearRegressor):
 
     def apply(self, rel: npt.ArrayLike, beta: npt.ArrayLike) -> np.ndarray:
         a, b = self._beta(beta)
-        disp = a * np.asarray(rel, dtype=np.float64) + b
+        r = np.asarray(rel, dtype=np.float64)
+        disp = np.atleast_1d(a * r + b)
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(disp > 0, 1.0 / np.where(disp > 0, disp, 1.0), np.nan)
+            z = np.reciprocal(disp)
+        z[~(disp > 0)] = np.nan
+        return z.reshape(r.shape)
 
     def jacobian(self, rel: npt.ArrayLike, beta: npt.ArrayLike) -> np.ndarray:
         z = self.apply(rel, beta)
