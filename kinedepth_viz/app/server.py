@@ -39,6 +39,7 @@ class App:
         config: EstimatorConfig | None = None,
         display: DisplayConfig | None = None,
         image_width: int = 320,
+        robot_meshes: str = "visual",
     ) -> None:
         self.session = session
         self.state = AppState(len(session), config or session.config,
@@ -48,7 +49,7 @@ class App:
         try:
             self.server.gui.configure_theme(show_share_button=False, control_width="large")
             self.server.gui.set_panel_label("KineDepth-Viz")
-            self.scene = SceneView(self.server, session)
+            self.scene = SceneView(self.server, session, robot_meshes=robot_meshes)
             self.controls = Controls(self.server, session, self.state)
             self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt)
             self.tuner = Tuner(session, on_progress=self._on_progress)
