@@ -11,7 +11,8 @@ Methods are named presets (``METHODS``): an estimator of ``estimators.make_estim
 overrides and an observation source. The paper's variants ("kf", "lstm", "hybrid") and the
 baselines keep their defaults; the improved presets differ in one documented way each (Σt,
 regressor family, dense robot-surface observations from ``keypoints.RobotSurfaceSampler``), so the
-ablation table shows what each change does. Errors are always scored at the M keypoints of
+ablation table shows what each change does. The improved presets' Σt and Σo were chosen on seeds
+100..105 (60 and 90 frames), disjoint from the benchmark's default seeds 0..24. Errors are always scored at the M keypoints of
 ``KeypointProjector``, whatever a method observes.
 
 Parallelism: one trajectory per task on a ``spawn`` process pool; every worker sets torch to one
@@ -59,17 +60,17 @@ METHODS: dict[str, MethodSpec] = {
     "affine": MethodSpec("affine", description="per-frame scale and shift in disparity (MiDaS alignment)"),
     "kf_disparity": MethodSpec("kf_disparity", description="KF on 1/Z = a r + b, Σt=0.5I"),
     # --- improvements, one change at a time, then combined
-    "kf_slow": MethodSpec("kf", (("sigma_t", 1e-4),), description="paper KF with Σt=1e-4 I (integrates over time)"),
-    "kf_disparity_slow": MethodSpec("kf_disparity", (("sigma_t", 1e-4),),
-                                    description="disparity KF with Σt=1e-4 I"),
+    "kf_slow": MethodSpec("kf", (("sigma_t", 1e-5),), description="paper KF with Σt=1e-5 I (integrates over time)"),
+    "kf_disparity_slow": MethodSpec("kf_disparity", (("sigma_t", 1e-5),),
+                                    description="disparity KF with Σt=1e-5 I"),
     "lsq_surface": MethodSpec("lsq", observation="surface", description="per-frame poly2 LSQ on robot-surface pixels"),
     "affine_surface": MethodSpec("affine", observation="surface",
                                  description="per-frame disparity scale+shift on robot-surface pixels"),
-    "kf_surface": MethodSpec("kf", (("sigma_t", 1e-4), ("sigma_o", 0.03 * 64)), observation="surface",
-                             description="poly2 KF, Σt=1e-4 I, robot-surface pixels, Σo=0.03·64"),
-    "kf_disparity_surface": MethodSpec("kf_disparity", (("sigma_t", 1e-4), ("sigma_o", 0.03 * 64)),
+    "kf_surface": MethodSpec("kf", (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)), observation="surface",
+                             description="poly2 KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16"),
+    "kf_disparity_surface": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)),
                                        observation="surface",
-                                       description="disparity KF, Σt=1e-4 I, robot-surface pixels, Σo=0.03·64"),
+                                       description="disparity KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16"),
 }
 """Preset name -> MethodSpec. The first six are the product's estimators with their defaults."""
 

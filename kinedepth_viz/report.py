@@ -25,13 +25,13 @@ __all__ = ["ABLATION", "best_method", "markdown_report", "write_figures", "write
 
 ABLATION: tuple[tuple[str, str], ...] = (
     ("paper KF (reference)", "kf"),
-    ("Σt 0.5 I -> 1e-4 I (memory over frames)", "kf_slow"),
+    ("Σt 0.5 I -> 1e-5 I (memory over frames)", "kf_slow"),
     ("regressor poly2 -> inverse_affine (disparity KF)", "kf_disparity"),
-    ("inverse_affine + Σt 1e-4 I", "kf_disparity_slow"),
+    ("inverse_affine + Σt 1e-5 I", "kf_disparity_slow"),
     ("robot-surface pixels, per-frame poly2 LSQ", "lsq_surface"),
     ("robot-surface pixels, per-frame disparity scale+shift", "affine_surface"),
-    ("robot-surface pixels + poly2 KF, Σt 1e-4 I", "kf_surface"),
-    ("robot-surface pixels + disparity KF, Σt 1e-4 I", "kf_disparity_surface"),
+    ("robot-surface pixels + poly2 KF, Σt 1e-5 I", "kf_surface"),
+    ("robot-surface pixels + disparity KF, Σt 1e-5 I", "kf_disparity_surface"),
 )
 """(change, method) rows of the ablation table, each against the paper's KF."""
 
