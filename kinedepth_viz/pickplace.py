@@ -1,0 +1,399 @@
+"""Closed-loop marker pick-and-place in simulation (paper sections "End Effector Control" and
+"Marker pick place task", Table II); the ``kinedepth-viz pick-place`` subcommand.
+
+One control step (paper's loop, repeated until a phase ends or its step cap):
+render the frame (``sim.render.Renderer``) -> simulated relative depth (``SimulatedMde``) ->
+robot keypoints (``KeypointProjector.observe``) -> β_t (the estimator's ``step``) -> goal
+g_t = f(r(g^p), β_t) K^-1 g^p from the detector's pixel (eq. compute_goal) -> end-effector state
+x_t = f(r(γ^x), β_t) K^-1 γ^x (eq. state) -> one LQR action u_t on x_{t+1} = x_t + u_t ->
+``DifferentialIK`` joint step on the Panda, with a null-space term holding the hand's orientation.
+
+End-effector keypoint. The TCP pixel shows what lies between the fingers (marker, table), so γ^x
+is a point on the hand housing's visible face: ``panda_hand`` + (0, 0, 0.03) m, its centre. The
+regressor gives the depth of the surface seen at γ^x; the robot's own mesh gives how far behind
+that surface the keypoint lies along the ray (δ, the same kinematic surface cast that yields o^i),
+and forward kinematics the rigid hand offset from keypoint to TCP. So the TCP estimate is
+``backproject(γ^x, f(r(γ^x), β) + δ) + R_hand (p_tcp - p_x)``: every depth comes from the regressor,
+and a bias of β moves the state and the goals alike, as in the paper.
+
+Goal offsets. The marker's pixel shows its upper surface; its axis lies one radius further along
+the ray, perpendicular to the axis (``axis_point_behind_surface``), and the TCP is sent there
+(plus ``grasp_z_offset_m``, never below a fingertip floor 2 mm above the table: the robot knows the
+table it is mounted on). The cup's centroid pixel shows its outer wall; its axis lies one cup
+radius further (horizontally); the TCP is sent ``release_above_rim_m`` above the rim (table +
+known cup height). A goal whose object is hidden (visible pixels < 70 % of the first frame's, e.g.
+under the gripper) keeps its last 3D value.
+
+The oracle method replaces f(r(.), β) by the ground-truth depth at the same pixels (upper bound).
+Phases: warm-up (static, estimator converges) -> rotate the hand to the marker's yaw (joint 7) ->
+approach above the marker -> descend -> close (grasp check, marker attached on success) -> lift
+-> above the cup -> open (place check). Success criteria: ``pickplace_task``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing as mp
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from .control import DifferentialIK, LQRController
+from .keypoints import KeypointProjector, sample_bilinear
+from .pickplace_task import (
+    CONFIGS,
+    TIP_BELOW_TCP_M,
+    Placement,
+    axis_point_behind_surface,
+    detect,
+    grasp_check,
+    place_check,
+    placed_scenario,
+    sample_placement,
+)
+from .robot import DEFAULT_KEYPOINT_SPEC, KeypointSpec, RobotModel, load_keypoint_spec
+
+DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "oracle")
+EE_KEYPOINT = KeypointSpec(name="ee", link="panda_hand", offset_m=np.array([0.0, 0.0, 0.03]))
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    """Controller and phase settings (defaults used for every reported number)."""
+
+    lqr_Q: float = 1.0
+    lqr_R: float = 0.5
+    max_step_m: float = 0.025
+    """LQR action clamp per control step."""
+    warmup_steps: int = 6
+    rotate_steps: int = 5
+    approach_height_m: float = 0.10
+    grasp_z_offset_m: float = 0.004
+    """TCP this far above the estimated marker axis at the grasp (fingertips 5.5 mm below it)."""
+    lift_m: float = 0.12
+    release_above_rim_m: float = 0.06
+    tol_approach_m: float = 0.01
+    tol_descend_m: float = 0.004
+    tol_transport_m: float = 0.006
+    caps: tuple[int, int, int, int] = (45, 25, 15, 50)
+    """Step caps of approach, descend, lift, transport."""
+    occluded_frac: float = 0.7
+    """A goal is re-detected only while this fraction of its first-frame pixels is visible."""
+
+
+_ROBOT: RobotModel | None = None
+
+
+def _robot() -> RobotModel:
+    global _ROBOT
+    if _ROBOT is None:
+        _ROBOT = RobotModel.load(None, mesh_kind="collision")
+    return _ROBOT
+
+
+def _rot_error(R: np.ndarray, R_des: np.ndarray) -> np.ndarray:
+    """½ Σ r_i × r*_i: zero only at R = R_des (errors below π)."""
+    return 0.5 * np.cross(np.swapaxes(R, -1, -2), R_des.T).sum(axis=-2)
+
+
+def _hold_orientation(robot: RobotModel, q: np.ndarray, R_des: np.ndarray, link: str, arm: np.ndarray,
+                      gain: float = 0.7) -> np.ndarray:
+    """One orientation correction in the null space of the link's position Jacobian."""
+    eps = 1e-6
+    batch = np.repeat(q[None], 1 + 2 * len(arm), axis=0)
+    for k, j in enumerate(arm):
+        batch[1 + 2 * k, j] += eps
+        batch[2 + 2 * k, j] -= eps
+    T = np.asarray(robot.fk(batch)[link], dtype=np.float64)
+    e = _rot_error(T[:, :3, :3], R_des)
+    Jp = ((T[1::2, :3, 3] - T[2::2, :3, 3]) / (2 * eps)).T
+    Jr = -((e[1::2] - e[2::2]) / (2 * eps)).T
+    N = np.eye(len(arm)) - np.linalg.pinv(Jp, rcond=1e-4) @ Jp
+    JrN = Jr @ N
+    dq = N @ (JrN.T @ np.linalg.solve(JrN @ JrN.T + 1e-4 * np.eye(3), gain * e[0]))
+    out = q.copy()
+    out[arm] = np.clip(q[arm] + np.clip(dq, -0.2, 0.2), robot.joint_limits[arm, 0], robot.joint_limits[arm, 1])
+    return out
+
+
+class _Episode:
+    """One trial of one method: the simulator, the estimator and the controller."""
+
+    def __init__(self, method: str, placement: Placement, mde_seed: int, cfg: TaskConfig) -> None:
+        from .estimators import make_estimator
+        from .regressors import get_regressor
+        from .sim.mde_sim import SimulatedMde
+        from .sim.render import Renderer
+        from .sim.scenario import default_scenario
+        from .sim.scene import SimScene
+
+        self.cfg, self.method = cfg, method
+        robot = self.robot = _robot()
+        self.scenario = placed_scenario(default_scenario(), placement)
+        self.scene = SimScene(self.scenario, robot)
+        self.renderer = Renderer(self.scene)
+        self.camera = self.scene.camera
+        self.mde = SimulatedMde(self.scenario.mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
+        self.kp = KeypointProjector(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC))
+        self.ee = KeypointProjector(robot, (EE_KEYPOINT,))
+        self.estimator = None if method == "oracle" else make_estimator(method)
+        self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
+        self.marker, self.cup = self.scenario.object("marker"), self.scenario.object("cup")
+        self.marker_id = self.scene.object_seg_ids["marker"]
+        self.cup_id = self.scene.object_seg_ids["cup"]
+        self.T_marker = self.marker.T_base_object()
+        self.top_z = self.scenario.table.top_z
+        self.q = robot.home_q.copy()
+        self.q[-1] = robot.joint_limits[-1, 1]  # fingers open
+        self.arm = np.array([i for i, n in enumerate(robot.actuated_joint_names) if "finger" not in n])
+        self.lqr = LQRController(Q=cfg.lqr_Q, R=cfg.lqr_R, max_step_m=cfg.max_step_m)
+        self.steps = 0
+        self.n_ref: dict[int, int] = {}
+        self.goal_marker: np.ndarray | None = None
+        self.marker_yaw: float | None = None
+        self.goal_cup: np.ndarray | None = None
+        self.held: np.ndarray | None = None  # T_tcp_marker while grasped
+        self.x_hat: np.ndarray | None = None
+        self.state_err: list[float] = []
+
+    # ------------------------------------------------------------------ perception
+    def _frame(self) -> None:
+        """Render, relative depth, β, detections and the state estimate of the current q."""
+        poses = {"marker": self.T_marker}
+        out = self.renderer.render(self.q, poses)
+        self.steps += 1
+        rel = self.mde.predict(out.depth_m, seg=out.seg, transparent_mask=out.see_through_mask,
+                               behind_depth_m=out.behind_depth_m)
+        self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
+        if self.estimator is not None:
+            self.beta = self.estimator.step(self.kp.observe(self.q, self.camera, rel)).mean
+        self._update_goals()
+        self._update_state()
+
+    def _depth(self, uv: np.ndarray) -> np.ndarray:
+        """Metric depth at pixels (N, 2): f(r(uv), β), or the ground truth for the oracle."""
+        if self.estimator is None:
+            return sample_bilinear(self.depth_gt, uv)
+        return np.asarray(self.regressor.apply(sample_bilinear(self.rel, uv), self.beta), dtype=np.float64)
+
+    def _lift(self, uv: np.ndarray) -> np.ndarray:
+        uv = np.asarray(uv, float).reshape(-1, 2)
+        return self.camera.backproject(uv, self._depth(uv))
+
+    def _visible(self, det: Any, seg_id: int) -> bool:
+        if det is None:
+            return False
+        self.n_ref.setdefault(seg_id, det.num_px)
+        u, v = np.round(det.uv_px).astype(int)
+        return det.num_px >= self.cfg.occluded_frac * self.n_ref[seg_id] and self.seg[v, u] == seg_id
+
+    def _update_goals(self) -> None:
+        if self.held is None:
+            det = detect(self.seg, self.marker_id)
+            if self._visible(det, self.marker_id):
+                p = self._lift(np.vstack([det.uv_px, det.axis_end_px]))
+                axis = p[2] - p[1]
+                axis[2] = 0.0  # the marker lies on the table
+                if np.all(np.isfinite(p)) and np.linalg.norm(axis) > 1e-4:
+                    self.goal_marker = axis_point_behind_surface(self.camera, det.uv_px, p[0], axis,
+                                                                 self.marker.size[0])
+                    self.marker_yaw = math.atan2(axis[1], axis[0])
+        det = detect(self.seg, self.cup_id)
+        if self._visible(det, self.cup_id):
+            p = self._lift(det.uv_px)[0]
+            if np.all(np.isfinite(p)):
+                self.goal_cup = axis_point_behind_surface(self.camera, det.uv_px, p, np.array([0.0, 0.0, 1.0]),
+                                                          self.cup.size[0])
+
+    def _update_state(self) -> None:
+        ob = self.ee.observe(self.q, self.camera)
+        T = self.robot.fk(self.q)
+        p_x = self.ee.keypoints_base(self.q)[0]
+        p_tcp = T["panda_hand_tcp"][:3, 3]
+        if ob.visible[0] and np.isfinite(ob.depth_m[0]):
+            _, z_kp = self.camera.project(p_x[None])
+            delta = float(z_kp[0] - ob.depth_m[0])  # keypoint behind the surface its pixel shows (mesh)
+            z = self._depth(ob.uv_px)[0] + delta
+            if np.isfinite(z) and z > 0:
+                self.x_hat = self.camera.backproject(ob.uv_px, np.array([z]))[0] + (p_tcp - p_x)
+        # else keep the model prediction x_t + u_t made by the last action
+        if self.x_hat is not None:
+            self.state_err.append(float(np.linalg.norm(self.x_hat - p_tcp)))
+
+    # ------------------------------------------------------------------ control
+    def _goal_tcp_marker(self, above: float) -> np.ndarray:
+        g = self.goal_marker.copy()
+        g[2] = max(g[2] + self.cfg.grasp_z_offset_m, self.top_z + TIP_BELOW_TCP_M + 0.002) + above
+        return g
+
+    def _act(self, goal: np.ndarray) -> None:
+        u = self.lqr.action(self.x_hat, goal)
+        q = self.dik.step(self.q, u)
+        q = _hold_orientation(self.robot, q, self.R_des, "panda_hand_tcp", self.arm)
+        self.q = q
+        self.x_hat = self.x_hat + u  # model prediction, replaced by the next measurement
+        if self.held is not None:
+            self.T_marker = self.robot.fk(self.q)["panda_hand_tcp"] @ self.held
+
+    def _servo(self, goal_fn: Any, tol: float, cap: int) -> None:
+        for _ in range(cap):
+            goal = goal_fn()
+            if np.linalg.norm(self.x_hat - goal) < tol:
+                return
+            self._act(goal)
+            self._frame()
+
+    def run(self) -> dict[str, Any]:
+        cfg, robot = self.cfg, self.robot
+        for _ in range(cfg.warmup_steps):
+            self._frame()
+        if self.goal_marker is None or self.goal_cup is None or self.x_hat is None:
+            return {"success": False, "grasp": False, "place": False, "reason": "not_detected", "steps": self.steps}
+        # rotate joint 7 so that the hand's x axis lies along the marker (the hand points down at home)
+        T0 = robot.fk(self.q)["panda_hand_tcp"]
+        q_test = self.q.copy()
+        q_test[6] += 0.1
+        dyaw = math.atan2(*robot.fk(q_test)["panda_hand_tcp"][1::-1, 0]) - math.atan2(*T0[1::-1, 0])
+        dyaw_dq = ((dyaw + math.pi) % (2 * math.pi) - math.pi) / 0.1
+        d = (self.marker_yaw - math.atan2(T0[1, 0], T0[0, 0]) + math.pi / 2) % math.pi - math.pi / 2
+        q7 = float(np.clip(self.q[6] + d / dyaw_dq, *robot.joint_limits[6]))
+        for q7_t in np.linspace(self.q[6], q7, cfg.rotate_steps + 1)[1:]:
+            self.q[6] = q7_t
+            self._frame()
+        R_now = robot.fk(self.q)["panda_hand_tcp"][:3, :3]
+        z = np.array([0.0, 0.0, -1.0])
+        x = R_now[:, 0] - (R_now[:, 0] @ z) * z
+        x /= np.linalg.norm(x)
+        self.R_des = np.stack([x, np.cross(z, x), z], axis=1)
+        self.dik = DifferentialIK(robot, "panda_hand_tcp", q_home=self.q.copy())
+        a, dsc, li, tr = cfg.caps
+        self._servo(lambda: self._goal_tcp_marker(cfg.approach_height_m), cfg.tol_approach_m, a)
+        self._servo(lambda: self._goal_tcp_marker(0.0), cfg.tol_descend_m, dsc)
+        T_tcp = robot.fk(self.q)["panda_hand_tcp"]
+        m_true = self.T_marker[:3, 3]
+        grasp = grasp_check(T_tcp, m_true, self.T_marker[:3, 2], radius=self.marker.size[0],
+                            length=self.marker.size[1], table_top_z=self.top_z)
+        res: dict[str, Any] = {
+            "grasp": grasp.success, "grasp_reason": grasp.reason,
+            "grasp_error_mm": [round(v, 2) for v in grasp.error_tcp_mm],
+            "grasp_yaw_error_deg": round(grasp.yaw_error_deg, 2),
+            "marker_goal_error_mm": round(float(np.linalg.norm(self.goal_marker - m_true)) * 1000, 2),
+        }
+        if grasp.success:
+            self.q[-1] = self.marker.size[0]  # fingers on the marker
+            self.held = np.linalg.inv(T_tcp) @ self.T_marker
+            self._frame()
+            x_lift = self.x_hat.copy()
+            self._servo(lambda: x_lift + np.array([0.0, 0.0, cfg.lift_m]), cfg.tol_approach_m, li)
+            rim_z = self.top_z + self.cup.size[1]
+            self._servo(lambda: np.r_[self.goal_cup[:2], rim_z + cfg.release_above_rim_m], cfg.tol_transport_m, tr)
+            cup_xy = np.asarray(self.cup.position[:2])
+            place = place_check(self.T_marker[:3, 3], cup_xy, cup_inner_radius=self.cup.size[0] - self.cup.size[2],
+                                rim_z=rim_z, marker_radius=self.marker.size[0])
+            res.update({"place": place.success, "place_reason": place.reason,
+                        "release_error_mm": round(place.horizontal_error_mm, 2),
+                        "release_height_above_rim_mm": round(place.height_above_rim_mm, 2),
+                        "cup_goal_error_mm": round(float(np.hypot(*(self.goal_cup[:2] - cup_xy))) * 1000, 2)})
+        else:
+            res.update({"place": False, "place_reason": "no_grasp", "release_error_mm": None})
+        res["success"] = bool(res["grasp"] and res["place"])
+        res["reason"] = "ok" if res["success"] else (res["grasp_reason"] if not grasp.success else res["place_reason"])
+        res["steps"] = self.steps
+        res["state_error_mm_median"] = round(float(np.median(self.state_err)) * 1000, 2) if self.state_err else None
+        return res
+
+
+def run_trial(method: str, placement: Placement, mde_seed: int, cfg: TaskConfig = TaskConfig()) -> dict[str, Any]:
+    """One closed-loop pick-and-place trial; returns its JSON-ready details."""
+    t0 = time.perf_counter()
+    res = _Episode(method, placement, mde_seed, cfg).run()
+    res["wall_s"] = round(time.perf_counter() - t0, 2)
+    return res
+
+
+def trial_placements(trials: int, seed: int) -> list[tuple[Placement, int]]:
+    """The placements (configs cycling easy, intermediate, hard) and MDE seeds of a run."""
+    from .sim.scenario import default_scenario
+
+    sc = default_scenario()
+    out = []
+    for k in range(trials):
+        ss = np.random.SeedSequence([seed, k])
+        place_ss, mde_ss = ss.spawn(2)
+        out.append((sample_placement(sc, CONFIGS[k % 3], np.random.default_rng(place_ss)),
+                    int(mde_ss.generate_state(1)[0])))
+    return out
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _job(args: tuple[str, int, Placement, int]) -> tuple[str, int, dict[str, Any]]:
+    method, k, placement, mde_seed = args
+    return method, k, run_trial(method, placement, mde_seed)
+
+
+def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = DEFAULT_METHODS,
+                   workers: int = 1, progress: bool = True) -> dict[str, Any]:
+    """Run every method on the same ``trials`` placements; the JSON of ``kinedepth-viz pick-place``.
+
+    Deterministic for a seed (each trial's randomness comes from ``SeedSequence([seed, k])``,
+    independent of the worker it runs on).
+    """
+    from tqdm import tqdm
+
+    from .estimators import ESTIMATORS
+
+    methods = list(dict.fromkeys(methods))
+    for m in methods:
+        if m != "oracle" and m not in ESTIMATORS:
+            raise ValueError(f"unknown method {m!r}; valid: {', '.join([*ESTIMATORS, 'oracle'])}")
+    if trials < 1 or workers < 1:
+        raise ValueError("trials and workers must be >= 1")
+    t0 = time.perf_counter()
+    plan = trial_placements(trials, seed)
+    jobs = [(m, k, p, s) for m in methods for k, (p, s) in enumerate(plan)]
+    results: dict[tuple[str, int], dict[str, Any]] = {}
+    bar = tqdm(total=len(jobs), desc="pick-place", unit="trial", disable=not progress, dynamic_ncols=True)
+    if workers == 1:
+        _worker_init()
+        for job in jobs:
+            m, k, r = _job(job)
+            results[m, k] = r
+            bar.update()
+    else:
+        with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
+            for m, k, r in pool.imap_unordered(_job, jobs):
+                results[m, k] = r
+                bar.update()
+    bar.close()
+    out: dict[str, Any] = {"methods": {}, "trials": trials, "seed": seed,
+                           "placements": [dataclasses.asdict(p) for p, _ in plan],
+                           "task": dataclasses.asdict(TaskConfig())}
+    for m in methods:
+        per = [dict(results[m, k], trial=k, config=plan[k][0].config) for k in range(trials)]
+        by = {}
+        for c in CONFIGS:
+            sel = [r["success"] for r in per if r["config"] == c]
+            by[c] = round(float(np.mean(sel)), 4) if sel else None
+        lat = [abs(r["grasp_error_mm"][1]) for r in per if r.get("grasp_error_mm")]
+        rel_err = [r["release_error_mm"] for r in per if r.get("release_error_mm") is not None]
+        out["methods"][m] = {
+            "success_rate": round(float(np.mean([r["success"] for r in per])), 4),
+            "by_config": by,
+            "trials": trials,
+            "grasp_rate": round(float(np.mean([r["grasp"] for r in per])), 4),
+            "place_rate_given_grasp": (round(float(np.mean([r["place"] for r in per if r["grasp"]])), 4)
+                                       if any(r["grasp"] for r in per) else None),
+            "median_grasp_lateral_error_mm": round(float(np.median(lat)), 2) if lat else None,
+            "median_release_error_mm": round(float(np.median(rel_err)), 2) if rel_err else None,
+            "per_trial": per,
+        }
+    out["wall_s"] = round(time.perf_counter() - t0, 1)
+    return out
