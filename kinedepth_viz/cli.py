@@ -209,6 +209,33 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- pick-place
+def _pick_place_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trials", type=int, default=25, help="placements per method (default 25, configs cycle easy/intermediate/hard)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the placements and the simulated MDE (default 0)")
+    p.add_argument("--method", nargs="+", default=None,
+                   help="estimators and/or 'oracle' (default: kf lstm hybrid lsq affine oracle)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (spawn, 1 torch thread each)")
+    p.add_argument("--json", required=True, help="output JSON file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _pick_place(args: argparse.Namespace) -> int:
+    import json
+
+    from .pickplace import DEFAULT_METHODS, run_pick_place
+
+    if args.trials < 1 or args.workers < 1 or args.seed < 0:
+        raise CliError("--trials and --workers must be >= 1, --seed >= 0")
+    res = run_pick_place(trials=args.trials, seed=args.seed, methods=args.method or DEFAULT_METHODS,
+                         workers=args.workers, progress=not args.no_progress)
+    with open(args.json, "w", encoding="utf-8") as f:
+        json.dump(res, f, indent=1)
+    for name, m in res["methods"].items():
+        print(f"{name:>8}: success {m['success_rate']:.0%} {m['by_config']}", file=sys.stderr)
+    return 0
+
+
 SUBCOMMANDS: dict[str, Subcommand] = {
     "generate": Subcommand("simulate a scenario and write a recording", _generate_args, _generate),
     "eval": Subcommand("keypoint and scene depth error of each method on a recording", _eval_args, _eval),
@@ -216,6 +243,8 @@ SUBCOMMANDS: dict[str, Subcommand] = {
                             _fit_table_args, _fit_table),
     "serve": Subcommand("the browser app: replay a recording with live metric depth", _serve_args, _serve),
     "export": Subcommand("write a static .viser scene of a replay (no Python server needed)", _export_args, _export),
+    "pick-place": Subcommand("closed-loop marker pick-and-place in simulation (paper Table II)",
+                             _pick_place_args, _pick_place),
     "benchmark": Subcommand("Table I over many simulated trajectories: markdown, JSON, PNG figures",
                             _benchmark_args, _benchmark),
 }

@@ -57,7 +57,9 @@ from .pickplace_task import (
 from .robot import DEFAULT_KEYPOINT_SPEC, KeypointSpec, RobotModel, load_keypoint_spec
 
 DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "oracle")
-EE_KEYPOINT = KeypointSpec(name="ee", link="panda_hand", offset_m=np.array([0.0, 0.0, 0.03]))
+EE_KEYPOINTS = tuple(KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.array([0.0, y, 0.03]))
+                     for i, y in enumerate((0.0, -0.05, 0.05)))
+"""End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +84,10 @@ class TaskConfig:
     """Step caps of approach, descend, lift, transport."""
     occluded_frac: float = 0.7
     """A goal is re-detected only while this fraction of its first-frame pixels is visible."""
+    goal_alpha: float = 0.15
+    """Weight of a new goal measurement in the goals' running (exponential) mean: objects are static."""
+    state_alpha: float = 0.35
+    """Weight of the regressor's state measurement against the model prediction x_t + u_t."""
 
 
 _ROBOT: RobotModel | None = None
@@ -138,7 +144,7 @@ class _Episode:
         self.camera = self.scene.camera
         self.mde = SimulatedMde(self.scenario.mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
         self.kp = KeypointProjector(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC))
-        self.ee = KeypointProjector(robot, (EE_KEYPOINT,))
+        self.ee = KeypointProjector(robot, EE_KEYPOINTS)
         self.estimator = None if method == "oracle" else make_estimator(method)
         self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
         self.marker, self.cup = self.scenario.object("marker"), self.scenario.object("cup")
@@ -190,35 +196,57 @@ class _Episode:
         u, v = np.round(det.uv_px).astype(int)
         return det.num_px >= self.cfg.occluded_frac * self.n_ref[seg_id] and self.seg[v, u] == seg_id
 
+    def _blend(self, old: np.ndarray | None, new: np.ndarray) -> np.ndarray:
+        return new if old is None else old + self.cfg.goal_alpha * (new - old)
+
     def _update_goals(self) -> None:
         if self.held is None:
             det = detect(self.seg, self.marker_id)
             if self._visible(det, self.marker_id):
-                p = self._lift(np.vstack([det.uv_px, det.axis_end_px]))
-                axis = p[2] - p[1]
-                axis[2] = 0.0  # the marker lies on the table
-                if np.all(np.isfinite(p)) and np.linalg.norm(axis) > 1e-4:
-                    self.goal_marker = axis_point_behind_surface(self.camera, det.uv_px, p[0], axis,
-                                                                 self.marker.size[0])
-                    self.marker_yaw = math.atan2(axis[1], axis[0])
+                v, u = np.nonzero(self.seg == self.marker_id)
+                p = self._lift(np.stack([u, v], axis=1).astype(np.float64))
+                p = p[np.all(np.isfinite(p), axis=1)]
+                if len(p) >= 3:
+                    c = p.mean(axis=0)  # centroid of the visible surface
+                    w, V = np.linalg.eigh(np.cov((p[:, :2] - c[:2]).T))
+                    axis = np.r_[V[:, -1], 0.0]  # the marker lies on the table
+                    # the area-weighted visible half of a cylinder is (pi/4) r in front of its axis
+                    g = axis_point_behind_surface(self.camera, det.uv_px, c, axis, math.pi / 4 * self.marker.size[0])
+                    self.goal_marker = self._blend(self.goal_marker, g)
+                    yaw = math.atan2(axis[1], axis[0])
+                    if self.marker_yaw is not None:  # axis sign is arbitrary: keep the nearer one
+                        yaw = self.marker_yaw + ((yaw - self.marker_yaw + math.pi / 2) % math.pi - math.pi / 2)
+                    self.marker_yaw = yaw if self.marker_yaw is None else self._blend(
+                        np.array(self.marker_yaw), np.array(yaw)).item()
         det = detect(self.seg, self.cup_id)
         if self._visible(det, self.cup_id):
-            p = self._lift(det.uv_px)[0]
-            if np.all(np.isfinite(p)):
-                self.goal_cup = axis_point_behind_surface(self.camera, det.uv_px, p, np.array([0.0, 0.0, 1.0]),
-                                                          self.cup.size[0])
+            # median depth of the cup pixels in a 5x5 window: the wall the centroid ray hits
+            u0, v0 = np.round(det.uv_px).astype(int)
+            vv, uu = np.mgrid[v0 - 2:v0 + 3, u0 - 2:u0 + 3]
+            ok = (vv >= 0) & (uu >= 0) & (vv < self.seg.shape[0]) & (uu < self.seg.shape[1])
+            vv, uu = vv[ok], uu[ok]
+            sel = self.seg[vv, uu] == self.cup_id
+            z = np.nanmedian(self._depth(np.stack([uu[sel], vv[sel]], axis=1).astype(np.float64)))
+            if np.isfinite(z) and z > 0:
+                p = self.camera.backproject(det.uv_px[None], np.array([z]))[0]
+                g = axis_point_behind_surface(self.camera, det.uv_px, p, np.array([0.0, 0.0, 1.0]), self.cup.size[0])
+                self.goal_cup = self._blend(self.goal_cup, g)
 
     def _update_state(self) -> None:
         ob = self.ee.observe(self.q, self.camera)
-        T = self.robot.fk(self.q)
-        p_x = self.ee.keypoints_base(self.q)[0]
-        p_tcp = T["panda_hand_tcp"][:3, 3]
-        if ob.visible[0] and np.isfinite(ob.depth_m[0]):
-            _, z_kp = self.camera.project(p_x[None])
-            delta = float(z_kp[0] - ob.depth_m[0])  # keypoint behind the surface its pixel shows (mesh)
-            z = self._depth(ob.uv_px)[0] + delta
-            if np.isfinite(z) and z > 0:
-                self.x_hat = self.camera.backproject(ob.uv_px, np.array([z]))[0] + (p_tcp - p_x)
+        p_tcp = self.robot.fk(self.q)["panda_hand_tcp"][:3, 3]
+        p_x = self.ee.keypoints_base(self.q)
+        vis = ob.visible & np.isfinite(ob.depth_m)
+        if vis.any():
+            _, z_kp = self.camera.project(p_x[vis])
+            delta = z_kp - ob.depth_m[vis]  # keypoints behind the surface their pixels show (robot mesh)
+            z = self._depth(ob.uv_px[vis]) + delta
+            ok = np.isfinite(z) & (z > 0)
+            if ok.any():
+                x_tcp = self.camera.backproject(ob.uv_px[vis][ok], z[ok]) + (p_tcp - p_x[vis][ok])
+                meas = x_tcp.mean(axis=0)
+                a = self.cfg.state_alpha
+                self.x_hat = meas if self.x_hat is None else self.x_hat + a * (meas - self.x_hat)
         # else keep the model prediction x_t + u_t made by the last action
         if self.x_hat is not None:
             self.state_err.append(float(np.linalg.norm(self.x_hat - p_tcp)))
