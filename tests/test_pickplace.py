@@ -1,0 +1,156 @@
+"""Tests of the marker pick-and-place task: success criteria on hand-made poses, the detector and
+goal offset on analytic geometry, the oracle closed loop grasping in an easy placement, and the
+CLI writing the documented JSON."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from kinedepth_viz.camera import PinholeCamera
+from kinedepth_viz.cli import run as cli_run
+from kinedepth_viz.pickplace import run_trial, trial_placements
+from kinedepth_viz.pickplace_task import (
+    TIP_BELOW_TCP_M,
+    axis_point_behind_surface,
+    classify,
+    detect,
+    grasp_check,
+    place_check,
+)
+
+R_M, L_M = 0.01, 0.13
+
+
+def _tcp_down(p: tuple[float, float, float], yaw: float = 0.0) -> np.ndarray:
+    """TCP pose pointing down (z = -Z), hand x at azimuth ``yaw``."""
+    x = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    T[:3, 3] = p
+    return T
+
+
+# ----------------------------------------------------------------------------- criteria
+def test_grasp_centred_succeeds() -> None:
+    r = grasp_check(_tcp_down((0.5, 0.0, 0.014)), np.array([0.5, 0.0, 0.01]), np.array([1.0, 0, 0]),
+                    radius=R_M, length=L_M)
+    assert r.success and r.reason == "ok"
+    np.testing.assert_allclose(r.error_tcp_mm, (0.0, 0.0, 4.0), atol=1e-9)
+
+
+@pytest.mark.parametrize(("offset", "reason"), [
+    ((0.0, 0.029, 0.0), "ok"),  # 29 mm across: just inside 40 - 10 mm
+    ((0.0, 0.031, 0.0), "lateral"),
+    ((0.0, -0.031, 0.0), "lateral"),
+    ((0.053, 0.0, 0.0), "ok"),  # along the axis: 65 - 11 = 54 mm
+    ((0.056, 0.0, 0.0), "along_axis"),
+])
+def test_grasp_lateral_and_axial_tolerances(offset: tuple[float, float, float], reason: str) -> None:
+    # hand x along base x (the marker's axis), so base offsets map to TCP x, -y directly
+    m = np.array([0.5, 0.0, 0.01]) + np.asarray(offset)
+    r = grasp_check(_tcp_down((0.5, 0.0, 0.014)), m, np.array([1.0, 0, 0]), radius=R_M, length=L_M)
+    assert r.reason == reason
+
+
+def test_grasp_vertical_window_and_table() -> None:
+    m, a = np.array([0.5, 0.0, 0.01]), np.array([1.0, 0, 0])
+    # TCP 1 cm above the marker centre: tips (9.5 mm below the TCP) above the centre -> miss
+    assert grasp_check(_tcp_down((0.5, 0, 0.02)), m, a, radius=R_M, length=L_M).reason == "vertical"
+    # TCP at 9 mm above: tips 0.5 mm below the centre -> ok
+    assert grasp_check(_tcp_down((0.5, 0, 0.019)), m, a, radius=R_M, length=L_M).success
+    # tips 6 mm into the table
+    z_tcp = TIP_BELOW_TCP_M - 0.006
+    assert grasp_check(_tcp_down((0.5, 0, z_tcp)), m, a, radius=R_M, length=L_M).reason == "table_collision"
+
+
+def test_grasp_yaw_limit_is_rod_fit_between_fingers() -> None:
+    m = np.array([0.5, 0.0, 0.01])
+    limit = math.degrees(math.asin((0.08 - 2 * R_M) / L_M))  # 27.5 deg
+    for yaw, ok in ((limit - 1, True), (limit + 1, False)):
+        a = np.array([math.cos(math.radians(yaw)), math.sin(math.radians(yaw)), 0.0])
+        r = grasp_check(_tcp_down((0.5, 0, 0.014)), m, a, radius=R_M, length=L_M)
+        assert r.success is ok and (ok or r.reason == "yaw")
+        assert r.yaw_error_deg == pytest.approx(yaw)
+
+
+def test_place_check_cases() -> None:
+    kw = dict(cup_inner_radius=0.039, rim_z=0.10, marker_radius=R_M)
+    assert place_check(np.array([0.3, 0.2, 0.15]), np.array([0.3, 0.2]), **kw).success
+    r = place_check(np.array([0.3 + 0.03, 0.2 + 0.03, 0.15]), np.array([0.3, 0.2]), **kw)
+    assert not r.success and r.reason == "outside_opening"
+    assert r.horizontal_error_mm == pytest.approx(1000 * math.hypot(0.03, 0.03))
+    r = place_check(np.array([0.3, 0.2, 0.105]), np.array([0.3, 0.2]), **kw)
+    assert r.reason == "below_rim" and r.height_above_rim_mm == pytest.approx(-5.0)
+
+
+# ----------------------------------------------------------------------------- geometry
+def test_detect_centroid_and_axis() -> None:
+    seg = np.zeros((40, 60), np.int32)
+    seg[20:23, 10:41] = 7  # a horizontal bar, rows 20..22, columns 10..40
+    d = detect(seg, 7)
+    np.testing.assert_allclose(d.uv_px, (25.0, 21.0))
+    assert d.num_px == 3 * 31
+    assert abs(d.axis_end_px[1, 1] - d.axis_end_px[0, 1]) < 1e-9  # axis along u
+    assert detect(seg, 3) is None
+
+
+def test_axis_point_behind_surface_on_a_real_cylinder() -> None:
+    cam = PinholeCamera.look_at((1.5, 0.6, 1.0), (0.35, 0.0, 0.3), width=320, height=240, fx=260, fy=260,
+                                cx=159.5, cy=119.5)
+    axis_pt, axis_dir, r = np.array([0.5, 0.1, 0.01]), np.array([0.0, 1.0, 0.0]), 0.01
+    uv, _ = cam.project(axis_pt[None])
+    d = axis_pt - cam.position_base
+    d /= np.linalg.norm(d)
+    # ray-cylinder entry point, closed form: |(o + t d - c) x a| = r
+    o = cam.position_base - axis_pt
+    dp, op = d - (d @ axis_dir) * axis_dir, o - (o @ axis_dir) * axis_dir
+    A, B, C = dp @ dp, 2 * dp @ op, op @ op - r * r
+    t = (-B - math.sqrt(B * B - 4 * A * C)) / (2 * A)
+    hit = cam.position_base + t * d
+    np.testing.assert_allclose(axis_point_behind_surface(cam, uv[0], hit, axis_dir, r), axis_pt, atol=1e-9)
+
+
+def test_classify_bands() -> None:
+    cam = np.array([1.5, 0.6])
+    xy = np.array([0.3, -0.2])  # 1.44 m away
+    v = xy - cam
+    across = math.atan2(v[1], v[0]) + math.pi / 2
+    assert classify(cam, xy, across + math.radians(10)) == "easy"
+    assert classify(cam, xy, across + math.radians(50)) == "hard"
+    assert classify(cam, xy, across + math.radians(80)) is None
+    near = np.array([0.65, 0.25])  # 0.92 m: near the camera, hard even lying across the view
+    v = near - cam
+    assert classify(cam, near, math.atan2(v[1], v[0]) + math.pi / 2) == "hard"
+
+
+# ----------------------------------------------------------------------------- closed loop
+def test_oracle_closed_loop_grasps_easy_placement() -> None:
+    placement, mde_seed = trial_placements(1, 0)[0]
+    assert placement.config == "easy"
+    res = run_trial("oracle", placement, mde_seed)
+    assert res["grasp"], res
+    assert abs(res["grasp_error_mm"][1]) < 10.0  # across the fingers
+    assert res["marker_goal_error_mm"] < 15.0
+
+
+def test_cli_pick_place_json(tmp_path) -> None:
+    out = tmp_path / "pp.json"
+    code = cli_run(["pick-place", "--trials", "2", "--method", "oracle", "--json", str(out), "--no-progress"])
+    assert code == 0
+    res = json.loads(out.read_text())
+    m = res["methods"]["oracle"]
+    assert m["trials"] == 2 and 0.0 <= m["success_rate"] <= 1.0
+    assert set(m["by_config"]) == {"easy", "intermediate", "hard"}
+    assert m["by_config"]["hard"] is None  # 2 trials: easy and intermediate only
+    assert len(m["per_trial"]) == 2 and {"grasp_error_mm", "release_error_mm", "success"} <= set(m["per_trial"][0])
+
+
+def test_cli_pick_place_bad_input(tmp_path, capsys) -> None:
+    assert cli_run(["pick-place", "--trials", "0", "--json", str(tmp_path / "x.json")]) == 2
+    assert cli_run(["pick-place", "--method", "nope", "--trials", "1", "--json", str(tmp_path / "x.json")]) == 1
+    assert "unknown method" in capsys.readouterr().err
