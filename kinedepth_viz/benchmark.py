@@ -35,7 +35,7 @@ import numpy as np
 
 from .evaluation import ORACLES, TaskRegion, keypoint_abs_errors, oracle_depth, sample_nearest, scene_abs_error
 
-__all__ = ["METHODS", "PAPER_METHODS", "MethodSpec", "default_methods", "run_benchmark", "run_trajectory"]
+__all__ = ["METHODS", "PAPER_METHODS", "MethodSpec", "default_methods", "make_method", "run_benchmark", "run_trajectory"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,11 +83,24 @@ def default_methods() -> tuple[str, ...]:
     return tuple(METHODS)
 
 
-def _make(name: str):  # -> Estimator
-    from .estimators import make_estimator
+def make_method(name: str) -> tuple[Any, str]:
+    """(estimator, observation source) of a preset of ``METHODS`` or any ``make_estimator`` name.
 
-    spec = METHODS[name]
-    return make_estimator(spec.estimator, **dict(spec.options))
+    Raises:
+        ValueError: unknown name.
+    """
+    from .estimators import ESTIMATORS, make_estimator
+
+    if name in METHODS:
+        spec = METHODS[name]
+        return make_estimator(spec.estimator, **dict(spec.options)), spec.observation
+    if name in ESTIMATORS:
+        return make_estimator(name), "keypoints"
+    raise ValueError(f"unknown method {name!r}; valid: {', '.join(dict.fromkeys([*METHODS, *ESTIMATORS]))}")
+
+
+def _make(name: str):  # -> Estimator
+    return make_method(name)[0]
 
 
 def _check_methods(methods: Sequence[str]) -> list[str]:

@@ -294,7 +294,8 @@ def evaluate_recording(
 
     Args:
         data: recording folder (needs relative and GT depth).
-        methods: estimator names for ``estimators.make_estimator`` (paper defaults).
+        methods: estimator names for ``estimators.make_estimator`` (paper defaults) or presets of
+            ``benchmark.METHODS`` (e.g. "kf_disparity_slow", "kf_disparity_surface").
         oracles: also score ``oracle_poly2`` and ``oracle_affine`` (see module docstring).
         region: task-space box of the scene error (default ``TaskRegion()``).
         max_frames: use only the first ``max_frames`` frames.
@@ -309,8 +310,8 @@ def evaluate_recording(
     """
     from tqdm import tqdm
 
-    from .estimators import make_estimator
-    from .keypoints import KeypointProjector
+    from .benchmark import make_method
+    from .keypoints import KeypointProjector, RobotSurfaceSampler
     from .pipeline import metric_depth
 
     region = TaskRegion() if region is None else region
@@ -318,9 +319,12 @@ def evaluate_recording(
     for m in methods:
         if m in ORACLES:
             raise ValueError(f"{m!r} is an oracle; it is included unless oracles=False")
-    estimators = {m: make_estimator(m) for m in methods}  # ValueError names an unknown method
+    made = {m: make_method(m) for m in methods}  # ValueError names an unknown method
+    estimators = {m: est for m, (est, _) in made.items()}
+    surface_methods = {m for m, (_, source) in made.items() if source == "surface"}
     rec, robot, spec = _open_for_eval(data)
     projector = KeypointProjector(robot, spec)
+    sampler = RobotSurfaceSampler(robot, rng=0) if surface_methods else None
     names = methods + (list(ORACLES) if oracles else [])
     kp_err: dict[str, list[np.ndarray]] = {m: [] for m in names}
     scene: dict[str, list[float]] = {m: [] for m in names}
@@ -333,12 +337,13 @@ def evaluate_recording(
     for i in tqdm(frames, desc="eval", unit="frame", disable=not progress):
         frame = rec[i]
         obs = projector.observe(frame.q, frame.camera, frame.depth_rel)
+        surf = sampler.observe(frame.q, frame.camera, frame.depth_rel) if sampler is not None else None
         scored = i >= skip_frames
         mask = region.mask(frame.camera, frame.depth_gt_m) if scored else None
         preds: dict[str, np.ndarray] = {}
         for m, est in estimators.items():
             t0 = time.perf_counter()
-            estimate = est.step(obs)
+            estimate = est.step(surf if m in surface_methods else obs)
             depth_m, _ = metric_depth(frame.depth_rel, estimate)
             seconds[m] += time.perf_counter() - t0
             preds[m] = depth_m

@@ -74,7 +74,7 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
         "",
     ]  # fmt: skip
     if command:
-        lines += ["Command:", "", "```", command, "```", ""]
+        lines += ["Command (`make results` runs it for `docs/results.md`):", "", "```", command, "```", ""]
     lines += ["## Table I", ""]
     head = ["method"] + [f"γ^{i + 1} {n}" for i, n in enumerate(names)] + ["scene", "ms/frame"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -117,6 +117,13 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
             cells.append("–" if e is None or ref is None else f"{100 * (e - ref):+.1f}")
             cells += ["–" if _ratio(e, x) is None else f"{_ratio(e, x):.2f}" for x in (o, a)]
             lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "## Notes", "",
+              "- The wall time is the whole run (simulation, rendering, every method, scoring) and depends on "
+              "what else the machine runs; ms/frame is the estimator step plus the metric-depth map only "
+              "(not the observation: the robot-surface ray cast of the `*_surface` methods is extra).",
+              "- The improved presets' Σt and Σo were chosen on seeds 100..105, not on the seeds of this table.",
+              "- Keypoint errors are scored at the M keypoints for every method, including those that "
+              "observe robot-surface pixels instead."]
     lines += ["", "## Figures", ""]
     for f in _FIGURES:
         lines += [f"![{f[:-4]}]({figure_dir.rstrip('/')}/{f})", ""]

@@ -1,0 +1,164 @@
+"""Tests of the multi-trajectory benchmark, its report and the robot-surface observation source.
+
+Small runs (2 trajectories, a few frames, tiny images) check shapes, files and determinism; the
+aggregation is checked against numpy on the per-frame arrays of ``run_trajectory``; the surface
+sampler's depths against an independent ray cast (trimesh's own intersector on the posed meshes).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from kinedepth_viz.benchmark import METHODS, run_benchmark, run_trajectory
+from kinedepth_viz.cli import run as cli_run
+from kinedepth_viz.keypoints import RobotSurfaceSampler
+from kinedepth_viz.report import best_method, markdown_report, write_report
+from kinedepth_viz.robot import RobotModel
+from kinedepth_viz.sim.scenario import default_scenario
+
+SMALL = dict(frames=4, width=96, height=72)
+METHODS_SMALL = ["kf", "lstm", "hybrid", "affine", "kf_disparity_slow", "kf_disparity_surface"]
+
+
+def _nanmean0(x: np.ndarray) -> np.ndarray:
+    """Column means over the finite entries; NaN for a column without any (no warning)."""
+    ok = np.isfinite(x)
+    n = ok.sum(axis=0)
+    return np.where(n > 0, np.where(ok, x, 0.0).sum(axis=0) / np.maximum(n, 1), np.nan)
+
+
+@pytest.fixture(scope="module")
+def small_result() -> dict:
+    return run_benchmark(METHODS_SMALL, trajectories=2, seed=3, workers=1, **SMALL)
+
+
+def test_result_shape(small_result: dict) -> None:
+    res = small_result
+    names = METHODS_SMALL + ["oracle_poly2", "oracle_affine"]
+    assert list(res["methods"]) == names
+    M = len(res["keypoint_names"])
+    assert M == 7 and res["keypoint_names"][-1] == "hand"
+    assert res["seeds"] == [3, 4]
+    for m in names:
+        v = res["methods"][m]
+        assert len(v["keypoint_error_m"]) == M and len(v["keypoint_error_std_m"]) == M
+        assert len(v["per_trajectory_scene_error_m"]) == 2
+        assert v["scene_error_m"] is not None and v["scene_error_m"] > 0
+        assert len(res["traces"]["scene_error_m"][m]) == SMALL["frames"]
+        assert len(res["traces"]["keypoint_pred_m"][m]) == SMALL["frames"]
+    assert set(res["correlation"]["betas"]) == set(names)
+    json.dumps(res, allow_nan=False)  # strict JSON
+
+
+def test_aggregation_matches_numpy_on_per_frame_arrays(small_result: dict) -> None:
+    per = [run_trajectory(s, METHODS_SMALL, **SMALL) for s in (3, 4)]
+    for m in ("kf", "oracle_poly2"):
+        traj_means = np.array([np.nanmean(p["scene_error_m"][m]) for p in per])
+        v = small_result["methods"][m]
+        np.testing.assert_allclose(v["per_trajectory_scene_error_m"], traj_means, rtol=1e-12)
+        np.testing.assert_allclose(v["scene_error_m"], traj_means.mean(), rtol=1e-12)
+        np.testing.assert_allclose(v["scene_error_std_m"], traj_means.std(), rtol=1e-12)
+        kp = np.array([_nanmean0(p["keypoint_error_m"][m]) for p in per])
+        with np.errstate(invalid="ignore"):
+            want = np.where(np.isfinite(kp).all(axis=0), kp.mean(axis=0), np.nan)
+        got = np.array([np.nan if x is None else x for x in v["keypoint_error_m"]])
+        both = np.isfinite(want)
+        np.testing.assert_allclose(got[both], want[both], rtol=1e-12)
+        # keypoint error = |pred - GT| at the keypoint pixel, recomputed from the stored samples
+        p = per[0]
+        np.testing.assert_allclose(np.abs(p["keypoint_pred_m"][m] - p["keypoint_gt_m"]), p["keypoint_error_m"][m],
+                                   equal_nan=True, rtol=1e-12)
+
+
+def test_deterministic_and_independent_of_workers(small_result: dict) -> None:
+    again = run_benchmark(METHODS_SMALL, trajectories=2, seed=3, workers=2, **SMALL)
+    for m, v in small_result["methods"].items():
+        assert again["methods"][m]["per_trajectory_scene_error_m"] == v["per_trajectory_scene_error_m"]
+        assert again["methods"][m]["keypoint_error_m"] == v["keypoint_error_m"]
+    assert again["correlation"] == small_result["correlation"]
+
+
+def test_report_files(small_result: dict, tmp_path) -> None:
+    md = tmp_path / "docs" / "results.md"
+    paths = write_report(small_result, tmp_path / "out", markdown=md, command="kinedepth-viz benchmark ...")
+    data = json.loads(paths["json"].read_text())
+    assert data["methods"].keys() == small_result["methods"].keys()
+    for name in ("scene_error_over_time", "ee_depth", "rel_vs_depth", "scene_error_bars"):
+        png = paths[name]
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+    text = md.read_text()
+    table = [ln for ln in text.splitlines() if ln.startswith("| `")]
+    assert len(table) == len(small_result["methods"])  # Table I rows
+    assert all(ln.count("|") == 7 + 4 for ln in table[: len(small_result["methods"])])  # method, 7 γ, scene, ms
+    assert "](../out/ee_depth.png)" in text
+    assert f"Best estimator: `{best_method(small_result)}`" in text
+
+
+def test_markdown_ablation_and_targets() -> None:
+    def entry(e: float, oracle: bool = False) -> dict:
+        return {"scene_error_m": e, "scene_error_std_m": 0.01, "keypoint_error_m": [0.02], "keypoint_error_std_m": [0.0],
+                "ms_per_frame": 1.0, "description": "", "oracle": oracle}
+
+    res = {"config": {"trajectories": 1, "seed": 0, "frames": 2, "width": 8, "height": 6, "workers": 1},
+           "machine": {"cpus": 2, "platform": "x", "python": "3"}, "wall_s": 1.0, "keypoint_names": ["hand"],
+           "methods": {"kf": entry(0.20), "affine": entry(0.15), "kf_disparity_slow": entry(0.11),
+                       "oracle_poly2": entry(0.10, True)}}
+    text = markdown_report(res)
+    assert "Best estimator: `kf_disparity_slow`" in text
+    assert "ratio **1.10** -> met" in text  # 0.11 / 0.10
+    assert "ratio **0.73** (27 % below) -> met" in text  # 0.11 / 0.15
+    assert "| inverse_affine + Σt 1e-5 I | `kf_disparity_slow` | 11.0 ± 1.0 | -9.0 | 1.10 | 0.73 |" in text
+
+
+# ----------------------------------------------------------------------------- surface sampler
+@pytest.fixture(scope="module")
+def robot() -> RobotModel:
+    return RobotModel.load()
+
+
+def test_surface_samples_have_the_robot_depth_of_an_independent_ray_cast(robot: RobotModel) -> None:
+    cam = default_scenario().camera.to_camera()
+    q = robot.home_q
+    sampler = RobotSurfaceSampler(robot, num_samples=64, rng=0)
+    rel = np.full((cam.height, cam.width), 2.0, dtype=np.float32)
+    obs = sampler.observe(q, cam, rel)
+    assert 0 < obs.num_keypoints <= 64 and obs.valid.all()
+    np.testing.assert_allclose(obs.rel, 2.0)
+    T = robot.fk(q)
+    meshes = robot.link_meshes()
+    posed = trimesh.util.concatenate([meshes[n].copy().apply_transform(T[n]) for n in meshes])
+    d_base = cam.rays_cam(obs.uv_px) @ cam.T_base_cam[:3, :3].T
+    origins = np.tile(cam.position_base, (len(d_base), 1))
+    loc, ray, _ = posed.ray.intersects_location(origins, d_base / np.linalg.norm(d_base, axis=1, keepdims=True),
+                                                multiple_hits=True)
+    for k in range(len(d_base)):  # nearest hit along each ray, as camera z
+        z = (loc[ray == k] - cam.position_base) @ cam.T_cam_base[2, :3]
+        assert z.size and abs(z.min() - obs.depth_m[k]) < 1e-3
+    again = RobotSurfaceSampler(robot, num_samples=64, rng=0).observe(q, cam, rel)
+    np.testing.assert_array_equal(again.uv_px, obs.uv_px)
+
+
+def test_interior_mask_erodes_a_square(robot: RobotModel) -> None:
+    sampler = RobotSurfaceSampler(robot, stride=1, erode_px=2, edge_depth_m=0.05)
+    depth = np.full((20, 20), np.inf)
+    depth[5:15, 5:15] = 1.0
+    depth[5:15, 10:15] = 1.2  # a depth step inside the square: its 2 px each side are edges
+    want = np.zeros((20, 20), dtype=bool)
+    want[7:13, 7:8] = True
+    want[7:13, 12:13] = True
+    np.testing.assert_array_equal(sampler.interior_mask(depth), want)
+
+
+def test_bad_input() -> None:
+    with pytest.raises(ValueError, match="unknown method"):
+        run_benchmark(["nope"], trajectories=1, frames=1)
+    with pytest.raises(ValueError, match="oracle"):
+        run_benchmark(["oracle_poly2"], trajectories=1, frames=1)
+    assert cli_run(["benchmark", "--trajectories", "0", "--out", "/tmp/x"]) == 2
+    assert cli_run(["benchmark", "--method", "nope", "--frames", "1", "--trajectories", "1", "--out", "/tmp/x",
+                    "--no-progress"]) == 1
+    assert all(spec.estimator in ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity") for spec in METHODS.values())
