@@ -17,6 +17,7 @@ may change per frame: H and R are rebuilt for that frame's valid keypoints; none
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -175,6 +176,25 @@ class DisparityKalmanConfig:
     """Σo in depth (m²), scalar or (M,), propagated to disparity as Σo / o⁴ (delta method)."""
     beta0: tuple[float, ...] | None = None
     """Initial (a, b); None: [1, 0] (Z = 1 / r)."""
+    noise_model: Literal["depth", "relative"] = "depth"
+    """``depth``: var(1/o) = Σo / o⁴ (depth noise propagated). ``relative``: the depth model's error
+    is relative in disparity, var(1/o) = (σ_rel / o)² + floor² with σ_rel² = ``sigma_rel``."""
+    sigma_rel: float = 0.0025
+    """``relative`` model: σ_rel² (variance of the relative disparity error; 0.0025 = 5 %)."""
+    disparity_floor: float = 0.0
+    """``relative`` model: std (1/m) added in quadrature, a floor for far keypoints."""
+    gate: float | None = None
+    """Per-keypoint innovation gate on d² = y_i² / S_ii (chi-square, 1 dof): keypoints above it are
+    dropped from the update (thin links, edges where the depth model fails). None: no gate."""
+    huber: float | None = None
+    """Huber weighting instead of a hard gate: R_ii *= max(1, |y_i| / (k √S_ii)), k = this. None: off."""
+    jump_gate: float | None = None
+    """Jump detection (adaptive Q): if the median d² of the frame's keypoints exceeds this, the depth
+    model's scale/shift jumped; P += ``jump_cov`` before gating. None: off."""
+    jump_cov: CovarianceLike = 0.01
+    """Covariance added to P of (a, b) on a detected jump: scalar, (2,) or (2, 2)."""
+    jump_min_keypoints: int = 3
+    """Fewest usable keypoints for the jump test (a median of one or two is an outlier test)."""
 
 
 class DisparityKalmanEstimator(KalmanEstimator):
@@ -185,11 +205,30 @@ class DisparityKalmanEstimator(KalmanEstimator):
         arr = np.asarray(cfg.sigma_o, dtype=np.float64)
         if arr.ndim > 1:
             raise ValueError("kf_disparity: sigma_o must be a scalar or an (M,) per-keypoint variance")
+        if cfg.noise_model not in ("depth", "relative"):
+            raise ValueError(f"kf_disparity: noise_model must be 'depth' or 'relative', got {cfg.noise_model!r}")
+        if not (cfg.sigma_rel > 0 and cfg.disparity_floor >= 0 and np.isfinite(cfg.disparity_floor)):
+            raise ValueError("kf_disparity: need sigma_rel > 0 and disparity_floor >= 0")
+        for name in ("gate", "huber", "jump_gate"):
+            v = getattr(cfg, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"kf_disparity: {name} must be None or > 0, got {v!r}")
+        if cfg.jump_min_keypoints < 1:
+            raise ValueError("kf_disparity: jump_min_keypoints must be >= 1")
         self.disparity_config = cfg
+        self._jump_Q = as_covariance(cfg.jump_cov, 2, "jump_cov", allow_singular=True)
         super().__init__(
             KalmanConfig(sigma0=cfg.sigma0, sigma_t=cfg.sigma_t, sigma_o=cfg.sigma_o, beta0=cfg.beta0, regressor="inverse_affine")
         )
         self.config = cfg
+
+    def reset(self) -> None:
+        """β ← β0, P ← Σ0, and the jump and rejection counters to 0."""
+        super().reset()
+        self.num_jumps = 0
+        """Frames on which a jump was detected (``jump_gate``)."""
+        self.num_rejected = 0
+        """Keypoint observations dropped by the gate so far."""
 
     def _check_regressor(self) -> None:
         pass  # linear in disparity space, which is where this filter works
@@ -198,7 +237,47 @@ class DisparityKalmanEstimator(KalmanEstimator):
         design = self.regressor.disparity_design(obs.rel)
         idx = usable_keypoints(obs, design)
         o = obs.depth_m[idx]
-        var_o = np.diag(observation_noise(self._sigma_o, idx, obs.num_keypoints))
-        with np.errstate(over="ignore"):
-            R = np.diag(var_o / o**4)
-        return 1.0 / o, design[idx], R
+        with np.errstate(over="ignore", divide="ignore"):
+            if self.config.noise_model == "relative":
+                # r = s d + t with a relative error in d: δ(1/o) = a δr ≈ σ_rel · (1/o)
+                var = self.config.sigma_rel / o**2 + self.config.disparity_floor**2
+            else:
+                var = np.diag(observation_noise(self._sigma_o, idx, obs.num_keypoints)) / o**4
+        return 1.0 / o, design[idx], np.diag(var)
+
+    def _robust(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Jump test (inflates P), then the per-keypoint gate or Huber weights on the predicted innovations."""
+        cfg = self.config
+        if z.shape[0] == 0 or (cfg.gate is None and cfg.huber is None and cfg.jump_gate is None):
+            return z, H, R
+
+        def d2() -> np.ndarray:
+            y = z - H @ self._x
+            s = np.einsum("ij,jk,ik->i", H, self.kf.P, H) + np.diag(R)
+            return y * y / s
+
+        e2 = d2()
+        if cfg.jump_gate is not None and z.shape[0] >= cfg.jump_min_keypoints and np.median(e2) > cfg.jump_gate:
+            # most keypoints disagree with the prediction at once: the depth model's scale/shift
+            # jumped (mde.md), not a few bad pixels; widen P so the update re-acquires β
+            self.kf.P = self.kf.P + self._jump_Q
+            self.num_jumps += 1
+            e2 = d2()
+        if cfg.huber is not None:
+            w = np.maximum(1.0, np.sqrt(e2) / cfg.huber)
+            return z, H, R * w[:, None] * w[None, :]
+        if cfg.gate is not None:
+            keep = e2 <= cfg.gate
+            self.num_rejected += int((~keep).sum())
+            return z[keep], H[keep], R[np.ix_(keep, keep)]
+        return z, H, R
+
+    def step(self, obs: Observation) -> BetaEstimate:
+        """Predict, detect a jump, gate the keypoints, then update with the ones kept."""
+        z, H, R = self._measurement(obs)
+        self.predict()
+        z, H, R = self._robust(z, H, R)
+        nis = self.update(z, H, R)
+        return BetaEstimate(
+            mean=self.beta, cov=self.beta_cov, family=self.family, nis=nis, num_used=0 if nis is None else z.shape[0]
+        )
