@@ -236,6 +236,44 @@ def _pick_place(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- import-rosbag
+def _import_rosbag_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", help="ROS1 .bag file or ROS2 bag folder (or its .db3/.mcap file)")
+    p.add_argument("--image-topic", required=True, help="sensor_msgs/Image or CompressedImage topic")
+    p.add_argument("--joint-topic", required=True, help="sensor_msgs/JointState topic")
+    p.add_argument("--camera-info-topic", default=None, help="sensor_msgs/CameraInfo topic (else K in --extrinsics)")
+    p.add_argument("--extrinsics", required=True, help="TOML/JSON with T_cam_base 4x4 (optional K, width, height)")
+    p.add_argument("--out", required=True, help="recording folder to write")
+    p.add_argument("--robot", default="panda", help="'panda' (default) or a URDF path: gives the joint order")
+    p.add_argument("--joint-names", nargs="+", default=None, help="the recording's joint order (instead of the robot's)")
+    p.add_argument("--joint-map", nargs="+", default=[], metavar="ROBOT=BAG", help="robot joint name = name in the bag")
+    p.add_argument("--joint-default", nargs="+", default=[], metavar="JOINT=VALUE",
+                   help="constant value for a joint absent from the bag (e.g. panda_finger_joint1=0.04)")
+    p.add_argument("--keypoints", default=None, help="keypoint spec TOML (default: the Panda's; required with a URDF)")
+    p.add_argument("--stride", type=int, default=1, help="keep every N-th image (default 1)")
+    p.add_argument("--max-frames", type=int, default=None, help="write at most N frames")
+    p.add_argument("--distortion", choices=("undistort", "ignore"), default="undistort",
+                   help="CameraInfo distortion: remap to an ideal pinhole (default) or keep the raw pixels")
+    p.add_argument("--force", action="store_true", help="replace an existing recording at --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _import_rosbag(args: argparse.Namespace) -> int:
+    from .rosbag_import import import_rosbag, parse_assignments
+
+    rep = import_rosbag(
+        args.bag, args.out, image_topic=args.image_topic, joint_topic=args.joint_topic,
+        camera_info_topic=args.camera_info_topic, extrinsics=args.extrinsics, robot=args.robot,
+        joint_names=args.joint_names, joint_map=parse_assignments(args.joint_map, "--joint-map"),
+        joint_defaults=parse_assignments(args.joint_default, "--joint-default", float), keypoints=args.keypoints,
+        stride=args.stride, max_frames=args.max_frames, distortion=args.distortion, force=args.force,
+        progress=not args.no_progress, source=shlex.join([PROG, *args.argv]))
+    for note in rep.notes:
+        print(f"note: {note}", file=sys.stderr)
+    print(f"wrote {rep.num_frames} frames ({rep.fps:.3g} fps) of {rep.images_in_bag} images to {rep.path}", file=sys.stderr)
+    return 0
+
+
 SUBCOMMANDS: dict[str, Subcommand] = {
     "generate": Subcommand("simulate a scenario and write a recording", _generate_args, _generate),
     "eval": Subcommand("keypoint and scene depth error of each method on a recording", _eval_args, _eval),
@@ -247,6 +285,8 @@ SUBCOMMANDS: dict[str, Subcommand] = {
                              _pick_place_args, _pick_place),
     "benchmark": Subcommand("Table I over many simulated trajectories: markdown, JSON, PNG figures",
                             _benchmark_args, _benchmark),
+    "import-rosbag": Subcommand("convert a ROS1/ROS2 bag (images, joint states, camera info) into a recording",
+                                _import_rosbag_args, _import_rosbag),
 }
 
 
