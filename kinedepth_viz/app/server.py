@@ -61,7 +61,10 @@ class App:
         self._running = threading.Event()
         self._done = threading.Event()
         self._loop_thread: threading.Thread | None = None
-        self._config_version = -1
+        # The first whole-recording re-run starts now (it also fills the observation cache).
+        self._config_version = self.state.snapshot().config_version
+        self._rerun_started = time.perf_counter()
+        self.tuner.submit(self.state.config)
         self._plot_generation = -1
         self._shown: tuple | None = None
         self._fps = 0.0

@@ -1,0 +1,117 @@
+"""Serve-loop frame rate with one client connected (a plain websocket client draining messages).
+
+For each (method, recording): start the app on a free port, connect a websocket client with viser's
+subprotocol, wait for the background re-run (so it does not share the CPU), then let the loop run
+unthrottled (playback speed x8 of the recording's fps) for ``--frames`` frames. Prints JSON.
+
+    .venv/bin/python benchmarks/app_loop.py --data /tmp/rec320 /tmp/rec640 --methods kf hybrid
+
+Without ``--data`` it simulates 320x240 and 640x480 recordings (``kinedepth-viz generate``) first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+
+def drain(url: str, stop: threading.Event, counter: dict) -> None:
+    """Connect like a browser (subprotocol viser-v<version>) and read every message."""
+    import viser
+    import websockets
+
+    async def main() -> None:
+        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
+            counter["connected"] = True
+            while not stop.is_set():
+                try:
+                    msg = await asyncio.wait_for(ws.recv(), timeout=0.2)
+                except asyncio.TimeoutError:
+                    continue
+                counter["bytes"] += len(msg)
+                counter["messages"] += 1
+
+    try:
+        asyncio.run(main())
+    except websockets.exceptions.ConnectionClosed:
+        pass  # the server stopped first
+
+
+def measure(data: Path, method: str, frames: int) -> dict:
+    from kinedepth_viz.app import ReplaySession
+    from kinedepth_viz.app.config import EstimatorConfig
+    from kinedepth_viz.app.server import App
+
+    session = ReplaySession.open(data, config=EstimatorConfig(method=method))
+    app = App(session, port=0, config=EstimatorConfig(method=method))
+    stop = threading.Event()
+    counter = {"bytes": 0, "messages": 0, "connected": False}
+    client = threading.Thread(target=drain, args=(f"ws://127.0.0.1:{app.port}", stop, counter), daemon=True)
+    client.start()
+    try:
+        t0 = time.perf_counter()
+        while not counter["connected"] and time.perf_counter() - t0 < 20:
+            time.sleep(0.05)
+        app.state.set_playing(False)
+        rerun = app.tuner.wait(1, timeout=600)  # the startup re-run also fills the observation cache
+        rerun_s = rerun.seconds if rerun is not None else None
+        app.state.set_speed(8.0)
+        app.state.set_playing(True)
+        b0 = counter["bytes"]
+        t0 = time.perf_counter()
+        app.run(max_frames=frames)
+        wall = time.perf_counter() - t0
+        # A second re-run on the warm cache: what a slider change costs.
+        t1 = time.perf_counter()
+        gen = app.tuner.submit(EstimatorConfig(method=method, sigma_o=0.01))
+        warm = app.tuner.wait(gen, timeout=600)
+        warm_s = time.perf_counter() - t1
+        cam = session.camera
+        return {
+            "method": method, "resolution": f"{cam.width}x{cam.height}", "frames": app.frames_shown,
+            "failed": app.frames_failed, "fps": app.frames_shown / wall,
+            "cloud_points": int(len(app.last_result.cloud_points)) if app.last_result else 0,
+            "mbytes_per_frame": (counter["bytes"] - b0) / 1e6 / max(app.frames_shown, 1),
+            "recording_frames": len(session), "first_rerun_s": rerun_s,
+            "warm_rerun_s": warm_s if warm is not None else None,
+        }
+    finally:
+        stop.set()
+        app.stop()
+        client.join(timeout=5)
+
+
+def simulate(out: Path, width: int, height: int, frames: int) -> Path:
+    from kinedepth_viz.cli import run
+
+    if not out.exists():
+        code = run(["generate", "--out", str(out), "--frames", str(frames), "--width", str(width),
+                    "--height", str(height), "--no-progress"])
+        if code != 0:
+            raise SystemExit(f"generate failed ({code})")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", nargs="*", type=Path, default=None, help="recordings (default: simulate two)")
+    ap.add_argument("--methods", nargs="*", default=["kf", "hybrid"])
+    ap.add_argument("--frames", type=int, default=60, help="frames to time per run")
+    ap.add_argument("--sim-frames", type=int, default=60, help="frames of the simulated recordings")
+    args = ap.parse_args()
+    data = args.data
+    if not data:
+        tmp = Path(tempfile.gettempdir()) / "kinedepth_app_bench"
+        data = [simulate(tmp / f"rec{w}", w, h, args.sim_frames) for w, h in ((320, 240), (640, 480))]
+    results = [measure(d, m, args.frames) for d in data for m in args.methods]
+    print(json.dumps({"cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0], "results": results}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
