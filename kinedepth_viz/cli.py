@@ -254,6 +254,7 @@ def _import_rosbag_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-frames", type=int, default=None, help="write at most N frames")
     p.add_argument("--distortion", choices=("undistort", "ignore"), default="undistort",
                    help="CameraInfo distortion: remap to an ideal pinhole (default) or keep the raw pixels")
+    p.add_argument("--rgb-format", choices=("png", "jpeg"), default="png", help="RGB encoding (default png)")
     p.add_argument("--force", action="store_true", help="replace an existing recording at --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -266,8 +267,8 @@ def _import_rosbag(args: argparse.Namespace) -> int:
         camera_info_topic=args.camera_info_topic, extrinsics=args.extrinsics, robot=args.robot,
         joint_names=args.joint_names, joint_map=parse_assignments(args.joint_map, "--joint-map"),
         joint_defaults=parse_assignments(args.joint_default, "--joint-default", float), keypoints=args.keypoints,
-        stride=args.stride, max_frames=args.max_frames, distortion=args.distortion, force=args.force,
-        progress=not args.no_progress, source=shlex.join([PROG, *args.argv]))
+        stride=args.stride, max_frames=args.max_frames, distortion=args.distortion, rgb_format=args.rgb_format,
+        force=args.force, progress=not args.no_progress, source=shlex.join([PROG, *args.argv]))
     for note in rep.notes:
         print(f"note: {note}", file=sys.stderr)
     print(f"wrote {rep.num_frames} frames ({rep.fps:.3g} fps) of {rep.images_in_bag} images to {rep.path}", file=sys.stderr)

@@ -274,25 +274,31 @@ def _robot_joint_names(robot: str) -> tuple[str, ...]:
     return RobotModel.load(None if robot == "panda" else robot).actuated_joint_names
 
 
+def _joint_series(raw: Mapping[str, list[tuple[int, float]]], names: Sequence[str], joint_map: Mapping[str, str],
+                  joint_defaults: Mapping[str, float], topic: str, t_ref: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per recording joint: (times in s from ``t_ref``, positions), sorted; a default is constant forever."""
+    samples = {}
+    for n in names:
+        bag_name = joint_map.get(n, n)
+        if bag_name in raw:
+            s = sorted(raw[bag_name])
+            samples[n] = (np.array([(a - t_ref) / 1e9 for a, _ in s]), np.array([b for _, b in s]))
+        elif n in joint_defaults:
+            samples[n] = (np.array([-np.inf, np.inf]), np.full(2, joint_defaults[n]))
+        else:
+            alias = f" (looked for {bag_name!r})" if bag_name != n else ""
+            raise RosbagImportError(f"joint {n!r}{alias} is not in the {topic!r} messages, which name "
+                                    f"{sorted(raw)}; map it (--joint-map) or fix it (--joint-default)")
+    return samples
+
+
 def import_rosbag(
-    bag: str | Path,
-    out: str | Path,
-    *,
-    image_topic: str,
-    joint_topic: str,
-    camera_info_topic: str | None = None,
-    extrinsics: str | Path | Extrinsics | None = None,
-    robot: str = "panda",
-    joint_names: Sequence[str] | None = None,
-    joint_map: Mapping[str, str] | None = None,
-    joint_defaults: Mapping[str, float] | None = None,
-    keypoints: str | Path | None = None,
-    stride: int = 1,
-    max_frames: int | None = None,
-    distortion: Literal["undistort", "ignore"] = "undistort",
-    force: bool = False,
-    progress: bool = True,
-    source: str = "",
+    bag: str | Path, out: str | Path, *, image_topic: str, joint_topic: str, camera_info_topic: str | None = None,
+    extrinsics: str | Path | Extrinsics | None = None, robot: str = "panda", joint_names: Sequence[str] | None = None,
+    joint_map: Mapping[str, str] | None = None, joint_defaults: Mapping[str, float] | None = None,
+    keypoints: str | Path | None = None, stride: int = 1, max_frames: int | None = None,
+    distortion: Literal["undistort", "ignore"] = "undistort", rgb_format: Literal["png", "jpeg"] = "png",
+    force: bool = False, progress: bool = True, source: str = "",
 ) -> ImportReport:
     """Convert a ROS bag into an RGB-only recording at ``out`` (details in the module docstring).
 
@@ -312,6 +318,7 @@ def import_rosbag(
         stride: keep every ``stride``-th image (of those inside the joint-state span).
         max_frames: write at most this many frames.
         distortion: "undistort" images with the CameraInfo's D (default), or "ignore" it.
+        rgb_format: the recording's image files, "png" (lossless, default) or "jpeg" (quality 95).
         force: replace an existing recording at ``out``.
         progress: show a tqdm progress bar.
         source: free text stored as ``meta.source``.
@@ -333,6 +340,7 @@ def import_rosbag(
     from .robot import DEFAULT_KEYPOINT_SPEC
 
     keypoints_toml = Path(keypoints or DEFAULT_KEYPOINT_SPEC).read_text(encoding="utf-8")
+    robot = robot if robot == "panda" else str(Path(robot).expanduser().resolve())  # replayable from any cwd
     names = tuple(joint_names) if joint_names is not None else _robot_joint_names(robot)
     joint_map, joint_defaults = dict(joint_map or {}), {k: float(v) for k, v in (joint_defaults or {}).items()}
     unknown = sorted((set(joint_map) | set(joint_defaults)) - set(names))
@@ -346,7 +354,7 @@ def import_rosbag(
         info_conns = (_connections(reader, camera_info_topic, ("sensor_msgs/CameraInfo",), "camera info")
                       if camera_info_topic else [])
 
-        # pass 1: joint samples, first CameraInfo, image stamps (images are not decoded)
+        # pass 1: joint samples, first CameraInfo, image stamps (images deserialized, not decoded)
         raw: dict[str, list[tuple[int, float]]] = {}
         for conn, t_bag, data in reader.messages(connections=joint_conns):
             msg = reader.deserialize(data, conn.msgtype)
@@ -365,21 +373,8 @@ def import_rosbag(
         if img_t.size == 0:
             raise RosbagImportError(f"image topic {image_topic!r} has no messages")
 
-        bag_name = {n: joint_map.get(n, n) for n in names}
-        missing = [n for n in names if bag_name[n] not in raw and n not in joint_defaults]
-        if missing:
-            n = missing[0]
-            alias = f" (looked for {bag_name[n]!r})" if bag_name[n] != n else ""
-            raise RosbagImportError(f"joint {n!r}{alias} is not in the {joint_topic!r} messages, which name "
-                                    f"{sorted(raw)}; map it (--joint-map) or fix it (--joint-default)")
         t_ref = int(img_t.min())  # float64 seconds relative to a nearby reference keep ns precision
-        samples: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        for n in names:
-            if n in joint_defaults and bag_name[n] not in raw:
-                samples[n] = (np.array([-np.inf, np.inf]), np.full(2, joint_defaults[n]))
-                continue
-            s = sorted(raw[bag_name[n]])
-            samples[n] = (np.array([(a - t_ref) / 1e9 for a, _ in s]), np.array([b for _, b in s]))
+        samples = _joint_series(raw, names, joint_map, joint_defaults, joint_topic, t_ref)
         lo = max(s[0][0] for s in samples.values()) if samples else -np.inf
         hi = min(s[0][-1] for s in samples.values()) if samples else np.inf
 
@@ -406,7 +401,7 @@ def import_rosbag(
         t0 = float(t_s[keep[0]])
         from tqdm import tqdm
 
-        with RecordingWriter(out, meta, force=force) as writer, \
+        with RecordingWriter(out, meta, force=force, rgb_format=rgb_format) as writer, \
                 tqdm(total=keep.size, desc="import", unit="frame", disable=not progress) as bar:
             for i, (conn, _, data) in enumerate(reader.messages(connections=img_conns)):
                 if i not in rank:

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
@@ -49,7 +50,7 @@ def image(k: int) -> np.ndarray:
 
 def write_bag(path: Path, ros: int, *, kind: str = "raw", encoding: str = "rgb8", info: bool = True,
               zero_stamps: bool = False, D: list[float] | None = None, images: list[np.ndarray] | None = None,
-              K_info: np.ndarray = K) -> Path:
+              K_info: np.ndarray = K, mcap: bool = False, reverse_arrival: bool = False) -> Path:
     """A bag with images on /cam/image, split joint states on /joint_states, CameraInfo on /cam/info."""
     ts = get_typestore(Stores.ROS1_NOETIC if ros == 1 else Stores.ROS2_HUMBLE)
     Ty = ts.types
@@ -64,7 +65,8 @@ def write_bag(path: Path, ros: int, *, kind: str = "raw", encoding: str = "rgb8"
         return Ty["std_msgs/msg/Header"](stamp=stamp, frame_id="cam", **extra)
 
     msgs = []  # (topic, msgtype, bag time, message)
-    for t, rgb in zip(IMG_T, images):
+    arrival = IMG_T[::-1] if reverse_arrival else IMG_T  # bag (receive) time of each image
+    for t, t_bag, rgb in zip(IMG_T, arrival, images):
         if kind == "raw":
             ch = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}.get(encoding, 2)
             conv = {"bgr8": cv2.COLOR_RGB2BGR, "mono8": cv2.COLOR_RGB2GRAY, "rgba8": cv2.COLOR_RGB2RGBA,
@@ -75,11 +77,11 @@ def write_bag(path: Path, ros: int, *, kind: str = "raw", encoding: str = "rgb8"
             buf[:, : wid * ch] = px.reshape(hgt, -1)[:, : wid * ch] if ch != 2 else 7
             m = Ty["sensor_msgs/msg/Image"](header=header(t), height=hgt, width=wid, encoding=encoding,
                                             is_bigendian=0, step=step, data=buf.ravel())
-            msgs.append(("/cam/image", "sensor_msgs/msg/Image", t, m))
+            msgs.append(("/cam/image", "sensor_msgs/msg/Image", t_bag, m))
         else:
             ok, enc = cv2.imencode(".png" if kind == "png" else ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
             m = Ty["sensor_msgs/msg/CompressedImage"](header=header(t), format=kind, data=enc.ravel())
-            msgs.append(("/cam/image", "sensor_msgs/msg/CompressedImage", t, m))
+            msgs.append(("/cam/image", "sensor_msgs/msg/CompressedImage", t_bag, m))
     JS = Ty["sensor_msgs/msg/JointState"]
     for t in ARM_T:  # arm joints in another order than the robot's
         a, b = arm_q(t)
@@ -99,7 +101,8 @@ def write_bag(path: Path, ros: int, *, kind: str = "raw", encoding: str = "rgb8"
             header=header(T0), height=hgt, width=wid, distortion_model="plumb_bob", binning_x=0, binning_y=0,
             roi=roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False), **fields)))
     msgs.sort(key=lambda m: m[2])  # a bag is in receive-time order
-    writer = Writer1(path) if ros == 1 else Writer2(path, version=9)
+    writer = Writer1(path) if ros == 1 else Writer2(
+        path, version=9, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
     with writer as w:
         conns = {}
         for topic, typ, t, m in msgs:
@@ -132,9 +135,11 @@ def hand_interp(t_ns: int, times: list[int], values: list[float]) -> float:
     raise AssertionError("outside")
 
 
-@pytest.mark.parametrize("ros", [1, 2])
-def test_raw_images_joints_camera(tmp_path: Path, ext_file: Path, ros: int) -> None:
-    bag = write_bag(tmp_path / ("in.bag" if ros == 1 else "in_ros2"), ros)
+@pytest.mark.parametrize("ros", [1, 2, "mcap"])
+def test_raw_images_joints_camera(tmp_path: Path, ext_file: Path, ros: int | str) -> None:
+    bag = write_bag(tmp_path / ("in.bag" if ros == 1 else "in_ros2"), 1 if ros == 1 else 2, mcap=ros == "mcap")
+    if ros == "mcap":  # the storage file itself also names the bag
+        (bag,) = bag.glob("*.mcap")
     rec = do_import(bag, tmp_path / "rec", ext_file)
     assert len(rec) == len(KEPT) == 8  # 999.95, 1000.85, 1000.95 lie outside the joint span
     np.testing.assert_array_equal(rec.camera.K, K)
@@ -191,6 +196,14 @@ def test_stride_max_frames_and_bag_time_fallback(tmp_path: Path, ext_file: Path)
     assert len(do_import(bag, tmp_path / "rec", ext_file, force=True)) == len(kept)
 
 
+def test_frames_follow_stamps_not_arrival_order(tmp_path: Path, ext_file: Path) -> None:
+    rec = do_import(write_bag(tmp_path / "r2", 2, reverse_arrival=True), tmp_path / "rec", ext_file)
+    assert len(rec) == len(KEPT)
+    for i, k in enumerate(KEPT):
+        np.testing.assert_array_equal(rec[i].rgb, image(k))
+        assert rec[i].q[0] == pytest.approx(arm_q(IMG_T[k])[0], abs=1e-9)
+
+
 def test_intrinsics_from_file_without_camera_info(tmp_path: Path) -> None:
     K2 = K * [[1.5], [1.5], [1]]
     ext = tmp_path / "ext.toml"
@@ -241,6 +254,14 @@ def test_unknown_topic_lists_available(tmp_path: Path, ext_file: Path) -> None:
         import_rosbag(bag, tmp_path / "r", image_topic="/joint_states", joint_topic="/joint_states",
                       extrinsics=ext_file, joint_names=NAMES, progress=False)
     assert not (tmp_path / "r").exists()
+
+
+def test_bad_bag_paths(tmp_path: Path, ext_file: Path) -> None:
+    with pytest.raises(RosbagImportError, match="no such bag"):
+        do_import(tmp_path / "missing.bag", tmp_path / "r", ext_file)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RosbagImportError, match="cannot open bag"):
+        do_import(tmp_path / "empty", tmp_path / "r", ext_file)
 
 
 def test_unsupported_encoding_named(tmp_path: Path, ext_file: Path) -> None:
