@@ -56,7 +56,9 @@ from .pickplace_task import (
 )
 from .robot import DEFAULT_KEYPOINT_SPEC, KeypointSpec, RobotModel, load_keypoint_spec
 
-DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "oracle")
+DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow",
+                                    "kf_disparity_surface", "oracle")
+"""Paper variants, per-frame baselines, the depth benchmark's best presets (``benchmark.METHODS``), oracle."""
 EE_KEYPOINTS = tuple(KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.array([0.0, y, 0.03]))
                      for i, y in enumerate((0.0, -0.05, 0.05)))
 """End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
@@ -73,21 +75,34 @@ class TaskConfig:
     warmup_steps: int = 6
     rotate_steps: int = 5
     approach_height_m: float = 0.10
-    grasp_z_offset_m: float = 0.004
-    """TCP this far above the estimated marker axis at the grasp (fingertips 5.5 mm below it)."""
+    grasp_z_offset_m: float = 0.0
+    """TCP this far above the estimated marker axis at the grasp. 0: the fingertip floor (2 mm above
+    the table, TCP 1.5 mm above the axis) decides, which centres the TCP in the vertical window of
+    ``grasp_check`` (-5.5 mm table contact .. +9.5 mm tips above the axis)."""
     lift_m: float = 0.12
     release_above_rim_m: float = 0.06
     tol_approach_m: float = 0.01
-    tol_descend_m: float = 0.004
+    tol_descend_m: float = 0.002
     tol_transport_m: float = 0.006
-    caps: tuple[int, int, int, int] = (45, 25, 15, 50)
+    caps: tuple[int, int, int, int] = (45, 30, 15, 50)
     """Step caps of approach, descend, lift, transport."""
     occluded_frac: float = 0.7
     """A goal is re-detected only while this fraction of its first-frame pixels is visible."""
     goal_alpha: float = 0.15
     """Weight of a new goal measurement in the goals' running (exponential) mean: objects are static."""
     state_alpha: float = 0.35
-    """Weight of the regressor's state measurement against the model prediction x_t + u_t."""
+    """Weight of the regressor's state measurement against the kinematic prediction (below)."""
+    state_model: str = "ray"
+    """How x_t is formed from the regressor. ``"ray"``: on the TCP's own pixel ray (FK + camera), at
+    depth f(r(γ^x), β) + δ + (z_tcp - z_x) (camera z offsets from FK), so near the goal state and goal
+    lie on (nearly) the same ray and a common depth error cancels laterally. ``"offset"`` (the first
+    version): the keypoint's 3D point plus the rigid 3D offset keypoint -> TCP."""
+    floor_on_ray: bool = True
+    """A marker goal below the fingertip floor slides back along its pixel ray to the floor height
+    (keeps the image alignment) instead of being lifted vertically."""
+    marker_depth: str = "median"
+    """Marker goal depth: ``"median"`` of f(r) over the marker's pixels on the centroid ray (robust to
+    pixels the MDE blends with the table), or ``"mean"`` (centroid of the lifted pixels)."""
 
 
 _ROBOT: RobotModel | None = None
@@ -129,7 +144,8 @@ class _Episode:
     """One trial of one method: the simulator, the estimator and the controller."""
 
     def __init__(self, method: str, placement: Placement, mde_seed: int, cfg: TaskConfig) -> None:
-        from .estimators import make_estimator
+        from .benchmark import make_method
+        from .keypoints import RobotSurfaceSampler
         from .regressors import get_regressor
         from .sim.mde_sim import SimulatedMde
         from .sim.render import Renderer
@@ -145,7 +161,10 @@ class _Episode:
         self.mde = SimulatedMde(self.scenario.mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
         self.kp = KeypointProjector(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC))
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
-        self.estimator = None if method == "oracle" else make_estimator(method)
+        self.estimator, obs_kind = (None, "keypoints") if method == "oracle" else make_method(method)
+        # dense robot-surface observations for the "*_surface" presets (seeded per trial)
+        self.surface = (RobotSurfaceSampler(robot, num_samples=256, rng=np.random.default_rng([mde_seed, 1]))
+                        if obs_kind == "surface" else None)
         self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
         self.marker, self.cup = self.scenario.object("marker"), self.scenario.object("cup")
         self.marker_id = self.scene.object_seg_ids["marker"]
@@ -175,7 +194,8 @@ class _Episode:
                                behind_depth_m=out.behind_depth_m)
         self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
         if self.estimator is not None:
-            self.beta = self.estimator.step(self.kp.observe(self.q, self.camera, rel)).mean
+            src = self.kp if self.surface is None else self.surface
+            self.beta = self.estimator.step(src.observe(self.q, self.camera, rel)).mean
         self._update_goals()
         self._update_state()
 
@@ -208,6 +228,10 @@ class _Episode:
                 p = p[np.all(np.isfinite(p), axis=1)]
                 if len(p) >= 3:
                     c = p.mean(axis=0)  # centroid of the visible surface
+                    if self.cfg.marker_depth == "median":
+                        # robust: median depth of the marker's pixels, on the centroid pixel's ray
+                        z_med = float(np.median(self.camera.project(p)[1]))
+                        c = self.camera.backproject(det.uv_px[None], np.array([z_med]))[0]
                     w, V = np.linalg.eigh(np.cov((p[:, :2] - c[:2]).T))
                     axis = np.r_[V[:, -1], 0.0]  # the marker lies on the table
                     # the area-weighted visible half of a cylinder is (pi/4) r in front of its axis
@@ -243,8 +267,12 @@ class _Episode:
             z = self._depth(ob.uv_px[vis]) + delta
             ok = np.isfinite(z) & (z > 0)
             if ok.any():
-                x_tcp = self.camera.backproject(ob.uv_px[vis][ok], z[ok]) + (p_tcp - p_x[vis][ok])
-                meas = x_tcp.mean(axis=0)
+                if self.cfg.state_model == "ray":
+                    uv_tcp, z_tcp = self.camera.project(p_tcp[None])
+                    z_t = float(np.mean(z[ok] + (z_tcp[0] - z_kp[ok])))  # TCP depth, FK camera-z offsets
+                    meas = self.camera.backproject(uv_tcp, np.array([z_t]))[0]
+                else:
+                    meas = (self.camera.backproject(ob.uv_px[vis][ok], z[ok]) + (p_tcp - p_x[vis][ok])).mean(axis=0)
                 a = self.cfg.state_alpha
                 self.x_hat = meas if self.x_hat is None else self.x_hat + a * (meas - self.x_hat)
         # else keep the model prediction x_t + u_t made by the last action
@@ -254,15 +282,27 @@ class _Episode:
     # ------------------------------------------------------------------ control
     def _goal_tcp_marker(self, above: float) -> np.ndarray:
         g = self.goal_marker.copy()
-        g[2] = max(g[2] + self.cfg.grasp_z_offset_m, self.top_z + TIP_BELOW_TCP_M + 0.002) + above
+        g[2] += self.cfg.grasp_z_offset_m
+        floor = self.top_z + TIP_BELOW_TCP_M + 0.002
+        if g[2] < floor:
+            if self.cfg.floor_on_ray:  # depth too large: the goal lies where its ray meets the floor height
+                c = self.camera.position_base
+                g = c + (g - c) * (floor - c[2]) / (g[2] - c[2])
+            g[2] = floor
+        g[2] += above
         return g
 
     def _act(self, goal: np.ndarray) -> None:
         u = self.lqr.action(self.x_hat, goal)
         q = self.dik.step(self.q, u)
         q = _hold_orientation(self.robot, q, self.R_des, "panda_hand_tcp", self.arm)
+        # Prediction of x_{t+1}: the displacement the joints actually made (FK of the measured q), not
+        # the commanded u, which the first-order IK and the orientation term only approximate; the
+        # first version (x + u) lagged 3-4 mm at the end of the descent. Only a difference of FK is
+        # used, the absolute state stays the regressor's (paper: biases of goal and state cancel).
+        fk0, fk1 = np.asarray(self.robot.fk(np.stack([self.q, q]))["panda_hand_tcp"], dtype=np.float64)[:, :3, 3]
         self.q = q
-        self.x_hat = self.x_hat + u  # model prediction, replaced by the next measurement
+        self.x_hat = self.x_hat + (fk1 - fk0)
         if self.held is not None:
             self.T_marker = self.robot.fk(self.q)["panda_hand_tcp"] @ self.held
 
@@ -342,17 +382,66 @@ def run_trial(method: str, placement: Placement, mde_seed: int, cfg: TaskConfig 
     return res
 
 
-def trial_placements(trials: int, seed: int) -> list[tuple[Placement, int]]:
-    """The placements (configs cycling easy, intermediate, hard) and MDE seeds of a run."""
+def placement_visible(placement: Placement, *, min_frac: float = 0.9) -> bool:
+    """Whether marker and cup are in clear view of the camera with the robot at home.
+
+    Points inside the objects are projected: 11 on the marker's axis (over 90 % of its length) and
+    24 + 12 inside the cup's wall (mid-wall radius) at the rim and, on the camera-facing half, at
+    mid-height. The ray to a point inside a solid hits that solid first unless something is in
+    front, so a point counts as seen where the rendered segmentation at its pixel is its own object. Both need ``min_frac`` seen: a
+    marker half behind the glass or the arm gives a goal pixel that is not the marker's centre
+    (trial 24 of seed 0 was "not_detected": its centroid pixel showed the glass in front of it).
+    """
+    from .sim.render import Renderer
+    from .sim.scenario import default_scenario
+    from .sim.scene import SimScene
+
+    robot = _robot()
+    sc = placed_scenario(default_scenario(), placement)
+    scene = SimScene(sc, robot)
+    out = Renderer(scene).render(robot.home_q)
+    cam = scene.camera
+    marker, cup = sc.object("marker"), sc.object("cup")
+    T = marker.T_base_object()
+    t = np.linspace(-0.45, 0.45, 11) * marker.size[1]
+    pts_m = T[:3, 3] + t[:, None] * T[:3, 2]
+    c = np.asarray(cup.position, float)
+    ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ring = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1) * (cup.size[0] - 0.5 * cup.size[2])
+    front = ring[:, :2] @ (cam.position_base[:2] - c[:2]) > 0
+    pts_c = np.concatenate([c + ring + [0.0, 0.0, 0.5 * cup.size[1] - 0.001], (c + ring)[front]])
+
+    def seen(pts: np.ndarray, seg_id: int) -> float:
+        uv, z = cam.project(pts)
+        ok = cam.in_image(uv) & (z > 0)
+        hit = np.zeros(len(pts), bool)
+        ij = np.round(uv[ok]).astype(int)
+        hit[ok] = out.seg[ij[:, 1], ij[:, 0]] == seg_id
+        return float(hit.mean())
+
+    return (seen(pts_m, scene.object_seg_ids["marker"]) >= min_frac
+            and seen(pts_c, scene.object_seg_ids["cup"]) >= min_frac)
+
+
+def trial_placements(trials: int, seed: int, *, check_visible: bool = True) -> list[tuple[Placement, int]]:
+    """The placements (configs cycling easy, intermediate, hard) and MDE seeds of a run.
+
+    Trial k draws from ``SeedSequence([seed, k])``; a placement failing ``placement_visible`` is
+    re-drawn from ``SeedSequence([seed, k, attempt])`` (attempt 1, 2, ...), so visible placements
+    are the same as without the check.
+    """
     from .sim.scenario import default_scenario
 
     sc = default_scenario()
     out = []
     for k in range(trials):
-        ss = np.random.SeedSequence([seed, k])
-        place_ss, mde_ss = ss.spawn(2)
-        out.append((sample_placement(sc, CONFIGS[k % 3], np.random.default_rng(place_ss)),
-                    int(mde_ss.generate_state(1)[0])))
+        for attempt in range(50):
+            ss = np.random.SeedSequence([seed, k] if attempt == 0 else [seed, k, attempt])
+            place_ss, mde_ss = ss.spawn(2)
+            placement = sample_placement(sc, CONFIGS[k % 3], np.random.default_rng(place_ss))
+            if not check_visible or placement_visible(placement):
+                break
+        out.append((placement, int(mde_ss.generate_state(1)[0])))
     return out
 
 
@@ -376,12 +465,14 @@ def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = 
     """
     from tqdm import tqdm
 
+    from .benchmark import METHODS
     from .estimators import ESTIMATORS
 
     methods = list(dict.fromkeys(methods))
+    valid = list(dict.fromkeys([*METHODS, *ESTIMATORS, "oracle"]))
     for m in methods:
-        if m != "oracle" and m not in ESTIMATORS:
-            raise ValueError(f"unknown method {m!r}; valid: {', '.join([*ESTIMATORS, 'oracle'])}")
+        if m not in valid:
+            raise ValueError(f"unknown method {m!r}; valid: {', '.join(valid)}")
     if trials < 1 or workers < 1:
         raise ValueError("trials and workers must be >= 1")
     t0 = time.perf_counter()
