@@ -29,7 +29,13 @@ import yourdfpy
 PANDA_HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04])
 """A neutral Panda configuration (7 arm joints in rad + finger opening in m), inside the limits."""
 
-DEFAULT_KEYPOINT_SPEC = Path(__file__).resolve().parent.parent / "urdf" / "panda_keypoints.toml"
+def _urdf_dir() -> Path:
+    """The robot-config folder: ``urdf/`` of a source checkout, or ``kinedepth_viz/urdf/`` in a wheel."""
+    here = Path(__file__).resolve().parent
+    return here / "urdf" if (here / "urdf").is_dir() else here.parent / "urdf"
+
+
+DEFAULT_KEYPOINT_SPEC = _urdf_dir() / "panda_keypoints.toml"
 """The 7 DREAM/CtRNet Panda keypoints (link-frame origins)."""
 
 _PANDA_RELATIVE = "robots/panda_description/urdf/panda.urdf"
