@@ -251,11 +251,11 @@ def _json_float(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
 
 
-def _open_for_eval(data: str | Path, *, need_gt: bool = True):  # -> (Recording, robot, spec)
+def _open_for_eval(data: str | Path, *, need_gt: bool = True, source: Any | None = None):  # -> (Recording, robot, spec)
     from .recording import Recording
     from .robot import RobotModel, load_keypoint_spec
 
-    rec = Recording.open(data)
+    rec = Recording.open(data) if source is None else source
     if not rec.meta.has_rel:
         raise ValueError(f"{data}: recording has no relative depth (needed to evaluate)")
     if need_gt and not rec.meta.has_gt:
@@ -285,6 +285,7 @@ def evaluate_recording(
     max_frames: int | None = None,
     skip_frames: int = 0,
     progress: bool = False,
+    source: Any | None = None,
 ) -> dict[str, Any]:
     """Keypoint and scene errors of each method over a recording (paper Table traj_comparison).
 
@@ -301,6 +302,8 @@ def evaluate_recording(
         max_frames: use only the first ``max_frames`` frames.
         skip_frames: unscored leading frames.
         progress: show a tqdm bar on stderr.
+        source: frames to use instead of ``Recording.open(data)`` (same ``len``/``[i]``/``meta``),
+            e.g. ``live.RelativeDepthSource`` adding model relative depth; ``data`` is then only a label.
 
     Returns:
         JSON-ready dict ``{"frames", "scored_frames", "keypoint_names", "region", "methods": {name:
@@ -322,7 +325,7 @@ def evaluate_recording(
     made = {m: make_method(m) for m in methods}  # ValueError names an unknown method
     estimators = {m: est for m, (est, _) in made.items()}
     surface_methods = {m for m, (_, source) in made.items() if source == "surface"}
-    rec, robot, spec = _open_for_eval(data)
+    rec, robot, spec = _open_for_eval(data, source=source)
     projector = KeypointProjector(robot, spec)
     sampler = RobotSurfaceSampler(robot, rng=0) if surface_methods else None
     names = methods + (list(ORACLES) if oracles else [])

@@ -212,14 +212,18 @@ def serve(
     method: str = "kf",
     host: str = "127.0.0.1",
     port: int = 8080,
+    source: object | None = None,
 ) -> None:
-    """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C."""
+    """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C.
+
+    ``source``: frames to replay instead of the recording at ``data`` (see ``ReplaySession.open``).
+    """
     from .config import METHODS
     from .session import SessionError
 
     if method not in METHODS:
         raise SessionError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
-    session = ReplaySession.open(data, config=EstimatorConfig(method=method))
+    session = ReplaySession.open(data, config=EstimatorConfig(method=method), source=source)
     app = App(session, host=host, port=port, config=EstimatorConfig(method=method))
     print(f"KineDepth-Viz: http://{host}:{app.port} ({len(session)} frames, {session.fps:g} fps)", flush=True)
     try:

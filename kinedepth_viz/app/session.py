@@ -191,7 +191,8 @@ class ReplaySession:
 
     # ----------------------------------------------------------------- construction
     @staticmethod
-    def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "collision") -> ReplaySession:
+    def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "collision",
+             source: Any | None = None) -> ReplaySession:
         """Open and validate a recording and everything needed to replay it.
 
         Args:
@@ -199,6 +200,8 @@ class ReplaySession:
             config: estimator settings (default: the paper's).
             mesh_kind: robot geometry for keypoint visibility ray casts ("collision" is ~50x fewer
                 triangles than "visual"; the browser always shows the visual meshes).
+            source: frames to replay instead of ``Recording.open(path)`` (``len``/``[i]``/``meta``), e.g.
+                ``live.RelativeDepthSource`` adding model relative depth; ``path`` then only names it.
 
         Raises:
             SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
@@ -208,10 +211,10 @@ class ReplaySession:
         from ..robot import RobotModel, load_keypoint_spec
 
         path = Path(path)
-        if not path.exists():
+        if source is None and not path.exists():
             raise SessionError(f"{path}: no such recording")
         try:
-            rec = Recording.open(path)
+            rec = Recording.open(path) if source is None else source
         except Exception as e:  # RecordingError or any read failure: one line for the user
             raise SessionError(_one_line(e)) from None
         meta = rec.meta
