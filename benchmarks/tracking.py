@@ -18,6 +18,9 @@ in the true camera; (b) keypoint depth error at the true keypoint pixels and sce
 ``TaskRegion`` (true camera), as in ``benchmark.run_trajectory``. Prints one JSON object.
 
     .venv/bin/python benchmarks/tracking.py [--seeds 6] [--frames 90] [--rot-deg 1] [--trans-m 0.01]
+
+About 50 s on 2 idle cores (540 frames); 210 s was seen on a loaded machine. Results with the
+defaults are summarised in ``kinedepth_viz/tracking.py``'s module docstring (it does not help).
 """
 
 from __future__ import annotations

@@ -30,6 +30,17 @@ remove the offset the first-frame pixels must come from elsewhere (``reset(uv_in
 e.g. keypoints clicked by hand in the first image as in the paper). ``benchmarks/tracking.py``
 measures both.
 
+Measured (``benchmarks/tracking.py``, default scenario, seeds 0-5, 90 frames, 1 deg + 1 cm
+extrinsic error, defaults here): refinement does **not** help on the simulated arm. Mean pixel
+error against the true projection is 3.9 px for the kinematic projection and 6.2 px refined
+(5.0 px with anchor_gain 0.05; 4.8 px even when started on the true pixels, whose error grows
+from 1.6 px in the first quarter of the sequence to 6.4 px in the last). The rendered arm is
+flat-shaded with no surface texture, so a 21 px window is dominated by the silhouette and the
+static background and the track drifts; the forward-backward check accepts ~97% of these
+tracks because the drift is consistent in both directions. Keypoint depth errors of kf and
+kf_disparity grow accordingly. A real arm with texture or markers may behave differently;
+this is not measured here.
+
 Meaning of o^i for a refined pixel (``RefinedKeypointProjector``): o^i stays the kinematic
 surface depth of the keypoint (``KeypointProjector``'s ray cast at γ_kin), because it is the
 metric measurement the kinematics provides; the refined pixel only changes where r(γ) is
