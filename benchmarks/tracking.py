@@ -19,8 +19,8 @@ in the true camera; (b) keypoint depth error at the true keypoint pixels and sce
 
     .venv/bin/python benchmarks/tracking.py [--seeds 6] [--frames 90] [--rot-deg 1] [--trans-m 0.01]
 
-About 50 s on 2 idle cores (540 frames); 210 s was seen on a loaded machine. Results with the
-defaults are summarised in ``kinedepth_viz/tracking.py``'s module docstring (it does not help).
+About 50 s on 2 idle cores (extrapolated from 80 frames in 6.7 s); 210 s measured on a loaded machine. With the
+defaults, results are summarised in ``kinedepth_viz/tracking.py``'s module docstring (it does not help).
 """
 
 from __future__ import annotations
