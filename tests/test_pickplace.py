@@ -12,7 +12,7 @@ import pytest
 
 from kinedepth_viz.camera import PinholeCamera
 from kinedepth_viz.cli import run as cli_run
-from kinedepth_viz.pickplace import run_trial, trial_placements
+from kinedepth_viz.pickplace import TaskConfig, _Episode, placement_visible, run_trial, trial_placements
 from kinedepth_viz.pickplace_task import (
     TIP_BELOW_TCP_M,
     axis_point_behind_surface,
@@ -133,7 +133,10 @@ def test_oracle_closed_loop_grasps_easy_placement() -> None:
     placement, mde_seed = trial_placements(1, 0)[0]
     assert placement.config == "easy"
     res = run_trial("oracle", placement, mde_seed)
-    assert res["grasp"], res
+    assert res["grasp"] and res["success"], res
+    # regression: the state prediction x + u lagged the hand, which stopped 11-13 mm above the axis
+    assert -5.5 < res["grasp_error_mm"][2] < 7.0
+    assert res["state_error_mm_median"] < 3.0
     assert abs(res["grasp_error_mm"][1]) < 10.0  # across the fingers
     assert res["marker_goal_error_mm"] < 15.0
 
@@ -154,3 +157,30 @@ def test_cli_pick_place_bad_input(tmp_path, capsys) -> None:
     assert cli_run(["pick-place", "--trials", "0", "--json", str(tmp_path / "x.json")]) == 2
     assert cli_run(["pick-place", "--method", "nope", "--trials", "1", "--json", str(tmp_path / "x.json")]) == 1
     assert "unknown method" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- fixed bugs
+def test_placement_visibility_resamples_hidden_marker() -> None:
+    raw = trial_placements(25, 0, check_visible=False)
+    # seed 0 trial 24: the marker half behind the glass (its centroid pixel showed the glass)
+    assert not placement_visible(raw[24][0])
+    assert placement_visible(raw[0][0])
+    checked = trial_placements(1, 0)
+    assert checked[0] == raw[0]  # visible placements are drawn exactly as without the check
+
+
+def test_goal_below_floor_slides_along_its_pixel_ray() -> None:
+    placement, mde_seed = trial_placements(1, 0)[0]
+    ep = _Episode("oracle", placement, mde_seed, TaskConfig())
+    cam = ep.camera
+    uv = np.array([[150.0, 160.0]])
+    deep = cam.backproject(uv, np.array([3.0]))[0]  # far beyond the table: below the floor
+    assert deep[2] < ep.top_z
+    ep.goal_marker = deep
+    g = ep._goal_tcp_marker(0.0)
+    assert g[2] == pytest.approx(ep.top_z + TIP_BELOW_TCP_M + 0.002)
+    np.testing.assert_allclose(cam.project(g[None])[0], uv, atol=1e-6)  # same pixel as the goal
+    g_up = ep._goal_tcp_marker(0.1)
+    np.testing.assert_allclose(g_up - g, (0.0, 0.0, 0.1), atol=1e-12)
+    ep.goal_marker = deep + np.array([0.0, 0.0, 1.0])  # above the floor: unchanged
+    np.testing.assert_allclose(ep._goal_tcp_marker(0.0), ep.goal_marker, atol=1e-12)
