@@ -84,6 +84,28 @@ def _serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", type=str, default="kf", help="estimator: kf, hybrid, lstm, lsq, affine, kf_disparity")
     p.add_argument("--host", type=str, default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
+    _mde_onnx_arg(p)
+
+
+def _mde_onnx_arg(p: argparse.ArgumentParser, *, required: bool = False) -> None:
+    p.add_argument("--mde-onnx", metavar="MODEL", default=None, required=required,
+                   help="ONNX relative-depth model (Depth Anything V2 export); replaces the recording's depth_rel, "
+                        "cached in <recording>.mde-cache/ beside it (the recording is never written)")
+
+
+def _mde_source(data: str, mde_onnx: str | None):  # -> live.RelativeDepthSource | None
+    """The recording with the model's relative depth, or None without --mde-onnx (checked to have its own)."""
+    from .recording import Recording
+
+    rec = Recording.open(data)
+    if mde_onnx is None:
+        if not rec.meta.has_rel:
+            raise ValueError(f"{data}: recording has no relative depth: pass --mde-onnx MODEL")
+        return None
+    from .live import RelativeDepthSource
+    from .mde import OnnxDepthModel
+
+    return RelativeDepthSource(rec, OnnxDepthModel(mde_onnx))
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -94,7 +116,49 @@ def _serve(args: argparse.Namespace) -> int:
         raise CliError(f"--method: unknown estimator {args.method!r}; valid: {', '.join(METHODS)}")
     if not 0 <= args.port <= 65535:
         raise CliError("--port: must be in 0..65535")
-    serve(args.data, method=args.method, host=args.host, port=args.port)
+    serve(args.data, method=args.method, host=args.host, port=args.port, source=_mde_source(args.data, args.mde_onnx))
+    return 0
+
+
+def _serve_live_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("capture", help="camera device index (0), video file, or stream URL (rtsp://..., http://...)")
+    p.add_argument("--calib", required=True, help="camera TOML/JSON: K, width, height and T_cam_base (or T_base_cam)")
+    _mde_onnx_arg(p, required=True)
+    p.add_argument("--joints-from", required=True, metavar="FILE",
+                   help="CSV (header t,<joints...>) or NPZ (t, q) of joint angles over the video's time, "
+                        "interpolated per frame (a driver stand-in; for a real robot use kinedepth_viz.live in Python)")
+    p.add_argument("--robot", default="panda", help="'panda' (default) or a URDF path")
+    p.add_argument("--keypoints", default=None, help="keypoint spec TOML (default: the Panda's; required with a URDF)")
+    p.add_argument("--method", type=str, default="kf", help="estimator (as for serve)")
+    p.add_argument("--fps", type=float, default=None, help="read at most this many frames per second (default: as they come)")
+    p.add_argument("--resize", action="store_true", help="scale frames of another size (same aspect) to the calibration's")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after N frames (default: end of the source)")
+    p.add_argument("--host", type=str, default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
+
+
+def _serve_live(args: argparse.Namespace) -> int:
+    from .app.config import METHODS
+    from .app.live import serve_live
+    from .live import JointTrajectory, LiveSource, load_calibration
+    from .mde import OnnxDepthModel
+
+    if args.method not in METHODS:
+        raise CliError(f"--method: unknown estimator {args.method!r}; valid: {', '.join(METHODS)}")
+    if not 0 <= args.port <= 65535:
+        raise CliError("--port: must be in 0..65535")
+    if (args.fps is not None and not args.fps > 0) or (args.max_frames is not None and args.max_frames <= 0):
+        raise CliError("--fps and --max-frames must be > 0")
+    source = LiveSource(args.capture, load_calibration(args.calib), JointTrajectory.load(args.joints_from),
+                        model=OnnxDepthModel(args.mde_onnx), fps=args.fps, resize=args.resize)
+
+    def started(app) -> None:
+        print(f"KineDepth-Viz (live {source.kind}): http://{args.host}:{app.port}", flush=True)
+
+    app = serve_live(source, method=args.method, host=args.host, port=args.port, robot=args.robot,
+                     keypoints=args.keypoints, max_frames=args.max_frames, on_start=started)
+    print(f"showed {app.frames_shown} frames ({app.frames_failed} failed, {source.frames_skipped} skipped: "
+          "joints not finite)", file=sys.stderr)
     return 0
 
 
@@ -137,6 +201,7 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     _region_arg(p)
     p.add_argument("--json", required=True, help="output JSON file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _mde_onnx_arg(p)
 
 
 def _region(args: argparse.Namespace):  # -> TaskRegion
@@ -150,7 +215,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     res = evaluate_recording(args.data, args.method or DEFAULT_METHODS, oracles=not args.no_oracles,
                              region=_region(args), max_frames=args.frames, skip_frames=args.skip_frames,
-                             progress=not args.no_progress)
+                             progress=not args.no_progress, source=_mde_source(args.data, args.mde_onnx))
     write_json(res, args.json)
     for name, m in res["methods"].items():
         print(f"{name:>16}: scene error {m['scene_error_m']} m", file=sys.stderr)
@@ -282,6 +347,8 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "fit-table": Subcommand("fit percentage of each regressor family on a recording (paper curve-fit table)",
                             _fit_table_args, _fit_table),
     "serve": Subcommand("the browser app: replay a recording with live metric depth", _serve_args, _serve),
+    "serve-live": Subcommand("the browser app on a camera, video or stream (joints from a file, depth from ONNX)",
+                             _serve_live_args, _serve_live),
     "export": Subcommand("write a static .viser scene of a replay (no Python server needed)", _export_args, _export),
     "pick-place": Subcommand("closed-loop marker pick-and-place in simulation (paper Table II)",
                              _pick_place_args, _pick_place),
