@@ -12,19 +12,27 @@ End-effector keypoint. The TCP pixel shows what lies between the fingers (marker
 is a point on the hand housing's visible face: ``panda_hand`` + (0, 0, 0.03) m, its centre. The
 regressor gives the depth of the surface seen at γ^x; the robot's own mesh gives how far behind
 that surface the keypoint lies along the ray (δ, the same kinematic surface cast that yields o^i),
-and forward kinematics the rigid hand offset from keypoint to TCP. So the TCP estimate is
-``backproject(γ^x, f(r(γ^x), β) + δ) + R_hand (p_tcp - p_x)``: every depth comes from the regressor,
-and a bias of β moves the state and the goals alike, as in the paper.
+and forward kinematics the rigid hand offset from keypoint to TCP. The TCP estimate (``state_model="ray"``) lies on the
+TCP's own pixel ray (FK + calibrated camera) at depth f(r(γ^x), β) + δ + (z_tcp - z_x), the last term
+the camera-z offset keypoint -> TCP from FK: every depth comes from the regressor, and near the goal
+state and goal share (nearly) one ray, so a common depth error moves both alike and cancels in the
+image (the paper's reason for not using FK for x_t). Between measurements the state is predicted
+with the FK displacement of the executed joint step (not the commanded u, which the IK only
+approximates: that lag stopped the oracle 11-13 mm above the marker), then blended with the
+measurement (``state_alpha``).
 
 Goal offsets. The marker's pixel shows its upper surface; its axis lies one radius further along
 the ray, perpendicular to the axis (``axis_point_behind_surface``), and the TCP is sent there
 (plus ``grasp_z_offset_m``, never below a fingertip floor 2 mm above the table: the robot knows the
-table it is mounted on). The cup's centroid pixel shows its outer wall; its axis lies one cup
+table it is mounted on; a goal below it slides back along its pixel ray to the floor height). The
+marker depth is the median of f(r) over its pixels, on the centroid ray. The cup's centroid pixel shows its outer wall; its axis lies one cup
 radius further (horizontally); the TCP is sent ``release_above_rim_m`` above the rim (table +
 known cup height). A goal whose object is hidden (visible pixels < 70 % of the first frame's, e.g.
 under the gripper) keeps its last 3D value.
 
 The oracle method replaces f(r(.), β) by the ground-truth depth at the same pixels (upper bound).
+Trial placements whose marker or cup is partly hidden at the start (``placement_visible``) are
+re-drawn. Methods: the estimators and the presets of ``benchmark.METHODS`` (e.g. kf_disparity_slow).
 Phases: warm-up (static, estimator converges) -> rotate the hand to the marker's yaw (joint 7) ->
 approach above the marker -> descend -> close (grasp check, marker attached on success) -> lift
 -> above the cup -> open (place check). Success criteria: ``pickplace_task``.
