@@ -71,6 +71,17 @@ METHODS: dict[str, MethodSpec] = {
     "kf_disparity_surface": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)),
                                        observation="surface",
                                        description="disparity KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16"),
+    # --- noise model, gating and process-noise shape of the disparity KF (tuned on seeds 100..105)
+    "kf_disparity_gated": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
+                                                      ("sigma_rel", 1e-3), ("gate", 9.0), ("jump_gate", 4.0),
+                                                      ("jump_cov", 1e-3)),
+                                     description="disparity KF, Σt=1e-5 I, relative noise 3 % (NIS ≈ 1), "
+                                                 "3σ keypoint gate, jump detection"),
+    "kf_disparity_scale": MethodSpec("kf_disparity", (("sigma_t", 1e-6), ("scale_walk", 1e-3)),
+                                     description="disparity KF, Σt=1e-6 I plus a common log-scale walk 1e-3"),
+    "kf_disparity_prior": MethodSpec("kf_disparity", (("sigma_t", 1e-6), ("scale_walk", 1e-3),
+                                                      ("sigma0", (1.0, 1e-4)), ("beta0", (0.3, 0.05))),
+                                     description="kf_disparity_scale with a prior on the shift, b ~ N(0.05, 0.01²)"),
 }
 """Preset name -> MethodSpec. The first six are the product's estimators with their defaults."""
 

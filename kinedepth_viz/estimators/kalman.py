@@ -195,6 +195,10 @@ class DisparityKalmanConfig:
     """Covariance added to P of (a, b) on a detected jump: scalar, (2,) or (2, 2)."""
     jump_min_keypoints: int = 3
     """Fewest usable keypoints for the jump test (a median of one or two is an outlier test)."""
+    scale_walk: float = 0.0
+    """Variance per frame of a random walk of log scale common to (a, b): P += q β βᵀ on predict.
+    A depth model's flicker scales all disparities at once (mde.md); this direction is well observed,
+    so it may move fast while Σt keeps the poorly observed shift slow. 0: off."""
 
 
 class DisparityKalmanEstimator(KalmanEstimator):
@@ -213,6 +217,8 @@ class DisparityKalmanEstimator(KalmanEstimator):
             v = getattr(cfg, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ValueError(f"kf_disparity: {name} must be None or > 0, got {v!r}")
+        if not (np.isfinite(cfg.scale_walk) and cfg.scale_walk >= 0):
+            raise ValueError(f"kf_disparity: scale_walk must be >= 0, got {cfg.scale_walk!r}")
         if cfg.jump_min_keypoints < 1:
             raise ValueError("kf_disparity: jump_min_keypoints must be >= 1")
         self.disparity_config = cfg
@@ -244,6 +250,12 @@ class DisparityKalmanEstimator(KalmanEstimator):
             else:
                 var = np.diag(observation_noise(self._sigma_o, idx, obs.num_keypoints)) / o**4
         return 1.0 / o, design[idx], np.diag(var)
+
+    def predict(self) -> None:
+        """β_t ~ N(β_{t-1}, Σt + q β βᵀ): Σt plus the common log-scale walk (``scale_walk``)."""
+        super().predict()
+        if self.config.scale_walk > 0:
+            self.kf.P = self.kf.P + self.config.scale_walk * np.outer(self._x, self._x)
 
     def _robust(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Jump test (inflates P), then the per-keypoint gate or Huber weights on the predicted innovations."""
