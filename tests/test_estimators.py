@@ -341,3 +341,126 @@ def test_public_call_shape(name: str) -> None:
     assert b.mean.shape == (p,) and b.cov.shape == (p, p) and b.family == est.family
     depth_m = get_regressor(b.family).apply(np.full((4, 5), 1.5), b.mean)
     assert depth_m.shape == (4, 5) and np.all(np.isfinite(depth_m))
+
+
+# ---------------------------------------------------------------- disparity KF: noise model, gate, jumps, scale walk
+
+
+def affine_stream(rng: np.random.Generator, frames: int, ab=AFFINE, m: int = 7, rel_noise: float = 0.01):
+    """Keypoints whose disparity 1/o = a r + b carries a relative error (the depth model's)."""
+    for t in range(frames):
+        a, b = ab(t) if callable(ab) else ab
+        r = rng.uniform(0.5, 3.0, m)
+        disp = (a * r + b) * (1.0 + rng.normal(0, rel_noise, m))
+        yield Observation(rel=r, depth_m=1.0 / disp)
+
+
+def test_relative_noise_model_is_one_kalman_update_with_that_R() -> None:
+    """R = diag(σ_rel / o² + floor²), checked against kalman_update on the same prior."""
+    o = next(affine_stream(np.random.default_rng(30), 1))
+    est = make_estimator("kf_disparity", sigma_t=0.0, noise_model="relative", sigma_rel=4e-4, disparity_floor=0.01)
+    b = est.step(o)
+    R = np.diag(4e-4 / o.depth_m**2 + 0.01**2)
+    H = np.stack([o.rel, np.ones(7)], axis=1)
+    x, P, nis = kalman_update(np.array([1.0, 0.0]), np.eye(2), 1.0 / o.depth_m, H, R)
+    np.testing.assert_allclose(b.mean, x, rtol=1e-12)
+    np.testing.assert_allclose(b.cov, P, rtol=1e-12, atol=1e-15)
+    assert b.nis == pytest.approx(nis)
+
+
+def test_relative_noise_model_is_nis_consistent() -> None:
+    """σ_rel² = the stream's relative variance -> NIS/n ~ chi-square (mean 1) after burn-in."""
+    rng = np.random.default_rng(31)
+    est = make_estimator("kf_disparity", sigma_t=0.0, noise_model="relative", sigma_rel=0.01**2)
+    nis, dof = 0.0, 0
+    for t, o in enumerate(affine_stream(rng, 400, rel_noise=0.01)):
+        b = est.step(o)
+        if t >= 20:
+            nis, dof = nis + b.nis, dof + b.num_used
+    assert stats.chi2.cdf(nis, dof) == pytest.approx(0.5, abs=0.49)  # not in either 1 % tail
+    assert depth_error(b, AFFINE) < 1e-3
+
+
+def _with_outlier(o: Observation, k: int, factor: float) -> Observation:
+    rel = o.rel.copy()
+    rel[k] *= factor  # a thin link smeared into the background: r far off the affine relation
+    return Observation(rel=rel, depth_m=o.depth_m)
+
+
+@pytest.mark.parametrize("robust", [{"gate": 9.0}, {"huber": 2.0}])
+def test_gate_and_huber_resist_injected_outliers(robust: dict) -> None:
+    """Every 3rd frame one keypoint's r is 40 % low: gated/Huber β stays at the truth, the plain KF's does not."""
+    kw = dict(sigma_t=1e-6, noise_model="relative", sigma_rel=0.01**2)
+    plain, rob = make_estimator("kf_disparity", **kw), make_estimator("kf_disparity", **kw, **robust)
+    n_out = 0
+    for t, o in enumerate(affine_stream(np.random.default_rng(32), 90)):
+        if t % 3 == 2 and t > 5:
+            o, n_out = _with_outlier(o, t % 7, 0.6), n_out + 1
+        bp, br = plain.step(o), rob.step(o)
+    assert depth_error(br, AFFINE) < 0.01 < depth_error(bp, AFFINE)
+    if "gate" in robust:
+        assert rob.num_rejected >= n_out and rob.num_rejected <= n_out + 5  # the outliers, few inliers
+        assert plain.num_rejected == 0
+
+
+def test_jump_detection_recovers_a_scale_jump() -> None:
+    """(a, b) x 1.3 at frame 40: a slow filter with the jump test re-acquires β; without it, it lags."""
+    ab = lambda t: AFFINE * (1.3 if t >= 40 else 1.0)  # noqa: E731
+    kw = dict(sigma_t=1e-8, noise_model="relative", sigma_rel=0.01**2, gate=9.0)
+    slow, jump = make_estimator("kf_disparity", **kw), make_estimator("kf_disparity", **kw, jump_gate=4.0)
+    for o in affine_stream(np.random.default_rng(33), 50, ab=ab):
+        bs, bj = slow.step(o), jump.step(o)
+    assert jump.num_jumps == 1 and slow.num_jumps == 0  # one jump, no false alarm in 49 frames
+    truth = AFFINE * 1.3
+    assert depth_error(bj, truth) < 0.01 < depth_error(bs, truth)
+
+
+def test_scale_walk_adds_q_beta_beta_t_on_predict() -> None:
+    est = make_estimator("kf_disparity", sigma0=0.2, sigma_t=1e-5, scale_walk=1e-3, beta0=(0.4, 0.1))
+    est.predict()
+    x = np.array([0.4, 0.1])
+    np.testing.assert_allclose(est.beta_cov, 0.2 * np.eye(2) + 1e-5 * np.eye(2) + 1e-3 * np.outer(x, x), rtol=1e-12)
+
+
+def test_scale_walk_tracks_a_common_scale_drift() -> None:
+    """Truth (a, b) drifts by a common factor e^{0.02 t}: the scale walk follows it with Σt tiny."""
+    ab = lambda t: AFFINE * np.exp(0.02 * t)  # noqa: E731
+    kw = dict(sigma_t=1e-8, noise_model="relative", sigma_rel=0.01**2)
+    plain, walk = make_estimator("kf_disparity", **kw), make_estimator("kf_disparity", **kw, scale_walk=1e-3)
+    for o in affine_stream(np.random.default_rng(34), 60, ab=ab):
+        bp, bw = plain.step(o), walk.step(o)
+    truth = AFFINE * np.exp(0.02 * 59)
+    assert depth_error(bw, truth) < 0.01 < depth_error(bp, truth)
+
+
+def test_prior_on_shift_is_respected_with_no_spread_in_r() -> None:
+    """All keypoints at one r: only a r + b is observed; a tight prior on b pins b and so a."""
+    est = make_estimator("kf_disparity", sigma_t=0.0, sigma0=(1.0, 1e-8), beta0=(1.0, 0.3), sigma_o=1e-4)
+    r = np.full(7, 2.0)
+    for _ in range(20):
+        b = est.step(Observation(rel=r, depth_m=1.0 / (AFFINE[0] * r + AFFINE[1])))
+    np.testing.assert_allclose(b.mean, AFFINE, atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{"noise_model": "cauchy"}, {"sigma_rel": 0.0}, {"disparity_floor": -1.0}, {"gate": 0.0}, {"huber": -1.0},
+     {"jump_gate": float("nan")}, {"jump_min_keypoints": 0}, {"scale_walk": -1e-3}, {"jump_cov": -1.0}],
+)
+def test_disparity_kf_rejects_bad_options(bad: dict) -> None:
+    with pytest.raises(ValueError):
+        make_estimator("kf_disparity", **bad)
+
+
+def test_disparity_kf_defaults_unchanged_by_new_options() -> None:
+    """Options off == the plain disparity KF (the base class's step with Σo / o⁴)."""
+    from kinedepth_viz.estimators import DisparityKalmanEstimator, KalmanEstimator
+
+    a = make_estimator("kf_disparity", sigma_t=1e-3)
+    b = make_estimator("kf_disparity", sigma_t=1e-3)
+    for o in affine_stream(np.random.default_rng(35), 10):
+        ea = a.step(o)
+        eb = KalmanEstimator.step(b, o)  # the parent step: predict + update, no robust stage
+    assert isinstance(b, DisparityKalmanEstimator)
+    np.testing.assert_array_equal(ea.mean, eb.mean)
+    np.testing.assert_array_equal(ea.cov, eb.cov)
