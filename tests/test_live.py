@@ -188,6 +188,7 @@ def test_serve_live_headless_stops_cleanly(files, model) -> None:
     assert app.frames_shown == 4 and app.frames_failed == 0
     res = app.last_result
     assert res is not None and res.index == 3 and res.depth_gt_m is None
+    assert res.estimate is not None and res.estimate.num_used > 0  # keypoints seen, estimator stepped
     assert res.depth_rel.shape[0] <= H and res.cloud_points.shape[1] == 3
     assert not app.controls.frame.visible and not app.controls.speed.visible
     assert not src._cap.isOpened()  # the source was closed
