@@ -98,13 +98,32 @@ def test_cloud_matches_camera_backprojection_of_pipeline_depth(session):
     from kinedepth_viz.pipeline import metric_depth
 
     session.reset()
-    res = session.result(0, DisplayConfig(max_points=5_000))
+    res = session.result(0, DisplayConfig(max_points=5_000, max_depth_m=20.0))
     frame = session.frame(0)
     full, _ = metric_depth(frame.depth_rel, res.estimate)
     p_ref, idx = session.camera.depth_to_points(full, stride=res.stride)
     assert len(res.cloud_points) <= 5_000 and res.cloud_points.dtype == np.float32
     np.testing.assert_allclose(res.cloud_points, p_ref, atol=1e-4)
     np.testing.assert_array_equal(res.cloud_colors, frame.rgb[idx[:, 0], idx[:, 1]])
+
+
+def test_max_depth_drops_far_points_from_every_cloud(session):
+    """Points deeper than max_depth_m (camera z) are dropped; the rest equal the unfiltered cloud's."""
+    from kinedepth_viz.app import DisplayConfig
+
+    kw = dict(max_points=5_000, show_gt_cloud=True, show_baseline_cloud=True)
+    session.reset()
+    full = session.result(0, DisplayConfig(max_depth_m=20.0, **kw))
+    cut = session.result(0, DisplayConfig(max_depth_m=2.5, **kw))
+    R, t = session.camera.T_cam_base[:3, :3], session.camera.T_cam_base[:3, 3]
+    for a, b in ((full.cloud_points, cut.cloud_points), (full.gt_points, cut.gt_points),
+                 (full.baseline_points, cut.baseline_points)):
+        z_a = a @ R[2] + t[2]
+        assert (z_a > 2.5 + 1e-3).any(), "the test scene has nothing beyond 2.5 m"
+        np.testing.assert_allclose(b, a[z_a <= 2.5 + 1e-4][: len(b)], atol=1e-5)
+        assert abs(len(b) - int((z_a <= 2.5).sum())) <= 2  # float32 rounding at the boundary
+        assert (b @ R[2] + t[2] <= 2.5 + 1e-4).all()
+    assert cut.estimate is full.estimate  # same frame again: no second estimator step
 
 
 def test_estimated_keypoints_lie_on_their_pixel_rays(session):

@@ -25,6 +25,8 @@ LOG10_RANGES: dict[str, tuple[float, float]] = {
     "lstm_lr": (-6.0, -0.5),
 }
 TAU_RANGE = (1, 50)
+MAX_DEPTH_RANGE_M = (0.2, 20.0)
+"""Range of the "Max depth (m)" display control."""
 
 
 def _clamp(x: Any, lo: float, hi: float, default: float) -> float:
@@ -122,6 +124,10 @@ class DisplayConfig:
     """Point size in metres."""
     max_points: int = 100_000
     """Upper bound on the metric cloud's size (pixels are strided to fit)."""
+    max_depth_m: float = 3.0
+    """Points farther than this camera depth (m) are dropped from every cloud. The regressor gives
+    every pixel a depth, also the background with no surface (no GT there), which would otherwise
+    form a large plane far behind the scene."""
     show_cloud: bool = True
     show_gt_cloud: bool = False
     show_baseline_cloud: bool = False
@@ -139,5 +145,6 @@ class DisplayConfig:
             color_mode=mode,
             point_size=_clamp(self.point_size, 1e-4, 0.1, 0.006),
             max_points=int(_clamp(self.max_points, 1_000, 100_000, 100_000)),
+            max_depth_m=_clamp(self.max_depth_m, *MAX_DEPTH_RANGE_M, 3.0),
             show_gt_cloud=bool(self.show_gt_cloud and has_gt),
         )

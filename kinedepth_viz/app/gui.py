@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from .config import COLOR_MODES, LOG10_RANGES, METHODS, REGRESSOR_FAMILIES, TAU_RANGE
+from .config import COLOR_MODES, LOG10_RANGES, MAX_DEPTH_RANGE_M, METHODS, REGRESSOR_FAMILIES, TAU_RANGE, EstimatorConfig
 from .session import ReplaySession
 from .state import AppState
 
@@ -47,10 +47,14 @@ class Controls:
             with gui.add_folder("Estimator"):
                 self.method = gui.add_dropdown("Method", METHODS, initial_value=cfg.method)
                 self.regressor = gui.add_dropdown("Regressor", REGRESSOR_FAMILIES, initial_value=cfg.regressor)
-                self.sigma0 = self._log_slider(gui, "Σ0", "sigma0", cfg.sigma0, "log10 of the initial β variance")
-                self.sigma_t = self._log_slider(gui, "Σt", "sigma_t", cfg.sigma_t, "log10 of the process noise variance")
-                self.sigma_o = self._log_slider(gui, "Σo", "sigma_o", cfg.sigma_o, "log10 of the observation noise variance (m²)")
+                self.sigma0 = self._log_slider(gui, "Σ0", "sigma0", cfg.sigma0,
+                                               "log10 of the variance Σ0 of the initial β")
+                self.sigma_t = self._log_slider(gui, "Σt", "sigma_t", cfg.sigma_t,
+                                                "log10 of the variance Σt of the process noise (per frame)")
+                self.sigma_o = self._log_slider(gui, "Σo", "sigma_o", cfg.sigma_o,
+                                                "log10 of the variance Σo of the observation noise (m²)")
                 self.lstm_lr = self._log_slider(gui, "LSTM lr", "lstm_lr", cfg.lstm_lr, "log10 of the LSTM learning rate")
+                self.variances = gui.add_markdown(variances_markdown(cfg))
                 self.tau = gui.add_slider("τ", min=TAU_RANGE[0], max=TAU_RANGE[1], step=1, initial_value=cfg.tau,
                                           hint="LSTM optimisation steps per frame")
                 self.reset = gui.add_button("Reset estimator", icon=viser.Icon.REFRESH)
@@ -63,6 +67,12 @@ class Controls:
             self.color_mode = gui.add_dropdown("Colour", modes, initial_value=disp.color_mode)
             self.point_size = gui.add_slider("Point size", min=0.001, max=0.03, step=0.001, initial_value=disp.point_size)
             self.max_points = gui.add_slider("Max points", min=1_000, max=100_000, step=1_000, initial_value=disp.max_points)
+            self.max_depth = gui.add_slider(
+                "Max depth (m)", min=MAX_DEPTH_RANGE_M[0], max=MAX_DEPTH_RANGE_M[1], step=0.1,
+                initial_value=disp.max_depth_m,
+                hint="Drop cloud points farther from the camera (depth) than this: pixels with no surface "
+                     "(background) still get a regressed depth",
+            )
             self.show_cloud = gui.add_checkbox("Metric cloud", initial_value=disp.show_cloud)
             self.show_gt = gui.add_checkbox("GT cloud", initial_value=disp.show_gt_cloud, visible=session.has_gt)
             self.show_baseline = gui.add_checkbox("Affine baseline cloud", initial_value=disp.show_baseline_cloud)
@@ -88,7 +98,8 @@ class Controls:
     def _log_slider(gui: viser.GuiApi, label: str, key: str, value: float, hint: str) -> viser.GuiSliderHandle:
         lo, hi = LOG10_RANGES[key]
         v = min(max(math.log10(value), lo), hi)
-        return gui.add_slider(label, min=lo, max=hi, step=0.1, initial_value=round(v, 1), hint=hint)
+        return gui.add_slider(label, min=lo, max=hi, step=0.1, initial_value=round(v, 1),
+                              hint=f"{hint}: the slider shows log10, e.g. -1.5 = 10^-1.5 ≈ 0.032")
 
     def _wire(self) -> None:
         st = self._state
@@ -116,17 +127,29 @@ class Controls:
         self.regressor.on_update(lambda _: st.update_config(regressor=self.regressor.value))
         for handle, key in ((self.sigma0, "sigma0"), (self.sigma_t, "sigma_t"), (self.sigma_o, "sigma_o"),
                             (self.lstm_lr, "lstm_lr")):
-            handle.on_update(lambda _, h=handle, k=key: st.update_config(**{k: _pow10(h.value)}))
+            handle.on_update(lambda _, h=handle, k=key: self._set_log(k, h.value))
         self.tau.on_update(lambda _: st.update_config(tau=int(self.tau.value)))
         self.reset.on_click(lambda _: st.request_reset())
 
         self.color_mode.on_update(lambda _: st.update_display(color_mode=self.color_mode.value))
         self.point_size.on_update(lambda _: st.update_display(point_size=self.point_size.value))
         self.max_points.on_update(lambda _: st.update_display(max_points=int(self.max_points.value)))
+        self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(self.max_depth.value)))
         for handle, field in ((self.show_cloud, "show_cloud"), (self.show_gt, "show_gt_cloud"),
                               (self.show_baseline, "show_baseline_cloud"), (self.show_robot, "show_robot"),
                               (self.show_keypoints, "show_keypoints"), (self.show_frustum, "show_frustum")):
             handle.on_update(lambda _, h=handle, f=field: st.update_display(**{f: bool(h.value)}))
+
+
+    def _set_log(self, key: str, log10_value: float) -> None:
+        cfg = self._state.update_config(**{key: _pow10(log10_value)})
+        self.variances.content = variances_markdown(cfg)
+
+
+def variances_markdown(cfg: EstimatorConfig) -> str:
+    """The actual variances behind the log10 sliders (one line)."""
+    return (f"variances: Σ0 = {cfg.sigma0:.3g}, Σt = {cfg.sigma_t:.3g}, Σo = {cfg.sigma_o:.3g} m², "
+            f"LSTM lr = {cfg.lstm_lr:.3g}")
 
 
 def _pow10(x: float) -> float:

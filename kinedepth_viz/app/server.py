@@ -1,8 +1,13 @@
 """The app's server loop: replay a recording at its frame rate and draw each frame in the browser.
 
 ``App`` wires a ``ReplaySession`` (viser-free core) to one viser server: scene nodes, controls,
-plots and the background re-run. The loop thread owns the live estimator; GUI callbacks only write
-``AppState``. A frame that fails is logged and skipped; the loop keeps going.
+plots and the background re-run. GUI callbacks only write ``AppState``. A frame that fails is logged
+and skipped; the loop keeps going.
+
+Pipelining: every call into the session (estimator step, metric depth, cloud, 2D views) runs on
+one compute thread, in order; the loop thread only draws. While it sends frame i, the compute
+thread already works on frame i + 1 (numpy, OpenCV and torch release the GIL, so the two cores
+overlap). A guess that turns out wrong (seek, display change) is discarded and recomputed.
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -25,6 +31,9 @@ from .state import AppState
 from .tuning import Tuner
 
 log = logging.getLogger(__name__)
+
+IMAGE_EVERY = 2
+"""While playing, the 2D views and the frustum image are refreshed every this many frames."""
 
 
 class App:
@@ -57,6 +66,10 @@ class App:
             self.server.stop()
             raise
         self._image_width = image_width
+        # The one thread that touches the session (estimator, caches): see the module docstring.
+        self._compute = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-compute")
+        self._ahead: tuple[tuple, Future] | None = None
+        self.image_every = IMAGE_EVERY
         self._stop = threading.Event()
         self._running = threading.Event()
         self._done = threading.Event()
@@ -68,6 +81,7 @@ class App:
         self._plot_generation = -1
         self._shown: tuple | None = None
         self._fps = 0.0
+        self._last_shown: float | None = None
         self.frames_shown = 0
         self.frames_failed = 0
         self.last_result: FrameResult | None = None
@@ -101,7 +115,8 @@ class App:
             self._apply_config(snap)
             key = (snap.frame, snap.display, snap.config_version)
             if snap.playing or key != self._shown:
-                self._show_frame(snap.frame, snap.display)
+                nxt = self._predict_next(snap) if snap.playing else None
+                self._show_frame(snap.frame, snap.display, key=key, next_key=nxt)
                 self._shown = key
             self._refresh_plots()
             period = 1.0 / (self.session.fps * snap.speed)
@@ -121,6 +136,7 @@ class App:
         if self._running.is_set() and threading.current_thread() is not self._loop_thread:
             self._done.wait(timeout=10.0)  # let the loop finish its frame before the server goes
         try:
+            self._compute.shutdown(wait=True, cancel_futures=True)
             self.tuner.stop()
             self.session.close()
         finally:
@@ -131,10 +147,15 @@ class App:
         if snap.config_version == self._config_version:
             return
         self._config_version = snap.config_version
-        try:
+        self._ahead = None  # computed with the old settings
+
+        def apply() -> None:
             self.session.set_config(snap.config)
             if snap.reset_requested:
                 self.session.reset()
+
+        try:
+            self._compute.submit(apply).result()  # after any frame still computing
         except Exception as e:
             log.error("estimator settings rejected: %s", _one_line(e))
             self.controls.rerun_info.content = f"**settings rejected:** {_one_line(e)}"
@@ -164,34 +185,70 @@ class App:
             f"{took:.2f} s to plot"
         )
 
-    def _show_frame(self, i: int, display: DisplayConfig) -> None:
-        t0 = time.perf_counter()
-        try:
-            res = self.session.result(i, display)
+    def _predict_next(self, snap) -> tuple | None:
+        """The key of the frame playback shows next, if nothing changes (None at a stop)."""
+        nxt = snap.frame + 1
+        if nxt >= len(self.session):
+            if not snap.loop:
+                return None
+            nxt = 0
+        return (nxt, snap.display, snap.config_version)
+
+    def _work(self, i: int, display: DisplayConfig, with_images: bool) -> tuple:
+        """Compute thread: everything frame ``i`` needs, ready to assign."""
+        res = self.session.result(i, display)
+        imgs = frustum = None
+        if with_images:
             imgs = self.session.images(res, width=self._image_width)
-            frustum = cv2.resize(res.rgb, (160, max(1, round(160 * res.rgb.shape[0] / res.rgb.shape[1]))),
-                                 interpolation=cv2.INTER_AREA)
+            h, w = res.rgb.shape[:2]
+            frustum = cv2.resize(res.rgb, (160, max(1, round(160 * h / w))), interpolation=cv2.INTER_AREA)
+        return res, imgs, frustum
+
+    def _submit(self, key: tuple) -> Future:
+        i, display, _ = key
+        # While playing, the 2D views and the frustum image go out every ``image_every``-th frame
+        # (JPEG encoding and resizing are a third of a 640x480 frame); paused, always.
+        with_images = key[0] % max(1, self.image_every) == 0 or not self.state.playing
+        return self._compute.submit(self._work, i, display, with_images)
+
+    def _show_frame(self, i: int, display: DisplayConfig, *, key: tuple | None = None,
+                    next_key: tuple | None = None) -> None:
+        t0 = time.perf_counter()
+        key = key or (i, display, self._config_version)
+        ahead, self._ahead = self._ahead, None
+        try:
+            fut = ahead[1] if ahead is not None and ahead[0] == key else self._submit(key)
+            res, imgs, frustum = fut.result()
+            if next_key is not None:  # start the next frame before drawing this one
+                self._ahead = (next_key, self._submit(next_key))
+            t_draw = time.perf_counter()
             disp = display.clamped(has_gt=self.session.has_gt)
             self.scene.update(res, disp, frustum_image=frustum)
             c = self.controls
-            c.img_rgb.image = imgs["rgb"]
-            c.img_rel.image = imgs["rel"]
-            c.img_metric.image = imgs["metric"]
-            c.img_sigma.image = imgs["sigma"]
+            if imgs is not None:
+                c.img_rgb.image = imgs["rgb"]
+                c.img_rel.image = imgs["rel"]
+                c.img_metric.image = imgs["metric"]
+                c.img_sigma.image = imgs["sigma"]
             c.frame.value = i  # server-side set: the callback ignores it (client is None)
         except Exception:
             self.frames_failed += 1
             log.exception("frame %d failed; skipped", i)
             return
-        dt = time.perf_counter() - t0
+        now = time.perf_counter()
+        # Frame rate from the interval between shown frames (compute overlaps drawing).
+        dt = now - (self._last_shown if self._last_shown is not None else t0)
+        self._last_shown = now
         self._fps = 0.9 * self._fps + 0.1 / max(dt, 1e-6) if self._fps else 1.0 / max(dt, 1e-6)
         self.frames_shown += 1
         self.last_result = res
-        self.controls.numbers.content = _numbers_markdown(res, dt, self._fps, len(self.session))
+        self.controls.numbers.content = _numbers_markdown(res, res.compute_s, now - t_draw, self._fps,
+                                                          len(self.session))
 
 
-def _numbers_markdown(res: FrameResult, dt: float, fps: float, n: int) -> str:
-    lines = [f"**frame** {res.index + 1}/{n}, t = {res.t:.2f} s  ", f"**frame time** {1e3 * dt:.1f} ms ({fps:.0f} fps max)  "]
+def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: float, n: int) -> str:
+    lines = [f"**frame** {res.index + 1}/{n}, t = {res.t:.2f} s  ",
+             f"**compute** {1e3 * compute_s:.1f} ms, **draw** {1e3 * draw_s:.1f} ms, {fps:.0f} fps  "]
     if res.estimate is not None:
         b = ", ".join(f"{x:.4g}" for x in res.estimate.mean)
         nis = "-" if res.estimate.nis is None else f"{res.estimate.nis:.2f}"

@@ -18,6 +18,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from ..evaluation import TaskRegion, sample_nearest
@@ -29,8 +30,6 @@ log = logging.getLogger(__name__)
 
 SCENE_STRIDE = 8
 """Pixel stride of the cached (rel, GT) samples used for the scene error of whole-recording re-runs."""
-LIVE_SCENE_STRIDE = 4
-"""Pixel stride of the live scene error (the full-resolution metric is ``evaluation.scene_abs_error``)."""
 SIGMA_RANGE_M = (0.0, 0.1)
 ERROR_RANGE_M = (0.0, 0.1)
 
@@ -91,7 +90,8 @@ class FrameResult:
     kp_error_m: np.ndarray | None
     """(M,) |Z(γ^i) - GT(γ^i)| (NaN where unknown); None without GT."""
     scene_error_m: float | None
-    """Mean |Z - GT| over the task-space region (``evaluation.TaskRegion``), every 4th pixel; None without GT."""
+    """Mean |Z - GT| over the task-space region (``evaluation.TaskRegion``), the cached
+    ``SCENE_STRIDE`` samples (as the re-run's plot); None without GT."""
     compute_s: float
     """Seconds spent computing this result."""
 
@@ -128,11 +128,13 @@ class RayGrid:
             self._dirs[stride] = rays.reshape(grid.shape[0], grid.shape[1], 3).astype(np.float32)
         return self._dirs[stride]
 
-    def points(self, depth_m: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def points(self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf,
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Back-project a depth map already sampled at every ``stride``-th pixel.
 
         Args:
             depth_m: (H', W') = ``full[::stride, ::stride]``; non-finite or <= 0 pixels are dropped.
+            max_depth_m: pixels deeper than this (camera z) are dropped too.
 
         Returns:
             p_base (N, 3) float32, rows (N,), cols (N,) indices into ``depth_m`` (multiply by
@@ -143,7 +145,7 @@ class RayGrid:
         if d.shape != dirs.shape[:2]:
             raise ValueError(f"depth map {d.shape} does not match the stride-{stride} grid {dirs.shape[:2]}")
         with np.errstate(invalid="ignore"):
-            keep = np.isfinite(d) & (d > 0)
+            keep = (d > 0) & (d <= max_depth_m) if math.isfinite(max_depth_m) else np.isfinite(d) & (d > 0)
         rows, cols = np.nonzero(keep)
         p = dirs[rows, cols] * d[rows, cols, None] + self._t
         return p, rows, cols
@@ -186,6 +188,7 @@ class ReplaySession:
         self.estimator.reset()
         self._baseline = build_estimator(EstimatorConfig(method="affine", regressor=self.config.regressor))
         self._est_index = -1  # last frame the live estimator consumed
+        self._est_at_index: BetaEstimate | None = None  # its estimate (None: the step failed)
         self._last_estimate: BetaEstimate | None = None
         self.depth_range_m, self.rel_range = self._ranges()
 
@@ -250,20 +253,51 @@ class ReplaySession:
         with self._read_lock:
             return self.recording[int(i)]
 
-    def frame_ahead(self, i: int) -> Frame:
-        """Frame ``i`` (from the read-ahead if it guessed right), then start reading ``i + 1``."""
+    def frame_light(self, i: int) -> Frame:
+        """Frame ``i`` with only the RGB image and the relative depth decoded (no GT, no seg).
+
+        At 640x480 the GT PNG, its conversion to metres and the seg PNG are ~10 ms of the ~22 ms a
+        full read costs; the live view needs them only for the GT cloud and the error colouring
+        (keypoint and scene errors come from the observation cache). Falls back to a full read
+        if the recording reader is not the one this was written against.
+        """
+        try:
+            from ..recording import _decode_image, _decode_rel, _frame_name
+
+            rec = self.recording
+            streams = rec._streams
+            i = int(i) % len(self)
+            with self._read_lock:
+                rgb_b = (rec.path / "rgb" / _frame_name(i, streams["rgb"])).read_bytes()
+                rel_b = (rec.path / "depth_rel" / _frame_name(i, streams["depth_rel"])).read_bytes()
+            rgb = cv2.cvtColor(_decode_image(rgb_b, streams["rgb"], "rgb"), cv2.COLOR_BGR2RGB)
+            rel = _decode_rel(rel_b)
+            h, w = self.camera.height, self.camera.width
+            if rgb.shape != (h, w, 3) or rel.shape != (h, w) or rel.dtype != np.float32:
+                raise ValueError("unexpected frame layout")
+            return Frame(index=i, t=float(rec._t[i]), rgb=rgb, q=rec._q[i].copy(), camera=self.camera,
+                         depth_rel=rel)
+        except Exception:
+            return self.frame(i)  # the full reader validates and raises a clear RecordingError
+
+    def frame_ahead(self, i: int, *, full: bool = True) -> Frame:
+        """Frame ``i`` (from the read-ahead if it guessed right), then start reading ``i + 1``.
+
+        ``full=False`` reads only what ``frame_light`` reads (the read-ahead guesses the same).
+        """
         pending, self._prefetch = self._prefetch, None
         frame = None
-        if pending is not None and pending[0] == i:
+        if pending is not None and pending[0] == (i, full):
             try:
                 frame = pending[1].result()
             except Exception:
                 frame = None  # read again below, so the error surfaces in this thread
+        read = self.frame if full else self.frame_light
         if frame is None:
-            frame = self.frame(i)
+            frame = read(i)
         nxt = (i + 1) % len(self)
         try:
-            self._prefetch = (nxt, self._prefetch_pool.submit(self.frame, nxt))
+            self._prefetch = ((nxt, full), self._prefetch_pool.submit(read, nxt))
         except RuntimeError:  # pool shut down (session closed)
             pass
         return frame
@@ -291,7 +325,8 @@ class ReplaySession:
         c = self._cache[i]
         if c is not None:
             return c
-        frame = frame if frame is not None else self.frame(i)
+        if frame is None or (self.has_gt and frame.depth_gt_m is None):
+            frame = self.frame(i)  # the cache needs the GT samples
         obs = self.projector.observe(frame.q, frame.camera, frame.depth_rel)
         rel = np.asarray(frame.depth_rel, dtype=np.float32)
         gt_kp = gt_sub = None
@@ -321,17 +356,24 @@ class ReplaySession:
         """Restart the live estimator from its prior (Algorithm 1, lines 1-6)."""
         self.estimator.reset()
         self._est_index = -1
+        self._est_at_index = None
         self._last_estimate = None
 
     def _estimate_through(self, i: int, frame: Frame) -> BetaEstimate | None:
-        """The live estimate after frame ``i``; steps in frame order (restarts on a backward jump)."""
-        if i <= self._est_index:
+        """The live estimate after frame ``i``; steps in frame order (restarts on a backward jump).
+
+        Asking again for the frame just consumed (a display change while paused) returns its
+        estimate without a step: a restart from frame 0 would cost a hybrid ~20 ms per frame.
+        """
+        if i == self._est_index:
+            return self._est_at_index
+        if i < self._est_index:
             self.reset()
         for j in range(self._est_index + 1, i):  # catch up on skipped frames (cached observations)
             self._last_estimate = self._safe_step(self.cached(j).obs, j) or self._last_estimate
         self._est_index = i - 1
         est = self._safe_step(self.cached(i, frame).obs, i)
-        self._est_index = i
+        self._est_index, self._est_at_index = i, est
         if est is not None:
             self._last_estimate = est
         return est
@@ -358,8 +400,12 @@ class ReplaySession:
         """
         t0 = time.perf_counter()
         display = (display or DisplayConfig()).clamped(has_gt=self.has_gt)
-        frame = self.frame_ahead(i)
-        obs = self.cached(i, frame).obs
+        need_gt = self.has_gt and (display.show_gt_cloud or display.color_mode == "error")
+        # A light read once the frame is cached (subclasses without a cache always read in full).
+        light = not need_gt and i < len(self._cache) and self._cache[i] is not None
+        frame = self.frame_ahead(i, full=False) if light else self.frame_ahead(i)
+        cache = self.cached(i, frame)
+        obs = cache.obs
         est = self._estimate_through(i, frame)
         use = est if est is not None else self._last_estimate
         rel_full = np.asarray(frame.depth_rel, dtype=np.float32)
@@ -371,7 +417,8 @@ class ReplaySession:
         rgb = frame.rgb[::stride, ::stride]
 
         # Metric cloud, coloured by the chosen mode (indices into the strided maps).
-        pts, r, c = self.grid.points(depth_m, stride)
+        max_d = display.max_depth_m
+        pts, r, c = self.grid.points(depth_m, stride, max_depth_m=max_d)
         if display.color_mode == "sigma":
             colors = views.map_colors(sigma_m[r, c], *SIGMA_RANGE_M)
         elif display.color_mode == "error" and gt is not None:
@@ -381,10 +428,10 @@ class ReplaySession:
 
         gt_pts = gt_cols = None
         if display.show_gt_cloud and gt is not None:
-            gt_pts, gr, gc = self.grid.points(gt, stride)
+            gt_pts, gr, gc = self.grid.points(gt, stride, max_depth_m=max_d)
             gt_cols = rgb[gr, gc]
 
-        base_pts = self._baseline_cloud(obs, rel, stride) if display.show_baseline_cloud else None
+        base_pts = self._baseline_cloud(obs, rel, stride, max_d) if display.show_baseline_cloud else None
 
         # Keypoints: kinematic (FK) vs back-projected from the estimated depth at γ^i.
         kp_kin = self.projector.keypoints_base(frame.q)
@@ -397,14 +444,14 @@ class ReplaySession:
             if ok.any():
                 kp_est[ok] = self.camera.backproject(obs.uv_px[ok], z_kp[ok])
 
+        # Errors from the cached GT samples (the same pixels as the re-run's plots, no GT decode).
         kp_err = scene_err = None
-        if gt_full is not None:
-            if obs.uv_px is not None:
-                kp_err = keypoint_error(z_kp, sample_nearest(gt_full, obs.uv_px), obs.visible)
-            # Scene error on the task-space pixels of the strided grid (LIVE_SCENE_STRIDE at least).
-            sub = max(1, LIVE_SCENE_STRIDE // stride)
-            rr, cc = region_samples(self.grid, gt_full, stride * sub, self.region)
-            e = np.abs(depth_m[rr // stride, cc // stride] - gt_full[rr, cc])
+        if cache.gt_at_kp_m is not None:
+            kp_err = keypoint_error(z_kp, cache.gt_at_kp_m, obs.visible)
+        if cache.gt_sub_m is not None:
+            zs = _metric(cache.rel_sub.reshape(1, -1), use)[0].ravel()  # metric_depth wants a 2D map
+            with np.errstate(invalid="ignore"):
+                e = np.abs(zs - cache.gt_sub_m)
             e = e[np.isfinite(e)]
             scene_err = float(e.mean()) if e.size else float("nan")
 
@@ -417,7 +464,7 @@ class ReplaySession:
             compute_s=time.perf_counter() - t0,
         )
 
-    def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int) -> np.ndarray | None:
+    def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float) -> np.ndarray | None:
         """The naive per-frame affine alignment's cloud (estimator "affine"), for comparison."""
         try:
             self._baseline.reset()
@@ -425,7 +472,7 @@ class ReplaySession:
         except Exception as e:
             log.warning("baseline failed: %s", _one_line(e))
             return None
-        p, _, _ = self.grid.points(np.asarray(d, dtype=np.float32), stride)
+        p, _, _ = self.grid.points(np.asarray(d, dtype=np.float32), stride, max_depth_m=max_depth_m)
         return p
 
     # ----------------------------------------------------------------- 2D views

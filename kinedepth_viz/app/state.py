@@ -94,6 +94,11 @@ class AppState:
 
     # ----------------------------------------------------------------- readers (loop)
     @property
+    def playing(self) -> bool:
+        with self._lock:
+            return self._playing
+
+    @property
     def config(self) -> EstimatorConfig:
         with self._lock:
             return self._config
