@@ -5,7 +5,11 @@
 regressor's design rows ([r², r, 1] for poly2, eq. observation_model).
 
 ``DisparityKalmanEstimator``: the same filter on (a, b) of Z = 1 / (a r + b), observing 1/o^i
-= a r^i + b with the noise propagated from depth to disparity, var(1/o) ≈ Σo / o⁴.
+= a r^i + b with the noise propagated from depth to disparity, var(1/o) ≈ Σo / o⁴. Options (all off
+by default): a relative noise model var(1/o) = σ_rel / o² + floor² (the depth model's error is
+relative in disparity), a per-keypoint innovation gate or Huber weights (thin links, edges), a jump
+test on the median normalised innovation that inflates P (the depth model's scale/shift jumps), and
+a common log-scale walk P += q β βᵀ (flicker scales a and b together).
 
 The model (x, P, F, Q) lives in a filterpy ``KalmanFilter`` and its ``predict`` is used as is. The
 update is our own numpy code (``kalman_update``): filterpy's ``update`` inverts S explicitly, does
