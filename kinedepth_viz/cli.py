@@ -95,9 +95,12 @@ def _mde_onnx_arg(p: argparse.ArgumentParser, *, required: bool = False) -> None
 
 def _mde_source(data: str, mde_onnx: str | None):  # -> live.RelativeDepthSource | None
     """The recording with the model's relative depth, or None without --mde-onnx (checked to have its own)."""
-    from .recording import Recording
+    from .recording import Recording, RecordingError
 
-    rec = Recording.open(data)
+    try:
+        rec = Recording.open(data)
+    except RecordingError:
+        return None  # the subcommand opens it again and reports the problem in its own words
     if mde_onnx is None:
         if not rec.meta.has_rel:
             raise ValueError(f"{data}: recording has no relative depth: pass --mde-onnx MODEL")

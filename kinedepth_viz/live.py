@@ -243,7 +243,11 @@ class LiveSource:
         if isinstance(capture, str) and capture.isdigit():
             capture = int(capture)
         self.kind = "device" if isinstance(capture, int) else "file" if is_file else "stream"
-        self._cap = cv2.VideoCapture(capture if self.kind != "file" else str(capture))
+        self._cap = cv2.VideoCapture(capture if isinstance(capture, int) else str(capture))
+        if self.kind == "device":
+            # A driver-side queue would pair an old image with the current q (read after grab):
+            # keep one buffered frame (ignored by backends that cannot).
+            self._cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
         if not self._cap.isOpened():
             self._cap.release()
             what = {"device": "camera device", "file": "video file", "stream": "stream"}[self.kind]

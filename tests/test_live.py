@@ -158,6 +158,8 @@ def test_size_mismatch_error_or_resize(files, model) -> None:
 def test_capture_that_does_not_open(tmp_path, model) -> None:
     with pytest.raises(LiveSourceError, match="cannot open stream"):
         LiveSource(str(tmp_path / "missing.avi"), camera(), lambda: PANDA_HOME_Q, model=model)
+    with pytest.raises(LiveSourceError, match="cannot open camera device 97"):
+        LiveSource("97", camera(), lambda: PANDA_HOME_Q, model=model)
     bad = tmp_path / "not_a_video.avi"
     bad.write_bytes(b"garbage" * 100)
     with pytest.raises(LiveSourceError, match="cannot open video file"):
