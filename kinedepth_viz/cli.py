@@ -87,10 +87,10 @@ def _serve_args(p: argparse.ArgumentParser) -> None:
     _mde_onnx_arg(p)
 
 
-def _mde_onnx_arg(p: argparse.ArgumentParser, *, required: bool = False) -> None:
+def _mde_onnx_arg(p: argparse.ArgumentParser, *, required: bool = False, help: str | None = None) -> None:
     p.add_argument("--mde-onnx", metavar="MODEL", default=None, required=required,
-                   help="ONNX relative-depth model (Depth Anything V2 export); replaces the recording's depth_rel, "
-                        "cached in <recording>.mde-cache/ beside it (the recording is never written)")
+                   help=help or "ONNX relative-depth model (Depth Anything V2 export); replaces the recording's "
+                                "depth_rel, cached in <recording>.mde-cache/ beside it (the recording is never written)")
 
 
 def _mde_source(data: str, mde_onnx: str | None):  # -> live.RelativeDepthSource | None
@@ -126,7 +126,7 @@ def _serve(args: argparse.Namespace) -> int:
 def _serve_live_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("capture", help="camera device index (0), video file, or stream URL (rtsp://..., http://...)")
     p.add_argument("--calib", required=True, help="camera TOML/JSON: K, width, height and T_cam_base (or T_base_cam)")
-    _mde_onnx_arg(p, required=True)
+    _mde_onnx_arg(p, required=True, help="ONNX relative-depth model (Depth Anything V2 export), run on every frame")
     p.add_argument("--joints-from", required=True, metavar="FILE",
                    help="CSV (header t,<joints...>) or NPZ (t, q) of joint angles over the video's time, "
                         "interpolated per frame (a driver stand-in; for a real robot use kinedepth_viz.live in Python)")
