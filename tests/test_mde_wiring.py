@@ -147,3 +147,20 @@ def test_replay_session_takes_source(setup) -> None:
         assert res.estimate is not None and res.scene_error_m is not None
     finally:
         session.close()
+
+
+def test_replay_session_overrides_stored_depth(setup) -> None:
+    """A recording with its own depth_rel replayed with --mde-onnx shows the model's, not the stored one."""
+    from kinedepth_viz.app.session import ReplaySession
+
+    path = setup["d"] / "const_rel"
+    if not path.exists():
+        write(path, rel_const=True)
+    session = ReplaySession.open(path, source=RelativeDepthSource(Recording.open(path), setup["model"]))
+    try:
+        for i in (0, 1, 2):
+            res = session.result(i)
+            ref = Recording.open(setup["with_rel"])[i].depth_rel
+            np.testing.assert_array_equal(res.depth_rel, ref[:: res.stride, :: res.stride])
+    finally:
+        session.close()

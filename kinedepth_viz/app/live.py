@@ -84,7 +84,10 @@ class LiveSession(ReplaySession):
     def frame(self, i: int) -> Frame:
         return self._current
 
-    def frame_ahead(self, i: int) -> Frame:
+    def frame_light(self, i: int) -> Frame:
+        return self._current
+
+    def frame_ahead(self, i: int, *, full: bool = True) -> Frame:
         return self._current
 
     def cached(self, i: int, frame: Frame | None = None) -> FrameCache:
