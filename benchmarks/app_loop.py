@@ -64,9 +64,9 @@ def measure(data: Path, method: str, frames: int) -> dict:
         app.state.set_speed(8.0)
         app.state.set_playing(True)
         b0 = counter["bytes"]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         app.run(max_frames=frames)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         # A second re-run on the warm cache: what a slider change costs.
         t1 = time.perf_counter()
         gen = app.tuner.submit(EstimatorConfig(method=method, sigma_o=0.01))
@@ -76,6 +76,8 @@ def measure(data: Path, method: str, frames: int) -> dict:
         return {
             "method": method, "resolution": f"{cam.width}x{cam.height}", "frames": app.frames_shown,
             "failed": app.frames_failed, "fps": app.frames_shown / wall,
+            # Process CPU (all threads, the websocket client included) per frame: less load-dependent.
+            "cpu_ms_per_frame": 1e3 * cpu / max(app.frames_shown, 1),
             "cloud_points": int(len(app.last_result.cloud_points)) if app.last_result else 0,
             "mbytes_per_frame": (counter["bytes"] - b0) / 1e6 / max(app.frames_shown, 1),
             "recording_frames": len(session), "first_rerun_s": rerun_s,
@@ -109,8 +111,10 @@ def main() -> None:
     if not data:
         tmp = Path(tempfile.gettempdir()) / "kinedepth_app_bench"
         data = [simulate(tmp / f"rec{w}", w, h, args.sim_frames) for w, h in ((320, 240), (640, 480))]
+    load0 = os.getloadavg()[0]
     results = [measure(d, m, args.frames) for d in data for m in args.methods]
-    print(json.dumps({"cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0], "results": results}, indent=1))
+    print(json.dumps({"cpus": os.cpu_count(), "load_avg_1min_before": load0, "load_avg_1min_after": os.getloadavg()[0],
+                      "results": results}, indent=1))
 
 
 if __name__ == "__main__":

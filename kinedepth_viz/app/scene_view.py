@@ -82,8 +82,33 @@ class SceneView:
         server.initial_camera.look_at = (0.2, 0.0, 0.3)
         server.initial_camera.up = (0.0, 0.0, 1.0)
 
-    def update(self, res: FrameResult, display: DisplayConfig, *, frustum_image: np.ndarray | None = None) -> None:
-        """Show frame ``res``. Arrays are prepared first; the atomic block only assigns."""
+    def robot_poses(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """(wxyz, position) of every URDF joint frame at ``q``: what ``ViserUrdf.update_cfg`` assigns.
+
+        Split off so the app's compute thread can do the forward kinematics (yourdfpy, ~10 ms for
+        the Panda) while the loop thread draws; ``update(..., robot_poses=...)`` only assigns.
+        None if this viser's ``ViserUrdf`` is not laid out as expected (``update`` then calls
+        ``update_cfg``). Not thread-safe: one caller at a time.
+        """
+        u = self.urdf
+        try:
+            urdf, joints, scale = u._urdf, u._joint_map_values, u._scale
+            urdf.update_cfg(np.asarray(q, dtype=np.float64))
+            out = []
+            for joint in joints:
+                T = urdf.get_transform(joint.child, joint.parent, collision_geometry=not u._load_meshes)
+                out.append((vtf.SO3.from_matrix(T[:3, :3]).wxyz, T[:3, 3] * scale))
+            return out
+        except AttributeError:
+            return None
+
+    def update(self, res: FrameResult, display: DisplayConfig, *, frustum_image: np.ndarray | None = None,
+               robot_poses: list[tuple[np.ndarray, np.ndarray]] | None = None) -> None:
+        """Show frame ``res``. Arrays are prepared first; the atomic block only assigns.
+
+        Args:
+            robot_poses: ``robot_poses(res.q)`` computed beforehand (None: computed here).
+        """
         pts, cols = _nonempty(res.cloud_points, res.cloud_colors)
         kin = np.nan_to_num(res.kp_kinematic).astype(np.float32)
         est = res.kp_estimated.astype(np.float32)
@@ -95,8 +120,15 @@ class SceneView:
             gt, gt_c = _nonempty(res.gt_points, res.gt_colors)
         base = None if res.baseline_points is None else _nonempty(res.baseline_points, None)[0]
         q = np.asarray(res.q, dtype=np.float64)
+        frames = getattr(self.urdf, "_joint_frames", None)
+        if robot_poses is None or frames is None or len(frames) != len(robot_poses):
+            robot_poses = self.robot_poses(q)
         with self._server.atomic():
-            self.urdf.update_cfg(q)
+            if robot_poses is None or frames is None:
+                self.urdf.update_cfg(q)
+            else:
+                for h, (wxyz, pos) in zip(frames, robot_poses):
+                    h.wxyz, h.position = wxyz, pos
             if self._collision:
                 self.urdf.show_collision = display.show_robot
             else:

@@ -49,7 +49,19 @@ class App:
         display: DisplayConfig | None = None,
         image_width: int = 320,
         robot_meshes: str = "visual",
+        torch_threads: int | None = 1,
     ) -> None:
+        """Start the server and build the scene and controls.
+
+        Args:
+            torch_threads: torch intra-op threads (process-wide; None leaves torch's default). The
+                LSTM is small: one thread steps it faster than two on 2 cores (47 vs 55 ms per
+                hybrid step measured) and leaves the other core to drawing.
+        """
+        if torch_threads is not None:
+            import torch
+
+            torch.set_num_threads(int(torch_threads))
         self.session = session
         self.state = AppState(len(session), config or session.config,
                               (display or DisplayConfig()).clamped(has_gt=session.has_gt))
@@ -197,12 +209,13 @@ class App:
     def _work(self, i: int, display: DisplayConfig, with_images: bool) -> tuple:
         """Compute thread: everything frame ``i`` needs, ready to assign."""
         res = self.session.result(i, display)
+        poses = self.scene.robot_poses(res.q)
         imgs = frustum = None
         if with_images:
             imgs = self.session.images(res, width=self._image_width)
             h, w = res.rgb.shape[:2]
             frustum = cv2.resize(res.rgb, (160, max(1, round(160 * h / w))), interpolation=cv2.INTER_AREA)
-        return res, imgs, frustum
+        return res, imgs, frustum, poses
 
     def _submit(self, key: tuple) -> Future:
         i, display, _ = key
@@ -218,12 +231,12 @@ class App:
         ahead, self._ahead = self._ahead, None
         try:
             fut = ahead[1] if ahead is not None and ahead[0] == key else self._submit(key)
-            res, imgs, frustum = fut.result()
+            res, imgs, frustum, poses = fut.result()
             if next_key is not None:  # start the next frame before drawing this one
                 self._ahead = (next_key, self._submit(next_key))
             t_draw = time.perf_counter()
             disp = display.clamped(has_gt=self.session.has_gt)
-            self.scene.update(res, disp, frustum_image=frustum)
+            self.scene.update(res, disp, frustum_image=frustum, robot_poses=poses)
             c = self.controls
             if imgs is not None:
                 c.img_rgb.image = imgs["rgb"]

@@ -50,6 +50,8 @@ class FrameCache:
     """(K,) relative depth at a strided pixel subset with finite GT (or all, without GT)."""
     gt_sub_m: np.ndarray | None
     """(K,) ground-truth depth at those pixels, if GT exists."""
+    kp_base: np.ndarray | None = None
+    """(M, 3) keypoints at their kinematic positions (FK), base frame; None: compute when needed."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,8 +130,8 @@ class RayGrid:
             self._dirs[stride] = rays.reshape(grid.shape[0], grid.shape[1], 3).astype(np.float32)
         return self._dirs[stride]
 
-    def points(self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf,
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def points_flat(self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf,
+                    ) -> tuple[np.ndarray, np.ndarray]:
         """Back-project a depth map already sampled at every ``stride``-th pixel.
 
         Args:
@@ -137,8 +139,7 @@ class RayGrid:
             max_depth_m: pixels deeper than this (camera z) are dropped too.
 
         Returns:
-            p_base (N, 3) float32, rows (N,), cols (N,) indices into ``depth_m`` (multiply by
-            ``stride`` for full-resolution pixels).
+            p_base (N, 3) float32 and the kept pixels' flat indices (N,) into ``depth_m``.
         """
         dirs = self.dirs(stride)
         d = np.asarray(depth_m, dtype=np.float32)
@@ -146,8 +147,18 @@ class RayGrid:
             raise ValueError(f"depth map {d.shape} does not match the stride-{stride} grid {dirs.shape[:2]}")
         with np.errstate(invalid="ignore"):
             keep = (d > 0) & (d <= max_depth_m) if math.isfinite(max_depth_m) else np.isfinite(d) & (d > 0)
-        rows, cols = np.nonzero(keep)
-        p = dirs[rows, cols] * d[rows, cols, None] + self._t
+        idx = np.flatnonzero(keep)
+        # np.take on flat arrays: ~3x faster than fancy indexing with (rows, cols) at 77k points.
+        p = np.take(dirs.reshape(-1, 3), idx, axis=0)
+        p *= np.take(d.reshape(-1), idx)[:, None]
+        p += self._t
+        return p, idx
+
+    def points(self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf,
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``points_flat`` with (rows, cols) indices into ``depth_m`` instead of flat ones."""
+        p, idx = self.points_flat(depth_m, stride, max_depth_m=max_depth_m)
+        rows, cols = np.divmod(idx, np.asarray(depth_m).shape[1])
         return p, rows, cols
 
 
@@ -336,7 +347,8 @@ class ReplaySession:
             rel_sub, gt_sub = rel[r, c], np.asarray(frame.depth_gt_m, dtype=np.float32)[r, c]
         else:
             rel_sub = rel[::SCENE_STRIDE, ::SCENE_STRIDE]
-        c = FrameCache(obs=obs, gt_at_kp_m=gt_kp, rel_sub=rel_sub.ravel(), gt_sub_m=gt_sub)
+        c = FrameCache(obs=obs, gt_at_kp_m=gt_kp, rel_sub=rel_sub.ravel(), gt_sub_m=gt_sub,
+                       kp_base=self.projector.keypoints_base(frame.q))
         with self._cache_lock:
             self._cache[i] = c
         return c
@@ -418,23 +430,25 @@ class ReplaySession:
 
         # Metric cloud, coloured by the chosen mode (indices into the strided maps).
         max_d = display.max_depth_m
-        pts, r, c = self.grid.points(depth_m, stride, max_depth_m=max_d)
+        pts, idx = self.grid.points_flat(depth_m, stride, max_depth_m=max_d)
+        rgb_flat = rgb.reshape(-1, 3)
         if display.color_mode == "sigma":
-            colors = views.map_colors(sigma_m[r, c], *SIGMA_RANGE_M)
+            colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M)
         elif display.color_mode == "error" and gt is not None:
-            colors = views.map_colors(np.abs(depth_m[r, c] - gt[r, c]), *ERROR_RANGE_M)
+            colors = views.map_colors(np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)),
+                                      *ERROR_RANGE_M)
         else:
-            colors = rgb[r, c]
+            colors = np.take(rgb_flat, idx, axis=0)
 
         gt_pts = gt_cols = None
         if display.show_gt_cloud and gt is not None:
-            gt_pts, gr, gc = self.grid.points(gt, stride, max_depth_m=max_d)
-            gt_cols = rgb[gr, gc]
+            gt_pts, gidx = self.grid.points_flat(gt, stride, max_depth_m=max_d)
+            gt_cols = np.take(rgb_flat, gidx, axis=0)
 
         base_pts = self._baseline_cloud(obs, rel, stride, max_d) if display.show_baseline_cloud else None
 
         # Keypoints: kinematic (FK) vs back-projected from the estimated depth at γ^i.
-        kp_kin = self.projector.keypoints_base(frame.q)
+        kp_kin = cache.kp_base if cache.kp_base is not None else self.projector.keypoints_base(frame.q)
         m = len(kp_kin)
         kp_est = np.full_like(kp_kin, np.nan)
         z_kp = np.full(m, np.nan)

@@ -21,14 +21,17 @@ def colormap_lut(colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
 
 
 def _to_index(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    scale = 255.0 / max(hi - lo, 1e-12)
-    v = np.nan_to_num(np.asarray(values, dtype=np.float32), nan=lo, posinf=hi, neginf=lo)
-    return np.clip((v - lo) * scale, 0, 255).astype(np.uint8)
+    scale = np.float32(255.0 / max(hi - lo, 1e-12))
+    v = np.asarray(values, dtype=np.float32) - np.float32(lo)  # one temporary, then in place
+    v *= scale
+    np.nan_to_num(v, copy=False, nan=0.0, posinf=255.0, neginf=0.0)  # NaN -> lo, +inf -> hi
+    np.clip(v, 0, 255, out=v)
+    return v.astype(np.uint8)
 
 
 def map_colors(values: np.ndarray, lo: float, hi: float, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
     """(N,) values -> (N, 3) uint8 RGB through a colour map over the fixed range [lo, hi]."""
-    return colormap_lut(colormap)[_to_index(values, lo, hi)]
+    return np.take(colormap_lut(colormap), _to_index(values, lo, hi), axis=0)
 
 
 def colormap_image(
@@ -44,7 +47,7 @@ def colormap_image(
     if width is not None and values.shape[1] > width:
         h = max(1, round(values.shape[0] * width / values.shape[1]))
         values = cv2.resize(values, (width, h), interpolation=cv2.INTER_NEAREST)
-    img = colormap_lut(colormap)[_to_index(values, lo, hi)]
+    img = np.take(colormap_lut(colormap), _to_index(values, lo, hi), axis=0)
     img[~np.isfinite(values)] = 0
     return img
 
