@@ -8,6 +8,7 @@ relative depth = 1 / GT (exact disparity) so the regressor has something to fit.
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -257,3 +258,74 @@ def test_static_export_writes_a_viser_file(rec, tmp_path):
     out = export_static(rec, tmp_path / "demo.viser", max_points=2_000, max_frames=3, client_dir=tmp_path)
     assert out.stat().st_size > 10_000
     assert (tmp_path / "index.html").stat().st_size > 100_000
+
+
+# ----------------------------------------------------------------------------- clients
+def _decode_window(raw: bytes) -> list[dict]:
+    """The messages of one websocket frame (viser's wire format: two uint64 lengths, zstd msgpack)."""
+    import msgspec
+    import zstandard
+
+    inner_len = int.from_bytes(raw[:8], "little")
+    comp_len = int.from_bytes(raw[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(raw[16:16 + comp_len], max_output_size=inner_len)
+    return list(msgspec.msgpack.decode(inner)["messages"])
+
+
+def _client(port: int, seconds: float, out: list) -> None:
+    """Connect like a browser, keep every decoded message for ``seconds``, then drop the connection."""
+    import asyncio
+
+    import viser
+    import websockets
+
+    async def main() -> None:
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                                      max_size=None) as ws:
+            loop = asyncio.get_running_loop()
+            end = loop.time() + seconds
+            while (left := end - loop.time()) > 0:
+                try:
+                    out.extend(_decode_window(await asyncio.wait_for(ws.recv(), timeout=left)))
+                except asyncio.TimeoutError:
+                    break
+
+    asyncio.run(main())
+
+
+def test_clients_connecting_and_dropping_do_not_stop_the_loop(session):
+    """Five short-lived clients in a row, then two at once: frames keep coming, none fails."""
+    from kinedepth_viz.app.server import App
+
+    app = App(session, port=0, robot_meshes="collision")
+    stop = threading.Event()
+    loop = threading.Thread(target=app.run, kwargs={"stop_event": stop}, daemon=True)
+    loop.start()
+    try:
+        first: list = []
+        _client(app.port, 1.5, first)
+        theme = [m for m in first if m.get("type") == "ThemeConfigurationMessage"]
+        assert theme and theme[-1]["show_share_button"] is False, "the Share button would reach outside"
+        shown = [app.frames_shown]
+        for _ in range(5):
+            _client(app.port, 0.3, [])
+            shown.append(app.frames_shown)
+        assert all(b > a for a, b in zip(shown, shown[1:])), f"loop stalled while clients came and went: {shown}"
+        both: tuple[list, list] = ([], [])
+        ts = [threading.Thread(target=_client, args=(app.port, 1.5, b)) for b in both]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join(timeout=30)
+        for msgs in both:  # each client got the scene and several cloud updates
+            updates = [m for m in msgs if m.get("type") == "SceneNodeUpdateMessage" and m.get("name") == "/cloud/metric"]
+            assert len(updates) >= 2, "a client received no stream of metric-cloud updates"
+        assert app.frames_shown > shown[-1] and app.frames_failed == 0 and loop.is_alive()
+        deadline = time.monotonic() + 10
+        while app.server.get_clients() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not app.server.get_clients()  # every dropped connection was cleaned up
+    finally:
+        stop.set()
+        loop.join(timeout=10)
+        app.stop()
