@@ -99,7 +99,7 @@ def test_cloud_matches_camera_backprojection_of_pipeline_depth(session):
     from kinedepth_viz.pipeline import metric_depth
 
     session.reset()
-    res = session.result(0, DisplayConfig(max_points=5_000, max_depth_m=20.0))
+    res = session.result(0, DisplayConfig(max_points=5_000, max_depth_m=20.0, hide_rel_floor=False))
     frame = session.frame(0)
     full, _ = metric_depth(frame.depth_rel, res.estimate)
     p_ref, idx = session.camera.depth_to_points(full, stride=res.stride)
@@ -112,7 +112,7 @@ def test_max_depth_drops_far_points_from_every_cloud(session):
     """Points deeper than max_depth_m (camera z) are dropped; the rest equal the unfiltered cloud's."""
     from kinedepth_viz.app import DisplayConfig
 
-    kw = dict(max_points=5_000, show_gt_cloud=True, show_baseline_cloud=True)
+    kw = dict(max_points=5_000, show_gt_cloud=True, show_baseline_cloud=True, hide_rel_floor=False)
     session.reset()
     full = session.result(0, DisplayConfig(max_depth_m=20.0, **kw))
     cut = session.result(0, DisplayConfig(max_depth_m=2.5, **kw))
@@ -125,6 +125,21 @@ def test_max_depth_drops_far_points_from_every_cloud(session):
         assert abs(len(b) - int((z_a <= 2.5).sum())) <= 2  # float32 rounding at the boundary
         assert (b @ R[2] + t[2] <= 2.5 + 1e-4).all()
     assert cut.estimate is full.estimate  # same frame again: no second estimator step
+
+
+def test_no_surface_pixels_are_hidden(session):
+    """The test scene clips the plane at 4 m (rel = 1/4, its minimum): exactly those pixels go."""
+    from kinedepth_viz.app import DisplayConfig
+    from kinedepth_viz.app.session import REL_FLOOR_FRACTION
+
+    session.reset()
+    res = session.result(0, DisplayConfig(max_points=5_000, max_depth_m=20.0, show_baseline_cloud=True))
+    plane = plane_depth(session.camera)[:: res.stride, :: res.stride]
+    rel = 1.0 / np.minimum(plane, 4.0)  # the recording's relative depth, in closed form
+    surface = rel > 0.25 + REL_FLOOR_FRACTION * (rel.max() - 0.25) + 1e-6
+    assert 0 < surface.sum() < surface.size
+    assert len(res.cloud_points) == surface.sum()
+    assert 0 < len(res.baseline_points) <= surface.sum()  # the affine fit may also give Z <= 0 (dropped)
 
 
 def test_estimated_keypoints_lie_on_their_pixel_rays(session):

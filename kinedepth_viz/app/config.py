@@ -128,6 +128,9 @@ class DisplayConfig:
     """Points farther than this camera depth (m) are dropped from every cloud. The regressor gives
     every pixel a depth, also the background with no surface (no GT there), which would otherwise
     form a large plane far behind the scene."""
+    hide_rel_floor: bool = True
+    """Drop pixels whose relative depth sits at the frame's minimum: the depth model's far limit,
+    given to pixels with no surface in range (``session.rel_above_floor``)."""
     show_cloud: bool = True
     show_gt_cloud: bool = False
     show_baseline_cloud: bool = False

@@ -73,6 +73,11 @@ class Controls:
                 hint="Drop cloud points farther from the camera (depth) than this: pixels with no surface "
                      "(background) still get a regressed depth",
             )
+            self.hide_floor = gui.add_checkbox(
+                "Hide no-surface pixels", initial_value=disp.hide_rel_floor,
+                hint="Drop pixels at the relative depth's per-frame minimum (the depth model's far limit: "
+                     "background with no surface); they would form a flat wall of points",
+            )
             self.show_cloud = gui.add_checkbox("Metric cloud", initial_value=disp.show_cloud)
             self.show_gt = gui.add_checkbox("GT cloud", initial_value=disp.show_gt_cloud, visible=session.has_gt)
             self.show_baseline = gui.add_checkbox("Affine baseline cloud", initial_value=disp.show_baseline_cloud)
@@ -135,7 +140,7 @@ class Controls:
         self.point_size.on_update(lambda _: st.update_display(point_size=self.point_size.value))
         self.max_points.on_update(lambda _: st.update_display(max_points=int(self.max_points.value)))
         self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(self.max_depth.value)))
-        for handle, field in ((self.show_cloud, "show_cloud"), (self.show_gt, "show_gt_cloud"),
+        for handle, field in ((self.hide_floor, "hide_rel_floor"), (self.show_cloud, "show_cloud"), (self.show_gt, "show_gt_cloud"),
                               (self.show_baseline, "show_baseline_cloud"), (self.show_robot, "show_robot"),
                               (self.show_keypoints, "show_keypoints"), (self.show_frustum, "show_frustum")):
             handle.on_update(lambda _, h=handle, f=field: st.update_display(**{f: bool(h.value)}))

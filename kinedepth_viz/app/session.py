@@ -131,12 +131,13 @@ class RayGrid:
         return self._dirs[stride]
 
     def points_flat(self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf,
-                    ) -> tuple[np.ndarray, np.ndarray]:
+                    valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Back-project a depth map already sampled at every ``stride``-th pixel.
 
         Args:
             depth_m: (H', W') = ``full[::stride, ::stride]``; non-finite or <= 0 pixels are dropped.
             max_depth_m: pixels deeper than this (camera z) are dropped too.
+            valid: (H', W') bool, False drops the pixel too.
 
         Returns:
             p_base (N, 3) float32 and the kept pixels' flat indices (N,) into ``depth_m``.
@@ -147,6 +148,8 @@ class RayGrid:
             raise ValueError(f"depth map {d.shape} does not match the stride-{stride} grid {dirs.shape[:2]}")
         with np.errstate(invalid="ignore"):
             keep = (d > 0) & (d <= max_depth_m) if math.isfinite(max_depth_m) else np.isfinite(d) & (d > 0)
+        if valid is not None:
+            keep &= valid
         idx = np.flatnonzero(keep)
         # np.take on flat arrays: ~3x faster than fancy indexing with (rows, cols) at 77k points.
         p = np.take(dirs.reshape(-1, 3), idx, axis=0)
@@ -160,6 +163,24 @@ class RayGrid:
         p, idx = self.points_flat(depth_m, stride, max_depth_m=max_depth_m)
         rows, cols = np.divmod(idx, np.asarray(depth_m).shape[1])
         return p, rows, cols
+
+
+REL_FLOOR_FRACTION = 0.005
+"""Pixels within this fraction of the frame's relative-depth range above its minimum are "floor"."""
+
+
+def rel_above_floor(rel: np.ndarray) -> np.ndarray:
+    """(H, W) bool: False where the relative depth sits at its per-frame minimum (the far limit).
+
+    A depth model gives pixels with no surface in range (background, sky) its smallest disparity,
+    the same value for all of them (the simulated model does exactly this; its value changes from
+    frame to frame with the affine ambiguity). The regressor maps that floor to one depth, a flat
+    wall of points that can sit inside the table's depth range, where no depth cut removes it.
+    """
+    r = np.asarray(rel, dtype=np.float32)
+    lo, hi = float(np.nanmin(r)), float(np.nanmax(r))
+    with np.errstate(invalid="ignore"):
+        return r > lo + REL_FLOOR_FRACTION * max(hi - lo, 1e-12)
 
 
 def region_samples(grid: RayGrid, depth_gt_m: np.ndarray, stride: int, region: TaskRegion) -> tuple[np.ndarray, np.ndarray]:
@@ -430,7 +451,8 @@ class ReplaySession:
 
         # Metric cloud, coloured by the chosen mode (indices into the strided maps).
         max_d = display.max_depth_m
-        pts, idx = self.grid.points_flat(depth_m, stride, max_depth_m=max_d)
+        surface = rel_above_floor(rel) if display.hide_rel_floor else None
+        pts, idx = self.grid.points_flat(depth_m, stride, max_depth_m=max_d, valid=surface)
         rgb_flat = rgb.reshape(-1, 3)
         if display.color_mode == "sigma":
             colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M)
@@ -445,7 +467,7 @@ class ReplaySession:
             gt_pts, gidx = self.grid.points_flat(gt, stride, max_depth_m=max_d)
             gt_cols = np.take(rgb_flat, gidx, axis=0)
 
-        base_pts = self._baseline_cloud(obs, rel, stride, max_d) if display.show_baseline_cloud else None
+        base_pts = self._baseline_cloud(obs, rel, stride, max_d, surface) if display.show_baseline_cloud else None
 
         # Keypoints: kinematic (FK) vs back-projected from the estimated depth at γ^i.
         kp_kin = cache.kp_base if cache.kp_base is not None else self.projector.keypoints_base(frame.q)
@@ -478,7 +500,8 @@ class ReplaySession:
             compute_s=time.perf_counter() - t0,
         )
 
-    def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float) -> np.ndarray | None:
+    def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float,
+                        valid: np.ndarray | None) -> np.ndarray | None:
         """The naive per-frame affine alignment's cloud (estimator "affine"), for comparison."""
         try:
             self._baseline.reset()
@@ -486,7 +509,7 @@ class ReplaySession:
         except Exception as e:
             log.warning("baseline failed: %s", _one_line(e))
             return None
-        p, _, _ = self.grid.points(np.asarray(d, dtype=np.float32), stride, max_depth_m=max_depth_m)
+        p, _ = self.grid.points_flat(np.asarray(d, dtype=np.float32), stride, max_depth_m=max_depth_m, valid=valid)
         return p
 
     # ----------------------------------------------------------------- 2D views
