@@ -11,7 +11,8 @@ Methods are named presets (``METHODS``): an estimator of ``estimators.make_estim
 overrides and an observation source. The paper's variants ("kf", "lstm", "hybrid") and the
 baselines keep their defaults; the improved presets differ in one documented way each (Σt,
 regressor family, dense robot-surface observations from ``keypoints.RobotSurfaceSampler``), so the
-ablation table shows what each change does. The improved presets' Σt and Σo were chosen on seeds
+ablation table shows what each change does; ``kf_disparity_gated``/``_scale``/``_prior`` combine the
+disparity KF's options (noise model and gate; scale walk; shift prior). The improved presets' Σt and Σo were chosen on seeds
 100..105 (60 and 90 frames), disjoint from the benchmark's default seeds 0..24. Errors are always scored at the M keypoints of
 ``KeypointProjector``, whatever a method observes.
 
