@@ -32,6 +32,9 @@ ABLATION: tuple[tuple[str, str], ...] = (
     ("robot-surface pixels, per-frame disparity scale+shift", "affine_surface"),
     ("robot-surface pixels + poly2 KF, Σt 1e-5 I", "kf_surface"),
     ("robot-surface pixels + disparity KF, Σt 1e-5 I", "kf_disparity_surface"),
+    ("disparity KF, calibrated relative noise + innovation gate + jump test", "kf_disparity_gated"),
+    ("disparity KF, Σt 1e-6 I + common scale walk", "kf_disparity_scale"),
+    ("... + prior on the shift b tuned to the simulated MDE (seeds 100..105)", "kf_disparity_prior"),
 )
 """(change, method) rows of the ablation table, each against the paper's KF."""
 
@@ -122,6 +125,9 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
               "what else the machine runs; ms/frame is the estimator step plus the metric-depth map only "
               "(not the observation: the robot-surface ray cast of the `*_surface` methods is extra).",
               "- The improved presets' Σt and Σo were chosen on seeds 100..105, not on the seeds of this table.",
+              "- `kf_disparity_prior`'s shift prior is fitted to this simulator's depth model: a real depth "
+              "model needs its own calibration of b. What else was tried for the disparity KF, and why it did "
+              "not help: [disparity_kf_options.md](disparity_kf_options.md).",
               "- Keypoint errors are scored at the M keypoints for every method, including those that "
               "observe robot-surface pixels instead."]
     lines += ["", "## Figures", ""]
