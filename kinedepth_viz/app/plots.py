@@ -74,7 +74,7 @@ class Plots:
             m = _nan_to_none_safe(res.beta[:, k])
             s = _nan_to_none_safe(res.beta_std[:, k])
             name = res.param_names[k] if k < len(res.param_names) else f"β[{k}]"
-            h.title = name
+            h.title = f"β[{k}] ({name})" if name != f"β[{k}]" else name
             h.data = (t, m, m + 2 * s, m - 2 * s)
             h.visible = True
         if self.has_gt and res.kp_error_m is not None and res.scene_error_m is not None:

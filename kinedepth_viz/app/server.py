@@ -93,6 +93,7 @@ class App:
         self._plot_generation = -1
         self._shown: tuple | None = None
         self._fps = 0.0
+        self._dt_avg = 0.0
         self._last_shown: float | None = None
         self.frames_shown = 0
         self.frames_failed = 0
@@ -252,7 +253,10 @@ class App:
         # Frame rate from the interval between shown frames (compute overlaps drawing).
         dt = now - (self._last_shown if self._last_shown is not None else t0)
         self._last_shown = now
-        self._fps = 0.9 * self._fps + 0.1 / max(dt, 1e-6) if self._fps else 1.0 / max(dt, 1e-6)
+        # Average the interval, not the rate: one catch-up frame right after another would add
+        # ~1000 fps to an average of rates.
+        self._dt_avg = 0.9 * self._dt_avg + 0.1 * dt if self._dt_avg else dt
+        self._fps = 1.0 / max(self._dt_avg, 1e-6)
         self.frames_shown += 1
         self.last_result = res
         self.controls.numbers.content = _numbers_markdown(res, res.compute_s, now - t_draw, self._fps,
