@@ -360,21 +360,31 @@ class RobotModel:
         return np.stack(pts, axis=-2)
 
     # ----------------------------------------------------------------- geometry
+    def geometry_pieces(self, kind: Literal["collision", "visual"] | None = None):
+        """Yield ``(link, T_link_geom (4, 4), geometry)`` for every non-empty mesh piece of the URDF.
+
+        One walk over yourdfpy's scene graph, shared by ``link_meshes`` and by whoever needs the
+        pieces' own attributes (e.g. COLLADA material colours, which merging loses).
+        """
+        kind = self._mesh_kind if kind is None else kind
+        scene = self._urdf.collision_scene if kind == "collision" else self._urdf.scene
+        parents = scene.graph.transforms.parents
+        for node in scene.graph.nodes_geometry:
+            link = parents[node]
+            T_link_geom, geom_name = scene.graph.get(frame_to=node, frame_from=link)
+            geom = scene.geometry[geom_name]
+            if isinstance(geom, trimesh.Trimesh) and len(geom.faces) > 0:
+                yield link, T_link_geom, geom
+
     def link_meshes(self) -> dict[str, trimesh.Trimesh]:
         """Each link's geometry (``mesh_kind``) merged into one mesh in the link frame (cached).
 
-        Links without geometry are absent. Origins and mesh scales of the URDF are applied.
+        Links without geometry are absent. Origins and mesh scales of the URDF are applied; the
+        pieces are concatenated in ``geometry_pieces`` order.
         """
         if self._link_meshes is None:
-            scene = self._urdf.collision_scene if self._mesh_kind == "collision" else self._urdf.scene
-            parents = scene.graph.transforms.parents
             pieces: dict[str, list[trimesh.Trimesh]] = {}
-            for node in scene.graph.nodes_geometry:
-                link = parents[node]
-                T_link_geom, geom_name = scene.graph.get(frame_to=node, frame_from=link)
-                geom = scene.geometry[geom_name]
-                if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
-                    continue
+            for link, T_link_geom, geom in self.geometry_pieces():
                 # primitives (Box, Cylinder...) refuse the slightly non-rigid float32-parsed transforms
                 m = geom.to_mesh() if isinstance(geom, trimesh.primitives.Primitive) else geom.copy()
                 m.apply_transform(T_link_geom)

@@ -66,15 +66,8 @@ def _visual_face_colors(robot: RobotModel) -> dict[str, np.ndarray]:
     same walk over the yourdfpy scene recovers each piece's main colour (face counts are checked,
     a mismatch falls back to the palette).
     """
-    scene = robot.urdf.scene
-    parents = scene.graph.transforms.parents
     pieces: dict[str, list[np.ndarray]] = {}
-    for node in scene.graph.nodes_geometry:
-        link = parents[node]
-        _, geom_name = scene.graph.get(frame_to=node, frame_from=link)
-        geom = scene.geometry[geom_name]
-        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
-            continue
+    for link, _, geom in robot.geometry_pieces("visual"):
         try:
             c = np.asarray(geom.visual.material.main_color[:3], dtype=np.uint8)
         except AttributeError:
