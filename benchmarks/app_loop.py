@@ -43,13 +43,15 @@ def drain(url: str, stop: threading.Event, counter: dict) -> None:
         pass  # the server stopped first
 
 
-def measure(data: Path, method: str, frames: int) -> dict:
-    from kinedepth_viz.app import ReplaySession
+def measure(data: Path, method: str, frames: int, *, full_cloud: bool = False) -> dict:
+    from kinedepth_viz.app import DisplayConfig, ReplaySession
     from kinedepth_viz.app.config import EstimatorConfig
     from kinedepth_viz.app.server import App
 
     session = ReplaySession.open(data, config=EstimatorConfig(method=method))
-    app = App(session, port=0, config=EstimatorConfig(method=method))
+    # full_cloud: keep the no-surface pixels too (every strided pixel is a point, ~77k), the worst case.
+    display = DisplayConfig(hide_rel_floor=False, max_depth_m=20.0) if full_cloud else DisplayConfig()
+    app = App(session, port=0, config=EstimatorConfig(method=method), display=display)
     stop = threading.Event()
     counter = {"bytes": 0, "messages": 0, "connected": False}
     client = threading.Thread(target=drain, args=(f"ws://127.0.0.1:{app.port}", stop, counter), daemon=True)
@@ -74,7 +76,7 @@ def measure(data: Path, method: str, frames: int) -> dict:
         warm_s = time.perf_counter() - t1
         cam = session.camera
         return {
-            "method": method, "resolution": f"{cam.width}x{cam.height}", "frames": app.frames_shown,
+            "method": method, "full_cloud": full_cloud, "resolution": f"{cam.width}x{cam.height}", "frames": app.frames_shown,
             "failed": app.frames_failed, "fps": app.frames_shown / wall,
             # Process CPU (all threads, the websocket client included) per frame: less load-dependent.
             "cpu_ms_per_frame": 1e3 * cpu / max(app.frames_shown, 1),
@@ -104,6 +106,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="*", type=Path, default=None, help="recordings (default: simulate two)")
     ap.add_argument("--methods", nargs="*", default=["kf", "hybrid"])
+    ap.add_argument("--full-cloud", action="store_true",
+                    help="keep background pixels in the cloud (every strided pixel, ~77k points)")
     ap.add_argument("--frames", type=int, default=60, help="frames to time per run")
     ap.add_argument("--sim-frames", type=int, default=60, help="frames of the simulated recordings")
     args = ap.parse_args()
@@ -112,7 +116,7 @@ def main() -> None:
         tmp = Path(tempfile.gettempdir()) / "kinedepth_app_bench"
         data = [simulate(tmp / f"rec{w}", w, h, args.sim_frames) for w, h in ((320, 240), (640, 480))]
     load0 = os.getloadavg()[0]
-    results = [measure(d, m, args.frames) for d in data for m in args.methods]
+    results = [measure(d, m, args.frames, full_cloud=args.full_cloud) for d in data for m in args.methods]
     print(json.dumps({"cpus": os.cpu_count(), "load_avg_1min_before": load0, "load_avg_1min_after": os.getloadavg()[0],
                       "results": results}, indent=1))
 
