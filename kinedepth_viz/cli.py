@@ -230,6 +230,7 @@ def _fit_table_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=4, help="use every N-th pixel row and column (default 4)")
     p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     _region_arg(p)
+    _mde_onnx_arg(p)
     p.add_argument("--json", required=True, help="output JSON file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -238,7 +239,7 @@ def _fit_table(args: argparse.Namespace) -> int:
     from .evaluation import fit_table, write_json
 
     res = fit_table(args.data, region=_region(args), stride=args.stride, max_frames=args.frames,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, source=_mde_source(args.data, args.mde_onnx))
     write_json(res, args.json)
     for name, f in res["families"].items():
         print(f"{name:>16}: fit {f['fit_percent']} % (per frame {f['fit_percent_per_frame']} %)", file=sys.stderr)

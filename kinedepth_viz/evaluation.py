@@ -405,6 +405,7 @@ def fit_table(
     max_frames: int | None = None,
     seed: int = 0,
     progress: bool = False,
+    source: Any | None = None,
 ) -> dict[str, Any]:
     """The paper's curve-fit table: fit% = 100 R² of Z_gt predicted from r by each family.
 
@@ -413,6 +414,9 @@ def fit_table(
     experiments" (a random subset of ``max_samples`` if more, drawn with ``seed``);
     ``fit_percent_per_frame`` is the mean over frames of a fit to each frame alone, which is what
     an online estimator faces, since the depth model's scale and shift change between frames.
+
+    ``source``: a frame source used instead of opening ``data`` (e.g. ``live.RelativeDepthSource``
+    with an ONNX model's relative depth).
 
     Returns:
         JSON-ready ``{"frames", "samples", "families": {name: {"fit_percent",
@@ -425,7 +429,7 @@ def fit_table(
     for f in families:
         get_regressor(f)  # ValueError names an unknown family before any work
     region = TaskRegion() if region is None else region
-    rec, _, _ = _open_for_eval(data)
+    rec, _, _ = _open_for_eval(data, source=source)
     rels, gts = [], []
     per_frame: dict[str, list[float]] = {f: [] for f in families}
     frames = _frame_range(len(rec), 0, max_frames)

@@ -164,3 +164,18 @@ def test_replay_session_overrides_stored_depth(setup) -> None:
             np.testing.assert_array_equal(res.depth_rel, ref[:: res.stride, :: res.stride])
     finally:
         session.close()
+
+
+def test_fit_table_cli_on_rgb_only_equals_stored_depth(setup, capsys) -> None:
+    from kinedepth_viz.evaluation import fit_table
+
+    rec, d = setup["rgb_only"], setup["d"]
+    before = tree_hash(rec)
+    out = d / "fit.json"
+    code = run(["fit-table", "--data", str(rec), "--mde-onnx", str(setup["model_path"]), "--stride", "2",
+                "--json", str(out), "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    assert tree_hash(rec) == before
+    got = json.loads(out.read_text())
+    want = json.loads(json.dumps(fit_table(setup["with_rel"], stride=2)))
+    assert got["families"] == want["families"] and got["samples"] == want["samples"]
