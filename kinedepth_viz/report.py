@@ -128,6 +128,7 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
               "- `kf_disparity_prior`'s shift prior is fitted to this simulator's depth model: a real depth "
               "model needs its own calibration of b. What else was tried for the disparity KF, and why it did "
               "not help: [disparity_kf_options.md](disparity_kf_options.md).",
+              "- The closed-loop pick-and-place (paper Table II) has its own page: [pickplace.md](pickplace.md).",
               "- Keypoint errors are scored at the M keypoints for every method, including those that "
               "observe robot-surface pixels instead."]
     lines += ["", "## Figures", ""]
