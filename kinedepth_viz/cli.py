@@ -242,7 +242,8 @@ def _fit_table(args: argparse.Namespace) -> int:
                     progress=not args.no_progress, source=_mde_source(args.data, args.mde_onnx))
     write_json(res, args.json)
     for name, f in res["families"].items():
-        print(f"{name:>16}: fit {f['fit_percent']} % (per frame {f['fit_percent_per_frame']} %)", file=sys.stderr)
+        print(f"{name:>16}: fit {f['fit_percent']:.2f} % (per frame {f['fit_percent_per_frame']:.2f} %)",
+              file=sys.stderr)
     return 0
 
 

@@ -231,6 +231,10 @@ class _NonlinearRegressor(Regressor):
     def _initial_guess(self, r: np.ndarray, z: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    def _extra_starts(self, r: np.ndarray, z: np.ndarray) -> list[np.ndarray]:
+        """More starting points for families whose first guess can land in a bad basin."""
+        return []
+
     def fit(self, rel: npt.ArrayLike, depth_m: npt.ArrayLike) -> np.ndarray:
         from scipy.optimize import least_squares  # scipy only where a nonlinear fit is needed
 
@@ -247,8 +251,15 @@ class _NonlinearRegressor(Regressor):
             j = self.jacobian(r, b)
             return np.where(np.isfinite(j), j, 0.0)
 
-        sol = least_squares(residual, x0, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000)
-        return sol.x
+        best = None
+        for start in [x0, *self._extra_starts(r, z)]:
+            if not np.all(np.isfinite(start)):
+                continue
+            sol = least_squares(residual, start, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                                max_nfev=2000)
+            if best is None or sol.cost < best.cost:
+                best = sol
+        return best.x
 
 
 class PowerRegressor(_NonlinearRegressor):
@@ -314,6 +325,12 @@ class RationalRegressor(_NonlinearRegressor):
         h = np.stack([r, np.ones_like(r), -r * z], axis=1)
         beta, *_ = np.linalg.lstsq(h, z, rcond=None)
         return beta
+
+    def _extra_starts(self, r: np.ndarray, z: np.ndarray) -> list[np.ndarray]:
+        # The linearised guess is biased by noise and can put the pole c r + 1 = 0 inside the data;
+        # starting from the best line (c = 0) the fit can only improve on the nested linear model.
+        slope, intercept = np.polyfit(r, z, 1)
+        return [np.array([slope, intercept, 0.0])]
 
 
 class GaussianRegressor(_NonlinearRegressor):

@@ -147,3 +147,20 @@ def test_rel_transforms() -> None:
     np.testing.assert_allclose(transform_rel(3 * r + 1, "normalize"), transform_rel(r, "normalize"), atol=1e-12)
     with pytest.raises(ValueError, match="identity, normalize, invert"):
         transform_rel(r, "log")  # type: ignore[arg-type]
+
+
+def test_rational_fit_never_worse_than_the_nested_line() -> None:
+    # Z = (a r + b) / (c r + 1) contains every line (c = 0): its least-squares fit must match or
+    # beat the line's, even on noisy data where the linearised first guess puts the pole c r + 1 = 0
+    # inside the samples (seen on simulated depth maps: fit 0.1 % against the line's 69 %).
+    from kinedepth_viz.regressors import get_regressor
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        r = rng.uniform(0.5, 4.0, size=400)
+        z = 2.5 / (r + 0.3) + rng.normal(0.0, 0.25, size=r.size)  # disparity-like, heavy noise
+        sse = {}
+        for name in ("linear", "rational"):
+            reg = get_regressor(name)
+            sse[name] = float(np.sum((reg.apply(r, reg.fit(r, z)) - z) ** 2))
+        assert sse["rational"] <= sse["linear"] * (1 + 1e-9)
