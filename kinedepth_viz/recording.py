@@ -5,7 +5,7 @@ A recording is a directory (schema and measured sizes: ``demo_data/README.md``):
     meta.json            format_version, camera, fps, robot, keypoint spec text, labels, flags, num_frames
     joints.npz           t (T,) float64 s, q (T, J) float64: the whole trajectory, read at open
     rgb/000000.png       (H, W, 3) uint8, lossless PNG (or .jpg when written with rgb_format="jpeg")
-    depth_rel/000000.npz float16 bits, row-differenced, zigzag, byte-split (or float32): ``_encode_rel``
+    depth_rel/000000.npz float16 bits, row-differenced, zigzag, byte-split (or float32): ``recording_codecs``
     depth_gt/000000.png  uint16 in units of depth_gt_unit_m (default 0.1 mm), 0 = no surface
     seg/000000.png       uint8 (or uint16 when an id exceeds 255) segmentation ids
 
@@ -19,7 +19,6 @@ looks complete.
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 import os
@@ -34,11 +33,22 @@ import numpy as np
 from .camera import PinholeCamera
 from .types import Frame
 
+# The per-stream codecs live in recording_codecs; their old private names stay importable from
+# here (app.session's fast frame reader and the tests use them).
+from .recording_codecs import decode_depth_gt as _decode_depth_gt
+from .recording_codecs import decode_image as _decode_image
+from .recording_codecs import decode_rel as _decode_rel
+from .recording_codecs import encode_depth_gt as _encode_depth_gt
+from .recording_codecs import encode_png as _png
+from .recording_codecs import encode_rel as _encode_rel
+from .recording_codecs import encode_rgb as _encode_rgb
+from .recording_codecs import encode_seg as _encode_seg
+from .recording_codecs import frame_name as _frame_name
+from .recording_codecs import stream_files as _stream_files
+
 FORMAT_VERSION = 1
 """The ``format_version`` this module writes and the only one it reads."""
 PARTIAL_SUFFIX = ".partial"
-_F16_MAX = 65504.0
-_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
 class RecordingError(ValueError):
@@ -186,104 +196,6 @@ def meta_from_json(d: Any) -> tuple[RecordingMeta, dict[str, Any]]:
     return meta, encoding
 
 
-# ----------------------------------------------------------------------------- per-frame codecs
-def _stream_files(has_rel: bool, has_gt: bool, has_seg: bool, rgb_ext: str) -> dict[str, str]:
-    """Stream folder -> file extension, for the streams a recording has."""
-    streams = {"rgb": rgb_ext}
-    if has_rel:
-        streams["depth_rel"] = ".npz"
-    if has_gt:
-        streams["depth_gt"] = ".png"
-    if has_seg:
-        streams["seg"] = ".png"
-    return streams
-
-
-def _frame_name(i: int, ext: str) -> str:
-    return f"{i:06d}{ext}"
-
-
-def _encode_rel(rel: np.ndarray, precision: str) -> bytes:
-    """Relative depth -> npz bytes.
-
-    float16 keeps a relative error <= 2^-11 (4.9e-4) for |r| >= 2^-14 and an absolute error <= 2^-25
-    below, far finer than any monocular depth model's own error (several %). Its bit patterns are
-    monotonic in r for r >= 0, so a smooth map has small row differences; zigzag-coding them and
-    splitting low and high bytes lets deflate compress them (measured: 60 % of plain float16).
-    Values beyond float16's range fall back to float32.
-    """
-    rel32 = np.asarray(rel, dtype=np.float32)
-    buf = io.BytesIO()
-    finite = rel32[np.isfinite(rel32)]
-    if precision == "float16" and (finite.size == 0 or np.abs(finite).max() <= _F16_MAX):
-        bits = rel32.astype(np.float16).view(np.uint16)
-        # uint16 differences wrap modulo 2^16 (undone exactly by a uint16 cumsum); zigzag maps the
-        # signed difference s to 2|s| (- 1 if negative) so small steps either way have a zero high byte.
-        s = np.diff(bits, axis=1, prepend=np.uint16(0)).view(np.int16).astype(np.int32)
-        zz = ((s << 1) ^ (s >> 31)) & 0xFFFF
-        np.savez_compressed(buf, f16_zigzag_lo=(zz & 0xFF).astype(np.uint8), f16_zigzag_hi=(zz >> 8).astype(np.uint8))
-    else:
-        np.savez_compressed(buf, f32=rel32)
-    return buf.getvalue()
-
-
-def _decode_rel(data: bytes) -> np.ndarray:
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        if "f16_zigzag_lo" in z.files and "f16_zigzag_hi" in z.files:
-            lo, hi = z["f16_zigzag_lo"], z["f16_zigzag_hi"]
-            if lo.dtype != np.uint8 or hi.dtype != np.uint8 or lo.ndim != 2 or lo.shape != hi.shape:
-                raise ValueError(f"f16_zigzag: expected two equal 2-D uint8 arrays, got {lo.shape} {lo.dtype}, "
-                                 f"{hi.shape} {hi.dtype}")
-            zz = lo.astype(np.int32) | (hi.astype(np.int32) << 8)
-            s = ((zz >> 1) ^ -(zz & 1)).astype(np.int16).view(np.uint16)
-            return np.cumsum(s, axis=1, dtype=np.uint16).view(np.float16).astype(np.float32)
-        if "f32" in z.files:
-            a = z["f32"]
-            if a.dtype != np.float32 or a.ndim != 2:
-                raise ValueError(f"f32: expected 2-D float32, got {a.ndim}-D {a.dtype}")
-            return a
-        raise ValueError(f"no 'f16_zigzag_lo/hi' or 'f32' arrays (found {z.files})")
-
-
-def _encode_depth_gt(depth_m: np.ndarray, unit_m: float) -> bytes:
-    """Metric depth -> 16-bit PNG of round(depth / unit); inf -> 0. Out of range raises (never clips)."""
-    d = np.asarray(depth_m, dtype=np.float64)
-    if np.isnan(d).any():
-        raise ValueError("NaN (use inf for 'no surface')")
-    if (d == -np.inf).any():
-        raise ValueError("-inf (use +inf for 'no surface')")
-    surface = np.isfinite(d)
-    if surface.any():
-        lo, hi = d[surface].min(), d[surface].max()
-        if lo <= 0:
-            raise ValueError(f"depth {lo} m <= 0")
-        if hi / unit_m >= 65535.5:
-            raise ValueError(f"depth {hi:.4f} m beyond the range 0..{65535 * unit_m:.4f} m of "
-                             f"depth_gt_unit_m={unit_m} (write with a larger depth_gt_unit_m, e.g. 1e-3)")
-    # A surface nearer than half a unit still has code 1, so it never reads as "no surface".
-    code = np.where(surface, np.clip(np.round(np.where(surface, d, 0) / unit_m), 1, 65535), 0)
-    return _png(code.astype(np.uint16))
-
-
-def _png(img: np.ndarray) -> bytes:
-    # Level 6 halves OpenCV's default output on rendered frames at about the same speed (measured).
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 6])
-    if not ok:
-        raise ValueError("PNG encoding failed")
-    return buf.tobytes()
-
-
-def _decode_image(data: bytes, ext: str, field: str) -> np.ndarray:
-    """Decode PNG/JPEG bytes; truncation is caught by the end marker before the decoder runs."""
-    kind = "PNG" if ext == ".png" else "JPEG"
-    if (ext == ".png" and not data.endswith(_PNG_END)) or (ext == ".jpg" and not data.endswith(b"\xff\xd9")):
-        raise ValueError(f"corrupt {kind} (truncated: no end marker)")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"corrupt {kind}")
-    return img
-
-
 # ----------------------------------------------------------------------------- reading
 def _fail(path: Path | str, where: str, reason: str) -> RecordingError:
     return RecordingError(f"{path}: {where}: {reason}".replace("\n", " "))
@@ -420,7 +332,7 @@ class Recording:
         gt = None
         if "depth_gt" in arrays:
             code = arrays["depth_gt"]
-            gt = np.where(code == 0, np.inf, code * float(self._enc["depth_gt_unit_m"])).astype(np.float32)
+            gt = _decode_depth_gt(code, self._enc["depth_gt_unit_m"])
         return Frame(
             index=i, t=float(self._t[i]), rgb=cv2.cvtColor(arrays["rgb"], cv2.COLOR_BGR2RGB), q=self._q[i].copy(),
             camera=cam, depth_rel=arrays.get("depth_rel"), depth_gt_m=gt,
@@ -564,23 +476,20 @@ class RecordingWriter:
             except ValueError as e:
                 raise fail("depth_gt_m", str(e)) from None
         if meta.has_seg:
-            seg = np.asarray(frame.seg)
-            if not (np.issubdtype(seg.dtype, np.integer) or seg.dtype == bool):
-                raise fail("seg", f"dtype {seg.dtype} is not integer")
-            lo, hi = (int(seg.min()), int(seg.max())) if seg.size else (0, 0)
-            if lo < 0 or hi > 65535:
-                raise fail("seg", f"ids must lie in 0..65535, got {lo}..{hi}")
-            files["seg"] = _png(seg.astype(np.uint8 if hi <= 255 else np.uint16))
+            try:
+                files["seg"] = _encode_seg(frame.seg)
+            except ValueError as e:
+                raise fail("seg", str(e)) from None
         for stream, data in files.items():
             (self._partial / stream / _frame_name(k, self._streams[stream])).write_bytes(data)
         self._t.append(t)
         self._q.append(q.copy())
 
     def _rgb(self, rgb: np.ndarray) -> bytes:
-        ok, buf = cv2.imencode(self._rgb_ext, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), self._rgb_params)
-        if not ok:
-            raise RecordingError(f"{self.path}: frame {self.num_frames}: rgb: encoding failed")
-        return buf.tobytes()
+        try:
+            return _encode_rgb(rgb, self._rgb_ext, self._rgb_params)
+        except ValueError as e:
+            raise RecordingError(f"{self.path}: frame {self.num_frames}: rgb: {e}") from None
 
     def close(self) -> None:
         """Finish: write joints.npz and num_frames, then rename ``<path>.partial`` to ``path``.
