@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
+import sys
 import tempfile
 import threading
 import time
@@ -116,7 +118,8 @@ def main() -> None:
         tmp = Path(tempfile.gettempdir()) / "kinedepth_app_bench"
         data = [simulate(tmp / f"rec{w}", w, h, args.sim_frames) for w, h in ((320, 240), (640, 480))]
     load0 = os.getloadavg()[0]
-    results = [measure(d, m, args.frames, full_cloud=args.full_cloud) for d in data for m in args.methods]
+    with contextlib.redirect_stdout(sys.stderr):  # viser's banners: stdout carries only the JSON
+        results = [measure(d, m, args.frames, full_cloud=args.full_cloud) for d in data for m in args.methods]
     print(json.dumps({"cpus": os.cpu_count(), "load_avg_1min_before": load0, "load_avg_1min_after": os.getloadavg()[0],
                       "results": results}, indent=1))
 
