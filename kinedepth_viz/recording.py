@@ -23,7 +23,7 @@ import json
 import math
 import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -299,6 +299,15 @@ class Recording:
 
     def __getitem__(self, i: int) -> Frame:
         """Load and validate frame ``i`` (negative counts from the end). Raises IndexError, RecordingError."""
+        return self.read(i)
+
+    def read(self, i: int, *, streams: Iterable[str] | None = None) -> Frame:
+        """Frame ``i`` with only ``streams`` decoded (None: all; "rgb" is always read).
+
+        A viewer that needs no ground truth skips the GT and segmentation PNGs, which cost about
+        half of a full read at 640x480. Streams the recording lacks are ignored.
+        """
+        wanted = None if streams is None else {"rgb", *streams}
         n = len(self)
         if not isinstance(i, (int, np.integer)):
             raise TypeError(f"frame index must be an int, got {type(i).__name__}")
@@ -309,6 +318,8 @@ class Recording:
         h, w = cam.height, cam.width
         arrays: dict[str, np.ndarray] = {}
         for stream, ext in self._streams.items():
+            if wanted is not None and stream not in wanted:
+                continue
             where = f"frame {i}"
             try:
                 data = (self.path / stream / _frame_name(i, ext)).read_bytes()

@@ -108,6 +108,12 @@ def test_cloud_matches_camera_backprojection_of_pipeline_depth(session):
     np.testing.assert_array_equal(res.cloud_colors, frame.rgb[idx[:, 0], idx[:, 1]])
 
 
+def test_light_read_skips_ground_truth_but_matches_the_full_frame(session):
+    light, full = session.frame_light(2), session.frame(2)
+    assert light.depth_gt_m is None and full.depth_gt_m is not None  # the light path, not a fallback
+    assert np.array_equal(light.rgb, full.rgb) and np.array_equal(light.depth_rel, full.depth_rel)
+
+
 def test_max_depth_drops_far_points_from_every_cloud(session):
     """Points deeper than max_depth_m (camera z) are dropped; the rest equal the unfiltered cloud's."""
     from kinedepth_viz.app import DisplayConfig

@@ -218,6 +218,25 @@ def test_open_reads_no_frame_file_and_later_corruption_is_found_late(tmp_path, m
     assert msg.startswith(str(path) + ": ")
 
 
+def test_read_decodes_only_the_streams_asked_for(tmp_path, monkeypatch):
+    path = tmp_path / "rec"
+    write(path)
+    target = path / "depth_gt" / "000002.png"
+    target.write_bytes(target.read_bytes()[:10])  # a damaged GT file is never touched below
+    rec = Recording.open(path)
+    read = []
+    original = Path.read_bytes
+    monkeypatch.setattr(Path, "read_bytes", lambda self: read.append(self) or original(self))
+    light = rec.read(2, streams=("depth_rel",))
+    assert {p.parent.name for p in read} == {"rgb", "depth_rel"}
+    assert light.depth_gt_m is None and light.seg is None
+    full = rec.read(1)
+    lone = rec.read(1, streams=("depth_rel",))
+    assert np.array_equal(lone.rgb, full.rgb) and np.array_equal(lone.depth_rel, full.depth_rel)
+    assert lone.t == full.t and np.array_equal(lone.q, full.q)
+    assert_one_line_error(r"frame 2: depth_gt: corrupt", rec.read, 2)
+
+
 # ----------------------------------------------------------------------------- damaged frames
 def _flip_middle(p: Path) -> None:
     b = bytearray(p.read_bytes())

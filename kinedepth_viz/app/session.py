@@ -203,27 +203,14 @@ class ReplaySession:
 
         At 640x480 the GT PNG, its conversion to metres and the seg PNG are ~10 ms of the ~22 ms a
         full read costs; the live view needs them only for the GT cloud and the error colouring
-        (keypoint and scene errors come from the observation cache). Falls back to a full read
-        if the recording reader is not the one this was written against.
+        (keypoint and scene errors come from the observation cache). A source without
+        ``Recording.read`` gets a full read.
         """
-        try:
-            from ..recording import _decode_image, _decode_rel, _frame_name
-
-            rec = self.recording
-            streams = rec._streams
-            i = int(i) % len(self)
-            with self._read_lock:
-                rgb_b = (rec.path / "rgb" / _frame_name(i, streams["rgb"])).read_bytes()
-                rel_b = (rec.path / "depth_rel" / _frame_name(i, streams["depth_rel"])).read_bytes()
-            rgb = cv2.cvtColor(_decode_image(rgb_b, streams["rgb"], "rgb"), cv2.COLOR_BGR2RGB)
-            rel = _decode_rel(rel_b)
-            h, w = self.camera.height, self.camera.width
-            if rgb.shape != (h, w, 3) or rel.shape != (h, w) or rel.dtype != np.float32:
-                raise ValueError("unexpected frame layout")
-            return Frame(index=i, t=float(rec._t[i]), rgb=rgb, q=rec._q[i].copy(), camera=self.camera,
-                         depth_rel=rel)
-        except Exception:
-            return self.frame(i)  # the full reader validates and raises a clear RecordingError
+        read = getattr(self.recording, "read", None)  # a plain FrameSource (e.g. RelativeDepthSource) has none
+        if read is None:
+            return self.frame(i)
+        with self._read_lock:
+            return read(int(i) % len(self), streams=("depth_rel",))
 
     def frame_ahead(self, i: int, *, full: bool = True) -> Frame:
         """Frame ``i`` (from the read-ahead if it guessed right), then start reading ``i + 1``.
