@@ -67,6 +67,8 @@ from .robot import DEFAULT_KEYPOINT_SPEC, KeypointSpec, RobotModel, load_keypoin
 DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow",
                                     "kf_disparity_surface", "oracle")
 """Paper variants, per-frame baselines, the depth benchmark's best presets (``benchmark.METHODS``), oracle."""
+METHOD_VARIANTS: dict[str, str] = {"image": "image_diff", "table": "image_table"}
+"""Method-name suffixes (``kf+image``) selecting ``TaskConfig.final_approach`` for that method."""
 EE_KEYPOINTS = tuple(KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.array([0.0, y, 0.03]))
                      for i, y in enumerate((0.0, -0.05, 0.05)))
 """End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
@@ -111,6 +113,14 @@ class TaskConfig:
     marker_depth: str = "median"
     """Marker goal depth: ``"median"`` of f(r) over the marker's pixels on the centroid ray (robust to
     pixels the MDE blends with the table), or ``"mean"`` (centroid of the lifted pixels)."""
+    final_approach: str = "cartesian"
+    """The descent onto the marker. ``"cartesian"``: state and goal both from the regressor (above).
+    ``"image_diff"``: image-space final approach (``_goal_image``): the TCP's pixel and camera depth come
+    from FK + calibration, the goal is the marker's pixel ray, and its depth is the FK depth of the hand
+    keypoints' visible surface plus the regressor's depth *difference* marker - hand keypoints (a common
+    shift of f cancels, a scale error only scales the small difference). ``"image_table"``: the same,
+    with the goal on the marker pixel's ray at the known axis height (table top + marker radius; no
+    depth used in the descent). Method-name suffixes ``+image`` / ``+table`` select them per method."""
 
 
 _ROBOT: RobotModel | None = None
@@ -160,6 +170,9 @@ class _Episode:
         from .sim.scenario import default_scenario
         from .sim.scene import SimScene
 
+        base, _, variant = method.partition("+")
+        if variant:
+            cfg = dataclasses.replace(cfg, final_approach=METHOD_VARIANTS[variant])
         self.cfg, self.method = cfg, method
         robot = self.robot = _robot()
         self.scenario = placed_scenario(default_scenario(), placement)
@@ -169,7 +182,7 @@ class _Episode:
         self.mde = SimulatedMde(self.scenario.mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
         self.kp = KeypointProjector(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC))
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
-        self.estimator, obs_kind = (None, "keypoints") if method == "oracle" else make_method(method)
+        self.estimator, obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
         # dense robot-surface observations for the "*_surface" presets (seeded per trial)
         self.surface = (RobotSurfaceSampler(robot, num_samples=256, rng=np.random.default_rng([mde_seed, 1]))
                         if obs_kind == "surface" else None)
@@ -191,6 +204,12 @@ class _Episode:
         self.held: np.ndarray | None = None  # T_tcp_marker while grasped
         self.x_hat: np.ndarray | None = None
         self.state_err: list[float] = []
+        self.marker_px: np.ndarray | None = None  # detector centroid pixel (running mean; camera static)
+        self.marker_f: float | None = None  # median f(r) over the marker's pixels, this frame (None: hidden)
+        self.marker_axis: np.ndarray | None = None
+        self.ee_f: tuple[np.ndarray, np.ndarray] | None = None  # f(r(γ^x)) and FK surface depth at γ^x
+        self.depth_diff: float | None = None  # running mean of f(marker) - f(γ^x) in the final approach
+        self.final = False  # in the image-space final approach
 
     # ------------------------------------------------------------------ perception
     def _frame(self) -> None:
@@ -228,6 +247,7 @@ class _Episode:
         return new if old is None else old + self.cfg.goal_alpha * (new - old)
 
     def _update_goals(self) -> None:
+        self.marker_f = None
         if self.held is None:
             det = detect(self.seg, self.marker_id)
             if self._visible(det, self.marker_id):
@@ -236,12 +256,15 @@ class _Episode:
                 p = p[np.all(np.isfinite(p), axis=1)]
                 if len(p) >= 3:
                     c = p.mean(axis=0)  # centroid of the visible surface
+                    self.marker_px = self._blend(self.marker_px, det.uv_px)
+                    self.marker_f = float(np.median(self.camera.project(p)[1]))
                     if self.cfg.marker_depth == "median":
                         # robust: median depth of the marker's pixels, on the centroid pixel's ray
                         z_med = float(np.median(self.camera.project(p)[1]))
                         c = self.camera.backproject(det.uv_px[None], np.array([z_med]))[0]
                     w, V = np.linalg.eigh(np.cov((p[:, :2] - c[:2]).T))
                     axis = np.r_[V[:, -1], 0.0]  # the marker lies on the table
+                    self.marker_axis = axis
                     # the area-weighted visible half of a cylinder is (pi/4) r in front of its axis
                     g = axis_point_behind_surface(self.camera, det.uv_px, c, axis, math.pi / 4 * self.marker.size[0])
                     self.goal_marker = self._blend(self.goal_marker, g)
@@ -272,7 +295,10 @@ class _Episode:
         if vis.any():
             _, z_kp = self.camera.project(p_x[vis])
             delta = z_kp - ob.depth_m[vis]  # keypoints behind the surface their pixels show (robot mesh)
-            z = self._depth(ob.uv_px[vis]) + delta
+            f_kp = self._depth(ob.uv_px[vis])
+            z = f_kp + delta
+            ok_f = np.isfinite(f_kp)
+            self.ee_f = (f_kp[ok_f], ob.depth_m[vis][ok_f]) if ok_f.any() else None
             ok = np.isfinite(z) & (z > 0)
             if ok.any():
                 if self.cfg.state_model == "ray":
@@ -283,7 +309,13 @@ class _Episode:
                     meas = (self.camera.backproject(ob.uv_px[vis][ok], z[ok]) + (p_tcp - p_x[vis][ok])).mean(axis=0)
                 a = self.cfg.state_alpha
                 self.x_hat = meas if self.x_hat is None else self.x_hat + a * (meas - self.x_hat)
+        else:
+            self.ee_f = None
         # else keep the model prediction x_t + u_t made by the last action
+        if self.final and self.marker_f is not None and self.ee_f is not None:
+            # the depth difference marker - hand, both through the same regressor in the same frame
+            d = self.marker_f - float(np.mean(self.ee_f[0]))
+            self.depth_diff = d if self.depth_diff is None else self.depth_diff + self.cfg.goal_alpha * (d - self.depth_diff)
         if self.x_hat is not None:
             self.state_err.append(float(np.linalg.norm(self.x_hat - p_tcp)))
 
@@ -300,8 +332,43 @@ class _Episode:
         g[2] += above
         return g
 
+    def _tcp_fk(self) -> np.ndarray:
+        """The TCP from FK: in the image-space approach its pixel and camera depth (calibrated camera)."""
+        return np.asarray(self.robot.fk(self.q)["panda_hand_tcp"], dtype=np.float64)[:3, 3]
+
+    def _goal_image(self, above: float) -> np.ndarray:
+        """Image-space final-approach goal for the TCP (``TaskConfig.final_approach``).
+
+        The goal lies on the marker's pixel ray g^p (detector only). Its depth along the ray:
+        ``image_diff``: the kinematic (robot-mesh) depth of the surface at the hand keypoints γ^x plus the
+        regressor's difference f(r(g^p)) - f(r(γ^x)) (a shift error common to both cancels exactly, a
+        scale error s gives (s - 1) times the small difference); ``image_table`` or no difference
+        measured yet: the ray meets the known axis height, table top + marker radius. The state it is
+        compared with is the FK TCP, i.e. the TCP pixel and its camera depth, so the lateral error is
+        the pixel error (u_g - u_tcp) times depth / f.
+        """
+        cam, r = self.camera, self.marker.size[0]
+        uv = self.marker_px[None]
+        c = cam.position_base
+        ray = cam.backproject(uv, np.ones(1))[0] - c
+        if self.cfg.final_approach == "image_diff" and self.depth_diff is not None and self.ee_f is not None:
+            z_s = float(np.mean(self.ee_f[1])) + self.depth_diff  # marker surface depth (camera z)
+            p_s = cam.backproject(uv, np.array([z_s]))[0]
+            g = axis_point_behind_surface(cam, self.marker_px, p_s, self.marker_axis, math.pi / 4 * r)
+        else:
+            g = c + ray * (self.top_z + r - c[2]) / ray[2]
+        if not np.all(np.isfinite(g)) or g[2] - c[2] >= 0:
+            g = c + ray * (self.top_z + r - c[2]) / ray[2]
+        floor = self.top_z + TIP_BELOW_TCP_M + 0.002
+        g = g.copy()
+        g[2] += self.cfg.grasp_z_offset_m
+        if g[2] < floor:  # slide back along the ray (as ``floor_on_ray``)
+            g = c + (g - c) * (floor - c[2]) / (g[2] - c[2])
+        g[2] = max(g[2], floor) + above
+        return g
+
     def _act(self, goal: np.ndarray) -> None:
-        u = self.lqr.action(self.x_hat, goal)
+        u = self.lqr.action(self._tcp_fk() if self.final else self.x_hat, goal)
         q = self.dik.step(self.q, u)
         q = _hold_orientation(self.robot, q, self.R_des, "panda_hand_tcp", self.arm)
         # Prediction of x_{t+1}: the displacement the joints actually made (FK of the measured q), not
@@ -317,7 +384,7 @@ class _Episode:
     def _servo(self, goal_fn: Any, tol: float, cap: int) -> None:
         for _ in range(cap):
             goal = goal_fn()
-            if np.linalg.norm(self.x_hat - goal) < tol:
+            if np.linalg.norm((self._tcp_fk() if self.final else self.x_hat) - goal) < tol:
                 return
             self._act(goal)
             self._frame()
@@ -347,7 +414,13 @@ class _Episode:
         self.dik = DifferentialIK(robot, "panda_hand_tcp", q_home=self.q.copy())
         a, dsc, li, tr = cfg.caps
         self._servo(lambda: self._goal_tcp_marker(cfg.approach_height_m), cfg.tol_approach_m, a)
-        self._servo(lambda: self._goal_tcp_marker(0.0), cfg.tol_descend_m, dsc)
+        if cfg.final_approach == "cartesian":
+            self._servo(lambda: self._goal_tcp_marker(0.0), cfg.tol_descend_m, dsc)
+        else:  # image-space final approach: the hand is ~approach_height_m above the marker now
+            self.final = True
+            self._frame()  # first depth-difference measurement with the hand near the marker
+            self._servo(lambda: self._goal_image(0.0), cfg.tol_descend_m, dsc)
+            self.final = False
         T_tcp = robot.fk(self.q)["panda_hand_tcp"]
         m_true = self.T_marker[:3, 3]
         grasp = grasp_check(T_tcp, m_true, self.T_marker[:3, 2], radius=self.marker.size[0],
@@ -357,6 +430,7 @@ class _Episode:
             "grasp_error_mm": [round(v, 2) for v in grasp.error_tcp_mm],
             "grasp_yaw_error_deg": round(grasp.yaw_error_deg, 2),
             "marker_goal_error_mm": round(float(np.linalg.norm(self.goal_marker - m_true)) * 1000, 2),
+        "depth_diff_m": None if self.depth_diff is None else round(self.depth_diff, 4),
         }
         if grasp.success:
             self.q[-1] = self.marker.size[0]  # fingers on the marker
@@ -479,7 +553,8 @@ def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = 
     methods = list(dict.fromkeys(methods))
     valid = list(dict.fromkeys([*METHODS, *ESTIMATORS, "oracle"]))
     for m in methods:
-        if m not in valid:
+        base, plus, variant = m.partition("+")
+        if base not in valid or (plus and variant not in METHOD_VARIANTS):
             raise ValueError(f"unknown method {m!r}; valid: {', '.join(valid)}")
     if trials < 1 or workers < 1:
         raise ValueError("trials and workers must be >= 1")

@@ -184,3 +184,72 @@ def test_goal_below_floor_slides_along_its_pixel_ray() -> None:
     np.testing.assert_allclose(g_up - g, (0.0, 0.0, 0.1), atol=1e-12)
     ep.goal_marker = deep + np.array([0.0, 0.0, 1.0])  # above the floor: unchanged
     np.testing.assert_allclose(ep._goal_tcp_marker(0.0), ep.goal_marker, atol=1e-12)
+
+
+# ----------------------------------------------------------------------- image-space approach
+def _episode(method: str) -> _Episode:
+    placement, mde_seed = trial_placements(1, 0)[0]
+    return _Episode(method, placement, mde_seed, TaskConfig())
+
+
+def test_method_suffix_selects_final_approach() -> None:
+    assert _episode("oracle+image").cfg.final_approach == "image_diff"
+    assert _episode("oracle+table").cfg.final_approach == "image_table"
+    assert _episode("oracle").cfg.final_approach == "cartesian"
+    with pytest.raises(ValueError, match="unknown method"):
+        from kinedepth_viz.pickplace import run_pick_place
+
+        run_pick_place(trials=1, methods=["oracle+nope"], progress=False)
+
+
+def test_image_goal_depth_difference_cancels_a_common_shift() -> None:
+    """f + b at every pixel (a shift error of β) leaves the image_diff goal unchanged: only the
+    difference f(marker) - f(γ^x) enters, added to the hand's kinematic surface depth."""
+    goals = []
+    for b in (0.0, 0.08):
+        ep = _episode("oracle+image")
+        gt = ep._depth
+        ep._depth = lambda uv, gt=gt, b=b: gt(uv) + b  # type: ignore[method-assign]
+        ep.final = True
+        ep._frame()
+        assert ep.depth_diff is not None and ep.ee_f is not None
+        goals.append(ep._goal_image(0.0))
+    np.testing.assert_allclose(goals[0], goals[1], atol=1e-9)
+    # and the goal is on the marker's pixel ray (its projection is the detector's pixel)
+    uv, _ = ep.camera.project(goals[1][None])
+    np.testing.assert_allclose(uv[0], ep.marker_px, atol=1e-6)
+
+
+def test_image_table_goal_and_pixel_servo_converges() -> None:
+    """Hand-made case: goal pixel chosen by hand, no depth; the FK-TCP pixel servo ends on that pixel
+    at the fingertip floor height (the ray meets the known table plane)."""
+    ep = _episode("oracle+table")
+    T0 = ep.robot.fk(ep.q)["panda_hand_tcp"]
+    floor = ep.top_z + TIP_BELOW_TCP_M + 0.002
+    target = np.array([0.5, 0.12, floor])  # reachable, at the fingertip-floor height
+    ep.marker_px = ep.camera.project(target[None])[0][0]
+    g = ep._goal_image(0.0)
+    np.testing.assert_allclose(g, target, atol=1e-9)  # the ray meets the table plane, slid to the floor
+    np.testing.assert_allclose(ep.camera.project(g[None])[0][0], ep.marker_px, atol=1e-6)
+    from kinedepth_viz.control import DifferentialIK
+
+    z = np.array([0.0, 0.0, -1.0])
+    x = T0[:3, 0] - (T0[:3, 0] @ z) * z
+    x /= np.linalg.norm(x)
+    ep.R_des = np.stack([x, np.cross(z, x), z], axis=1)
+    ep.dik = DifferentialIK(ep.robot, "panda_hand_tcp", q_home=ep.q.copy())
+    ep.x_hat = ep._tcp_fk()
+    ep.final = True
+    for _ in range(60):
+        ep._act(ep._goal_image(0.0))
+    uv, _ = ep.camera.project(ep._tcp_fk()[None])
+    assert np.linalg.norm(uv[0] - ep.marker_px) < 0.5
+    assert ep._tcp_fk()[2] == pytest.approx(floor, abs=2e-3)  # the descent tolerance (tol_descend_m)
+
+
+def test_oracle_closed_loop_with_image_approach() -> None:
+    placement, mde_seed = trial_placements(1, 0)[0]
+    res = run_trial("oracle+image", placement, mde_seed)
+    assert res["grasp"] and res["success"], res
+    assert abs(res["grasp_error_mm"][1]) < 10.0
+    assert -5.5 < res["grasp_error_mm"][2] < 9.5
