@@ -30,6 +30,12 @@ radius further (horizontally); the TCP is sent ``release_above_rim_m`` above the
 known cup height). A goal whose object is hidden (visible pixels < 70 % of the first frame's, e.g.
 under the gripper) keeps its last 3D value.
 
+Image-space final approach (``TaskConfig.final_approach``, method suffix ``+image`` / ``+table``, e.g.
+``kf+image``): the descent from ``approach_height_m`` above the marker compares the FK TCP (its pixel and
+camera depth, from kinematics + calibration) with a goal on the marker's pixel ray, whose depth is the
+kinematic surface depth at γ^x plus the regressor's depth difference marker - γ^x (``+image``; a common
+shift of f cancels), or the known marker-axis height above the table (``+table``; no depth in the descent).
+
 The oracle method replaces f(r(.), β) by the ground-truth depth at the same pixels (upper bound).
 Trial placements whose marker or cup is partly hidden at the start (``placement_visible``) are
 re-drawn. Methods: the estimators and the presets of ``benchmark.METHODS`` (e.g. kf_disparity_slow).
