@@ -62,6 +62,7 @@ from .pickplace_task import (
     TIP_BELOW_TCP_M,
     Placement,
     axis_point_behind_surface,
+    cup_axis_on_table,
     detect,
     grasp_check,
     place_check,
@@ -73,8 +74,11 @@ from .robot import DEFAULT_KEYPOINT_SPEC, KeypointSpec, RobotModel, load_keypoin
 DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow",
                                     "kf_disparity_surface", "oracle")
 """Paper variants, per-frame baselines, the depth benchmark's best presets (``benchmark.METHODS``), oracle."""
-METHOD_VARIANTS: dict[str, str] = {"image": "image_diff", "table": "image_table"}
+METHOD_VARIANTS: dict[str, str] = {"image": "image_diff", "table": "image_table",
+                                   "imagecup": "image_diff", "tablecup": "image_table"}
 """Method-name suffixes (``kf+image``) selecting ``TaskConfig.final_approach`` for that method."""
+PLACE_IMAGE_VARIANTS: frozenset[str] = frozenset({"imagecup", "tablecup"})
+"""Suffixes that also set ``TaskConfig.place_approach = "image_table"`` (``kf+tablecup``)."""
 EE_KEYPOINTS = tuple(KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.array([0.0, y, 0.03]))
                      for i, y in enumerate((0.0, -0.05, 0.05)))
 """End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
@@ -127,6 +131,13 @@ class TaskConfig:
     shift of f cancels, a scale error only scales the small difference). ``"image_table"``: the same,
     with the goal on the marker pixel's ray at the known axis height (table top + marker radius; no
     depth used in the descent). Method-name suffixes ``+image`` / ``+table`` select them per method."""
+    place_approach: str = "cartesian"
+    """Lift and transport to the cup. ``"cartesian"``: regressor state x_t and the regressor-lifted cup
+    goal. ``"image_table"``: the FK TCP is servoed onto the cup axis found from the cup's silhouette and
+    the known table plane (``pickplace_task.cup_axis_on_table``: bottom-contour pixel rays meet the
+    table, a circle of the known cup radius is fitted), at the known rim height (table top + cup
+    height, an object-model constant) + ``release_above_rim_m``; no depth is used after the grasp.
+    Suffixes ``+tablecup`` / ``+imagecup`` = ``+table`` / ``+image`` plus this."""
 
 
 _ROBOT: RobotModel | None = None
@@ -179,6 +190,8 @@ class _Episode:
         base, _, variant = method.partition("+")
         if variant:
             cfg = dataclasses.replace(cfg, final_approach=METHOD_VARIANTS[variant])
+            if variant in PLACE_IMAGE_VARIANTS:
+                cfg = dataclasses.replace(cfg, place_approach="image_table")
         self.cfg, self.method = cfg, method
         robot = self.robot = _robot()
         self.scenario = placed_scenario(default_scenario(), placement)
@@ -207,6 +220,7 @@ class _Episode:
         self.goal_marker: np.ndarray | None = None
         self.marker_yaw: float | None = None
         self.goal_cup: np.ndarray | None = None
+        self.cup_xy_img: np.ndarray | None = None  # cup axis from silhouette + table plane (running mean)
         self.held: np.ndarray | None = None  # T_tcp_marker while grasped
         self.x_hat: np.ndarray | None = None
         self.state_err: list[float] = []
@@ -292,6 +306,12 @@ class _Episode:
                 p = self.camera.backproject(det.uv_px[None], np.array([z]))[0]
                 g = axis_point_behind_surface(self.camera, det.uv_px, p, np.array([0.0, 0.0, 1.0]), self.cup.size[0])
                 self.goal_cup = self._blend(self.goal_cup, g)
+            if self.cfg.place_approach == "image_table" and self.held is None:
+                # frozen once the marker is held: the arm may then cover the cup's bottom contour
+                c_xy = cup_axis_on_table(self.camera, self.seg, self.cup_id, table_z=self.top_z,
+                                         radius=self.cup.size[0])
+                if c_xy is not None:
+                    self.cup_xy_img = self._blend(self.cup_xy_img, c_xy)
 
     def _update_state(self) -> None:
         ob = self.ee.observe(self.q, self.camera)
@@ -442,17 +462,27 @@ class _Episode:
             self.q[-1] = self.marker.size[0]  # fingers on the marker
             self.held = np.linalg.inv(T_tcp) @ self.T_marker
             self._frame()
-            x_lift = self.x_hat.copy()
+            rim_z = self.top_z + self.cup.size[1]  # known cup model on the known table
+            cup_goal_xy = self.goal_cup[:2]
+            if cfg.place_approach == "image_table" and self.cup_xy_img is not None:
+                self.final = True  # state = FK TCP from here on (no depth after the grasp)
+                cup_goal_xy = self.cup_xy_img
+            x_lift = (self._tcp_fk() if self.final else self.x_hat).copy()
             self._servo(lambda: x_lift + np.array([0.0, 0.0, cfg.lift_m]), cfg.tol_approach_m, li)
-            rim_z = self.top_z + self.cup.size[1]
-            self._servo(lambda: np.r_[self.goal_cup[:2], rim_z + cfg.release_above_rim_m], cfg.tol_transport_m, tr)
+            if self.final:
+                self._servo(lambda: np.r_[cup_goal_xy, rim_z + cfg.release_above_rim_m], cfg.tol_transport_m, tr)
+            else:
+                self._servo(lambda: np.r_[self.goal_cup[:2], rim_z + cfg.release_above_rim_m], cfg.tol_transport_m, tr)
+            self.final = False
             cup_xy = np.asarray(self.cup.position[:2])
             place = place_check(self.T_marker[:3, 3], cup_xy, cup_inner_radius=self.cup.size[0] - self.cup.size[2],
                                 rim_z=rim_z, marker_radius=self.marker.size[0])
             res.update({"place": place.success, "place_reason": place.reason,
                         "release_error_mm": round(place.horizontal_error_mm, 2),
                         "release_height_above_rim_mm": round(place.height_above_rim_mm, 2),
-                        "cup_goal_error_mm": round(float(np.hypot(*(self.goal_cup[:2] - cup_xy))) * 1000, 2)})
+                        "cup_goal_error_mm": round(float(np.hypot(*(self.goal_cup[:2] - cup_xy))) * 1000, 2),
+                        "cup_image_goal_error_mm": (None if self.cup_xy_img is None else
+                                                    round(float(np.hypot(*(self.cup_xy_img - cup_xy))) * 1000, 2))})
         else:
             res.update({"place": False, "place_reason": "no_grasp", "release_error_mm": None})
         res["success"] = bool(res["grasp"] and res["place"])

@@ -262,3 +262,41 @@ def place_check(marker_center: np.ndarray, cup_axis_xy: np.ndarray, *, cup_inner
                                                                    else "below_rim")
     return PlaceResult(success=reason == "ok", reason=reason, horizontal_error_mm=h_err * 1000,
                        height_above_rim_mm=above * 1000)
+
+
+def cup_axis_on_table(camera: PinholeCamera, seg: np.ndarray, seg_id: int, *, table_z: float,
+                      radius: float, iters: int = 20) -> np.ndarray | None:
+    """The cup axis (x, y) from its silhouette's bottom contour and the known table plane (no depth).
+
+    A cup standing on the table shows the front half of its base circle as the lowest cup pixel of
+    each image column (the pixel centre lies <= 0.5 px inside the edge). Each such pixel's ray meets
+    the plane z = ``table_z`` on (nearly) that circle; a circle of the known outer ``radius`` is
+    fitted to those points (Gauss-Newton on |p_i - c| - radius, started one radius behind their
+    mean, away from the camera). Only the detector's pixels, the calibrated camera and the table
+    the robot stands on are used. None if fewer than 5 columns or the rays miss the plane.
+    """
+    v, u = np.nonzero(seg == seg_id)
+    if len(u) < 5:
+        return None
+    cols = np.unique(u)
+    v_low = np.array([v[u == c].max() for c in cols], dtype=np.float64) + 0.5  # pixel bottom edge
+    if len(cols) < 5:
+        return None
+    uv = np.stack([cols.astype(np.float64), v_low], axis=1)
+    o = camera.position_base
+    d = camera.backproject(uv, np.ones(len(uv))) - o
+    ok = d[:, 2] < -1e-9  # rays going down
+    if ok.sum() < 5:
+        return None
+    p = (o + d[ok] * ((table_z - o[2]) / d[ok, 2])[:, None])[:, :2]
+    away = p.mean(axis=0) - o[:2]
+    c = p.mean(axis=0) + radius * away / max(float(np.linalg.norm(away)), 1e-9)
+    for _ in range(iters):
+        diff = c - p
+        n = np.linalg.norm(diff, axis=1)
+        J = diff / np.maximum(n, 1e-12)[:, None]
+        step = np.linalg.lstsq(J, -(n - radius), rcond=None)[0]
+        c = c + step
+        if np.linalg.norm(step) < 1e-7:
+            break
+    return c if np.all(np.isfinite(c)) else None

@@ -253,3 +253,40 @@ def test_oracle_closed_loop_with_image_approach() -> None:
     assert res["grasp"] and res["success"], res
     assert abs(res["grasp_error_mm"][1]) < 10.0
     assert -5.5 < res["grasp_error_mm"][2] < 9.5
+
+
+def test_cup_axis_on_table_from_a_rendered_silhouette() -> None:
+    """Hand-made placing geometry: a cylinder of radius R standing on z = 0, rasterised analytically
+    (a pixel is the cup's where its ray hits the solid cylinder below its height); the bottom-contour
+    fit on the table plane recovers the axis to ~1 px at the table (no depth used)."""
+    from kinedepth_viz.pickplace_task import cup_axis_on_table
+
+    cam = PinholeCamera.look_at([1.5, 0.6, 1.0], [0.5, 0.0, 0.0], width=320, height=240, fx=260.0)
+    axis, R, H = np.array([0.55, -0.1]), 0.045, 0.10
+    vv, uu = np.mgrid[0:240, 0:320]
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=1).astype(np.float64)
+    o = cam.position_base
+    d = cam.backproject(uv, np.ones(len(uv))) - o
+    # ray-cylinder (infinite) intersection, then the hit height within [0, H]
+    a = d[:, 0] ** 2 + d[:, 1] ** 2
+    w = o[:2] - axis
+    b = 2 * (d[:, :2] @ w)
+    c = w @ w - R ** 2
+    disc = b ** 2 - 4 * a * c
+    t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
+    z = o[2] + t * d[:, 2]
+    hit = (disc > 0) & (z >= 0) & (z <= H)
+    seg = np.where(hit, 7, 0).reshape(240, 320)
+    got = cup_axis_on_table(cam, seg, 7, table_z=0.0, radius=R)
+    assert got is not None
+    assert np.linalg.norm(got - axis) < 0.004
+    assert cup_axis_on_table(cam, np.zeros_like(seg), 7, table_z=0.0, radius=R) is None
+
+
+def test_oracle_closed_loop_with_image_place() -> None:
+    placement, mde_seed = trial_placements(1, 0)[0]
+    res = run_trial("oracle+tablecup", placement, mde_seed)
+    assert res["success"], res
+    assert res["cup_image_goal_error_mm"] < 20.0
+    assert _episode("kf+tablecup").cfg.place_approach == "image_table"
+    assert _episode("kf+table").cfg.place_approach == "cartesian"  # old behaviour kept
