@@ -285,7 +285,9 @@ def _pick_place_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the placements and the simulated MDE (default 0)")
     p.add_argument("--method", nargs="+", default=None,
                    help="estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lsq affine "
-                        "kf_disparity_slow kf_disparity_surface oracle)")
+                        "kf_disparity_slow kf_disparity_surface oracle); a suffix picks the final approach: "
+                        "+table (grasp aligned in pixels, height from the known table), +tablecup (the same for "
+                        "placing over the cup), +image, +imagecup (depth difference from the regressor)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (spawn, 1 torch thread each)")
     p.add_argument("--json", required=True, help="output JSON file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
