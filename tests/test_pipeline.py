@@ -10,15 +10,9 @@ from kinedepth_viz.pipeline import DepthPipeline, PipelineResult, metric_depth, 
 from kinedepth_viz.regressors import REGRESSORS, get_regressor
 from kinedepth_viz.types import BetaEstimate, Observation
 
-BETAS = {
-    "poly2": [0.1, -0.5, 2.0],
-    "linear": [-0.3, 1.5],
-    "power": [1.2, -0.8],
-    "rational": [0.2, 1.0, 0.5],
-    "log": [-0.4, 1.3],
-    "gaussian": [1.5, 0.8, 1.2],
-    "inverse_affine": [0.6, 0.2],
-}
+from regressor_cases import KNOWN_BETAS
+
+BETAS = KNOWN_BETAS
 
 
 def random_cov(rng: np.random.Generator, p: int, scale: float = 0.01) -> np.ndarray:

@@ -9,15 +9,9 @@ from hypothesis import strategies as st
 
 from kinedepth_viz.regressors import REGRESSORS, RelStats, get_regressor, transform_rel
 
-TRUTH = {
-    "poly2": [0.1, -0.5, 2.0],
-    "linear": [-0.3, 1.5],
-    "power": [1.2, -0.8],
-    "rational": [0.2, 1.0, 0.5],
-    "log": [-0.4, 1.3],
-    "gaussian": [1.5, 0.8, 1.2],
-    "inverse_affine": [0.6, 0.2],
-}
+from regressor_cases import KNOWN_BETAS
+
+TRUTH = KNOWN_BETAS
 
 
 def test_registry_has_the_paper_families_and_inverse_affine() -> None:
