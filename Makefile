@@ -35,7 +35,8 @@ bench: setup
 clean-venv:
 	rm -rf $(VENV)
 
-# docs/results.md and its figures: the 25-trajectory benchmark (about 10-15 min on 2 cores).
+# docs/results.md, its figures and JSON: Table I (25 trajectories), the curve-fit table and Table II
+# (25 pick-and-place trials x 14 methods); about 40 min on 2 cores.
 .PHONY: results
 results: setup
-	$(BIN)/kinedepth-viz benchmark --trajectories 25 --frames 90 --workers 2 --out docs/results --markdown docs/results.md
+	$(BIN)/kinedepth-viz results --workers 2

@@ -309,6 +309,43 @@ def _pick_place(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- results
+def _results_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--markdown", default="docs/results.md", help="the results page (default docs/results.md)")
+    p.add_argument("--figures", default="docs/results",
+                   help="folder of the figures and of each part's JSON (default docs/results)")
+    p.add_argument("--trajectories", type=int, default=25, help="Table I: random trajectories (default 25)")
+    p.add_argument("--frames", type=int, default=90, help="Table I: frames per trajectory (default 90)")
+    p.add_argument("--trials", type=int, default=25, help="Table II: placements per method (default 25)")
+    p.add_argument("--seed", type=int, default=0, help="first trajectory seed and pick-place seed (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes for Table I and II (default 1)")
+    p.add_argument("--fit-data", default="demo_data/panda_random",
+                   help="recording of the curve-fit table (default demo_data/panda_random)")
+    p.add_argument("--fit-frames", type=int, default=60, help="curve-fit table: first N frames (default 60)")
+    p.add_argument("--pick-method", nargs="+", default=None,
+                   help="Table II's methods (default: kf lstm hybrid lsq affine kf_disparity_slow oracle, "
+                        "each also with +tablecup)")
+    p.add_argument("--reuse", nargs="+", default=[], choices=("benchmark", "fit", "pickplace"),
+                   help="re-render these parts from their saved JSON instead of running them")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _results(args: argparse.Namespace) -> int:
+    from .results import RESULTS_PICKPLACE_METHODS, run_results
+
+    for name in ("trajectories", "frames", "trials", "workers", "fit_frames"):
+        if getattr(args, name) <= 0:
+            raise CliError(f"--{name.replace('_', '-')}: must be > 0")
+    if args.seed < 0:
+        raise CliError("--seed: must be >= 0")
+    out = run_results(args.markdown, args.figures, trajectories=args.trajectories, frames=args.frames,
+                      trials=args.trials, seed=args.seed, workers=args.workers, fit_data=args.fit_data,
+                      fit_frames=args.fit_frames, pickplace_methods=args.pick_method or RESULTS_PICKPLACE_METHODS,
+                      reuse=args.reuse, progress=not args.no_progress, command=shlex.join([PROG, *args.argv]))
+    print(f"wrote {out['markdown']} (figures and JSON in {out['figures']})", file=sys.stderr)
+    return 0
+
+
 # ----------------------------------------------------------------------------- import-rosbag
 def _import_rosbag_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="ROS1 .bag file or ROS2 bag folder (or its .db3/.mcap file)")
@@ -361,6 +398,8 @@ SUBCOMMANDS: dict[str, Subcommand] = {
                              _pick_place_args, _pick_place),
     "benchmark": Subcommand("Table I over many simulated trajectories: markdown, JSON, PNG figures",
                             _benchmark_args, _benchmark),
+    "results": Subcommand("docs/results.md: Table I, the curve-fit table and Table II in one run",
+                          _results_args, _results),
     "import-rosbag": Subcommand("convert a ROS1/ROS2 bag (images, joint states, camera info) into a recording",
                                 _import_rosbag_args, _import_rosbag),
 }

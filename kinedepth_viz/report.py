@@ -47,10 +47,14 @@ def _cm(x: float | None, s: float | None = None) -> str:
     return f"{100 * x:.1f}" if s is None else f"{100 * x:.1f} ± {100 * s:.1f}"
 
 
-def best_method(result: dict[str, Any]) -> str | None:
-    """The non-oracle method with the smallest mean scene error."""
+SIMULATOR_FITTED: frozenset[str] = frozenset({"kf_disparity_prior"})
+"""Presets with a parameter fitted to this simulator's depth model (not expected to transfer as is)."""
+
+
+def best_method(result: dict[str, Any], *, exclude: frozenset[str] | set[str] = frozenset()) -> str | None:
+    """The non-oracle method with the smallest mean scene error (``exclude``: names to leave out)."""
     cands = [(v["scene_error_m"], m) for m, v in result["methods"].items()
-             if not v["oracle"] and v["scene_error_m"] is not None]  # fmt: skip
+             if not v["oracle"] and v["scene_error_m"] is not None and m not in exclude]  # fmt: skip
     return min(cands)[1] if cands else None
 
 
@@ -58,11 +62,47 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
-def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: str | None = None) -> str:
-    """The markdown page of a benchmark result (figure links relative to ``figure_dir``)."""
+def _target_lines(result: dict[str, Any]) -> list[str]:
+    """The issue's accuracy targets, for the best method and for the best one not fitted to the simulator."""
+    meth = result["methods"]
+    o = meth.get("oracle_poly2", {}).get("scene_error_m")
+    a = meth.get("affine", {}).get("scene_error_m")
+    lines: list[str] = []
+    seen: set[str] = set()
+    for label, best in (("Best estimator", best_method(result)),
+                        ("Best estimator without a simulator-fitted parameter",
+                         best_method(result, exclude=SIMULATOR_FITTED))):
+        if best is None or best in seen:
+            continue
+        seen.add(best)
+        e = meth[best]["scene_error_m"]
+        r_o, r_a = _ratio(e, o), _ratio(e, a)
+        lines += [f"{label}: `{best}`, scene error {_cm(e)} cm.", ""]
+        if r_o is not None:
+            lines.append(f"- within 1.3x of `oracle_poly2` ({_cm(o)} cm): ratio **{r_o:.2f}** -> "
+                         f"{'met' if r_o <= 1.3 else 'not met'}")
+        if r_a is not None:
+            lines.append(f"- at least 20 % below `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
+                         f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= 0.8 else 'not met'}")
+        lines.append("")
+    paper = [m for m in ("kf", "lstm", "hybrid") if m in meth and meth[m]["scene_error_m"] is not None]
+    if paper:
+        pb = min(paper, key=lambda m: meth[m]["scene_error_m"])
+        lines.append(f"Best paper variant: `{pb}`, {_cm(meth[pb]['scene_error_m'])} cm "
+                     f"({_ratio(meth[pb]['scene_error_m'], o) or float('nan'):.2f}x oracle_poly2).")
+    return lines
+
+
+def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: str | None = None,
+                    level: int = 1) -> str:
+    """The markdown page of a benchmark result (figure links relative to ``figure_dir``).
+
+    ``level`` is the heading level of its title (2 when it is a section of ``docs/results.md``).
+    """
     cfg, meth, names = result["config"], result["methods"], result["keypoint_names"]
     mach = result["machine"]
-    lines = ["# Benchmark: keypoint and scene depth error (paper Table I, simulated)", ""]
+    h = "#" * (level + 1)
+    lines = ["#" * level + " Table I: keypoint and scene depth error (simulated)", ""]
     lines += [
         f"{cfg['trajectories']} random trajectories of the default scenario (seeds {cfg['seed']}.."
         f"{cfg['seed'] + cfg['trajectories'] - 1}), {cfg['frames']} frames each at {cfg['width']}x{cfg['height']}, "
@@ -77,8 +117,7 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
         "",
     ]  # fmt: skip
     if command:
-        lines += ["Command (`make results` runs it for `docs/results.md`):", "", "```", command, "```", ""]
-    lines += ["## Table I", ""]
+        lines += ["```", command, "```", ""]
     head = ["method"] + [f"γ^{i + 1} {n}" for i, n in enumerate(names)] + ["scene", "ms/frame"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for m, v in meth.items():
@@ -87,32 +126,13 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "Methods:", ""]
     lines += [f"- `{m}`: {v['description']}" for m, v in meth.items()]
-    best = best_method(result)
-    lines += ["", "## Targets", ""]
-    if best is not None:
-        e = meth[best]["scene_error_m"]
-        o = meth.get("oracle_poly2", {}).get("scene_error_m")
-        a = meth.get("affine", {}).get("scene_error_m")
-        r_o, r_a = _ratio(e, o), _ratio(e, a)
-        lines.append(f"Best estimator: `{best}`, scene error {_cm(e)} cm.")
-        lines.append("")
-        if r_o is not None:
-            lines.append(f"- within 1.3x of `oracle_poly2` ({_cm(o)} cm): ratio **{r_o:.2f}** -> "
-                         f"{'met' if r_o <= 1.3 else 'not met'}")
-        if r_a is not None:
-            lines.append(f"- at least 20 % below `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
-                         f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= 0.8 else 'not met'}")
-        paper = [m for m in ("kf", "lstm", "hybrid") if m in meth and meth[m]["scene_error_m"] is not None]
-        if paper:
-            pb = min(paper, key=lambda m: meth[m]["scene_error_m"])
-            lines.append(f"- best paper variant: `{pb}`, {_cm(meth[pb]['scene_error_m'])} cm "
-                         f"({_ratio(meth[pb]['scene_error_m'], o) or float('nan'):.2f}x oracle_poly2)")
+    lines += ["", f"{h} Targets", "", *_target_lines(result)]
     rows = [(c, m) for c, m in ABLATION if m in meth]
     if rows and "kf" in meth:
         ref = meth["kf"]["scene_error_m"]
         o = meth.get("oracle_poly2", {}).get("scene_error_m")
         a = meth.get("affine", {}).get("scene_error_m")
-        lines += ["", "## What each change does (scene error, cm)", "",
+        lines += ["", f"{h} What each change does (scene error, cm)", "",
                   "| change | method | scene | vs paper KF | / oracle_poly2 | / affine |", "|---|---|---|---|---|---|"]
         for change, m in rows:
             e = meth[m]["scene_error_m"]
@@ -120,7 +140,7 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
             cells.append("–" if e is None or ref is None else f"{100 * (e - ref):+.1f}")
             cells += ["–" if _ratio(e, x) is None else f"{_ratio(e, x):.2f}" for x in (o, a)]
             lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "## Notes", "",
+    lines += ["", f"{h} Notes", "",
               "- The wall time is the whole run (simulation, rendering, every method, scoring) and depends on "
               "what else the machine runs; ms/frame is the estimator step plus the metric-depth map only "
               "(not the observation: the robot-surface ray cast of the `*_surface` methods is extra).",
@@ -128,10 +148,9 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
               "- `kf_disparity_prior`'s shift prior is fitted to this simulator's depth model: a real depth "
               "model needs its own calibration of b. What else was tried for the disparity KF, and why it did "
               "not help: [disparity_kf_options.md](disparity_kf_options.md).",
-              "- The closed-loop pick-and-place (paper Table II) has its own page: [pickplace.md](pickplace.md).",
               "- Keypoint errors are scored at the M keypoints for every method, including those that "
               "observe robot-surface pixels instead."]
-    lines += ["", "## Figures", ""]
+    lines += ["", f"{h} Figures", ""]
     for f in _FIGURES:
         lines += [f"![{f[:-4]}]({figure_dir.rstrip('/')}/{f})", ""]
     return "\n".join(lines) + "\n"

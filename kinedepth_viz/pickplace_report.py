@@ -1,0 +1,106 @@
+"""Markdown of a pick-and-place result (the paper's Table II): success per method and configuration.
+
+Where it sits: after ``pickplace.run_pick_place``; reads only its JSON-ready dict, so a saved
+``pickplace.json`` can be re-rendered without re-running the trials. ``results.write_results_page``
+puts this section into ``docs/results.md``.
+
+A method name is an estimator (or a ``benchmark.METHODS`` preset, or ``oracle``) with an optional
+suffix that selects how the end of the approach and the placing are done (``VARIANTS``); the table
+groups the rows by suffix so that every estimator is compared under the same controller.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+__all__ = ["VARIANTS", "TARGET_SUCCESS", "best_by_variant", "markdown_pickplace"]
+
+VARIANTS: dict[str, str] = {
+    "": "**paper loop (Cartesian)**: goal and end-effector state both lifted to 3D through the regressor "
+        "(paper eqs. compute_goal and state), LQR + differential IK to the grasp and to the cup",
+    "table": "**image-space grasp**: the final descent aligns the FK gripper pixel with the marker pixel; height "
+             "from the known table plane; the cup goal still through the regressor",
+    "image": "**image-space grasp, regressor height**: as `+table`, but the grasp height from the regressor's depth "
+             "difference between marker and hand",
+    "tablecup": "**image-space grasp and place**: `+table`, and the cup axis from its silhouette on the known table "
+                "plane, the release height from the known cup model",
+    "imagecup": "**image-space grasp (regressor height) and place**: `+image` with the placing of `+tablecup`",
+}
+"""Method-name suffix ('' = none) -> what the controller does with it."""
+
+TARGET_SUCCESS = 0.9
+"""The issue's target: the best method succeeds in at least 90 % of the trials."""
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.0f} %"
+
+
+def _mm(x: float | None) -> str:
+    return "–" if x is None else f"{x:.1f}"
+
+
+def _split(name: str) -> tuple[str, str]:
+    base, _, variant = name.partition("+")
+    return base, variant
+
+
+def _failures(per_trial: list[dict[str, Any]]) -> str:
+    counts = Counter(r["reason"] for r in per_trial if not r["success"])
+    return ", ".join(f"{reason} {n}" for reason, n in sorted(counts.items()))
+
+
+def best_by_variant(result: dict[str, Any]) -> dict[str, tuple[str, float]]:
+    """Suffix -> (method, success rate) of the best non-oracle method run with that suffix."""
+    best: dict[str, tuple[str, float]] = {}
+    for name, m in result["methods"].items():
+        base, variant = _split(name)
+        if base == "oracle":
+            continue
+        if variant not in best or m["success_rate"] > best[variant][1]:
+            best[variant] = (name, m["success_rate"])
+    return best
+
+
+def markdown_pickplace(result: dict[str, Any], *, command: str | None = None, heading: str = "##") -> str:
+    """The pick-and-place section: one table row per method, grouped by controller variant."""
+    meth, trials = result["methods"], result["trials"]
+    lines = [f"{heading} Table II: closed-loop marker pick-and-place", ""]
+    lines += [
+        f"{trials} placements per method (seed {result['seed']}; configurations cycle easy / intermediate / hard, "
+        "hard = marker near the camera or diagonal to it), the same placements and the same simulated depth-model "
+        f"noise for every method. Wall time **{result.get('wall_s', float('nan')):.0f} s** for "
+        f"{trials * len(meth)} trials. Success = grasp (the closed fingers enclose the marker: lateral, vertical, "
+        "yaw and along-axis tolerances from its size) **and** place (released above the cup's opening, the marker "
+        "inside the inner radius). One trial is worth "
+        f"{100 / trials:.0f} %. Criteria and controller: [pickplace.md](pickplace.md).",
+        "",
+    ]  # fmt: skip
+    if command:
+        lines += ["```", command, "```", ""]
+    head = ["method", "success", "easy", "intermediate", "hard", "grasp", "place \\| grasp",
+            "median lateral grasp error (mm)", "median release error (mm)", "failures"]
+    variants = list(dict.fromkeys(_split(n)[1] for n in meth))
+    for variant in variants:
+        names = [n for n in meth if _split(n)[1] == variant]
+        lines += [f"{VARIANTS.get(variant, f'`+{variant}`')}:", ""]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for n in names:
+            m = meth[n]
+            by = m["by_config"]
+            row = [f"`{n}`", f"**{_pct(m['success_rate'])}**", _pct(by.get("easy")), _pct(by.get("intermediate")),
+                   _pct(by.get("hard")), _pct(m["grasp_rate"]), _pct(m["place_rate_given_grasp"]),
+                   _mm(m["median_grasp_lateral_error_mm"]), _mm(m["median_release_error_mm"]),
+                   _failures(m["per_trial"])]  # fmt: skip
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    lines += [f"{heading}# Target (best method >= {100 * TARGET_SUCCESS:.0f} %)", ""]
+    for variant, (name, rate) in best_by_variant(result).items():
+        verdict = "met" if rate >= TARGET_SUCCESS else "not met"
+        label = "no suffix (paper loop)" if not variant else f"`+{variant}`"
+        baselines = [f"`{n}` {_pct(meth[n]['success_rate'])}" for n in meth
+                     if _split(n)[1] == variant and _split(n)[0] in ("lsq", "affine")]  # fmt: skip
+        extra = f"; per-frame baselines {', '.join(baselines)}" if baselines else ""
+        lines.append(f"- {label}: best `{name}` **{_pct(rate)}** -> {verdict}{extra}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,195 @@
+"""The results page ``docs/results.md``: Table I, the curve-fit table and Table II, from one command.
+
+Where it sits: on top of ``benchmark`` (Table I), ``evaluation.fit_table`` (regressor families on the
+bundled recording) and ``pickplace`` (Table II). ``run_results`` runs the three, saves each result as
+JSON beside the figures (``docs/results/``) and writes the page; ``reuse`` re-renders a part from its
+saved JSON instead of re-running it (e.g. after a change to the page's wording). ``make results``
+calls it through ``kinedepth-viz results``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Collection, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["PARTS", "RESULTS_PICKPLACE_METHODS", "markdown_fit_table", "run_results", "write_results_page"]
+
+PARTS: tuple[str, ...] = ("benchmark", "fit", "pickplace")
+"""The page's parts, each saved as ``<part>.json`` in the figure folder (``benchmark.json`` etc.)."""
+
+_JSON = {"benchmark": "benchmark.json", "fit": "fit_table.json", "pickplace": "pickplace.json"}
+
+_PICK_BASES: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow", "oracle")
+RESULTS_PICKPLACE_METHODS: tuple[str, ...] = _PICK_BASES + tuple(f"{m}+tablecup" for m in _PICK_BASES)
+"""Table II's rows: the paper's variants, the per-frame baselines, the best depth preset and the oracle,
+each in the paper's Cartesian loop and with image-space grasp and place (``+tablecup``)."""
+
+
+def markdown_fit_table(result: dict[str, Any], *, command: str | None = None, heading: str = "##") -> str:
+    """The curve-fit section: fit % = 100 R² per regressor family, pooled and per frame."""
+    fam = result["families"]
+    lines = [f"{heading} Curve-fit table: regressor families", "",
+             f"`{result['data']}`, {result['frames']} frames, task-region pixels of every {result['stride']}-th row "
+             f"and column ({result['samples']} samples pooled). Fit % = 100 R² of the GT depth predicted from the "
+             "relative depth; *pooled*: one fit to all frames (as the paper fits its collected data), *per frame*: "
+             "the mean of one fit per frame (what an online estimator faces).", ""]  # fmt: skip
+    if command:
+        lines += ["```", command, "```", ""]
+    lines += ["| family | in paper | fit % pooled | fit % per frame |", "|---|---|---|---|"]
+    for name, f in sorted(fam.items(), key=lambda kv: -(kv[1]["fit_percent"] or -1e9)):
+        cells = [f"`{name}`", "yes" if f["in_paper"] else "no"]
+        cells += ["–" if f[k] is None else f"{f[k]:.1f}" for k in ("fit_percent", "fit_percent_per_frame")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
+    """Bullets computed from the results: who is best, against which bound and baseline."""
+    from .pickplace_report import TARGET_SUCCESS, best_by_variant
+    from .report import SIMULATOR_FITTED, best_method
+
+    out = []
+    if "benchmark" in parts:
+        meth = parts["benchmark"]["methods"]
+        err = {m: v["scene_error_m"] for m, v in meth.items() if v["scene_error_m"] is not None}
+        bests = dict.fromkeys([best_method(parts["benchmark"]),
+                               best_method(parts["benchmark"], exclude=SIMULATOR_FITTED)])
+        for best in (b for b in bests if b is not None and "oracle_poly2" in err):
+            fitted = " (a parameter fitted to the simulated depth model)" if best in SIMULATOR_FITTED else ""
+            line = (f"- Table I, scene error: `{best}`{fitted} {100 * err[best]:.1f} cm, "
+                    f"{err[best] / err['oracle_poly2']:.2f}x the poly2 oracle ({100 * err['oracle_poly2']:.1f} cm)")
+            if "affine" in err:
+                line += f", {100 * (1 - err[best] / err['affine']):.0f} % below per-frame affine ({100 * err['affine']:.1f} cm)"
+            out.append(line + ".")
+        paper = [m for m in ("kf", "lstm", "hybrid") if m in err]
+        if paper and "affine" in err:
+            pb = min(paper, key=err.get)
+            verb = "loses to" if err[pb] > err["affine"] else "beats"
+            out.append(f"- The paper's best variant, `{pb}` ({100 * err[pb]:.1f} cm), {verb} per-frame affine "
+                       f"alignment ({100 * err['affine']:.1f} cm) over the scene.")
+    if "fit" in parts:
+        fam = {k: v["fit_percent"] for k, v in parts["fit"]["families"].items() if v["fit_percent"] is not None}
+        if fam:
+            top = max(fam, key=fam.get)
+            out.append(f"- Curve fit: best family `{top}` {fam[top]:.1f} %" + (
+                f", poly2 {fam['poly2']:.1f} %" if "poly2" in fam and top != "poly2" else "") + ".")
+    if "pickplace" in parts:
+        for variant, (name, rate) in best_by_variant(parts["pickplace"]).items():
+            label = "paper loop" if not variant else f"`+{variant}`"
+            out.append(f"- Table II, {label}: best `{name}` {100 * rate:.0f} % "
+                       f"({'meets' if rate >= TARGET_SUCCESS else 'below'} the {100 * TARGET_SUCCESS:.0f} % target).")
+    return out
+
+
+def write_results_page(parts: dict[str, dict[str, Any]], markdown: str | Path, figure_dir: str | Path, *,
+                       commands: dict[str, str] | None = None, command: str | None = None) -> Path:
+    """Write the results page from the parts' results (any subset of ``PARTS``) and return its path."""
+    from .pickplace_report import markdown_pickplace
+    from .report import markdown_report
+
+    md = Path(markdown)
+    commands = commands or {}
+    rel = os.path.relpath(Path(figure_dir).resolve(), md.resolve().parent)
+    walls = {k: v.get("wall_s") for k, v in parts.items() if v.get("wall_s") is not None}
+    lines = ["# Results in simulation", "",
+             "Every number on this page was produced by one command on the machine named below; nothing here is "
+             "edited by hand. The simulator and its depth-model error are the defaults (`kinedepth_viz/sim/`); "
+             "they were never tuned to these numbers."]  # fmt: skip
+    if command:
+        lines += ["", "```", command, "```"]
+    if "benchmark" in parts:
+        mach = parts["benchmark"]["machine"]
+        lines += ["", f"Machine: {mach['cpus']} CPU cores, no GPU ({mach['platform']}, Python {mach['python']})."]
+    if walls:
+        lines += ["", "Wall time: " + ", ".join(f"{k} {_duration(v)}" for k, v in walls.items())
+                  + f"; total {_duration(sum(walls.values()))}."]
+    lines += ["", "## Summary", "", *_summary(parts)]
+    body = []
+    if "benchmark" in parts:
+        body.append(markdown_report(parts["benchmark"], figure_dir=rel, command=commands.get("benchmark"), level=2))
+    if "fit" in parts:
+        body.append(markdown_fit_table(parts["fit"], command=commands.get("fit")))
+    if "pickplace" in parts:
+        body.append(markdown_pickplace(parts["pickplace"], command=commands.get("pickplace")))
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text("\n".join(lines) + "\n\n" + "\n".join(body))
+    return md
+
+
+def _commands(parts: dict[str, dict[str, Any]], fig: Path) -> dict[str, str]:
+    """The stand-alone command that reproduces each part's saved result (from its own config)."""
+    out = {}
+    if "benchmark" in parts:
+        c = parts["benchmark"]["config"]
+        out["benchmark"] = (f"kinedepth-viz benchmark --trajectories {c['trajectories']} --frames {c['frames']} "
+                            f"--seed {c['seed']} --workers {c['workers']} --out {fig}")
+    if "fit" in parts:
+        f = parts["fit"]
+        frames = f" --frames {f['max_frames']}" if f.get("max_frames") else ""
+        out["fit"] = f"kinedepth-viz fit-table --data {f['data']}{frames} --json {fig / _JSON['fit']}"
+    if "pickplace" in parts:
+        p = parts["pickplace"]
+        out["pickplace"] = (f"kinedepth-viz pick-place --trials {p['trials']} --seed {p['seed']} "
+                            f"--workers {p.get('workers', 1)} --method {' '.join(p['methods'])} "
+                            f"--json {fig / _JSON['pickplace']}")
+    return out
+
+
+def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path = "docs/results", *,
+                trajectories: int = 25, frames: int = 90, trials: int = 25, seed: int = 0, workers: int = 1,
+                fit_data: str | Path = "demo_data/panda_random", fit_frames: int | None = 60,
+                pickplace_methods: Sequence[str] = RESULTS_PICKPLACE_METHODS,
+                benchmark_methods: Sequence[str] | None = None, reuse: Collection[str] = (),
+                progress: bool = True, command: str | None = None) -> dict[str, Any]:
+    """Run (or, for the parts in ``reuse``, load) every part, save its JSON and write the page.
+
+    Returns:
+        {"markdown": path, "figures": folder, "parts": {part: result}}.
+
+    Raises:
+        ValueError: an unknown part in ``reuse``; FileNotFoundError: a reused part has no saved JSON.
+    """
+    from .benchmark import run_benchmark
+    from .evaluation import fit_table, write_json
+    from .pickplace import run_pick_place
+    from .report import write_figures
+
+    unknown = set(reuse) - set(PARTS)
+    if unknown:
+        raise ValueError(f"unknown part(s) {sorted(unknown)} in reuse; valid: {', '.join(PARTS)}")
+    fig = Path(figure_dir)
+    missing = [str(fig / _JSON[p]) for p in PARTS if p in reuse and not (fig / _JSON[p]).is_file()]
+    if missing:  # before any long run starts
+        raise FileNotFoundError(f"no saved result to reuse: {', '.join(missing)}; run those parts without --reuse")
+    fig.mkdir(parents=True, exist_ok=True)
+    parts: dict[str, dict[str, Any]] = {}
+    for part in PARTS:
+        path = fig / _JSON[part]
+        if part in reuse:
+            parts[part] = json.loads(path.read_text())
+            continue
+        if part == "benchmark":
+            res = run_benchmark(benchmark_methods, trajectories=trajectories, seed=seed, frames=frames,
+                                workers=workers, progress=progress)
+            write_figures(res, fig)
+        elif part == "fit":
+            t0 = time.perf_counter()
+            res = fit_table(fit_data, max_frames=fit_frames, progress=progress)
+            res["wall_s"] = round(time.perf_counter() - t0, 1)
+            res["max_frames"] = fit_frames
+        else:
+            res = run_pick_place(trials=trials, seed=seed, methods=pickplace_methods, workers=workers,
+                                 progress=progress)
+            res["workers"] = workers
+        write_json(res, path)
+        parts[part] = res
+    md = write_results_page(parts, markdown, fig, commands=_commands(parts, fig), command=command)
+    return {"markdown": md, "figures": fig, "parts": parts}

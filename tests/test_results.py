@@ -1,0 +1,105 @@
+"""Tests of the results page: the pick-and-place section from a known result, and one tiny real run of
+``run_results`` whose page must quote the numbers of the JSON it saved and re-render identically from it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from kinedepth_viz.cli import run
+from kinedepth_viz.pickplace_report import best_by_variant, markdown_pickplace
+from kinedepth_viz.results import run_results, write_results_page
+
+
+def _trial(success: bool, reason: str, config: str) -> dict:
+    return {"success": success, "grasp": success or reason == "outside_opening", "reason": reason, "config": config}
+
+
+def _method(per: list[dict]) -> dict:
+    """A method entry as ``run_pick_place`` writes it, its rates computed here from ``per``."""
+    n = len(per)
+    by = {c: sum(r["success"] for r in per if r["config"] == c) / max(1, sum(r["config"] == c for r in per))
+          for c in ("easy", "intermediate", "hard")}  # fmt: skip
+    grasps = [r for r in per if r["grasp"]]
+    return {"success_rate": sum(r["success"] for r in per) / n, "by_config": by, "trials": n,
+            "grasp_rate": len(grasps) / n,
+            "place_rate_given_grasp": sum(r["success"] for r in grasps) / len(grasps) if grasps else None,
+            "median_grasp_lateral_error_mm": 1.5, "median_release_error_mm": None, "per_trial": per}
+
+
+@pytest.fixture
+def pick_result() -> dict:
+    cfgs = ["easy", "intermediate", "hard"] * 3 + ["easy"]
+    ok = [_trial(True, "ok", c) for c in cfgs]
+    # kf: 9 of 10 (one yaw failure on the 'hard' trial 2) -> exactly at the 90 % target
+    kf = [dict(t) for t in ok]
+    kf[2] = _trial(False, "yaw", "hard")
+    # affine: 7 of 10 (two lateral, one outside the opening)
+    aff = [dict(t) for t in ok]
+    aff[0], aff[1], aff[4] = _trial(False, "lateral", "easy"), _trial(False, "lateral", "intermediate"), \
+        _trial(False, "outside_opening", "intermediate")
+    lsq = [_trial(False, "vertical", c) for c in cfgs]
+    return {"trials": 10, "seed": 3, "wall_s": 12.0,
+            "methods": {"kf": _method(lsq), "oracle": _method(ok), "kf+tablecup": _method(kf),
+                        "affine+tablecup": _method(aff), "oracle+tablecup": _method(ok)}}
+
+
+def test_pickplace_section_counts_and_target(pick_result: dict) -> None:
+    text = markdown_pickplace(pick_result, command="kinedepth-viz pick-place ...")
+    assert best_by_variant(pick_result) == {"": ("kf", 0.0), "tablecup": ("kf+tablecup", 0.9)}
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| `")}
+    assert set(rows) == {"`kf`", "`oracle`", "`kf+tablecup`", "`affine+tablecup`", "`oracle+tablecup`"}
+    cells = [c.strip() for c in rows["`affine+tablecup`"].split("|")[1:-1]]
+    assert cells[1:6] == ["**70 %**", "75 %", "33 %", "100 %", "80 %"]  # success, easy, interm., hard, grasp
+    assert cells[-1] == "lateral 2, outside_opening 1"
+    assert "yaw 1" in rows["`kf+tablecup`"]
+    assert "vertical 10" in rows["`kf`"]
+    # the two variants are separate tables, the paper loop's first (its order in the result)
+    assert text.index("paper loop (Cartesian)") < text.index("`kf`") < text.index("image-space grasp and place")
+    assert "- `+tablecup`: best `kf+tablecup` **90 %** -> met; per-frame baselines `affine+tablecup` 70 %" in text
+    assert "- no suffix (paper loop): best `kf` **0 %** -> not met" in text
+    assert "One trial is worth 10 %" in text
+
+
+def test_results_page_small_real_run(tmp_path) -> None:
+    md, fig = tmp_path / "results.md", tmp_path / "results"
+    out = run_results(md, fig, trajectories=1, frames=3, trials=1, workers=1, fit_frames=2,
+                      benchmark_methods=("kf", "affine"), pickplace_methods=("oracle",), progress=False)
+    assert out["markdown"] == md
+    saved = {p: json.loads((fig / name).read_text())
+             for p, name in (("benchmark", "benchmark.json"), ("fit", "fit_table.json"), ("pickplace", "pickplace.json"))}
+    text = md.read_text()
+    for heading in ("## Summary", "## Table I", "## Curve-fit table", "## Table II"):
+        assert heading in text
+    # the page quotes the saved numbers
+    kf = saved["benchmark"]["methods"]["kf"]
+    assert f"**{100 * kf['scene_error_m']:.1f} ± {100 * kf['scene_error_std_m']:.1f}**" in text
+    poly2 = saved["fit"]["families"]["poly2"]
+    assert f"| `poly2` | yes | {poly2['fit_percent']:.1f} | {poly2['fit_percent_per_frame']:.1f} |" in text
+    oracle = saved["pickplace"]["methods"]["oracle"]
+    assert f"| `oracle` | **{100 * oracle['success_rate']:.0f} %** |" in text
+    assert (fig / "scene_error_over_time.png").stat().st_size > 0
+    # every part re-rendered from its JSON gives the same page, without running anything
+    md2 = tmp_path / "again.md"
+    again = run_results(md2, fig, reuse=("benchmark", "fit", "pickplace"), progress=False)
+    assert again["parts"] == saved
+    assert md2.read_text() == text
+    # the stand-alone commands quoted are those of the saved configs
+    assert "kinedepth-viz pick-place --trials 1 --seed 0 --workers 1 --method oracle" in text
+    assert "kinedepth-viz benchmark --trajectories 1 --frames 3" in text
+
+
+def test_results_reuse_errors_and_cli(tmp_path, pick_result: dict) -> None:
+    (tmp_path / "fig").mkdir()
+    (tmp_path / "fig" / "fit_table.json").write_text("{}")
+    with pytest.raises(FileNotFoundError, match=r"benchmark\.json, .*pickplace\.json; run those"):
+        run_results(tmp_path / "r.md", tmp_path / "fig", reuse=("benchmark", "fit", "pickplace"), progress=False)
+    with pytest.raises(ValueError, match="unknown part"):
+        run_results(tmp_path / "r.md", tmp_path / "fig", reuse=("tables",), progress=False)
+    assert run(["results", "--trials", "0", "--markdown", str(tmp_path / "r.md")]) == 2
+    # a page from one part only
+    page = write_results_page({"pickplace": pick_result}, tmp_path / "only.md", tmp_path)
+    text = page.read_text()
+    assert "## Table II" in text and "## Table I:" not in text
+    assert "Table II, `+tablecup`: best `kf+tablecup` 90 % (meets the 90 % target)." in text
