@@ -16,6 +16,12 @@ disparity KF's options (noise model and gate; scale walk; shift prior). The impr
 100..105 (60 and 90 frames), disjoint from the benchmark's default seeds 0..24. Errors are always scored at the M keypoints of
 ``KeypointProjector``, whatever a method observes.
 
+``kf_disparity_plane`` / ``kf_disparity_kp_plane`` add a different kind of knowledge: they assume the
+robot stands on a visible plane z = ``table.top_z`` (base frame) over the table's rectangle, and
+observe table pixels whose metric depth is the camera ray's intersection with that plane
+(``support_plane.SupportPlaneSampler``, options ``PLANE_SAMPLER_OPTIONS``; the plane and rectangle are
+the scenario's table). Their ms/frame excludes the sampler (a robot ray cast, like ``*_surface``).
+
 Parallelism: one trajectory per task on a ``spawn`` process pool; every worker sets torch to one
 thread. A trajectory's result depends only on its seed, so the output is the same for any
 ``workers``.
@@ -47,8 +53,11 @@ class MethodSpec:
     """Name for ``estimators.make_estimator``."""
     options: tuple[tuple[str, Any], ...] = ()
     """Config overrides (field, value) on top of the estimator's paper defaults."""
-    observation: Literal["keypoints", "surface"] = "keypoints"
-    """``keypoints``: the M keypoints (``KeypointProjector``); ``surface``: ``RobotSurfaceSampler``."""
+    observation: Literal["keypoints", "surface", "plane", "keypoints+plane"] = "keypoints"
+    """``keypoints``: the M keypoints (``KeypointProjector``); ``surface``: ``RobotSurfaceSampler``;
+    ``plane``: support-plane pixels (``support_plane.SupportPlaneSampler`` on the scenario's table top,
+    assuming the robot stands on a visible plane z = ``table.top_z`` over the table's rectangle);
+    ``keypoints+plane``: both, keypoints first."""
     description: str = ""
     """One line for the report."""
 
@@ -83,6 +92,18 @@ METHODS: dict[str, MethodSpec] = {
     "kf_disparity_prior": MethodSpec("kf_disparity", (("sigma_t", 1e-6), ("scale_walk", 1e-3),
                                                       ("sigma0", (1.0, 1e-4)), ("beta0", (0.3, 0.05))),
                                      description="kf_disparity_scale with a prior on the shift, b ~ N(0.05, 0.01²)"),
+    # --- support-plane observations (support_plane.py): ASSUMES the robot stands on a visible plane
+    # z = table.top_z over the table's declared rectangle; tuned on seeds 100..105 (60 frames)
+    "kf_disparity_plane": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
+                                                      ("sigma_rel", 1e-3), ("huber", 2.0)), observation="plane",
+                                     description="disparity KF on 64 table-plane pixels per frame (ray/plane depth; "
+                                                 "assumes a visible plane z = top_z), Σt=1e-5 I, relative noise 3 %, "
+                                                 "Huber k=2"),
+    "kf_disparity_kp_plane": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
+                                                         ("sigma_rel", 1e-3), ("huber", 2.0)),
+                                        observation="keypoints+plane",
+                                        description="kf_disparity_plane plus the M keypoints in the same update "
+                                                    "(assumes a visible plane z = top_z)"),
 }
 """Preset name -> MethodSpec. The first six are the product's estimators with their defaults."""
 
@@ -163,6 +184,7 @@ def run_trajectory(
     from .robot import load_keypoint_spec
     from .sim.generate import Simulation
     from .sim.scenario import default_scenario, with_overrides
+    from .support_plane import concat_observations
 
     methods = _check_methods(methods)
     region = TaskRegion() if region is None else region
@@ -173,6 +195,7 @@ def run_trajectory(
     sampler = None
     if any(METHODS[m].observation == "surface" for m in methods):
         sampler = RobotSurfaceSampler(sim.robot, num_samples=surface_samples, rng=np.random.default_rng([seed, 1]))
+    plane_sampler = _plane_sampler(sim, seed) if any("plane" in METHODS[m].observation for m in methods) else None
     estimators = {m: _make(m) for m in methods}
     for est in estimators.values():
         est.reset()
@@ -189,6 +212,9 @@ def run_trajectory(
     for i, frame in enumerate(sim):
         obs = projector.observe(frame.q, frame.camera, frame.depth_rel)
         surf = sampler.observe(frame.q, frame.camera, frame.depth_rel) if sampler is not None else None
+        plane = plane_sampler.observe(frame.q, frame.camera, frame.depth_rel) if plane_sampler is not None else None
+        sources = {"keypoints": obs, "surface": surf, "plane": plane,
+                   "keypoints+plane": None if plane is None else concat_observations(obs, plane)}
         mask = region.mask(frame.camera, frame.depth_gt_m)
         vis_gt = np.where(obs.visible, sample_nearest(frame.depth_gt_m, obs.uv_px), np.nan)
         kp_gt[i] = np.where(np.isfinite(vis_gt), vis_gt, np.nan)
@@ -202,7 +228,7 @@ def run_trajectory(
                 except ValueError:  # empty region: nothing to fit
                     pred = np.full(frame.depth_rel.shape, np.nan)
             else:
-                est = estimators[m].step(surf if METHODS[m].observation == "surface" else obs)
+                est = estimators[m].step(sources[METHODS[m].observation])
                 pred, _ = metric_depth(frame.depth_rel, est)
                 betas[m] = (est.family, [float(b) for b in est.mean])
             seconds[m] += time.perf_counter() - t0
@@ -217,6 +243,22 @@ def run_trajectory(
         "scene_error_m": scene, "coverage": cover, "keypoint_error_m": kp_err, "keypoint_pred_m": kp_pred,
         "keypoint_gt_m": kp_gt, "seconds": seconds, "correlation": corr,
     }  # fmt: skip
+
+
+PLANE_SAMPLER_OPTIONS: dict[str, Any] = {"num_samples": 64, "stride": 4, "edge_margin_m": 0.05,
+                                         "robot_margin_px": 8.0, "reject_k": None}
+"""``SupportPlaneSampler`` options of the ``plane`` observation source (the plane and rectangle come
+from the scenario's table)."""
+
+
+def _plane_sampler(sim, seed: int):  # -> SupportPlaneSampler on the scenario's table top
+    from .support_plane import SupportPlaneSampler
+
+    tb = sim.scenario.table
+    (cx, cy), (sx, sy) = tb.center_xy, tb.size[:2]
+    rect = (cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2)
+    return SupportPlaneSampler(sim.robot, top_z=tb.top_z, region_xy_m=rect, rng=np.random.default_rng([seed, 3]),
+                               **PLANE_SAMPLER_OPTIONS)
 
 
 def _correlation_sample(frame, mask, obs, surf, betas, n: int, seed: int) -> dict[str, Any]:
