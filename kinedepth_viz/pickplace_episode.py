@@ -57,6 +57,12 @@ from .pickplace_task import (
 )
 from .robot import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 
+MARKER_ABOVE_TABLE_TOL_M = 0.01
+"""An ``image_diff`` goal whose axis point lies more than this above the known axis height (table top +
+marker radius: the marker lies on the table) contradicts the known table; the table goal is used instead.
+The regressor put the marker 5-30 cm too close to the camera with the hand right above it (seed 0,
+kf+image trials 3, 5, 13, 19, 23). 1 cm is about the grasp's vertical window (+9.5 mm), not tuned."""
+
 
 class _Episode:
     """One trial of one method: the simulator, the estimator and the controller."""
@@ -112,6 +118,7 @@ class _Episode:
         self.marker_axis: np.ndarray | None = None
         self.ee_f: tuple[np.ndarray, np.ndarray] | None = None  # f(r(γ^x)) and FK surface depth at γ^x
         self.depth_diff: float | None = None  # running mean of f(marker) - f(γ^x) in the final approach
+        self.marker_z: float | None = None  # running mean of the marker surface depth, FK(γ^x) + that difference
         self.final = False  # in the image-space final approach
 
     # ------------------------------------------------------------------ perception
@@ -225,6 +232,12 @@ class _Episode:
             # the depth difference marker - hand, both through the same regressor in the same frame
             d = self.marker_f - float(np.mean(self.ee_f[0]))
             self.depth_diff = d if self.depth_diff is None else self.depth_diff + self.cfg.goal_alpha * (d - self.depth_diff)
+            # the marker's surface depth: the hand surface's kinematic depth *of this frame* plus the difference.
+            # Fused as an absolute depth: the first version added the running difference to the hand's
+            # current FK depth, so while the marker was hidden (under the hand) the goal moved with the hand
+            # and a difference above the floor made the descent chase it (seed 0, kf+image trials 3, 13, 19, 23)
+            z = float(np.mean(self.ee_f[1])) + d
+            self.marker_z = z if self.marker_z is None else self.marker_z + self.cfg.goal_alpha * (z - self.marker_z)
         if self.x_hat is not None:
             self.state_err.append(float(np.linalg.norm(self.x_hat - p_tcp)))
 
@@ -250,9 +263,11 @@ class _Episode:
 
         The goal lies on the marker's pixel ray g^p (detector only). Its depth along the ray:
         ``image_diff``: the kinematic (robot-mesh) depth of the surface at the hand keypoints γ^x plus the
-        regressor's difference f(r(g^p)) - f(r(γ^x)) (a shift error common to both cancels exactly, a
-        scale error s gives (s - 1) times the small difference); ``image_table`` or no difference
-        measured yet: the ray meets the known axis height, table top + marker radius. The state it is
+        regressor's difference f(r(g^p)) - f(r(γ^x)), both of one frame, fused over the frames that show the
+        marker (``marker_z``; a shift error common to both cancels exactly, a scale error s gives (s - 1)
+        times the small difference); ``image_table`` or no difference
+        measured yet, or a difference goal more than ``MARKER_ABOVE_TABLE_TOL_M`` above the table-known
+        axis height: the ray meets the known axis height, table top + marker radius. The state it is
         compared with is the FK TCP, i.e. the TCP pixel and its camera depth, so the lateral error is
         the pixel error (u_g - u_tcp) times depth / f.
         """
@@ -260,13 +275,13 @@ class _Episode:
         uv = self.marker_px[None]
         c = cam.position_base
         ray = cam.backproject(uv, np.ones(1))[0] - c
-        if self.cfg.final_approach == "image_diff" and self.depth_diff is not None and self.ee_f is not None:
-            z_s = float(np.mean(self.ee_f[1])) + self.depth_diff  # marker surface depth (camera z)
+        if self.cfg.final_approach == "image_diff" and self.marker_z is not None:
+            z_s = self.marker_z  # marker surface depth (camera z)
             p_s = cam.backproject(uv, np.array([z_s]))[0]
             g = axis_point_behind_surface(cam, self.marker_px, p_s, self.marker_axis, math.pi / 4 * r)
         else:
             g = c + ray * (self.top_z + r - c[2]) / ray[2]
-        if not np.all(np.isfinite(g)) or g[2] - c[2] >= 0:
+        if not np.all(np.isfinite(g)) or g[2] - c[2] >= 0 or g[2] > self.top_z + r + MARKER_ABOVE_TABLE_TOL_M:
             g = c + ray * (self.top_z + r - c[2]) / ray[2]
         floor = self.top_z + TIP_BELOW_TCP_M + 0.002
         g = g.copy()

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from kinedepth_viz import pickplace_episode
 from kinedepth_viz.camera import PinholeCamera
 from kinedepth_viz.cli import run as cli_run
 from kinedepth_viz.pickplace import TaskConfig, _Episode, placement_visible, run_trial, trial_placements
@@ -218,6 +219,50 @@ def test_image_goal_depth_difference_cancels_a_common_shift() -> None:
     # and the goal is on the marker's pixel ray (its projection is the detector's pixel)
     uv, _ = ep.camera.project(goals[1][None])
     np.testing.assert_allclose(uv[0], ep.marker_px, atol=1e-6)
+
+
+def test_image_goal_stays_put_while_the_marker_is_hidden(monkeypatch) -> None:
+    """The image_diff goal is fused as an absolute marker depth: when the marker is hidden (no new
+    difference) and the hand moves, the goal must not move with the hand. The first version added the
+    stored difference to the hand's *current* kinematic depth, so the descent chased its own goal
+    (seed 0, kf+image trials 3, 13, 19, 23 ended 0.1-0.4 m off). With GT depth the unclamped goal is
+    the marker's axis (checked against the simulator's marker pose)."""
+    ep = _episode("oracle+image")
+    ep.final = True
+    ep._frame()
+    assert ep.marker_f is not None and ep.marker_z is not None
+    monkeypatch.setattr(pickplace_episode, "MARKER_ABOVE_TABLE_TOL_M", 1.0)
+    ep.top_z -= 0.3  # move the fingertip floor (and the table ceiling) out of the way: no clamping
+    g0 = ep._goal_image(0.0)
+    np.testing.assert_allclose(g0, ep.T_marker[:3, 3], atol=0.004)  # the marker axis, from its pixel + depth
+    ep.marker_f = None  # marker hidden from now on (as under the closing hand)
+    ep.q = ep.q.copy()
+    ep.q[1] += 0.15  # the hand moves (about 0.1 m)
+    ep._update_state()
+    assert ep.ee_f is not None
+    np.testing.assert_allclose(ep._goal_image(0.0), g0, atol=1e-9)
+
+
+def test_image_goal_above_the_known_table_falls_back_to_the_table(monkeypatch) -> None:
+    """A depth difference that puts the marker far above the table it lies on (here: f 0.1 m too small
+    at the marker's pixels only, as the MDE did next to the hand) is rejected: the goal is the marker
+    ray's point at the fingertip floor, as for ``+table``."""
+    ep = _episode("oracle+image")
+    gt = ep._depth
+
+    def biased(uv: np.ndarray) -> np.ndarray:
+        ij = np.clip(np.round(uv).astype(int), 0, [ep.seg.shape[1] - 1, ep.seg.shape[0] - 1])
+        return gt(uv) - 0.1 * (ep.seg[ij[:, 1], ij[:, 0]] == ep.marker_id)
+
+    ep._depth = biased  # type: ignore[method-assign]
+    ep.final = True
+    ep._frame()
+    floor = ep.top_z + TIP_BELOW_TCP_M + 0.002
+    g = ep._goal_image(0.0)
+    assert g[2] == pytest.approx(floor)
+    np.testing.assert_allclose(ep.camera.project(g[None])[0][0], ep.marker_px, atol=1e-6)
+    monkeypatch.setattr(pickplace_episode, "MARKER_ABOVE_TABLE_TOL_M", 1.0)  # without the check:
+    assert ep._goal_image(0.0)[2] > floor + 0.03  # the biased difference goal is well above the table
 
 
 def test_image_table_goal_and_pixel_servo_converges() -> None:
