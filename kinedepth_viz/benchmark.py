@@ -19,7 +19,7 @@ disparity KF's options (noise model and gate; scale walk; shift prior). The impr
 ``kf_disparity_plane`` / ``kf_disparity_kp_plane`` add a different kind of knowledge: they assume the
 robot stands on a visible plane z = ``table.top_z`` (base frame) over the table's rectangle, and
 observe table pixels whose metric depth is the camera ray's intersection with that plane
-(``support_plane.SupportPlaneSampler``, options ``PLANE_SAMPLER_OPTIONS``; the plane and rectangle are
+(``support_plane.SupportPlaneSampler``, options ``observations.PLANE_SAMPLER_OPTIONS``; the plane and rectangle are
 the scenario's table). Their ms/frame excludes the sampler (a robot ray cast, like ``*_surface``).
 
 Parallelism: one trajectory per task on a ``spawn`` process pool; every worker sets torch to one
@@ -179,23 +179,21 @@ def run_trajectory(
         "keypoint_error_m": {name: (T, M)}, "keypoint_pred_m": {name: (T, M)}, "keypoint_gt_m": (T, M),
         "seconds": {name}, "correlation": {...} or None}`` with numpy arrays (NaN where not scored).
     """
-    from .keypoints import KeypointProjector, RobotSurfaceSampler
+    from .observations import ObservationSources, SupportPlane
     from .pipeline import metric_depth
     from .robot import load_keypoint_spec
     from .sim.generate import Simulation
     from .sim.scenario import default_scenario, with_overrides
-    from .support_plane import concat_observations
 
     methods = _check_methods(methods)
     region = TaskRegion() if region is None else region
     scenario = with_overrides(default_scenario(), frames=frames, seed=seed, width=width, height=height)
     sim = Simulation(scenario, robot=_robot())
     spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
-    projector = KeypointProjector(sim.robot, spec)
-    sampler = None
-    if any(METHODS[m].observation == "surface" for m in methods):
-        sampler = RobotSurfaceSampler(sim.robot, num_samples=surface_samples, rng=np.random.default_rng([seed, 1]))
-    plane_sampler = _plane_sampler(sim, seed) if any("plane" in METHODS[m].observation for m in methods) else None
+    observer = ObservationSources(sim.robot, spec, {METHODS[m].observation for m in methods},
+                                  plane=SupportPlane.from_table(sim.scenario.table),
+                                  surface_rng=np.random.default_rng([seed, 1]), plane_rng=np.random.default_rng([seed, 3]),
+                                  surface_samples=surface_samples)
     estimators = {m: _make(m) for m in methods}
     for est in estimators.values():
         est.reset()
@@ -210,11 +208,8 @@ def run_trajectory(
     corr = None
     corr_frame = T // 2 if correlation_frame is None else min(correlation_frame, T - 1)
     for i, frame in enumerate(sim):
-        obs = projector.observe(frame.q, frame.camera, frame.depth_rel)
-        surf = sampler.observe(frame.q, frame.camera, frame.depth_rel) if sampler is not None else None
-        plane = plane_sampler.observe(frame.q, frame.camera, frame.depth_rel) if plane_sampler is not None else None
-        sources = {"keypoints": obs, "surface": surf, "plane": plane,
-                   "keypoints+plane": None if plane is None else concat_observations(obs, plane)}
+        sources = observer.observe(frame.q, frame.camera, frame.depth_rel)
+        obs, surf = sources["keypoints"], sources.get("surface")
         mask = region.mask(frame.camera, frame.depth_gt_m)
         vis_gt = np.where(obs.visible, sample_nearest(frame.depth_gt_m, obs.uv_px), np.nan)
         kp_gt[i] = np.where(np.isfinite(vis_gt), vis_gt, np.nan)
@@ -243,22 +238,6 @@ def run_trajectory(
         "scene_error_m": scene, "coverage": cover, "keypoint_error_m": kp_err, "keypoint_pred_m": kp_pred,
         "keypoint_gt_m": kp_gt, "seconds": seconds, "correlation": corr,
     }  # fmt: skip
-
-
-PLANE_SAMPLER_OPTIONS: dict[str, Any] = {"num_samples": 64, "stride": 4, "edge_margin_m": 0.05,
-                                         "robot_margin_px": 8.0, "reject_k": None}
-"""``SupportPlaneSampler`` options of the ``plane`` observation source (the plane and rectangle come
-from the scenario's table)."""
-
-
-def _plane_sampler(sim, seed: int):  # -> SupportPlaneSampler on the scenario's table top
-    from .support_plane import SupportPlaneSampler
-
-    tb = sim.scenario.table
-    (cx, cy), (sx, sy) = tb.center_xy, tb.size[:2]
-    rect = (cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2)
-    return SupportPlaneSampler(sim.robot, top_z=tb.top_z, region_xy_m=rect, rng=np.random.default_rng([seed, 3]),
-                               **PLANE_SAMPLER_OPTIONS)
 
 
 def _correlation_sample(frame, mask, obs, surf, betas, n: int, seed: int) -> dict[str, Any]:

@@ -201,6 +201,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-oracles", action="store_true", help="skip oracle_poly2 and oracle_affine")
     p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     p.add_argument("--skip-frames", type=int, default=0, help="step but do not score the first N frames")
+    p.add_argument("--support-plane", type=float, nargs=5, default=None, metavar=("TOP_Z", "X0", "X1", "Y0", "Y1"),
+                   help="the plane z = TOP_Z (base frame, m) the robot stands on, visible over the rectangle "
+                        "X0..X1 x Y0..Y1, for the *_plane presets (default: the table of a simulator recording)")
     _region_arg(p)
     p.add_argument("--json", required=True, help="output JSON file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -215,10 +218,16 @@ def _region(args: argparse.Namespace):  # -> TaskRegion
 
 def _eval(args: argparse.Namespace) -> int:
     from .evaluation import DEFAULT_METHODS, evaluate_recording, write_json
+    from .observations import SupportPlane
 
+    plane = None
+    if args.support_plane is not None:
+        z, x0, x1, y0, y1 = args.support_plane
+        plane = SupportPlane(z, (x0, x1, y0, y1))
     res = evaluate_recording(args.data, args.method or DEFAULT_METHODS, oracles=not args.no_oracles,
                              region=_region(args), max_frames=args.frames, skip_frames=args.skip_frames,
-                             progress=not args.no_progress, source=_mde_source(args.data, args.mde_onnx))
+                             progress=not args.no_progress, source=_mde_source(args.data, args.mde_onnx),
+                             support_plane=plane)
     write_json(res, args.json)
     for name, m in res["methods"].items():
         print(f"{name:>16}: scene error {m['scene_error_m']} m", file=sys.stderr)

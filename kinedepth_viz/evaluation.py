@@ -100,6 +100,7 @@ def evaluate_recording(
     skip_frames: int = 0,
     progress: bool = False,
     source: Any | None = None,
+    support_plane: Any | None = None,
 ) -> dict[str, Any]:
     """Keypoint and scene errors of each method over a recording (paper Table traj_comparison).
 
@@ -116,6 +117,8 @@ def evaluate_recording(
         max_frames: use only the first ``max_frames`` frames.
         skip_frames: unscored leading frames.
         progress: show a tqdm bar on stderr.
+        support_plane: the ``observations.SupportPlane`` of the ``*_plane`` presets; default: the table
+            of the recording's scenario (a simulator recording; a real one must declare it).
         source: frames to use instead of ``Recording.open(data)`` (same ``len``/``[i]``/``meta``),
             e.g. ``live.RelativeDepthSource`` adding model relative depth; ``data`` is then only a label.
 
@@ -128,7 +131,7 @@ def evaluate_recording(
     from tqdm import tqdm
 
     from .benchmark import make_method
-    from .keypoints import KeypointProjector, RobotSurfaceSampler
+    from .observations import ObservationSources, SupportPlane
     from .pipeline import metric_depth
 
     region = TaskRegion() if region is None else region
@@ -138,10 +141,11 @@ def evaluate_recording(
             raise ValueError(f"{m!r} is an oracle; it is included unless oracles=False")
     made = {m: make_method(m) for m in methods}  # ValueError names an unknown method
     estimators = {m: est for m, (est, _) in made.items()}
-    surface_methods = {m for m, (_, source) in made.items() if source == "surface"}
+    observed_by = {m: obs_source for m, (_, obs_source) in made.items()}
     rec, robot, spec = _open_for_eval(data, source=source)
-    projector = KeypointProjector(robot, spec)
-    sampler = RobotSurfaceSampler(robot, rng=0) if surface_methods else None
+    if support_plane is None and any("plane" in s for s in observed_by.values()):
+        support_plane = SupportPlane.from_scenario_toml(rec.meta.scenario_toml, source=str(data))
+    observer = ObservationSources(robot, spec, set(observed_by.values()), plane=support_plane)
     names = methods + (list(ORACLES) if oracles else [])
     kp_err: dict[str, list[np.ndarray]] = {m: [] for m in names}
     scene: dict[str, list[float]] = {m: [] for m in names}
@@ -153,14 +157,14 @@ def evaluate_recording(
     frames = _frame_range(len(rec), skip_frames, max_frames)
     for i in tqdm(frames, desc="eval", unit="frame", disable=not progress):
         frame = rec[i]
-        obs = projector.observe(frame.q, frame.camera, frame.depth_rel)
-        surf = sampler.observe(frame.q, frame.camera, frame.depth_rel) if sampler is not None else None
+        sources = observer.observe(frame.q, frame.camera, frame.depth_rel)
+        obs = sources["keypoints"]
         scored = i >= skip_frames
         mask = region.mask(frame.camera, frame.depth_gt_m) if scored else None
         preds: dict[str, np.ndarray] = {}
         for m, est in estimators.items():
             t0 = time.perf_counter()
-            estimate = est.step(surf if m in surface_methods else obs)
+            estimate = est.step(sources[observed_by[m]])
             depth_m, _ = metric_depth(frame.depth_rel, estimate)
             seconds[m] += time.perf_counter() - t0
             preds[m] = depth_m

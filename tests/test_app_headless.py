@@ -24,7 +24,7 @@ JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",
 
 def plane_depth(cam: PinholeCamera) -> np.ndarray:
     """(H, W) camera z of the plane z = 0 along each pixel ray (inf where the ray goes up)."""
-    rays = cam.rays_cam(cam.pixel_grid().reshape(-1, 2)) @ cam.T_base_cam[:3, :3]  # base-frame dirs, z_cam = 1
+    rays = cam.rays_cam(cam.pixel_grid().reshape(-1, 2)) @ cam.T_base_cam[:3, :3].T  # base-frame dirs, z_cam = 1
     t = -cam.position_base[2] / rays[:, 2]
     return np.where(t > 0, t, np.inf).reshape(cam.height, cam.width).astype(np.float32)
 
@@ -121,15 +121,15 @@ def test_max_depth_drops_far_points_from_every_cloud(session):
     kw = dict(max_points=5_000, show_gt_cloud=True, show_baseline_cloud=True, hide_rel_floor=False)
     session.reset()
     full = session.result(0, DisplayConfig(max_depth_m=20.0, **kw))
-    cut = session.result(0, DisplayConfig(max_depth_m=2.5, **kw))
+    cut = session.result(0, DisplayConfig(max_depth_m=2.0, **kw))
     R, t = session.camera.T_cam_base[:3, :3], session.camera.T_cam_base[:3, 3]
     for a, b in ((full.cloud_points, cut.cloud_points), (full.gt_points, cut.gt_points),
                  (full.baseline_points, cut.baseline_points)):
         z_a = a @ R[2] + t[2]
-        assert (z_a > 2.5 + 1e-3).any(), "the test scene has nothing beyond 2.5 m"
-        np.testing.assert_allclose(b, a[z_a <= 2.5 + 1e-4][: len(b)], atol=1e-5)
-        assert abs(len(b) - int((z_a <= 2.5).sum())) <= 2  # float32 rounding at the boundary
-        assert (b @ R[2] + t[2] <= 2.5 + 1e-4).all()
+        assert (z_a > 2.0 + 1e-3).any(), "the test scene has nothing beyond 2.0 m"
+        np.testing.assert_allclose(b, a[z_a <= 2.0 + 1e-4][: len(b)], atol=1e-5)
+        assert abs(len(b) - int((z_a <= 2.0).sum())) <= 2  # float32 rounding at the boundary
+        assert (b @ R[2] + t[2] <= 2.0 + 1e-4).all()
     assert cut.estimate is full.estimate  # same frame again: no second estimator step
 
 
