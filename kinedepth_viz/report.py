@@ -35,6 +35,8 @@ ABLATION: tuple[tuple[str, str], ...] = (
     ("disparity KF, calibrated relative noise + innovation gate + jump test", "kf_disparity_gated"),
     ("disparity KF, Σt 1e-6 I + common scale walk", "kf_disparity_scale"),
     ("... + prior on the shift b tuned to the simulated MDE (seeds 100..105)", "kf_disparity_prior"),
+    ("support-plane pixels instead of keypoints (known table plane), disparity KF", "kf_disparity_plane"),
+    ("keypoints + support-plane pixels, disparity KF", "kf_disparity_kp_plane"),
 )
 """(change, method) rows of the ablation table, each against the paper's KF."""
 
@@ -149,7 +151,13 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
               "model needs its own calibration of b. What else was tried for the disparity KF, and why it did "
               "not help: [disparity_kf_options.md](disparity_kf_options.md).",
               "- Keypoint errors are scored at the M keypoints for every method, including those that "
-              "observe robot-surface pixels instead."]
+              "observe robot-surface pixels instead.",
+              "- `kf_disparity_plane` / `kf_disparity_kp_plane` assume more than the paper: the robot stands on a "
+              "visible flat plane z = `table.top_z` over the table's rectangle, whose pixels then have a known depth "
+              "(ray / plane intersection with the calibrated camera). They observe a much wider depth range than the "
+              "arm, so the scene error drops, but one global regressor cannot fit both the table and the arm: their "
+              "keypoint errors are about twice those of the keypoint-only filters. Use them for scene depth, the "
+              "keypoint filters for depth at the arm."]
     lines += ["", f"{h} Figures", ""]
     for f in _FIGURES:
         lines += [f"![{f[:-4]}]({figure_dir.rstrip('/')}/{f})", ""]
