@@ -19,6 +19,8 @@ METHOD_VARIANTS: dict[str, str] = {"image": "image_diff", "table": "image_table"
 """Method-name suffixes (``kf+image``) selecting ``TaskConfig.final_approach`` for that method."""
 PLACE_IMAGE_VARIANTS: frozenset[str] = frozenset({"imagecup", "tablecup"})
 """Suffixes that also set ``TaskConfig.place_approach = "image_table"`` (``kf+tablecup``)."""
+TABLE_YAW_VARIANTS: frozenset[str] = frozenset({"table", "tablecup"})
+"""Suffixes that also set ``TaskConfig.marker_yaw = "table"`` (``kf+table``, ``kf+tablecup``)."""
 EE_KEYPOINTS = tuple(KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.array([0.0, y, 0.03]))
                      for i, y in enumerate((0.0, -0.05, 0.05)))
 """End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
@@ -78,6 +80,10 @@ class TaskConfig:
     table, a circle of the known cup radius is fitted), at the known rim height (table top + cup
     height, an object-model constant) + ``release_above_rim_m``; no depth is used after the grasp.
     Suffixes ``+tablecup`` / ``+imagecup`` = ``+table`` / ``+image`` plus this."""
+    marker_yaw: str = "regressor"
+    """The marker yaw the hand is turned to. ``"regressor"``: principal axis of the regressor-lifted marker
+    pixels. ``"table"``: principal axis of the marker pixels' rays cast onto the known axis-height plane
+    (``pickplace_task.marker_yaw_on_table``; no depth). Set by the suffixes ``+table`` / ``+tablecup``."""
 
 
 _ROBOT: RobotModel | None = None

@@ -43,7 +43,14 @@ import numpy as np
 
 from .control import DifferentialIK, LQRController
 from .keypoints import KeypointProjector, sample_bilinear
-from .pickplace_config import EE_KEYPOINTS, METHOD_VARIANTS, PLACE_IMAGE_VARIANTS, TaskConfig, _robot
+from .pickplace_config import (
+    EE_KEYPOINTS,
+    METHOD_VARIANTS,
+    PLACE_IMAGE_VARIANTS,
+    TABLE_YAW_VARIANTS,
+    TaskConfig,
+    _robot,
+)
 from .pickplace_motion import hand_down_orientation, hold_orientation, joint7_for_yaw
 from .pickplace_task import (
     TIP_BELOW_TCP_M,
@@ -52,6 +59,7 @@ from .pickplace_task import (
     cup_axis_on_table,
     detect,
     grasp_check,
+    marker_yaw_on_table,
     place_check,
     placed_scenario,
 )
@@ -81,6 +89,8 @@ class _Episode:
             cfg = dataclasses.replace(cfg, final_approach=METHOD_VARIANTS[variant])
             if variant in PLACE_IMAGE_VARIANTS:
                 cfg = dataclasses.replace(cfg, place_approach="image_table")
+            if variant in TABLE_YAW_VARIANTS:
+                cfg = dataclasses.replace(cfg, marker_yaw="table")
         self.cfg, self.method = cfg, method
         robot = self.robot = _robot()
         self.scenario = placed_scenario(default_scenario(), placement)
@@ -179,6 +189,10 @@ class _Episode:
                     g = axis_point_behind_surface(self.camera, det.uv_px, c, axis, math.pi / 4 * self.marker.size[0])
                     self.goal_marker = self._blend(self.goal_marker, g)
                     yaw = math.atan2(axis[1], axis[0])
+                    if self.cfg.marker_yaw == "table":
+                        yaw_t = marker_yaw_on_table(self.camera, self.seg, self.marker_id,
+                                                    plane_z=self.top_z + self.marker.size[0])
+                        yaw = yaw if yaw_t is None else yaw_t
                     if self.marker_yaw is not None:  # axis sign is arbitrary: keep the nearer one
                         yaw = self.marker_yaw + ((yaw - self.marker_yaw + math.pi / 2) % math.pi - math.pi / 2)
                     self.marker_yaw = yaw if self.marker_yaw is None else self._blend(

@@ -300,3 +300,23 @@ def cup_axis_on_table(camera: PinholeCamera, seg: np.ndarray, seg_id: int, *, ta
         if np.linalg.norm(step) < 1e-7:
             break
     return c if np.all(np.isfinite(c)) else None
+
+
+def marker_yaw_on_table(camera: PinholeCamera, seg: np.ndarray, seg_id: int, *, plane_z: float) -> float | None:
+    """The yaw (rad, mod π) of a rod lying on the table from its pixels and the known table (no depth).
+
+    Every marker pixel's ray is cast onto the horizontal plane z = ``plane_z`` (the axis height, table
+    top + radius); the principal axis of those points is the rod's direction. Planes of other heights
+    give points scaled about the camera's foot point, i.e. the same axis. None if fewer than 3 pixels or
+    the rays miss the plane.
+    """
+    v, u = np.nonzero(seg == seg_id)
+    if len(u) < 3:
+        return None
+    o = camera.position_base
+    d = camera.backproject(np.stack([u, v], axis=1).astype(np.float64), np.ones(len(u))) - o
+    if not np.all(d[:, 2] < -1e-9):
+        return None
+    p = (o + d * ((plane_z - o[2]) / d[:, 2])[:, None])[:, :2]
+    _, V = np.linalg.eigh(np.cov((p - p.mean(axis=0)).T))
+    return math.atan2(V[1, -1], V[0, -1])

@@ -335,3 +335,22 @@ def test_oracle_closed_loop_with_image_place() -> None:
     assert res["cup_image_goal_error_mm"] < 20.0
     assert _episode("kf+tablecup").cfg.place_approach == "image_table"
     assert _episode("kf+table").cfg.place_approach == "cartesian"  # old behaviour kept
+
+
+def test_marker_yaw_on_table_from_pixels_and_the_known_table() -> None:
+    """The marker's yaw from its pixels cast onto the known axis-height plane (no depth) matches the
+    simulator's marker axis within 2 deg on a rendered frame; the suffix +tablecup selects it."""
+    from kinedepth_viz.pickplace_task import marker_yaw_on_table
+
+    for k in (0, 1):  # two placements (easy, intermediate)
+        placement, mde_seed = trial_placements(k + 1, 0)[k]
+        ep = _Episode("oracle+tablecup", placement, mde_seed, TaskConfig())
+        assert ep.cfg.marker_yaw == "table"
+        ep._frame()
+        yaw = marker_yaw_on_table(ep.camera, ep.seg, ep.marker_id, plane_z=ep.top_z + ep.marker.size[0])
+        a = ep.T_marker[:3, 2]
+        err = abs((yaw - math.atan2(a[1], a[0]) + math.pi / 2) % math.pi - math.pi / 2)
+        assert math.degrees(err) < 2.0
+        assert ep.marker_yaw == pytest.approx(yaw)  # the episode uses it (first frame: no running mean yet)
+    assert marker_yaw_on_table(ep.camera, np.zeros_like(ep.seg), ep.marker_id, plane_z=ep.top_z) is None
+    assert _episode("kf+image").cfg.marker_yaw == "regressor"  # other suffixes keep the regressor's yaw
