@@ -10,7 +10,8 @@ Image-space final approach (``TaskConfig.final_approach``, method suffix ``+imag
 ``kf+image``): the descent from ``approach_height_m`` above the marker compares the FK TCP (its pixel and
 camera depth, from kinematics + calibration) with a goal on the marker's pixel ray, whose depth is the
 kinematic surface depth at γ^x plus the regressor's depth difference marker - γ^x (``+image``; a common
-shift of f cancels), or the known marker-axis height above the table (``+table``; no depth in the descent).
+shift of f cancels), or the known marker-axis height above the table (``+table``; no depth in the descent;
+``+table*`` also take the marker's yaw from its pixels cast onto the table plane, ``TaskConfig.marker_yaw``).
 Image-space placing (``TaskConfig.place_approach``, suffix ``+tablecup`` / ``+imagecup``): after the grasp the
 FK TCP is lifted and servoed onto the cup axis found from the cup silhouette's bottom contour on the known
 table plane (``pickplace_task.cup_axis_on_table``), at the known rim height (cup model) + release height.
