@@ -36,7 +36,7 @@ clean-venv:
 	rm -rf $(VENV)
 
 # docs/results.md, its figures and JSON: Table I (25 trajectories), the curve-fit table and Table II
-# (25 pick-and-place trials x 14 methods); about 40 min on 2 cores.
+# (25 pick-and-place trials x 16 methods); about 45 min on 2 cores.
 .PHONY: results
 results: setup
 	$(BIN)/kinedepth-viz results --workers 2

@@ -332,7 +332,7 @@ def _results_args(p: argparse.ArgumentParser) -> None:
                    help="recording of the curve-fit table (default demo_data/panda_random)")
     p.add_argument("--fit-frames", type=int, default=60, help="curve-fit table: first N frames (default 60)")
     p.add_argument("--pick-method", nargs="+", default=None,
-                   help="Table II's methods (default: kf lstm hybrid lsq affine kf_disparity_slow oracle, "
+                   help="Table II's methods (default: kf lstm hybrid lsq affine kf_disparity_slow kf_disparity_kp_plane oracle, "
                         "each also with +tablecup)")
     p.add_argument("--reuse", nargs="+", default=[], choices=("benchmark", "fit", "pickplace"),
                    help="re-render these parts from their saved JSON instead of running them")

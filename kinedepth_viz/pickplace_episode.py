@@ -77,7 +77,7 @@ class _Episode:
 
     def __init__(self, method: str, placement: Placement, mde_seed: int, cfg: TaskConfig) -> None:
         from .benchmark import make_method
-        from .keypoints import RobotSurfaceSampler
+        from .observations import ObservationSources, SupportPlane
         from .regressors import get_regressor
         from .sim.mde_sim import SimulatedMde
         from .sim.render import Renderer
@@ -98,12 +98,13 @@ class _Episode:
         self.renderer = Renderer(self.scene)
         self.camera = self.scene.camera
         self.mde = SimulatedMde(self.scenario.mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
-        self.kp = KeypointProjector(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC))
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
-        self.estimator, obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
-        # dense robot-surface observations for the "*_surface" presets (seeded per trial)
-        self.surface = (RobotSurfaceSampler(robot, num_samples=256, rng=np.random.default_rng([mde_seed, 1]))
-                        if obs_kind == "surface" else None)
+        self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
+        # what the preset observes (robot-surface and table-plane samplers seeded per trial)
+        self.observer = ObservationSources(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC), {self.obs_kind},
+                                           plane=SupportPlane.from_table(self.scenario.table),
+                                           surface_rng=np.random.default_rng([mde_seed, 1]),
+                                           plane_rng=np.random.default_rng([mde_seed, 3]), surface_samples=256)
         self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
         self.marker, self.cup = self.scenario.object("marker"), self.scenario.object("cup")
         self.marker_id = self.scene.object_seg_ids["marker"]
@@ -141,8 +142,8 @@ class _Episode:
                                behind_depth_m=out.behind_depth_m)
         self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
         if self.estimator is not None:
-            src = self.kp if self.surface is None else self.surface
-            self.beta = self.estimator.step(src.observe(self.q, self.camera, rel)).mean
+            obs = self.observer.observe(self.q, self.camera, rel)[self.obs_kind]
+            self.beta = self.estimator.step(obs).mean
         self._update_goals()
         self._update_state()
 

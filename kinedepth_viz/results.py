@@ -23,9 +23,10 @@ PARTS: tuple[str, ...] = ("benchmark", "fit", "pickplace")
 
 _JSON = {"benchmark": "benchmark.json", "fit": "fit_table.json", "pickplace": "pickplace.json"}
 
-_PICK_BASES: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow", "oracle")
+_PICK_BASES: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow", "kf_disparity_kp_plane",
+                                "oracle")
 RESULTS_PICKPLACE_METHODS: tuple[str, ...] = _PICK_BASES + tuple(f"{m}+tablecup" for m in _PICK_BASES)
-"""Table II's rows: the paper's variants, the per-frame baselines, the best depth preset and the oracle,
+"""Table II's rows: the paper's variants, the per-frame baselines, the best depth presets and the oracle,
 each in the paper's Cartesian loop and with image-space grasp and place (``+tablecup``)."""
 
 

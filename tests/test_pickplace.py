@@ -203,6 +203,26 @@ def test_method_suffix_selects_final_approach() -> None:
         run_pick_place(trials=1, methods=["oracle+nope"], progress=False)
 
 
+def test_plane_preset_observes_the_table_plane_in_the_loop() -> None:
+    """A support-plane preset gets its plane samples in pick-and-place too (not the keypoints alone), and
+    their depths are the rendered table's where the table is what the pixel shows."""
+    from kinedepth_viz.evaluation import sample_nearest
+    from kinedepth_viz.observations import PLANE_SAMPLER_OPTIONS
+
+    ep = _episode("kf_disparity_kp_plane")
+    assert ep.obs_kind == "keypoints+plane"  # what _frame feeds the estimator
+    ep._frame()
+    obs = ep.observer.observe(ep.q, ep.camera, ep.rel)
+    m = len(obs["keypoints"].depth_m)
+    both = obs["keypoints+plane"]
+    assert len(both.depth_m) == m + PLANE_SAMPLER_OPTIONS["num_samples"]
+    vis = both.visible[m:]
+    uv, z = both.uv_px[m:][vis], both.depth_m[m:][vis]
+    table = ep.seg[uv[:, 1].astype(int), uv[:, 0].astype(int)] == ep.scene.table_seg_id
+    assert table.mean() > 0.8  # the rest: objects standing on the table
+    np.testing.assert_allclose(z[table], sample_nearest(ep.depth_gt, uv[table]), rtol=1e-4)
+
+
 def test_image_goal_depth_difference_cancels_a_common_shift() -> None:
     """f + b at every pixel (a shift error of β) leaves the image_diff goal unchanged: only the
     difference f(marker) - f(γ^x) enters, added to the hand's kinematic surface depth."""
