@@ -14,6 +14,8 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
+import numpy as np
+
 __all__ = ["VARIANTS", "TARGET_SUCCESS", "best_by_variant", "markdown_pickplace"]
 
 VARIANTS: dict[str, str] = {
@@ -44,6 +46,11 @@ def _mm(x: float | None) -> str:
 def _split(name: str) -> tuple[str, str]:
     base, _, variant = name.partition("+")
     return base, variant
+
+
+def _median_of(per_trial: list[dict[str, Any]], key: str) -> float | None:
+    vals = [r[key] for r in per_trial if r.get(key) is not None]
+    return float(np.median(vals)) if vals else None
 
 
 def _failures(per_trial: list[dict[str, Any]]) -> str:
@@ -79,8 +86,14 @@ def markdown_pickplace(result: dict[str, Any], *, command: str | None = None, he
     ]  # fmt: skip
     if command:
         lines += ["```", command, "```", ""]
+    lines += ["*Marker goal error*: distance of the estimated 3D grasp goal (the marker, from its pixel and the "
+              "regressor's depth) to the true marker at the grasp; *state error*: the per-trial median distance of "
+              "the regressor-based end-effector state x̂ (paper eq. state) to the true TCP (the `+table*` final "
+              "approach and placing use the FK TCP instead). Both are the regressor's depth error made visible; "
+              "the grasp's vertical window is 15 mm (5.5 mm below to 9.5 mm above the marker axis).", ""]
     head = ["method", "success", "easy", "intermediate", "hard", "grasp", "place \\| grasp",
-            "median lateral grasp error (mm)", "median release error (mm)", "failures"]
+            "median lateral grasp error (mm)", "median release error (mm)", "median marker goal error (mm)",
+            "median state error (mm)", "failures"]
     variants = list(dict.fromkeys(_split(n)[1] for n in meth))
     for variant in variants:
         names = [n for n in meth if _split(n)[1] == variant]
@@ -92,7 +105,8 @@ def markdown_pickplace(result: dict[str, Any], *, command: str | None = None, he
             row = [f"`{n}`", f"**{_pct(m['success_rate'])}**", _pct(by.get("easy")), _pct(by.get("intermediate")),
                    _pct(by.get("hard")), _pct(m["grasp_rate"]), _pct(m["place_rate_given_grasp"]),
                    _mm(m["median_grasp_lateral_error_mm"]), _mm(m["median_release_error_mm"]),
-                   _failures(m["per_trial"])]  # fmt: skip
+                   _mm(_median_of(m["per_trial"], "marker_goal_error_mm")),
+                   _mm(_median_of(m["per_trial"], "state_error_mm_median")), _failures(m["per_trial"])]  # fmt: skip
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     lines += [f"{heading}# Target (best method >= {100 * TARGET_SUCCESS:.0f} %)", ""]

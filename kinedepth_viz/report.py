@@ -49,8 +49,12 @@ def _cm(x: float | None, s: float | None = None) -> str:
     return f"{100 * x:.1f}" if s is None else f"{100 * x:.1f} ± {100 * s:.1f}"
 
 
-SIMULATOR_FITTED: frozenset[str] = frozenset({"kf_disparity_prior"})
-"""Presets with a parameter fitted to this simulator's depth model (not expected to transfer as is)."""
+EXTRA_ASSUMPTIONS: dict[str, str] = {
+    "kf_disparity_prior": "its shift prior is fitted to the simulated depth model",
+    "kf_disparity_plane": "assumes the known table plane",
+    "kf_disparity_kp_plane": "assumes the known table plane",
+}
+"""Presets that know more than the paper's method (robot keypoints, kinematics, calibrated camera): why."""
 
 
 def best_method(result: dict[str, Any], *, exclude: frozenset[str] | set[str] = frozenset()) -> str | None:
@@ -72,14 +76,15 @@ def _target_lines(result: dict[str, Any]) -> list[str]:
     lines: list[str] = []
     seen: set[str] = set()
     for label, best in (("Best estimator", best_method(result)),
-                        ("Best estimator without a simulator-fitted parameter",
-                         best_method(result, exclude=SIMULATOR_FITTED))):
+                        ("Best estimator that knows only what the paper's method knows",
+                         best_method(result, exclude=set(EXTRA_ASSUMPTIONS)))):
         if best is None or best in seen:
             continue
         seen.add(best)
         e = meth[best]["scene_error_m"]
         r_o, r_a = _ratio(e, o), _ratio(e, a)
-        lines += [f"{label}: `{best}`, scene error {_cm(e)} cm.", ""]
+        why = f" ({EXTRA_ASSUMPTIONS[best]})" if best in EXTRA_ASSUMPTIONS else ""
+        lines += [f"{label}: `{best}`{why}, scene error {_cm(e)} cm.", ""]
         if r_o is not None:
             lines.append(f"- within 1.3x of `oracle_poly2` ({_cm(o)} cm): ratio **{r_o:.2f}** -> "
                          f"{'met' if r_o <= 1.3 else 'not met'}")

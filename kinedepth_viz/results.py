@@ -55,17 +55,17 @@ def _duration(seconds: float) -> str:
 def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
     """Bullets computed from the results: who is best, against which bound and baseline."""
     from .pickplace_report import TARGET_SUCCESS, best_by_variant
-    from .report import SIMULATOR_FITTED, best_method
+    from .report import EXTRA_ASSUMPTIONS, best_method
 
     out = []
     if "benchmark" in parts:
         meth = parts["benchmark"]["methods"]
         err = {m: v["scene_error_m"] for m, v in meth.items() if v["scene_error_m"] is not None}
         bests = dict.fromkeys([best_method(parts["benchmark"]),
-                               best_method(parts["benchmark"], exclude=SIMULATOR_FITTED)])
+                               best_method(parts["benchmark"], exclude=set(EXTRA_ASSUMPTIONS))])
         for best in (b for b in bests if b is not None and "oracle_poly2" in err):
-            fitted = " (a parameter fitted to the simulated depth model)" if best in SIMULATOR_FITTED else ""
-            line = (f"- Table I, scene error: `{best}`{fitted} {100 * err[best]:.1f} cm, "
+            why = f" ({EXTRA_ASSUMPTIONS[best]})" if best in EXTRA_ASSUMPTIONS else " (keypoints only, as the paper)"
+            line = (f"- Table I, scene error: `{best}`{why} {100 * err[best]:.1f} cm, "
                     f"{err[best] / err['oracle_poly2']:.2f}x the poly2 oracle ({100 * err['oracle_poly2']:.1f} cm)")
             if "affine" in err:
                 line += f", {100 * (1 - err[best] / err['affine']):.0f} % below per-frame affine ({100 * err['affine']:.1f} cm)"
@@ -83,10 +83,14 @@ def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
             out.append(f"- Curve fit: best family `{top}` {fam[top]:.1f} %" + (
                 f", poly2 {fam['poly2']:.1f} %" if "poly2" in fam and top != "poly2" else "") + ".")
     if "pickplace" in parts:
+        pick = parts["pickplace"]["methods"]
         for variant, (name, rate) in best_by_variant(parts["pickplace"]).items():
             label = "paper loop" if not variant else f"`+{variant}`"
+            base = [f"`{n}` {100 * pick[n]['success_rate']:.0f} %" for n in pick
+                    if n.partition("+")[::2] in (("lsq", variant), ("affine", variant))]  # fmt: skip
             out.append(f"- Table II, {label}: best `{name}` {100 * rate:.0f} % "
-                       f"({'meets' if rate >= TARGET_SUCCESS else 'below'} the {100 * TARGET_SUCCESS:.0f} % target).")
+                       f"({'meets' if rate >= TARGET_SUCCESS else 'below'} the {100 * TARGET_SUCCESS:.0f} % target)"
+                       + (f"; per-frame baselines {', '.join(base)}." if base else "."))
     return out
 
 
@@ -104,8 +108,11 @@ def write_results_page(parts: dict[str, dict[str, Any]], markdown: str | Path, f
              "Every number on this page was produced by one command on the machine named below; nothing here is "
              "edited by hand. The simulator and its depth-model error are the defaults (`kinedepth_viz/sim/`); "
              "they were never tuned to these numbers."]  # fmt: skip
-    if command:
-        lines += ["", "```", command, "```"]
+    produced = list(dict.fromkeys(v["produced_by"] for v in parts.values() if v.get("produced_by")))
+    if produced:
+        lines += ["", "Produced by:", "", "```", *produced, "```"]
+    if command and command not in produced:
+        lines += ["", f"Page written from the saved results by `{command}`."]
     if "benchmark" in parts:
         mach = parts["benchmark"]["machine"]
         lines += ["", f"Machine: {mach['cpus']} CPU cores, no GPU ({mach['platform']}, Python {mach['python']})."]
@@ -190,6 +197,8 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
             res = run_pick_place(trials=trials, seed=seed, methods=pickplace_methods, workers=workers,
                                  progress=progress)
             res["workers"] = workers
+        if command:
+            res["produced_by"] = command
         write_json(res, path)
         parts[part] = res
     md = write_results_page(parts, markdown, fig, commands=_commands(parts, fig), command=command)

@@ -102,4 +102,5 @@ def test_results_reuse_errors_and_cli(tmp_path, pick_result: dict) -> None:
     page = write_results_page({"pickplace": pick_result}, tmp_path / "only.md", tmp_path)
     text = page.read_text()
     assert "## Table II" in text and "## Table I:" not in text
-    assert "Table II, `+tablecup`: best `kf+tablecup` 90 % (meets the 90 % target)." in text
+    assert ("Table II, `+tablecup`: best `kf+tablecup` 90 % (meets the 90 % target); per-frame baselines "
+            "`affine+tablecup` 70 %.") in text
