@@ -21,7 +21,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ABLATION", "best_method", "markdown_report", "write_figures", "write_report"]
+from .benchmark import PAPER_METHODS
+
+__all__ = ["ABLATION", "EXTRA_ASSUMPTIONS", "best_method", "figure_methods", "markdown_report", "write_figures",
+           "write_report"]
 
 ABLATION: tuple[tuple[str, str], ...] = (
     ("paper KF (reference)", "kf"),
@@ -92,7 +95,7 @@ def _target_lines(result: dict[str, Any]) -> list[str]:
             lines.append(f"- at least 20 % below `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
                          f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= 0.8 else 'not met'}")
         lines.append("")
-    paper = [m for m in ("kf", "lstm", "hybrid") if m in meth and meth[m]["scene_error_m"] is not None]
+    paper = [m for m in PAPER_METHODS if m in meth and meth[m]["scene_error_m"] is not None]
     if paper:
         pb = min(paper, key=lambda m: meth[m]["scene_error_m"])
         lines.append(f"Best paper variant: `{pb}`, {_cm(meth[pb]['scene_error_m'])} cm "
@@ -172,13 +175,22 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
 def _style(m: str) -> dict[str, Any]:
     if m.startswith("oracle"):
         return {"linestyle": "--", "linewidth": 1.2}
-    if m in ("kf", "lstm", "hybrid"):
+    if m in PAPER_METHODS:
         return {"linewidth": 1.8}
     return {"linewidth": 1.0, "alpha": 0.85}
 
 
+def figure_methods(result: dict[str, Any]) -> list[str]:
+    """The curves worth drawing: the paper's variants, per-frame affine, the best method, the best one that
+    knows only what the paper's method knows, and the poly2 oracle (every method gets a bar)."""
+    picks = [*PAPER_METHODS, "affine", best_method(result), best_method(result, exclude=set(EXTRA_ASSUMPTIONS)),
+             "oracle_poly2"]
+    return [m for m in dict.fromkeys(picks) if m is not None and m in result["methods"]]
+
+
 def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Sequence[str] | None = None) -> list[Path]:
-    """Write the four PNG figures into ``out_dir``; ``methods`` limits the curves (default: all)."""
+    """Write the four PNG figures into ``out_dir``; ``methods`` limits the curves (default:
+    ``figure_methods``); the bar chart has every method."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -186,7 +198,7 @@ def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Seque
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    names = [m for m in (methods or result["methods"]) if m in result["methods"]]
+    names = [m for m in (methods or figure_methods(result)) if m in result["methods"]]
     tr = result["traces"]
     paths = []
 
@@ -217,11 +229,12 @@ def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Seque
     paths.append(_correlation_figure(result, names, out / _FIGURES[2], plt))
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    means = [100 * (result["methods"][m]["scene_error_m"] or np.nan) for m in names]
-    stds = [100 * (result["methods"][m]["scene_error_std_m"] or 0.0) for m in names]
-    ax.bar(range(len(names)), means, yerr=stds, capsize=3,
-           color=["0.6" if m.startswith("oracle") else "C0" for m in names])
-    ax.set_xticks(range(len(names)), names, rotation=40, ha="right", fontsize=8)
+    every = list(result["methods"])
+    means = [100 * (result["methods"][m]["scene_error_m"] or np.nan) for m in every]
+    stds = [100 * (result["methods"][m]["scene_error_std_m"] or 0.0) for m in every]
+    ax.bar(range(len(every)), means, yerr=stds, capsize=3,
+           color=["0.6" if m.startswith("oracle") else "C0" for m in every])
+    ax.set_xticks(range(len(every)), every, rotation=40, ha="right", fontsize=8)
     ax.set(ylabel="scene error (cm)", yscale="log", title="Scene error, mean ± std across trajectories")
     paths.append(_save(fig, out / _FIGURES[3]))
     return paths

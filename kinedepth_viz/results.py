@@ -183,6 +183,8 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
         path = fig / _JSON[part]
         if part in reuse:
             parts[part] = json.loads(path.read_text())
+            if part == "benchmark":
+                write_figures(parts[part], fig)  # the figures are a rendering of the JSON too
             continue
         if part == "benchmark":
             res = run_benchmark(benchmark_methods, trajectories=trajectories, seed=seed, frames=frames,
