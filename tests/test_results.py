@@ -104,3 +104,20 @@ def test_results_reuse_errors_and_cli(tmp_path, pick_result: dict) -> None:
     assert "## Table II" in text and "## Table I:" not in text
     assert ("Table II, `+tablecup`: best `kf+tablecup` 90 % (meets the 90 % target); per-frame baselines "
             "`affine+tablecup` 70 %.") in text
+
+
+def test_figure_methods_and_targets_separate_extra_assumptions() -> None:
+    """The best method overall and the best one with only the paper's knowledge are both named."""
+    from kinedepth_viz.report import _target_lines, figure_methods
+
+    def m(e: float, oracle: bool = False) -> dict:
+        return {"scene_error_m": e, "oracle": oracle}
+
+    res = {"methods": {"kf": m(0.20), "lstm": m(0.19), "affine": m(0.15), "kf_disparity_slow": m(0.115),
+                       "kf_disparity_kp_plane": m(0.079), "lsq": m(0.9), "oracle_poly2": m(0.077, True)}}
+    assert figure_methods(res) == ["kf", "lstm", "affine", "kf_disparity_kp_plane", "kf_disparity_slow",
+                                   "oracle_poly2"]
+    text = "\n".join(_target_lines(res))
+    assert "Best estimator: `kf_disparity_kp_plane` (assumes the known table plane), scene error 7.9 cm." in text
+    assert "what the paper's method knows: `kf_disparity_slow`, scene error 11.5 cm." in text
+    assert "ratio **1.49** -> not met" in text and "ratio **1.03** -> met" in text
