@@ -84,6 +84,10 @@ def _serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", type=str, default="kf", help="estimator: kf, hybrid, lstm, lsq, affine, kf_disparity")
     p.add_argument("--host", type=str, default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
+    p.add_argument("--support-plane", type=float, nargs=5, default=None, metavar=("TOP_Z", "X0", "X1", "Y0", "Y1"),
+                   help="the plane z = TOP_Z (base frame, m) the robot stands on, visible over the rectangle "
+                        "X0..X1 x Y0..Y1: offers Observations keypoints+plane (default: the table of a "
+                        "simulator recording)")
     _mde_onnx_arg(p)
 
 
@@ -119,7 +123,17 @@ def _serve(args: argparse.Namespace) -> int:
         raise CliError(f"--method: unknown estimator {args.method!r}; valid: {', '.join(METHODS)}")
     if not 0 <= args.port <= 65535:
         raise CliError("--port: must be in 0..65535")
-    serve(args.data, method=args.method, host=args.host, port=args.port, source=_mde_source(args.data, args.mde_onnx))
+    plane = None
+    if args.support_plane is not None:
+        from .observations import SupportPlane
+
+        z, x0, x1, y0, y1 = args.support_plane
+        try:
+            plane = SupportPlane(z, (x0, x1, y0, y1))
+        except ValueError as e:
+            raise CliError(f"--support-plane: {e}") from None
+    serve(args.data, method=args.method, host=args.host, port=args.port, source=_mde_source(args.data, args.mde_onnx),
+          support_plane=plane)
     return 0
 
 

@@ -350,3 +350,144 @@ def test_clients_connecting_and_dropping_do_not_stop_the_loop(session):
         stop.set()
         loop.join(timeout=10)
         app.stop()
+
+
+# ----------------------------------------------------------------------------- support-plane observations
+DEMO = Path(__file__).resolve().parents[1] / "demo_data" / "panda_random"
+
+
+@pytest.fixture(scope="module")
+def sim_rec(tmp_path_factory) -> Path:
+    """The first 12 frames of the simulator demo recording (its meta keeps the scenario, hence the table)."""
+    from kinedepth_viz.recording import Recording
+
+    src = Recording.open(DEMO)
+    out = tmp_path_factory.mktemp("app") / "sim12"
+    with RecordingWriter(out, src.meta) as w:
+        for i in range(12):
+            w.append(src[i])
+    return out
+
+
+def _step_all(estimator, observations) -> np.ndarray:
+    estimator.reset()
+    return np.array([estimator.step(o).mean for o in observations])
+
+
+def test_keypoints_plus_plane_observes_the_table_and_lowers_the_scene_error(sim_rec):
+    from kinedepth_viz.app import EstimatorConfig, ReplaySession
+
+    s = ReplaySession.open(sim_rec)
+    try:
+        assert s.observation_choices == ("keypoints", "keypoints+plane")
+        m = len(s.spec)
+        errors, betas = {}, {}
+        for src in ("keypoints", "keypoints+plane"):
+            s.set_config(EstimatorConfig(observations=src))
+            res = [s.result(i) for i in range(len(s))]
+            errors[src] = np.mean([r.scene_error_m for r in res[3:]])
+            betas[src] = res[-1].estimate.mean
+            for r in res:  # keypoint errors and views stay at the M keypoints
+                assert r.obs.num_keypoints == m and r.kp_error_m.shape == (m,)
+        kp, both = s.cached(5).obs, s.estimator_obs(5, "keypoints+plane")
+        assert both.num_keypoints == m + 64
+        np.testing.assert_array_equal(both.rel[:m], kp.rel)  # keypoints first, unchanged
+        # The plane samples lie on the scenario's table top (back-projected with their depth), and
+        # their depth is the simulator's ground truth there (nothing stands on the table near them).
+        pts = s.result(5).plane_points
+        assert pts is not None and len(pts) >= 32
+        assert np.abs(pts[:, 2] - s.plane_obs.plane.top_z).max() < 1e-6
+        vis = both.visible[m:]
+        gt = s.frame(5).depth_gt_m
+        uv = np.round(both.uv_px[m:][vis]).astype(int)
+        gt_at = gt[np.clip(uv[:, 1], 0, gt.shape[0] - 1), np.clip(uv[:, 0], 0, gt.shape[1] - 1)]
+        assert np.median(np.abs(gt_at - both.depth_m[m:][vis])) < 0.01
+        assert not np.allclose(betas["keypoints"], betas["keypoints+plane"])
+        assert errors["keypoints+plane"] < errors["keypoints"], errors
+    finally:
+        s.close()
+
+
+def test_rerun_with_plane_equals_stepping_frame_by_frame(sim_rec):
+    from kinedepth_viz.app import EstimatorConfig, ReplaySession
+    from kinedepth_viz.app.config import build_estimator
+    from kinedepth_viz.app.tuning import Tuner
+    from kinedepth_viz.observations import ObservationSources, SupportPlane
+
+    s = ReplaySession.open(sim_rec)
+    tuner = Tuner(s)
+    try:
+        cfg = EstimatorConfig(observations="keypoints+plane")
+        res = tuner.wait(tuner.submit(cfg), timeout=60)
+        res_kp = tuner.wait(tuner.submit(EstimatorConfig()), timeout=60)
+        assert res is not None and res_kp is not None and res.config.observations == "keypoints+plane"
+        # The same frames through a fresh ObservationSources, seeded per frame as the app does.
+        plane = SupportPlane.from_scenario_toml(s.meta.scenario_toml)
+        obs = []
+        for i in range(len(s)):
+            f = s.frame(i)
+            src = ObservationSources(s.robot, s.spec, {"keypoints+plane"}, plane=plane,
+                                     plane_rng=np.random.default_rng([0, i]))
+            obs.append(src.observe(f.q, f.camera, f.depth_rel)["keypoints+plane"])
+        want = _step_all(build_estimator(cfg), obs)
+        np.testing.assert_allclose(res.beta, want, rtol=1e-9, atol=1e-12)
+        assert not np.allclose(res_kp.beta, want)  # the tuner did use the plane samples
+        s.set_config(cfg)  # the live path (catching up over skipped frames) agrees too
+        np.testing.assert_allclose(s.result(len(s) - 1).estimate.mean, want[-1], rtol=1e-9, atol=1e-12)
+        assert np.isfinite(res.scene_error_m).all() and np.isfinite(res.kp_error_m).all()
+    finally:
+        tuner.stop()
+        s.close()
+
+
+def test_no_support_plane_is_not_offered_and_the_server_keeps_running(rec):
+    from kinedepth_viz.app import EstimatorConfig, ReplaySession, SessionError
+    from kinedepth_viz.app.server import App
+
+    with pytest.raises(SessionError, match="--support-plane"):
+        ReplaySession.open(rec, config=EstimatorConfig(observations="keypoints+plane"))
+    s = ReplaySession.open(rec)
+    assert s.observation_choices == ("keypoints",) and s.plane_obs is None
+    app = App(s, port=0)
+    try:
+        assert tuple(app.controls.observations.options) == ("keypoints",)
+        assert "--support-plane" in app.controls.observations_note.content
+        app.state.update_config(observations="keypoints+plane")  # as a stale or forged browser message
+        run_app(app, 4)
+        assert app.frames_shown == 4 and app.frames_failed == 0
+        assert "settings rejected" in app.controls.rerun_info.content
+        assert "--support-plane" in app.controls.rerun_info.content
+        assert s.config.observations == "keypoints"
+    finally:
+        app.stop()
+
+
+def test_declared_support_plane_matches_the_ground_truth_plane(rec):
+    """The synthetic recording's GT is the plane z = 0: a declared plane there gives its depth."""
+    from kinedepth_viz.app import ReplaySession
+    from kinedepth_viz.observations import SupportPlane
+
+    s = ReplaySession.open(rec, support_plane=SupportPlane(0.0, (-0.3, 1.0, -0.6, 0.6)))
+    try:
+        assert s.observation_choices == ("keypoints", "keypoints+plane")
+        m = len(s.spec)
+        o = s.estimator_obs(2, "keypoints+plane")
+        vis = o.visible[m:]
+        assert vis.sum() >= 32
+        gt = plane_depth(s.camera)
+        uv = o.uv_px[m:][vis]
+        iu, iv = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        # The samples sit at pixel centres: the GT pixel there has the same plane depth.
+        np.testing.assert_allclose(o.depth_m[m:][vis], gt[iv, iu], rtol=1e-4)
+    finally:
+        s.close()
+
+
+def test_serve_support_plane_argument():
+    from kinedepth_viz import cli
+
+    args = cli.build_parser().parse_args(["serve", "--data", "x", "--support-plane", "0.1", "-0.3", "1", "-0.6", "0.6"])
+    assert args.support_plane == [0.1, -0.3, 1.0, -0.6, 0.6]
+    assert cli.build_parser().parse_args(["serve", "--data", "x"]).support_plane is None
+    # An empty rectangle fails in one line before anything opens.
+    assert cli.run(["serve", "--data", "/nonexistent", "--support-plane", "0", "1", "0", "-1", "1"]) == 2

@@ -14,6 +14,8 @@ METHODS: tuple[str, ...] = ("kf", "hybrid", "lstm", "lsq", "affine", "kf_dispari
 """Estimator names offered in the GUI (``estimators.make_estimator``)."""
 REGRESSOR_FAMILIES: tuple[str, ...] = ("poly2", "linear", "power", "rational", "log", "gaussian", "inverse_affine")
 """Regressor families offered in the GUI (``regressors.get_regressor``)."""
+OBSERVATIONS: tuple[str, ...] = ("keypoints", "keypoints+plane")
+"""What the estimator observes (``observations.SOURCES``); ``keypoints+plane`` needs a known support plane."""
 COLOR_MODES: tuple[str, ...] = ("rgb", "sigma", "error")
 """Point-cloud colouring: camera colour, predicted σ, |error| against ground truth."""
 
@@ -69,6 +71,8 @@ class EstimatorConfig:
     """Adam learning rate of the online LSTM (lstm, hybrid)."""
     tau: int = 20
     """τ: LSTM optimisation steps per frame (lstm, hybrid)."""
+    observations: str = "keypoints"
+    """Observation source, one of ``OBSERVATIONS`` (errors are always scored at the keypoints)."""
 
     def clamped(self) -> EstimatorConfig:
         """The same config with every value forced into its valid range (unknown names -> default)."""
@@ -81,6 +85,7 @@ class EstimatorConfig:
             sigma_o=_clamp_log(self.sigma_o, "sigma_o", d.sigma_o),
             lstm_lr=_clamp_log(self.lstm_lr, "lstm_lr", d.lstm_lr),
             tau=int(round(_clamp(self.tau, *TAU_RANGE, d.tau))),
+            observations=self.observations if self.observations in OBSERVATIONS else d.observations,
         )
 
     def replace(self, **changes: Any) -> EstimatorConfig:

@@ -14,6 +14,7 @@ import numpy as np
 import viser
 
 from .config import COLOR_MODES, LOG10_RANGES, MAX_DEPTH_RANGE_M, METHODS, REGRESSOR_FAMILIES, TAU_RANGE, EstimatorConfig
+from .plane_obs import NO_PLANE_MESSAGE
 from .session import ReplaySession
 from .state import AppState
 
@@ -47,6 +48,15 @@ class Controls:
             with gui.add_folder("Estimator"):
                 self.method = gui.add_dropdown("Method", METHODS, initial_value=cfg.method)
                 self.regressor = gui.add_dropdown("Regressor", REGRESSOR_FAMILIES, initial_value=cfg.regressor)
+                choices = getattr(session, "observation_choices", ("keypoints",))
+                self.observations = gui.add_dropdown(
+                    "Observations", choices,
+                    initial_value=cfg.observations if cfg.observations in choices else choices[0],
+                    hint="keypoints: the M robot keypoints (the paper); keypoints+plane: also 64 pixels of the "
+                         "support plane the robot stands on, depth from geometry (errors scored at the keypoints)",
+                )
+                self.observations_note = gui.add_markdown(
+                    "" if "keypoints+plane" in choices else f"*{NO_PLANE_MESSAGE}*")
                 self.sigma0 = self._log_slider(gui, "Σ0", "sigma0", cfg.sigma0,
                                                "log10 of the variance Σ0 of the initial β")
                 self.sigma_t = self._log_slider(gui, "Σt", "sigma_t", cfg.sigma_t,
@@ -130,6 +140,7 @@ class Controls:
         self.loop.on_update(lambda _: st.set_loop(self.loop.value))
         self.method.on_update(lambda _: st.update_config(method=self.method.value))
         self.regressor.on_update(lambda _: st.update_config(regressor=self.regressor.value))
+        self.observations.on_update(lambda _: st.update_config(observations=self.observations.value))
         for handle, key in ((self.sigma0, "sigma0"), (self.sigma_t, "sigma_t"), (self.sigma_o, "sigma_o"),
                             (self.lstm_lr, "lstm_lr")):
             handle.on_update(lambda _, h=handle, k=key: self._set_log(k, h.value))

@@ -22,6 +22,7 @@ _EMPTY_RGB = np.zeros((1, 3), dtype=np.uint8)
 KP_KINEMATIC_RGB = (40, 200, 60)
 KP_ESTIMATED_RGB = (230, 40, 40)
 BASELINE_RGB = (255, 170, 0)
+PLANE_RGB = (0, 200, 220)
 
 
 class SceneView:
@@ -59,6 +60,11 @@ class SceneView:
         )
         self.baseline_cloud = scene.add_point_cloud(
             "/cloud/baseline", _EMPTY, BASELINE_RGB, point_size=0.006, precision="float32", visible=False,
+        )
+        # The support-plane samples the estimator observes (keypoints+plane only).
+        self.plane_samples = scene.add_point_cloud(
+            "/keypoints/plane", _EMPTY, PLANE_RGB, point_size=0.012, precision="float32", point_shape="circle",
+            visible=False,
         )
         m = len(session.spec)
         zeros = np.zeros((m, 3), dtype=np.float32)
@@ -119,6 +125,8 @@ class SceneView:
         if res.gt_points is not None:
             gt, gt_c = _nonempty(res.gt_points, res.gt_colors)
         base = None if res.baseline_points is None else _nonempty(res.baseline_points, None)[0]
+        plane = getattr(res, "plane_points", None)
+        plane = None if plane is None else _nonempty(plane, None)[0]
         q = np.asarray(res.q, dtype=np.float64)
         frames = getattr(self.urdf, "_joint_frames", None)
         if robot_poses is None or frames is None or len(frames) != len(robot_poses):
@@ -150,6 +158,9 @@ class SceneView:
             self.kp_error.points = segs
             for h in (self.kp_kinematic, self.kp_estimated, self.kp_error):
                 h.visible = display.show_keypoints
+            if plane is not None:
+                self.plane_samples.points = plane
+            self.plane_samples.visible = plane is not None and display.show_keypoints
             self.frustum.visible = display.show_frustum
             if frustum_image is not None:
                 self.frustum.image = frustum_image

@@ -175,7 +175,8 @@ class App:
             return
         self.controls.progress.value = 0.0
         self.controls.progress.visible = True
-        self.controls.rerun_info.content = f"re-running `{snap.config.method}` over {len(self.session)} frames..."
+        self.controls.rerun_info.content = (f"re-running `{snap.config.method}` on `{snap.config.observations}` "
+                                            f"over {len(self.session)} frames...")
         self._rerun_started = time.perf_counter()
         self.tuner.submit(snap.config)
 
@@ -194,7 +195,8 @@ class App:
         self.controls.progress.visible = False
         took = time.perf_counter() - getattr(self, "_rerun_started", time.perf_counter())
         self.controls.rerun_info.content = (
-            f"re-run `{res.config.method}`/`{res.config.regressor}`: {res.seconds:.2f} s compute, "
+            f"re-run `{res.config.method}`/`{res.config.regressor}` on `{res.config.observations}`: "
+            f"{res.seconds:.2f} s compute, "
             f"{took:.2f} s to plot"
         )
 
@@ -287,19 +289,27 @@ def serve(
     host: str = "127.0.0.1",
     port: int = 8080,
     source: object | None = None,
+    support_plane: object | None = None,
 ) -> None:
     """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C.
 
     ``source``: frames to replay instead of the recording at ``data`` (see ``ReplaySession.open``).
+    ``support_plane``: the ``observations.SupportPlane`` offered as keypoints+plane (default: the
+    recording's scenario table, if any).
     """
     from .config import METHODS
     from .session import SessionError
 
     if method not in METHODS:
         raise SessionError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
-    session = ReplaySession.open(data, config=EstimatorConfig(method=method), source=source)
+    session = ReplaySession.open(data, config=EstimatorConfig(method=method), source=source,
+                                 support_plane=support_plane)
     app = App(session, host=host, port=port, config=EstimatorConfig(method=method))
     print(f"KineDepth-Viz: http://{host}:{app.port} ({len(session)} frames, {session.fps:g} fps)", flush=True)
+    if session.plane_obs is not None:
+        pl = session.plane_obs.plane
+        print(f"support plane z = {pl.top_z:g} m over x, y = {pl.region_xy_m}: Observations keypoints+plane offered",
+              flush=True)
     try:
         app.run()
     except KeyboardInterrupt:

@@ -25,6 +25,7 @@ from ..evaluation import TaskRegion, sample_nearest
 from ..types import BetaEstimate, Frame, Observation
 from . import views
 from .config import DisplayConfig, EstimatorConfig, build_estimator
+from .plane_obs import PlaneObservations, check_observations, plane_observation, recording_plane
 from .pixels import REL_FLOOR_FRACTION as REL_FLOOR_FRACTION
 from .pixels import RayGrid as RayGrid
 from .pixels import keypoint_error as keypoint_error
@@ -101,6 +102,8 @@ class FrameResult:
     ``SCENE_STRIDE`` samples (as the re-run's plot); None without GT."""
     compute_s: float
     """Seconds spent computing this result."""
+    plane_points: np.ndarray | None = None
+    """(N, 3) float32 base-frame support-plane samples the estimator observed (keypoints+plane only)."""
 
 
 class ReplaySession:
@@ -111,7 +114,8 @@ class ReplaySession:
     observation cache may be filled concurrently by the re-run thread.
     """
 
-    def __init__(self, recording: Any, robot: Any, spec: Any, projector: Any, config: EstimatorConfig) -> None:
+    def __init__(self, recording: Any, robot: Any, spec: Any, projector: Any, config: EstimatorConfig,
+                 plane: Any | None = None) -> None:
         self.recording = recording
         self.meta = recording.meta
         self.robot = robot
@@ -128,7 +132,9 @@ class ReplaySession:
         # i + 1 loads on the second core while frame i is computed and sent.
         self._prefetch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-prefetch")
         self._prefetch: tuple[int, Future] | None = None
-        self.config = config.clamped()
+        self.plane_obs = None if plane is None else PlaneObservations(robot, spec, plane)
+        self.observation_choices = ("keypoints",) + (("keypoints+plane",) if plane is not None else ())
+        self.config = check_observations(config.clamped(), self.observation_choices)
         self.estimator = build_estimator(self.config)
         self.estimator.reset()
         self._baseline = build_estimator(EstimatorConfig(method="affine", regressor=self.config.regressor))
@@ -140,7 +146,7 @@ class ReplaySession:
     # ----------------------------------------------------------------- construction
     @staticmethod
     def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "collision",
-             source: Any | None = None) -> ReplaySession:
+             source: Any | None = None, support_plane: Any | None = None) -> ReplaySession:
         """Open and validate a recording and everything needed to replay it.
 
         Args:
@@ -150,6 +156,7 @@ class ReplaySession:
                 triangles than "visual"; the browser always shows the visual meshes).
             source: frames to replay instead of ``Recording.open(path)`` (``len``/``[i]``/``meta``), e.g.
                 ``live.RelativeDepthSource`` adding model relative depth; ``path`` then only names it.
+            support_plane: ``observations.SupportPlane`` for keypoints+plane (default: the scenario's table).
 
         Raises:
             SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
@@ -181,7 +188,8 @@ class ReplaySession:
         except Exception as e:
             raise SessionError(f"{path}: robot/keypoints: {_one_line(e)}") from None
         try:
-            return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig())
+            return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(),
+                                 recording_plane(meta, support_plane))
         except Exception as e:
             raise SessionError(f"{path}: {_one_line(e)}") from None
 
@@ -277,13 +285,19 @@ class ReplaySession:
     # ----------------------------------------------------------------- estimator
     def set_config(self, config: EstimatorConfig) -> None:
         """Switch estimator settings; the live estimator restarts and catches up on the next frame."""
-        config = config.clamped()
+        config = check_observations(config.clamped(), self.observation_choices)
         if config == self.config:
             return
         estimator = build_estimator(config)  # may raise: keep the old one then
         self.config, self.estimator = config, estimator
         self._baseline = build_estimator(EstimatorConfig(method="affine", regressor=config.regressor))
         self.reset()
+
+    def estimator_obs(self, i: int, source: str | None = None, frame: Frame | None = None) -> Observation:
+        """What the estimator observes at frame ``i`` for ``source`` (default: the config's)."""
+        if (source or self.config.observations) == "keypoints":
+            return self.cached(i, frame).obs
+        return plane_observation(self.plane_obs, i, frame, self.frame_light)
 
     def reset(self) -> None:
         """Restart the live estimator from its prior (Algorithm 1, lines 1-6)."""
@@ -303,9 +317,9 @@ class ReplaySession:
         if i < self._est_index:
             self.reset()
         for j in range(self._est_index + 1, i):  # catch up on skipped frames (cached observations)
-            self._last_estimate = self._safe_step(self.cached(j).obs, j) or self._last_estimate
+            self._last_estimate = self._safe_step(self.estimator_obs(j), j) or self._last_estimate
         self._est_index = i - 1
-        est = self._safe_step(self.cached(i, frame).obs, i)
+        est = self._safe_step(self.estimator_obs(i, frame=frame), i)
         self._est_index, self._est_at_index = i, est
         if est is not None:
             self._last_estimate = est
@@ -390,6 +404,7 @@ class ReplaySession:
                 e = np.abs(zs - cache.gt_sub_m)
             e = e[np.isfinite(e)]
             scene_err = float(e.mean()) if e.size else float("nan")
+        plane_obs = None if self.config.observations == "keypoints" else self.plane_obs.get(i)
 
         return FrameResult(
             index=i, t=float(frame.t), q=frame.q, rgb=frame.rgb, obs=obs, estimate=est, stride=stride,
@@ -397,7 +412,7 @@ class ReplaySession:
             cloud_points=pts, cloud_colors=np.ascontiguousarray(colors, dtype=np.uint8),
             gt_points=gt_pts, gt_colors=gt_cols, baseline_points=base_pts,
             kp_kinematic=kp_kin, kp_estimated=kp_est, kp_error_m=kp_err, scene_error_m=scene_err,
-            compute_s=time.perf_counter() - t0,
+            compute_s=time.perf_counter() - t0, plane_points=PlaneObservations.points(plane_obs, m, self.camera),
         )
 
     def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float,

@@ -1,7 +1,8 @@
 """Interactive tuning: re-run an estimator over the whole recording in a background thread.
 
 A new request cancels the one running (checked between frames). Each run uses its own estimator
-instance and the session's cached observations, so playback goes on meanwhile. The result holds the
+instance and the session's cached observations (per source: ``ReplaySession.estimator_obs``), so
+playback goes on meanwhile. The result holds the
 curves the plots show: β with its std, keypoint and scene error, NIS.
 """
 
@@ -145,8 +146,9 @@ class Tuner:
             if self._cancelled(generation):
                 return None
             c = s.cached(i)
-            try:
-                est = estimator.step(c.obs)
+            try:  # the config's source (keypoints+plane: the plane samples too); scored at the keypoints
+                src = config.observations
+                est = estimator.step(c.obs if src == "keypoints" else s.estimator_obs(i, src))
                 if np.all(np.isfinite(est.mean)):
                     last = est
             except Exception as e:
