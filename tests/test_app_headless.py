@@ -458,6 +458,11 @@ def test_no_support_plane_is_not_offered_and_the_server_keeps_running(rec):
         assert "settings rejected" in app.controls.rerun_info.content
         assert "--support-plane" in app.controls.rerun_info.content
         assert s.config.observations == "keypoints"
+        # the rejected value is not kept: the next change applies on top of what the session runs
+        assert app.state.config == s.config
+        app.state.update_config(sigma_o=0.01)
+        run_app(app, 6)  # max_frames counts all frames shown: 2 more
+        assert s.config.sigma_o == pytest.approx(0.01) and s.config.observations == "keypoints"
     finally:
         app.stop()
 

@@ -172,6 +172,7 @@ class App:
         except Exception as e:
             log.error("estimator settings rejected: %s", _one_line(e))
             self.controls.rerun_info.content = f"**settings rejected:** {_one_line(e)}"
+            self.state.restore_config(self.session.config)
             return
         self.controls.progress.value = 0.0
         self.controls.progress.visible = True

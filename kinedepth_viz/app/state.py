@@ -83,6 +83,12 @@ class AppState:
                 self._config_version += 1
             return self._config
 
+    def restore_config(self, config: EstimatorConfig) -> None:
+        """Set the settings the session actually runs after it rejected a change (no new version: nothing to
+        re-run), so that the next change starts from them and not from the rejected value."""
+        with self._lock:
+            self._config = config
+
     def update_display(self, **changes: object) -> None:
         with self._lock:
             self._display = dataclasses.replace(self._display, **changes)  # type: ignore[arg-type]
