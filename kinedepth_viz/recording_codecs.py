@@ -1,7 +1,7 @@
 """Per-stream codecs of the recording format: one frame's array <-> one file's bytes.
 
-``recording`` owns the folder layout, ``meta.json`` and validation of whole recordings; this module
-only turns one stream of one frame into bytes and back:
+``recording`` (reader), ``recording_writer`` and ``recording_meta`` own the folder layout, ``meta.json``
+and validation of whole recordings; this module only turns one stream of one frame into bytes and back:
 
 - rgb: (H, W, 3) uint8 -> PNG (lossless) or JPEG (``encode_rgb``, ``decode_image``)
 - depth_rel: float32 -> npz of float16 bits, row-differenced, zigzag, byte-split, or float32
