@@ -51,6 +51,13 @@ class SupportPlane:
             raise ValueError(f"support plane: need finite top_z and x0 < x1, y0 < y1; got {self.top_z}, "
                              f"{self.region_xy_m}")
 
+    def sampler(self, robot: RobotModel, *, rng: Any = 0) -> Any:  # -> support_plane.SupportPlaneSampler
+        """The sampler of this plane with the ``plane`` source's options (``PLANE_SAMPLER_OPTIONS``)."""
+        from .support_plane import SupportPlaneSampler
+
+        return SupportPlaneSampler(robot, top_z=self.top_z, region_xy_m=self.region_xy_m, rng=rng,
+                                   **PLANE_SAMPLER_OPTIONS)
+
     @classmethod
     def from_table(cls, table: Any) -> SupportPlane:
         """The top of a scenario's ``TableSpec`` (``sim.scenario``)."""
@@ -90,7 +97,6 @@ class ObservationSources:
                  plane: SupportPlane | None = None, surface_rng: Any = 0, plane_rng: Any = 0,
                  surface_samples: int = 256) -> None:
         from .keypoints import RobotSurfaceSampler
-        from .support_plane import SupportPlaneSampler
 
         unknown = set(sources) - set(SOURCES)
         if unknown:
@@ -103,8 +109,7 @@ class ObservationSources:
         if any("plane" in s for s in self.sources):
             if plane is None:
                 raise ValueError("a method observes the support plane, but none is declared")
-            self.plane = SupportPlaneSampler(robot, top_z=plane.top_z, region_xy_m=plane.region_xy_m, rng=plane_rng,
-                                             **PLANE_SAMPLER_OPTIONS)
+            self.plane = plane.sampler(robot, rng=plane_rng)
 
     def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray) -> dict[str, Observation]:
         """Source name -> this frame's Observation, for every source asked for (and ``keypoints``)."""

@@ -220,8 +220,10 @@ class SupportPlaneSampler:
             covered = np.isfinite(robot_z) & ~(robot_z > depth)  # robot at or in front of the plane
         return grid, depth, ok & ~_dilate(covered, self._k)
 
-    def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray | None = None) -> Observation:
-        """One frame's plane samples.
+    def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray | None = None, *,
+                rng: np.random.Generator | None = None) -> Observation:
+        """One frame's plane samples (``rng``: draw them with this generator instead of the sampler's own,
+        e.g. one seeded per frame so that the draw does not depend on the order frames are visited).
 
         Returns:
             Observation with ``num_samples`` entries: uv_px pixel centres, depth_m the plane's camera z
@@ -233,7 +235,7 @@ class SupportPlaneSampler:
         grid, depth, usable = self.plane_mask(q, camera)
         idx = np.flatnonzero(usable.ravel())
         if idx.size > self._n:
-            idx = np.sort(self._rng.choice(idx, size=self._n, replace=False))
+            idx = np.sort((self._rng if rng is None else rng).choice(idx, size=self._n, replace=False))
         k = idx.size
         uv = np.full((self._n, 2), np.nan)
         z = np.full(self._n, np.nan)

@@ -1,9 +1,10 @@
-"""The app's ``keypoints+plane`` observations: support-plane samples beside the keypoints, cached per frame.
+"""The app's ``keypoints+plane`` observations: support-plane samples, cached per frame.
 
 The plane is the scenario's table for a simulator recording or one the user declares
-(``serve --support-plane``). Each frame's observation is ``ObservationSources(...).observe(...)
-["keypoints+plane"]``, the benchmark's; its random draw of plane pixels is seeded by the frame index,
-so the live estimator and the background re-run see the same observation whichever computes it first.
+(``serve --support-plane``). The session joins a frame's plane samples to its cached keypoint
+observation (``support_plane.concat_observations``), which is the benchmark's ``keypoints+plane``
+source. The random draw of plane pixels is seeded by the frame index, so the live estimator and the
+background re-run see the same samples whichever computes them first.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..observations import ObservationSources, SupportPlane
+from ..observations import SupportPlane
 from ..types import Observation
 
 log = logging.getLogger(__name__)
@@ -46,48 +47,37 @@ def check_observations(config: Any, choices: tuple[str, ...]) -> Any:
     return config
 
 
-def plane_observation(plane_obs: PlaneObservations | None, i: int, frame: Any,
-                      read: Callable[[int], Any]) -> Observation:
-    """Frame ``i``'s keypoints+plane observation (``read(i)`` loads the frame when not cached and not given)."""
-    if plane_obs is None:
-        raise ValueError(NO_PLANE_MESSAGE)
-    obs = plane_obs.get(i)
-    return obs if obs is not None else plane_obs.observe(i, frame if frame is not None else read(i))
-
-
 class PlaneObservations:
-    """Per-frame ``keypoints+plane`` observations (thread-safe; each frame computed once)."""
+    """Per-frame support-plane samples (thread-safe; each frame sampled once)."""
 
-    def __init__(self, robot: Any, spec: Any, plane: SupportPlane, *, seed: int = 0) -> None:
+    def __init__(self, robot: Any, plane: SupportPlane, *, seed: int = 0) -> None:
         self.plane = plane
         self._seed = int(seed)
-        self._rng = np.random.default_rng(self._seed)
-        self._sources = ObservationSources(robot, spec, {"keypoints+plane"}, plane=plane, plane_rng=self._rng)
+        self._sampler = plane.sampler(robot)
         self._cache: dict[int, Observation] = {}
-        self._lock = threading.Lock()  # the sampler's ray caster and generator are not thread-safe
+        self._lock = threading.Lock()  # the sampler's ray caster is not thread-safe
 
     def get(self, i: int) -> Observation | None:
-        """Frame ``i``'s observation if already computed."""
+        """Frame ``i``'s plane samples if already drawn."""
         with self._lock:
             return self._cache.get(i)
 
-    def observe(self, i: int, frame: Any) -> Observation:
-        """Frame ``i``'s observation (keypoints first, then the plane samples)."""
+    def observe(self, i: int, load: Callable[[], Any]) -> Observation:
+        """Frame ``i``'s plane samples (drawn with a generator seeded by ``i``); ``load()`` gives the frame
+        (q, camera, depth_rel) and is called only when they are not drawn yet."""
         with self._lock:
             obs = self._cache.get(i)
             if obs is None:
-                self._rng.bit_generator.state = np.random.default_rng([self._seed, i]).bit_generator.state
-                obs = self._sources.observe(frame.q, frame.camera, frame.depth_rel)["keypoints+plane"]
+                frame = load()
+                obs = self._sampler.observe(frame.q, frame.camera, frame.depth_rel,
+                                            rng=np.random.default_rng([self._seed, i]))
                 self._cache[i] = obs
             return obs
 
     @staticmethod
-    def points(obs: Observation | None, num_keypoints: int, camera: Any) -> np.ndarray | None:
+    def points(obs: Observation | None, camera: Any) -> np.ndarray | None:
         """(N, 3) float32 base-frame points of the visible plane samples of ``obs`` (None without)."""
         if obs is None or obs.uv_px is None:
             return None
-        uv, z, vis = obs.uv_px[num_keypoints:], obs.depth_m[num_keypoints:], obs.visible[num_keypoints:]
-        ok = vis & np.isfinite(z)
-        if not ok.any():
-            return np.zeros((0, 3), np.float32)
-        return np.asarray(camera.backproject(uv[ok], z[ok]), dtype=np.float32)
+        ok = obs.visible & np.isfinite(obs.depth_m)
+        return np.asarray(camera.backproject(obs.uv_px[ok], obs.depth_m[ok]), dtype=np.float32).reshape(-1, 3)

@@ -22,10 +22,11 @@ import cv2
 import numpy as np
 
 from ..evaluation import TaskRegion, sample_nearest
+from ..support_plane import concat_observations
 from ..types import BetaEstimate, Frame, Observation
 from . import views
 from .config import DisplayConfig, EstimatorConfig, build_estimator
-from .plane_obs import PlaneObservations, check_observations, plane_observation, recording_plane
+from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations, recording_plane
 from .pixels import REL_FLOOR_FRACTION as REL_FLOOR_FRACTION
 from .pixels import RayGrid as RayGrid
 from .pixels import keypoint_error as keypoint_error
@@ -132,7 +133,7 @@ class ReplaySession:
         # i + 1 loads on the second core while frame i is computed and sent.
         self._prefetch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-prefetch")
         self._prefetch: tuple[int, Future] | None = None
-        self.plane_obs = None if plane is None else PlaneObservations(robot, spec, plane)
+        self.plane_obs = None if plane is None else PlaneObservations(robot, plane)
         self.observation_choices = ("keypoints",) + (("keypoints+plane",) if plane is not None else ())
         self.config = check_observations(config.clamped(), self.observation_choices)
         self.estimator = build_estimator(self.config)
@@ -295,9 +296,13 @@ class ReplaySession:
 
     def estimator_obs(self, i: int, source: str | None = None, frame: Frame | None = None) -> Observation:
         """What the estimator observes at frame ``i`` for ``source`` (default: the config's)."""
+        keypoints = self.cached(i, frame).obs
         if (source or self.config.observations) == "keypoints":
-            return self.cached(i, frame).obs
-        return plane_observation(self.plane_obs, i, frame, self.frame_light)
+            return keypoints
+        if self.plane_obs is None:
+            raise ValueError(NO_PLANE_MESSAGE)
+        plane = self.plane_obs.observe(i, lambda: frame if frame is not None else self.frame_light(i))
+        return concat_observations(keypoints, plane)
 
     def reset(self) -> None:
         """Restart the live estimator from its prior (Algorithm 1, lines 1-6)."""
@@ -412,7 +417,7 @@ class ReplaySession:
             cloud_points=pts, cloud_colors=np.ascontiguousarray(colors, dtype=np.uint8),
             gt_points=gt_pts, gt_colors=gt_cols, baseline_points=base_pts,
             kp_kinematic=kp_kin, kp_estimated=kp_est, kp_error_m=kp_err, scene_error_m=scene_err,
-            compute_s=time.perf_counter() - t0, plane_points=PlaneObservations.points(plane_obs, m, self.camera),
+            compute_s=time.perf_counter() - t0, plane_points=PlaneObservations.points(plane_obs, self.camera),
         )
 
     def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float,
