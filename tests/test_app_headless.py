@@ -452,6 +452,8 @@ def test_no_support_plane_is_not_offered_and_the_server_keeps_running(rec):
     try:
         assert tuple(app.controls.observations.options) == ("keypoints",)
         assert "--support-plane" in app.controls.observations_note.content
+        app.tuner.wait(1, timeout=60)  # the opening re-run, whose plot refresh would replace the message below
+        run_app(app, 1)
         app.state.update_config(observations="keypoints+plane")  # as a stale or forged browser message
         run_app(app, 4)
         assert app.frames_shown == 4 and app.frames_failed == 0
