@@ -62,6 +62,7 @@ from .pickplace_task import (
     marker_yaw_on_table,
     place_check,
     placed_scenario,
+    point_at_height,
 )
 from .robot import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 
@@ -263,8 +264,7 @@ class _Episode:
         floor = self.top_z + TIP_BELOW_TCP_M + 0.002
         if g[2] < floor:
             if self.cfg.floor_on_ray:  # depth too large: the goal lies where its ray meets the floor height
-                c = self.camera.position_base
-                g = c + (g - c) * (floor - c[2]) / (g[2] - c[2])
+                g = point_at_height(self.camera.position_base, g, floor)
             g[2] = floor
         g[2] += above
         return g
@@ -289,20 +289,19 @@ class _Episode:
         cam, r = self.camera, self.marker.size[0]
         uv = self.marker_px[None]
         c = cam.position_base
-        ray = cam.backproject(uv, np.ones(1))[0] - c
+        table_goal = point_at_height(c, cam.backproject(uv, np.ones(1))[0], self.top_z + r)  # known axis height
+        g = table_goal
         if self.cfg.final_approach == "image_diff" and self.marker_z is not None:
             z_s = self.marker_z  # marker surface depth (camera z)
             p_s = cam.backproject(uv, np.array([z_s]))[0]
             g = axis_point_behind_surface(cam, self.marker_px, p_s, self.marker_axis, math.pi / 4 * r)
-        else:
-            g = c + ray * (self.top_z + r - c[2]) / ray[2]
         if not np.all(np.isfinite(g)) or g[2] - c[2] >= 0 or g[2] > self.top_z + r + MARKER_ABOVE_TABLE_TOL_M:
-            g = c + ray * (self.top_z + r - c[2]) / ray[2]
+            g = table_goal
         floor = self.top_z + TIP_BELOW_TCP_M + 0.002
         g = g.copy()
         g[2] += self.cfg.grasp_z_offset_m
         if g[2] < floor:  # slide back along the ray (as ``floor_on_ray``)
-            g = c + (g - c) * (floor - c[2]) / (g[2] - c[2])
+            g = point_at_height(c, g, floor)
         g[2] = max(g[2], floor) + above
         return g
 

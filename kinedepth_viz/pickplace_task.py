@@ -47,6 +47,7 @@ import numpy as np
 
 from .camera import PinholeCamera
 from .sim.scenario import ObjectSpec, Scenario
+from .support_plane import plane_depth
 
 Config = Literal["easy", "intermediate", "hard"]
 CONFIGS: tuple[Config, ...] = ("easy", "intermediate", "hard")
@@ -264,6 +265,11 @@ def place_check(marker_center: np.ndarray, cup_axis_xy: np.ndarray, *, cup_inner
                        height_above_rim_mm=above * 1000)
 
 
+def point_at_height(origin: np.ndarray, through: np.ndarray, z: float) -> np.ndarray:
+    """The point at height ``z`` on the line from ``origin`` (e.g. the camera centre) through ``through``."""
+    return origin + (through - origin) * (z - origin[2]) / (through[2] - origin[2])
+
+
 def cup_axis_on_table(camera: PinholeCamera, seg: np.ndarray, seg_id: int, *, table_z: float,
                       radius: float, iters: int = 20) -> np.ndarray | None:
     """The cup axis (x, y) from its silhouette's bottom contour and the known table plane (no depth).
@@ -282,14 +288,12 @@ def cup_axis_on_table(camera: PinholeCamera, seg: np.ndarray, seg_id: int, *, ta
     v_low = np.array([v[u == c].max() for c in cols], dtype=np.float64) + 0.5  # pixel bottom edge
     if len(cols) < 5:
         return None
-    uv = np.stack([cols.astype(np.float64), v_low], axis=1)
-    o = camera.position_base
-    d = camera.backproject(uv, np.ones(len(uv))) - o
-    ok = d[:, 2] < -1e-9  # rays going down
+    depth, p = plane_depth(camera, np.stack([cols.astype(np.float64), v_low], axis=1), table_z)
+    ok = np.isfinite(depth)  # rays that meet the plane in front of the camera
     if ok.sum() < 5:
         return None
-    p = (o + d[ok] * ((table_z - o[2]) / d[ok, 2])[:, None])[:, :2]
-    away = p.mean(axis=0) - o[:2]
+    p = p[ok, :2]
+    away = p.mean(axis=0) - camera.position_base[:2]
     c = p.mean(axis=0) + radius * away / max(float(np.linalg.norm(away)), 1e-9)
     for _ in range(iters):
         diff = c - p
@@ -313,10 +317,9 @@ def marker_yaw_on_table(camera: PinholeCamera, seg: np.ndarray, seg_id: int, *, 
     v, u = np.nonzero(seg == seg_id)
     if len(u) < 3:
         return None
-    o = camera.position_base
-    d = camera.backproject(np.stack([u, v], axis=1).astype(np.float64), np.ones(len(u))) - o
-    if not np.all(d[:, 2] < -1e-9):
+    depth, p = plane_depth(camera, np.stack([u, v], axis=1).astype(np.float64), plane_z)
+    if not np.all(np.isfinite(depth)):
         return None
-    p = (o + d * ((plane_z - o[2]) / d[:, 2])[:, None])[:, :2]
+    p = p[:, :2]
     _, V = np.linalg.eigh(np.cov((p - p.mean(axis=0)).T))
     return math.atan2(V[1, -1], V[0, -1])
