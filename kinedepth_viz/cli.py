@@ -56,6 +56,15 @@ def _generate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dump-scenario", action="store_true", help="print the default scenario (commented TOML) and exit")
 
 
+def _check_counts(args: argparse.Namespace, *names: str) -> None:
+    """One-line errors for count options that must be > 0 (None: not given) and a negative --seed."""
+    for name in names:
+        if getattr(args, name) is not None and getattr(args, name) <= 0:
+            raise CliError(f"--{name.replace('_', '-')}: must be > 0")
+    if (getattr(args, "seed", None) or 0) < 0:
+        raise CliError("--seed: must be >= 0")
+
+
 def _generate(args: argparse.Namespace) -> int:
     from .sim.scenario import default_scenario_text, load_scenario, with_overrides
 
@@ -66,9 +75,7 @@ def _generate(args: argparse.Namespace) -> int:
         raise CliError("generate: --out DIR is required (or --dump-scenario)")
     from .sim.generate import generate
 
-    for name in ("width", "height"):
-        if getattr(args, name) is not None and getattr(args, name) <= 0:
-            raise CliError(f"--{name}: must be > 0")
+    _check_counts(args, "width", "height")
     scenario = with_overrides(load_scenario(args.scenario), frames=args.frames, seed=args.seed,
                               width=args.width, height=args.height)
     source = shlex.join([PROG, *args.argv])
@@ -288,11 +295,7 @@ def _benchmark(args: argparse.Namespace) -> int:
     from .benchmark import run_benchmark
     from .report import best_method, write_report
 
-    for name in ("trajectories", "frames", "width", "height", "workers"):
-        if getattr(args, name) <= 0:
-            raise CliError(f"--{name}: must be > 0")
-    if args.seed < 0:
-        raise CliError("--seed: must be >= 0")
+    _check_counts(args, "trajectories", "frames", "width", "height", "workers")
     res = run_benchmark(args.method, trajectories=args.trajectories, seed=args.seed, frames=args.frames,
                         width=args.width, height=args.height, workers=args.workers, progress=not args.no_progress)
     paths = write_report(res, args.out, markdown=args.markdown, command=shlex.join([PROG, *args.argv]))
@@ -321,8 +324,7 @@ def _pick_place(args: argparse.Namespace) -> int:
 
     from .pickplace import DEFAULT_METHODS, run_pick_place
 
-    if args.trials < 1 or args.workers < 1 or args.seed < 0:
-        raise CliError("--trials and --workers must be >= 1, --seed >= 0")
+    _check_counts(args, "trials", "workers")
     res = run_pick_place(trials=args.trials, seed=args.seed, methods=args.method or DEFAULT_METHODS,
                          workers=args.workers, progress=not args.no_progress)
     with open(args.json, "w", encoding="utf-8") as f:
@@ -345,10 +347,11 @@ def _results_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fit-data", default="demo_data/panda_random",
                    help="recording of the curve-fit table (default demo_data/panda_random)")
     p.add_argument("--fit-frames", type=int, default=60, help="curve-fit table: first N frames (default 60)")
+    from .results import PARTS, RESULTS_PICKPLACE_METHODS
+
     p.add_argument("--pick-method", nargs="+", default=None,
-                   help="Table II's methods (default: kf lstm hybrid lsq affine kf_disparity_slow kf_disparity_kp_plane oracle, "
-                        "each also with +tablecup)")
-    p.add_argument("--reuse", nargs="+", default=[], choices=("benchmark", "fit", "pickplace"),
+                   help=f"Table II's methods (default: {' '.join(RESULTS_PICKPLACE_METHODS)})")
+    p.add_argument("--reuse", nargs="+", default=[], choices=PARTS,
                    help="re-render these parts from their saved JSON instead of running them")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -356,11 +359,7 @@ def _results_args(p: argparse.ArgumentParser) -> None:
 def _results(args: argparse.Namespace) -> int:
     from .results import RESULTS_PICKPLACE_METHODS, run_results
 
-    for name in ("trajectories", "frames", "trials", "workers", "fit_frames"):
-        if getattr(args, name) <= 0:
-            raise CliError(f"--{name.replace('_', '-')}: must be > 0")
-    if args.seed < 0:
-        raise CliError("--seed: must be >= 0")
+    _check_counts(args, "trajectories", "frames", "trials", "workers", "fit_frames")
     out = run_results(args.markdown, args.figures, trajectories=args.trajectories, frames=args.frames,
                       trials=args.trials, seed=args.seed, workers=args.workers, fit_data=args.fit_data,
                       fit_frames=args.fit_frames, pickplace_methods=args.pick_method or RESULTS_PICKPLACE_METHODS,
