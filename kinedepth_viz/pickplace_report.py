@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["VARIANTS", "TARGET_SUCCESS", "best_by_variant", "markdown_pickplace"]
+__all__ = ["BASELINES", "TARGET_SUCCESS", "VARIANTS", "baseline_rates", "best_by_variant", "markdown_pickplace"]
 
 VARIANTS: dict[str, str] = {
     "": "**paper loop (Cartesian)**: goal and end-effector state both lifted to 3D through the regressor "
@@ -70,6 +70,16 @@ def best_by_variant(result: dict[str, Any]) -> dict[str, tuple[str, float]]:
     return best
 
 
+BASELINES: tuple[str, ...] = ("lsq", "affine")
+"""The per-frame baselines, reported beside the best method of each variant."""
+
+
+def baseline_rates(result: dict[str, Any], variant: str) -> dict[str, float]:
+    """Method name -> success rate of the per-frame baselines run with suffix ``variant`` ('' = none)."""
+    return {n: m["success_rate"] for n, m in result["methods"].items()
+            if _split(n)[1] == variant and _split(n)[0] in BASELINES}  # fmt: skip
+
+
 def markdown_pickplace(result: dict[str, Any], *, command: str | None = None, heading: str = "##") -> str:
     """The pick-and-place section: one table row per method, grouped by controller variant."""
     meth, trials = result["methods"], result["trials"]
@@ -113,8 +123,7 @@ def markdown_pickplace(result: dict[str, Any], *, command: str | None = None, he
     for variant, (name, rate) in best_by_variant(result).items():
         verdict = "met" if rate >= TARGET_SUCCESS else "not met"
         label = "no suffix (paper loop)" if not variant else f"`+{variant}`"
-        baselines = [f"`{n}` {_pct(meth[n]['success_rate'])}" for n in meth
-                     if _split(n)[1] == variant and _split(n)[0] in ("lsq", "affine")]  # fmt: skip
+        baselines = [f"`{n}` {_pct(r)}" for n, r in baseline_rates(result, variant).items()]
         extra = f"; per-frame baselines {', '.join(baselines)}" if baselines else ""
         lines.append(f"- {label}: best `{name}` **{_pct(rate)}** -> {verdict}{extra}")
     return "\n".join(lines) + "\n"

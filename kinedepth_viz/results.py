@@ -54,7 +54,7 @@ def _duration(seconds: float) -> str:
 
 def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
     """Bullets computed from the results: who is best, against which bound and baseline."""
-    from .pickplace_report import TARGET_SUCCESS, best_by_variant
+    from .pickplace_report import TARGET_SUCCESS, baseline_rates, best_by_variant
     from .report import EXTRA_ASSUMPTIONS, best_method
 
     out = []
@@ -83,11 +83,9 @@ def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
             out.append(f"- Curve fit: best family `{top}` {fam[top]:.1f} %" + (
                 f", poly2 {fam['poly2']:.1f} %" if "poly2" in fam and top != "poly2" else "") + ".")
     if "pickplace" in parts:
-        pick = parts["pickplace"]["methods"]
         for variant, (name, rate) in best_by_variant(parts["pickplace"]).items():
             label = "paper loop" if not variant else f"`+{variant}`"
-            base = [f"`{n}` {100 * pick[n]['success_rate']:.0f} %" for n in pick
-                    if n.partition("+")[::2] in (("lsq", variant), ("affine", variant))]  # fmt: skip
+            base = [f"`{n}` {100 * r:.0f} %" for n, r in baseline_rates(parts["pickplace"], variant).items()]
             out.append(f"- Table II, {label}: best `{name}` {100 * rate:.0f} % "
                        f"({'meets' if rate >= TARGET_SUCCESS else 'below'} the {100 * TARGET_SUCCESS:.0f} % target)"
                        + (f"; per-frame baselines {', '.join(base)}." if base else "."))
