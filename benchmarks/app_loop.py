@@ -94,7 +94,7 @@ def measure(data: Path, method: str, frames: int, *, full_cloud: bool = False) -
 
 
 def simulate(out: Path, width: int, height: int, frames: int) -> Path:
-    from kinedepth_viz.cli import run
+    from kinedepth_viz.cli.main import run
 
     if not out.exists():
         code = run(["generate", "--out", str(out), "--frames", str(frames), "--width", str(width),

@@ -17,9 +17,9 @@ import time
 import numpy as np
 import torch
 
-from kinedepth_viz.estimators import make_estimator
-from kinedepth_viz.pipeline import metric_depth
-from kinedepth_viz.types import BetaEstimate, Observation
+from kinedepth_viz.core.estimators import make_estimator
+from kinedepth_viz.core.pipeline import metric_depth
+from kinedepth_viz.core.types import BetaEstimate, Observation
 
 TARGET_MS = {"kf": 0.3, "lstm": 25.0, "hybrid": 25.0, "metric_depth_640x480": 10.0}
 

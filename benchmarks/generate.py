@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from kinedepth_viz.recording import RecordingWriter
-from kinedepth_viz.robot import RobotModel
+from kinedepth_viz.core.types import Frame
+from kinedepth_viz.io.recording.reader import RecordingWriter
+from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides
-from kinedepth_viz.types import Frame
 
 
 def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path) -> dict:

@@ -16,9 +16,9 @@ import time
 import numpy as np
 import trimesh
 
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.raycast import MeshScene, add_robot, update_robot
-from kinedepth_viz.robot import RobotModel
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.robot.model import RobotModel
+from kinedepth_viz.robot.raycast import MeshScene, add_robot, update_robot
 
 
 def _scene(robot: RobotModel) -> MeshScene:

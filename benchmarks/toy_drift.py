@@ -24,9 +24,9 @@ import json
 
 import numpy as np
 
-from kinedepth_viz.estimators import make_estimator
-from kinedepth_viz.regressors import get_regressor
-from kinedepth_viz.types import Observation
+from kinedepth_viz.core.estimators import make_estimator
+from kinedepth_viz.core.regressors import get_regressor
+from kinedepth_viz.core.types import Observation
 
 
 @dataclasses.dataclass(frozen=True)

@@ -31,15 +31,19 @@ import time
 
 import numpy as np
 
-from kinedepth_viz.benchmark import make_method
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.evaluation import TaskRegion, keypoint_abs_errors, scene_abs_error
-from kinedepth_viz.keypoints import KeypointProjector
-from kinedepth_viz.pipeline import metric_depth
-from kinedepth_viz.robot import load_keypoint_spec
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.core.pipeline import metric_depth
+from kinedepth_viz.eval.benchmark import make_method
+from kinedepth_viz.eval.recording_eval import (
+    TaskRegion,
+    keypoint_abs_errors,
+    scene_abs_error,
+)
+from kinedepth_viz.observe.keypoints import KeypointProjector
+from kinedepth_viz.observe.tracking import LKKeypointTracker, RefinedKeypointProjector
+from kinedepth_viz.robot.keypoint_spec import load_keypoint_spec
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides
-from kinedepth_viz.tracking import LKKeypointTracker, RefinedKeypointProjector
 
 SOURCES = ("true_camera", "kinematic", "lk", "lk_anchor", "lk_true_init", "lk_true_camera")
 ESTIMATORS = ("kf", "kf_disparity")

@@ -54,8 +54,8 @@ def _duration(seconds: float) -> str:
 
 def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
     """Bullets computed from the results: who is best, against which bound and baseline."""
-    from .pickplace_report import TARGET_SUCCESS, baseline_rates, best_by_variant
-    from .report import EXTRA_ASSUMPTIONS, best_method
+    from .eval.report import EXTRA_ASSUMPTIONS, best_method
+    from .pickplace.report import TARGET_SUCCESS, baseline_rates, best_by_variant
 
     out = []
     if "benchmark" in parts:
@@ -95,8 +95,8 @@ def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
 def write_results_page(parts: dict[str, dict[str, Any]], markdown: str | Path, figure_dir: str | Path, *,
                        commands: dict[str, str] | None = None, command: str | None = None) -> Path:
     """Write the results page from the parts' results (any subset of ``PARTS``) and return its path."""
-    from .pickplace_report import markdown_pickplace
-    from .report import markdown_report
+    from .eval.report import markdown_report
+    from .pickplace.report import markdown_pickplace
 
     md = Path(markdown)
     commands = commands or {}
@@ -163,10 +163,10 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
     Raises:
         ValueError: an unknown part in ``reuse``; FileNotFoundError: a reused part has no saved JSON.
     """
-    from .benchmark import run_benchmark
-    from .evaluation import fit_table, write_json
-    from .pickplace import run_pick_place
-    from .report import write_figures
+    from .eval.benchmark import run_benchmark
+    from .eval.recording_eval import fit_table, write_json
+    from .eval.report import write_figures
+    from .pickplace.run import run_pick_place
 
     unknown = set(reuse) - set(PARTS)
     if unknown:

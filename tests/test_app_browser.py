@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from test_app_headless import make_recording
 
 CHROMIUM = Path("/usr/bin/chromium")

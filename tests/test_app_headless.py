@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.recording import RecordingMeta, RecordingWriter
-from kinedepth_viz.robot import DEFAULT_KEYPOINT_SPEC, PANDA_HOME_Q
-from kinedepth_viz.types import Frame
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.core.types import Frame
+from kinedepth_viz.io.recording.reader import RecordingMeta, RecordingWriter
+from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
+from kinedepth_viz.robot.model import PANDA_HOME_Q
 
 JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",)
 
@@ -78,7 +79,7 @@ def run_app(app, frames: int) -> None:
 # ----------------------------------------------------------------------------- opening
 def test_missing_or_invalid_recording_fails_before_server(tmp_path, capsys):
     from kinedepth_viz.app import ReplaySession, SessionError
-    from kinedepth_viz.cli import run
+    from kinedepth_viz.cli.main import run
 
     with pytest.raises(SessionError) as e:
         ReplaySession.open(tmp_path / "nope")
@@ -96,7 +97,7 @@ def test_missing_or_invalid_recording_fails_before_server(tmp_path, capsys):
 def test_cloud_matches_camera_backprojection_of_pipeline_depth(session):
     """The cloud equals PinholeCamera.depth_to_points of pipeline.metric_depth on the full image."""
     from kinedepth_viz.app import DisplayConfig
-    from kinedepth_viz.pipeline import metric_depth
+    from kinedepth_viz.core.pipeline import metric_depth
 
     session.reset()
     res = session.result(0, DisplayConfig(max_points=5_000, max_depth_m=20.0, hide_rel_floor=False))
@@ -359,7 +360,7 @@ DEMO = Path(__file__).resolve().parents[1] / "demo_data" / "panda_random"
 @pytest.fixture(scope="module")
 def sim_rec(tmp_path_factory) -> Path:
     """The first 12 frames of the simulator demo recording (its meta keeps the scenario, hence the table)."""
-    from kinedepth_viz.recording import Recording
+    from kinedepth_viz.io.recording.reader import Recording
 
     src = Recording.open(DEMO)
     out = tmp_path_factory.mktemp("app") / "sim12"
@@ -412,7 +413,7 @@ def test_rerun_with_plane_equals_stepping_frame_by_frame(sim_rec):
     from kinedepth_viz.app import EstimatorConfig, ReplaySession
     from kinedepth_viz.app.config import build_estimator
     from kinedepth_viz.app.tuning import Tuner
-    from kinedepth_viz.observations import ObservationSources, SupportPlane
+    from kinedepth_viz.observe.sources import ObservationSources, SupportPlane
 
     s = ReplaySession.open(sim_rec)
     tuner = Tuner(s)
@@ -472,7 +473,7 @@ def test_no_support_plane_is_not_offered_and_the_server_keeps_running(rec):
 def test_declared_support_plane_matches_the_ground_truth_plane(rec):
     """The synthetic recording's GT is the plane z = 0: a declared plane there gives its depth."""
     from kinedepth_viz.app import ReplaySession
-    from kinedepth_viz.observations import SupportPlane
+    from kinedepth_viz.observe.sources import SupportPlane
 
     s = ReplaySession.open(rec, support_plane=SupportPlane(0.0, (-0.3, 1.0, -0.6, 0.6)))
     try:
@@ -491,7 +492,7 @@ def test_declared_support_plane_matches_the_ground_truth_plane(rec):
 
 
 def test_serve_support_plane_argument():
-    from kinedepth_viz import cli
+    from kinedepth_viz.cli import main as cli
 
     args = cli.build_parser().parse_args(["serve", "--data", "x", "--support-plane", "0.1", "-0.3", "1", "-0.6", "0.6"])
     assert args.support_plane == [0.1, -0.3, 1.0, -0.6, 0.6]

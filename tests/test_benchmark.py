@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from kinedepth_viz.benchmark import METHODS, run_benchmark, run_trajectory
-from kinedepth_viz.cli import run as cli_run
-from kinedepth_viz.keypoints import RobotSurfaceSampler
-from kinedepth_viz.report import best_method, markdown_report, write_report
-from kinedepth_viz.robot import RobotModel
+from kinedepth_viz.cli.main import run as cli_run
+from kinedepth_viz.eval.benchmark import METHODS, run_benchmark, run_trajectory
+from kinedepth_viz.eval.report import best_method, markdown_report, write_report
+from kinedepth_viz.observe.keypoints import RobotSurfaceSampler
+from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.scenario import default_scenario
 
 SMALL = dict(frames=4, width=96, height=72)

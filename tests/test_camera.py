@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kinedepth_viz.camera import PinholeCamera
+from kinedepth_viz.core.camera import PinholeCamera
 
 
 def _camera() -> PinholeCamera:

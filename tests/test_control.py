@@ -1,4 +1,4 @@
-"""Tests of kinedepth_viz.control: LQR against the closed-form Riccati solution, differential IK
+"""Tests of kinedepth_viz.pickplace.control: LQR against the closed-form Riccati solution, differential IK
 against forward kinematics, and the paper's closed loop to a pixel goal with oracle depth."""
 
 from __future__ import annotations
@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.control import (
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.core.regressors import get_regressor
+from kinedepth_viz.pickplace.control import (
     DifferentialIK,
     LQRController,
     goal_from_pixel,
@@ -15,7 +16,6 @@ from kinedepth_viz.control import (
     solve_lqr,
     state_from_keypoint,
 )
-from kinedepth_viz.regressors import get_regressor
 
 
 def _closed_form_gain(q: float, r: float) -> float:
@@ -114,7 +114,7 @@ def test_goal_from_pixel_nan_for_non_positive_depth() -> None:
 # ----------------------------------------------------------------------------- differential IK
 @pytest.fixture(scope="module")
 def robot():
-    from kinedepth_viz.robot import RobotModel
+    from kinedepth_viz.robot.model import RobotModel
 
     return RobotModel.load()
 

@@ -11,8 +11,8 @@ import torch
 from filterpy.kalman import KalmanFilter
 from scipy import stats
 
-from kinedepth_viz.estimators import ESTIMATORS, kalman_update, make_estimator
-from kinedepth_viz.types import BetaEstimate, Observation
+from kinedepth_viz.core.estimators import ESTIMATORS, kalman_update, make_estimator
+from kinedepth_viz.core.types import BetaEstimate, Observation
 
 BETA = np.array([0.05, -0.4, 1.6])  # poly2 truth: Z in ~[0.6, 1.5] m for r in [0.5, 3]
 AFFINE = np.array([0.5, 0.3])  # inverse_affine truth: Z = 1 / (0.5 r + 0.3)
@@ -332,7 +332,7 @@ def test_hybrid_prior_is_lstm_mean_with_sigma_t() -> None:
 @pytest.mark.parametrize("name", list(ESTIMATORS))
 def test_public_call_shape(name: str) -> None:
     """The documented call: same Σ options for every estimator, then the map through the regressor."""
-    from kinedepth_viz.regressors import get_regressor
+    from kinedepth_viz.core.regressors import get_regressor
 
     kw = FAST_LSTM if name in ("lstm", "hybrid") else {}
     est = make_estimator(name, sigma0=1.0, sigma_t=0.5, sigma_o=0.03, **kw)
@@ -454,7 +454,7 @@ def test_disparity_kf_rejects_bad_options(bad: dict) -> None:
 
 def test_disparity_kf_defaults_unchanged_by_new_options() -> None:
     """Options off == the plain disparity KF (the base class's step with Σo / o⁴)."""
-    from kinedepth_viz.estimators import DisparityKalmanEstimator, KalmanEstimator
+    from kinedepth_viz.core.estimators import DisparityKalmanEstimator, KalmanEstimator
 
     a = make_estimator("kf_disparity", sigma_t=1e-3)
     b = make_estimator("kf_disparity", sigma_t=1e-3)

@@ -1,4 +1,4 @@
-"""Tests of kinedepth_viz.evaluation: metrics on hand-computed depth maps, oracles on exact models,
+"""Tests of kinedepth_viz.eval.recording_eval: metrics on hand-computed depth maps, oracles on exact models,
 and the recording-level ``eval`` / ``fit-table`` on a tiny simulated recording."""
 
 from __future__ import annotations
@@ -8,8 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.evaluation import (
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.core.regressors import get_regressor
+from kinedepth_viz.eval.recording_eval import (
     TaskRegion,
     fit_percent,
     keypoint_abs_errors,
@@ -19,7 +20,6 @@ from kinedepth_viz.evaluation import (
     sample_nearest,
     scene_abs_error,
 )
-from kinedepth_viz.regressors import get_regressor
 
 W, H = 40, 30
 
@@ -156,8 +156,8 @@ def tiny_recording(tmp_path_factory):
 
 
 def test_eval_cli_json_and_oracle_against_independent_fit(tiny_recording, tmp_path) -> None:
-    from kinedepth_viz.cli import run
-    from kinedepth_viz.recording import Recording
+    from kinedepth_viz.cli.main import run
+    from kinedepth_viz.io.recording.reader import Recording
 
     out = tmp_path / "eval.json"
     rc = run(["eval", "--data", str(tiny_recording), "--method", "kf", "lsq", "affine", "--json", str(out), "--no-progress"])
@@ -185,9 +185,9 @@ def test_eval_cli_json_and_oracle_against_independent_fit(tiny_recording, tmp_pa
 
 
 def test_fit_table_cli_nested_families_and_independent_r2(tiny_recording, tmp_path) -> None:
-    from kinedepth_viz.cli import run
-    from kinedepth_viz.evaluation import PAPER_FIT_FAMILIES
-    from kinedepth_viz.recording import Recording
+    from kinedepth_viz.cli.main import run
+    from kinedepth_viz.eval.recording_eval import PAPER_FIT_FAMILIES
+    from kinedepth_viz.io.recording.reader import Recording
 
     out = tmp_path / "fit.json"
     assert run(["fit-table", "--data", str(tiny_recording), "--json", str(out), "--no-progress", "--stride", "4"]) == 0
@@ -212,7 +212,7 @@ def test_fit_table_cli_nested_families_and_independent_r2(tiny_recording, tmp_pa
 
 
 def test_eval_cli_bad_input_one_line(tmp_path, capsys) -> None:
-    from kinedepth_viz.cli import run
+    from kinedepth_viz.cli.main import run
 
     rc = run(["eval", "--data", str(tmp_path / "missing"), "--json", str(tmp_path / "x.json")])
     err = capsys.readouterr().err.strip().splitlines()

@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from kinedepth_viz.cli import run
-from kinedepth_viz.recording import Recording
+from kinedepth_viz.cli.main import run
+from kinedepth_viz.io.recording.reader import Recording
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.mde_sim import MdeErrorParams
 from kinedepth_viz.sim.scenario import (

@@ -10,9 +10,10 @@ import pytest
 import trimesh
 from trimesh.ray.ray_triangle import RayMeshIntersector as NumpyIntersector
 
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.keypoints import KeypointProjector, sample_bilinear
-from kinedepth_viz.robot import DEFAULT_KEYPOINT_SPEC, RobotModel, load_keypoint_spec
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.observe.keypoints import KeypointProjector, sample_bilinear
+from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
+from kinedepth_viz.robot.model import RobotModel
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -122,7 +123,7 @@ def test_panda_surface_depth_matches_second_raycaster(panda) -> None:
 
 
 def test_projector_rejects_unknown_link(arm) -> None:
-    from kinedepth_viz.robot import KeypointSpec
+    from kinedepth_viz.robot.keypoint_spec import KeypointSpec
 
     robot, _ = arm
     with pytest.raises(ValueError, match="unknown link"):

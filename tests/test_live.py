@@ -17,10 +17,15 @@ import pytest
 onnx = pytest.importorskip("onnx")
 from onnx import helper, numpy_helper  # noqa: E402
 
-from kinedepth_viz.camera import PinholeCamera  # noqa: E402
-from kinedepth_viz.live import JointTrajectory, LiveSource, LiveSourceError, load_calibration  # noqa: E402
-from kinedepth_viz.mde import OnnxDepthModel  # noqa: E402
-from kinedepth_viz.robot import PANDA_HOME_Q  # noqa: E402
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.io.live import (
+    JointTrajectory,
+    LiveSource,
+    LiveSourceError,
+    load_calibration,
+)
+from kinedepth_viz.io.mde.onnx import OnnxDepthModel
+from kinedepth_viz.robot.model import PANDA_HOME_Q
 
 W, H, FPS, N = 64, 48, 10.0, 6
 MEAN = np.array([0.485, 0.456, 0.406])
@@ -108,7 +113,7 @@ def test_joint_file_interpolated_and_nan_frames_skipped(files, model, caplog) ->
     path.write_text("\n".join(rows) + "\n")
     traj = JointTrajectory.load(path)
     assert traj.joint_names == tuple(names)
-    with caplog.at_level(logging.WARNING, logger="kinedepth_viz.live"):
+    with caplog.at_level(logging.WARNING, logger="kinedepth_viz.io.live"):
         with LiveSource(files["video"], camera(), traj, model=model) as src:
             frames = list(src)
     assert src.frames_grabbed == N and src.frames_skipped == 2
@@ -197,7 +202,7 @@ def test_serve_live_headless_stops_cleanly(files, model) -> None:
 
 
 def test_serve_live_cli(files, capsys) -> None:
-    from kinedepth_viz.cli import run
+    from kinedepth_viz.cli.main import run
 
     cam = camera()
     calib = files["dir"] / "calib.json"

@@ -1,4 +1,4 @@
-"""Tests of the ONNX relative-depth path (kinedepth_viz.mde) on small models built here with onnx.helper.
+"""Tests of the ONNX relative-depth path (kinedepth_viz.io.mde.onnx) on small models built here with onnx.helper.
 
 Truth comes from elsewhere: hand-computed sizes and constant-colour values, a float64 re-implementation
 of the official preprocessing, a numpy evaluation of the same convolution, and torch's F.interpolate
@@ -16,8 +16,8 @@ import pytest
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
-from kinedepth_viz import mde  # noqa: E402
-from kinedepth_viz.mde import (  # noqa: E402
+from kinedepth_viz.io.mde import onnx as mde
+from kinedepth_viz.io.mde.onnx import (
     DepthCache,
     OnnxDepthModel,
     cached_relative_depth,
@@ -358,9 +358,9 @@ def test_sha256_of_file(models: dict[str, Path]) -> None:
 
 
 def test_recording_wiring(models: dict[str, Path], tmp_path: Path) -> None:
-    rec_mod = pytest.importorskip("kinedepth_viz.recording")
-    from kinedepth_viz.camera import PinholeCamera
-    from kinedepth_viz.types import Frame
+    rec_mod = pytest.importorskip("kinedepth_viz.io.recording.reader")
+    from kinedepth_viz.core.camera import PinholeCamera
+    from kinedepth_viz.core.types import Frame
 
     cam = PinholeCamera.look_at((1.0, 0.0, 0.5), (0.0, 0.0, 0.3), width=64, height=48, fx=60.0)
     meta = rec_mod.RecordingMeta(

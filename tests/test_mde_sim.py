@@ -8,8 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.sim.mde_sim import MdeErrorParams, SimulatedMde, _thin_parts, aligned_abs_rel
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.sim.mde_sim import (
+    MdeErrorParams,
+    SimulatedMde,
+    _thin_parts,
+    aligned_abs_rel,
+)
 
 # ----------------------------------------------------------------------------- analytic scene
 SEG_TABLE, SEG_WALL, SEG_FLOOR, SEG_GLASS, SEG_POLE = 1, 2, 3, 5, 7

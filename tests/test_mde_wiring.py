@@ -16,16 +16,17 @@ import pytest
 
 pytest.importorskip("onnx")
 
-from kinedepth_viz.camera import PinholeCamera  # noqa: E402
-from kinedepth_viz.cli import run  # noqa: E402
-from kinedepth_viz.evaluation import evaluate_recording  # noqa: E402
-from kinedepth_viz.live import RelativeDepthSource  # noqa: E402
-from kinedepth_viz.mde import OnnxDepthModel, default_cache_dir  # noqa: E402
-from kinedepth_viz.recording import Recording, RecordingMeta, RecordingWriter  # noqa: E402
-from kinedepth_viz.robot import DEFAULT_KEYPOINT_SPEC, PANDA_HOME_Q  # noqa: E402
-from kinedepth_viz.types import Frame  # noqa: E402
-
 from test_live import build_mean_model  # noqa: E402
+
+from kinedepth_viz.cli.main import run
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.core.types import Frame
+from kinedepth_viz.eval.recording_eval import evaluate_recording
+from kinedepth_viz.io.live import RelativeDepthSource
+from kinedepth_viz.io.mde.onnx import OnnxDepthModel, default_cache_dir
+from kinedepth_viz.io.recording.reader import Recording, RecordingMeta, RecordingWriter
+from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
+from kinedepth_viz.robot.model import PANDA_HOME_Q
 
 JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",)
 N, W, H = 5, 80, 60
@@ -167,7 +168,7 @@ def test_replay_session_overrides_stored_depth(setup) -> None:
 
 
 def test_fit_table_cli_on_rgb_only_equals_stored_depth(setup, capsys) -> None:
-    from kinedepth_viz.evaluation import fit_table
+    from kinedepth_viz.eval.recording_eval import fit_table
 
     rec, d = setup["rgb_only"], setup["d"]
     before = tree_hash(rec)

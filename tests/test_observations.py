@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 from test_app_headless import make_recording
 
-from kinedepth_viz.cli import run
-from kinedepth_viz.evaluation import evaluate_recording
-from kinedepth_viz.observations import ObservationSources, SupportPlane
-from kinedepth_viz.recording import Recording
-from kinedepth_viz.robot import RobotModel, load_keypoint_spec
+from kinedepth_viz.cli.main import run
+from kinedepth_viz.eval.recording_eval import evaluate_recording
+from kinedepth_viz.io.recording.reader import Recording
+from kinedepth_viz.observe.sources import ObservationSources, SupportPlane
+from kinedepth_viz.robot.keypoint_spec import load_keypoint_spec
+from kinedepth_viz.robot.model import RobotModel
 
 PLANE = SupportPlane(0.0, (-0.6, 1.2, -0.9, 0.9))
 
@@ -29,7 +30,7 @@ def plane_rec(tmp_path_factory):
 def test_plane_observations_are_the_recorded_plane_depth(plane_rec) -> None:
     rec = Recording.open(plane_rec)
     robot = RobotModel.load()
-    from kinedepth_viz.robot import DEFAULT_KEYPOINT_SPEC
+    from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 
     spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=robot.link_names)
     obs = ObservationSources(robot, spec, {"keypoints+plane"}, plane=PLANE).observe(rec[0].q, rec[0].camera, rec[0].depth_rel)

@@ -10,11 +10,17 @@ import math
 import numpy as np
 import pytest
 
-from kinedepth_viz import pickplace_episode
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.cli import run as cli_run
-from kinedepth_viz.pickplace import TaskConfig, _Episode, placement_visible, run_trial, trial_placements
-from kinedepth_viz.pickplace_task import (
+from kinedepth_viz.cli.main import run as cli_run
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.pickplace import episode as pickplace_episode
+from kinedepth_viz.pickplace.run import (
+    TaskConfig,
+    _Episode,
+    placement_visible,
+    run_trial,
+    trial_placements,
+)
+from kinedepth_viz.pickplace.task import (
     TIP_BELOW_TCP_M,
     axis_point_behind_surface,
     classify,
@@ -198,7 +204,7 @@ def test_method_suffix_selects_final_approach() -> None:
     assert _episode("oracle+table").cfg.final_approach == "image_table"
     assert _episode("oracle").cfg.final_approach == "cartesian"
     with pytest.raises(ValueError, match="unknown method"):
-        from kinedepth_viz.pickplace import run_pick_place
+        from kinedepth_viz.pickplace.run import run_pick_place
 
         run_pick_place(trials=1, methods=["oracle+nope"], progress=False)
 
@@ -206,8 +212,8 @@ def test_method_suffix_selects_final_approach() -> None:
 def test_plane_preset_observes_the_table_plane_in_the_loop() -> None:
     """A support-plane preset gets its plane samples in pick-and-place too (not the keypoints alone), and
     their depths are the rendered table's where the table is what the pixel shows."""
-    from kinedepth_viz.evaluation import sample_nearest
-    from kinedepth_viz.observations import PLANE_SAMPLER_OPTIONS
+    from kinedepth_viz.eval.recording_eval import sample_nearest
+    from kinedepth_viz.observe.sources import PLANE_SAMPLER_OPTIONS
 
     ep = _episode("kf_disparity_kp_plane")
     assert ep.obs_kind == "keypoints+plane"  # what _frame feeds the estimator
@@ -296,7 +302,7 @@ def test_image_table_goal_and_pixel_servo_converges() -> None:
     g = ep._goal_image(0.0)
     np.testing.assert_allclose(g, target, atol=1e-9)  # the ray meets the table plane, slid to the floor
     np.testing.assert_allclose(ep.camera.project(g[None])[0][0], ep.marker_px, atol=1e-6)
-    from kinedepth_viz.control import DifferentialIK
+    from kinedepth_viz.pickplace.control import DifferentialIK
 
     z = np.array([0.0, 0.0, -1.0])
     x = T0[:3, 0] - (T0[:3, 0] @ z) * z
@@ -324,7 +330,7 @@ def test_cup_axis_on_table_from_a_rendered_silhouette() -> None:
     """Hand-made placing geometry: a cylinder of radius R standing on z = 0, rasterised analytically
     (a pixel is the cup's where its ray hits the solid cylinder below its height); the bottom-contour
     fit on the table plane recovers the axis to ~1 px at the table (no depth used)."""
-    from kinedepth_viz.pickplace_task import cup_axis_on_table
+    from kinedepth_viz.pickplace.task import cup_axis_on_table
 
     cam = PinholeCamera.look_at([1.5, 0.6, 1.0], [0.5, 0.0, 0.0], width=320, height=240, fx=260.0)
     axis, R, H = np.array([0.55, -0.1]), 0.045, 0.10
@@ -360,7 +366,7 @@ def test_oracle_closed_loop_with_image_place() -> None:
 def test_marker_yaw_on_table_from_pixels_and_the_known_table() -> None:
     """The marker's yaw from its pixels cast onto the known axis-height plane (no depth) matches the
     simulator's marker axis within 2 deg on a rendered frame; the suffix +tablecup selects it."""
-    from kinedepth_viz.pickplace_task import marker_yaw_on_table
+    from kinedepth_viz.pickplace.task import marker_yaw_on_table
 
     for k in (0, 1):  # two placements (easy, intermediate)
         placement, mde_seed = trial_placements(k + 1, 0)[k]

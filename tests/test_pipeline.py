@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from kinedepth_viz.estimators import make_estimator
-from kinedepth_viz.pipeline import DepthPipeline, PipelineResult, metric_depth, variance_polynomial
-from kinedepth_viz.regressors import REGRESSORS, get_regressor
-from kinedepth_viz.types import BetaEstimate, Observation
-
 from regressor_cases import KNOWN_BETAS
+
+from kinedepth_viz.core.estimators import make_estimator
+from kinedepth_viz.core.pipeline import (
+    DepthPipeline,
+    PipelineResult,
+    metric_depth,
+    variance_polynomial,
+)
+from kinedepth_viz.core.regressors import REGRESSORS, get_regressor
+from kinedepth_viz.core.types import BetaEstimate, Observation
 
 BETAS = KNOWN_BETAS
 
@@ -107,7 +111,7 @@ def test_pipeline_end_to_end_recovers_metric_depth() -> None:
 
 
 def test_oracle_recovers_the_generating_model() -> None:
-    from kinedepth_viz.estimators import oracle_estimate
+    from kinedepth_viz.core.estimators import oracle_estimate
 
     rng = np.random.default_rng(5)
     rel = rng.uniform(0.5, 3.0, (40, 50))

@@ -27,7 +27,7 @@ def test_readme_snippet_recovers_metric_depth() -> None:
 
 def test_core_does_not_import_viser_or_simulator() -> None:
     code = (
-        "import sys, kinedepth_viz, kinedepth_viz.robot, kinedepth_viz.keypoints, kinedepth_viz.recording;"
+        "import sys, kinedepth_viz, kinedepth_viz.robot.model, kinedepth_viz.observe.keypoints, kinedepth_viz.io.recording.reader;"
         "bad = [m for m in sys.modules if m.startswith(('viser', 'kinedepth_viz.sim', 'kinedepth_viz.app'))];"
         "print(','.join(bad))"
     )

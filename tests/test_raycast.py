@@ -8,9 +8,14 @@ import pytest
 import trimesh
 from trimesh.ray.ray_triangle import RayMeshIntersector as NumpyIntersector
 
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
-from kinedepth_viz.robot import RobotModel
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.robot.model import RobotModel
+from kinedepth_viz.robot.raycast import (
+    MeshScene,
+    add_robot,
+    robot_seg_ids,
+    update_robot,
+)
 
 
 def _T(xyz, rpy=(0.0, 0.0, 0.0)) -> np.ndarray:

@@ -15,8 +15,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.recording import (
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.core.types import Frame
+from kinedepth_viz.io.recording.reader import (
     FORMAT_VERSION,
     Recording,
     RecordingError,
@@ -28,7 +29,6 @@ from kinedepth_viz.recording import (
     camera_from_json,
     camera_to_json,
 )
-from kinedepth_viz.types import Frame
 
 W, H, J = 32, 24, 3
 CAM = PinholeCamera.look_at([1.2, -0.4, 0.9], [0.0, 0.0, 0.3], width=W, height=H, fx=30.0, cx=15.3, cy=11.7)

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from kinedepth_viz.cli import run
-from kinedepth_viz.pickplace_report import best_by_variant, markdown_pickplace
+from kinedepth_viz.cli.main import run
+from kinedepth_viz.pickplace.report import best_by_variant, markdown_pickplace
 from kinedepth_viz.results import run_results, write_results_page
 
 
@@ -108,7 +108,7 @@ def test_results_reuse_errors_and_cli(tmp_path, pick_result: dict) -> None:
 
 def test_figure_methods_and_targets_separate_extra_assumptions() -> None:
     """The best method overall and the best one with only the paper's knowledge are both named."""
-    from kinedepth_viz.report import _target_lines, figure_methods
+    from kinedepth_viz.eval.report import _target_lines, figure_methods
 
     def m(e: float, oracle: bool = False) -> dict:
         return {"scene_error_m": e, "oracle": oracle}

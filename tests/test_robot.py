@@ -7,13 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinedepth_viz.robot import (
+from kinedepth_viz.robot.keypoint_spec import (
     DEFAULT_KEYPOINT_SPEC,
-    PANDA_HOME_Q,
     KeypointSpec,
-    RobotModel,
     load_keypoint_spec,
 )
+from kinedepth_viz.robot.model import PANDA_HOME_Q, RobotModel
 
 ROOT = Path(__file__).resolve().parent.parent
 TEST_ARM = ROOT / "urdf" / "test_arm.urdf"

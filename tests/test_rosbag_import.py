@@ -15,9 +15,9 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
-from kinedepth_viz.cli import run
-from kinedepth_viz.recording import Recording
-from kinedepth_viz.rosbag_import import (
+from kinedepth_viz.cli.main import run
+from kinedepth_viz.io.recording.reader import Recording
+from kinedepth_viz.io.rosbag import (
     RosbagImportError,
     import_rosbag,
     interpolate_joints,

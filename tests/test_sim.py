@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from kinedepth_viz.robot import RobotModel
+from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.render import Renderer
 from kinedepth_viz.sim.scenario import ObjectSpec, default_scenario, parse_scenario
 from kinedepth_viz.sim.scene import SimScene, object_mesh

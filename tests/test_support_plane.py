@@ -7,14 +7,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinedepth_viz.benchmark import METHODS, run_trajectory
-from kinedepth_viz.camera import PinholeCamera
-from kinedepth_viz.metrics import sample_nearest
-from kinedepth_viz.robot import RobotModel
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.core.types import Observation
+from kinedepth_viz.eval.benchmark import METHODS, run_trajectory
+from kinedepth_viz.eval.metrics import sample_nearest
+from kinedepth_viz.observe.support_plane import (
+    SupportPlaneSampler,
+    concat_observations,
+    plane_depth,
+    robust_plane_inliers,
+)
+from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides
-from kinedepth_viz.support_plane import SupportPlaneSampler, concat_observations, plane_depth, robust_plane_inliers
-from kinedepth_viz.types import Observation
 
 
 def _down_camera(height_m: float) -> PinholeCamera:

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from kinedepth_viz.keypoints import KeypointProjector, sample_bilinear
-from kinedepth_viz.tracking import LKKeypointTracker, RefinedKeypointProjector
+from kinedepth_viz.observe.keypoints import KeypointProjector, sample_bilinear
+from kinedepth_viz.observe.tracking import LKKeypointTracker, RefinedKeypointProjector
 
 W, H = 320, 240
 PTS = np.array([[100.0, 100.0], [160.5, 120.25], [200.0, 80.0], [60.0, 180.0]])
@@ -166,7 +166,7 @@ def test_bad_arguments() -> None:
 
 @pytest.fixture(scope="module")
 def sim_frames():
-    from kinedepth_viz.robot import load_keypoint_spec
+    from kinedepth_viz.robot.keypoint_spec import load_keypoint_spec
     from kinedepth_viz.sim.generate import Simulation
     from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 

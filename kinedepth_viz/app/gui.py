@@ -13,7 +13,15 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from .config import COLOR_MODES, LOG10_RANGES, MAX_DEPTH_RANGE_M, METHODS, REGRESSOR_FAMILIES, TAU_RANGE, EstimatorConfig
+from .config import (
+    COLOR_MODES,
+    LOG10_RANGES,
+    MAX_DEPTH_RANGE_M,
+    METHODS,
+    REGRESSOR_FAMILIES,
+    TAU_RANGE,
+    EstimatorConfig,
+)
 from .plane_obs import NO_PLANE_MESSAGE
 from .session import ReplaySession
 from .state import AppState

@@ -17,7 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..types import BetaEstimate, Frame
+from ..core.types import BetaEstimate, Frame
 from .config import DisplayConfig, EstimatorConfig
 from .session import FrameCache, FrameResult, ReplaySession, SessionError, _one_line
 
@@ -63,8 +63,9 @@ class LiveSession(ReplaySession):
         Raises:
             SessionError: robot or keypoint spec unusable (one line).
         """
-        from ..keypoints import KeypointProjector
-        from ..robot import DEFAULT_KEYPOINT_SPEC, RobotModel, load_keypoint_spec
+        from ..observe.keypoints import KeypointProjector
+        from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
+        from ..robot.model import RobotModel
 
         if first.depth_rel is None:
             raise SessionError("live frames need depth_rel (give the source a model)")
@@ -225,7 +226,7 @@ def serve_live(source: Any, *, method: str = "kf", host: str = "127.0.0.1", port
     """Serve the app on a live source until Ctrl-C, the end of the source, or ``max_frames``.
 
     Args:
-        source: anything with ``read() -> Frame | None`` and ``meta`` (``kinedepth_viz.live.LiveSource``);
+        source: anything with ``read() -> Frame | None`` and ``meta`` (``kinedepth_viz.io.live.LiveSource``);
             closed at the end if it has ``close()``.
         method: estimator name (``app.config.METHODS``).
         robot, keypoints: the robot ("panda" or a URDF path) and its keypoint spec TOML.

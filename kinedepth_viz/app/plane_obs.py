@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from ..observations import SupportPlane
-from ..types import Observation
+from ..core.types import Observation
+from ..observe.sources import SupportPlane
 
 log = logging.getLogger(__name__)
 

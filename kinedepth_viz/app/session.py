@@ -21,17 +21,22 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..evaluation import TaskRegion, sample_nearest
-from ..support_plane import concat_observations
-from ..types import BetaEstimate, Frame, Observation
+from ..core.types import BetaEstimate, Frame, Observation
+from ..eval.recording_eval import TaskRegion, sample_nearest
+from ..observe.support_plane import concat_observations
 from . import views
 from .config import DisplayConfig, EstimatorConfig, build_estimator
-from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations, recording_plane
 from .pixels import REL_FLOOR_FRACTION as REL_FLOOR_FRACTION
 from .pixels import RayGrid as RayGrid
 from .pixels import keypoint_error as keypoint_error
 from .pixels import region_samples as region_samples
 from .pixels import rel_above_floor as rel_above_floor
+from .plane_obs import (
+    NO_PLANE_MESSAGE,
+    PlaneObservations,
+    check_observations,
+    recording_plane,
+)
 
 log = logging.getLogger(__name__)
 
@@ -162,9 +167,10 @@ class ReplaySession:
         Raises:
             SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
         """
-        from ..keypoints import KeypointProjector
-        from ..recording import Recording
-        from ..robot import RobotModel, load_keypoint_spec
+        from ..io.recording.reader import Recording
+        from ..observe.keypoints import KeypointProjector
+        from ..robot.keypoint_spec import load_keypoint_spec
+        from ..robot.model import RobotModel
 
         path = Path(path)
         if source is None and not path.exists():
@@ -446,7 +452,7 @@ class ReplaySession:
 
 def _metric(rel: np.ndarray, estimate: BetaEstimate | None) -> tuple[np.ndarray, np.ndarray]:
     """(depth_m, sigma_m) float32 maps of ``rel`` (NaN everywhere without an estimate)."""
-    from ..pipeline import metric_depth
+    from ..core.pipeline import metric_depth
 
     if estimate is None:
         nan = np.full(rel.shape, np.nan, np.float32)

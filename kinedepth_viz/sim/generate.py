@@ -3,8 +3,8 @@
 :class:`Simulation` is the simulator's FrameSource: it renders each frame of the scenario's
 trajectory (``render.Renderer``), runs the simulated monocular depth model on the ground truth
 (``mde_sim.SimulatedMde``, which sees through transparent and reflective objects: it gets their
-mask and the depth behind them) and yields :class:`~kinedepth_viz.types.Frame` objects.
-:func:`generate` writes them with :class:`~kinedepth_viz.recording.RecordingWriter`, storing the
+mask and the depth behind them) and yields :class:`~kinedepth_viz.core.types.Frame` objects.
+:func:`generate` writes them with :class:`~kinedepth_viz.io.recording.reader.RecordingWriter`, storing the
 scenario text, the keypoint spec text and the command in the metadata, so a recording is
 self-contained and reproducible.
 """
@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..recording import RecordingMeta, RecordingWriter
-from ..robot import DEFAULT_KEYPOINT_SPEC, RobotModel
-from ..types import Frame
+from ..core.types import Frame
+from ..io.recording.reader import RecordingMeta, RecordingWriter
+from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
+from ..robot.model import RobotModel
 from .mde_sim import SimulatedMde
 from .render import Renderer
 from .scenario import Scenario

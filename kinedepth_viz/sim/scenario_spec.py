@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..camera import PinholeCamera
+from ..core.camera import PinholeCamera
 from .mde_sim import MdeErrorParams
 
 ObjectKind = Literal["box", "cylinder", "cup", "sphere"]

@@ -1,6 +1,6 @@
 """The simulated workspace: the robot on a table with a cup, a marker and clutter.
 
-Builds a :class:`~kinedepth_viz.raycast.MeshScene` (exact embree ray casting) from a
+Builds a :class:`~kinedepth_viz.robot.raycast.MeshScene` (exact embree ray casting) from a
 :class:`~kinedepth_viz.sim.scenario.Scenario`: one part per robot link (posed by FK), the table
 (a box whose top face is z = ``table.top_z``) and one part per object, made from trimesh
 primitives (box, cylinder, sphere; a cup is an annulus with a bottom disc). Segmentation ids:
@@ -17,9 +17,9 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from ..camera import PinholeCamera
-from ..raycast import MeshScene, add_robot, robot_seg_ids, update_robot
-from ..robot import RobotModel
+from ..core.camera import PinholeCamera
+from ..robot.model import RobotModel
+from ..robot.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
 from .scenario import ObjectSpec, Scenario
 
 # Panda-like palette for meshes without colours (the collision meshes): white links, light grey

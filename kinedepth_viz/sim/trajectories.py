@@ -11,7 +11,7 @@ Pick-and-place: keyframes home -> above the pick object -> down -> close -> lift
 place object -> open, each solved with a small damped-least-squares IK on the hand TCP pose (FK
 from the robot model, finite-difference Jacobian) and joined by min-jerk segments in joint
 space. This is an open-loop, ground-truth approach path; the closed-loop LQR controller of the
-paper lives in ``kinedepth_viz.control``. The picked object is attached to the TCP from the
+paper lives in ``kinedepth_viz.pickplace.control``. The picked object is attached to the TCP from the
 grasp on, so its pose moves with the hand. Self-collision is not checked.
 """
 
@@ -21,8 +21,8 @@ import dataclasses
 
 import numpy as np
 
-from ..camera import PinholeCamera
-from ..robot import RobotModel
+from ..core.camera import PinholeCamera
+from ..robot.model import RobotModel
 from .scenario import Scenario, TrajectorySpec
 
 _MIN_JERK = (10.0, -15.0, 6.0)

@@ -1,0 +1,4 @@
+"""The kinedepth-viz command line: one module per subcommand and the shared flags.
+
+See docs/architecture.md for the data flow and the import rules.
+"""

@@ -1,0 +1,286 @@
+"""The paper's evaluations on a recording: the trajectory table and the curve-fit table.
+
+``evaluate_recording`` runs estimators and oracles over a recording in one pass (the CLI's
+``eval``, paper Table "traj_comparison"); ``fit_table`` reproduces the paper's curve-fit table
+(the CLI's ``fit-table``); ``write_json`` stores either result.
+
+The metrics they score with (keypoint error, task-space scene error, ``TaskRegion``, the
+oracles, fit percentage) are defined in ``metrics`` and re-exported here, so
+``from kinedepth_viz.eval.recording_eval import TaskRegion`` keeps working.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.regressors import get_regressor
+from .metrics import (
+    ORACLES,
+    TaskRegion,
+    _region_samples,
+    fit_percent,
+    keypoint_abs_errors,
+    oracle_beta,
+    oracle_depth,
+    r_squared,
+    sample_nearest,
+    scene_abs_error,
+)
+
+__all__ = [
+    "DEFAULT_METHODS",
+    "ORACLES",
+    "PAPER_FIT_FAMILIES",
+    "TaskRegion",
+    "evaluate_recording",
+    "fit_percent",
+    "fit_table",
+    "keypoint_abs_errors",
+    "oracle_beta",
+    "oracle_depth",
+    "r_squared",
+    "sample_nearest",
+    "scene_abs_error",
+    "write_json",
+]
+
+PAPER_FIT_FAMILIES: tuple[str, ...] = ("gaussian", "log", "power", "rational", "linear", "poly2")
+"""The six regressor families of the paper's curve-fit table, in its row order."""
+
+
+# ------------------------------------------------------------------------------- recordings
+DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine")
+"""Estimators ``evaluate_recording`` runs when none are named (the oracles are added to them)."""
+
+
+def _json_float(x: float) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+def _open_for_eval(data: str | Path, *, need_gt: bool = True, source: Any | None = None):  # -> (Recording, robot, spec)
+    from ..io.recording.reader import Recording
+    from ..robot.keypoint_spec import load_keypoint_spec
+    from ..robot.model import RobotModel
+
+    rec = Recording.open(data) if source is None else source
+    if not rec.meta.has_rel:
+        raise ValueError(f"{data}: recording has no relative depth (needed to evaluate)")
+    if need_gt and not rec.meta.has_gt:
+        raise ValueError(f"{data}: recording has no ground-truth depth (needed to evaluate)")
+    robot = RobotModel.load(None if rec.meta.robot in ("", "panda") else rec.meta.robot)
+    # The spec travels inside the recording as TOML text; the loader reads files.
+    with tempfile.TemporaryDirectory() as tmp:
+        spec_path = Path(tmp) / "keypoints.toml"
+        spec_path.write_text(rec.meta.keypoints_toml)
+        spec = load_keypoint_spec(spec_path, link_names=robot.link_names)
+    return rec, robot, spec
+
+
+def _frame_range(n: int, skip_frames: int, max_frames: int | None) -> range:
+    if skip_frames < 0 or (max_frames is not None and max_frames <= 0):
+        raise ValueError(f"skip_frames must be >= 0 and max_frames > 0, got {skip_frames}, {max_frames}")
+    stop = n if max_frames is None else min(n, max_frames)
+    return range(0, stop)
+
+
+def evaluate_recording(
+    data: str | Path,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    *,
+    oracles: bool = True,
+    region: TaskRegion | None = None,
+    max_frames: int | None = None,
+    skip_frames: int = 0,
+    progress: bool = False,
+    source: Any | None = None,
+    support_plane: Any | None = None,
+) -> dict[str, Any]:
+    """Keypoint and scene errors of each method over a recording (paper Table traj_comparison).
+
+    Every estimator starts from ``reset()`` at frame 0 and steps through the frames in order; all
+    methods share one pass over the frames. Frames before ``skip_frames`` are stepped but not
+    scored (the warm-up of the online estimators).
+
+    Args:
+        data: recording folder (needs relative and GT depth).
+        methods: estimator names for ``estimators.make_estimator`` (paper defaults) or presets of
+            ``benchmark.METHODS`` (e.g. "kf_disparity_slow", "kf_disparity_surface").
+        oracles: also score ``oracle_poly2`` and ``oracle_affine`` (see the ``metrics`` module docstring).
+        region: task-space box of the scene error (default ``TaskRegion()``).
+        max_frames: use only the first ``max_frames`` frames.
+        skip_frames: unscored leading frames.
+        progress: show a tqdm bar on stderr.
+        support_plane: the ``observations.SupportPlane`` of the ``*_plane`` presets; default: the table
+            of the recording's scenario (a simulator recording; a real one must declare it).
+        source: frames to use instead of ``Recording.open(data)`` (same ``len``/``[i]``/``meta``),
+            e.g. ``live.RelativeDepthSource`` adding model relative depth; ``data`` is then only a label.
+
+    Returns:
+        JSON-ready dict ``{"frames", "scored_frames", "keypoint_names", "region", "methods": {name:
+        {"keypoint_error_m": [M], "keypoint_error_std_m": [M], "keypoint_frames": [M],
+        "scene_error_m", "scene_error_std_m", "scene_coverage", "final_beta", "ms_per_frame"}}}``
+        with means (std) over the scored frames; null where a keypoint was never visible.
+    """
+    from tqdm import tqdm
+
+    from ..core.pipeline import metric_depth
+    from ..observe.sources import ObservationSources, SupportPlane
+    from .benchmark import make_method
+
+    region = TaskRegion() if region is None else region
+    methods = list(dict.fromkeys(methods))
+    for m in methods:
+        if m in ORACLES:
+            raise ValueError(f"{m!r} is an oracle; it is included unless oracles=False")
+    made = {m: make_method(m) for m in methods}  # ValueError names an unknown method
+    estimators = {m: est for m, (est, _) in made.items()}
+    observed_by = {m: obs_source for m, (_, obs_source) in made.items()}
+    rec, robot, spec = _open_for_eval(data, source=source)
+    if support_plane is None and any("plane" in s for s in observed_by.values()):
+        support_plane = SupportPlane.from_scenario_toml(rec.meta.scenario_toml, source=str(data))
+    observer = ObservationSources(robot, spec, set(observed_by.values()), plane=support_plane)
+    names = methods + (list(ORACLES) if oracles else [])
+    kp_err: dict[str, list[np.ndarray]] = {m: [] for m in names}
+    scene: dict[str, list[float]] = {m: [] for m in names}
+    cover: dict[str, list[float]] = {m: [] for m in names}
+    seconds = {m: 0.0 for m in names}
+    final_beta: dict[str, list[float]] = {}
+    for est in estimators.values():
+        est.reset()
+    frames = _frame_range(len(rec), skip_frames, max_frames)
+    for i in tqdm(frames, desc="eval", unit="frame", disable=not progress):
+        frame = rec[i]
+        sources = observer.observe(frame.q, frame.camera, frame.depth_rel)
+        obs = sources["keypoints"]
+        scored = i >= skip_frames
+        mask = region.mask(frame.camera, frame.depth_gt_m) if scored else None
+        preds: dict[str, np.ndarray] = {}
+        for m, est in estimators.items():
+            t0 = time.perf_counter()
+            estimate = est.step(sources[observed_by[m]])
+            depth_m, _ = metric_depth(frame.depth_rel, estimate)
+            seconds[m] += time.perf_counter() - t0
+            preds[m] = depth_m
+            final_beta[m] = [float(b) for b in estimate.mean]
+        if not scored:
+            continue
+        if oracles:
+            for m, family in ORACLES.items():
+                t0 = time.perf_counter()
+                try:
+                    preds[m], beta = oracle_depth(frame.depth_rel, frame.depth_gt_m, mask, family)
+                    final_beta[m] = [float(b) for b in beta]
+                except ValueError:  # an empty region: nothing to fit
+                    preds[m] = np.full(frame.depth_rel.shape, np.nan)
+                seconds[m] += time.perf_counter() - t0
+        for m in names:
+            kp_err[m].append(keypoint_abs_errors(preds[m], frame.depth_gt_m, obs.uv_px, obs.visible))
+            mae, cov = scene_abs_error(preds[m], frame.depth_gt_m, mask)
+            scene[m].append(mae)
+            cover[m].append(cov)
+    n_scored = max(0, len(frames) - skip_frames)
+    out_methods: dict[str, Any] = {}
+    for m in names:
+        errs = np.array(kp_err[m]).reshape(-1, len(spec))
+        s = np.array(scene[m], dtype=np.float64)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns -> NaN, reported as null
+            kp_mean, kp_std = np.nanmean(errs, axis=0), np.nanstd(errs, axis=0)
+            out_methods[m] = {
+                "keypoint_error_m": [_json_float(x) for x in kp_mean],
+                "keypoint_error_std_m": [_json_float(x) for x in kp_std],
+                "keypoint_frames": [int(x) for x in np.isfinite(errs).sum(axis=0)],
+                "scene_error_m": _json_float(float(np.nanmean(s))) if s.size else None,
+                "scene_error_std_m": _json_float(float(np.nanstd(s))) if s.size else None,
+                "scene_coverage": _json_float(float(np.mean(cover[m]))) if cover[m] else None,
+                "final_beta": final_beta.get(m),
+                "ms_per_frame": 1000.0 * seconds[m] / max(1, len(frames) if m in estimators else n_scored),
+            }
+    return {
+        "data": str(data),
+        "frames": len(frames),
+        "scored_frames": n_scored,
+        "keypoint_names": [k.name for k in spec],
+        "region": {"lower_base": list(region.lower_base), "upper_base": list(region.upper_base)},
+        "methods": out_methods,
+    }
+
+
+def fit_table(
+    data: str | Path,
+    families: Sequence[str] = PAPER_FIT_FAMILIES + ("inverse_affine",),
+    *,
+    region: TaskRegion | None = None,
+    stride: int = 4,
+    max_samples: int = 200_000,
+    max_frames: int | None = None,
+    seed: int = 0,
+    progress: bool = False,
+    source: Any | None = None,
+) -> dict[str, Any]:
+    """The paper's curve-fit table: fit% = 100 R² of Z_gt predicted from r by each family.
+
+    Samples are the region's pixels (``TaskRegion``) of every ``stride``-th row and column.
+    ``fit_percent`` pools all frames into one fit, as the paper fits "data collected from our
+    experiments" (a random subset of ``max_samples`` if more, drawn with ``seed``);
+    ``fit_percent_per_frame`` is the mean over frames of a fit to each frame alone, which is what
+    an online estimator faces, since the depth model's scale and shift change between frames.
+
+    ``source``: a frame source used instead of opening ``data`` (e.g. ``live.RelativeDepthSource``
+    with an ONNX model's relative depth).
+
+    Returns:
+        JSON-ready ``{"frames", "samples", "families": {name: {"fit_percent",
+        "fit_percent_per_frame", "beta", "in_paper"}}}``.
+    """
+    from tqdm import tqdm
+
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    for f in families:
+        get_regressor(f)  # ValueError names an unknown family before any work
+    region = TaskRegion() if region is None else region
+    rec, _, _ = _open_for_eval(data, source=source)
+    rels, gts = [], []
+    per_frame: dict[str, list[float]] = {f: [] for f in families}
+    frames = _frame_range(len(rec), 0, max_frames)
+    for i in tqdm(frames, desc="fit-table", unit="frame", disable=not progress):
+        frame = rec[i]
+        mask = region.mask(frame.camera, frame.depth_gt_m)
+        r, z = _region_samples(frame.depth_rel[::stride, ::stride], frame.depth_gt_m[::stride, ::stride], mask[::stride, ::stride])
+        rels.append(r)
+        gts.append(z)
+        for f in families:
+            per_frame[f].append(fit_percent(r, z, f)[0])
+    r_all, z_all = np.concatenate(rels), np.concatenate(gts)
+    if r_all.size > max_samples:
+        keep = np.random.default_rng(seed).choice(r_all.size, size=max_samples, replace=False)
+        r_all, z_all = r_all[keep], z_all[keep]
+    table: dict[str, Any] = {}
+    for f in families:
+        pct, beta = fit_percent(r_all, z_all, f)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            pf = float(np.nanmean(per_frame[f])) if per_frame[f] else float("nan")
+        table[f] = {
+            "fit_percent": _json_float(pct),
+            "fit_percent_per_frame": _json_float(pf),
+            "beta": [_json_float(b) for b in beta],
+            "in_paper": f in PAPER_FIT_FAMILIES,
+        }
+    return {"data": str(data), "frames": len(frames), "samples": int(r_all.size), "stride": stride, "families": table}
+
+
+def write_json(obj: dict[str, Any], path: str | Path) -> None:
+    """Write a result dict as JSON (strict: no NaN; parent folders created)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")

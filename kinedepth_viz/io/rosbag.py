@@ -1,0 +1,467 @@
+"""ROS bag -> recording: turn a real robot's camera and joint-state log into a replayable recording.
+
+Reads ROS1 ``.bag`` files and ROS2 bags (a folder with ``metadata.yaml`` and ``.db3``/``.mcap``
+files, or one of those files) with ``rosbags``' ``AnyReader``; no ROS installation is needed. The
+result is an RGB-only recording (``has_rel``, ``has_gt``, ``has_seg`` all False): relative depth is
+computed later (``mde.recording_relative_depth``), there is no ground truth.
+
+Messages used:
+
+- images: ``sensor_msgs/Image`` (encodings rgb8, bgr8, mono8, rgba8, bgra8) or
+  ``sensor_msgs/CompressedImage`` (whatever ``cv2.imdecode`` reads: jpeg, png, ...);
+- joints: ``sensor_msgs/JointState`` (``name`` + ``position``; messages may carry any subset of
+  the joints, e.g. arm and gripper published separately on one topic);
+- intrinsics: ``sensor_msgs/CameraInfo`` (the first message; ``K``/``k``, ``width``, ``height``,
+  ``D``/``d`` and ``distortion_model``).
+
+Time: a message's time is its ``header.stamp``, or the bag's receive time where the stamp is zero.
+Each image gets the joint angles linearly interpolated at its time, per joint, from that joint's
+own samples. Images before the last joint's first sample or after the first joint's last sample
+(no interpolation possible) are dropped and counted. Frame ``t`` is relative to the first kept image.
+The recording's nominal fps is 1 / median spacing of the kept image stamps.
+
+Distortion: a CameraInfo with non-zero ``D`` is *undistorted* by default (``cv2`` remap onto the
+same ``K`` and size, ``plumb_bob``/``rational_polynomial``/``equidistant``), because everything
+downstream assumes an ideal pinhole (``PinholeCamera``); corners of a strongly barrel-distorted
+image come out black. ``distortion="ignore"`` keeps the raw pixels and adds a note instead.
+
+The extrinsics file (``--extrinsics``), TOML (``.toml``) or JSON (any other suffix)::
+
+    # T_cam_base: 4x4 rigid transform mapping robot-base coordinates into the OpenCV camera
+    # frame (x right, y down, z forward), metres. Alternatively T_base_cam (the camera's pose in
+    # the base frame, e.g. from a hand-eye calibration); exactly one of the two.
+    T_cam_base = [[1, 0, 0, 0], [0, -1, 0, 0.2], [0, 0, -1, 1.5], [0, 0, 0, 1]]
+    # Optional, needed when the bag has no CameraInfo; when given, K overrides the CameraInfo's.
+    K = [[600, 0, 320], [0, 600, 240], [0, 0, 1]]
+    width = 640
+    height = 480
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import tomllib
+
+from ..core.camera import PinholeCamera
+from ..core.types import Frame
+from .recording.reader import RecordingMeta, RecordingWriter
+
+_RAW_CHANNELS = {"rgb8": (3, None), "bgr8": (3, cv2.COLOR_BGR2RGB), "mono8": (1, cv2.COLOR_GRAY2RGB),
+                 "rgba8": (4, cv2.COLOR_RGBA2RGB), "bgra8": (4, cv2.COLOR_BGRA2RGB)}
+"""Raw ``sensor_msgs/Image`` encoding -> (channels, cv2 conversion to RGB or None)."""
+
+
+class RosbagImportError(ValueError):
+    """A bag, topic, message or extrinsics file cannot be imported (one-line message)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Extrinsics:
+    """The content of an extrinsics file."""
+
+    T_cam_base: np.ndarray
+    """(4, 4) float64 base -> camera transform."""
+    K: np.ndarray | None = None
+    """(3, 3) float64 intrinsics, pixels, if given (overrides the CameraInfo's)."""
+    width: int | None = None
+    """Image width in pixels, if given."""
+    height: int | None = None
+    """Image height in pixels, if given."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ImportReport:
+    """What ``import_rosbag`` did."""
+
+    path: Path
+    """The recording folder written."""
+    num_frames: int
+    """Frames written."""
+    images_in_bag: int
+    """Messages on the image topic."""
+    dropped_outside: int
+    """Images dropped because they lie outside the joint-state time span."""
+    fps: float
+    """Nominal frame rate written to ``meta.json`` (from the kept image stamps), Hz."""
+    camera: PinholeCamera
+    """The recording's camera."""
+    notes: tuple[str, ...]
+    """Human-readable remarks (distortion handling, which K was used, ...)."""
+
+
+# ----------------------------------------------------------------------------- extrinsics file
+def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int], where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(d[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise RosbagImportError(f"{where}: {key}: not a numeric matrix") from None
+    if arr.shape != shape:
+        raise RosbagImportError(f"{where}: {key}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise RosbagImportError(f"{where}: {key}: not finite")
+    return arr
+
+
+def load_extrinsics(path: str | Path) -> Extrinsics:
+    """Read an extrinsics file (format in the module docstring).
+
+    Raises:
+        RosbagImportError: unreadable or unparsable file, missing/ill-shaped ``T_cam_base``, a
+            rotation that is not proper, or a non-integer width/height.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise RosbagImportError(f"{path}: cannot read extrinsics ({e.strerror or e})") from None
+    try:
+        d = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
+        kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
+        raise RosbagImportError(f"{path}: not valid {kind} ({e})") from None
+    if not isinstance(d, dict):
+        raise RosbagImportError(f"{path}: expected a table/object at the top level")
+    keys = [k for k in ("T_cam_base", "T_base_cam") if k in d]
+    if len(keys) != 1:
+        raise RosbagImportError(f"{path}: expected exactly one of T_cam_base or T_base_cam (4x4), got {keys or 'none'}")
+    T = _matrix(d, keys[0], (4, 4), str(path))
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
+        raise RosbagImportError(f"{path}: {keys[0]}: not a rigid transform (rotation not proper or last row not 0 0 0 1)")
+    if keys[0] == "T_base_cam":
+        T = np.linalg.inv(T)
+    K = _matrix(d, "K", (3, 3), str(path)) if "K" in d else None
+    size: dict[str, int | None] = {}
+    for key in ("width", "height"):
+        v = d.get(key)
+        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
+            raise RosbagImportError(f"{path}: {key}: expected a positive integer, got {v!r}")
+        size[key] = v
+    return Extrinsics(T_cam_base=T, K=K, width=size["width"], height=size["height"])
+
+
+# ----------------------------------------------------------------------------- messages
+def _short_type(msgtype: str) -> str:
+    """'sensor_msgs/msg/Image' -> 'sensor_msgs/Image' (ROS1 and ROS2 spellings compare equal)."""
+    return msgtype.replace("/msg/", "/")
+
+
+def stamp_ns(msg: Any, bag_time_ns: int) -> int:
+    """A message's ``header.stamp`` in ns, or the bag's receive time where it has none (or zero)."""
+    header = getattr(msg, "header", None)
+    stamp = getattr(header, "stamp", None)
+    if stamp is not None:
+        ns = int(stamp.sec) * 1_000_000_000 + int(getattr(stamp, "nanosec", getattr(stamp, "nsec", 0)))
+        if ns > 0:
+            return ns
+    return int(bag_time_ns)
+
+
+def decode_image(msg: Any, msgtype: str) -> np.ndarray:
+    """An Image or CompressedImage message as (H, W, 3) uint8 RGB.
+
+    Raises:
+        RosbagImportError: unsupported raw encoding (named), undecodable compressed data, or a
+            data size that does not match width/height/step.
+    """
+    kind = _short_type(msgtype)
+    if kind == "sensor_msgs/CompressedImage":
+        fmt = str(msg.format)
+        if "compresseddepth" in fmt.lower():
+            raise RosbagImportError(f"CompressedImage format {fmt!r} (a depth image) is not supported; give a colour topic")
+        img = cv2.imdecode(np.frombuffer(np.asarray(msg.data, dtype=np.uint8).tobytes(), np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise RosbagImportError(f"CompressedImage format {fmt!r}: cv2.imdecode cannot decode the data")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if kind != "sensor_msgs/Image":
+        raise RosbagImportError(f"{msgtype} is not an image message type")
+    enc = str(msg.encoding).lower()
+    if enc not in _RAW_CHANNELS:
+        raise RosbagImportError(f"Image encoding {msg.encoding!r} is not supported (supported: {', '.join(_RAW_CHANNELS)})")
+    ch, code = _RAW_CHANNELS[enc]
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    data = np.asarray(msg.data, dtype=np.uint8).ravel()
+    if h <= 0 or w <= 0 or step < w * ch or data.size < h * step:
+        raise RosbagImportError(f"Image {w}x{h} {enc}: step {step} and {data.size} data bytes do not fit")
+    # rows may be padded to `step` bytes
+    img = data[: h * step].reshape(h, step)[:, : w * ch].reshape(h, w, ch)
+    return np.ascontiguousarray(img if code is None else cv2.cvtColor(img, code))
+
+
+def interpolate_joints(t_query: np.ndarray, samples: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                       names: Sequence[str]) -> np.ndarray:
+    """Joint angles at ``t_query`` by linear interpolation, per joint, of its own samples.
+
+    Args:
+        t_query: (N,) times, inside every joint's sample span (not checked here).
+        samples: joint name -> ((S,) increasing times, (S,) positions).
+        names: the output column order.
+
+    Returns:
+        (N, len(names)) float64.
+    """
+    return np.stack([np.interp(t_query, *samples[n]) for n in names], axis=1) if names else np.zeros((len(t_query), 0))
+
+
+# ----------------------------------------------------------------------------- distortion
+def _undistorter(ci: Any, K_src: np.ndarray, K: np.ndarray, w: int, h: int,
+                 mode: Literal["undistort", "ignore"], notes: list[str]) -> Callable[[np.ndarray], np.ndarray] | None:
+    """An image -> undistorted image function for the CameraInfo's D, or None when not needed.
+
+    The source camera matrix is the CameraInfo's own (``K_src``, the one D was calibrated with); the
+    output follows ``K``, the recording's (the same unless the extrinsics file overrides it).
+    """
+    D = np.asarray(getattr(ci, "D", getattr(ci, "d", [])), dtype=np.float64).ravel()
+    model = str(ci.distortion_model)
+    if D.size == 0 or not np.any(D):
+        return None
+    if mode == "ignore":
+        notes.append(f"CameraInfo has {model} distortion D={D.round(5).tolist()}; kept as is (--distortion ignore)")
+        return None
+    if model in ("plumb_bob", "rational_polynomial"):
+        m1, m2 = cv2.initUndistortRectifyMap(K_src, D, None, K, (w, h), cv2.CV_32FC1)
+    elif model == "equidistant":
+        m1, m2 = cv2.fisheye.initUndistortRectifyMap(K_src, D[:4].reshape(4, 1), np.eye(3), K, (w, h), cv2.CV_32FC1)
+    else:
+        raise RosbagImportError(f"CameraInfo distortion_model {model!r} cannot be undistorted; pass --distortion ignore")
+    notes.append(f"images undistorted ({model}, D={D.round(5).tolist()}) onto the same K")
+    return lambda img: cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+# ----------------------------------------------------------------------------- import
+def _open_reader(bag: Path):  # -> an open AnyReader
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    if not bag.exists():
+        raise RosbagImportError(f"{bag}: no such bag file or folder")
+    if bag.is_file() and bag.suffix in (".db3", ".mcap"):
+        bag = bag.parent  # a ROS2 bag is its folder (metadata.yaml lists the storage files)
+    is1 = bag.suffix == ".bag"
+    # Definitions embedded in the bag win; the default store serves bags written without them.
+    store = get_typestore(Stores.ROS1_NOETIC if is1 else Stores.ROS2_HUMBLE)
+    try:
+        reader = AnyReader([bag], default_typestore=store)
+        reader.open()
+    except Exception as e:  # rosbags raises its own error types for unreadable bags
+        raise RosbagImportError(f"{bag}: cannot open bag ({type(e).__name__}: {e})") from None
+    return reader
+
+
+def _connections(reader: Any, topic: str, allowed: tuple[str, ...], what: str) -> list[Any]:
+    conns = [c for c in reader.connections if c.topic == topic]
+    if not conns:
+        avail = ", ".join(f"{c.topic} ({_short_type(c.msgtype)})" for c in sorted(reader.connections, key=lambda c: c.topic))
+        raise RosbagImportError(f"{what} topic {topic!r} is not in the bag; topics: {avail or 'none'}")
+    bad = sorted({_short_type(c.msgtype) for c in conns} - set(allowed))
+    if bad:
+        raise RosbagImportError(f"{what} topic {topic!r} has type {bad[0]}, expected {' or '.join(allowed)}")
+    return conns
+
+
+def _robot_joint_names(robot: str) -> tuple[str, ...]:
+    from ..robot.model import RobotModel
+
+    return RobotModel.load(None if robot == "panda" else robot).actuated_joint_names
+
+
+def _joint_series(raw: Mapping[str, list[tuple[int, float]]], names: Sequence[str], joint_map: Mapping[str, str],
+                  joint_defaults: Mapping[str, float], topic: str, t_ref: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per recording joint: (times in s from ``t_ref``, positions), sorted; a default is constant forever."""
+    samples = {}
+    for n in names:
+        bag_name = joint_map.get(n, n)
+        if bag_name in raw:
+            s = sorted(raw[bag_name])
+            samples[n] = (np.array([(a - t_ref) / 1e9 for a, _ in s]), np.array([b for _, b in s]))
+        elif n in joint_defaults:
+            samples[n] = (np.array([-np.inf, np.inf]), np.full(2, joint_defaults[n]))
+        else:
+            alias = f" (looked for {bag_name!r})" if bag_name != n else ""
+            raise RosbagImportError(f"joint {n!r}{alias} is not in the {topic!r} messages, which name "
+                                    f"{sorted(raw)}; map it (--joint-map) or fix it (--joint-default)")
+    return samples
+
+
+def import_rosbag(
+    bag: str | Path, out: str | Path, *, image_topic: str, joint_topic: str, camera_info_topic: str | None = None,
+    extrinsics: str | Path | Extrinsics | None = None, robot: str = "panda", joint_names: Sequence[str] | None = None,
+    joint_map: Mapping[str, str] | None = None, joint_defaults: Mapping[str, float] | None = None,
+    keypoints: str | Path | None = None, stride: int = 1, max_frames: int | None = None,
+    distortion: Literal["undistort", "ignore"] = "undistort", rgb_format: Literal["png", "jpeg"] = "png",
+    force: bool = False, progress: bool = True, source: str = "",
+) -> ImportReport:
+    """Convert a ROS bag into an RGB-only recording at ``out`` (details in the module docstring).
+
+    Args:
+        bag: ROS1 ``.bag`` file, or ROS2 bag folder (or its ``.db3``/``.mcap`` file).
+        out: recording folder to create.
+        image_topic: ``sensor_msgs/Image`` or ``sensor_msgs/CompressedImage`` topic.
+        joint_topic: ``sensor_msgs/JointState`` topic.
+        camera_info_topic: ``sensor_msgs/CameraInfo`` topic (None: K, width, height from ``extrinsics``).
+        extrinsics: the extrinsics file (or its parsed content); required (T_cam_base).
+        robot: "panda" or a URDF path, stored in the recording; gives the joint order unless ``joint_names``.
+        joint_names: the recording's joint order (the robot's actuated joints), skipping the URDF load.
+        joint_map: recording joint name -> name in the bag's JointState messages, where they differ.
+        joint_defaults: constant values for joints that are not in the bag (e.g. a gripper finger).
+        keypoints: keypoint spec TOML stored in the recording (default: the Panda spec; required
+            with a URDF robot).
+        stride: keep every ``stride``-th image (of those inside the joint-state span).
+        max_frames: write at most this many frames.
+        distortion: "undistort" images with the CameraInfo's D (default), or "ignore" it.
+        rgb_format: the recording's image files, "png" (lossless, default) or "jpeg" (quality 95).
+        force: replace an existing recording at ``out``.
+        progress: show a tqdm progress bar.
+        source: free text stored as ``meta.source``.
+
+    Raises:
+        RosbagImportError: anything about the bag, topics, messages or extrinsics that prevents the
+            import, in one line (e.g. a missing topic lists the bag's topics).
+    """
+    bag, notes = Path(bag), []
+    if stride < 1 or (max_frames is not None and max_frames < 1):
+        raise RosbagImportError("stride and max_frames must be >= 1")
+    if distortion not in ("undistort", "ignore"):
+        raise RosbagImportError(f"distortion must be 'undistort' or 'ignore', got {distortion!r}")
+    if extrinsics is None:
+        raise RosbagImportError("T_cam_base is unknown: pass an extrinsics file (TOML/JSON with T_cam_base)")
+    ext = extrinsics if isinstance(extrinsics, Extrinsics) else load_extrinsics(extrinsics)
+    if keypoints is None and robot != "panda":
+        raise RosbagImportError("a URDF robot needs its keypoint spec (keypoints=FILE / --keypoints FILE)")
+    from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
+
+    keypoints_toml = Path(keypoints or DEFAULT_KEYPOINT_SPEC).read_text(encoding="utf-8")
+    robot = robot if robot == "panda" else str(Path(robot).expanduser().resolve())  # replayable from any cwd
+    names = tuple(joint_names) if joint_names is not None else _robot_joint_names(robot)
+    joint_map, joint_defaults = dict(joint_map or {}), {k: float(v) for k, v in (joint_defaults or {}).items()}
+    unknown = sorted((set(joint_map) | set(joint_defaults)) - set(names))
+    if unknown:
+        raise RosbagImportError(f"joint {unknown[0]!r} (in joint_map/joint_defaults) is not one of the robot's joints {list(names)}")
+
+    reader = _open_reader(bag)
+    with contextlib.closing(reader):
+        img_conns = _connections(reader, image_topic, ("sensor_msgs/Image", "sensor_msgs/CompressedImage"), "image")
+        joint_conns = _connections(reader, joint_topic, ("sensor_msgs/JointState",), "joint")
+        info_conns = (_connections(reader, camera_info_topic, ("sensor_msgs/CameraInfo",), "camera info")
+                      if camera_info_topic else [])
+
+        # pass 1: joint samples, first CameraInfo, image stamps (images deserialized, not decoded)
+        raw: dict[str, list[tuple[int, float]]] = {}
+        for conn, t_bag, data in reader.messages(connections=joint_conns):
+            msg = reader.deserialize(data, conn.msgtype)
+            t = stamp_ns(msg, t_bag)
+            for n, p in zip(msg.name, np.asarray(msg.position, dtype=np.float64)):
+                raw.setdefault(str(n), []).append((t, float(p)))
+        ci = None
+        # (an empty connection list means "all topics" to rosbags: never pass one)
+        for conn, _, data in reader.messages(connections=info_conns) if info_conns else ():
+            ci = reader.deserialize(data, conn.msgtype)
+            break
+        if info_conns and ci is None:
+            raise RosbagImportError(f"camera info topic {camera_info_topic!r} has no messages")
+        img_t = np.array([stamp_ns(reader.deserialize(data, c.msgtype), tb)
+                          for c, tb, data in reader.messages(connections=img_conns)], dtype=np.int64)
+        if img_t.size == 0:
+            raise RosbagImportError(f"image topic {image_topic!r} has no messages")
+
+        t_ref = int(img_t.min())  # float64 seconds relative to a nearby reference keep ns precision
+        samples = _joint_series(raw, names, joint_map, joint_defaults, joint_topic, t_ref)
+        lo = max(s[0][0] for s in samples.values()) if samples else -np.inf
+        hi = min(s[0][-1] for s in samples.values()) if samples else np.inf
+
+        t_s = (img_t - t_ref) / 1e9
+        order = np.argsort(img_t, kind="stable")  # bag order is receive order; frames go by stamp
+        inside = order[(t_s[order] >= lo) & (t_s[order] <= hi)]
+        dropped = int(img_t.size - inside.size)
+        keep = inside[::stride][:max_frames]
+        if keep.size == 0:
+            raise RosbagImportError(f"none of the {img_t.size} images lies inside the joint-state time span")
+        if dropped:
+            notes.append(f"{dropped} of {img_t.size} images outside the joint-state time span dropped")
+        q = interpolate_joints(t_s[keep], samples, names)
+
+        camera, undistort = _camera(ci, ext, reader, img_conns, distortion, notes)
+        spacing = np.diff(t_s[keep])
+        fps = float(1.0 / np.median(spacing)) if spacing.size and np.median(spacing) > 0 else 30.0
+        meta = RecordingMeta(camera=camera, fps=fps, joint_names=names, robot=robot, keypoints_toml=keypoints_toml,
+                             seg_labels={}, has_rel=False, has_gt=False, has_seg=False, source=source)
+
+        # pass 2: decode and write the kept images in time order
+        rank = {int(i): k for k, i in enumerate(keep)}
+        pending: dict[int, np.ndarray] = {}
+        t0 = float(t_s[keep[0]])
+        from tqdm import tqdm
+
+        with RecordingWriter(out, meta, force=force, rgb_format=rgb_format) as writer, \
+                tqdm(total=keep.size, desc="import", unit="frame", disable=not progress) as bar:
+            for i, (conn, _, data) in enumerate(reader.messages(connections=img_conns)):
+                if i not in rank:
+                    continue
+                rgb = decode_image(reader.deserialize(data, conn.msgtype), conn.msgtype)
+                if rgb.shape[:2] != (camera.height, camera.width):
+                    raise RosbagImportError(f"image {i} is {rgb.shape[1]}x{rgb.shape[0]}, camera is "
+                                            f"{camera.width}x{camera.height}")
+                pending[rank[i]] = undistort(rgb) if undistort else rgb
+                while writer.num_frames in pending:  # stamps may be out of bag order: write in rank order
+                    k = writer.num_frames
+                    writer.append(Frame(index=k, t=float(t_s[keep[k]]) - t0, rgb=pending.pop(k), q=q[k], camera=camera))
+                    bar.update(1)
+                if writer.num_frames == keep.size:
+                    break
+    return ImportReport(path=Path(out), num_frames=int(keep.size), images_in_bag=int(img_t.size),
+                        dropped_outside=dropped, fps=fps, camera=camera, notes=tuple(notes))
+
+
+def _camera(ci: Any, ext: Extrinsics, reader: Any, img_conns: list[Any], distortion: Literal["undistort", "ignore"],
+            notes: list[str]) -> tuple[PinholeCamera, Callable[[np.ndarray], np.ndarray] | None]:
+    """The fixed camera (K and size from CameraInfo or the extrinsics file) and the undistorter."""
+    if ci is None and ext.K is None:
+        raise RosbagImportError("no intrinsics: give --camera-info-topic, or K (and width/height) in the extrinsics file")
+    w = h = K_ci = None
+    if ci is not None:
+        K = K_ci = np.asarray(getattr(ci, "K", getattr(ci, "k", None)), dtype=np.float64).reshape(3, 3)
+        w, h = int(ci.width) or None, int(ci.height) or None
+        if ext.K is not None:
+            notes.append("K from the extrinsics file (overrides the CameraInfo's)")
+            K = ext.K
+        elif not (K[0, 0] > 0 and K[1, 1] > 0):
+            raise RosbagImportError("CameraInfo K has no focal length (uncalibrated camera); give K in the extrinsics file")
+    else:
+        K = ext.K
+    w, h = ext.width or w, ext.height or h
+    if w is None or h is None:  # size from the first image
+        for conn, _, data in reader.messages(connections=img_conns):
+            rgb = decode_image(reader.deserialize(data, conn.msgtype), conn.msgtype)
+            h, w = rgb.shape[:2]
+            break
+    try:
+        camera = PinholeCamera(K=K, width=w, height=h, T_cam_base=ext.T_cam_base)
+    except ValueError as e:
+        raise RosbagImportError(f"camera: {e}") from None
+    undistort = _undistorter(ci, K_ci, K, w, h, distortion, notes) if ci is not None else None
+    return camera, undistort
+
+
+def parse_assignments(items: Sequence[str], what: str, convert: Callable[[str], Any] = str) -> dict[str, Any]:
+    """["a=1", "b=2"] -> {"a": convert("1"), ...}; for ``--joint-map`` and ``--joint-default``."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key or not value:
+            raise RosbagImportError(f"{what}: expected NAME=VALUE, got {item!r}")
+        try:
+            out[key] = convert(value)
+        except ValueError:
+            raise RosbagImportError(f"{what}: {item!r}: bad value") from None
+        if isinstance(out[key], float) and not math.isfinite(out[key]):
+            raise RosbagImportError(f"{what}: {item!r}: not finite")
+    return out

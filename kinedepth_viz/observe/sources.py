@@ -1,0 +1,128 @@
+"""Observation sources of a method: what metric-depth measurements an estimator sees each frame.
+
+One place builds them for the benchmark, ``eval`` and pick-and-place, so a preset observes the same
+thing everywhere. A source is one of ``SOURCES``:
+
+- ``keypoints``: the M robot keypoints (``keypoints.KeypointProjector``), the paper's measurements;
+- ``surface``: random robot-surface pixels (``keypoints.RobotSurfaceSampler``);
+- ``plane``: pixels of the plane the robot stands on (``support_plane.SupportPlaneSampler``); needs a
+  declared ``SupportPlane``;
+- ``keypoints+plane``: both, keypoints first.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Collection
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ..core.camera import PinholeCamera
+from ..core.types import Observation
+from ..robot.keypoint_spec import KeypointSpec
+from ..robot.model import RobotModel
+from .keypoints import KeypointProjector
+
+__all__ = ["PLANE_SAMPLER_OPTIONS", "SOURCES", "ObservationSources", "SupportPlane"]
+
+SOURCES: tuple[str, ...] = ("keypoints", "surface", "plane", "keypoints+plane")
+
+PLANE_SAMPLER_OPTIONS: dict[str, Any] = {"num_samples": 64, "stride": 4, "edge_margin_m": 0.05,
+                                         "robot_margin_px": 8.0, "reject_k": None}
+"""``SupportPlaneSampler`` options of the ``plane`` source (tuned on seeds 100..105; 64 samples keep
+the KF update ~2 ms)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SupportPlane:
+    """The plane z = ``top_z`` (robot base frame) the robot stands on, over a base-frame rectangle.
+
+    A user's declaration (nothing checks it): the plane is flat, visible and free of other surfaces
+    over ``region_xy_m`` = (x0, x1, y0, y1), except for objects standing on it.
+    """
+
+    top_z: float
+    region_xy_m: tuple[float, float, float, float]
+
+    def __post_init__(self) -> None:
+        x0, x1, y0, y1 = self.region_xy_m
+        if not (np.isfinite([self.top_z, x0, x1, y0, y1]).all() and x0 < x1 and y0 < y1):
+            raise ValueError(f"support plane: need finite top_z and x0 < x1, y0 < y1; got {self.top_z}, "
+                             f"{self.region_xy_m}")
+
+    def sampler(self, robot: RobotModel, *, rng: Any = 0) -> Any:  # -> support_plane.SupportPlaneSampler
+        """The sampler of this plane with the ``plane`` source's options (``PLANE_SAMPLER_OPTIONS``)."""
+        from .support_plane import SupportPlaneSampler
+
+        return SupportPlaneSampler(robot, top_z=self.top_z, region_xy_m=self.region_xy_m, rng=rng,
+                                   **PLANE_SAMPLER_OPTIONS)
+
+    @classmethod
+    def from_table(cls, table: Any) -> SupportPlane:
+        """The top of a scenario's ``TableSpec`` (``sim.scenario``)."""
+        (cx, cy), (sx, sy) = table.center_xy, table.size[:2]
+        return cls(float(table.top_z), (cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2))
+
+    @classmethod
+    def from_scenario_toml(cls, text: str | None, *, source: str = "recording") -> SupportPlane:
+        """The table of the scenario a simulator recording stores in its meta.
+
+        Raises:
+            ValueError: no scenario (a real recording): the plane must then be declared by hand.
+        """
+        if not text:
+            raise ValueError(f"{source}: no scenario in the recording to take the support plane from; "
+                             "declare it (eval --support-plane TOP_Z X0 X1 Y0 Y1)")
+        from ..sim.scenario import parse_scenario
+
+        return cls.from_table(parse_scenario(text, source=source).table)
+
+
+class ObservationSources:
+    """Builds, per frame, the observations of every source a set of methods needs.
+
+    Args:
+        robot, spec: the robot and its keypoint spec.
+        sources: the sources needed (``keypoints`` is always built: errors are scored there).
+        plane: the declared support plane; required for ``plane`` sources.
+        surface_rng, plane_rng: the samplers' random generators (or seeds).
+        surface_samples: robot-surface pixels per frame.
+
+    Raises:
+        ValueError: an unknown source, or a ``plane`` source without ``plane``.
+    """
+
+    def __init__(self, robot: RobotModel, spec: tuple[KeypointSpec, ...], sources: Collection[str], *,
+                 plane: SupportPlane | None = None, surface_rng: Any = 0, plane_rng: Any = 0,
+                 surface_samples: int = 256) -> None:
+        from .keypoints import RobotSurfaceSampler
+
+        unknown = set(sources) - set(SOURCES)
+        if unknown:
+            raise ValueError(f"unknown observation source(s) {sorted(unknown)}; valid: {', '.join(SOURCES)}")
+        self.sources = frozenset(sources) | {"keypoints"}
+        self.projector = KeypointProjector(robot, spec)
+        self.surface = (RobotSurfaceSampler(robot, num_samples=surface_samples, rng=surface_rng)
+                        if "surface" in self.sources else None)
+        self.plane = None
+        if any("plane" in s for s in self.sources):
+            if plane is None:
+                raise ValueError("a method observes the support plane, but none is declared")
+            self.plane = plane.sampler(robot, rng=plane_rng)
+
+    def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray) -> dict[str, Observation]:
+        """Source name -> this frame's Observation, for every source asked for (and ``keypoints``)."""
+        from .support_plane import concat_observations
+
+        out = {"keypoints": self.projector.observe(q, camera, depth_rel)}
+        if self.surface is not None:
+            out["surface"] = self.surface.observe(q, camera, depth_rel)
+        if self.plane is not None:
+            plane = self.plane.observe(q, camera, depth_rel)
+            if "plane" in self.sources:
+                out["plane"] = plane
+            if "keypoints+plane" in self.sources:
+                out["keypoints+plane"] = concat_observations(out["keypoints"], plane)
+        return out

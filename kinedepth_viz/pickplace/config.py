@@ -1,0 +1,98 @@
+"""Settings of the closed-loop pick-and-place (``kinedepth_viz.pickplace.run``): the controller and phase
+parameters (``TaskConfig``), the method names and their suffixes, the end-effector keypoints γ^x, and
+the one robot model a process loads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..robot.keypoint_spec import KeypointSpec
+from ..robot.model import RobotModel
+
+DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow",
+                                    "kf_disparity_surface", "oracle")
+"""Paper variants, per-frame baselines, the depth benchmark's best presets (``benchmark.METHODS``), oracle."""
+METHOD_VARIANTS: dict[str, str] = {"image": "image_diff", "table": "image_table",
+                                   "imagecup": "image_diff", "tablecup": "image_table"}
+"""Method-name suffixes (``kf+image``) selecting ``TaskConfig.final_approach`` for that method."""
+PLACE_IMAGE_VARIANTS: frozenset[str] = frozenset({"imagecup", "tablecup"})
+"""Suffixes that also set ``TaskConfig.place_approach = "image_table"`` (``kf+tablecup``)."""
+TABLE_YAW_VARIANTS: frozenset[str] = frozenset({"table", "tablecup"})
+"""Suffixes that also set ``TaskConfig.marker_yaw = "table"`` (``kf+table``, ``kf+tablecup``)."""
+EE_KEYPOINTS = tuple(KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.array([0.0, y, 0.03]))
+                     for i, y in enumerate((0.0, -0.05, 0.05)))
+"""End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    """Controller and phase settings (defaults used for every reported number)."""
+
+    lqr_Q: float = 1.0
+    lqr_R: float = 0.5
+    max_step_m: float = 0.025
+    """LQR action clamp per control step."""
+    warmup_steps: int = 6
+    rotate_steps: int = 5
+    approach_height_m: float = 0.10
+    grasp_z_offset_m: float = 0.0
+    """TCP this far above the estimated marker axis at the grasp. 0: the fingertip floor (2 mm above
+    the table, TCP 1.5 mm above the axis) decides, which centres the TCP in the vertical window of
+    ``grasp_check`` (-5.5 mm table contact .. +9.5 mm tips above the axis)."""
+    lift_m: float = 0.12
+    release_above_rim_m: float = 0.06
+    tol_approach_m: float = 0.01
+    tol_descend_m: float = 0.002
+    tol_transport_m: float = 0.006
+    caps: tuple[int, int, int, int] = (45, 30, 15, 50)
+    """Step caps of approach, descend, lift, transport."""
+    occluded_frac: float = 0.7
+    """A goal is re-detected only while this fraction of its first-frame pixels is visible."""
+    goal_alpha: float = 0.15
+    """Weight of a new goal measurement in the goals' running (exponential) mean: objects are static."""
+    state_alpha: float = 0.35
+    """Weight of the regressor's state measurement against the kinematic prediction (below)."""
+    state_model: str = "ray"
+    """How x_t is formed from the regressor. ``"ray"``: on the TCP's own pixel ray (FK + camera), at
+    depth f(r(γ^x), β) + δ + (z_tcp - z_x) (camera z offsets from FK), so near the goal state and goal
+    lie on (nearly) the same ray and a common depth error cancels laterally. ``"offset"`` (the first
+    version): the keypoint's 3D point plus the rigid 3D offset keypoint -> TCP."""
+    floor_on_ray: bool = True
+    """A marker goal below the fingertip floor slides back along its pixel ray to the floor height
+    (keeps the image alignment) instead of being lifted vertically."""
+    marker_depth: str = "median"
+    """Marker goal depth: ``"median"`` of f(r) over the marker's pixels on the centroid ray (robust to
+    pixels the MDE blends with the table), or ``"mean"`` (centroid of the lifted pixels)."""
+    final_approach: str = "cartesian"
+    """The descent onto the marker. ``"cartesian"``: state and goal both from the regressor (above).
+    ``"image_diff"``: image-space final approach (``_goal_image``): the TCP's pixel and camera depth come
+    from FK + calibration, the goal is the marker's pixel ray, and its depth is the FK depth of the hand
+    keypoints' visible surface plus the regressor's depth *difference* marker - hand keypoints (a common
+    shift of f cancels, a scale error only scales the small difference). ``"image_table"``: the same,
+    with the goal on the marker pixel's ray at the known axis height (table top + marker radius; no
+    depth used in the descent). Method-name suffixes ``+image`` / ``+table`` select them per method."""
+    place_approach: str = "cartesian"
+    """Lift and transport to the cup. ``"cartesian"``: regressor state x_t and the regressor-lifted cup
+    goal. ``"image_table"``: the FK TCP is servoed onto the cup axis found from the cup's silhouette and
+    the known table plane (``pickplace_task.cup_axis_on_table``: bottom-contour pixel rays meet the
+    table, a circle of the known cup radius is fitted), at the known rim height (table top + cup
+    height, an object-model constant) + ``release_above_rim_m``; no depth is used after the grasp.
+    Suffixes ``+tablecup`` / ``+imagecup`` = ``+table`` / ``+image`` plus this."""
+    marker_yaw: str = "regressor"
+    """The marker yaw the hand is turned to. ``"regressor"``: principal axis of the regressor-lifted marker
+    pixels. ``"table"``: principal axis of the marker pixels' rays cast onto the known axis-height plane
+    (``pickplace_task.marker_yaw_on_table``; no depth). Set by the suffixes ``+table`` / ``+tablecup``."""
+
+
+_ROBOT: RobotModel | None = None
+
+
+def _robot() -> RobotModel:
+    global _ROBOT
+    if _ROBOT is None:
+        _ROBOT = RobotModel.load(None, mesh_kind="collision")
+    return _ROBOT
+
