@@ -46,9 +46,9 @@ def drain(url: str, stop: threading.Event, counter: dict) -> None:
 
 
 def measure(data: Path, method: str, frames: int, *, full_cloud: bool = False) -> dict:
-    from kinedepth_viz.app import DisplayConfig, ReplaySession
-    from kinedepth_viz.app.config import EstimatorConfig
+    from kinedepth_viz.app.config import DisplayConfig, EstimatorConfig
     from kinedepth_viz.app.server import App
+    from kinedepth_viz.app.session import ReplaySession
 
     session = ReplaySession.open(data, config=EstimatorConfig(method=method))
     # full_cloud: keep the no-surface pixels too (every strided pixel is a point, ~77k), the worst case.

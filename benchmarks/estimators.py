@@ -17,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from kinedepth_viz.core.estimators import make_estimator
+from kinedepth_viz.core.estimators.registry import make_estimator
 from kinedepth_viz.core.pipeline import metric_depth
 from kinedepth_viz.core.types import BetaEstimate, Observation
 

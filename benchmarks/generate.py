@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from kinedepth_viz.core.types import Frame
-from kinedepth_viz.io.recording.reader import RecordingWriter
+from kinedepth_viz.io.recording.writer import RecordingWriter
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides

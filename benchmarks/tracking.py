@@ -33,14 +33,10 @@ import numpy as np
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.core.pipeline import metric_depth
-from kinedepth_viz.eval.benchmark import make_method
-from kinedepth_viz.eval.recording_eval import (
-    TaskRegion,
-    keypoint_abs_errors,
-    scene_abs_error,
-)
+from kinedepth_viz.eval.metrics import TaskRegion, keypoint_abs_errors, scene_abs_error
 from kinedepth_viz.observe.keypoints import KeypointProjector
 from kinedepth_viz.observe.tracking import LKKeypointTracker, RefinedKeypointProjector
+from kinedepth_viz.presets import make_method
 from kinedepth_viz.robot.keypoint_spec import load_keypoint_spec
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides

@@ -44,8 +44,9 @@ def changed(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from kinedepth_viz.app import DisplayConfig, ReplaySession
+    from kinedepth_viz.app.config import DisplayConfig
     from kinedepth_viz.app.server import App
+    from kinedepth_viz.app.session import ReplaySession
 
     rec = make_recording(tmp_path_factory.mktemp("browser") / "rec", frames=6, width=160, height=120)
     session = ReplaySession.open(rec)

@@ -16,7 +16,8 @@ import pytest
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.core.types import Frame
-from kinedepth_viz.io.recording.reader import RecordingMeta, RecordingWriter
+from kinedepth_viz.io.recording.meta import RecordingMeta
+from kinedepth_viz.io.recording.writer import RecordingWriter
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 from kinedepth_viz.robot.model import PANDA_HOME_Q
 
@@ -62,7 +63,7 @@ def rec_nogt(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def session(rec):
-    from kinedepth_viz.app import ReplaySession
+    from kinedepth_viz.app.session import ReplaySession
 
     s = ReplaySession.open(rec)
     yield s
@@ -78,7 +79,7 @@ def run_app(app, frames: int) -> None:
 
 # ----------------------------------------------------------------------------- opening
 def test_missing_or_invalid_recording_fails_before_server(tmp_path, capsys):
-    from kinedepth_viz.app import ReplaySession, SessionError
+    from kinedepth_viz.app.session import ReplaySession, SessionError
     from kinedepth_viz.cli.main import run
 
     with pytest.raises(SessionError) as e:
@@ -96,7 +97,7 @@ def test_missing_or_invalid_recording_fails_before_server(tmp_path, capsys):
 # ----------------------------------------------------------------------------- geometry of one frame
 def test_cloud_matches_camera_backprojection_of_pipeline_depth(session):
     """The cloud equals PinholeCamera.depth_to_points of pipeline.metric_depth on the full image."""
-    from kinedepth_viz.app import DisplayConfig
+    from kinedepth_viz.app.config import DisplayConfig
     from kinedepth_viz.core.pipeline import metric_depth
 
     session.reset()
@@ -117,7 +118,7 @@ def test_light_read_skips_ground_truth_but_matches_the_full_frame(session):
 
 def test_max_depth_drops_far_points_from_every_cloud(session):
     """Points deeper than max_depth_m (camera z) are dropped; the rest equal the unfiltered cloud's."""
-    from kinedepth_viz.app import DisplayConfig
+    from kinedepth_viz.app.config import DisplayConfig
 
     kw = dict(max_points=5_000, show_gt_cloud=True, show_baseline_cloud=True, hide_rel_floor=False)
     session.reset()
@@ -136,8 +137,8 @@ def test_max_depth_drops_far_points_from_every_cloud(session):
 
 def test_no_surface_pixels_are_hidden(session):
     """The test scene clips the plane at 4 m (rel = 1/4, its minimum): exactly those pixels go."""
-    from kinedepth_viz.app import DisplayConfig
-    from kinedepth_viz.app.session import REL_FLOOR_FRACTION
+    from kinedepth_viz.app.config import DisplayConfig
+    from kinedepth_viz.app.pixels import REL_FLOOR_FRACTION
 
     session.reset()
     res = session.result(0, DisplayConfig(max_points=5_000, max_depth_m=20.0, show_baseline_cloud=True))
@@ -164,7 +165,7 @@ def test_estimated_keypoints_lie_on_their_pixel_rays(session):
 
 
 def test_sigma_and_error_colour_modes(session):
-    from kinedepth_viz.app import DisplayConfig
+    from kinedepth_viz.app.config import DisplayConfig
 
     for mode in ("sigma", "error"):
         session.reset()
@@ -193,8 +194,9 @@ def test_loop_runs_frames_on_free_port_and_stops(session):
 
 
 def test_no_ground_truth_hides_error_views(rec_nogt):
-    from kinedepth_viz.app import DisplayConfig, ReplaySession
+    from kinedepth_viz.app.config import DisplayConfig
     from kinedepth_viz.app.server import App
+    from kinedepth_viz.app.session import ReplaySession
 
     s = ReplaySession.open(rec_nogt)
     app = App(s, port=0, display=DisplayConfig(color_mode="error", show_gt_cloud=True))
@@ -260,7 +262,7 @@ def test_a_failing_frame_is_skipped_and_the_loop_goes_on(session, monkeypatch):
 
 
 def test_newer_tuning_request_wins(session):
-    from kinedepth_viz.app import EstimatorConfig
+    from kinedepth_viz.app.config import EstimatorConfig
     from kinedepth_viz.app.tuning import Tuner
 
     tuner = Tuner(session)
@@ -376,7 +378,8 @@ def _step_all(estimator, observations) -> np.ndarray:
 
 
 def test_keypoints_plus_plane_observes_the_table_and_lowers_the_scene_error(sim_rec):
-    from kinedepth_viz.app import EstimatorConfig, ReplaySession
+    from kinedepth_viz.app.config import EstimatorConfig
+    from kinedepth_viz.app.session import ReplaySession
 
     s = ReplaySession.open(sim_rec)
     try:
@@ -410,8 +413,8 @@ def test_keypoints_plus_plane_observes_the_table_and_lowers_the_scene_error(sim_
 
 
 def test_rerun_with_plane_equals_stepping_frame_by_frame(sim_rec):
-    from kinedepth_viz.app import EstimatorConfig, ReplaySession
-    from kinedepth_viz.app.config import build_estimator
+    from kinedepth_viz.app.config import EstimatorConfig, build_estimator
+    from kinedepth_viz.app.session import ReplaySession
     from kinedepth_viz.app.tuning import Tuner
     from kinedepth_viz.observe.sources import ObservationSources, SupportPlane
 
@@ -442,8 +445,9 @@ def test_rerun_with_plane_equals_stepping_frame_by_frame(sim_rec):
 
 
 def test_no_support_plane_is_not_offered_and_the_server_keeps_running(rec):
-    from kinedepth_viz.app import EstimatorConfig, ReplaySession, SessionError
+    from kinedepth_viz.app.config import EstimatorConfig
     from kinedepth_viz.app.server import App
+    from kinedepth_viz.app.session import ReplaySession, SessionError
 
     with pytest.raises(SessionError, match="--support-plane"):
         ReplaySession.open(rec, config=EstimatorConfig(observations="keypoints+plane"))
@@ -472,7 +476,7 @@ def test_no_support_plane_is_not_offered_and_the_server_keeps_running(rec):
 
 def test_declared_support_plane_matches_the_ground_truth_plane(rec):
     """The synthetic recording's GT is the plane z = 0: a declared plane there gives its depth."""
-    from kinedepth_viz.app import ReplaySession
+    from kinedepth_viz.app.session import ReplaySession
     from kinedepth_viz.observe.sources import SupportPlane
 
     s = ReplaySession.open(rec, support_plane=SupportPlane(0.0, (-0.3, 1.0, -0.6, 0.6)))

@@ -14,9 +14,10 @@ import pytest
 import trimesh
 
 from kinedepth_viz.cli.main import run as cli_run
-from kinedepth_viz.eval.benchmark import METHODS, run_benchmark, run_trajectory
+from kinedepth_viz.eval.benchmark import run_benchmark, run_trajectory
 from kinedepth_viz.eval.report import best_method, markdown_report, write_report
 from kinedepth_viz.observe.keypoints import RobotSurfaceSampler
+from kinedepth_viz.presets import METHODS
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.scenario import default_scenario
 

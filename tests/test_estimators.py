@@ -11,7 +11,8 @@ import torch
 from filterpy.kalman import KalmanFilter
 from scipy import stats
 
-from kinedepth_viz.core.estimators import ESTIMATORS, kalman_update, make_estimator
+from kinedepth_viz.core.estimators.kalman import kalman_update
+from kinedepth_viz.core.estimators.registry import ESTIMATORS, make_estimator
 from kinedepth_viz.core.types import BetaEstimate, Observation
 
 BETA = np.array([0.05, -0.4, 1.6])  # poly2 truth: Z in ~[0.6, 1.5] m for r in [0.5, 3]
@@ -454,7 +455,10 @@ def test_disparity_kf_rejects_bad_options(bad: dict) -> None:
 
 def test_disparity_kf_defaults_unchanged_by_new_options() -> None:
     """Options off == the plain disparity KF (the base class's step with Σo / o⁴)."""
-    from kinedepth_viz.core.estimators import DisparityKalmanEstimator, KalmanEstimator
+    from kinedepth_viz.core.estimators.kalman import (
+        DisparityKalmanEstimator,
+        KalmanEstimator,
+    )
 
     a = make_estimator("kf_disparity", sigma_t=1e-3)
     b = make_estimator("kf_disparity", sigma_t=1e-3)

@@ -10,7 +10,7 @@ import pytest
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.core.regressors import get_regressor
-from kinedepth_viz.eval.recording_eval import (
+from kinedepth_viz.eval.metrics import (
     TaskRegion,
     fit_percent,
     keypoint_abs_errors,

@@ -12,15 +12,13 @@ from kinedepth_viz.io.recording.reader import Recording
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.mde_sim import MdeErrorParams
 from kinedepth_viz.sim.scenario import (
-    CameraSpec,
-    ScenarioError,
-    TrajectorySpec,
     default_scenario,
     default_scenario_text,
     load_scenario,
-    parse_scenario,
     with_overrides,
 )
+from kinedepth_viz.sim.scenario_parse import parse_scenario
+from kinedepth_viz.sim.scenario_spec import CameraSpec, ScenarioError, TrajectorySpec
 
 
 def test_dump_scenario_parses_back_to_the_default(capsys):

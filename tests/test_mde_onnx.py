@@ -358,18 +358,21 @@ def test_sha256_of_file(models: dict[str, Path]) -> None:
 
 
 def test_recording_wiring(models: dict[str, Path], tmp_path: Path) -> None:
-    rec_mod = pytest.importorskip("kinedepth_viz.io.recording.reader")
+    from kinedepth_viz.io.recording.meta import RecordingMeta
+    from kinedepth_viz.io.recording.reader import Recording
+    from kinedepth_viz.io.recording.writer import RecordingWriter
+
     from kinedepth_viz.core.camera import PinholeCamera
     from kinedepth_viz.core.types import Frame
 
     cam = PinholeCamera.look_at((1.0, 0.0, 0.5), (0.0, 0.0, 0.3), width=64, height=48, fx=60.0)
-    meta = rec_mod.RecordingMeta(
+    meta = RecordingMeta(
         camera=cam, fps=10.0, joint_names=("j1",), robot="panda", keypoints_toml="", seg_labels={0: "background"},
         has_rel=False, has_gt=False, has_seg=False,
     )
     path = tmp_path / "rec"
     rgbs = [_image(48, 64, seed=20 + i) for i in range(2)]
-    with rec_mod.RecordingWriter(path, meta) as w:
+    with RecordingWriter(path, meta) as w:
         for i, rgb in enumerate(rgbs):
             w.append(Frame(index=i, t=0.1 * i, rgb=rgb, q=np.zeros(1), camera=cam))
     model = CountingModel(OnnxDepthModel(models["dynamic"]))
@@ -379,7 +382,7 @@ def test_recording_wiring(models: dict[str, Path], tmp_path: Path) -> None:
     assert (default_cache_dir(path) / model.cache_key / "000001.npz").is_file()
     assert dict(mde.recording_relative_depth(path, model)).keys() == got.keys() and model.calls == 2  # all from disk
 
-    frame = rec_mod.Recording.open(path)[0]
+    frame = Recording.open(path)[0]
     filled = mde.with_relative_depth(frame, DepthCache(default_cache_dir(path), model))
     assert model.calls == 2 and filled.depth_rel is not None
     np.testing.assert_array_equal(filled.depth_rel, got[0])

@@ -24,7 +24,9 @@ from kinedepth_viz.core.types import Frame
 from kinedepth_viz.eval.recording_eval import evaluate_recording
 from kinedepth_viz.io.live import RelativeDepthSource
 from kinedepth_viz.io.mde.onnx import OnnxDepthModel, default_cache_dir
-from kinedepth_viz.io.recording.reader import Recording, RecordingMeta, RecordingWriter
+from kinedepth_viz.io.recording.meta import RecordingMeta
+from kinedepth_viz.io.recording.reader import Recording
+from kinedepth_viz.io.recording.writer import RecordingWriter
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 from kinedepth_viz.robot.model import PANDA_HOME_Q
 

@@ -13,13 +13,9 @@ import pytest
 from kinedepth_viz.cli.main import run as cli_run
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.pickplace import episode as pickplace_episode
-from kinedepth_viz.pickplace.run import (
-    TaskConfig,
-    _Episode,
-    placement_visible,
-    run_trial,
-    trial_placements,
-)
+from kinedepth_viz.pickplace.config import TaskConfig
+from kinedepth_viz.pickplace.episode import Episode
+from kinedepth_viz.pickplace.run import placement_visible, run_trial, trial_placements
 from kinedepth_viz.pickplace.task import (
     TIP_BELOW_TCP_M,
     axis_point_behind_surface,
@@ -178,7 +174,7 @@ def test_placement_visibility_resamples_hidden_marker() -> None:
 
 def test_goal_below_floor_slides_along_its_pixel_ray() -> None:
     placement, mde_seed = trial_placements(1, 0)[0]
-    ep = _Episode("oracle", placement, mde_seed, TaskConfig())
+    ep = Episode("oracle", placement, mde_seed, TaskConfig())
     cam = ep.camera
     uv = np.array([[150.0, 160.0]])
     deep = cam.backproject(uv, np.array([3.0]))[0]  # far beyond the table: below the floor
@@ -194,9 +190,9 @@ def test_goal_below_floor_slides_along_its_pixel_ray() -> None:
 
 
 # ----------------------------------------------------------------------- image-space approach
-def _episode(method: str) -> _Episode:
+def _episode(method: str) -> Episode:
     placement, mde_seed = trial_placements(1, 0)[0]
-    return _Episode(method, placement, mde_seed, TaskConfig())
+    return Episode(method, placement, mde_seed, TaskConfig())
 
 
 def test_method_suffix_selects_final_approach() -> None:
@@ -212,7 +208,7 @@ def test_method_suffix_selects_final_approach() -> None:
 def test_plane_preset_observes_the_table_plane_in_the_loop() -> None:
     """A support-plane preset gets its plane samples in pick-and-place too (not the keypoints alone), and
     their depths are the rendered table's where the table is what the pixel shows."""
-    from kinedepth_viz.eval.recording_eval import sample_nearest
+    from kinedepth_viz.eval.metrics import sample_nearest
     from kinedepth_viz.observe.sources import PLANE_SAMPLER_OPTIONS
 
     ep = _episode("kf_disparity_kp_plane")
@@ -370,7 +366,7 @@ def test_marker_yaw_on_table_from_pixels_and_the_known_table() -> None:
 
     for k in (0, 1):  # two placements (easy, intermediate)
         placement, mde_seed = trial_placements(k + 1, 0)[k]
-        ep = _Episode("oracle+tablecup", placement, mde_seed, TaskConfig())
+        ep = Episode("oracle+tablecup", placement, mde_seed, TaskConfig())
         assert ep.cfg.marker_yaw == "table"
         ep._frame()
         yaw = marker_yaw_on_table(ep.camera, ep.seg, ep.marker_id, plane_z=ep.top_z + ep.marker.size[0])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from regressor_cases import KNOWN_BETAS
 
-from kinedepth_viz.core.estimators import make_estimator
+from kinedepth_viz.core.estimators.registry import make_estimator
 from kinedepth_viz.core.pipeline import (
     DepthPipeline,
     PipelineResult,
@@ -111,7 +111,7 @@ def test_pipeline_end_to_end_recovers_metric_depth() -> None:
 
 
 def test_oracle_recovers_the_generating_model() -> None:
-    from kinedepth_viz.core.estimators import oracle_estimate
+    from kinedepth_viz.core.estimators.baselines import oracle_estimate
 
     rng = np.random.default_rng(5)
     rel = rng.uniform(0.5, 3.0, (40, 50))

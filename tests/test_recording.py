@@ -17,18 +17,16 @@ from hypothesis import strategies as st
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.core.types import Frame
-from kinedepth_viz.io.recording.reader import (
+from kinedepth_viz.io.recording.codecs import decode_rel, encode_depth_gt, encode_rel
+from kinedepth_viz.io.recording.meta import (
     FORMAT_VERSION,
-    Recording,
     RecordingError,
     RecordingMeta,
-    RecordingWriter,
-    _decode_rel,
-    _encode_depth_gt,
-    _encode_rel,
     camera_from_json,
     camera_to_json,
 )
+from kinedepth_viz.io.recording.reader import Recording
+from kinedepth_viz.io.recording.writer import RecordingWriter
 
 W, H, J = 32, 24, 3
 CAM = PinholeCamera.look_at([1.2, -0.4, 0.9], [0.0, 0.0, 0.3], width=W, height=H, fx=30.0, cx=15.3, cy=11.7)
@@ -152,7 +150,7 @@ def test_rel_special_values_and_float16_overflow_fallback(tmp_path):
 @settings(max_examples=40, deadline=None)
 @given(hnp.arrays(np.float32, (4, 5), elements=st.floats(-1e4, 1e4, width=32, allow_subnormal=False)))
 def test_rel_float16_error_bound(rel):
-    back = _decode_rel(_encode_rel(rel, "float16"))
+    back = decode_rel(encode_rel(rel, "float16"))
     big = np.abs(rel) >= 2.0**-14  # float16 normal range: relative bound; below it, absolute 2^-25
     assert np.all(np.abs(back - rel)[big] <= F16_REL * np.abs(rel)[big])
     assert np.all(np.abs(back - rel)[~big] <= 2.0**-25)
@@ -161,7 +159,7 @@ def test_rel_float16_error_bound(rel):
 @settings(max_examples=40, deadline=None)
 @given(hnp.arrays(np.float64, (3, 7), elements=st.floats(1e-6, 6.5535)))
 def test_gt_quantisation_bound(depth):
-    code = cv2.imdecode(np.frombuffer(_encode_depth_gt(depth, 1e-4), np.uint8), cv2.IMREAD_UNCHANGED)
+    code = cv2.imdecode(np.frombuffer(encode_depth_gt(depth, 1e-4), np.uint8), cv2.IMREAD_UNCHANGED)
     assert code.dtype == np.uint16 and np.all(code >= 1)  # a surface never reads as "no surface"
     err = np.abs(code * 1e-4 - depth)
     assert np.all((err <= 5e-5 + 1e-12) | (depth < 5e-5))

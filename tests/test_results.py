@@ -108,7 +108,7 @@ def test_results_reuse_errors_and_cli(tmp_path, pick_result: dict) -> None:
 
 def test_figure_methods_and_targets_separate_extra_assumptions() -> None:
     """The best method overall and the best one with only the paper's knowledge are both named."""
-    from kinedepth_viz.eval.report import _target_lines, figure_methods
+    from kinedepth_viz.eval.report import figure_methods, target_lines
 
     def m(e: float, oracle: bool = False) -> dict:
         return {"scene_error_m": e, "oracle": oracle}
@@ -117,7 +117,7 @@ def test_figure_methods_and_targets_separate_extra_assumptions() -> None:
                        "kf_disparity_kp_plane": m(0.079), "lsq": m(0.9), "oracle_poly2": m(0.077, True)}}
     assert figure_methods(res) == ["kf", "lstm", "affine", "kf_disparity_kp_plane", "kf_disparity_slow",
                                    "oracle_poly2"]
-    text = "\n".join(_target_lines(res))
+    text = "\n".join(target_lines(res))
     assert "Best estimator: `kf_disparity_kp_plane` (assumes the known table plane), scene error 7.9 cm." in text
     assert "what the paper's method knows: `kf_disparity_slow`, scene error 11.5 cm." in text
     assert "ratio **1.49** -> not met" in text and "ratio **1.03** -> met" in text

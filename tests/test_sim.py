@@ -10,7 +10,9 @@ import trimesh
 
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.render import Renderer
-from kinedepth_viz.sim.scenario import ObjectSpec, default_scenario, parse_scenario
+from kinedepth_viz.sim.scenario import default_scenario
+from kinedepth_viz.sim.scenario_parse import parse_scenario
+from kinedepth_viz.sim.scenario_spec import ObjectSpec
 from kinedepth_viz.sim.scene import SimScene, object_mesh
 from kinedepth_viz.sim.trajectories import (
     ee_link,

@@ -9,7 +9,7 @@ import pytest
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.core.types import Observation
-from kinedepth_viz.eval.benchmark import METHODS, run_trajectory
+from kinedepth_viz.eval.benchmark import run_trajectory
 from kinedepth_viz.eval.metrics import sample_nearest
 from kinedepth_viz.observe.support_plane import (
     SupportPlaneSampler,
@@ -17,6 +17,7 @@ from kinedepth_viz.observe.support_plane import (
     plane_depth,
     robust_plane_inliers,
 )
+from kinedepth_viz.presets import METHODS
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides

@@ -103,7 +103,7 @@ def build_estimator(config: EstimatorConfig) -> Any:
         ValueError: the estimator rejects the combination (e.g. a Kalman filter on a family that is
             not linear in β).
     """
-    from ..core.estimators import ESTIMATORS, make_estimator
+    from ..core.estimators.registry import ESTIMATORS, make_estimator
 
     config = config.clamped()
     values = {

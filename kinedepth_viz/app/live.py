@@ -17,9 +17,10 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame
 from .config import DisplayConfig, EstimatorConfig
-from .session import FrameCache, FrameResult, ReplaySession, SessionError, _one_line
+from .session import FrameCache, FrameResult, ReplaySession, SessionError
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +80,7 @@ class LiveSession(ReplaySession):
         except SessionError:
             raise
         except Exception as e:
-            raise SessionError(f"robot/keypoints: {_one_line(e)}") from None
+            raise SessionError(f"robot/keypoints: {one_line(e)}") from None
 
     # ReplaySession reads frames by index; live, the only frame is the one just pushed.
     def frame(self, i: int) -> Frame:
@@ -184,7 +185,7 @@ class LiveApp:
             if snap.reset_requested:
                 self.session.reset()
         except Exception as e:
-            self.controls.rerun_info.content = f"**settings rejected:** {_one_line(e)}"
+            self.controls.rerun_info.content = f"**settings rejected:** {one_line(e)}"
 
     def _show(self, frame: Frame, display: DisplayConfig) -> None:
         t0 = time.perf_counter()

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..eval.recording_eval import TaskRegion
+from ..eval.metrics import TaskRegion
 
 
 def keypoint_error(depth_at_kp_m: np.ndarray, gt_at_kp_m: np.ndarray, visible: np.ndarray) -> np.ndarray:

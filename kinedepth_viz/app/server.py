@@ -22,11 +22,12 @@ import cv2
 import numpy as np
 import viser
 
+from ..core.errors import one_line
 from .config import DisplayConfig, EstimatorConfig
 from .gui import Controls
 from .plots import Plots
 from .scene_view import SceneView
-from .session import FrameResult, ReplaySession, _one_line
+from .session import FrameResult, ReplaySession
 from .state import AppState
 from .tuning import Tuner
 
@@ -170,8 +171,8 @@ class App:
         try:
             self._compute.submit(apply).result()  # after any frame still computing
         except Exception as e:
-            log.error("estimator settings rejected: %s", _one_line(e))
-            self.controls.rerun_info.content = f"**settings rejected:** {_one_line(e)}"
+            log.error("estimator settings rejected: %s", one_line(e))
+            self.controls.rerun_info.content = f"**settings rejected:** {one_line(e)}"
             self.state.restore_config(self.session.config)
             return
         self.controls.progress.value = 0.0
@@ -192,7 +193,7 @@ class App:
         try:
             self.plots.show(res)
         except Exception as e:
-            log.warning("plot refresh failed: %s", _one_line(e))
+            log.warning("plot refresh failed: %s", one_line(e))
         self.controls.progress.visible = False
         took = time.perf_counter() - getattr(self, "_rerun_started", time.perf_counter())
         self.controls.rerun_info.content = (

@@ -18,15 +18,14 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
+from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame, Observation
-from ..eval.recording_eval import TaskRegion, sample_nearest
+from ..eval.metrics import TaskRegion, sample_nearest
 from ..observe.support_plane import concat_observations
 from . import views
 from .config import DisplayConfig, EstimatorConfig, build_estimator
-from .pixels import REL_FLOOR_FRACTION as REL_FLOOR_FRACTION
 from .pixels import RayGrid as RayGrid
 from .pixels import keypoint_error as keypoint_error
 from .pixels import region_samples as region_samples
@@ -178,7 +177,7 @@ class ReplaySession:
         try:
             rec = Recording.open(path) if source is None else source
         except Exception as e:  # RecordingError or any read failure: one line for the user
-            raise SessionError(_one_line(e)) from None
+            raise SessionError(one_line(e)) from None
         meta = rec.meta
         if len(rec) == 0:
             raise SessionError(f"{path}: recording has no frames")
@@ -193,12 +192,12 @@ class ReplaySession:
                 spec = load_keypoint_spec(spec_path, link_names=tuple(robot.link_names))
             projector = KeypointProjector(robot, spec)
         except Exception as e:
-            raise SessionError(f"{path}: robot/keypoints: {_one_line(e)}") from None
+            raise SessionError(f"{path}: robot/keypoints: {one_line(e)}") from None
         try:
             return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(),
                                  recording_plane(meta, support_plane))
         except Exception as e:
-            raise SessionError(f"{path}: {_one_line(e)}") from None
+            raise SessionError(f"{path}: {one_line(e)}") from None
 
     def __len__(self) -> int:
         return len(self.recording)
@@ -433,7 +432,7 @@ class ReplaySession:
             self._baseline.reset()
             d, _ = _metric(rel, self._baseline.step(obs))
         except Exception as e:
-            log.warning("baseline failed: %s", _one_line(e))
+            log.warning("baseline failed: %s", one_line(e))
             return None
         p, _ = self.grid.points_flat(np.asarray(d, dtype=np.float32), stride, max_depth_m=max_depth_m, valid=valid)
         return p
@@ -461,6 +460,3 @@ def _metric(rel: np.ndarray, estimate: BetaEstimate | None) -> tuple[np.ndarray,
     return np.asarray(depth_m, dtype=np.float32), np.asarray(sigma_m, dtype=np.float32)
 
 
-def _one_line(e: BaseException) -> str:
-    msg = str(e).strip().splitlines()
-    return msg[0] if msg else type(e).__name__

@@ -17,7 +17,8 @@ from collections.abc import Callable
 import numpy as np
 
 from .config import EstimatorConfig, build_estimator
-from .session import ReplaySession, keypoint_error
+from .pixels import keypoint_error
+from .session import ReplaySession
 
 log = logging.getLogger(__name__)
 

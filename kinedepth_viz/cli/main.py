@@ -16,6 +16,8 @@ import shlex
 import sys
 from collections.abc import Callable, Sequence
 
+from ..core.errors import one_line
+
 PROG = "kinedepth-viz"
 
 
@@ -106,7 +108,8 @@ def _mde_onnx_arg(p: argparse.ArgumentParser, *, required: bool = False, help: s
 
 def _mde_source(data: str, mde_onnx: str | None):  # -> live.RelativeDepthSource | None
     """The recording with the model's relative depth, or None without --mde-onnx (checked to have its own)."""
-    from ..io.recording.reader import Recording, RecordingError
+    from ..io.recording.meta import RecordingError
+    from ..io.recording.reader import Recording
 
     try:
         rec = Recording.open(data)
@@ -232,7 +235,7 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 
 
 def _region(args: argparse.Namespace):  # -> TaskRegion
-    from ..eval.recording_eval import TaskRegion
+    from ..eval.metrics import TaskRegion
 
     return TaskRegion() if args.region is None else TaskRegion(tuple(args.region[:3]), tuple(args.region[3:]))
 
@@ -322,7 +325,8 @@ def _pick_place_args(p: argparse.ArgumentParser) -> None:
 def _pick_place(args: argparse.Namespace) -> int:
     import json
 
-    from ..pickplace.run import DEFAULT_METHODS, run_pick_place
+    from ..pickplace.config import DEFAULT_METHODS
+    from ..pickplace.run import run_pick_place
 
     _check_counts(args, "trials", "workers")
     res = run_pick_place(trials=args.trials, seed=args.seed, methods=args.method or DEFAULT_METHODS,
@@ -439,13 +443,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip() or type(exc).__name__
-    if isinstance(exc, KeyError) and text.startswith(("'", '"')):
-        text = text[1:-1]
-    return " ".join(text.split())
-
-
 def run(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the subcommand, return the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -459,7 +456,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help and --version exit through argparse
         return exc.code if isinstance(exc.code, int) else 0
     except CliError as exc:
-        print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{PROG}: error: interrupted", file=sys.stderr)
@@ -467,7 +464,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - the CLI contract: one line, no traceback
         if os.environ.get("KINEDEPTH_VIZ_DEBUG"):
             raise
-        print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(exc)}", file=sys.stderr)
         return 1
 
 

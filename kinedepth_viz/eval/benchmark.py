@@ -7,20 +7,8 @@ S..S+N-1, steps every method through each trajectory and scores every frame: per
 its frames, the table's the mean ± std over trajectories. ``report.write_report`` turns the result
 into markdown and PNG figures (the CLI's ``benchmark``).
 
-Methods are named presets (``METHODS``): an estimator of ``estimators.make_estimator`` with config
-overrides and an observation source. The paper's variants ("kf", "lstm", "hybrid") and the
-baselines keep their defaults; the improved presets differ in one documented way each (Σt,
-regressor family, dense robot-surface observations from ``keypoints.RobotSurfaceSampler``), so the
-ablation table shows what each change does; ``kf_disparity_gated``/``_scale``/``_prior`` combine the
-disparity KF's options (noise model and gate; scale walk; shift prior). The improved presets' Σt and Σo were chosen on seeds
-100..105 (60 and 90 frames), disjoint from the benchmark's default seeds 0..24. Errors are always scored at the M keypoints of
+Methods are the named presets of ``presets.METHODS``. Errors are always scored at the M keypoints of
 ``KeypointProjector``, whatever a method observes.
-
-``kf_disparity_plane`` / ``kf_disparity_kp_plane`` add a different kind of knowledge: they assume the
-robot stands on a visible plane z = ``table.top_z`` (base frame) over the table's rectangle, and
-observe table pixels whose metric depth is the camera ray's intersection with that plane
-(``support_plane.SupportPlaneSampler``, options ``observations.PLANE_SAMPLER_OPTIONS``; the plane and rectangle are
-the scenario's table). Their ms/frame excludes the sampler (a robot ray cast, like ``*_surface``).
 
 Parallelism: one trajectory per task on a ``spawn`` process pool; every worker sets torch to one
 thread. A trajectory's result depends only on its seed, so the output is the same for any
@@ -36,12 +24,13 @@ import platform
 import time
 import warnings
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
-from .recording_eval import (
-    ORACLES,
+from ..presets import METHODS, ORACLES, check_methods, default_methods, make_method
+from ..robot.model import default_robot
+from .metrics import (
     TaskRegion,
     keypoint_abs_errors,
     oracle_depth,
@@ -49,122 +38,9 @@ from .recording_eval import (
     scene_abs_error,
 )
 
-__all__ = ["METHODS", "PAPER_METHODS", "MethodSpec", "default_methods", "make_method", "run_benchmark", "run_trajectory"]
+__all__ = ["run_benchmark", "run_trajectory"]
 
 
-@dataclasses.dataclass(frozen=True)
-class MethodSpec:
-    """A named estimator preset of the benchmark."""
-
-    estimator: str
-    """Name for ``estimators.make_estimator``."""
-    options: tuple[tuple[str, Any], ...] = ()
-    """Config overrides (field, value) on top of the estimator's paper defaults."""
-    observation: Literal["keypoints", "surface", "plane", "keypoints+plane"] = "keypoints"
-    """``keypoints``: the M keypoints (``KeypointProjector``); ``surface``: ``RobotSurfaceSampler``;
-    ``plane``: support-plane pixels (``support_plane.SupportPlaneSampler`` on the scenario's table top,
-    assuming the robot stands on a visible plane z = ``table.top_z`` over the table's rectangle);
-    ``keypoints+plane``: both, keypoints first."""
-    description: str = ""
-    """One line for the report."""
-
-
-METHODS: dict[str, MethodSpec] = {
-    "kf": MethodSpec("kf", description="paper KF, poly2, Σ0=I, Σt=0.5I, Σo=0.03"),
-    "lstm": MethodSpec("lstm", description="paper LSTM (N=10, τ=20, online Adam)"),
-    "hybrid": MethodSpec("hybrid", description="paper hybrid (LSTM prior, KF update, Σt=0.5I)"),
-    "lsq": MethodSpec("lsq", description="per-frame least squares, poly2"),
-    "affine": MethodSpec("affine", description="per-frame scale and shift in disparity (MiDaS alignment)"),
-    "kf_disparity": MethodSpec("kf_disparity", description="KF on 1/Z = a r + b, Σt=0.5I"),
-    # --- improvements, one change at a time, then combined
-    "kf_slow": MethodSpec("kf", (("sigma_t", 1e-5),), description="paper KF with Σt=1e-5 I (integrates over time)"),
-    "kf_disparity_slow": MethodSpec("kf_disparity", (("sigma_t", 1e-5),),
-                                    description="disparity KF with Σt=1e-5 I"),
-    "lsq_surface": MethodSpec("lsq", observation="surface", description="per-frame poly2 LSQ on robot-surface pixels"),
-    "affine_surface": MethodSpec("affine", observation="surface",
-                                 description="per-frame disparity scale+shift on robot-surface pixels"),
-    "kf_surface": MethodSpec("kf", (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)), observation="surface",
-                             description="poly2 KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16"),
-    "kf_disparity_surface": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)),
-                                       observation="surface",
-                                       description="disparity KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16"),
-    # --- noise model, gating and process-noise shape of the disparity KF (tuned on seeds 100..105)
-    "kf_disparity_gated": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
-                                                      ("sigma_rel", 1e-3), ("gate", 9.0), ("jump_gate", 4.0),
-                                                      ("jump_cov", 1e-3)),
-                                     description="disparity KF, Σt=1e-5 I, relative noise 3 % (NIS ≈ 1), "
-                                                 "3σ keypoint gate, jump detection"),
-    "kf_disparity_scale": MethodSpec("kf_disparity", (("sigma_t", 1e-6), ("scale_walk", 1e-3)),
-                                     description="disparity KF, Σt=1e-6 I plus a common log-scale walk 1e-3"),
-    "kf_disparity_prior": MethodSpec("kf_disparity", (("sigma_t", 1e-6), ("scale_walk", 1e-3),
-                                                      ("sigma0", (1.0, 1e-4)), ("beta0", (0.3, 0.05))),
-                                     description="kf_disparity_scale with a prior on the shift, b ~ N(0.05, 0.01²)"),
-    # --- support-plane observations (support_plane.py): ASSUMES the robot stands on a visible plane
-    # z = table.top_z over the table's declared rectangle; tuned on seeds 100..105 (60 frames)
-    "kf_disparity_plane": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
-                                                      ("sigma_rel", 1e-3), ("huber", 2.0)), observation="plane",
-                                     description="disparity KF on 64 table-plane pixels per frame (ray/plane depth; "
-                                                 "assumes a visible plane z = top_z), Σt=1e-5 I, relative noise 3 %, "
-                                                 "Huber k=2"),
-    "kf_disparity_kp_plane": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
-                                                         ("sigma_rel", 1e-3), ("huber", 2.0)),
-                                        observation="keypoints+plane",
-                                        description="kf_disparity_plane plus the M keypoints in the same update "
-                                                    "(assumes a visible plane z = top_z)"),
-}
-"""Preset name -> MethodSpec. The first six are the product's estimators with their defaults."""
-
-PAPER_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid")
-"""The paper's three variants (paper defaults)."""
-
-
-def default_methods() -> tuple[str, ...]:
-    """Every preset of ``METHODS`` (the benchmark's default)."""
-    return tuple(METHODS)
-
-
-def make_method(name: str) -> tuple[Any, str]:
-    """(estimator, observation source) of a preset of ``METHODS`` or any ``make_estimator`` name.
-
-    Raises:
-        ValueError: unknown name.
-    """
-    from ..core.estimators import ESTIMATORS, make_estimator
-
-    if name in METHODS:
-        spec = METHODS[name]
-        return make_estimator(spec.estimator, **dict(spec.options)), spec.observation
-    if name in ESTIMATORS:
-        return make_estimator(name), "keypoints"
-    raise ValueError(f"unknown method {name!r}; valid: {', '.join(dict.fromkeys([*METHODS, *ESTIMATORS]))}")
-
-
-def _make(name: str):  # -> Estimator
-    return make_method(name)[0]
-
-
-def _check_methods(methods: Sequence[str]) -> list[str]:
-    out = list(dict.fromkeys(methods))
-    for m in out:
-        if m in ORACLES:
-            raise ValueError(f"{m!r} is an oracle; oracles are always included")
-        if m not in METHODS:
-            raise ValueError(f"unknown method {m!r}; valid: {', '.join(METHODS)}")
-    if not out:
-        raise ValueError("no method given")
-    return out
-
-
-_WORKER_ROBOT: Any = None
-
-
-def _robot():  # -> RobotModel, one per process
-    global _WORKER_ROBOT
-    if _WORKER_ROBOT is None:
-        from ..robot.model import RobotModel
-
-        _WORKER_ROBOT = RobotModel.load()
-    return _WORKER_ROBOT
 
 
 def run_trajectory(
@@ -192,16 +68,16 @@ def run_trajectory(
     from ..sim.generate import Simulation
     from ..sim.scenario import default_scenario, with_overrides
 
-    methods = _check_methods(methods)
+    methods = check_methods(methods)
     region = TaskRegion() if region is None else region
     scenario = with_overrides(default_scenario(), frames=frames, seed=seed, width=width, height=height)
-    sim = Simulation(scenario, robot=_robot())
+    sim = Simulation(scenario, robot=default_robot())
     spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
     observer = ObservationSources(sim.robot, spec, {METHODS[m].observation for m in methods},
                                   plane=SupportPlane.from_table(sim.scenario.table),
                                   surface_rng=np.random.default_rng([seed, 1]), plane_rng=np.random.default_rng([seed, 3]),
                                   surface_samples=surface_samples)
-    estimators = {m: _make(m) for m in methods}
+    estimators = {m: make_method(m)[0] for m in methods}
     for est in estimators.values():
         est.reset()
     names = methods + list(ORACLES)
@@ -313,7 +189,7 @@ def run_benchmark(
     """
     from tqdm import tqdm
 
-    methods = _check_methods(default_methods() if methods is None else methods)
+    methods = check_methods(default_methods() if methods is None else methods)
     if trajectories < 1 or frames < 1 or workers < 1 or seed < 0:
         raise ValueError(f"need trajectories, frames, workers >= 1 and seed >= 0; got "
                          f"{trajectories}, {frames}, {workers}, {seed}")

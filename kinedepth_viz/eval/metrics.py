@@ -36,7 +36,6 @@ from ..core.camera import PinholeCamera
 from ..core.regressors import get_regressor
 
 __all__ = [
-    "ORACLES",
     "TaskRegion",
     "fit_percent",
     "keypoint_abs_errors",
@@ -180,11 +179,9 @@ def r_squared(pred: npt.ArrayLike, truth: npt.ArrayLike) -> float:
 
 
 # ------------------------------------------------------------------------------- oracles
-ORACLES: dict[str, str] = {"oracle_poly2": "poly2", "oracle_affine": "inverse_affine"}
-"""Oracle method name -> regressor family fitted to the frame's own GT on the region."""
 
 
-def _region_samples(depth_rel: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def masked_samples(depth_rel: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     rel = np.asarray(depth_rel, dtype=np.float64)
     gt = np.asarray(depth_gt_m, dtype=np.float64)
     m = np.asarray(mask, dtype=bool) & np.isfinite(rel) & np.isfinite(gt) & (gt > 0)
@@ -197,7 +194,7 @@ def oracle_beta(depth_rel: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.A
     poly2: least squares in depth (the best 2nd-order polynomial in the L2 sense); inverse_affine:
     least squares in disparity 1/Z = a r + b (``InverseAffineRegressor.fit``).
     """
-    r, z = _region_samples(depth_rel, depth_gt_m, mask)
+    r, z = masked_samples(depth_rel, depth_gt_m, mask)
     return get_regressor(family).fit(r, z)
 
 

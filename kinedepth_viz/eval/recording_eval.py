@@ -22,12 +22,12 @@ from typing import Any
 import numpy as np
 
 from ..core.regressors import get_regressor
+from ..presets import ORACLES
 from .metrics import (
-    ORACLES,
     TaskRegion,
-    _region_samples,
     fit_percent,
     keypoint_abs_errors,
+    masked_samples,
     oracle_beta,
     oracle_depth,
     r_squared,
@@ -133,7 +133,7 @@ def evaluate_recording(
 
     from ..core.pipeline import metric_depth
     from ..observe.sources import ObservationSources, SupportPlane
-    from .benchmark import make_method
+    from ..presets import make_method
 
     region = TaskRegion() if region is None else region
     methods = list(dict.fromkeys(methods))
@@ -255,7 +255,7 @@ def fit_table(
     for i in tqdm(frames, desc="fit-table", unit="frame", disable=not progress):
         frame = rec[i]
         mask = region.mask(frame.camera, frame.depth_gt_m)
-        r, z = _region_samples(frame.depth_rel[::stride, ::stride], frame.depth_gt_m[::stride, ::stride], mask[::stride, ::stride])
+        r, z = masked_samples(frame.depth_rel[::stride, ::stride], frame.depth_gt_m[::stride, ::stride], mask[::stride, ::stride])
         rels.append(r)
         gts.append(z)
         for f in families:

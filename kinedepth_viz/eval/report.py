@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .benchmark import PAPER_METHODS
+from ..presets import PAPER_METHODS
 
 __all__ = ["ABLATION", "EXTRA_ASSUMPTIONS", "best_method", "figure_methods", "markdown_report", "write_figures",
            "write_report"]
@@ -71,7 +71,7 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
-def _target_lines(result: dict[str, Any]) -> list[str]:
+def target_lines(result: dict[str, Any]) -> list[str]:
     """The issue's accuracy targets, for the best method and for the best one not fitted to the simulator."""
     meth = result["methods"]
     o = meth.get("oracle_poly2", {}).get("scene_error_m")
@@ -136,7 +136,7 @@ def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: s
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "Methods:", ""]
     lines += [f"- `{m}`: {v['description']}" for m, v in meth.items()]
-    lines += ["", f"{h} Targets", "", *_target_lines(result)]
+    lines += ["", f"{h} Targets", "", *target_lines(result)]
     rows = [(c, m) for c, m in ABLATION if m in meth]
     if rows and "kf" in meth:
         ref = meth["kf"]["scene_error_m"]

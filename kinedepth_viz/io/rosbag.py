@@ -53,7 +53,8 @@ import tomllib
 
 from ..core.camera import PinholeCamera
 from ..core.types import Frame
-from .recording.reader import RecordingMeta, RecordingWriter
+from .recording.meta import RecordingMeta
+from .recording.writer import RecordingWriter
 
 _RAW_CHANNELS = {"rgb8": (3, None), "bgr8": (3, cv2.COLOR_BGR2RGB), "mono8": (1, cv2.COLOR_GRAY2RGB),
                  "rgba8": (4, cv2.COLOR_RGBA2RGB), "bgra8": (4, cv2.COLOR_BGRA2RGB)}

@@ -75,7 +75,7 @@ class SupportPlane:
         if not text:
             raise ValueError(f"{source}: no scenario in the recording to take the support plane from; "
                              "declare it (eval --support-plane TOP_Z X0 X1 Y0 Y1)")
-        from ..sim.scenario import parse_scenario
+        from ..sim.scenario_parse import parse_scenario
 
         return cls.from_table(parse_scenario(text, source=source).table)
 

@@ -10,7 +10,6 @@ import dataclasses
 import numpy as np
 
 from ..robot.keypoint_spec import KeypointSpec
-from ..robot.model import RobotModel
 
 DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow",
                                     "kf_disparity_surface", "oracle")
@@ -87,12 +86,4 @@ class TaskConfig:
     (``pickplace_task.marker_yaw_on_table``; no depth). Set by the suffixes ``+table`` / ``+tablecup``."""
 
 
-_ROBOT: RobotModel | None = None
-
-
-def _robot() -> RobotModel:
-    global _ROBOT
-    if _ROBOT is None:
-        _ROBOT = RobotModel.load(None, mesh_kind="collision")
-    return _ROBOT
 

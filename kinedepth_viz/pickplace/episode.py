@@ -43,13 +43,13 @@ import numpy as np
 
 from ..observe.keypoints import KeypointProjector, sample_bilinear
 from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
+from ..robot.model import default_robot
 from .config import (
     EE_KEYPOINTS,
     METHOD_VARIANTS,
     PLACE_IMAGE_VARIANTS,
     TABLE_YAW_VARIANTS,
     TaskConfig,
-    _robot,
 )
 from .control import DifferentialIK, LQRController
 from .motion import hand_down_orientation, hold_orientation, joint7_for_yaw
@@ -73,13 +73,13 @@ The regressor put the marker 5-30 cm too close to the camera with the hand right
 kf+image trials 3, 5, 13, 19, 23). 1 cm is about the grasp's vertical window (+9.5 mm), not tuned."""
 
 
-class _Episode:
+class Episode:
     """One trial of one method: the simulator, the estimator and the controller."""
 
     def __init__(self, method: str, placement: Placement, mde_seed: int, cfg: TaskConfig) -> None:
         from ..core.regressors import get_regressor
-        from ..eval.benchmark import make_method
         from ..observe.sources import ObservationSources, SupportPlane
+        from ..presets import make_method
         from ..sim.mde_sim import SimulatedMde
         from ..sim.render import Renderer
         from ..sim.scenario import default_scenario
@@ -93,7 +93,7 @@ class _Episode:
             if variant in TABLE_YAW_VARIANTS:
                 cfg = dataclasses.replace(cfg, marker_yaw="table")
         self.cfg, self.method = cfg, method
-        robot = self.robot = _robot()
+        robot = self.robot = default_robot()
         self.scenario = placed_scenario(default_scenario(), placement)
         self.scene = SimScene(self.scenario, robot)
         self.renderer = Renderer(self.scene)

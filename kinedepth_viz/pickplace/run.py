@@ -34,15 +34,15 @@ from typing import Any
 
 import numpy as np
 
+from ..robot.model import default_robot
 from .config import (
     DEFAULT_METHODS,
     EE_KEYPOINTS,
     METHOD_VARIANTS,
     PLACE_IMAGE_VARIANTS,
     TaskConfig,
-    _robot,
 )
-from .episode import _Episode
+from .episode import Episode
 from .task import CONFIGS, Placement, placed_scenario, sample_placement
 
 __all__ = ["DEFAULT_METHODS", "EE_KEYPOINTS", "METHOD_VARIANTS", "PLACE_IMAGE_VARIANTS", "TaskConfig",
@@ -52,7 +52,7 @@ __all__ = ["DEFAULT_METHODS", "EE_KEYPOINTS", "METHOD_VARIANTS", "PLACE_IMAGE_VA
 def run_trial(method: str, placement: Placement, mde_seed: int, cfg: TaskConfig = TaskConfig()) -> dict[str, Any]:
     """One closed-loop pick-and-place trial; returns its JSON-ready details."""
     t0 = time.perf_counter()
-    res = _Episode(method, placement, mde_seed, cfg).run()
+    res = Episode(method, placement, mde_seed, cfg).run()
     res["wall_s"] = round(time.perf_counter() - t0, 2)
     return res
 
@@ -71,7 +71,7 @@ def placement_visible(placement: Placement, *, min_frac: float = 0.9) -> bool:
     from ..sim.scenario import default_scenario
     from ..sim.scene import SimScene
 
-    robot = _robot()
+    robot = default_robot()
     sc = placed_scenario(default_scenario(), placement)
     scene = SimScene(sc, robot)
     out = Renderer(scene).render(robot.home_q)
@@ -140,8 +140,8 @@ def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = 
     """
     from tqdm import tqdm
 
-    from ..core.estimators import ESTIMATORS
-    from ..eval.benchmark import METHODS
+    from ..core.estimators.registry import ESTIMATORS
+    from ..presets import METHODS
 
     methods = list(dict.fromkeys(methods))
     valid = list(dict.fromkeys([*METHODS, *ESTIMATORS, "oracle"]))

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..core.camera import PinholeCamera
 from ..observe.support_plane import plane_depth
-from ..sim.scenario import ObjectSpec, Scenario
+from ..sim.scenario_spec import ObjectSpec, Scenario
 
 Config = Literal["easy", "intermediate", "hard"]
 CONFIGS: tuple[Config, ...] = ("easy", "intermediate", "hard")

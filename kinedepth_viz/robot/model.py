@@ -13,6 +13,7 @@ vector (9 for the Panda) with each mimic joint's multiplier and offset.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 from pathlib import Path
 from typing import Literal
@@ -269,3 +270,7 @@ class RobotModel:
         return frozenset(out)
 
 
+@functools.cache
+def default_robot() -> RobotModel:
+    """The Franka Panda with collision meshes, loaded once per process (benchmark and pick-place workers)."""
+    return RobotModel.load(None, mesh_kind="collision")

@@ -17,12 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from ..core.types import Frame
-from ..io.recording.reader import RecordingMeta, RecordingWriter
+from ..io.recording.meta import RecordingMeta
+from ..io.recording.writer import RecordingWriter
 from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 from ..robot.model import RobotModel
 from .mde_sim import SimulatedMde
 from .render import Renderer
-from .scenario import Scenario
+from .scenario_spec import Scenario
 from .scene import SimScene
 from .trajectories import Trajectory, make_trajectory
 

@@ -22,30 +22,9 @@ import dataclasses
 from pathlib import Path
 
 from .mde_sim import MdeErrorParams
-from .scenario_parse import _parse_camera as _parse_camera
-from .scenario_parse import _parse_mde as _parse_mde
-from .scenario_parse import _parse_object as _parse_object
-from .scenario_parse import _parse_table as _parse_table
-from .scenario_parse import _parse_trajectory as _parse_trajectory
-from .scenario_parse import _Section as _Section
 from .scenario_parse import parse_scenario as parse_scenario
-from .scenario_spec import _SIZE_DOC as _SIZE_DOC
-from .scenario_spec import _SIZE_LEN as _SIZE_LEN
-from .scenario_spec import MATERIALS as MATERIALS
-from .scenario_spec import OBJECT_KINDS as OBJECT_KINDS
-from .scenario_spec import TRAJECTORY_KINDS as TRAJECTORY_KINDS
-from .scenario_spec import CameraSpec as CameraSpec
-from .scenario_spec import Material as Material
-from .scenario_spec import ObjectKind as ObjectKind
-from .scenario_spec import ObjectSpec as ObjectSpec
-from .scenario_spec import RobotSpec as RobotSpec
 from .scenario_spec import Scenario as Scenario
 from .scenario_spec import ScenarioError as ScenarioError
-from .scenario_spec import TableSpec as TableSpec
-from .scenario_spec import TrajectoryKind as TrajectoryKind
-from .scenario_spec import TrajectorySpec as TrajectorySpec
-from .scenario_spec import Vec3 as Vec3
-from .scenario_spec import pose_matrix as pose_matrix
 
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("default_scenario.toml")
 

@@ -20,7 +20,7 @@ import trimesh
 from ..core.camera import PinholeCamera
 from ..robot.model import RobotModel
 from ..robot.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
-from .scenario import ObjectSpec, Scenario
+from .scenario_spec import ObjectSpec, Scenario
 
 # Panda-like palette for meshes without colours (the collision meshes): white links, light grey
 # alternating so neighbouring links stay distinct, dark fingers.

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..core.camera import PinholeCamera
 from ..robot.model import RobotModel
-from .scenario import Scenario, TrajectorySpec
+from .scenario_spec import Scenario, TrajectorySpec
 
 _MIN_JERK = (10.0, -15.0, 6.0)
 _PEAK_SPEED = 1.875  # max of d/dτ of the min-jerk blend

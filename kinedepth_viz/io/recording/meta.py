@@ -26,7 +26,7 @@ class RecordingError(ValueError):
     """A recording on disk, or a frame given to the writer, is not valid (one-line message)."""
 
 
-def _fail(path: Path | str, where: str, reason: str) -> RecordingError:
+def meta_error(path: Path | str, where: str, reason: str) -> RecordingError:
     return RecordingError(f"{path}: {where}: {reason}".replace("\n", " "))
 
 
@@ -119,7 +119,7 @@ def meta_to_json(meta: RecordingMeta, *, num_frames: int | None, encoding: dict[
     }
 
 
-def _get(d: dict[str, Any], key: str, types: type | tuple[type, ...], *, optional: bool = False) -> Any:
+def get_field(d: dict[str, Any], key: str, types: type | tuple[type, ...], *, optional: bool = False) -> Any:
     """d[key] checked against ``types`` (a JSON bool is not accepted as a number)."""
     if d.get(key) is None:
         if optional:
@@ -135,37 +135,37 @@ def meta_from_json(d: Any) -> tuple[RecordingMeta, dict[str, Any]]:
     """Parse ``meta.json`` content. Returns (meta, encoding). Raises ValueError "<field>: <reason>"."""
     if not isinstance(d, dict):
         raise ValueError("top level: expected a JSON object")
-    version = _get(d, "format_version", int)
+    version = get_field(d, "format_version", int)
     if version != FORMAT_VERSION:
         raise ValueError(f"format_version: unsupported version {version} (this kinedepth-viz reads {FORMAT_VERSION})")
-    num_frames = _get(d, "num_frames", int, optional=True)
+    num_frames = get_field(d, "num_frames", int, optional=True)
     if num_frames is None:
         raise ValueError("num_frames: missing (the recording was never closed: an interrupted write?)")
     if num_frames < 0:
         raise ValueError(f"num_frames: negative ({num_frames})")
-    fps = float(_get(d, "fps", (int, float)))
+    fps = float(get_field(d, "fps", (int, float)))
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: must be finite and > 0, got {fps}")
-    camera = camera_from_json(_get(d, "camera", dict))
-    names = _get(d, "joint_names", list)
+    camera = camera_from_json(get_field(d, "camera", dict))
+    names = get_field(d, "joint_names", list)
     if not all(isinstance(n, str) for n in names):
         raise ValueError("joint_names: expected a list of strings")
-    labels_raw = _get(d, "seg_labels", dict)
+    labels_raw = get_field(d, "seg_labels", dict)
     try:
         labels = {int(k): str(v) for k, v in labels_raw.items()}
     except ValueError:
         raise ValueError("seg_labels: keys must be integer ids") from None
-    encoding = _get(d, "encoding", dict)
+    encoding = get_field(d, "encoding", dict)
     if encoding.get("rgb") not in ("png", "jpeg"):
         raise ValueError(f"encoding.rgb: expected 'png' or 'jpeg', got {encoding.get('rgb')!r}")
     unit = encoding.get("depth_gt_unit_m")
     if not (isinstance(unit, (int, float)) and not isinstance(unit, bool) and unit > 0):
         raise ValueError(f"encoding.depth_gt_unit_m: expected a positive number, got {unit!r}")
     meta = RecordingMeta(
-        camera=camera, fps=fps, joint_names=tuple(names), robot=_get(d, "robot", str),
-        keypoints_toml=_get(d, "keypoints_toml", str), seg_labels=labels,
-        has_rel=_get(d, "has_rel", bool), has_gt=_get(d, "has_gt", bool), has_seg=_get(d, "has_seg", bool),
-        scenario_toml=_get(d, "scenario_toml", str, optional=True), source=_get(d, "source", str),
+        camera=camera, fps=fps, joint_names=tuple(names), robot=get_field(d, "robot", str),
+        keypoints_toml=get_field(d, "keypoints_toml", str), seg_labels=labels,
+        has_rel=get_field(d, "has_rel", bool), has_gt=get_field(d, "has_gt", bool), has_seg=get_field(d, "has_seg", bool),
+        scenario_toml=get_field(d, "scenario_toml", str, optional=True), source=get_field(d, "source", str),
         format_version=version, num_frames=num_frames,
     )
     return meta, encoding

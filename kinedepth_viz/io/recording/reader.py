@@ -37,31 +37,13 @@ from ...core.types import Frame
 
 # The per-stream codecs live in recording_codecs; their old private names stay importable from
 # here (app.session's fast frame reader and the tests use them).
-from .codecs import decode_depth_gt as _decode_depth_gt
-from .codecs import decode_image as _decode_image
-from .codecs import decode_rel as _decode_rel
-from .codecs import encode_depth_gt as _encode_depth_gt
-from .codecs import encode_png as _png
-from .codecs import encode_rel as _encode_rel
-from .codecs import encode_rgb as _encode_rgb
-from .codecs import encode_seg as _encode_seg
-from .codecs import frame_name as _frame_name
-from .codecs import stream_files as _stream_files
+from .codecs import decode_depth_gt, decode_image, decode_rel, frame_name, stream_files
+from .meta import PARTIAL_SUFFIX as PARTIAL_SUFFIX
 
 # RecordingMeta, its JSON and the shared format definitions live in recording_meta, the writer in
 # recording_writer; everything stays importable from here (the tests use some private names).
-from .meta import FORMAT_VERSION as FORMAT_VERSION
-from .meta import PARTIAL_SUFFIX as PARTIAL_SUFFIX
-from .meta import RecordingError as RecordingError
-from .meta import RecordingMeta as RecordingMeta
-from .meta import _fail as _fail
-from .meta import _get as _get
-from .meta import camera_from_json as camera_from_json
-from .meta import camera_to_json as camera_to_json
+from .meta import meta_error
 from .meta import meta_from_json as meta_from_json
-from .meta import meta_to_json as meta_to_json
-from .writer import RecordingWriter as RecordingWriter
-from .writer import _looks_like_recording as _looks_like_recording
 
 
 # ----------------------------------------------------------------------------- reading
@@ -76,28 +58,28 @@ class Recording:
         self._enc: dict[str, Any] = {}
         self._name = name = str(path)  # errors quote the path as the caller wrote it
         if self.path.name.endswith(PARTIAL_SUFFIX):
-            raise _fail(name, "path", f"'*{PARTIAL_SUFFIX}' is a recording being written or left by an "
+            raise meta_error(name, "path", f"'*{PARTIAL_SUFFIX}' is a recording being written or left by an "
                         "interrupted write; it is never opened")
         if not self.path.exists():
             hint = " (an unfinished write exists next to it: *.partial)" if self._partial().exists() else ""
-            raise _fail(name, "path", f"not found{hint}")
+            raise meta_error(name, "path", f"not found{hint}")
         if not self.path.is_dir():
-            raise _fail(name, "path", "not a directory (a recording is a directory with meta.json)")
+            raise meta_error(name, "path", "not a directory (a recording is a directory with meta.json)")
         meta_path = self.path / "meta.json"
         if not meta_path.is_file():
-            raise _fail(name, "meta.json", "missing (not a recording)")
+            raise meta_error(name, "meta.json", "missing (not a recording)")
         try:
             raw = json.loads(meta_path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as e:
-            raise _fail(name, "meta.json", f"invalid JSON: {e}") from None
+            raise meta_error(name, "meta.json", f"invalid JSON: {e}") from None
         except (OSError, UnicodeDecodeError) as e:
-            raise _fail(name, "meta.json", f"unreadable: {e}") from None
+            raise meta_error(name, "meta.json", f"unreadable: {e}") from None
         try:
             self.meta, self._enc = meta_from_json(raw)
         except ValueError as e:
-            raise _fail(name, "meta.json", str(e)) from None
+            raise meta_error(name, "meta.json", str(e)) from None
         self._t, self._q = self._read_joints(name)
-        self._streams = _stream_files(self.meta.has_rel, self.meta.has_gt, self.meta.has_seg,
+        self._streams = stream_files(self.meta.has_rel, self.meta.has_gt, self.meta.has_seg,
                                       ".png" if self._enc["rgb"] == "png" else ".jpg")
         self._check_files(name)
 
@@ -115,26 +97,26 @@ class Recording:
             with np.load(self.path / "joints.npz", allow_pickle=False) as z:
                 t, q = z["t"], z["q"]
         except FileNotFoundError:
-            raise _fail(name, "joints.npz", "missing") from None
+            raise meta_error(name, "joints.npz", "missing") from None
         except KeyError as e:
-            raise _fail(name, "joints.npz", f"no array {e}") from None
+            raise meta_error(name, "joints.npz", f"no array {e}") from None
         except Exception as e:  # zipfile/zlib/np.load raise a variety of types on damaged files
-            raise _fail(name, "joints.npz", f"corrupt ({type(e).__name__}: {e})") from None
+            raise meta_error(name, "joints.npz", f"corrupt ({type(e).__name__}: {e})") from None
         if t.shape != (n,) or not np.issubdtype(t.dtype, np.floating):
-            raise _fail(name, "joints.npz", f"t: expected ({n},) float, got {t.shape} {t.dtype} (num_frames={n})")
+            raise meta_error(name, "joints.npz", f"t: expected ({n},) float, got {t.shape} {t.dtype} (num_frames={n})")
         if q.shape != (n, len(names)) or not np.issubdtype(q.dtype, np.floating):
-            raise _fail(name, "joints.npz", f"q: expected ({n}, {len(names)}) float for num_frames={n} and "
+            raise meta_error(name, "joints.npz", f"q: expected ({n}, {len(names)}) float for num_frames={n} and "
                         f"{len(names)} joint_names, got {q.shape} {q.dtype}")
         bad_t = np.flatnonzero(~np.isfinite(t))
         if bad_t.size:
-            raise _fail(name, f"frame {bad_t[0]}", f"t: not finite ({t[bad_t[0]]})")
+            raise meta_error(name, f"frame {bad_t[0]}", f"t: not finite ({t[bad_t[0]]})")
         back = np.flatnonzero(np.diff(t) < 0)
         if back.size:
-            raise _fail(name, f"frame {back[0] + 1}", f"t: {t[back[0] + 1]} s before previous frame's {t[back[0]]} s")
+            raise meta_error(name, f"frame {back[0] + 1}", f"t: {t[back[0] + 1]} s before previous frame's {t[back[0]]} s")
         bad_q = np.argwhere(~np.isfinite(q))
         if bad_q.size:
             i, j = bad_q[0]
-            raise _fail(name, f"frame {i}", f"q: joint {names[j]} is {q[i, j]}")
+            raise meta_error(name, f"frame {i}", f"q: joint {names[j]} is {q[i, j]}")
         return t.astype(np.float64), q.astype(np.float64)
 
     def _check_files(self, name: str) -> None:
@@ -143,13 +125,13 @@ class Recording:
         for stream, ext in self._streams.items():
             folder = self.path / stream
             present = {f for f in os.listdir(folder) if not f.startswith(".")} if folder.is_dir() else set()
-            expected = {_frame_name(i, ext) for i in range(n)}
+            expected = {frame_name(i, ext) for i in range(n)}
             missing, extra = sorted(expected - present), sorted(present - expected)
             if missing:
-                raise _fail(name, stream, f"{len(expected) - len(missing)} of num_frames={n} frame files present "
+                raise meta_error(name, stream, f"{len(expected) - len(missing)} of num_frames={n} frame files present "
                             f"(first missing: frame {int(missing[0][:6])}, {stream}/{missing[0]})")
             if extra:
-                raise _fail(name, stream, f"{len(present)} files for num_frames={n} "
+                raise meta_error(name, stream, f"{len(present)} files for num_frames={n} "
                             f"(unexpected {stream}/{extra[0]})")
 
     # --------------------------------------------------------------- FrameSource
@@ -186,12 +168,12 @@ class Recording:
                 continue
             where = f"frame {i}"
             try:
-                data = (self.path / stream / _frame_name(i, ext)).read_bytes()
-                arr = _decode_rel(data) if stream == "depth_rel" else _decode_image(data, ext, stream)
+                data = (self.path / stream / frame_name(i, ext)).read_bytes()
+                arr = decode_rel(data) if stream == "depth_rel" else decode_image(data, ext, stream)
             except OSError as e:
-                raise _fail(self._name, where, f"{stream}: unreadable ({e.strerror or e})") from None
+                raise meta_error(self._name, where, f"{stream}: unreadable ({e.strerror or e})") from None
             except Exception as e:  # npz/zlib/cv2 failures: a damaged file
-                raise _fail(self._name, where, f"{stream}: {e}" if isinstance(e, ValueError)
+                raise meta_error(self._name, where, f"{stream}: {e}" if isinstance(e, ValueError)
                             else f"{stream}: corrupt ({type(e).__name__}: {e})") from None
             want = (h, w, 3) if stream == "rgb" else (h, w)
             dtypes = {"rgb": (np.uint8,), "depth_gt": (np.uint16,), "seg": (np.uint8, np.uint16),
@@ -199,15 +181,15 @@ class Recording:
             if arr.shape != want:
                 got = f"{arr.shape[1]}x{arr.shape[0]}" + (f"x{arr.shape[2]}" if arr.ndim == 3 else "")
                 exp = f"{w}x{h}" + ("x3" if stream == "rgb" else "")
-                raise _fail(self._name, where, f"{stream}: size {got}, expected {exp}")
+                raise meta_error(self._name, where, f"{stream}: size {got}, expected {exp}")
             if arr.dtype not in dtypes:
                 exp = " or ".join(np.dtype(d).name for d in dtypes)
-                raise _fail(self._name, where, f"{stream}: dtype {arr.dtype}, expected {exp}")
+                raise meta_error(self._name, where, f"{stream}: dtype {arr.dtype}, expected {exp}")
             arrays[stream] = arr
         gt = None
         if "depth_gt" in arrays:
             code = arrays["depth_gt"]
-            gt = _decode_depth_gt(code, self._enc["depth_gt_unit_m"])
+            gt = decode_depth_gt(code, self._enc["depth_gt_unit_m"])
         return Frame(
             index=i, t=float(self._t[i]), rgb=cv2.cvtColor(arrays["rgb"], cv2.COLOR_BGR2RGB), q=self._q[i].copy(),
             camera=cam, depth_rel=arrays.get("depth_rel"), depth_gt_m=gt,

@@ -18,16 +18,24 @@ import cv2
 import numpy as np
 
 from ...core.types import Frame
-from .codecs import encode_depth_gt as _encode_depth_gt
-from .codecs import encode_rel as _encode_rel
-from .codecs import encode_rgb as _encode_rgb
-from .codecs import encode_seg as _encode_seg
-from .codecs import frame_name as _frame_name
-from .codecs import stream_files as _stream_files
-from .meta import PARTIAL_SUFFIX, RecordingError, RecordingMeta, _fail, meta_to_json
+from .codecs import (
+    encode_depth_gt,
+    encode_rel,
+    encode_rgb,
+    encode_seg,
+    frame_name,
+    stream_files,
+)
+from .meta import (
+    PARTIAL_SUFFIX,
+    RecordingError,
+    RecordingMeta,
+    meta_error,
+    meta_to_json,
+)
 
 
-def _looks_like_recording(path: Path) -> bool:
+def looks_like_recording(path: Path) -> bool:
     """An existing path that force=True may replace: a recording (has meta.json) or an empty folder."""
     return path.is_dir() and not path.is_symlink() and ((path / "meta.json").is_file() or not any(path.iterdir()))
 
@@ -64,7 +72,7 @@ class RecordingWriter:
         self._check_target()
         self._partial = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
         if self._partial.exists():
-            if not _looks_like_recording(self._partial):
+            if not looks_like_recording(self._partial):
                 raise FileExistsError(f"{self._partial}: exists and is not a partial recording; remove it")
             shutil.rmtree(self._partial)  # left by an interrupted write: never a valid recording
         self._rgb_ext = ".png" if rgb_format == "png" else ".jpg"
@@ -74,7 +82,7 @@ class RecordingWriter:
         self._unit = float(depth_gt_unit_m)
         self._encoding = {"rgb": rgb_format, "jpeg_quality": int(jpeg_quality) if rgb_format == "jpeg" else None,
                           "depth_rel": f"npz {rel_precision}", "depth_gt_unit_m": self._unit, "seg": "png"}
-        self._streams = _stream_files(meta.has_rel, meta.has_gt, meta.has_seg, self._rgb_ext)
+        self._streams = stream_files(meta.has_rel, meta.has_gt, meta.has_seg, self._rgb_ext)
         self._t: list[float] = []
         self._q: list[np.ndarray] = []
         self._closed = False
@@ -87,7 +95,7 @@ class RecordingWriter:
         if self.path.exists() or self.path.is_symlink():
             if not self.force:
                 raise FileExistsError(f"{self.path}: exists (pass force=True to replace it)")
-            if not _looks_like_recording(self.path):
+            if not looks_like_recording(self.path):
                 raise FileExistsError(f"{self.path}: exists and is not a recording; not replaced even with force")
 
     def _write_meta(self, num_frames: int | None) -> None:
@@ -114,7 +122,7 @@ class RecordingWriter:
         k, meta, cam = self.num_frames, self.meta, self.meta.camera
 
         def fail(field: str, reason: str) -> RecordingError:
-            return _fail(self.path, f"frame {k}", f"{field}: {reason}")
+            return meta_error(self.path, f"frame {k}", f"{field}: {reason}")
 
         fc = frame.camera
         if (fc.width, fc.height) != (cam.width, cam.height):
@@ -139,25 +147,25 @@ class RecordingWriter:
                            else "given but meta does not record it (set the has_* flag)")
         files = {"rgb": self._rgb(frame.rgb)}
         if meta.has_rel:
-            files["depth_rel"] = _encode_rel(frame.depth_rel, self._rel_precision)
+            files["depth_rel"] = encode_rel(frame.depth_rel, self._rel_precision)
         if meta.has_gt:
             try:
-                files["depth_gt"] = _encode_depth_gt(frame.depth_gt_m, self._unit)
+                files["depth_gt"] = encode_depth_gt(frame.depth_gt_m, self._unit)
             except ValueError as e:
                 raise fail("depth_gt_m", str(e)) from None
         if meta.has_seg:
             try:
-                files["seg"] = _encode_seg(frame.seg)
+                files["seg"] = encode_seg(frame.seg)
             except ValueError as e:
                 raise fail("seg", str(e)) from None
         for stream, data in files.items():
-            (self._partial / stream / _frame_name(k, self._streams[stream])).write_bytes(data)
+            (self._partial / stream / frame_name(k, self._streams[stream])).write_bytes(data)
         self._t.append(t)
         self._q.append(q.copy())
 
     def _rgb(self, rgb: np.ndarray) -> bytes:
         try:
-            return _encode_rgb(rgb, self._rgb_ext, self._rgb_params)
+            return encode_rgb(rgb, self._rgb_ext, self._rgb_params)
         except ValueError as e:
             raise RecordingError(f"{self.path}: frame {self.num_frames}: rgb: {e}") from None
 

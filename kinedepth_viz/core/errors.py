@@ -1,0 +1,11 @@
+"""The one-line error rule: every user-facing failure is reported as one line, never a traceback."""
+
+from __future__ import annotations
+
+
+def one_line(exc: BaseException) -> str:
+    """``exc``'s message on one line (whitespace collapsed; a KeyError's quotes dropped; the type if empty)."""
+    text = str(exc).strip() or type(exc).__name__
+    if isinstance(exc, KeyError) and text.startswith(("'", '"')):
+        text = text[1:-1]
+    return " ".join(text.split())
