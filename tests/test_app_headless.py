@@ -377,11 +377,19 @@ def _step_all(estimator, observations) -> np.ndarray:
     return np.array([estimator.step(o).mean for o in observations])
 
 
+def _table_plane(path: Path):
+    """The support plane ``serve`` offers for a simulator recording: its scenario's table top."""
+    from kinedepth_viz.io.recording.reader import Recording
+    from kinedepth_viz.sim.scenario import recording_support_plane
+
+    return recording_support_plane(Recording.open(path).meta.scenario_toml)
+
+
 def test_keypoints_plus_plane_observes_the_table_and_lowers_the_scene_error(sim_rec):
     from kinedepth_viz.app.config import EstimatorConfig
     from kinedepth_viz.app.session import ReplaySession
 
-    s = ReplaySession.open(sim_rec)
+    s = ReplaySession.open(sim_rec, support_plane=_table_plane(sim_rec))
     try:
         assert s.observation_choices == ("keypoints", "keypoints+plane")
         m = len(s.spec)
@@ -416,9 +424,9 @@ def test_rerun_with_plane_equals_stepping_frame_by_frame(sim_rec):
     from kinedepth_viz.app.config import EstimatorConfig, build_estimator
     from kinedepth_viz.app.session import ReplaySession
     from kinedepth_viz.app.tuning import Tuner
-    from kinedepth_viz.observe.sources import ObservationSources, SupportPlane
+    from kinedepth_viz.observe.sources import ObservationSources
 
-    s = ReplaySession.open(sim_rec)
+    s = ReplaySession.open(sim_rec, support_plane=_table_plane(sim_rec))
     tuner = Tuner(s)
     try:
         cfg = EstimatorConfig(observations="keypoints+plane")
@@ -426,7 +434,7 @@ def test_rerun_with_plane_equals_stepping_frame_by_frame(sim_rec):
         res_kp = tuner.wait(tuner.submit(EstimatorConfig()), timeout=60)
         assert res is not None and res_kp is not None and res.config.observations == "keypoints+plane"
         # The same frames through a fresh ObservationSources, seeded per frame as the app does.
-        plane = SupportPlane.from_scenario_toml(s.meta.scenario_toml)
+        plane = _table_plane(sim_rec)
         obs = []
         for i in range(len(s)):
             f = s.frame(i)

@@ -358,12 +358,11 @@ def test_sha256_of_file(models: dict[str, Path]) -> None:
 
 
 def test_recording_wiring(models: dict[str, Path], tmp_path: Path) -> None:
+    from kinedepth_viz.core.camera import PinholeCamera
+    from kinedepth_viz.core.types import Frame
     from kinedepth_viz.io.recording.meta import RecordingMeta
     from kinedepth_viz.io.recording.reader import Recording
     from kinedepth_viz.io.recording.writer import RecordingWriter
-
-    from kinedepth_viz.core.camera import PinholeCamera
-    from kinedepth_viz.core.types import Frame
 
     cam = PinholeCamera.look_at((1.0, 0.0, 0.5), (0.0, 0.0, 0.3), width=64, height=48, fx=60.0)
     meta = RecordingMeta(

@@ -22,6 +22,7 @@ import viser
 from .config import DisplayConfig, EstimatorConfig
 from .scene_view import SceneView
 from .session import ReplaySession
+from .views import frustum_thumbnail
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +75,7 @@ def export_static(
             except Exception:
                 log.exception("frame %d failed; skipped in the export", i)
                 continue
-            view.update(res, display, frustum_image=_small(res.rgb))
+            view.update(res, display, frustum_image=frustum_thumbnail(res.rgb))
             serializer.insert_sleep(period)
         out.write_bytes(serializer.serialize())
     finally:
@@ -86,9 +87,3 @@ def export_static(
         shutil.copy2(client_build_dir() / "index.html", dest / "index.html")
     return out
 
-
-def _small(rgb):
-    import cv2
-
-    h, w = rgb.shape[:2]
-    return cv2.resize(rgb, (160, max(1, round(160 * h / w))), interpolation=cv2.INTER_AREA)

@@ -14,13 +14,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame
+from ..robot.urdf import PANDA
 from .config import DisplayConfig, EstimatorConfig
 from .session import FrameCache, FrameResult, ReplaySession, SessionError
+from .state import apply_settings
+from .views import frustum_thumbnail
 
 log = logging.getLogger(__name__)
 
@@ -51,14 +53,14 @@ class LiveSession(ReplaySession):
         self.frames_pushed = 0
 
     @staticmethod
-    def create(meta: Any, first: Frame, *, robot: str = "panda", keypoints: str | Path | None = None,
+    def create(meta: Any, first: Frame, *, robot: str = PANDA, keypoints: str | Path | None = None,
                config: EstimatorConfig | None = None, mesh_kind: str = "collision") -> LiveSession:
         """Load the robot and keypoint spec; ``first`` fixes the colour range of the relative depth view.
 
         Args:
             meta: the source's ``meta`` (``camera``, ``fps``, ``has_gt``).
             first: a frame of the source (with ``depth_rel``).
-            robot: "panda" or a URDF path.
+            robot: ``PANDA`` ("panda") or a URDF path.
             keypoints: keypoint spec TOML (default: the Panda's; required with a URDF).
 
         Raises:
@@ -70,10 +72,10 @@ class LiveSession(ReplaySession):
 
         if first.depth_rel is None:
             raise SessionError("live frames need depth_rel (give the source a model)")
-        if keypoints is None and robot not in ("", "panda"):
+        if keypoints is None and robot not in ("", PANDA):
             raise SessionError("a URDF robot needs its keypoint spec (keypoints=FILE)")
         try:
-            model = RobotModel.load(None if robot in ("", "panda") else robot, mesh_kind=mesh_kind)
+            model = RobotModel.from_name(robot, mesh_kind=mesh_kind)
             spec = load_keypoint_spec(Path(keypoints or DEFAULT_KEYPOINT_SPEC), link_names=tuple(model.link_names))
             projector = KeypointProjector(model, spec)
             return LiveSession(meta, first, model, spec, projector, config or EstimatorConfig())
@@ -180,21 +182,16 @@ class LiveApp:
         if snap.config_version == self._config_version:
             return
         self._config_version = snap.config_version
-        try:
-            self.session.set_config(snap.config)
-            if snap.reset_requested:
-                self.session.reset()
-        except Exception as e:
-            self.controls.rerun_info.content = f"**settings rejected:** {one_line(e)}"
+        rejected = apply_settings(self.session, self.state, snap)
+        if rejected is not None:
+            self.controls.rerun_info.content = f"**settings rejected:** {rejected}"
 
     def _show(self, frame: Frame, display: DisplayConfig) -> None:
         t0 = time.perf_counter()
         try:
             res = self.session.push(frame, display)
             imgs = self.session.images(res, width=self._image_width)
-            frustum = cv2.resize(res.rgb, (160, max(1, round(160 * res.rgb.shape[0] / res.rgb.shape[1]))),
-                                 interpolation=cv2.INTER_AREA)
-            self.scene.update(res, display.clamped(has_gt=False), frustum_image=frustum)
+            self.scene.update(res, display.clamped(has_gt=False), frustum_image=frustum_thumbnail(res.rgb))
             c = self.controls
             c.img_rgb.image, c.img_rel.image = imgs["rgb"], imgs["rel"]
             c.img_metric.image, c.img_sigma.image = imgs["metric"], imgs["sigma"]
@@ -222,7 +219,7 @@ class LiveApp:
 
 
 def serve_live(source: Any, *, method: str = "kf", host: str = "127.0.0.1", port: int = 8080,
-               robot: str = "panda", keypoints: str | Path | None = None, max_frames: int | None = None,
+               robot: str = PANDA, keypoints: str | Path | None = None, max_frames: int | None = None,
                on_start: Any = None) -> LiveApp:
     """Serve the app on a live source until Ctrl-C, the end of the source, or ``max_frames``.
 
@@ -230,7 +227,7 @@ def serve_live(source: Any, *, method: str = "kf", host: str = "127.0.0.1", port
         source: anything with ``read() -> Frame | None`` and ``meta`` (``kinedepth_viz.io.live.LiveSource``);
             closed at the end if it has ``close()``.
         method: estimator name (``app.config.METHODS``).
-        robot, keypoints: the robot ("panda" or a URDF path) and its keypoint spec TOML.
+        robot, keypoints: the robot (``PANDA`` or a URDF path) and its keypoint spec TOML.
         max_frames: stop after this many frames (tests, benchmarks).
         on_start: called with the ``LiveApp`` once the server is up (e.g. to print or open the URL).
 

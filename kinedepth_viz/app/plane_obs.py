@@ -25,20 +25,6 @@ NO_PLANE_MESSAGE = ("keypoints+plane needs a support plane: the recording has no
                     "declare it with serve --support-plane TOP_Z X0 X1 Y0 Y1")
 
 
-def recording_plane(meta: Any, declared: SupportPlane | None = None) -> SupportPlane | None:
-    """The declared plane, else the table of the recording's scenario, else None (logged)."""
-    if declared is not None:
-        return declared
-    text = getattr(meta, "scenario_toml", None)
-    if not text:
-        return None
-    try:
-        return SupportPlane.from_scenario_toml(text)
-    except Exception as e:  # a scenario we cannot read: the app goes on with keypoints only
-        log.warning("support plane from the recording's scenario: %s", e)
-        return None
-
-
 def check_observations(config: Any, choices: tuple[str, ...]) -> Any:
     """``config`` if its observation source is one of ``choices``; else ValueError (one line)."""
     if config.observations not in choices:

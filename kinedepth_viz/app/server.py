@@ -18,7 +18,6 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
-import cv2
 import numpy as np
 import viser
 
@@ -28,8 +27,9 @@ from .gui import Controls
 from .plots import Plots
 from .scene_view import SceneView
 from .session import FrameResult, ReplaySession
-from .state import AppState
+from .state import AppState, apply_settings
 from .tuning import Tuner
+from .views import frustum_thumbnail
 
 log = logging.getLogger(__name__)
 
@@ -162,18 +162,11 @@ class App:
             return
         self._config_version = snap.config_version
         self._ahead = None  # computed with the old settings
-
-        def apply() -> None:
-            self.session.set_config(snap.config)
-            if snap.reset_requested:
-                self.session.reset()
-
-        try:
-            self._compute.submit(apply).result()  # after any frame still computing
-        except Exception as e:
-            log.error("estimator settings rejected: %s", one_line(e))
-            self.controls.rerun_info.content = f"**settings rejected:** {one_line(e)}"
-            self.state.restore_config(self.session.config)
+        # on the compute thread: after any frame still computing
+        rejected = self._compute.submit(apply_settings, self.session, self.state, snap).result()
+        if rejected is not None:
+            log.error("estimator settings rejected: %s", rejected)
+            self.controls.rerun_info.content = f"**settings rejected:** {rejected}"
             return
         self.controls.progress.value = 0.0
         self.controls.progress.visible = True
@@ -218,8 +211,7 @@ class App:
         imgs = frustum = None
         if with_images:
             imgs = self.session.images(res, width=self._image_width)
-            h, w = res.rgb.shape[:2]
-            frustum = cv2.resize(res.rgb, (160, max(1, round(160 * h / w))), interpolation=cv2.INTER_AREA)
+            frustum = frustum_thumbnail(res.rgb)
         return res, imgs, frustum, poses
 
     def _submit(self, key: tuple) -> Future:
@@ -296,8 +288,7 @@ def serve(
     """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C.
 
     ``source``: frames to replay instead of the recording at ``data`` (see ``ReplaySession.open``).
-    ``support_plane``: the ``observations.SupportPlane`` offered as keypoints+plane (default: the
-    recording's scenario table, if any).
+    ``support_plane``: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered).
     """
     from .config import METHODS
     from .session import SessionError

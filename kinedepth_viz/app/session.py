@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import tempfile
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -26,15 +25,11 @@ from ..eval.metrics import TaskRegion, sample_nearest
 from ..observe.support_plane import concat_observations
 from . import views
 from .config import DisplayConfig, EstimatorConfig, build_estimator
-from .pixels import RayGrid as RayGrid
-from .pixels import keypoint_error as keypoint_error
-from .pixels import region_samples as region_samples
-from .pixels import rel_above_floor as rel_above_floor
+from .pixels import RayGrid, keypoint_error, region_samples, rel_above_floor
 from .plane_obs import (
     NO_PLANE_MESSAGE,
     PlaneObservations,
     check_observations,
-    recording_plane,
 )
 
 log = logging.getLogger(__name__)
@@ -161,14 +156,15 @@ class ReplaySession:
                 triangles than "visual"; the browser always shows the visual meshes).
             source: frames to replay instead of ``Recording.open(path)`` (``len``/``[i]``/``meta``), e.g.
                 ``live.RelativeDepthSource`` adding model relative depth; ``path`` then only names it.
-            support_plane: ``observations.SupportPlane`` for keypoints+plane (default: the scenario's table).
+            support_plane: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered;
+                the CLI passes a simulator recording's table, ``sim.scenario.recording_support_plane``).
 
         Raises:
             SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
         """
         from ..io.recording.reader import Recording
         from ..observe.keypoints import KeypointProjector
-        from ..robot.keypoint_spec import load_keypoint_spec
+        from ..robot.keypoint_spec import parse_keypoint_spec
         from ..robot.model import RobotModel
 
         path = Path(path)
@@ -184,18 +180,15 @@ class ReplaySession:
         if not meta.has_rel:
             raise SessionError(f"{path}: recording has no relative depth (depth_rel); the app needs it")
         try:
-            urdf = None if meta.robot in ("", "panda") else meta.robot
-            robot = RobotModel.load(urdf, mesh_kind=mesh_kind)
-            with tempfile.TemporaryDirectory() as d:
-                spec_path = Path(d) / "keypoints.toml"
-                spec_path.write_text(meta.keypoints_toml)
-                spec = load_keypoint_spec(spec_path, link_names=tuple(robot.link_names))
+            robot = RobotModel.from_name(meta.robot, mesh_kind=mesh_kind)
+            spec = parse_keypoint_spec(meta.keypoints_toml, source="meta.json keypoints_toml",
+                                       link_names=tuple(robot.link_names))
             projector = KeypointProjector(robot, spec)
         except Exception as e:
             raise SessionError(f"{path}: robot/keypoints: {one_line(e)}") from None
         try:
             return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(),
-                                 recording_plane(meta, support_plane))
+                                 support_plane)
         except Exception as e:
             raise SessionError(f"{path}: {one_line(e)}") from None
 

@@ -9,7 +9,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
+from typing import Any
 
+from ..core.errors import one_line
 from .config import DisplayConfig, EstimatorConfig
 
 
@@ -153,3 +155,21 @@ class AppState:
         except (TypeError, ValueError, OverflowError):
             f = 0
         return min(max(f, 0), self.num_frames - 1)
+
+
+def apply_settings(session: Any, state: AppState, snap: Any) -> str | None:
+    """Apply a snapshot's estimator settings to the session (and its reset request).
+
+    Returns:
+        None, or the one-line reason the session rejected them; the state then goes back to the
+        settings the session still runs, so a rejected value does not stick for the next change.
+    """
+    try:
+        session.set_config(snap.config)
+        if snap.reset_requested:
+            session.reset()
+    except Exception as e:
+        state.restore_config(session.config)
+        return one_line(e)
+    return None
+

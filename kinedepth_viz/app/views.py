@@ -87,3 +87,15 @@ def rgb_with_keypoints(
         cv2.putText(img, str(i), (c[0] + radius + 1, c[1] - radius), cv2.FONT_HERSHEY_SIMPLEX,
                     0.35, color, 1, cv2.LINE_AA)
     return img
+
+
+FRUSTUM_IMAGE_WIDTH = 160
+"""Width in pixels of the RGB thumbnail drawn in the camera frustum."""
+
+
+def frustum_thumbnail(rgb: np.ndarray) -> np.ndarray:
+    """The frame's RGB shrunk to ``FRUSTUM_IMAGE_WIDTH`` (aspect kept) for the camera frustum."""
+    h, w = rgb.shape[:2]
+    width = FRUSTUM_IMAGE_WIDTH
+    return cv2.resize(rgb, (width, max(1, round(width * h / w))), interpolation=cv2.INTER_AREA)
+

@@ -125,6 +125,17 @@ def _mde_source(data: str, mde_onnx: str | None):  # -> live.RelativeDepthSource
     return RelativeDepthSource(rec, OnnxDepthModel(mde_onnx))
 
 
+def _scenario_plane(data: str):  # -> SupportPlane | None
+    """A simulator recording's table top (offered as keypoints+plane), None for other recordings."""
+    from ..io.recording.reader import Recording
+    from ..sim.scenario import recording_support_plane
+
+    try:
+        return recording_support_plane(Recording.open(data).meta.scenario_toml, source=data)
+    except Exception:  # a real recording, or one that does not open: serve says why, or goes on without
+        return None
+
+
 def _serve(args: argparse.Namespace) -> int:
     from ..app.config import METHODS
     from ..app.server import serve
@@ -142,6 +153,8 @@ def _serve(args: argparse.Namespace) -> int:
             plane = SupportPlane(z, (x0, x1, y0, y1))
         except ValueError as e:
             raise CliError(f"--support-plane: {e}") from None
+    else:
+        plane = _scenario_plane(args.data)
     serve(args.data, method=args.method, host=args.host, port=args.port, source=_mde_source(args.data, args.mde_onnx),
           support_plane=plane)
     return 0

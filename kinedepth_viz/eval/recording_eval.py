@@ -132,8 +132,9 @@ def evaluate_recording(
     from tqdm import tqdm
 
     from ..core.pipeline import metric_depth
-    from ..observe.sources import ObservationSources, SupportPlane
+    from ..observe.sources import ObservationSources
     from ..presets import make_method
+    from ..sim.scenario import recording_support_plane
 
     region = TaskRegion() if region is None else region
     methods = list(dict.fromkeys(methods))
@@ -145,7 +146,7 @@ def evaluate_recording(
     observed_by = {m: obs_source for m, (_, obs_source) in made.items()}
     rec, robot, spec = _open_for_eval(data, source=source)
     if support_plane is None and any("plane" in s for s in observed_by.values()):
-        support_plane = SupportPlane.from_scenario_toml(rec.meta.scenario_toml, source=str(data))
+        support_plane = recording_support_plane(rec.meta.scenario_toml, source=str(data))
     observer = ObservationSources(robot, spec, set(observed_by.values()), plane=support_plane)
     names = methods + (list(ORACLES) if oracles else [])
     kp_err: dict[str, list[np.ndarray]] = {m: [] for m in names}

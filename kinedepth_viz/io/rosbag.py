@@ -53,6 +53,7 @@ import tomllib
 
 from ..core.camera import PinholeCamera
 from ..core.types import Frame
+from ..robot.urdf import PANDA
 from .recording.meta import RecordingMeta
 from .recording.writer import RecordingWriter
 
@@ -272,7 +273,7 @@ def _connections(reader: Any, topic: str, allowed: tuple[str, ...], what: str) -
 def _robot_joint_names(robot: str) -> tuple[str, ...]:
     from ..robot.model import RobotModel
 
-    return RobotModel.load(None if robot == "panda" else robot).actuated_joint_names
+    return RobotModel.from_name(robot).actuated_joint_names
 
 
 def _joint_series(raw: Mapping[str, list[tuple[int, float]]], names: Sequence[str], joint_map: Mapping[str, str],
@@ -295,7 +296,7 @@ def _joint_series(raw: Mapping[str, list[tuple[int, float]]], names: Sequence[st
 
 def import_rosbag(
     bag: str | Path, out: str | Path, *, image_topic: str, joint_topic: str, camera_info_topic: str | None = None,
-    extrinsics: str | Path | Extrinsics | None = None, robot: str = "panda", joint_names: Sequence[str] | None = None,
+    extrinsics: str | Path | Extrinsics | None = None, robot: str = PANDA, joint_names: Sequence[str] | None = None,
     joint_map: Mapping[str, str] | None = None, joint_defaults: Mapping[str, float] | None = None,
     keypoints: str | Path | None = None, stride: int = 1, max_frames: int | None = None,
     distortion: Literal["undistort", "ignore"] = "undistort", rgb_format: Literal["png", "jpeg"] = "png",
@@ -336,12 +337,12 @@ def import_rosbag(
     if extrinsics is None:
         raise RosbagImportError("T_cam_base is unknown: pass an extrinsics file (TOML/JSON with T_cam_base)")
     ext = extrinsics if isinstance(extrinsics, Extrinsics) else load_extrinsics(extrinsics)
-    if keypoints is None and robot != "panda":
+    if keypoints is None and robot != PANDA:
         raise RosbagImportError("a URDF robot needs its keypoint spec (keypoints=FILE / --keypoints FILE)")
     from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 
     keypoints_toml = Path(keypoints or DEFAULT_KEYPOINT_SPEC).read_text(encoding="utf-8")
-    robot = robot if robot == "panda" else str(Path(robot).expanduser().resolve())  # replayable from any cwd
+    robot = robot if robot == PANDA else str(Path(robot).expanduser().resolve())  # replayable from any cwd
     names = tuple(joint_names) if joint_names is not None else _robot_joint_names(robot)
     joint_map, joint_defaults = dict(joint_map or {}), {k: float(v) for k, v in (joint_defaults or {}).items()}
     unknown = sorted((set(joint_map) | set(joint_defaults)) - set(names))

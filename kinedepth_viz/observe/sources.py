@@ -61,23 +61,10 @@ class SupportPlane:
 
     @classmethod
     def from_table(cls, table: Any) -> SupportPlane:
-        """The top of a scenario's ``TableSpec`` (``sim.scenario``)."""
+        """The top of a scenario's ``TableSpec`` (``sim.scenario_spec``); for a recording's stored scenario,
+        ``sim.scenario.recording_support_plane``."""
         (cx, cy), (sx, sy) = table.center_xy, table.size[:2]
         return cls(float(table.top_z), (cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2))
-
-    @classmethod
-    def from_scenario_toml(cls, text: str | None, *, source: str = "recording") -> SupportPlane:
-        """The table of the scenario a simulator recording stores in its meta.
-
-        Raises:
-            ValueError: no scenario (a real recording): the plane must then be declared by hand.
-        """
-        if not text:
-            raise ValueError(f"{source}: no scenario in the recording to take the support plane from; "
-                             "declare it (eval --support-plane TOP_Z X0 X1 Y0 Y1)")
-        from ..sim.scenario_parse import parse_scenario
-
-        return cls.from_table(parse_scenario(text, source=source).table)
 
 
 class ObservationSources:

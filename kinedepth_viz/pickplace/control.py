@@ -20,6 +20,8 @@ import numpy.typing as npt
 import scipy.linalg
 
 from ..core.camera import PinholeCamera
+from ..core.regressors import get_regressor
+from ..robot.kinematics import perturbed_poses
 
 __all__ = [
     "DifferentialIK",
@@ -126,14 +128,6 @@ class LQRController:
 
 
 # ------------------------------------------------------------------------ pixel -> 3D points
-def _regressor(regressor: Any) -> Any:
-    if isinstance(regressor, str):
-        from ..core.regressors import get_regressor
-
-        return get_regressor(regressor)
-    return regressor
-
-
 def goal_from_pixel(
     camera: PinholeCamera,
     uv_px: npt.ArrayLike,
@@ -163,7 +157,7 @@ def goal_from_pixel(
     rel = np.asarray(rel_at_px, dtype=np.float64).reshape(-1)
     if rel.shape[0] != uv.shape[0]:
         raise ValueError(f"{uv.shape[0]} pixels but {rel.shape[0]} relative depths")
-    depth_m = np.asarray(_regressor(regressor).apply(rel, np.asarray(beta, dtype=np.float64)), dtype=np.float64)
+    depth_m = np.asarray(get_regressor(regressor).apply(rel, np.asarray(beta, dtype=np.float64)), dtype=np.float64)
     depth_m = depth_m.reshape(-1)
     p = camera.backproject(uv, depth_m)
     with np.errstate(invalid="ignore"):
@@ -262,13 +256,8 @@ class DifferentialIK:
     def jacobian(self, q: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Position and (3, J) position Jacobian of the link at q (central differences)."""
         q = np.asarray(q, dtype=np.float64)
-        n = q.shape[0]
-        eye = np.eye(n) * self.fd_eps
-        batch = np.concatenate([q[None], q[None] + eye, q[None] - eye], axis=0)
-        T = np.asarray(self.robot.fk(batch)[self.link], dtype=np.float64)
-        p = T[:, :3, 3]
-        J = (p[1 : n + 1] - p[n + 1 :]).T / (2 * self.fd_eps)
-        return p[0], J
+        T0, T_plus, T_minus = perturbed_poses(self.robot, q, self.link, range(q.shape[0]), self.fd_eps)
+        return T0[:3, 3], (T_plus[:, :3, 3] - T_minus[:, :3, 3]).T / (2 * self.fd_eps)
 
     # ------------------------------------------------------------------ control
     def step(self, q: npt.ArrayLike, dx_base: npt.ArrayLike) -> np.ndarray:

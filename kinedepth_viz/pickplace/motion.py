@@ -10,29 +10,21 @@ import math
 
 import numpy as np
 
+from ..robot.kinematics import perturbed_poses, rotation_error
 from ..robot.model import RobotModel
-
-
-def _rot_error(R: np.ndarray, R_des: np.ndarray) -> np.ndarray:
-    """½ Σ r_i × r*_i: zero only at R = R_des (errors below π)."""
-    return 0.5 * np.cross(np.swapaxes(R, -1, -2), R_des.T).sum(axis=-2)
 
 
 def hold_orientation(robot: RobotModel, q: np.ndarray, R_des: np.ndarray, link: str, arm: np.ndarray,
                       gain: float = 0.7) -> np.ndarray:
     """One orientation correction in the null space of the link's position Jacobian."""
     eps = 1e-6
-    batch = np.repeat(q[None], 1 + 2 * len(arm), axis=0)
-    for k, j in enumerate(arm):
-        batch[1 + 2 * k, j] += eps
-        batch[2 + 2 * k, j] -= eps
-    T = np.asarray(robot.fk(batch)[link], dtype=np.float64)
-    e = _rot_error(T[:, :3, :3], R_des)
-    Jp = ((T[1::2, :3, 3] - T[2::2, :3, 3]) / (2 * eps)).T
-    Jr = -((e[1::2] - e[2::2]) / (2 * eps)).T
+    T0, T_plus, T_minus = perturbed_poses(robot, q, link, arm, eps)
+    e0 = rotation_error(T0[:3, :3], R_des)
+    Jp = ((T_plus[:, :3, 3] - T_minus[:, :3, 3]) / (2 * eps)).T
+    Jr = -((rotation_error(T_plus[:, :3, :3], R_des) - rotation_error(T_minus[:, :3, :3], R_des)) / (2 * eps)).T
     N = np.eye(len(arm)) - np.linalg.pinv(Jp, rcond=1e-4) @ Jp
     JrN = Jr @ N
-    dq = N @ (JrN.T @ np.linalg.solve(JrN @ JrN.T + 1e-4 * np.eye(3), gain * e[0]))
+    dq = N @ (JrN.T @ np.linalg.solve(JrN @ JrN.T + 1e-4 * np.eye(3), gain * e0))
     out = q.copy()
     out[arm] = np.clip(q[arm] + np.clip(dq, -0.2, 0.2), robot.joint_limits[arm, 0], robot.joint_limits[arm, 1])
     return out

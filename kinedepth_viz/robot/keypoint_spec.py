@@ -45,8 +45,24 @@ def load_keypoint_spec(path: str | Path, *, link_names: tuple[str, ...] | None =
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"keypoint spec {path} does not exist")
+    return parse_keypoint_spec(path.read_text(encoding="utf-8"), source=str(path), link_names=link_names)
+
+
+def parse_keypoint_spec(text: str, *, source: str = "keypoint spec",
+                        link_names: tuple[str, ...] | None = None) -> tuple[KeypointSpec, ...]:
+    """Parse keypoint-spec TOML text (e.g. the copy a recording carries in its ``meta.json``).
+
+    Args:
+        text: the TOML text.
+        source: how errors name where the text came from.
+        link_names: if given, every keypoint's link must be one of these.
+
+    Raises:
+        ValueError: malformed text, naming the bad entry.
+    """
+    path = source
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: not valid TOML ({e})") from None
     entries = data.get("keypoint")

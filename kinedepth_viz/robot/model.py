@@ -24,7 +24,7 @@ import trimesh
 import yourdfpy
 
 from .keypoint_spec import KeypointSpec
-from .urdf import load_urdf
+from .urdf import PANDA, load_urdf
 
 PANDA_HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04])
 """A neutral Panda configuration (7 arm joints in rad + finger opening in m), inside the limits."""
@@ -102,6 +102,11 @@ class RobotModel:
             raise ValueError(f"mesh_kind must be 'collision' or 'visual', got {mesh_kind!r}")
         urdf, path = load_urdf(urdf_path)
         return RobotModel(urdf, path, mesh_kind)
+
+    @staticmethod
+    def from_name(robot: str, *, mesh_kind: Literal["collision", "visual"] = "collision") -> RobotModel:
+        """Load a robot by the name recordings and the CLI use: ``PANDA`` (or "") or a URDF path."""
+        return RobotModel.load(None if robot in ("", PANDA) else robot, mesh_kind=mesh_kind)
 
     # ----------------------------------------------------------------- properties
     @property

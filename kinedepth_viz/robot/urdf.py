@@ -9,6 +9,9 @@ from pathlib import Path
 
 import yourdfpy
 
+PANDA = "panda"
+"""The robot name that stands for the Franka Panda of ``example-robot-data`` (elsewhere: a URDF path)."""
+
 
 def config_dir() -> Path:
     """The robot-config folder: ``urdf/`` of a source checkout, or ``kinedepth_viz/urdf/`` in a wheel."""

@@ -21,6 +21,7 @@ from ..io.recording.meta import RecordingMeta
 from ..io.recording.writer import RecordingWriter
 from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 from ..robot.model import RobotModel
+from ..robot.urdf import PANDA
 from .mde_sim import SimulatedMde
 from .render import Renderer
 from .scenario_spec import Scenario
@@ -67,7 +68,7 @@ class Simulation:
         urdf = self.scenario.robot.urdf
         return RecordingMeta(
             camera=self.camera, fps=self.scenario.fps, joint_names=self.robot.actuated_joint_names,
-            robot=str(self.scenario.resolve(urdf)) if urdf else "panda",
+            robot=str(self.scenario.resolve(urdf)) if urdf else PANDA,
             keypoints_toml=self.keypoints_path().read_text(encoding="utf-8"),
             seg_labels=dict(self.scene.seg_labels), has_rel=True, has_gt=True, has_seg=True,
             scenario_toml=self.scenario.text or None, source=source,

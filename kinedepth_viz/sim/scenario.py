@@ -21,10 +21,10 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from ..observe.sources import SupportPlane
 from .mde_sim import MdeErrorParams
-from .scenario_parse import parse_scenario as parse_scenario
-from .scenario_spec import Scenario as Scenario
-from .scenario_spec import ScenarioError as ScenarioError
+from .scenario_parse import parse_scenario
+from .scenario_spec import Scenario, ScenarioError
 
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("default_scenario.toml")
 
@@ -111,3 +111,16 @@ def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int |
 def default_scenario() -> Scenario:
     """The bundled default scenario (``default_scenario.toml``)."""
     return load_scenario(None)
+
+
+def recording_support_plane(scenario_toml: str | None, *, source: str = "recording") -> SupportPlane:
+    """The table top of the scenario a simulator recording stores in its meta, as a support plane.
+
+    Raises:
+        ValueError: no scenario (a real recording): the plane must then be declared by hand.
+    """
+    if not scenario_toml:
+        raise ValueError(f"{source}: no scenario in the recording to take the support plane from; "
+                         "declare it (eval --support-plane TOP_Z X0 X1 Y0 Y1)")
+    return SupportPlane.from_table(parse_scenario(scenario_toml, source=source).table)
+

@@ -22,6 +22,7 @@ import dataclasses
 import numpy as np
 
 from ..core.camera import PinholeCamera
+from ..robot.kinematics import perturbed_poses, rotation_error
 from ..robot.model import RobotModel
 from .scenario_spec import Scenario, TrajectorySpec
 
@@ -165,20 +166,16 @@ def solve_ik(robot: RobotModel, T_goal: np.ndarray, q_seed: np.ndarray, *, link:
 
     def error(Ts: np.ndarray) -> np.ndarray:
         e_p = T_goal[:3, 3] - Ts[..., :3, 3]
-        e_r = 0.5 * np.cross(Ts[..., :3, :3].swapaxes(-1, -2), T_goal[:3, :3].T).sum(axis=-2)
+        e_r = rotation_error(Ts[..., :3, :3], T_goal[:3, :3])
         return np.concatenate([e_p, 0.3 * e_r], axis=-1)  # 0.3 m per rad: a hand-sized lever
 
     for _ in range(iters):
-        batch = np.repeat(q[None], 1 + 2 * len(arm), axis=0)
-        for k, j in enumerate(arm):
-            batch[1 + 2 * k, j] += eps
-            batch[2 + 2 * k, j] -= eps
-        Ts = robot.fk(batch)[link]
-        e = error(Ts)
-        if np.linalg.norm(e[0, :3]) < tol_m and np.linalg.norm(e[0, 3:]) < tol_m:
+        T0, T_plus, T_minus = perturbed_poses(robot, q, link, arm, eps)
+        e0 = error(T0)
+        if np.linalg.norm(e0[:3]) < tol_m and np.linalg.norm(e0[3:]) < tol_m:
             break
-        J = -(e[1::2] - e[2::2]).T / (2 * eps)  # d(pose)/dq = -d(error)/dq
-        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e[0])
+        J = -(error(T_plus) - error(T_minus)).T / (2 * eps)  # d(pose)/dq = -d(error)/dq
+        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e0)
         q[arm] = np.clip(q[arm] + np.clip(dq, -0.3, 0.3), lim[arm, 0], lim[arm, 1])
     err = float(np.linalg.norm(T_goal[:3, 3] - robot.fk(q)[link][:3, 3]))
     return q, err

@@ -38,12 +38,10 @@ from ...core.types import Frame
 # The per-stream codecs live in recording_codecs; their old private names stay importable from
 # here (app.session's fast frame reader and the tests use them).
 from .codecs import decode_depth_gt, decode_image, decode_rel, frame_name, stream_files
-from .meta import PARTIAL_SUFFIX as PARTIAL_SUFFIX
 
 # RecordingMeta, its JSON and the shared format definitions live in recording_meta, the writer in
 # recording_writer; everything stays importable from here (the tests use some private names).
-from .meta import meta_error
-from .meta import meta_from_json as meta_from_json
+from .meta import PARTIAL_SUFFIX, meta_error, meta_from_json
 
 
 # ----------------------------------------------------------------------------- reading
