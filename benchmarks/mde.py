@@ -24,7 +24,8 @@ import onnx
 import onnxruntime
 from onnx import TensorProto, helper, numpy_helper
 
-from kinedepth_viz.io.mde.onnx import DepthCache, OnnxDepthModel
+from kinedepth_viz.io.mde.cache import DepthCache
+from kinedepth_viz.io.mde.onnx import OnnxDepthModel
 
 
 def build_tiny_model(path: Path, *, hw: tuple[int, int] | None = None) -> Path:

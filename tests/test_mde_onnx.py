@@ -16,14 +16,13 @@ import pytest
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
-from kinedepth_viz.io.mde import onnx as mde
-from kinedepth_viz.io.mde.onnx import (
+from kinedepth_viz.io.mde.base import official_input_size, resize_align_corners
+from kinedepth_viz.io.mde.cache import (
     DepthCache,
-    OnnxDepthModel,
-    cached_relative_depth,
     default_cache_dir,
-    official_input_size,
+    recording_relative_depth,
 )
+from kinedepth_viz.io.mde.onnx import OnnxDepthModel
 
 MEAN = np.array([0.485, 0.456, 0.406])
 STD = np.array([0.229, 0.224, 0.225])
@@ -221,7 +220,7 @@ def test_predict_matches_numpy_conv(models: dict[str, Path], kind: str, hw: tupl
     assert depth_rel.shape == hw and depth_rel.dtype == np.float32
     x = m.preprocess(rgb)
     assert x.shape[2:] == m.input_size_for(*hw)
-    expected = mde._resize_bilinear_align_corners(conv_relu_numpy(x).astype(np.float32), *hw)
+    expected = resize_align_corners(conv_relu_numpy(x).astype(np.float32), *hw)
     np.testing.assert_allclose(depth_rel, expected, rtol=0, atol=1e-4)
     assert set(m.last_timings_ms) == {"preprocess", "inference", "postprocess", "total"}
     assert all(v >= 0 for v in m.last_timings_ms.values())
@@ -323,9 +322,9 @@ def test_cache_reuse_and_model_key(models: dict[str, Path], tmp_path: Path) -> N
     assert cache_dir == tmp_path / "rec.mde-cache"
 
     model = CountingModel(OnnxDepthModel(models["dynamic"]))
-    first = dict(cached_relative_depth(frames, model, cache_dir=cache_dir))
+    first = {i: DepthCache(cache_dir, model).get(i, rgb) for i, rgb in frames}
     assert model.calls == 3
-    second = dict(cached_relative_depth(frames, model, cache_dir=cache_dir))
+    second = {i: DepthCache(cache_dir, model).get(i, rgb) for i, rgb in frames}
     assert model.calls == 3  # all from disk
     for i, _ in frames:
         np.testing.assert_array_equal(first[i], second[i])
@@ -336,7 +335,7 @@ def test_cache_reuse_and_model_key(models: dict[str, Path], tmp_path: Path) -> N
 
     other = CountingModel(OnnxDepthModel(models["other"]))
     assert other.cache_key != key
-    third = dict(cached_relative_depth(frames, other, cache_dir=cache_dir))
+    third = {i: DepthCache(cache_dir, other).get(i, rgb) for i, rgb in frames}
     assert other.calls == 3  # another model file never reuses the first one's cache
     assert not np.array_equal(third[0], first[0])
 
@@ -375,14 +374,12 @@ def test_recording_wiring(models: dict[str, Path], tmp_path: Path) -> None:
         for i, rgb in enumerate(rgbs):
             w.append(Frame(index=i, t=0.1 * i, rgb=rgb, q=np.zeros(1), camera=cam))
     model = CountingModel(OnnxDepthModel(models["dynamic"]))
-    got = dict(mde.recording_relative_depth(path, model))
+    got = dict(recording_relative_depth(path, model))
     assert model.calls == 2 and sorted(got) == [0, 1]
     np.testing.assert_array_equal(got[1], model.inner.predict(rgbs[1]))  # PNG is lossless: same pixels
     assert (default_cache_dir(path) / model.cache_key / "000001.npz").is_file()
-    assert dict(mde.recording_relative_depth(path, model)).keys() == got.keys() and model.calls == 2  # all from disk
+    assert dict(recording_relative_depth(path, model)).keys() == got.keys() and model.calls == 2  # all from disk
 
     frame = Recording.open(path)[0]
-    filled = mde.with_relative_depth(frame, DepthCache(default_cache_dir(path), model))
-    assert model.calls == 2 and filled.depth_rel is not None
-    np.testing.assert_array_equal(filled.depth_rel, got[0])
-    assert mde.with_relative_depth(filled, DepthCache(default_cache_dir(path), model)) is filled
+    np.testing.assert_array_equal(DepthCache(default_cache_dir(path), model).get(0, frame.rgb), got[0])
+    assert model.calls == 2  # the recording's own RGB hits the same cache entry

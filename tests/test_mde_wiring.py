@@ -23,7 +23,8 @@ from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.core.types import Frame
 from kinedepth_viz.eval.recording_eval import evaluate_recording
 from kinedepth_viz.io.live import RelativeDepthSource
-from kinedepth_viz.io.mde.onnx import OnnxDepthModel, default_cache_dir
+from kinedepth_viz.io.mde.cache import default_cache_dir
+from kinedepth_viz.io.mde.onnx import OnnxDepthModel
 from kinedepth_viz.io.recording.meta import RecordingMeta
 from kinedepth_viz.io.recording.reader import Recording
 from kinedepth_viz.io.recording.writer import RecordingWriter

@@ -38,7 +38,8 @@ import numpy as np
 
 from ..core.camera import PinholeCamera
 from ..core.types import Frame
-from .mde.onnx import DepthCache, RelativeDepthModel, default_cache_dir
+from .mde.base import RelativeDepthModel
+from .mde.cache import DepthCache, default_cache_dir
 
 log = logging.getLogger(__name__)
 

@@ -43,13 +43,13 @@ import contextlib
 import dataclasses
 import json
 import math
+import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
 import cv2
 import numpy as np
-import tomllib
 
 from ..core.camera import PinholeCamera
 from ..core.types import Frame

@@ -1,121 +1,25 @@
-"""Relative monocular depth: Depth Anything V2 exported to ONNX, run with onnxruntime.
-
-Stage "RelativeDepthModel" of the data flow (DESIGN.md): a Frame that arrives without ``depth_rel``
-gets one here. The pre- and post-processing replicate the official pipeline of Depth-Anything-V2
-(``DepthAnythingV2.image2tensor`` / ``infer_image`` and ``util/transform.py``):
-
-1. RGB uint8 -> float, /255;
-2. resize with cubic interpolation keeping the aspect ratio so that both sides are >= 518 and
-   multiples of 14 (``Resize(518, 518, keep_aspect_ratio=True, ensure_multiple_of=14,
-   resize_method='lower_bound')``); a model exported with fixed spatial axes is fed its own size;
-3. normalise with the ImageNet mean/std, HWC -> CHW float32, batch of 1;
-4. the network output (1, h, w) is resized bilinearly (``align_corners=True``, as the official
-   ``F.interpolate`` call) back to the image size.
-
-The output is affine-invariant disparity (larger = nearer), named ``depth_rel``.
-
-``DepthCache`` / ``cached_relative_depth`` store the per-frame output beside a recording, keyed by
-the model file's SHA-256, so a recording with only RGB pays for the network once.
-"""
+"""Depth Anything V2 exported to ONNX, run with onnxruntime (stage "RelativeDepthModel" of the data flow):
+a Frame that arrives without ``depth_rel`` gets one here, with the official processing of ``base``."""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
-import json
 import os
-import tempfile
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
 
-from ...core.types import Frame
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-INPUT_SIZE = 518
-"""Target lower bound of the network input's sides (the official ``input_size``)."""
-PATCH = 14
-"""ViT patch size: the network input's sides must be multiples of it."""
+from .base import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    official_input_size,
+    resize_align_corners,
+)
 
 _KNOWN_OUTPUT_NAMES = ("depth", "predicted_depth")
-_CACHE_FORMAT = 1
-
-
-@runtime_checkable
-class RelativeDepthModel(Protocol):
-    """Anything that maps an RGB image to relative depth (disparity, larger = nearer)."""
-
-    @property
-    def cache_key(self) -> str:
-        """Short string identifying the model's weights (used as the cache folder name)."""
-        ...
-
-    def predict(self, rgb: np.ndarray) -> np.ndarray:
-        """(H, W, 3) uint8 RGB -> (H, W) float32 relative depth."""
-        ...
-
-
-def official_input_size(
-    height: int, width: int, *, target: int = INPUT_SIZE, multiple: int = PATCH
-) -> tuple[int, int]:
-    """Network input size (h_in, w_in) for an image, per the official ``Resize`` rule.
-
-    ``lower_bound`` with ``keep_aspect_ratio``: one scale ``max(target/h, target/w)`` for both sides,
-    then each side rounded to the nearest multiple (numpy's round, half to even), and rounded up
-    instead when rounding would fall below ``target``.
-
-    Args:
-        height: image height in pixels.
-        width: image width in pixels.
-        target: lower bound of both sides.
-        multiple: both sides are multiples of it.
-
-    Returns:
-        (h_in, w_in) in pixels.
-    """
-    if height <= 0 or width <= 0:
-        raise ValueError(f"image size must be positive, got {height}x{width}")
-    scale = max(target / height, target / width)
-
-    def constrain(x: float) -> int:
-        y = int(np.round(x / multiple) * multiple)
-        if y < target:
-            y = int(np.ceil(x / multiple) * multiple)
-        return y
-
-    return constrain(scale * height), constrain(scale * width)
-
-
-def _resize_bilinear_align_corners(d: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Bilinear resize of a (h, w) map with ``align_corners=True`` (torch's F.interpolate).
-
-    cv2.resize uses half-pixel centres (align_corners=False) and cv2.remap quantises the
-    sub-pixel weights to 1/32, so neither reproduces the official postprocessing; this separable
-    gather is exact and costs about as much.
-    """
-    h, w = d.shape
-    if (h, w) == (height, width):
-        return d.astype(np.float32, copy=True)
-
-    def axis(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if n_out == 1 or n_in == 1:
-            src = np.zeros(n_out, dtype=np.float64)
-        else:
-            src = np.arange(n_out, dtype=np.float64) * ((n_in - 1) / (n_out - 1))
-        i0 = np.clip(np.floor(src).astype(np.intp), 0, max(n_in - 2, 0))
-        i1 = np.minimum(i0 + 1, n_in - 1)
-        return i0, i1, (src - i0).astype(np.float32)
-
-    y0, y1, wy = axis(h, height)
-    x0, x1, wx = axis(w, width)
-    d = d.astype(np.float32, copy=False)
-    rows = d[y0] * (1.0 - wy)[:, None] + d[y1] * wy[:, None]
-    return rows[:, x0] * (1.0 - wx) + rows[:, x1] * wx
 
 
 def _dim(value: object) -> int | None:
@@ -276,7 +180,7 @@ class OnnxDepthModel:
             d = out[0]
         else:
             raise ValueError(f"model output {self.output_name!r} has shape {out.shape}, expected (1, h, w) or (1, 1, h, w)")
-        return _resize_bilinear_align_corners(d.astype(np.float32, copy=False), int(size[0]), int(size[1]))
+        return resize_align_corners(d.astype(np.float32, copy=False), int(size[0]), int(size[1]))
 
     def infer(self, x: np.ndarray) -> np.ndarray:
         """Runs the network on a preprocessed (1, 3, h_in, w_in) input; returns its raw output."""
@@ -308,151 +212,3 @@ class OnnxDepthModel:
             f"OnnxDepthModel({str(self.path)!r}, input={self.input_name!r} ({size}), "
             f"output={self.output_name!r}, providers={self._session.get_providers()})"
         )
-
-
-# --- Cache of per-frame relative depth -------------------------------------------------------
-
-
-def default_cache_dir(recording_dir: str | os.PathLike[str]) -> Path:
-    """``<recording>.mde-cache``: beside the recording, so the recording itself is never modified."""
-    rec = Path(recording_dir)
-    return rec.parent / f"{rec.name}.mde-cache"
-
-
-def _rgb_digest(rgb: np.ndarray) -> str:
-    # Guards against a recording regenerated in place: a cached map is reused only for the same pixels.
-    h = hashlib.blake2b(digest_size=16)
-    h.update(repr(rgb.shape).encode())
-    h.update(np.ascontiguousarray(rgb).tobytes())
-    return h.hexdigest()
-
-
-class DepthCache:
-    """Relative depth per frame, stored as ``<cache_dir>/<model.cache_key>/<index:06d>.npz``.
-
-    Each file holds ``depth_rel`` (H, W) float32 and a digest of the RGB it came from; a file whose
-    digest, shape or content does not match is recomputed and overwritten. Writes are atomic
-    (temporary file + rename), so an interrupted run leaves no half-written entry.
-
-    Attributes:
-        root: the model's folder inside ``cache_dir``.
-        hits, misses: counts of frames served from disk / computed by the model.
-    """
-
-    def __init__(self, cache_dir: str | os.PathLike[str], model: RelativeDepthModel) -> None:
-        """Args:
-        cache_dir: the cache folder (e.g. ``default_cache_dir(recording_dir)``); created on demand.
-        model: the model; its ``cache_key`` names the sub-folder, so another model never reuses it.
-        """
-        self.model = model
-        self.root = Path(cache_dir) / model.cache_key
-        self.hits = 0
-        self.misses = 0
-
-    def path_for(self, index: int) -> Path:
-        """File of frame ``index``."""
-        return self.root / f"{int(index):06d}.npz"
-
-    def _load(self, index: int, digest: str, shape: tuple[int, int]) -> np.ndarray | None:
-        path = self.path_for(index)
-        if not path.is_file():
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as f:
-                if str(f["rgb_digest"]) != digest:
-                    return None
-                depth_rel = f["depth_rel"]
-        except Exception:  # a corrupt entry is a miss, not an error: it gets rewritten
-            return None
-        if depth_rel.shape != shape or depth_rel.dtype != np.float32:
-            return None
-        return depth_rel
-
-    def _store(self, index: int, digest: str, depth_rel: np.ndarray) -> None:
-        if not self.root.is_dir():
-            self.root.mkdir(parents=True, exist_ok=True)
-            meta = {
-                "format": _CACHE_FORMAT,
-                "model": str(getattr(self.model, "path", type(self.model).__name__)),
-                "sha256": getattr(self.model, "sha256", None),
-                "cache_key": self.model.cache_key,
-            }
-            (self.root / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-        fd, tmp = tempfile.mkstemp(dir=self.root, prefix=".tmp-", suffix=".npz")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, depth_rel=depth_rel, rgb_digest=np.array(digest))
-            os.replace(tmp, self.path_for(index))
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-
-    def get(self, index: int, rgb: np.ndarray) -> np.ndarray:
-        """(H, W) float32 relative depth of frame ``index`` with image ``rgb``: from disk, else computed and stored."""
-        rgb = np.asarray(rgb)
-        digest = _rgb_digest(rgb)
-        cached = self._load(index, digest, rgb.shape[:2])
-        if cached is not None:
-            self.hits += 1
-            return cached
-        depth_rel = np.asarray(self.model.predict(rgb), dtype=np.float32)
-        if depth_rel.shape != rgb.shape[:2]:
-            raise ValueError(f"frame {index}: model returned shape {depth_rel.shape}, expected {rgb.shape[:2]}")
-        self._store(index, digest, depth_rel)
-        self.misses += 1
-        return depth_rel
-
-
-def cached_relative_depth(
-    frames: Iterable[tuple[int, np.ndarray]],
-    model: RelativeDepthModel,
-    *,
-    cache_dir: str | os.PathLike[str],
-) -> Iterator[tuple[int, np.ndarray]]:
-    """Relative depth of each frame, computed once per model and re-used from ``cache_dir`` afterwards.
-
-    Args:
-        frames: (index, rgb (H, W, 3) uint8) pairs, e.g. from a recording with only RGB.
-        model: the relative depth model (e.g. ``OnnxDepthModel``).
-        cache_dir: the cache folder, typically ``default_cache_dir(recording_dir)``.
-
-    Yields:
-        (index, depth_rel (H, W) float32), lazily, in the order of ``frames``.
-    """
-    cache = DepthCache(cache_dir, model)
-    for index, rgb in frames:
-        yield index, cache.get(index, rgb)
-
-
-def with_relative_depth(frame: Frame, cache: DepthCache) -> Frame:
-    """``frame`` itself if it has ``depth_rel``, else a copy with it filled in from ``cache``."""
-    if frame.depth_rel is not None:
-        return frame
-    return dataclasses.replace(frame, depth_rel=cache.get(frame.index, frame.rgb))
-
-
-def recording_relative_depth(
-    recording_dir: str | os.PathLike[str],
-    model: RelativeDepthModel,
-    *,
-    cache_dir: str | os.PathLike[str] | None = None,
-) -> Iterator[tuple[int, np.ndarray]]:
-    """Model relative depth of every frame of a recording (``kinedepth_viz.io.recording.reader``), cached.
-
-    The recording is read, never written; any stored ``depth_rel`` is ignored (this is the model's).
-
-    Args:
-        recording_dir: a recording directory.
-        model: the relative depth model.
-        cache_dir: default ``default_cache_dir(recording_dir)`` (``<recording>.mde-cache``).
-
-    Yields:
-        (index, depth_rel (H, W) float32) for each frame in order.
-    """
-    from ..recording.reader import Recording
-
-    rec = Recording.open(recording_dir)
-    frames = ((i, rec[i].rgb) for i in range(len(rec)))
-    yield from cached_relative_depth(
-        frames, model, cache_dir=default_cache_dir(recording_dir) if cache_dir is None else cache_dir
-    )
