@@ -18,12 +18,8 @@ onnx = pytest.importorskip("onnx")
 from onnx import helper, numpy_helper  # noqa: E402
 
 from kinedepth_viz.core.camera import PinholeCamera
-from kinedepth_viz.io.live import (
-    JointTrajectory,
-    LiveSource,
-    LiveSourceError,
-    load_calibration,
-)
+from kinedepth_viz.io.calibration import CalibrationError, load_calibration
+from kinedepth_viz.io.live import JointTrajectory, LiveSource, LiveSourceError
 from kinedepth_viz.io.mde.onnx import OnnxDepthModel
 from kinedepth_viz.robot.model import PANDA_HOME_Q
 
@@ -181,7 +177,7 @@ def test_load_calibration(tmp_path) -> None:
     np.testing.assert_allclose(got.T_cam_base, cam.T_cam_base, atol=1e-12)
     assert (got.width, got.height) == (W, H)
     path.write_text(f"T_cam_base = {rows(cam.T_cam_base)}\n")
-    with pytest.raises(LiveSourceError, match="needs K, width and height"):
+    with pytest.raises(CalibrationError, match="needs K, width and height"):
         load_calibration(path)
 
 

@@ -16,13 +16,9 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
 from kinedepth_viz.cli.main import run
+from kinedepth_viz.io.calibration import CalibrationError, load_extrinsics
 from kinedepth_viz.io.recording.reader import Recording
-from kinedepth_viz.io.rosbag import (
-    RosbagImportError,
-    import_rosbag,
-    interpolate_joints,
-    load_extrinsics,
-)
+from kinedepth_viz.io.rosbag import RosbagImportError, import_rosbag, interpolate_joints
 
 W, H = 16, 12
 K = np.array([[20.0, 0, 7.5], [0, 21.0, 5.5], [0, 0, 1]])
@@ -292,7 +288,7 @@ def test_missing_joint_named_and_fixes(tmp_path: Path, ext_file: Path) -> None:
 def test_bad_extrinsics(tmp_path: Path, text: str, match: str) -> None:
     p = tmp_path / "e.json"
     p.write_text(text)
-    with pytest.raises(RosbagImportError, match=match):
+    with pytest.raises(CalibrationError, match=match):
         load_extrinsics(p)
 
 

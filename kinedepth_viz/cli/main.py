@@ -180,7 +180,8 @@ def _serve_live_args(p: argparse.ArgumentParser) -> None:
 def _serve_live(args: argparse.Namespace) -> int:
     from ..app.config import METHODS
     from ..app.live import serve_live
-    from ..io.live import JointTrajectory, LiveSource, load_calibration
+    from ..io.calibration import load_calibration
+    from ..io.live import JointTrajectory, LiveSource
     from ..io.mde.onnx import OnnxDepthModel
 
     if args.method not in METHODS:

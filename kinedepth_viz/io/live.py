@@ -51,7 +51,6 @@ __all__ = [
     "LiveSourceError",
     "RelativeDepthSource",
     "TimedJointReader",
-    "load_calibration",
 ]
 
 
@@ -121,27 +120,6 @@ class RelativeDepthSource:
 
 
 # ----------------------------------------------------------------------------- calibration, joints
-def load_calibration(path: str | Path) -> PinholeCamera:
-    """The camera of a calibration file: TOML (``.toml``) or JSON with ``K``, ``width``, ``height``
-    and one of ``T_cam_base`` / ``T_base_cam`` (4x4, metres), as ``rosbag_import``'s extrinsics file.
-
-    Raises:
-        LiveSourceError: unreadable file, missing or ill-shaped entries.
-    """
-    from .rosbag import RosbagImportError, load_extrinsics
-
-    try:
-        ext = load_extrinsics(path)
-    except RosbagImportError as e:
-        raise LiveSourceError(str(e)) from None
-    if ext.K is None or ext.width is None or ext.height is None:
-        raise LiveSourceError(f"{path}: a live calibration needs K, width and height besides T_cam_base")
-    try:
-        return PinholeCamera(K=ext.K, width=ext.width, height=ext.height, T_cam_base=ext.T_cam_base)
-    except ValueError as e:
-        raise LiveSourceError(f"{path}: {e}") from None
-
-
 class JointTrajectory:
     """Logged joint angles (t, q), interpolated linearly per joint: a driver stand-in for videos.
 

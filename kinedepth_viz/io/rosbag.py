@@ -25,25 +25,14 @@ same ``K`` and size, ``plumb_bob``/``rational_polynomial``/``equidistant``), bec
 downstream assumes an ideal pinhole (``PinholeCamera``); corners of a strongly barrel-distorted
 image come out black. ``distortion="ignore"`` keeps the raw pixels and adds a note instead.
 
-The extrinsics file (``--extrinsics``), TOML (``.toml``) or JSON (any other suffix)::
-
-    # T_cam_base: 4x4 rigid transform mapping robot-base coordinates into the OpenCV camera
-    # frame (x right, y down, z forward), metres. Alternatively T_base_cam (the camera's pose in
-    # the base frame, e.g. from a hand-eye calibration); exactly one of the two.
-    T_cam_base = [[1, 0, 0, 0], [0, -1, 0, 0.2], [0, 0, -1, 1.5], [0, 0, 0, 1]]
-    # Optional, needed when the bag has no CameraInfo; when given, K overrides the CameraInfo's.
-    K = [[600, 0, 320], [0, 600, 240], [0, 0, 1]]
-    width = 640
-    height = 480
+The extrinsics file (``--extrinsics``): see ``calibration``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import math
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -54,6 +43,7 @@ import numpy as np
 from ..core.camera import PinholeCamera
 from ..core.types import Frame
 from ..robot.urdf import PANDA
+from .calibration import CalibrationError, Extrinsics, load_extrinsics
 from .recording.meta import RecordingMeta
 from .recording.writer import RecordingWriter
 
@@ -64,20 +54,6 @@ _RAW_CHANNELS = {"rgb8": (3, None), "bgr8": (3, cv2.COLOR_BGR2RGB), "mono8": (1,
 
 class RosbagImportError(ValueError):
     """A bag, topic, message or extrinsics file cannot be imported (one-line message)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Extrinsics:
-    """The content of an extrinsics file."""
-
-    T_cam_base: np.ndarray
-    """(4, 4) float64 base -> camera transform."""
-    K: np.ndarray | None = None
-    """(3, 3) float64 intrinsics, pixels, if given (overrides the CameraInfo's)."""
-    width: int | None = None
-    """Image width in pixels, if given."""
-    height: int | None = None
-    """Image height in pixels, if given."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,57 +74,6 @@ class ImportReport:
     """The recording's camera."""
     notes: tuple[str, ...]
     """Human-readable remarks (distortion handling, which K was used, ...)."""
-
-
-# ----------------------------------------------------------------------------- extrinsics file
-def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int], where: str) -> np.ndarray:
-    try:
-        arr = np.asarray(d[key], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise RosbagImportError(f"{where}: {key}: not a numeric matrix") from None
-    if arr.shape != shape:
-        raise RosbagImportError(f"{where}: {key}: expected shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise RosbagImportError(f"{where}: {key}: not finite")
-    return arr
-
-
-def load_extrinsics(path: str | Path) -> Extrinsics:
-    """Read an extrinsics file (format in the module docstring).
-
-    Raises:
-        RosbagImportError: unreadable or unparsable file, missing/ill-shaped ``T_cam_base``, a
-            rotation that is not proper, or a non-integer width/height.
-    """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise RosbagImportError(f"{path}: cannot read extrinsics ({e.strerror or e})") from None
-    try:
-        d = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
-        kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
-        raise RosbagImportError(f"{path}: not valid {kind} ({e})") from None
-    if not isinstance(d, dict):
-        raise RosbagImportError(f"{path}: expected a table/object at the top level")
-    keys = [k for k in ("T_cam_base", "T_base_cam") if k in d]
-    if len(keys) != 1:
-        raise RosbagImportError(f"{path}: expected exactly one of T_cam_base or T_base_cam (4x4), got {keys or 'none'}")
-    T = _matrix(d, keys[0], (4, 4), str(path))
-    R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
-        raise RosbagImportError(f"{path}: {keys[0]}: not a rigid transform (rotation not proper or last row not 0 0 0 1)")
-    if keys[0] == "T_base_cam":
-        T = np.linalg.inv(T)
-    K = _matrix(d, "K", (3, 3), str(path)) if "K" in d else None
-    size: dict[str, int | None] = {}
-    for key in ("width", "height"):
-        v = d.get(key)
-        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
-            raise RosbagImportError(f"{path}: {key}: expected a positive integer, got {v!r}")
-        size[key] = v
-    return Extrinsics(T_cam_base=T, K=K, width=size["width"], height=size["height"])
 
 
 # ----------------------------------------------------------------------------- messages
@@ -336,7 +261,10 @@ def import_rosbag(
         raise RosbagImportError(f"distortion must be 'undistort' or 'ignore', got {distortion!r}")
     if extrinsics is None:
         raise RosbagImportError("T_cam_base is unknown: pass an extrinsics file (TOML/JSON with T_cam_base)")
-    ext = extrinsics if isinstance(extrinsics, Extrinsics) else load_extrinsics(extrinsics)
+    try:
+        ext = extrinsics if isinstance(extrinsics, Extrinsics) else load_extrinsics(extrinsics)
+    except CalibrationError as e:
+        raise RosbagImportError(str(e)) from None
     if keypoints is None and robot != PANDA:
         raise RosbagImportError("a URDF robot needs its keypoint spec (keypoints=FILE / --keypoints FILE)")
     from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
