@@ -25,7 +25,7 @@ import json
 import numpy as np
 
 from kinedepth_viz.core.estimators.registry import make_estimator
-from kinedepth_viz.core.regressors import get_regressor
+from kinedepth_viz.core.regressors.registry import get_regressor
 from kinedepth_viz.core.types import Observation
 
 

@@ -111,7 +111,7 @@ def test_cloud_matches_camera_backprojection_of_pipeline_depth(session):
 
 
 def test_light_read_skips_ground_truth_but_matches_the_full_frame(session):
-    light, full = session.frame_light(2), session.frame(2)
+    light, full = session.reader.frame_light(2), session.frame(2)
     assert light.depth_gt_m is None and full.depth_gt_m is not None  # the light path, not a fallback
     assert np.array_equal(light.rgb, full.rgb) and np.array_equal(light.depth_rel, full.depth_rel)
 

@@ -333,7 +333,7 @@ def test_hybrid_prior_is_lstm_mean_with_sigma_t() -> None:
 @pytest.mark.parametrize("name", list(ESTIMATORS))
 def test_public_call_shape(name: str) -> None:
     """The documented call: same Σ options for every estimator, then the map through the regressor."""
-    from kinedepth_viz.core.regressors import get_regressor
+    from kinedepth_viz.core.regressors.registry import get_regressor
 
     kw = FAST_LSTM if name in ("lstm", "hybrid") else {}
     est = make_estimator(name, sigma0=1.0, sigma_t=0.5, sigma_o=0.03, **kw)

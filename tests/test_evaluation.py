@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from kinedepth_viz.core.camera import PinholeCamera
-from kinedepth_viz.core.regressors import get_regressor
+from kinedepth_viz.core.regressors.registry import get_regressor
 from kinedepth_viz.eval.metrics import (
     TaskRegion,
     fit_percent,

@@ -13,7 +13,7 @@ from kinedepth_viz.core.pipeline import (
     metric_depth,
     variance_polynomial,
 )
-from kinedepth_viz.core.regressors import REGRESSORS, get_regressor
+from kinedepth_viz.core.regressors.registry import REGRESSORS, get_regressor
 from kinedepth_viz.core.types import BetaEstimate, Observation
 
 BETAS = KNOWN_BETAS

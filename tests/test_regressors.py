@@ -8,12 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from regressor_cases import KNOWN_BETAS
 
-from kinedepth_viz.core.regressors import (
-    REGRESSORS,
-    RelStats,
-    get_regressor,
-    transform_rel,
-)
+from kinedepth_viz.core.regressors.base import RelStats, transform_rel
+from kinedepth_viz.core.regressors.registry import REGRESSORS, get_regressor
 
 TRUTH = KNOWN_BETAS
 
@@ -151,7 +147,7 @@ def test_rational_fit_never_worse_than_the_nested_line() -> None:
     # Z = (a r + b) / (c r + 1) contains every line (c = 0): its least-squares fit must match or
     # beat the line's, even on noisy data where the linearised first guess puts the pole c r + 1 = 0
     # inside the samples (seen on simulated depth maps: fit 0.1 % against the line's 69 %).
-    from kinedepth_viz.core.regressors import get_regressor
+    from kinedepth_viz.core.regressors.registry import get_regressor
 
     rng = np.random.default_rng(3)
     for _ in range(20):

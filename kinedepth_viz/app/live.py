@@ -20,7 +20,8 @@ from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame
 from ..robot.urdf import PANDA
 from .config import DisplayConfig, EstimatorConfig
-from .session import FrameCache, FrameResult, ReplaySession, SessionError
+from .frame_data import FrameCache, FrameResult
+from .session import ReplaySession, SessionError
 from .state import apply_settings
 from .views import frustum_thumbnail
 
@@ -39,6 +40,25 @@ class _LiveRecording:
         return 0
 
 
+class _PushedFrameReader:
+    """A live session's frame reader: whatever index is asked for, the frame just pushed."""
+
+    def __init__(self, session: LiveSession) -> None:
+        self._session = session
+
+    def frame(self, i: int) -> Frame:
+        return self._session._current
+
+    def frame_light(self, i: int) -> Frame:
+        return self._session._current
+
+    def frame_ahead(self, i: int, *, full: bool = True) -> Frame:
+        return self._session._current
+
+    def close(self) -> None:
+        pass
+
+
 class LiveSession(ReplaySession):
     """A ReplaySession whose frames are pushed one by one, in time order, never revisited.
 
@@ -49,7 +69,7 @@ class LiveSession(ReplaySession):
     def __init__(self, meta: Any, first: Frame, robot: Any, spec: Any, projector: Any, config: EstimatorConfig) -> None:
         self._current = first
         self._last_cache: tuple[int, FrameCache] | None = None
-        super().__init__(_LiveRecording(meta), robot, spec, projector, config)
+        super().__init__(_LiveRecording(meta), robot, spec, projector, config, reader=_PushedFrameReader(self))
         self.frames_pushed = 0
 
     @staticmethod
@@ -86,12 +106,6 @@ class LiveSession(ReplaySession):
 
     # ReplaySession reads frames by index; live, the only frame is the one just pushed.
     def frame(self, i: int) -> Frame:
-        return self._current
-
-    def frame_light(self, i: int) -> Frame:
-        return self._current
-
-    def frame_ahead(self, i: int, *, full: bool = True) -> Frame:
         return self._current
 
     def cached(self, i: int, frame: Frame | None = None) -> FrameCache:

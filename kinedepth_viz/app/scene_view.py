@@ -15,7 +15,8 @@ import viser.transforms as vtf
 from viser.extras import ViserUrdf
 
 from .config import DisplayConfig
-from .session import FrameResult, ReplaySession
+from .frame_data import FrameResult
+from .session import ReplaySession
 
 _EMPTY = np.zeros((1, 3), dtype=np.float32)
 _EMPTY_RGB = np.zeros((1, 3), dtype=np.uint8)

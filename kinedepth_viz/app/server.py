@@ -23,10 +23,11 @@ import viser
 
 from ..core.errors import one_line
 from .config import DisplayConfig, EstimatorConfig
+from .frame_data import FrameResult
 from .gui import Controls
 from .plots import Plots
 from .scene_view import SceneView
-from .session import FrameResult, ReplaySession
+from .session import ReplaySession
 from .state import AppState, apply_settings
 from .tuning import Tuner
 from .views import frustum_thumbnail

@@ -8,12 +8,10 @@ each frame's once and shares it with the background re-run (``tuning.py``).
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -22,15 +20,18 @@ import numpy as np
 from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame, Observation
 from ..eval.metrics import TaskRegion, sample_nearest
+from ..io.recording.meta import FALLBACK_FPS
 from ..observe.support_plane import concat_observations
 from . import views
 from .config import DisplayConfig, EstimatorConfig, build_estimator
+from .frame_data import FrameCache, FrameResult
 from .pixels import RayGrid, keypoint_error, region_samples, rel_above_floor
 from .plane_obs import (
     NO_PLANE_MESSAGE,
     PlaneObservations,
     check_observations,
 )
+from .reader import FrameReader
 
 log = logging.getLogger(__name__)
 
@@ -44,68 +45,6 @@ class SessionError(ValueError):
     """A recording the app cannot replay (one-line reason)."""
 
 
-@dataclasses.dataclass(frozen=True)
-class FrameCache:
-    """What one frame contributes to a whole-recording re-run (estimator-independent)."""
-
-    obs: Observation
-    """The frame's keypoint observation."""
-    gt_at_kp_m: np.ndarray | None
-    """(M,) ground-truth depth at the keypoint pixels (NaN outside / not visible), if GT exists."""
-    rel_sub: np.ndarray
-    """(K,) relative depth at a strided pixel subset with finite GT (or all, without GT)."""
-    gt_sub_m: np.ndarray | None
-    """(K,) ground-truth depth at those pixels, if GT exists."""
-    kp_base: np.ndarray | None = None
-    """(M, 3) keypoints at their kinematic positions (FK), base frame; None: compute when needed."""
-
-
-@dataclasses.dataclass(frozen=True)
-class FrameResult:
-    """Everything the app shows for one frame."""
-
-    index: int
-    t: float
-    q: np.ndarray
-    """(J,) joint angles, actuated order."""
-    rgb: np.ndarray
-    """(H, W, 3) uint8 camera image."""
-    obs: Observation
-    estimate: BetaEstimate | None
-    """None when the estimator failed on this frame."""
-    stride: int
-    """Pixel stride of the maps below (and of the cloud) relative to the full image."""
-    depth_rel: np.ndarray
-    """(H', W') float32 relative depth, every ``stride``-th pixel."""
-    depth_m: np.ndarray
-    """(H', W') float32 metric depth from β (NaN where the regressor is undefined)."""
-    sigma_m: np.ndarray
-    """(H', W') float32 predicted std of ``depth_m``."""
-    depth_gt_m: np.ndarray | None
-    """(H', W') float32 ground truth, if known."""
-    cloud_points: np.ndarray
-    """(N, 3) float32 metric point cloud, base frame, N <= ``DisplayConfig.max_points``."""
-    cloud_colors: np.ndarray
-    """(N, 3) uint8 colours in the chosen mode."""
-    gt_points: np.ndarray | None
-    gt_colors: np.ndarray | None
-    baseline_points: np.ndarray | None
-    """(N', 3) float32 cloud of the per-frame affine baseline, if requested."""
-    kp_kinematic: np.ndarray
-    """(M, 3) keypoints at their kinematic positions (FK), base frame."""
-    kp_estimated: np.ndarray
-    """(M, 3) keypoints back-projected with the estimated metric depth (NaN where unknown)."""
-    kp_error_m: np.ndarray | None
-    """(M,) |Z(γ^i) - GT(γ^i)| (NaN where unknown); None without GT."""
-    scene_error_m: float | None
-    """Mean |Z - GT| over the task-space region (``evaluation.TaskRegion``), the cached
-    ``SCENE_STRIDE`` samples (as the re-run's plot); None without GT."""
-    compute_s: float
-    """Seconds spent computing this result."""
-    plane_points: np.ndarray | None = None
-    """(N, 3) float32 base-frame support-plane samples the estimator observed (keypoints+plane only)."""
-
-
 class ReplaySession:
     """Replays a recording: frames -> observations -> live estimator -> ``FrameResult``.
 
@@ -115,7 +54,7 @@ class ReplaySession:
     """
 
     def __init__(self, recording: Any, robot: Any, spec: Any, projector: Any, config: EstimatorConfig,
-                 plane: Any | None = None) -> None:
+                 plane: Any | None = None, *, reader: Any | None = None) -> None:
         self.recording = recording
         self.meta = recording.meta
         self.robot = robot
@@ -127,11 +66,7 @@ class ReplaySession:
         self.grid = RayGrid(self.camera)
         self._cache: list[FrameCache | None] = [None] * len(recording)
         self._cache_lock = threading.Lock()
-        self._read_lock = threading.Lock()
-        # Read-ahead of the next frame on one worker: image decoding releases the GIL, so frame
-        # i + 1 loads on the second core while frame i is computed and sent.
-        self._prefetch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-prefetch")
-        self._prefetch: tuple[int, Future] | None = None
+        self.reader = FrameReader(recording) if reader is None else reader
         self.plane_obs = None if plane is None else PlaneObservations(robot, plane)
         self.observation_choices = ("keypoints",) + (("keypoints+plane",) if plane is not None else ())
         self.config = check_observations(config.clamped(), self.observation_choices)
@@ -198,52 +133,15 @@ class ReplaySession:
     @property
     def fps(self) -> float:
         fps = float(self.meta.fps)
-        return fps if math.isfinite(fps) and fps > 0 else 30.0
+        return fps if math.isfinite(fps) and fps > 0 else FALLBACK_FPS
 
     def frame(self, i: int) -> Frame:
-        """Frame ``i`` of the recording (reads are serialised: the reader is not thread-safe)."""
-        with self._read_lock:
-            return self.recording[int(i)]
-
-    def frame_light(self, i: int) -> Frame:
-        """Frame ``i`` with only the RGB image and the relative depth decoded (no GT, no seg).
-
-        At 640x480 the GT PNG, its conversion to metres and the seg PNG are ~10 ms of the ~22 ms a
-        full read costs; the live view needs them only for the GT cloud and the error colouring
-        (keypoint and scene errors come from the observation cache). A source without
-        ``Recording.read`` gets a full read.
-        """
-        read = getattr(self.recording, "read", None)  # a plain FrameSource (e.g. RelativeDepthSource) has none
-        if read is None:
-            return self.frame(i)
-        with self._read_lock:
-            return read(int(i) % len(self), streams=("depth_rel",))
-
-    def frame_ahead(self, i: int, *, full: bool = True) -> Frame:
-        """Frame ``i`` (from the read-ahead if it guessed right), then start reading ``i + 1``.
-
-        ``full=False`` reads only what ``frame_light`` reads (the read-ahead guesses the same).
-        """
-        pending, self._prefetch = self._prefetch, None
-        frame = None
-        if pending is not None and pending[0] == (i, full):
-            try:
-                frame = pending[1].result()
-            except Exception:
-                frame = None  # read again below, so the error surfaces in this thread
-        read = self.frame if full else self.frame_light
-        if frame is None:
-            frame = read(i)
-        nxt = (i + 1) % len(self)
-        try:
-            self._prefetch = ((nxt, full), self._prefetch_pool.submit(read, nxt))
-        except RuntimeError:  # pool shut down (session closed)
-            pass
-        return frame
+        """Frame ``i`` of the recording (``FrameReader.frame``)."""
+        return self.reader.frame(i)
 
     def close(self) -> None:
         """Stop the read-ahead worker."""
-        self._prefetch_pool.shutdown(wait=True, cancel_futures=True)
+        self.reader.close()
 
     def _ranges(self) -> tuple[tuple[float, float], tuple[float, float]]:
         """Fixed colour ranges of the metric and relative depth views, from frame 0."""
@@ -299,7 +197,7 @@ class ReplaySession:
             return keypoints
         if self.plane_obs is None:
             raise ValueError(NO_PLANE_MESSAGE)
-        plane = self.plane_obs.observe(i, lambda: frame if frame is not None else self.frame_light(i))
+        plane = self.plane_obs.observe(i, lambda: frame if frame is not None else self.reader.frame_light(i))
         return concat_observations(keypoints, plane)
 
     def reset(self) -> None:
@@ -353,7 +251,7 @@ class ReplaySession:
         need_gt = self.has_gt and (display.show_gt_cloud or display.color_mode == "error")
         # A light read once the frame is cached (subclasses without a cache always read in full).
         light = not need_gt and i < len(self._cache) and self._cache[i] is not None
-        frame = self.frame_ahead(i, full=False) if light else self.frame_ahead(i)
+        frame = self.reader.frame_ahead(i, full=not light)
         cache = self.cached(i, frame)
         obs = cache.obs
         est = self._estimate_through(i, frame)

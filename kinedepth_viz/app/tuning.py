@@ -125,7 +125,7 @@ class Tuner:
             return self._stop or generation != self._generation
 
     def _rerun(self, config: EstimatorConfig, generation: int) -> TuningResult | None:
-        from ..core.regressors import get_regressor
+        from ..core.regressors.registry import get_regressor
 
         t0 = time.perf_counter()
         s = self._session

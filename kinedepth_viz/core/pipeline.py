@@ -21,7 +21,8 @@ import numpy as np
 import numpy.typing as npt
 
 from .estimators.base import Estimator
-from .regressors import Regressor, RelStats, RelTransform, get_regressor, transform_rel
+from .regressors.base import Regressor, RelStats, RelTransform, transform_rel
+from .regressors.registry import get_regressor
 from .types import BetaEstimate, Observation
 
 

@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..core.camera import PinholeCamera
-from ..core.regressors import get_regressor
+from ..core.regressors.registry import get_regressor
 
 __all__ = [
     "TaskRegion",

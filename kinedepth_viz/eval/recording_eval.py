@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.regressors import get_regressor
+from ..core.regressors.registry import get_regressor
 from ..presets import ORACLES
 from .metrics import (
     TaskRegion,

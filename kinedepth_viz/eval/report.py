@@ -241,7 +241,7 @@ def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Seque
 
 
 def _correlation_figure(result: dict[str, Any], names: list[str], path: Path, plt) -> Path:
-    from ..core.regressors import get_regressor
+    from ..core.regressors.registry import get_regressor
 
     c = result["correlation"]
     fig, ax = plt.subplots(figsize=(7, 5))

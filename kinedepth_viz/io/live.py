@@ -40,6 +40,7 @@ from ..core.camera import PinholeCamera
 from ..core.types import Frame
 from .mde.base import RelativeDepthModel
 from .mde.cache import DepthCache, default_cache_dir
+from .recording.meta import FALLBACK_FPS
 
 log = logging.getLogger(__name__)
 
@@ -233,7 +234,7 @@ class LiveSource:
             hint = "" if self.kind != "stream" or "://" in str(capture) else " (no such file either)"
             raise LiveSourceError(f"cannot open {what} {capture!r}{hint}")
         cap_fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        self._file_fps = cap_fps if math.isfinite(cap_fps) and cap_fps > 0 else 30.0
+        self._file_fps = cap_fps if math.isfinite(cap_fps) and cap_fps > 0 else FALLBACK_FPS
         self._period = None if fps is None else 1.0 / fps
         self.meta = LiveMeta(camera=camera, fps=float(fps or self._file_fps), joint_names=tuple(joint_names))
         self.frames_grabbed = 0

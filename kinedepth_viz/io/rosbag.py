@@ -44,7 +44,7 @@ from ..core.camera import PinholeCamera
 from ..core.types import Frame
 from ..robot.urdf import PANDA
 from .calibration import CalibrationError, Extrinsics, load_extrinsics
-from .recording.meta import RecordingMeta
+from .recording.meta import FALLBACK_FPS, RecordingMeta
 from .recording.writer import RecordingWriter
 
 _RAW_CHANNELS = {"rgb8": (3, None), "bgr8": (3, cv2.COLOR_BGR2RGB), "mono8": (1, cv2.COLOR_GRAY2RGB),
@@ -321,7 +321,7 @@ def import_rosbag(
 
         camera, undistort = _camera(ci, ext, reader, img_conns, distortion, notes)
         spacing = np.diff(t_s[keep])
-        fps = float(1.0 / np.median(spacing)) if spacing.size and np.median(spacing) > 0 else 30.0
+        fps = float(1.0 / np.median(spacing)) if spacing.size and np.median(spacing) > 0 else FALLBACK_FPS
         meta = RecordingMeta(camera=camera, fps=fps, joint_names=names, robot=robot, keypoints_toml=keypoints_toml,
                              seg_labels={}, has_rel=False, has_gt=False, has_seg=False, source=source)
 

@@ -20,7 +20,7 @@ import numpy.typing as npt
 import scipy.linalg
 
 from ..core.camera import PinholeCamera
-from ..core.regressors import get_regressor
+from ..core.regressors.registry import get_regressor
 from ..robot.kinematics import perturbed_poses
 
 __all__ = [

@@ -77,7 +77,7 @@ class Episode:
     """One trial of one method: the simulator, the estimator and the controller."""
 
     def __init__(self, method: str, placement: Placement, mde_seed: int, cfg: TaskConfig) -> None:
-        from ..core.regressors import get_regressor
+        from ..core.regressors.registry import get_regressor
         from ..observe.sources import ObservationSources, SupportPlane
         from ..presets import make_method
         from ..sim.mde_sim import SimulatedMde

@@ -20,7 +20,7 @@ import dataclasses
 
 import numpy as np
 
-from ..regressors import get_regressor
+from ..regressors.registry import get_regressor
 from ..types import BetaEstimate, Observation
 from .base import (
     CovarianceLike,

@@ -26,7 +26,7 @@ from typing import Literal
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from ..regressors import get_regressor
+from ..regressors.registry import get_regressor
 from ..types import BetaEstimate, Observation
 from .base import (
     CovarianceLike,

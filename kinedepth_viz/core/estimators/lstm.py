@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..regressors import get_regressor
+from ..regressors.registry import get_regressor
 from ..types import BetaEstimate, Observation
 from .base import CovarianceLike, as_covariance, usable_keypoints
 

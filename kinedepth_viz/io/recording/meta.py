@@ -21,6 +21,9 @@ FORMAT_VERSION = 1
 """The ``format_version`` the writer writes and the only one the reader reads."""
 PARTIAL_SUFFIX = ".partial"
 
+FALLBACK_FPS = 30.0
+"""The frame rate assumed where a source gives none (or an unusable one), Hz."""
+
 
 class RecordingError(ValueError):
     """A recording on disk, or a frame given to the writer, is not valid (one-line message)."""

@@ -1,0 +1,72 @@
+"""What a replay session hands out per frame: the estimator-independent ``FrameCache`` a whole-recording
+re-run reuses, and the ``FrameResult`` the app draws."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..core.types import BetaEstimate, Observation
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameCache:
+    """What one frame contributes to a whole-recording re-run (estimator-independent)."""
+
+    obs: Observation
+    """The frame's keypoint observation."""
+    gt_at_kp_m: np.ndarray | None
+    """(M,) ground-truth depth at the keypoint pixels (NaN outside / not visible), if GT exists."""
+    rel_sub: np.ndarray
+    """(K,) relative depth at a strided pixel subset with finite GT (or all, without GT)."""
+    gt_sub_m: np.ndarray | None
+    """(K,) ground-truth depth at those pixels, if GT exists."""
+    kp_base: np.ndarray | None = None
+    """(M, 3) keypoints at their kinematic positions (FK), base frame; None: compute when needed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameResult:
+    """Everything the app shows for one frame."""
+
+    index: int
+    t: float
+    q: np.ndarray
+    """(J,) joint angles, actuated order."""
+    rgb: np.ndarray
+    """(H, W, 3) uint8 camera image."""
+    obs: Observation
+    estimate: BetaEstimate | None
+    """None when the estimator failed on this frame."""
+    stride: int
+    """Pixel stride of the maps below (and of the cloud) relative to the full image."""
+    depth_rel: np.ndarray
+    """(H', W') float32 relative depth, every ``stride``-th pixel."""
+    depth_m: np.ndarray
+    """(H', W') float32 metric depth from β (NaN where the regressor is undefined)."""
+    sigma_m: np.ndarray
+    """(H', W') float32 predicted std of ``depth_m``."""
+    depth_gt_m: np.ndarray | None
+    """(H', W') float32 ground truth, if known."""
+    cloud_points: np.ndarray
+    """(N, 3) float32 metric point cloud, base frame, N <= ``DisplayConfig.max_points``."""
+    cloud_colors: np.ndarray
+    """(N, 3) uint8 colours in the chosen mode."""
+    gt_points: np.ndarray | None
+    gt_colors: np.ndarray | None
+    baseline_points: np.ndarray | None
+    """(N', 3) float32 cloud of the per-frame affine baseline, if requested."""
+    kp_kinematic: np.ndarray
+    """(M, 3) keypoints at their kinematic positions (FK), base frame."""
+    kp_estimated: np.ndarray
+    """(M, 3) keypoints back-projected with the estimated metric depth (NaN where unknown)."""
+    kp_error_m: np.ndarray | None
+    """(M,) |Z(γ^i) - GT(γ^i)| (NaN where unknown); None without GT."""
+    scene_error_m: float | None
+    """Mean |Z - GT| over the task-space region (``evaluation.TaskRegion``), the cached
+    ``SCENE_STRIDE`` samples (as the re-run's plot); None without GT."""
+    compute_s: float
+    """Seconds spent computing this result."""
+    plane_points: np.ndarray | None = None
+    """(N, 3) float32 base-frame support-plane samples the estimator observed (keypoints+plane only)."""
