@@ -32,6 +32,7 @@ from ..core.types import Observation
 from ..robot.keypoint_spec import KeypointSpec
 from ..robot.model import RobotModel
 from ..robot.raycast import MeshScene, add_robot, update_robot
+from .source import check_frame_inputs
 
 _N_RHO_RAYS = 64
 
@@ -179,11 +180,7 @@ class KeypointProjector:
             surface at γ^i (NaN where the ray misses the robot or γ^i is outside the image), visible
             (module doc) and rel = r(γ^i) (NaN where not visible or no map).
         """
-        q = self._robot.check_q(q)
-        if q.ndim != 1:
-            raise ValueError(f"observe takes one configuration of shape ({self._robot.num_joints},), got {q.shape}")
-        if depth_rel is not None and np.shape(depth_rel) != (camera.height, camera.width):
-            raise ValueError(f"depth_rel shape {np.shape(depth_rel)} != camera size {(camera.height, camera.width)}")
+        q = check_frame_inputs(self._robot, q, camera, depth_rel)
         p = self._robot.keypoint_positions(q, self._spec)
         uv, z = camera.project(p)
         in_img = camera.in_image(uv) & (z > 0)
@@ -294,11 +291,7 @@ class RobotSurfaceSampler:
             camera z there (exact), rel = r at those pixels (NaN without a map), visible all True.
             N = 0 when the robot is not in view.
         """
-        q = self._robot.check_q(q)
-        if q.ndim != 1:
-            raise ValueError(f"observe takes one configuration of shape ({self._robot.num_joints},), got {q.shape}")
-        if depth_rel is not None and np.shape(depth_rel) != (camera.height, camera.width):
-            raise ValueError(f"depth_rel shape {np.shape(depth_rel)} != camera size {(camera.height, camera.width)}")
+        q = check_frame_inputs(self._robot, q, camera, depth_rel)
         update_robot(self._scene, self._robot, q)
         hits = self._scene.render(camera, stride=self._stride)
         depth = hits.depth_m.astype(np.float64)

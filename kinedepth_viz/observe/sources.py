@@ -25,7 +25,7 @@ from ..robot.keypoint_spec import KeypointSpec
 from ..robot.model import RobotModel
 from .keypoints import KeypointProjector
 
-__all__ = ["PLANE_SAMPLER_OPTIONS", "SOURCES", "ObservationSources", "SupportPlane"]
+__all__ = ["PLANE_SAMPLER_OPTIONS", "PLANE_STREAM", "SOURCES", "SURFACE_STREAM", "ObservationSources", "SupportPlane"]
 
 SOURCES: tuple[str, ...] = ("keypoints", "surface", "plane", "keypoints+plane")
 
@@ -67,6 +67,12 @@ class SupportPlane:
         return cls(float(table.top_z), (cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2))
 
 
+SURFACE_STREAM = 1
+PLANE_STREAM = 3
+"""Stream ids of the samplers' generators in a seeded run, ``default_rng([seed, id])`` (``seeded``); the
+benchmark's correlation sample draws stream 2."""
+
+
 class ObservationSources:
     """Builds, per frame, the observations of every source a set of methods needs.
 
@@ -98,6 +104,14 @@ class ObservationSources:
             if plane is None:
                 raise ValueError("a method observes the support plane, but none is declared")
             self.plane = plane.sampler(robot, rng=plane_rng)
+
+    @classmethod
+    def seeded(cls, robot: RobotModel, spec: tuple[KeypointSpec, ...], sources: Collection[str], *, seed: int,
+               plane: SupportPlane | None = None, surface_samples: int = 256) -> ObservationSources:
+        """The sources of one seeded run (a benchmark trajectory, a pick-place trial): each sampler draws
+        from its own stream of ``seed`` (``SURFACE_STREAM``, ``PLANE_STREAM``)."""
+        return cls(robot, spec, sources, plane=plane, surface_rng=np.random.default_rng([seed, SURFACE_STREAM]),
+                   plane_rng=np.random.default_rng([seed, PLANE_STREAM]), surface_samples=surface_samples)
 
     def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray) -> dict[str, Observation]:
         """Source name -> this frame's Observation, for every source asked for (and ``keypoints``)."""

@@ -43,6 +43,7 @@ from ..core.types import Observation
 from ..robot.model import RobotModel
 from ..robot.raycast import MeshScene, add_robot, update_robot
 from .keypoints import sample_bilinear
+from .source import check_frame_inputs
 
 __all__ = ["SupportPlaneSampler", "concat_observations", "plane_depth"]
 
@@ -210,9 +211,7 @@ class SupportPlaneSampler:
             uv_px (H', W', 2), plane depth_m (H', W') (NaN off the plane), usable (H', W') bool:
             in the region and not covered by (or within ``robot_margin_px`` of) the robot.
         """
-        q = self._robot.check_q(q)
-        if q.ndim != 1:
-            raise ValueError(f"observe takes one configuration of shape ({self._robot.num_joints},), got {q.shape}")
+        q = check_frame_inputs(self._robot, q, camera, None)
         grid, depth, ok = self._plane_grid(camera)
         update_robot(self._scene, self._robot, q)
         robot_z = self._scene.render(camera, stride=self._stride).depth_m
@@ -230,8 +229,7 @@ class SupportPlaneSampler:
             there (exact under the assumption), rel = r there (NaN without a map), visible True for the
             drawn samples that passed the pre-filter; padding entries are NaN and not visible.
         """
-        if depth_rel is not None and np.shape(depth_rel) != (camera.height, camera.width):
-            raise ValueError(f"depth_rel shape {np.shape(depth_rel)} != camera size {(camera.height, camera.width)}")
+        check_frame_inputs(self._robot, q, camera, depth_rel)
         grid, depth, usable = self.plane_mask(q, camera)
         idx = np.flatnonzero(usable.ravel())
         if idx.size > self._n:

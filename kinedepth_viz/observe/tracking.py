@@ -279,7 +279,5 @@ class RefinedKeypointProjector:
             depth_rel: optional (H, W) relative depth map, sampled bilinearly at the refined pixels.
             rgb: (H, W, 3) uint8 image of the frame, which the tracker follows.
         """
-        if depth_rel is not None and np.shape(depth_rel) != (camera.height, camera.width):
-            raise ValueError(f"depth_rel shape {np.shape(depth_rel)} != camera size {(camera.height, camera.width)}")
-        obs = self.projector.observe(q, camera, depth_rel)
+        obs = self.projector.observe(q, camera, depth_rel)  # checks the inputs
         return self.refine(obs, camera, rgb, depth_rel)

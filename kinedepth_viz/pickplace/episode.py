@@ -102,10 +102,8 @@ class Episode:
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
         self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
         # what the preset observes (robot-surface and table-plane samplers seeded per trial)
-        self.observer = ObservationSources(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC), {self.obs_kind},
-                                           plane=SupportPlane.from_table(self.scenario.table),
-                                           surface_rng=np.random.default_rng([mde_seed, 1]),
-                                           plane_rng=np.random.default_rng([mde_seed, 3]), surface_samples=256)
+        self.observer = ObservationSources.seeded(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC), {self.obs_kind},
+                                                  seed=mde_seed, plane=SupportPlane.from_table(self.scenario.table))
         self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
         self.marker, self.cup = self.scenario.object("marker"), self.scenario.object("cup")
         self.marker_id = self.scene.object_seg_ids["marker"]
