@@ -332,11 +332,17 @@ def test_hybrid_prior_is_lstm_mean_with_sigma_t() -> None:
 
 @pytest.mark.parametrize("name", list(ESTIMATORS))
 def test_public_call_shape(name: str) -> None:
-    """The documented call: same Σ options for every estimator, then the map through the regressor."""
+    """The documented call: Σ0 and Σo for every estimator, Σt where there is a motion model (a per-frame
+    fit and the plain LSTM have none, and say so), then the map through the regressor."""
     from kinedepth_viz.core.regressors.registry import get_regressor
 
     kw = FAST_LSTM if name in ("lstm", "hybrid") else {}
-    est = make_estimator(name, sigma0=1.0, sigma_t=0.5, sigma_o=0.03, **kw)
+    if name in ("lstm", "lsq", "affine"):
+        with pytest.raises(ValueError, match=f"estimator {name!r} has no option sigma_t"):
+            make_estimator(name, sigma_t=0.5, **kw)
+    else:
+        kw["sigma_t"] = 0.5
+    est = make_estimator(name, sigma0=1.0, sigma_o=0.03, **kw)
     b = est.step(Observation(rel=np.linspace(0.5, 3.0, 7), depth_m=np.polyval(BETA, np.linspace(0.5, 3.0, 7))))
     p = get_regressor(est.family).num_params
     assert b.mean.shape == (p,) and b.cov.shape == (p, p) and b.family == est.family

@@ -41,9 +41,6 @@ class LsqConfig:
     """Σo (m²) per keypoint, scalar, (M,) or (M, M): weights and covariance of the fit."""
     sigma0: CovarianceLike = 1.0
     """Covariance reported before the first successful fit."""
-    sigma_t: CovarianceLike = 0.5
-    """Unused (a per-frame fit has no motion model); accepted so every estimator takes the same
-    Σ0, Σt, Σo options."""
 
 
 class _HoldingEstimator:
@@ -128,9 +125,6 @@ class AffineConfig:
     """Σo (m²) per keypoint, scalar or (M,), for the reported covariance only (the fit is unweighted)."""
     sigma0: CovarianceLike = 1.0
     """Covariance reported before the first successful fit."""
-    sigma_t: CovarianceLike = 0.5
-    """Unused (a per-frame fit has no motion model); accepted so every estimator takes the same
-    Σ0, Σt, Σo options."""
 
 
 class AffineEstimator(_HoldingEstimator):

@@ -71,9 +71,6 @@ class LstmConfig:
     """Σ0, the prior that keeps the reported covariance positive definite."""
     sigma_o: float = 0.03
     """Initial residual variance s² (m²) of the covariance estimate."""
-    sigma_t: CovarianceLike = 0.5
-    """Unused by the plain LSTM (it has no motion model); accepted so every estimator takes the
-    same Σ0, Σt, Σo options. The hybrid uses it."""
     residual_ema: float = 0.1
     """Weight of the newest frame in the moving average of the residual variance."""
     min_residual_var: float = 1e-6
