@@ -33,3 +33,19 @@ def test_core_does_not_import_viser_or_simulator() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_readme_robot_snippet_runs_on_the_demo_recording(monkeypatch) -> None:
+    """The README's "With a robot and a camera" block, run as written on the bundled recording."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)  # the snippet names demo_data/ relative to the checkout
+    readme = (root / "README.md").read_text()
+    block = readme.split("With a robot and a camera:")[1].split("```python")[1].split("```")[0]
+    import kinedepth_viz as kd
+
+    scope: dict = {"kd": kd}
+    exec(compile(block, "README.md", "exec"), scope)  # noqa: S102 - our own README
+    assert scope["p_base"].shape[1] == 3 and len(scope["p_base"]) > 1000
+    assert np.isfinite(scope["b"].mean).all()
