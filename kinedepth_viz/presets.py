@@ -97,30 +97,55 @@ def default_methods() -> tuple[str, ...]:
     return tuple(METHODS)
 
 
+def method_names() -> tuple[str, ...]:
+    """Every name ``make_method`` accepts: the presets of ``METHODS``, then any other ``make_estimator`` name."""
+    from .core.estimators.registry import ESTIMATORS
+
+    return tuple(dict.fromkeys([*METHODS, *ESTIMATORS]))
+
+
+def check_method(name: str, valid: Sequence[str], *, variants: Sequence[str] = (),
+                 error: type[Exception] = ValueError) -> str:
+    """``name`` if it is one of ``valid``, with an optional ``+variant`` suffix of ``variants``.
+
+    The one check of a method name: the CLI's ``--method`` flags, ``make_method``, ``check_methods``,
+    ``run_pick_place`` and the app's ``serve``/``serve_live`` all report an unknown name this way.
+
+    Args:
+        name: the name to check, e.g. "kf" or (with ``variants``) "kf+table".
+        valid: the names accepted where it is used.
+        variants: accepted suffixes after a "+" (none: a "+" is part of the name).
+        error: the exception class raised.
+
+    Raises:
+        error: ``unknown method 'x'; valid: a, b, ...`` (``'x' is an oracle, not a method; ...`` for
+            an oracle of ``ORACLES`` that ``valid`` lacks).
+    """
+    base, plus, variant = name.partition("+") if variants else (name, "", "")
+    if base in valid and (not plus or variant in variants):
+        return name
+    what = f"{name!r} is an oracle, not a method" if name in ORACLES else f"unknown method {name!r}"
+    raise error(f"{what}; valid: {', '.join(valid)}")
+
+
 def make_method(name: str) -> tuple[Any, str]:
     """(estimator, observation source) of a preset of ``METHODS`` or any ``make_estimator`` name.
 
     Raises:
         ValueError: unknown name.
     """
-    from .core.estimators.registry import ESTIMATORS, make_estimator
+    from .core.estimators.registry import make_estimator
 
+    check_method(name, method_names())
     if name in METHODS:
         spec = METHODS[name]
         return make_estimator(spec.estimator, **dict(spec.options)), spec.observation
-    if name in ESTIMATORS:
-        return make_estimator(name), "keypoints"
-    raise ValueError(f"unknown method {name!r}; valid: {', '.join(dict.fromkeys([*METHODS, *ESTIMATORS]))}")
+    return make_estimator(name), "keypoints"
 
 
 def check_methods(methods: Sequence[str]) -> list[str]:
     """The preset names, de-duplicated in order. Raises ValueError: an oracle, an unknown name, none."""
-    out = list(dict.fromkeys(methods))
-    for m in out:
-        if m in ORACLES:
-            raise ValueError(f"{m!r} is an oracle; oracles are always included")
-        if m not in METHODS:
-            raise ValueError(f"unknown method {m!r}; valid: {', '.join(METHODS)}")
+    out = [check_method(m, tuple(METHODS)) for m in dict.fromkeys(methods)]
     if not out:
         raise ValueError("no method given")
     return out

@@ -237,11 +237,11 @@ def serve_live(source: Any, *, method: str = "kf", host: str = "127.0.0.1", port
     Raises:
         SessionError: unknown method, a source with no frame, robot/keypoints unusable.
     """
+    from ..presets import check_method
     from .config import METHODS
 
     try:
-        if method not in METHODS:
-            raise SessionError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+        check_method(method, METHODS, error=SessionError)
         first = source.read()
         if first is None:
             raise SessionError("live source gave no frame")

@@ -290,11 +290,11 @@ def serve(
     ``source``: frames to replay instead of the recording at ``data`` (see ``ReplaySession.open``).
     ``support_plane``: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered).
     """
+    from ..presets import check_method
     from .config import METHODS
     from .session import SessionError
 
-    if method not in METHODS:
-        raise SessionError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+    check_method(method, METHODS, error=SessionError)
     session = ReplaySession.open(data, config=EstimatorConfig(method=method), source=source,
                                  support_plane=support_plane)
     app = App(session, host=host, port=port, config=EstimatorConfig(method=method))

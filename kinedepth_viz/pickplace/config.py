@@ -26,6 +26,14 @@ EE_KEYPOINTS = tuple(KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.
 """End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
 
 
+def pick_method_names() -> tuple[str, ...]:
+    """The names ``run_pick_place`` accepts before an optional ``+suffix`` of ``METHOD_VARIANTS``: every
+    ``presets.method_names()`` and "oracle" (the ground-truth depth)."""
+    from ..presets import method_names
+
+    return (*method_names(), "oracle")
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskConfig:
     """Controller and phase settings (defaults used for every reported number)."""

@@ -41,6 +41,7 @@ from .config import (
     METHOD_VARIANTS,
     PLACE_IMAGE_VARIANTS,
     TaskConfig,
+    pick_method_names,
 )
 from .episode import Episode
 from .task import CONFIGS, Placement, placed_scenario, sample_placement
@@ -140,15 +141,10 @@ def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = 
     """
     from tqdm import tqdm
 
-    from ..core.estimators.registry import ESTIMATORS
-    from ..presets import METHODS
+    from ..presets import check_method
 
-    methods = list(dict.fromkeys(methods))
-    valid = list(dict.fromkeys([*METHODS, *ESTIMATORS, "oracle"]))
-    for m in methods:
-        base, plus, variant = m.partition("+")
-        if base not in valid or (plus and variant not in METHOD_VARIANTS):
-            raise ValueError(f"unknown method {m!r}; valid: {', '.join(valid)}")
+    valid = pick_method_names()
+    methods = [check_method(m, valid, variants=tuple(METHOD_VARIANTS)) for m in dict.fromkeys(methods)]
     if trials < 1 or workers < 1:
         raise ValueError("trials and workers must be >= 1")
     t0 = time.perf_counter()
