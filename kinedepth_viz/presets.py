@@ -119,13 +119,14 @@ def check_method(name: str, valid: Sequence[str], *, variants: Sequence[str] = (
 
     Raises:
         error: ``unknown method 'x'; valid: a, b, ...`` (``'x' is an oracle, not a method; ...`` for
-            an oracle of ``ORACLES`` that ``valid`` lacks).
+            an oracle of ``ORACLES`` that ``valid`` lacks; ``...; suffixes: +v, ...`` with ``variants``).
     """
     base, plus, variant = name.partition("+") if variants else (name, "", "")
     if base in valid and (not plus or variant in variants):
         return name
     what = f"{name!r} is an oracle, not a method" if name in ORACLES else f"unknown method {name!r}"
-    raise error(f"{what}; valid: {', '.join(valid)}")
+    suffixes = f"; suffixes: {', '.join('+' + v for v in variants)}" if variants else ""
+    raise error(f"{what}; valid: {', '.join(valid)}{suffixes}")
 
 
 def make_method(name: str) -> tuple[Any, str]:

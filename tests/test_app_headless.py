@@ -505,9 +505,10 @@ def test_declared_support_plane_matches_the_ground_truth_plane(rec):
 
 def test_serve_support_plane_argument():
     from kinedepth_viz.cli import main as cli
+    from kinedepth_viz.observe.sources import SupportPlane
 
     args = cli.build_parser().parse_args(["serve", "--data", "x", "--support-plane", "0.1", "-0.3", "1", "-0.6", "0.6"])
-    assert args.support_plane == [0.1, -0.3, 1.0, -0.6, 0.6]
+    assert args.support_plane == SupportPlane(0.1, (-0.3, 1.0, -0.6, 0.6))
     assert cli.build_parser().parse_args(["serve", "--data", "x"]).support_plane is None
     # An empty rectangle fails in one line before anything opens.
     assert cli.run(["serve", "--data", "/nonexistent", "--support-plane", "0", "1", "0", "-1", "1"]) == 2

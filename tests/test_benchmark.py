@@ -161,5 +161,5 @@ def test_bad_input() -> None:
         run_benchmark(["oracle_poly2"], trajectories=1, frames=1)
     assert cli_run(["benchmark", "--trajectories", "0", "--out", "/tmp/x"]) == 2
     assert cli_run(["benchmark", "--method", "nope", "--frames", "1", "--trajectories", "1", "--out", "/tmp/x",
-                    "--no-progress"]) == 1
+                    "--no-progress"]) == 2
     assert all(spec.estimator in ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity") for spec in METHODS.values())

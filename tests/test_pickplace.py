@@ -158,7 +158,7 @@ def test_cli_pick_place_json(tmp_path) -> None:
 
 def test_cli_pick_place_bad_input(tmp_path, capsys) -> None:
     assert cli_run(["pick-place", "--trials", "0", "--json", str(tmp_path / "x.json")]) == 2
-    assert cli_run(["pick-place", "--method", "nope", "--trials", "1", "--json", str(tmp_path / "x.json")]) == 1
+    assert cli_run(["pick-place", "--method", "nope", "--trials", "1", "--json", str(tmp_path / "x.json")]) == 2
     assert "unknown method" in capsys.readouterr().err
 
 

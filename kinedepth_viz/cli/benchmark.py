@@ -1,0 +1,48 @@
+"""``kinedepth-viz benchmark``: Table I over many simulated trajectories (markdown, JSON, PNG figures)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .common import (
+    BENCHMARK_METHODS,
+    Subcommand,
+    add_method,
+    add_no_progress,
+    add_workers,
+    check_counts,
+    command_line,
+)
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    """Declares the flags of ``benchmark``."""
+    p.add_argument("--trajectories", type=int, default=25, help="random trajectories, seeds S..S+N-1 (default 25)")
+    p.add_argument("--frames", type=int, default=90, help="frames per trajectory (default 90)")
+    p.add_argument("--seed", type=int, default=0, help="first seed S (default 0)")
+    p.add_argument("--width", type=int, default=320, help="image width (default 320)")
+    p.add_argument("--height", type=int, default=240, help="image height (default 240)")
+    add_method(p, BENCHMARK_METHODS, many=True, help="method presets (default: all; oracles always)")
+    add_workers(p, help="worker processes, one trajectory each (default 1)")
+    p.add_argument("--out", required=True, help="folder for benchmark.json, benchmark.md and the PNG figures")
+    p.add_argument("--markdown", default=None, help="write the markdown page here instead of OUT/benchmark.md")
+    add_no_progress(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs ``benchmark``."""
+    from ..eval.benchmark import run_benchmark
+    from ..eval.report import best_method, write_report
+
+    check_counts(args, "trajectories", "frames", "width", "height", "workers")
+    res = run_benchmark(args.method, trajectories=args.trajectories, seed=args.seed, frames=args.frames,
+                        width=args.width, height=args.height, workers=args.workers, progress=not args.no_progress)
+    paths = write_report(res, args.out, markdown=args.markdown, command=command_line(args))
+    for name, m in res["methods"].items():
+        print(f"{name:>22}: scene error {100 * (m['scene_error_m'] or float('nan')):.1f} cm", file=sys.stderr)
+    print(f"best: {best_method(res)}; {res['wall_s']:.0f} s; wrote {paths['markdown']} and {args.out}", file=sys.stderr)
+    return 0
+
+
+COMMAND = Subcommand("Table I over many simulated trajectories: markdown, JSON, PNG figures", add_args, run)

@@ -1,0 +1,48 @@
+"""``kinedepth-viz eval``: keypoint and scene depth error of each method on a recording."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .common import (
+    RECORDING_METHODS,
+    Subcommand,
+    add_mde_onnx,
+    add_method,
+    add_no_progress,
+    add_region,
+    add_support_plane,
+    mde_source,
+)
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    """Declares the flags of ``eval``."""
+    p.add_argument("--data", required=True, help="recording folder (needs relative and GT depth)")
+    add_method(p, RECORDING_METHODS, many=True, help="estimators (default: kf lstm hybrid lsq affine)")
+    p.add_argument("--no-oracles", action="store_true", help="skip oracle_poly2 and oracle_affine")
+    p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    p.add_argument("--skip-frames", type=int, default=0, help="step but do not score the first N frames")
+    add_support_plane(p, use=", for the *_plane presets")
+    add_region(p)
+    p.add_argument("--json", required=True, help="output JSON file")
+    add_no_progress(p)
+    add_mde_onnx(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs ``eval``."""
+    from ..eval.recording_eval import DEFAULT_METHODS, evaluate_recording, write_json
+
+    res = evaluate_recording(args.data, args.method or DEFAULT_METHODS, oracles=not args.no_oracles,
+                             region=args.region, max_frames=args.frames, skip_frames=args.skip_frames,
+                             progress=not args.no_progress, source=mde_source(args.data, args.mde_onnx),
+                             support_plane=args.support_plane)
+    write_json(res, args.json)
+    for name, m in res["methods"].items():
+        print(f"{name:>16}: scene error {m['scene_error_m']} m", file=sys.stderr)
+    return 0
+
+
+COMMAND = Subcommand("keypoint and scene depth error of each method on a recording", add_args, run)

@@ -1,0 +1,36 @@
+"""``kinedepth-viz fit-table``: fit percentage of each regressor family on a recording (paper curve-fit table)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .common import Subcommand, add_mde_onnx, add_no_progress, add_region, mde_source
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    """Declares the flags of ``fit-table``."""
+    p.add_argument("--data", required=True, help="recording folder (needs relative and GT depth)")
+    p.add_argument("--stride", type=int, default=4, help="use every N-th pixel row and column (default 4)")
+    p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    add_region(p)
+    add_mde_onnx(p)
+    p.add_argument("--json", required=True, help="output JSON file")
+    add_no_progress(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs ``fit-table``."""
+    from ..eval.recording_eval import fit_table, write_json
+
+    res = fit_table(args.data, region=args.region, stride=args.stride, max_frames=args.frames,
+                    progress=not args.no_progress, source=mde_source(args.data, args.mde_onnx))
+    write_json(res, args.json)
+    for name, f in res["families"].items():
+        print(f"{name:>16}: fit {f['fit_percent']:.2f} % (per frame {f['fit_percent_per_frame']:.2f} %)",
+              file=sys.stderr)
+    return 0
+
+
+COMMAND = Subcommand("fit percentage of each regressor family on a recording (paper curve-fit table)",
+                     add_args, run)

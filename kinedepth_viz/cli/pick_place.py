@@ -1,0 +1,51 @@
+"""``kinedepth-viz pick-place``: closed-loop marker pick-and-place in simulation (paper Table II)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .common import (
+    PICK_METHODS,
+    Subcommand,
+    add_method,
+    add_no_progress,
+    add_workers,
+    check_counts,
+)
+
+METHOD_HELP = ("estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lsq affine "
+               "kf_disparity_slow kf_disparity_surface oracle); a suffix picks the final approach: "
+               "+table (grasp aligned in pixels, height from the known table), +tablecup (the same for "
+               "placing over the cup), +image, +imagecup (depth difference from the regressor)")
+"""Help of pick-place's ``--method``."""
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    """Declares the flags of ``pick-place``."""
+    p.add_argument("--trials", type=int, default=25, help="placements per method (default 25, configs cycle easy/intermediate/hard)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the placements and the simulated MDE (default 0)")
+    add_method(p, PICK_METHODS, many=True, help=METHOD_HELP)
+    add_workers(p, help="worker processes (spawn, 1 torch thread each)")
+    p.add_argument("--json", required=True, help="output JSON file")
+    add_no_progress(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs ``pick-place``."""
+    import json
+
+    from ..pickplace.config import DEFAULT_METHODS
+    from ..pickplace.run import run_pick_place
+
+    check_counts(args, "trials", "workers")
+    res = run_pick_place(trials=args.trials, seed=args.seed, methods=args.method or DEFAULT_METHODS,
+                         workers=args.workers, progress=not args.no_progress)
+    with open(args.json, "w", encoding="utf-8") as f:
+        json.dump(res, f, indent=1)
+    for name, m in res["methods"].items():
+        print(f"{name:>8}: success {m['success_rate']:.0%} {m['by_config']}", file=sys.stderr)
+    return 0
+
+
+COMMAND = Subcommand("closed-loop marker pick-and-place in simulation (paper Table II)", add_args, run)
