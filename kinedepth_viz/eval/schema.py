@@ -1,0 +1,360 @@
+"""The results of the evaluations as frozen dataclasses: ``BenchmarkResult`` (``benchmark.run_benchmark``,
+Table I), ``RecordingEvaluation`` (``recording_eval.evaluate_recording``) and ``FitTable``
+(``recording_eval.fit_table``).
+
+Each has ``to_json()``, the dict that is written as JSON (lists, floats, None for what could not be
+scored; key order as written), and ``from_json(d)``, its inverse: ``from_json(d).to_json() == d`` for a
+saved file, so a result re-read from disk renders exactly as the one that was computed. Errors are in
+metres, times in seconds or milliseconds as named; "mean ± std" is over trajectories (benchmark) or
+over scored frames (recording).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+from typing import Any
+
+from .metrics import TaskRegion
+
+__all__ = ["BenchmarkConfig", "BenchmarkMethod", "BenchmarkResult", "Correlation", "Curve", "FamilyFit",
+           "FitTable", "Machine", "RecordingEvaluation", "RecordingMethod", "Traces"]
+
+Floats = tuple[float | None, ...]
+"""A JSON list of numbers, None (null) where a value could not be computed."""
+
+
+def _region_json(region: TaskRegion) -> dict[str, list[float]]:
+    return {"lower_base": list(region.lower_base), "upper_base": list(region.upper_base)}
+
+
+def _region(d: dict[str, Any]) -> TaskRegion:
+    return TaskRegion(tuple(d["lower_base"]), tuple(d["upper_base"]))
+
+
+def _rows(x: tuple[Floats, ...]) -> list[list[float | None]]:
+    return [list(r) for r in x]
+
+
+# ------------------------------------------------------------------------------------ benchmark
+@dataclasses.dataclass(frozen=True)
+class BenchmarkConfig:
+    """The arguments of a ``run_benchmark`` call."""
+
+    trajectories: int
+    """Simulated trajectories N, seeds ``seed`` .. ``seed + N - 1``."""
+    seed: int
+    """First trajectory seed."""
+    frames: int
+    """Frames per trajectory."""
+    width: int
+    """Image width, pixels."""
+    height: int
+    """Image height, pixels."""
+    surface_samples: int
+    """Robot-surface pixels per frame of the ``*_surface`` methods."""
+    workers: int
+    """Worker processes (the result does not depend on it)."""
+    region: TaskRegion
+    """Task-space box of the scene error."""
+
+    def to_json(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return {**d, "region": _region_json(self.region)}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> BenchmarkConfig:
+        return cls(**{**d, "region": _region(d["region"])})
+
+
+@dataclasses.dataclass(frozen=True)
+class Machine:
+    """Where a benchmark ran (its wall time depends on it)."""
+
+    cpus: int | None
+    """``os.cpu_count()``."""
+    platform: str
+    """``platform.platform()``."""
+    python: str
+    """Python version, e.g. ``3.11.7``."""
+    processor: str
+    """``platform.processor()`` or, if empty, ``platform.machine()``."""
+
+    @classmethod
+    def current(cls) -> Machine:
+        """This machine."""
+        return cls(os.cpu_count(), platform.platform(), platform.python_version(),
+                   platform.processor() or platform.machine())
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Machine:
+        return cls(**d)
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkMethod:
+    """One method's (or oracle's) row of Table I: each trajectory's mean over its frames, then mean ± std
+    over the trajectories."""
+
+    description: str
+    """What the method is (its preset's description, or the oracle's family)."""
+    oracle: bool
+    """True for a bound fitted to each frame's own GT, not a method."""
+    scene_error_m: float | None
+    """Mean scene error |Ẑ - Z_gt| over the task region, metres (None: never scored)."""
+    scene_error_std_m: float | None
+    """Its std over trajectories."""
+    keypoint_error_m: Floats
+    """(M,) mean |Ẑ - Z_gt| at each keypoint, metres, in ``BenchmarkResult.keypoint_names`` order."""
+    keypoint_error_std_m: Floats
+    """(M,) its std over trajectories."""
+    coverage: float
+    """Mean fraction of task-region pixels with a finite prediction."""
+    ms_per_frame: float
+    """Estimator step + metric-depth map (or oracle fit) per frame, milliseconds (wall clock)."""
+    per_trajectory_scene_error_m: Floats
+    """(N,) each trajectory's mean scene error, in ``BenchmarkResult.seeds`` order."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {f.name: (list(v) if isinstance(v, tuple) else v)
+                for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> BenchmarkMethod:
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+@dataclasses.dataclass(frozen=True)
+class Traces:
+    """Per-frame curves of the figures."""
+
+    scene_error_m: dict[str, Floats]
+    """Method -> (T,) scene error per frame, mean over the trajectories, metres."""
+    seed: int
+    """The trajectory of the keypoint curves (the first one)."""
+    keypoint_gt_m: tuple[Floats, ...]
+    """(T, M) GT depth at each visible keypoint on trajectory ``seed``, metres (None: not visible)."""
+    keypoint_pred_m: dict[str, tuple[Floats, ...]]
+    """Method -> (T, M) its predicted depth at each visible keypoint on trajectory ``seed``, metres."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"scene_error_m": {m: list(v) for m, v in self.scene_error_m.items()}, "seed": self.seed,
+                "keypoint_gt_m": _rows(self.keypoint_gt_m),
+                "keypoint_pred_m": {m: _rows(v) for m, v in self.keypoint_pred_m.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Traces:
+        return cls({m: tuple(v) for m, v in d["scene_error_m"].items()}, d["seed"],
+                   tuple(tuple(r) for r in d["keypoint_gt_m"]),
+                   {m: tuple(tuple(r) for r in v) for m, v in d["keypoint_pred_m"].items()})
+
+
+@dataclasses.dataclass(frozen=True)
+class Curve:
+    """A fitted regressor Z = f(r, β)."""
+
+    family: str
+    """Regressor family (``core.regressors.get_regressor``)."""
+    beta: tuple[float, ...]
+    """Its parameters β."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"family": self.family, "beta": list(self.beta)}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Curve:
+        return cls(d["family"], tuple(d["beta"]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Correlation:
+    """Relative against GT depth on one frame of the first trajectory (the correlation figure)."""
+
+    frame: int
+    """The frame's index."""
+    rel: tuple[float, ...]
+    """(K,) relative depth r of a random subset of the task-region pixels."""
+    depth_gt_m: tuple[float, ...]
+    """(K,) their GT depth, metres."""
+    keypoint_rel: tuple[float, ...]
+    """Relative depth at the valid keypoint observations."""
+    keypoint_depth_m: tuple[float, ...]
+    """Their kinematic depth, metres."""
+    surface_rel: tuple[float, ...]
+    """Relative depth at the robot-surface samples (empty without a ``*_surface`` method)."""
+    surface_depth_m: tuple[float, ...]
+    """Their kinematic depth, metres."""
+    betas: dict[str, Curve]
+    """Method -> its regressor on this frame (an oracle without pixels to fit is absent)."""
+
+    def to_json(self) -> dict[str, Any]:
+        d: dict[str, Any] = {f.name: list(getattr(self, f.name)) for f in dataclasses.fields(self)[1:-1]}
+        return {"frame": self.frame, **d, "betas": {m: c.to_json() for m, c in self.betas.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Correlation:
+        return cls(d["frame"], *(tuple(d[f.name]) for f in dataclasses.fields(cls)[1:-1]),
+                   betas={m: Curve.from_json(c) for m, c in d["betas"].items()})
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkResult:
+    """``run_benchmark``'s result: Table I over simulated trajectories (``benchmark.json``)."""
+
+    config: BenchmarkConfig
+    """The arguments it ran with."""
+    machine: Machine
+    """Where it ran."""
+    wall_s: float
+    """Wall-clock time of the whole run, seconds."""
+    keypoint_names: tuple[str, ...]
+    """The M keypoints scored, in the order of every keypoint list."""
+    seeds: tuple[int, ...]
+    """The trajectories' seeds, in the order of every per-trajectory list."""
+    methods: dict[str, BenchmarkMethod]
+    """Method -> its row: the methods in the order asked for, then the oracles."""
+    traces: Traces
+    """Per-frame curves of the figures."""
+    correlation: Correlation | None
+    """The correlation figure's samples."""
+    produced_by: str | None = None
+    """The command that produced it (set by ``results.run_results``; not written when None)."""
+
+    def to_json(self) -> dict[str, Any]:
+        d = {"config": self.config.to_json(), "machine": self.machine.to_json(), "wall_s": self.wall_s,
+             "keypoint_names": list(self.keypoint_names), "seeds": list(self.seeds),
+             "methods": {m: v.to_json() for m, v in self.methods.items()}, "traces": self.traces.to_json(),
+             "correlation": None if self.correlation is None else self.correlation.to_json()}
+        if self.produced_by is not None:
+            d["produced_by"] = self.produced_by
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> BenchmarkResult:
+        return cls(BenchmarkConfig.from_json(d["config"]), Machine.from_json(d["machine"]), d["wall_s"],
+                   tuple(d["keypoint_names"]), tuple(d["seeds"]),
+                   {m: BenchmarkMethod.from_json(v) for m, v in d["methods"].items()}, Traces.from_json(d["traces"]),
+                   None if d["correlation"] is None else Correlation.from_json(d["correlation"]),
+                   d.get("produced_by"))
+
+
+# ------------------------------------------------------------------------------------ recordings
+@dataclasses.dataclass(frozen=True)
+class RecordingMethod:
+    """One method's (or oracle's) errors on a recording: mean (std) over the scored frames."""
+
+    keypoint_error_m: Floats
+    """(M,) mean |Ẑ - Z_gt| at each keypoint, metres (None: the keypoint was never visible)."""
+    keypoint_error_std_m: Floats
+    """(M,) its std over the frames where the keypoint was visible."""
+    keypoint_frames: tuple[int, ...]
+    """(M,) frames in which each keypoint was visible and scored."""
+    scene_error_m: float | None
+    """Mean scene error |Ẑ - Z_gt| over the task region, metres (None: nothing scored)."""
+    scene_error_std_m: float | None
+    """Its std over the frames."""
+    scene_coverage: float | None
+    """Mean fraction of task-region pixels with a finite prediction."""
+    final_beta: tuple[float, ...] | None
+    """Regressor parameters after the last frame (None: an oracle that never had pixels to fit)."""
+    ms_per_frame: float
+    """Estimator step + metric-depth map (or oracle fit) per frame, milliseconds (wall clock)."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {f.name: (list(v) if isinstance(v, tuple) else v)
+                for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> RecordingMethod:
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordingEvaluation:
+    """``evaluate_recording``'s result (the CLI's ``eval --json``)."""
+
+    data: str
+    """The recording (or the label of the frame source)."""
+    frames: int
+    """Frames stepped."""
+    scored_frames: int
+    """Frames scored (after ``skip_frames``)."""
+    keypoint_names: tuple[str, ...]
+    """The M keypoints, in the order of every keypoint list."""
+    region: TaskRegion
+    """Task-space box of the scene error."""
+    methods: dict[str, RecordingMethod]
+    """Method -> its errors: the estimators in the order asked for, then the oracles."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"data": self.data, "frames": self.frames, "scored_frames": self.scored_frames,
+                "keypoint_names": list(self.keypoint_names), "region": _region_json(self.region),
+                "methods": {m: v.to_json() for m, v in self.methods.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> RecordingEvaluation:
+        return cls(d["data"], d["frames"], d["scored_frames"], tuple(d["keypoint_names"]), _region(d["region"]),
+                   {m: RecordingMethod.from_json(v) for m, v in d["methods"].items()})
+
+
+@dataclasses.dataclass(frozen=True)
+class FamilyFit:
+    """One regressor family's row of the curve-fit table."""
+
+    fit_percent: float | None
+    """100 R² of one fit to the samples of all frames (pooled)."""
+    fit_percent_per_frame: float | None
+    """Mean over frames of 100 R² of a fit to each frame alone."""
+    beta: Floats
+    """The pooled fit's parameters β."""
+    in_paper: bool
+    """Whether the paper's curve-fit table has this family."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"fit_percent": self.fit_percent, "fit_percent_per_frame": self.fit_percent_per_frame,
+                "beta": list(self.beta), "in_paper": self.in_paper}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> FamilyFit:
+        return cls(d["fit_percent"], d["fit_percent_per_frame"], tuple(d["beta"]), d["in_paper"])
+
+
+@dataclasses.dataclass(frozen=True)
+class FitTable:
+    """``fit_table``'s result: the paper's curve-fit table (the CLI's ``fit-table --json``)."""
+
+    data: str
+    """The recording (or the label of the frame source)."""
+    frames: int
+    """Frames used."""
+    samples: int
+    """Pixels in the pooled fit."""
+    stride: int
+    """Every ``stride``-th pixel row and column was sampled."""
+    families: dict[str, FamilyFit]
+    """Family -> its fit %."""
+    wall_s: float | None = None
+    """Wall-clock time, seconds (set by ``results.run_results``, with ``max_frames``; else not written)."""
+    max_frames: int | None = None
+    """The ``max_frames`` it ran with (None: all); written only together with ``wall_s``."""
+    produced_by: str | None = None
+    """The command that produced it (set by ``results.run_results``; not written when None)."""
+
+    def to_json(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"data": self.data, "frames": self.frames, "samples": self.samples,
+                             "stride": self.stride, "families": {f: v.to_json() for f, v in self.families.items()}}
+        if self.wall_s is not None:
+            d.update(wall_s=self.wall_s, max_frames=self.max_frames)
+        if self.produced_by is not None:
+            d["produced_by"] = self.produced_by
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> FitTable:
+        return cls(d["data"], d["frames"], d["samples"], d["stride"],
+                   {f: FamilyFit.from_json(v) for f, v in d["families"].items()},
+                   d.get("wall_s"), d.get("max_frames"), d.get("produced_by"))
