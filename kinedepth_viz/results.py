@@ -1,20 +1,28 @@
 """The results page ``docs/results.md``: Table I, the curve-fit table and Table II, from one command.
 
-Where it sits: on top of ``benchmark`` (Table I), ``evaluation.fit_table`` (regressor families on the
-bundled recording) and ``pickplace`` (Table II). ``run_results`` runs the three, saves each result as
-JSON beside the figures (``docs/results/``) and writes the page; ``reuse`` re-renders a part from its
-saved JSON instead of re-running it (e.g. after a change to the page's wording). ``make results``
-calls it through ``kinedepth-viz results``.
+Where it sits: on top of ``eval.benchmark`` (Table I), ``eval.recording_eval.fit_table`` (regressor
+families on the bundled recording) and ``pickplace`` (Table II). ``run_results`` runs the three, saves
+each result as JSON beside the figures (``docs/results/``) and writes the page; ``reuse`` re-renders a
+part from its saved JSON (``from_json`` of its result type) instead of re-running it (e.g. after a
+change to the page's wording). ``make results`` calls it through ``kinedepth-viz results``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
 from collections.abc import Collection, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the CLI imports this module to build its parser: the result types load when used
+    from .eval.schema import BenchmarkResult, FitTable
+    from .pickplace.schema import PickPlaceResult
+
+    Part = BenchmarkResult | FitTable | PickPlaceResult
+    """The result of one part of the page."""
 
 __all__ = ["PARTS", "RESULTS_PICKPLACE_METHODS", "markdown_fit_table", "run_results", "write_results_page"]
 
@@ -30,20 +38,19 @@ RESULTS_PICKPLACE_METHODS: tuple[str, ...] = _PICK_BASES + tuple(f"{m}+tablecup"
 each in the paper's Cartesian loop and with image-space grasp and place (``+tablecup``)."""
 
 
-def markdown_fit_table(result: dict[str, Any], *, command: str | None = None, heading: str = "##") -> str:
+def markdown_fit_table(result: FitTable, *, command: str | None = None, heading: str = "##") -> str:
     """The curve-fit section: fit % = 100 R² per regressor family, pooled and per frame."""
-    fam = result["families"]
     lines = [f"{heading} Curve-fit table: regressor families", "",
-             f"`{result['data']}`, {result['frames']} frames, task-region pixels of every {result['stride']}-th row "
-             f"and column ({result['samples']} samples pooled). Fit % = 100 R² of the GT depth predicted from the "
+             f"`{result.data}`, {result.frames} frames, task-region pixels of every {result.stride}-th row "
+             f"and column ({result.samples} samples pooled). Fit % = 100 R² of the GT depth predicted from the "
              "relative depth; *pooled*: one fit to all frames (as the paper fits its collected data), *per frame*: "
-             "the mean of one fit per frame (what an online estimator faces).", ""]  # fmt: skip
+             "the mean of one fit per frame (what an online estimator faces).", ""]
     if command:
         lines += ["```", command, "```", ""]
     lines += ["| family | in paper | fit % pooled | fit % per frame |", "|---|---|---|---|"]
-    for name, f in sorted(fam.items(), key=lambda kv: -(kv[1]["fit_percent"] or -1e9)):
-        cells = [f"`{name}`", "yes" if f["in_paper"] else "no"]
-        cells += ["–" if f[k] is None else f"{f[k]:.1f}" for k in ("fit_percent", "fit_percent_per_frame")]
+    for name, f in sorted(result.families.items(), key=lambda kv: -(kv[1].fit_percent or -1e9)):
+        cells = [f"`{name}`", "yes" if f.in_paper else "no"]
+        cells += ["–" if x is None else f"{x:.1f}" for x in (f.fit_percent, f.fit_percent_per_frame)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -52,17 +59,16 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
 
 
-def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
+def _summary(parts: dict[str, Part]) -> list[str]:
     """Bullets computed from the results: who is best, against which bound and baseline."""
     from .eval.report import EXTRA_ASSUMPTIONS, best_method
     from .pickplace.report import TARGET_SUCCESS, baseline_rates, best_by_variant
 
     out = []
     if "benchmark" in parts:
-        meth = parts["benchmark"]["methods"]
-        err = {m: v["scene_error_m"] for m, v in meth.items() if v["scene_error_m"] is not None}
-        bests = dict.fromkeys([best_method(parts["benchmark"]),
-                               best_method(parts["benchmark"], exclude=set(EXTRA_ASSUMPTIONS))])
+        bench = parts["benchmark"]
+        err = {m: v.scene_error_m for m, v in bench.methods.items() if v.scene_error_m is not None}
+        bests = dict.fromkeys([best_method(bench), best_method(bench, exclude=set(EXTRA_ASSUMPTIONS))])
         for best in (b for b in bests if b is not None and "oracle_poly2" in err):
             why = f" ({EXTRA_ASSUMPTIONS[best]})" if best in EXTRA_ASSUMPTIONS else " (keypoints only, as the paper)"
             line = (f"- Table I, scene error: `{best}`{why} {100 * err[best]:.1f} cm, "
@@ -77,7 +83,7 @@ def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
             out.append(f"- The paper's best variant, `{pb}` ({100 * err[pb]:.1f} cm), {verb} per-frame affine "
                        f"alignment ({100 * err['affine']:.1f} cm) over the scene.")
     if "fit" in parts:
-        fam = {k: v["fit_percent"] for k, v in parts["fit"]["families"].items() if v["fit_percent"] is not None}
+        fam = {k: v.fit_percent for k, v in parts["fit"].families.items() if v.fit_percent is not None}
         if fam:
             top = max(fam, key=fam.get)
             out.append(f"- Curve fit: best family `{top}` {fam[top]:.1f} %" + (
@@ -92,7 +98,7 @@ def _summary(parts: dict[str, dict[str, Any]]) -> list[str]:
     return out
 
 
-def write_results_page(parts: dict[str, dict[str, Any]], markdown: str | Path, figure_dir: str | Path, *,
+def write_results_page(parts: dict[str, Part], markdown: str | Path, figure_dir: str | Path, *,
                        commands: dict[str, str] | None = None, command: str | None = None) -> Path:
     """Write the results page from the parts' results (any subset of ``PARTS``) and return its path."""
     from .eval.report import markdown_report
@@ -101,19 +107,19 @@ def write_results_page(parts: dict[str, dict[str, Any]], markdown: str | Path, f
     md = Path(markdown)
     commands = commands or {}
     rel = os.path.relpath(Path(figure_dir).resolve(), md.resolve().parent)
-    walls = {k: v.get("wall_s") for k, v in parts.items() if v.get("wall_s") is not None}
+    walls = {k: v.wall_s for k, v in parts.items() if v.wall_s is not None}
     lines = ["# Results in simulation", "",
              "Every number on this page was produced by one command on the machine named below; nothing here is "
              "edited by hand. The simulator and its depth-model error are the defaults (`kinedepth_viz/sim/`); "
-             "they were never tuned to these numbers."]  # fmt: skip
-    produced = list(dict.fromkeys(v["produced_by"] for v in parts.values() if v.get("produced_by")))
+             "they were never tuned to these numbers."]
+    produced = list(dict.fromkeys(v.produced_by for v in parts.values() if v.produced_by))
     if produced:
         lines += ["", "Produced by:", "", "```", *produced, "```"]
     if command and command not in produced:
         lines += ["", f"Page written from the saved results by `{command}`."]
     if "benchmark" in parts:
-        mach = parts["benchmark"]["machine"]
-        lines += ["", f"Machine: {mach['cpus']} CPU cores, no GPU ({mach['platform']}, Python {mach['python']})."]
+        mach = parts["benchmark"].machine
+        lines += ["", f"Machine: {mach.cpus} CPU cores, no GPU ({mach.platform}, Python {mach.python})."]
     if walls:
         lines += ["", "Wall time: " + ", ".join(f"{k} {_duration(v)}" for k, v in walls.items())
                   + f"; total {_duration(sum(walls.values()))}."]
@@ -130,21 +136,22 @@ def write_results_page(parts: dict[str, dict[str, Any]], markdown: str | Path, f
     return md
 
 
-def _commands(parts: dict[str, dict[str, Any]], fig: Path) -> dict[str, str]:
+def _commands(parts: dict[str, Part], fig: Path) -> dict[str, str]:
     """The stand-alone command that reproduces each part's saved result (from its own config)."""
     out = {}
     if "benchmark" in parts:
-        c = parts["benchmark"]["config"]
-        out["benchmark"] = (f"kinedepth-viz benchmark --trajectories {c['trajectories']} --frames {c['frames']} "
-                            f"--seed {c['seed']} --workers {c['workers']} --out {fig}")
+        c = parts["benchmark"].config
+        out["benchmark"] = (f"kinedepth-viz benchmark --trajectories {c.trajectories} --frames {c.frames} "
+                            f"--seed {c.seed} --workers {c.workers} --out {fig}")
     if "fit" in parts:
         f = parts["fit"]
-        frames = f" --frames {f['max_frames']}" if f.get("max_frames") else ""
-        out["fit"] = f"kinedepth-viz fit-table --data {f['data']}{frames} --json {fig / _JSON['fit']}"
+        frames = f" --frames {f.max_frames}" if f.max_frames else ""
+        out["fit"] = f"kinedepth-viz fit-table --data {f.data}{frames} --json {fig / _JSON['fit']}"
     if "pickplace" in parts:
         p = parts["pickplace"]
-        out["pickplace"] = (f"kinedepth-viz pick-place --trials {p['trials']} --seed {p['seed']} "
-                            f"--workers {p.get('workers', 1)} --method {' '.join(p['methods'])} "
+        workers = 1 if p.workers is None else p.workers
+        out["pickplace"] = (f"kinedepth-viz pick-place --trials {p.trials} --seed {p.seed} "
+                            f"--workers {workers} --method {' '.join(p.methods)} "
                             f"--json {fig / _JSON['pickplace']}")
     return out
 
@@ -158,7 +165,8 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
     """Run (or, for the parts in ``reuse``, load) every part, save its JSON and write the page.
 
     Returns:
-        {"markdown": path, "figures": folder, "parts": {part: result}}.
+        {"markdown": path, "figures": folder, "parts": {part: its ``BenchmarkResult``, ``FitTable`` or
+        ``PickPlaceResult``}}.
 
     Raises:
         ValueError: an unknown part in ``reuse``; FileNotFoundError: a reused part has no saved JSON.
@@ -166,7 +174,9 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
     from .eval.benchmark import run_benchmark
     from .eval.recording_eval import fit_table, write_json
     from .eval.report import write_figures
+    from .eval.schema import BenchmarkResult, FitTable
     from .pickplace.run import run_pick_place
+    from .pickplace.schema import PickPlaceResult
 
     unknown = set(reuse) - set(PARTS)
     if unknown:
@@ -176,14 +186,16 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
     if missing:  # before any long run starts
         raise FileNotFoundError(f"no saved result to reuse: {', '.join(missing)}; run those parts without --reuse")
     fig.mkdir(parents=True, exist_ok=True)
-    parts: dict[str, dict[str, Any]] = {}
+    parts: dict[str, Part] = {}
     for part in PARTS:
         path = fig / _JSON[part]
         if part in reuse:
-            parts[part] = json.loads(path.read_text())
+            kind = {"benchmark": BenchmarkResult, "fit": FitTable, "pickplace": PickPlaceResult}[part]
+            parts[part] = kind.from_json(json.loads(path.read_text()))
             if part == "benchmark":
                 write_figures(parts[part], fig)  # the figures are a rendering of the JSON too
             continue
+        res: Part
         if part == "benchmark":
             res = run_benchmark(benchmark_methods, trajectories=trajectories, seed=seed, frames=frames,
                                 workers=workers, progress=progress)
@@ -191,15 +203,14 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
         elif part == "fit":
             t0 = time.perf_counter()
             res = fit_table(fit_data, max_frames=fit_frames, progress=progress)
-            res["wall_s"] = round(time.perf_counter() - t0, 1)
-            res["max_frames"] = fit_frames
+            res = dataclasses.replace(res, wall_s=round(time.perf_counter() - t0, 1), max_frames=fit_frames)
         else:
             res = run_pick_place(trials=trials, seed=seed, methods=pickplace_methods, workers=workers,
                                  progress=progress)
-            res["workers"] = workers
+            res = dataclasses.replace(res, workers=workers)
         if command:
-            res["produced_by"] = command
-        write_json(res, path)
+            res = dataclasses.replace(res, produced_by=command)
+        write_json(res.to_json(), path)
         parts[part] = res
     md = write_results_page(parts, markdown, fig, commands=_commands(parts, fig), command=command)
     return {"markdown": md, "figures": fig, "parts": parts}

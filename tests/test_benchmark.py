@@ -15,7 +15,15 @@ import trimesh
 
 from kinedepth_viz.cli.main import run as cli_run
 from kinedepth_viz.eval.benchmark import run_benchmark, run_trajectory
+from kinedepth_viz.eval.metrics import TaskRegion
 from kinedepth_viz.eval.report import best_method, markdown_report, write_report
+from kinedepth_viz.eval.schema import (
+    BenchmarkConfig,
+    BenchmarkMethod,
+    BenchmarkResult,
+    Machine,
+    Traces,
+)
 from kinedepth_viz.observe.keypoints import RobotSurfaceSampler
 from kinedepth_viz.presets import METHODS
 from kinedepth_viz.robot.model import RobotModel
@@ -33,12 +41,15 @@ def _nanmean0(x: np.ndarray) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def small_result() -> dict:
+def small_result() -> BenchmarkResult:
     return run_benchmark(METHODS_SMALL, trajectories=2, seed=3, workers=1, **SMALL)
 
 
-def test_result_shape(small_result: dict) -> None:
-    res = small_result
+def test_result_shape(small_result: BenchmarkResult) -> None:
+    res = small_result.to_json()
+    assert BenchmarkResult.from_json(res).to_json() == res  # the round trip of a saved benchmark.json
+    assert BenchmarkResult.from_json(res) == small_result
+    assert small_result.seeds == (3, 4) and small_result.config.region == TaskRegion()
     names = METHODS_SMALL + ["oracle_poly2", "oracle_affine"]
     assert list(res["methods"]) == names
     M = len(res["keypoint_names"])
@@ -55,59 +66,69 @@ def test_result_shape(small_result: dict) -> None:
     json.dumps(res, allow_nan=False)  # strict JSON
 
 
-def test_aggregation_matches_numpy_on_per_frame_arrays(small_result: dict) -> None:
-    per = [run_trajectory(s, METHODS_SMALL, **SMALL) for s in (3, 4)]
+def test_aggregation_matches_numpy_on_per_frame_arrays(small_result: BenchmarkResult) -> None:
+    per = [run_trajectory(s, METHODS_SMALL, **SMALL).scores for s in (3, 4)]
     for m in ("kf", "oracle_poly2"):
-        traj_means = np.array([np.nanmean(p["scene_error_m"][m]) for p in per])
-        v = small_result["methods"][m]
-        np.testing.assert_allclose(v["per_trajectory_scene_error_m"], traj_means, rtol=1e-12)
-        np.testing.assert_allclose(v["scene_error_m"], traj_means.mean(), rtol=1e-12)
-        np.testing.assert_allclose(v["scene_error_std_m"], traj_means.std(), rtol=1e-12)
-        kp = np.array([_nanmean0(p["keypoint_error_m"][m]) for p in per])
+        traj_means = np.array([np.nanmean(p.methods[m].scene_error_m) for p in per])
+        v = small_result.methods[m]
+        np.testing.assert_allclose(v.per_trajectory_scene_error_m, traj_means, rtol=1e-12)
+        np.testing.assert_allclose(v.scene_error_m, traj_means.mean(), rtol=1e-12)
+        np.testing.assert_allclose(v.scene_error_std_m, traj_means.std(), rtol=1e-12)
+        kp = np.array([_nanmean0(p.methods[m].keypoint_error_m) for p in per])
         with np.errstate(invalid="ignore"):
             want = np.where(np.isfinite(kp).all(axis=0), kp.mean(axis=0), np.nan)
-        got = np.array([np.nan if x is None else x for x in v["keypoint_error_m"]])
+        got = np.array([np.nan if x is None else x for x in v.keypoint_error_m])
         both = np.isfinite(want)
         np.testing.assert_allclose(got[both], want[both], rtol=1e-12)
         # keypoint error = |pred - GT| at the keypoint pixel, recomputed from the stored samples
         p = per[0]
-        np.testing.assert_allclose(np.abs(p["keypoint_pred_m"][m] - p["keypoint_gt_m"]), p["keypoint_error_m"][m],
+        np.testing.assert_allclose(np.abs(p.methods[m].keypoint_pred_m - p.keypoint_gt_m), p.methods[m].keypoint_error_m,
                                    equal_nan=True, rtol=1e-12)
 
 
-def test_deterministic_and_independent_of_workers(small_result: dict) -> None:
+def test_deterministic_and_independent_of_workers(small_result: BenchmarkResult) -> None:
     again = run_benchmark(METHODS_SMALL, trajectories=2, seed=3, workers=2, **SMALL)
-    for m, v in small_result["methods"].items():
-        assert again["methods"][m]["per_trajectory_scene_error_m"] == v["per_trajectory_scene_error_m"]
-        assert again["methods"][m]["keypoint_error_m"] == v["keypoint_error_m"]
-    assert again["correlation"] == small_result["correlation"]
+    for m, v in small_result.methods.items():
+        assert again.methods[m].per_trajectory_scene_error_m == v.per_trajectory_scene_error_m
+        assert again.methods[m].keypoint_error_m == v.keypoint_error_m
+    assert again.correlation == small_result.correlation
+    assert again.traces == small_result.traces and again.seeds == small_result.seeds
 
 
-def test_report_files(small_result: dict, tmp_path) -> None:
+def test_report_files(small_result: BenchmarkResult, tmp_path) -> None:
     md = tmp_path / "docs" / "results.md"
     paths = write_report(small_result, tmp_path / "out", markdown=md, command="kinedepth-viz benchmark ...")
-    data = json.loads(paths["json"].read_text())
-    assert data["methods"].keys() == small_result["methods"].keys()
+    text = paths["json"].read_text()
+    data = json.loads(text)
+    assert data["methods"].keys() == small_result.methods.keys()
+    # the file read back through the typed result gives the same bytes
+    assert json.dumps(BenchmarkResult.from_json(data).to_json(), indent=2, allow_nan=False) + "\n" == text
     for name in ("scene_error_over_time", "ee_depth", "rel_vs_depth", "scene_error_bars"):
         png = paths[name]
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
     text = md.read_text()
     table = [ln for ln in text.splitlines() if ln.startswith("| `")]
-    assert len(table) == len(small_result["methods"])  # Table I rows
-    assert all(ln.count("|") == 7 + 4 for ln in table[: len(small_result["methods"])])  # method, 7 γ, scene, ms
+    assert len(table) == len(small_result.methods)  # Table I rows
+    assert all(ln.count("|") == 7 + 4 for ln in table[: len(small_result.methods)])  # method, 7 γ, scene, ms
     assert "](../out/ee_depth.png)" in text
     assert f"Best estimator: `{best_method(small_result)}`" in text
 
 
-def test_markdown_ablation_and_targets() -> None:
-    def entry(e: float, oracle: bool = False) -> dict:
-        return {"scene_error_m": e, "scene_error_std_m": 0.01, "keypoint_error_m": [0.02], "keypoint_error_std_m": [0.0],
-                "ms_per_frame": 1.0, "description": "", "oracle": oracle}
+def bench_result(errors: dict[str, float]) -> BenchmarkResult:
+    """A one-trajectory result with these scene errors (names starting with "oracle" are oracles)."""
+    def entry(e: float, oracle: bool) -> BenchmarkMethod:
+        return BenchmarkMethod(description="", oracle=oracle, scene_error_m=e, scene_error_std_m=0.01,
+                               keypoint_error_m=(0.02,), keypoint_error_std_m=(0.0,), coverage=1.0, ms_per_frame=1.0,
+                               per_trajectory_scene_error_m=(e,))
 
-    res = {"config": {"trajectories": 1, "seed": 0, "frames": 2, "width": 8, "height": 6, "workers": 1},
-           "machine": {"cpus": 2, "platform": "x", "python": "3"}, "wall_s": 1.0, "keypoint_names": ["hand"],
-           "methods": {"kf": entry(0.20), "affine": entry(0.15), "kf_disparity_slow": entry(0.11),
-                       "oracle_poly2": entry(0.10, True)}}
+    return BenchmarkResult(BenchmarkConfig(1, 0, 2, 8, 6, 256, 1, TaskRegion()), Machine(2, "x", "3", "x"), 1.0,
+                           ("hand",), (0,), {m: entry(e, m.startswith("oracle")) for m, e in errors.items()},
+                           Traces({}, 0, (), {}), None)
+
+
+def test_markdown_ablation_and_targets() -> None:
+    res = bench_result({"kf": 0.20, "affine": 0.15, "kf_disparity_slow": 0.11, "oracle_poly2": 0.10})
+    assert BenchmarkResult.from_json(res.to_json()) == res
     text = markdown_report(res)
     assert "Best estimator: `kf_disparity_slow`" in text
     assert "ratio **1.10** -> met" in text  # 0.11 / 0.10

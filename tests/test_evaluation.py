@@ -20,6 +20,8 @@ from kinedepth_viz.eval.metrics import (
     sample_nearest,
     scene_abs_error,
 )
+from kinedepth_viz.eval.recording_eval import evaluate_recording
+from kinedepth_viz.eval.schema import FitTable, RecordingEvaluation
 
 W, H = 40, 30
 
@@ -182,6 +184,15 @@ def test_eval_cli_json_and_oracle_against_independent_fit(tiny_recording, tmp_pa
         z = f.depth_gt_m[mask].astype(np.float64)
         maes.append(np.mean(np.abs(np.polyval(np.polyfit(r, z, 2), r) - z)))
     assert res["methods"]["oracle_poly2"]["scene_error_m"] == pytest.approx(np.mean(maes), rel=1e-6)
+    # the typed result reads the file back to the same bytes
+    assert json.dumps(RecordingEvaluation.from_json(res).to_json(), indent=2, allow_nan=False) + "\n" == out.read_text()
+
+    # skipped frames are stepped (the same final β) but not scored (the oracle's mean over the rest)
+    skipped = evaluate_recording(tiny_recording, ["kf"], skip_frames=2)
+    assert skipped.frames == 4 and skipped.scored_frames == 2
+    assert skipped.methods["kf"].final_beta == tuple(res["methods"]["kf"]["final_beta"])
+    assert max(skipped.methods["kf"].keypoint_frames) <= 2
+    assert skipped.methods["oracle_poly2"].scene_error_m == pytest.approx(np.mean(maes[2:]), rel=1e-6)
 
 
 def test_fit_table_cli_nested_families_and_independent_r2(tiny_recording, tmp_path) -> None:
@@ -209,6 +220,7 @@ def test_fit_table_cli_nested_families_and_independent_r2(tiny_recording, tmp_pa
     assert res["samples"] == r.size
     expected = 100.0 * r_squared(np.polyval(np.polyfit(r, z, 2), r), z)
     assert fams["poly2"]["fit_percent"] == pytest.approx(expected, rel=1e-6)
+    assert json.dumps(FitTable.from_json(res).to_json(), indent=2, allow_nan=False) + "\n" == out.read_text()
 
 
 def test_eval_cli_bad_input_one_line(tmp_path, capsys) -> None:

@@ -102,7 +102,7 @@ def test_eval_cli_on_rgb_only_fills_cache_and_leaves_recording(setup, capsys) ->
     cache = default_cache_dir(rec) / setup["model"].cache_key
     assert sorted(p.name for p in cache.glob("*.npz")) == [f"{i:06d}.npz" for i in range(N)]
     # Same numbers as the recording that stores the model's depth itself.
-    want = evaluate_recording(setup["with_rel"], ["kf", "affine"])
+    want = evaluate_recording(setup["with_rel"], ["kf", "affine"]).to_json()
     assert _strip(json.loads(out.read_text())) == _strip(want)
 
 
@@ -180,5 +180,5 @@ def test_fit_table_cli_on_rgb_only_equals_stored_depth(setup, capsys) -> None:
     assert code == 0, capsys.readouterr().err
     assert tree_hash(rec) == before
     got = json.loads(out.read_text())
-    want = json.loads(json.dumps(fit_table(setup["with_rel"], stride=2)))
+    want = fit_table(setup["with_rel"], stride=2).to_json()
     assert got["families"] == want["families"] and got["samples"] == want["samples"]

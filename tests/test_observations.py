@@ -47,10 +47,10 @@ def test_plane_observations_are_the_recorded_plane_depth(plane_rec) -> None:
 def test_eval_plane_preset_recovers_exact_disparity(plane_rec, tmp_path) -> None:
     res = evaluate_recording(plane_rec, ["kf_disparity_plane", "kf_disparity_slow"], oracles=False, support_plane=PLANE)
     # the plane samples alone give 1/Z = 1 r + 0 exactly: the filter converges to it from its prior
-    a, b = res["methods"]["kf_disparity_plane"]["final_beta"]
+    a, b = res.methods["kf_disparity_plane"].final_beta
     assert a == pytest.approx(1.0, abs=0.02) and b == pytest.approx(0.0, abs=0.02)
     # the keypoint preset sees the (unrendered) robot's depths, which this recording does not show
-    assert res["methods"]["kf_disparity_plane"]["scene_error_m"] < 0.5 * res["methods"]["kf_disparity_slow"]["scene_error_m"]
+    assert res.methods["kf_disparity_plane"].scene_error_m < 0.5 * res.methods["kf_disparity_slow"].scene_error_m
 
 
 def test_eval_plane_preset_needs_a_declared_plane(plane_rec, tmp_path, capsys) -> None:

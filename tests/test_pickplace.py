@@ -16,6 +16,7 @@ from kinedepth_viz.pickplace import episode as pickplace_episode
 from kinedepth_viz.pickplace.config import TaskConfig
 from kinedepth_viz.pickplace.episode import Episode
 from kinedepth_viz.pickplace.run import placement_visible, run_trial, trial_placements
+from kinedepth_viz.pickplace.schema import PickPlaceResult, TrialResult
 from kinedepth_viz.pickplace.task import (
     TIP_BELOW_TCP_M,
     axis_point_behind_surface,
@@ -136,19 +137,27 @@ def test_oracle_closed_loop_grasps_easy_placement() -> None:
     placement, mde_seed = trial_placements(1, 0)[0]
     assert placement.config == "easy"
     res = run_trial("oracle", placement, mde_seed)
-    assert res["grasp"] and res["success"], res
+    assert res.grasp and res.success, res
     # regression: the state prediction x + u lagged the hand, which stopped 11-13 mm above the axis
-    assert -5.5 < res["grasp_error_mm"][2] < 7.0
-    assert res["state_error_mm_median"] < 3.0
-    assert abs(res["grasp_error_mm"][1]) < 10.0  # across the fingers
-    assert res["marker_goal_error_mm"] < 15.0
+    assert -5.5 < res.grasp_error_mm[2] < 7.0
+    assert res.state_error_mm_median < 3.0
+    assert abs(res.grasp_error_mm[1]) < 10.0  # across the fingers
+    assert res.marker_goal_error_mm < 15.0
+    # the JSON of a grasped trial: every phase's keys, in the order the episode wrote them
+    assert list(res.to_json()) == [
+        "grasp", "grasp_reason", "grasp_error_mm", "grasp_yaw_error_deg", "marker_goal_error_mm", "depth_diff_m",
+        "place", "place_reason", "release_error_mm", "release_height_above_rim_mm", "cup_goal_error_mm",
+        "cup_image_goal_error_mm", "success", "reason", "steps", "state_error_mm_median", "wall_s", "trial", "config"]
 
 
 def test_cli_pick_place_json(tmp_path) -> None:
     out = tmp_path / "pp.json"
     code = cli_run(["pick-place", "--trials", "2", "--method", "oracle", "--json", str(out), "--no-progress"])
     assert code == 0
-    res = json.loads(out.read_text())
+    text = out.read_text()
+    res = json.loads(text)
+    # the typed result reads the file back to the same bytes
+    assert json.dumps(PickPlaceResult.from_json(res).to_json(), indent=1) == text
     m = res["methods"]["oracle"]
     assert m["trials"] == 2 and 0.0 <= m["success_rate"] <= 1.0
     assert set(m["by_config"]) == {"easy", "intermediate", "hard"}
@@ -160,6 +169,26 @@ def test_cli_pick_place_bad_input(tmp_path, capsys) -> None:
     assert cli_run(["pick-place", "--trials", "0", "--json", str(tmp_path / "x.json")]) == 2
     assert cli_run(["pick-place", "--method", "nope", "--trials", "1", "--json", str(tmp_path / "x.json")]) == 1
     assert "unknown method" in capsys.readouterr().err
+
+
+def test_trial_json_has_the_keys_of_the_phases_reached() -> None:
+    """A trial without detection and one without a grasp: their JSON keys as ``Episode.run`` writes them,
+    and ``from_json`` inverts ``to_json``."""
+    lost = TrialResult(trial=3, config="hard", success=False, grasp=False, place=False, reason="not_detected",
+                       steps=6, wall_s=0.5)
+    assert not lost.detected
+    assert list(lost.to_json()) == ["success", "grasp", "place", "reason", "steps", "wall_s", "trial", "config"]
+    missed = TrialResult(trial=0, config="easy", success=False, grasp=False, place=False, reason="lateral", steps=40,
+                         wall_s=1.0, grasp_reason="lateral", grasp_error_mm=(1.0, 9.0, 2.0), grasp_yaw_error_deg=3.0,
+                         marker_goal_error_mm=4.0, place_reason="no_grasp", state_error_mm_median=2.5)
+    assert list(missed.to_json()) == [
+        "grasp", "grasp_reason", "grasp_error_mm", "grasp_yaw_error_deg", "marker_goal_error_mm", "depth_diff_m",
+        "place", "place_reason", "release_error_mm", "success", "reason", "steps", "state_error_mm_median",
+        "wall_s", "trial", "config"]
+    for t in (lost, missed):
+        assert TrialResult.from_json(t.to_json()) == t
+    with pytest.raises(ValueError, match="unknown trial field"):
+        TrialResult.from_json({**lost.to_json(), "new_key": 1})
 
 
 # ----------------------------------------------------------------------------- fixed bugs
@@ -317,9 +346,9 @@ def test_image_table_goal_and_pixel_servo_converges() -> None:
 def test_oracle_closed_loop_with_image_approach() -> None:
     placement, mde_seed = trial_placements(1, 0)[0]
     res = run_trial("oracle+image", placement, mde_seed)
-    assert res["grasp"] and res["success"], res
-    assert abs(res["grasp_error_mm"][1]) < 10.0
-    assert -5.5 < res["grasp_error_mm"][2] < 9.5
+    assert res.grasp and res.success, res
+    assert abs(res.grasp_error_mm[1]) < 10.0
+    assert -5.5 < res.grasp_error_mm[2] < 9.5
 
 
 def test_cup_axis_on_table_from_a_rendered_silhouette() -> None:
@@ -353,8 +382,8 @@ def test_cup_axis_on_table_from_a_rendered_silhouette() -> None:
 def test_oracle_closed_loop_with_image_place() -> None:
     placement, mde_seed = trial_placements(1, 0)[0]
     res = run_trial("oracle+tablecup", placement, mde_seed)
-    assert res["success"], res
-    assert res["cup_image_goal_error_mm"] < 20.0
+    assert res.success, res
+    assert res.cup_image_goal_error_mm < 20.0
     assert _episode("kf+tablecup").cfg.place_approach == "image_table"
     assert _episode("kf+table").cfg.place_approach == "cartesian"  # old behaviour kept
 

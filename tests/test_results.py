@@ -8,44 +8,48 @@ import json
 import pytest
 
 from kinedepth_viz.cli.main import run
+from kinedepth_viz.eval.schema import BenchmarkResult, FitTable
+from kinedepth_viz.pickplace.config import TaskConfig
 from kinedepth_viz.pickplace.report import best_by_variant, markdown_pickplace
+from kinedepth_viz.pickplace.schema import PickPlaceMethod, PickPlaceResult, TrialResult
 from kinedepth_viz.results import run_results, write_results_page
 
 
-def _trial(success: bool, reason: str, config: str) -> dict:
-    return {"success": success, "grasp": success or reason == "outside_opening", "reason": reason, "config": config}
+def _trial(success: bool, reason: str, config: str) -> TrialResult:
+    return TrialResult(trial=0, config=config, success=success, grasp=success or reason == "outside_opening",
+                       place=success, reason=reason, steps=0, wall_s=0.0)
 
 
-def _method(per: list[dict]) -> dict:
-    """A method entry as ``run_pick_place`` writes it, its rates computed here from ``per``."""
+def _method(per: list[TrialResult]) -> PickPlaceMethod:
+    """A method row as ``run_pick_place`` makes it, its rates computed here from ``per``."""
     n = len(per)
-    by = {c: sum(r["success"] for r in per if r["config"] == c) / max(1, sum(r["config"] == c for r in per))
-          for c in ("easy", "intermediate", "hard")}  # fmt: skip
-    grasps = [r for r in per if r["grasp"]]
-    return {"success_rate": sum(r["success"] for r in per) / n, "by_config": by, "trials": n,
-            "grasp_rate": len(grasps) / n,
-            "place_rate_given_grasp": sum(r["success"] for r in grasps) / len(grasps) if grasps else None,
-            "median_grasp_lateral_error_mm": 1.5, "median_release_error_mm": None, "per_trial": per}
+    by = {c: sum(r.success for r in per if r.config == c) / max(1, sum(r.config == c for r in per))
+          for c in ("easy", "intermediate", "hard")}
+    grasps = [r for r in per if r.grasp]
+    return PickPlaceMethod(success_rate=sum(r.success for r in per) / n, by_config=by, trials=n,
+                           grasp_rate=len(grasps) / n,
+                           place_rate_given_grasp=sum(r.success for r in grasps) / len(grasps) if grasps else None,
+                           median_grasp_lateral_error_mm=1.5, median_release_error_mm=None, per_trial=tuple(per))
 
 
 @pytest.fixture
-def pick_result() -> dict:
+def pick_result() -> PickPlaceResult:
     cfgs = ["easy", "intermediate", "hard"] * 3 + ["easy"]
     ok = [_trial(True, "ok", c) for c in cfgs]
     # kf: 9 of 10 (one yaw failure on the 'hard' trial 2) -> exactly at the 90 % target
-    kf = [dict(t) for t in ok]
+    kf = list(ok)
     kf[2] = _trial(False, "yaw", "hard")
     # affine: 7 of 10 (two lateral, one outside the opening)
-    aff = [dict(t) for t in ok]
+    aff = list(ok)
     aff[0], aff[1], aff[4] = _trial(False, "lateral", "easy"), _trial(False, "lateral", "intermediate"), \
         _trial(False, "outside_opening", "intermediate")
     lsq = [_trial(False, "vertical", c) for c in cfgs]
-    return {"trials": 10, "seed": 3, "wall_s": 12.0,
-            "methods": {"kf": _method(lsq), "oracle": _method(ok), "kf+tablecup": _method(kf),
-                        "affine+tablecup": _method(aff), "oracle+tablecup": _method(ok)}}
+    methods = {"kf": _method(lsq), "oracle": _method(ok), "kf+tablecup": _method(kf),
+               "affine+tablecup": _method(aff), "oracle+tablecup": _method(ok)}
+    return PickPlaceResult(methods, trials=10, seed=3, placements=(), task=TaskConfig(), wall_s=12.0)
 
 
-def test_pickplace_section_counts_and_target(pick_result: dict) -> None:
+def test_pickplace_section_counts_and_target(pick_result: PickPlaceResult) -> None:
     text = markdown_pickplace(pick_result, command="kinedepth-viz pick-place ...")
     assert best_by_variant(pick_result) == {"": ("kf", 0.0), "tablecup": ("kf+tablecup", 0.9)}
     rows = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| `")}
@@ -69,6 +73,9 @@ def test_results_page_small_real_run(tmp_path) -> None:
     assert out["markdown"] == md
     saved = {p: json.loads((fig / name).read_text())
              for p, name in (("benchmark", "benchmark.json"), ("fit", "fit_table.json"), ("pickplace", "pickplace.json"))}
+    assert {p: r.to_json() for p, r in out["parts"].items()} == saved
+    assert saved["fit"]["max_frames"] == 2 and saved["pickplace"]["workers"] == 1
+    assert isinstance(out["parts"]["benchmark"], BenchmarkResult) and isinstance(out["parts"]["fit"], FitTable)
     text = md.read_text()
     for heading in ("## Summary", "## Table I", "## Curve-fit table", "## Table II"):
         assert heading in text
@@ -83,14 +90,14 @@ def test_results_page_small_real_run(tmp_path) -> None:
     # every part re-rendered from its JSON gives the same page, without running anything
     md2 = tmp_path / "again.md"
     again = run_results(md2, fig, reuse=("benchmark", "fit", "pickplace"), progress=False)
-    assert again["parts"] == saved
+    assert again["parts"] == out["parts"]
     assert md2.read_text() == text
     # the stand-alone commands quoted are those of the saved configs
     assert "kinedepth-viz pick-place --trials 1 --seed 0 --workers 1 --method oracle" in text
     assert "kinedepth-viz benchmark --trajectories 1 --frames 3" in text
 
 
-def test_results_reuse_errors_and_cli(tmp_path, pick_result: dict) -> None:
+def test_results_reuse_errors_and_cli(tmp_path, pick_result: PickPlaceResult) -> None:
     (tmp_path / "fig").mkdir()
     (tmp_path / "fig" / "fit_table.json").write_text("{}")
     with pytest.raises(FileNotFoundError, match=r"benchmark\.json, .*pickplace\.json; run those"):
@@ -108,13 +115,22 @@ def test_results_reuse_errors_and_cli(tmp_path, pick_result: dict) -> None:
 
 def test_figure_methods_and_targets_separate_extra_assumptions() -> None:
     """The best method overall and the best one with only the paper's knowledge are both named."""
+    from kinedepth_viz.eval.metrics import TaskRegion
     from kinedepth_viz.eval.report import figure_methods, target_lines
+    from kinedepth_viz.eval.schema import (
+        BenchmarkConfig,
+        BenchmarkMethod,
+        Machine,
+        Traces,
+    )
 
-    def m(e: float, oracle: bool = False) -> dict:
-        return {"scene_error_m": e, "oracle": oracle}
+    def bench_result(errors: dict[str, float]) -> BenchmarkResult:
+        methods = {m: BenchmarkMethod("", m.startswith("oracle"), e, 0.0, (), (), 1.0, 1.0, (e,)) for m, e in errors.items()}
+        return BenchmarkResult(BenchmarkConfig(1, 0, 2, 8, 6, 256, 1, TaskRegion()), Machine(2, "x", "3", "x"), 1.0,
+                               (), (0,), methods, Traces({}, 0, (), {}), None)
 
-    res = {"methods": {"kf": m(0.20), "lstm": m(0.19), "affine": m(0.15), "kf_disparity_slow": m(0.115),
-                       "kf_disparity_kp_plane": m(0.079), "lsq": m(0.9), "oracle_poly2": m(0.077, True)}}
+    res = bench_result({"kf": 0.20, "lstm": 0.19, "affine": 0.15, "kf_disparity_slow": 0.115,
+                        "kf_disparity_kp_plane": 0.079, "lsq": 0.9, "oracle_poly2": 0.077})
     assert figure_methods(res) == ["kf", "lstm", "affine", "kf_disparity_kp_plane", "kf_disparity_slow",
                                    "oracle_poly2"]
     text = "\n".join(target_lines(res))

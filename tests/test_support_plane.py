@@ -144,7 +144,8 @@ def test_benchmark_plane_sources_run_and_use_the_plane() -> None:
     assert "plane z = top_z" in METHODS["kf_disparity_plane"].description
     names = ["kf_disparity_slow", "kf_disparity_plane", "kf_disparity_kp_plane"]
     res = run_trajectory(5, names, frames=3, width=96, height=72)
+    scene = {m: t.scene_error_m for m, t in res.scores.methods.items()}
     for m in names:
-        assert np.all(np.isfinite(res["scene_error_m"][m]))
+        assert np.all(np.isfinite(scene[m]))
     # the plane presets see different observations than the keypoint-only filter
-    assert not np.allclose(res["scene_error_m"]["kf_disparity_plane"], res["scene_error_m"]["kf_disparity_slow"])
+    assert not np.allclose(scene["kf_disparity_plane"], scene["kf_disparity_slow"])

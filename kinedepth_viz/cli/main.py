@@ -252,9 +252,9 @@ def _eval(args: argparse.Namespace) -> int:
                              region=_region(args), max_frames=args.frames, skip_frames=args.skip_frames,
                              progress=not args.no_progress, source=_mde_source(args.data, args.mde_onnx),
                              support_plane=plane)
-    write_json(res, args.json)
-    for name, m in res["methods"].items():
-        print(f"{name:>16}: scene error {m['scene_error_m']} m", file=sys.stderr)
+    write_json(res.to_json(), args.json)
+    for name, m in res.methods.items():
+        print(f"{name:>16}: scene error {m.scene_error_m} m", file=sys.stderr)
     return 0
 
 
@@ -273,9 +273,9 @@ def _fit_table(args: argparse.Namespace) -> int:
 
     res = fit_table(args.data, region=_region(args), stride=args.stride, max_frames=args.frames,
                     progress=not args.no_progress, source=_mde_source(args.data, args.mde_onnx))
-    write_json(res, args.json)
-    for name, f in res["families"].items():
-        print(f"{name:>16}: fit {f['fit_percent']:.2f} % (per frame {f['fit_percent_per_frame']:.2f} %)",
+    write_json(res.to_json(), args.json)
+    for name, f in res.families.items():
+        print(f"{name:>16}: fit {f.fit_percent:.2f} % (per frame {f.fit_percent_per_frame:.2f} %)",
               file=sys.stderr)
     return 0
 
@@ -302,9 +302,9 @@ def _benchmark(args: argparse.Namespace) -> int:
     res = run_benchmark(args.method, trajectories=args.trajectories, seed=args.seed, frames=args.frames,
                         width=args.width, height=args.height, workers=args.workers, progress=not args.no_progress)
     paths = write_report(res, args.out, markdown=args.markdown, command=shlex.join([PROG, *args.argv]))
-    for name, m in res["methods"].items():
-        print(f"{name:>22}: scene error {100 * (m['scene_error_m'] or float('nan')):.1f} cm", file=sys.stderr)
-    print(f"best: {best_method(res)}; {res['wall_s']:.0f} s; wrote {paths['markdown']} and {args.out}", file=sys.stderr)
+    for name, m in res.methods.items():
+        print(f"{name:>22}: scene error {100 * (m.scene_error_m or float('nan')):.1f} cm", file=sys.stderr)
+    print(f"best: {best_method(res)}; {res.wall_s:.0f} s; wrote {paths['markdown']} and {args.out}", file=sys.stderr)
     return 0
 
 
@@ -332,9 +332,9 @@ def _pick_place(args: argparse.Namespace) -> int:
     res = run_pick_place(trials=args.trials, seed=args.seed, methods=args.method or DEFAULT_METHODS,
                          workers=args.workers, progress=not args.no_progress)
     with open(args.json, "w", encoding="utf-8") as f:
-        json.dump(res, f, indent=1)
-    for name, m in res["methods"].items():
-        print(f"{name:>8}: success {m['success_rate']:.0%} {m['by_config']}", file=sys.stderr)
+        json.dump(res.to_json(), f, indent=1)
+    for name, m in res.methods.items():
+        print(f"{name:>8}: success {m.success_rate:.0%} {m.by_config}", file=sys.stderr)
     return 0
 
 

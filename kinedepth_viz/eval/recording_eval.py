@@ -1,19 +1,16 @@
 """The paper's evaluations on a recording: the trajectory table and the curve-fit table.
 
-``evaluate_recording`` runs estimators and oracles over a recording in one pass (the CLI's
-``eval``, paper Table "traj_comparison"); ``fit_table`` reproduces the paper's curve-fit table
-(the CLI's ``fit-table``); ``write_json`` stores either result.
-
-The metrics they score with (keypoint error, task-space scene error, ``TaskRegion``, the
-oracles, fit percentage) are defined in ``metrics`` and re-exported here, so
-``from kinedepth_viz.eval.recording_eval import TaskRegion`` keeps working.
+``evaluate_recording`` runs estimators and oracles over a recording in one pass of
+``scoring.score_frames`` (the CLI's ``eval``, paper Table "traj_comparison"); ``fit_table`` reproduces
+the paper's curve-fit table (the CLI's ``fit-table``); ``write_json`` stores a result's JSON. The
+results are ``schema.RecordingEvaluation`` and ``schema.FitTable``; the metrics they score with
+(keypoint error, task-space scene error, ``TaskRegion``, the oracles, fit percentage) are in ``metrics``.
 """
 
 from __future__ import annotations
 
 import json
 import tempfile
-import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,34 +20,11 @@ import numpy as np
 
 from ..core.regressors import get_regressor
 from ..presets import ORACLES
-from .metrics import (
-    TaskRegion,
-    fit_percent,
-    keypoint_abs_errors,
-    masked_samples,
-    oracle_beta,
-    oracle_depth,
-    r_squared,
-    sample_nearest,
-    scene_abs_error,
-)
+from .metrics import TaskRegion, fit_percent, masked_samples
+from .schema import FamilyFit, FitTable, RecordingEvaluation, RecordingMethod
+from .scoring import score_frames
 
-__all__ = [
-    "DEFAULT_METHODS",
-    "ORACLES",
-    "PAPER_FIT_FAMILIES",
-    "TaskRegion",
-    "evaluate_recording",
-    "fit_percent",
-    "fit_table",
-    "keypoint_abs_errors",
-    "oracle_beta",
-    "oracle_depth",
-    "r_squared",
-    "sample_nearest",
-    "scene_abs_error",
-    "write_json",
-]
+__all__ = ["DEFAULT_METHODS", "PAPER_FIT_FAMILIES", "evaluate_recording", "fit_table", "write_json"]
 
 PAPER_FIT_FAMILIES: tuple[str, ...] = ("gaussian", "log", "power", "rational", "linear", "poly2")
 """The six regressor families of the paper's curve-fit table, in its row order."""
@@ -102,17 +76,17 @@ def evaluate_recording(
     progress: bool = False,
     source: Any | None = None,
     support_plane: Any | None = None,
-) -> dict[str, Any]:
+) -> RecordingEvaluation:
     """Keypoint and scene errors of each method over a recording (paper Table traj_comparison).
 
     Every estimator starts from ``reset()`` at frame 0 and steps through the frames in order; all
-    methods share one pass over the frames. Frames before ``skip_frames`` are stepped but not
-    scored (the warm-up of the online estimators).
+    methods share one pass over the frames (``scoring.score_frames``). Frames before ``skip_frames``
+    are stepped but not scored (the warm-up of the online estimators).
 
     Args:
         data: recording folder (needs relative and GT depth).
         methods: estimator names for ``estimators.make_estimator`` (paper defaults) or presets of
-            ``benchmark.METHODS`` (e.g. "kf_disparity_slow", "kf_disparity_surface").
+            ``presets.METHODS`` (e.g. "kf_disparity_slow", "kf_disparity_surface").
         oracles: also score ``oracle_poly2`` and ``oracle_affine`` (see the ``metrics`` module docstring).
         region: task-space box of the scene error (default ``TaskRegion()``).
         max_frames: use only the first ``max_frames`` frames.
@@ -124,14 +98,11 @@ def evaluate_recording(
             e.g. ``live.RelativeDepthSource`` adding model relative depth; ``data`` is then only a label.
 
     Returns:
-        JSON-ready dict ``{"frames", "scored_frames", "keypoint_names", "region", "methods": {name:
-        {"keypoint_error_m": [M], "keypoint_error_std_m": [M], "keypoint_frames": [M],
-        "scene_error_m", "scene_error_std_m", "scene_coverage", "final_beta", "ms_per_frame"}}}``
-        with means (std) over the scored frames; null where a keypoint was never visible.
+        ``RecordingEvaluation``: per method the means (std) over the scored frames; None where a
+        keypoint was never visible.
     """
     from tqdm import tqdm
 
-    from ..core.pipeline import metric_depth
     from ..observe.sources import ObservationSources, SupportPlane
     from ..presets import make_method
 
@@ -141,77 +112,32 @@ def evaluate_recording(
         if m in ORACLES:
             raise ValueError(f"{m!r} is an oracle; it is included unless oracles=False")
     made = {m: make_method(m) for m in methods}  # ValueError names an unknown method
-    estimators = {m: est for m, (est, _) in made.items()}
-    observed_by = {m: obs_source for m, (_, obs_source) in made.items()}
     rec, robot, spec = _open_for_eval(data, source=source)
-    if support_plane is None and any("plane" in s for s in observed_by.values()):
+    observed = {obs_source for _, obs_source in made.values()}
+    if support_plane is None and any("plane" in s for s in observed):
         support_plane = SupportPlane.from_scenario_toml(rec.meta.scenario_toml, source=str(data))
-    observer = ObservationSources(robot, spec, set(observed_by.values()), plane=support_plane)
-    names = methods + (list(ORACLES) if oracles else [])
-    kp_err: dict[str, list[np.ndarray]] = {m: [] for m in names}
-    scene: dict[str, list[float]] = {m: [] for m in names}
-    cover: dict[str, list[float]] = {m: [] for m in names}
-    seconds = {m: 0.0 for m in names}
-    final_beta: dict[str, list[float]] = {}
-    for est in estimators.values():
-        est.reset()
+    observer = ObservationSources(robot, spec, observed, plane=support_plane)
     frames = _frame_range(len(rec), skip_frames, max_frames)
-    for i in tqdm(frames, desc="eval", unit="frame", disable=not progress):
-        frame = rec[i]
-        sources = observer.observe(frame.q, frame.camera, frame.depth_rel)
-        obs = sources["keypoints"]
-        scored = i >= skip_frames
-        mask = region.mask(frame.camera, frame.depth_gt_m) if scored else None
-        preds: dict[str, np.ndarray] = {}
-        for m, est in estimators.items():
-            t0 = time.perf_counter()
-            estimate = est.step(sources[observed_by[m]])
-            depth_m, _ = metric_depth(frame.depth_rel, estimate)
-            seconds[m] += time.perf_counter() - t0
-            preds[m] = depth_m
-            final_beta[m] = [float(b) for b in estimate.mean]
-        if not scored:
-            continue
-        if oracles:
-            for m, family in ORACLES.items():
-                t0 = time.perf_counter()
-                try:
-                    preds[m], beta = oracle_depth(frame.depth_rel, frame.depth_gt_m, mask, family)
-                    final_beta[m] = [float(b) for b in beta]
-                except ValueError:  # an empty region: nothing to fit
-                    preds[m] = np.full(frame.depth_rel.shape, np.nan)
-                seconds[m] += time.perf_counter() - t0
-        for m in names:
-            kp_err[m].append(keypoint_abs_errors(preds[m], frame.depth_gt_m, obs.uv_px, obs.visible))
-            mae, cov = scene_abs_error(preds[m], frame.depth_gt_m, mask)
-            scene[m].append(mae)
-            cover[m].append(cov)
-    n_scored = max(0, len(frames) - skip_frames)
-    out_methods: dict[str, Any] = {}
-    for m in names:
-        errs = np.array(kp_err[m]).reshape(-1, len(spec))
-        s = np.array(scene[m], dtype=np.float64)
+    scores = score_frames((rec[i] for i in tqdm(frames, desc="eval", unit="frame", disable=not progress)),
+                          observer, made, num_keypoints=len(spec), oracles=ORACLES if oracles else None,
+                          region=region, skip_frames=skip_frames)
+    out_methods: dict[str, RecordingMethod] = {}
+    for m, t in scores.methods.items():
+        errs, s = t.keypoint_error_m, t.scene_error_m
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns -> NaN, reported as null
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns -> NaN, reported as None
             kp_mean, kp_std = np.nanmean(errs, axis=0), np.nanstd(errs, axis=0)
-            out_methods[m] = {
-                "keypoint_error_m": [_json_float(x) for x in kp_mean],
-                "keypoint_error_std_m": [_json_float(x) for x in kp_std],
-                "keypoint_frames": [int(x) for x in np.isfinite(errs).sum(axis=0)],
-                "scene_error_m": _json_float(float(np.nanmean(s))) if s.size else None,
-                "scene_error_std_m": _json_float(float(np.nanstd(s))) if s.size else None,
-                "scene_coverage": _json_float(float(np.mean(cover[m]))) if cover[m] else None,
-                "final_beta": final_beta.get(m),
-                "ms_per_frame": 1000.0 * seconds[m] / max(1, len(frames) if m in estimators else n_scored),
-            }
-    return {
-        "data": str(data),
-        "frames": len(frames),
-        "scored_frames": n_scored,
-        "keypoint_names": [k.name for k in spec],
-        "region": {"lower_base": list(region.lower_base), "upper_base": list(region.upper_base)},
-        "methods": out_methods,
-    }
+            out_methods[m] = RecordingMethod(
+                keypoint_error_m=tuple(_json_float(x) for x in kp_mean),
+                keypoint_error_std_m=tuple(_json_float(x) for x in kp_std),
+                keypoint_frames=tuple(int(x) for x in np.isfinite(errs).sum(axis=0)),
+                scene_error_m=_json_float(float(np.nanmean(s))) if s.size else None,
+                scene_error_std_m=_json_float(float(np.nanstd(s))) if s.size else None,
+                scene_coverage=_json_float(float(np.mean(t.coverage))) if t.coverage.size else None,
+                final_beta=t.final_beta,
+                ms_per_frame=1000.0 * t.seconds / max(1, t.predicted_frames))
+    return RecordingEvaluation(str(data), len(frames), scores.scored_frames, tuple(k.name for k in spec), region,
+                               out_methods)
 
 
 def fit_table(
@@ -225,7 +151,7 @@ def fit_table(
     seed: int = 0,
     progress: bool = False,
     source: Any | None = None,
-) -> dict[str, Any]:
+) -> FitTable:
     """The paper's curve-fit table: fit% = 100 R² of Z_gt predicted from r by each family.
 
     Samples are the region's pixels (``TaskRegion``) of every ``stride``-th row and column.
@@ -238,8 +164,7 @@ def fit_table(
     with an ONNX model's relative depth).
 
     Returns:
-        JSON-ready ``{"frames", "samples", "families": {name: {"fit_percent",
-        "fit_percent_per_frame", "beta", "in_paper"}}}``.
+        ``FitTable``: per family the pooled and per-frame fit % and the pooled fit's β.
     """
     from tqdm import tqdm
 
@@ -264,23 +189,19 @@ def fit_table(
     if r_all.size > max_samples:
         keep = np.random.default_rng(seed).choice(r_all.size, size=max_samples, replace=False)
         r_all, z_all = r_all[keep], z_all[keep]
-    table: dict[str, Any] = {}
+    table: dict[str, FamilyFit] = {}
     for f in families:
         pct, beta = fit_percent(r_all, z_all, f)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             pf = float(np.nanmean(per_frame[f])) if per_frame[f] else float("nan")
-        table[f] = {
-            "fit_percent": _json_float(pct),
-            "fit_percent_per_frame": _json_float(pf),
-            "beta": [_json_float(b) for b in beta],
-            "in_paper": f in PAPER_FIT_FAMILIES,
-        }
-    return {"data": str(data), "frames": len(frames), "samples": int(r_all.size), "stride": stride, "families": table}
+        table[f] = FamilyFit(_json_float(pct), _json_float(pf), tuple(_json_float(b) for b in beta),
+                             f in PAPER_FIT_FAMILIES)
+    return FitTable(str(data), len(frames), int(r_all.size), stride, table)
 
 
 def write_json(obj: dict[str, Any], path: str | Path) -> None:
-    """Write a result dict as JSON (strict: no NaN; parent folders created)."""
+    """Write a result's ``to_json()`` dict as JSON (strict: no NaN; indent 2; parent folders created)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")

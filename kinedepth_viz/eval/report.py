@@ -1,7 +1,7 @@
 """Reports of a benchmark result: a markdown page (the paper's Table I, targets, ablation) and PNG figures.
 
-Where it sits: after ``benchmark.run_benchmark``; reads only its JSON-ready dict, so a saved
-``benchmark.json`` can be re-plotted. Figures (matplotlib, Agg backend, no display needed):
+Where it sits: after ``benchmark.run_benchmark``; reads only its ``schema.BenchmarkResult``, so a saved
+``benchmark.json`` can be re-plotted (``BenchmarkResult.from_json``). Figures (matplotlib, Agg backend, no display needed):
 
 - ``scene_error_over_time.png``: scene error per frame, mean over trajectories, per method;
 - ``ee_depth.png``: the paper's trajectory figure: depth of the end effector (the ``hand``
@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..presets import PAPER_METHODS
+from .schema import BenchmarkResult
 
 __all__ = ["ABLATION", "EXTRA_ASSUMPTIONS", "best_method", "figure_methods", "markdown_report", "write_figures",
            "write_report"]
@@ -60,10 +61,10 @@ EXTRA_ASSUMPTIONS: dict[str, str] = {
 """Presets that know more than the paper's method (robot keypoints, kinematics, calibrated camera): why."""
 
 
-def best_method(result: dict[str, Any], *, exclude: frozenset[str] | set[str] = frozenset()) -> str | None:
+def best_method(result: BenchmarkResult, *, exclude: frozenset[str] | set[str] = frozenset()) -> str | None:
     """The non-oracle method with the smallest mean scene error (``exclude``: names to leave out)."""
-    cands = [(v["scene_error_m"], m) for m, v in result["methods"].items()
-             if not v["oracle"] and v["scene_error_m"] is not None and m not in exclude]  # fmt: skip
+    cands = [(v.scene_error_m, m) for m, v in result.methods.items()
+             if not v.oracle and v.scene_error_m is not None and m not in exclude]
     return min(cands)[1] if cands else None
 
 
@@ -71,11 +72,17 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
-def target_lines(result: dict[str, Any]) -> list[str]:
+def _scene_error(result: BenchmarkResult, method: str) -> float | None:
+    """The method's mean scene error; None if it was not run or never scored."""
+    m = result.methods.get(method)
+    return None if m is None else m.scene_error_m
+
+
+def target_lines(result: BenchmarkResult) -> list[str]:
     """The issue's accuracy targets, for the best method and for the best one not fitted to the simulator."""
-    meth = result["methods"]
-    o = meth.get("oracle_poly2", {}).get("scene_error_m")
-    a = meth.get("affine", {}).get("scene_error_m")
+    meth = result.methods
+    o = _scene_error(result, "oracle_poly2")
+    a = _scene_error(result, "affine")
     lines: list[str] = []
     seen: set[str] = set()
     for label, best in (("Best estimator", best_method(result)),
@@ -84,7 +91,7 @@ def target_lines(result: dict[str, Any]) -> list[str]:
         if best is None or best in seen:
             continue
         seen.add(best)
-        e = meth[best]["scene_error_m"]
+        e = meth[best].scene_error_m
         r_o, r_a = _ratio(e, o), _ratio(e, a)
         why = f" ({EXTRA_ASSUMPTIONS[best]})" if best in EXTRA_ASSUMPTIONS else ""
         lines += [f"{label}: `{best}`{why}, scene error {_cm(e)} cm.", ""]
@@ -95,58 +102,58 @@ def target_lines(result: dict[str, Any]) -> list[str]:
             lines.append(f"- at least 20 % below `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
                          f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= 0.8 else 'not met'}")
         lines.append("")
-    paper = [m for m in PAPER_METHODS if m in meth and meth[m]["scene_error_m"] is not None]
+    paper = [m for m in PAPER_METHODS if _scene_error(result, m) is not None]
     if paper:
-        pb = min(paper, key=lambda m: meth[m]["scene_error_m"])
-        lines.append(f"Best paper variant: `{pb}`, {_cm(meth[pb]['scene_error_m'])} cm "
-                     f"({_ratio(meth[pb]['scene_error_m'], o) or float('nan'):.2f}x oracle_poly2).")
+        pb = min(paper, key=lambda m: meth[m].scene_error_m)
+        lines.append(f"Best paper variant: `{pb}`, {_cm(meth[pb].scene_error_m)} cm "
+                     f"({_ratio(meth[pb].scene_error_m, o) or float('nan'):.2f}x oracle_poly2).")
     return lines
 
 
-def markdown_report(result: dict[str, Any], *, figure_dir: str = ".", command: str | None = None,
+def markdown_report(result: BenchmarkResult, *, figure_dir: str = ".", command: str | None = None,
                     level: int = 1) -> str:
     """The markdown page of a benchmark result (figure links relative to ``figure_dir``).
 
     ``level`` is the heading level of its title (2 when it is a section of ``docs/results.md``).
     """
-    cfg, meth, names = result["config"], result["methods"], result["keypoint_names"]
-    mach = result["machine"]
+    cfg, meth, names = result.config, result.methods, result.keypoint_names
+    mach = result.machine
     h = "#" * (level + 1)
     lines = ["#" * level + " Table I: keypoint and scene depth error (simulated)", ""]
     lines += [
-        f"{cfg['trajectories']} random trajectories of the default scenario (seeds {cfg['seed']}.."
-        f"{cfg['seed'] + cfg['trajectories'] - 1}), {cfg['frames']} frames each at {cfg['width']}x{cfg['height']}, "
+        f"{cfg.trajectories} random trajectories of the default scenario (seeds {cfg.seed}.."
+        f"{cfg.seed + cfg.trajectories - 1}), {cfg.frames} frames each at {cfg.width}x{cfg.height}, "
         f"every frame scored. Each number: mean ± std **across trajectories** of the trajectory's mean over "
         "its frames, in **cm**. Keypoint error γ^i: |Ẑ - Z_gt| at the keypoint pixel where it is visible; "
         "scene error: mean |Ẑ - Z_gt| over the task-space region (table, objects, robot). Oracles fit each "
         "frame's own ground truth (bounds, not methods).",
         "",
-        f"Machine: {mach['cpus']} CPU cores, no GPU ({mach['platform']}, Python {mach['python']}); "
-        f"{cfg['workers']} worker process(es); wall time **{result['wall_s']:.0f} s** "
-        f"({result['wall_s'] / 60:.1f} min) for the whole table.",
+        f"Machine: {mach.cpus} CPU cores, no GPU ({mach.platform}, Python {mach.python}); "
+        f"{cfg.workers} worker process(es); wall time **{result.wall_s:.0f} s** "
+        f"({result.wall_s / 60:.1f} min) for the whole table.",
         "",
-    ]  # fmt: skip
+    ]
     if command:
         lines += ["```", command, "```", ""]
     head = ["method"] + [f"γ^{i + 1} {n}" for i, n in enumerate(names)] + ["scene", "ms/frame"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for m, v in meth.items():
-        row = [f"`{m}`"] + [_cm(a, s) for a, s in zip(v["keypoint_error_m"], v["keypoint_error_std_m"])]
-        row += [f"**{_cm(v['scene_error_m'], v['scene_error_std_m'])}**", f"{v['ms_per_frame']:.1f}"]
+        row = [f"`{m}`"] + [_cm(a, s) for a, s in zip(v.keypoint_error_m, v.keypoint_error_std_m)]
+        row += [f"**{_cm(v.scene_error_m, v.scene_error_std_m)}**", f"{v.ms_per_frame:.1f}"]
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "Methods:", ""]
-    lines += [f"- `{m}`: {v['description']}" for m, v in meth.items()]
+    lines += [f"- `{m}`: {v.description}" for m, v in meth.items()]
     lines += ["", f"{h} Targets", "", *target_lines(result)]
     rows = [(c, m) for c, m in ABLATION if m in meth]
     if rows and "kf" in meth:
-        ref = meth["kf"]["scene_error_m"]
-        o = meth.get("oracle_poly2", {}).get("scene_error_m")
-        a = meth.get("affine", {}).get("scene_error_m")
+        ref = meth["kf"].scene_error_m
+        o = _scene_error(result, "oracle_poly2")
+        a = _scene_error(result, "affine")
         lines += ["", f"{h} What each change does (scene error, cm)", "",
                   "| change | method | scene | vs paper KF | / oracle_poly2 | / affine |", "|---|---|---|---|---|---|"]
         for change, m in rows:
-            e = meth[m]["scene_error_m"]
-            cells = [change, f"`{m}`", _cm(e, meth[m]["scene_error_std_m"])]
+            e = meth[m].scene_error_m
+            cells = [change, f"`{m}`", _cm(e, meth[m].scene_error_std_m)]
             cells.append("–" if e is None or ref is None else f"{100 * (e - ref):+.1f}")
             cells += ["–" if _ratio(e, x) is None else f"{_ratio(e, x):.2f}" for x in (o, a)]
             lines.append("| " + " | ".join(cells) + " |")
@@ -180,15 +187,15 @@ def _style(m: str) -> dict[str, Any]:
     return {"linewidth": 1.0, "alpha": 0.85}
 
 
-def figure_methods(result: dict[str, Any]) -> list[str]:
+def figure_methods(result: BenchmarkResult) -> list[str]:
     """The curves worth drawing: the paper's variants, per-frame affine, the best method, the best one that
     knows only what the paper's method knows, and the poly2 oracle (every method gets a bar)."""
     picks = [*PAPER_METHODS, "affine", best_method(result), best_method(result, exclude=set(EXTRA_ASSUMPTIONS)),
              "oracle_poly2"]
-    return [m for m in dict.fromkeys(picks) if m is not None and m in result["methods"]]
+    return [m for m in dict.fromkeys(picks) if m is not None and m in result.methods]
 
 
-def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Sequence[str] | None = None) -> list[Path]:
+def write_figures(result: BenchmarkResult, out_dir: str | Path, *, methods: Sequence[str] | None = None) -> list[Path]:
     """Write the four PNG figures into ``out_dir``; ``methods`` limits the curves (default:
     ``figure_methods``); the bar chart has every method."""
     import matplotlib
@@ -198,29 +205,29 @@ def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Seque
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    names = [m for m in (methods or figure_methods(result)) if m in result["methods"]]
-    tr = result["traces"]
+    names = [m for m in (methods or figure_methods(result)) if m in result.methods]
+    tr = result.traces
     paths = []
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for m in names:
-        y = np.array(tr["scene_error_m"][m], dtype=float)
+        y = np.array(tr.scene_error_m[m], dtype=float)
         ax.plot(np.arange(len(y)), 100 * y, label=m, **_style(m))
     ax.set(xlabel="frame", ylabel="scene error (cm)", yscale="log",
-           title=f"Scene error per frame, mean over {result['config']['trajectories']} trajectories")
+           title=f"Scene error per frame, mean over {result.config.trajectories} trajectories")
     ax.legend(fontsize=7, ncol=3)
     paths.append(_save(fig, out / _FIGURES[0]))
 
-    kn = result["keypoint_names"]
+    kn = result.keypoint_names
     j = kn.index("hand") if "hand" in kn else len(kn) - 1
-    gt = np.array([np.nan if r[j] is None else r[j] for r in tr["keypoint_gt_m"]], dtype=float)
+    gt = np.array([np.nan if r[j] is None else r[j] for r in tr.keypoint_gt_m], dtype=float)
     fig, ax = plt.subplots(figsize=(9, 4.5))
     ax.plot(gt, color="k", linewidth=2.5, label="ground truth")
     for m in names:
-        y = np.array([np.nan if r[j] is None else r[j] for r in tr["keypoint_pred_m"][m]], dtype=float)
+        y = np.array([np.nan if r[j] is None else r[j] for r in tr.keypoint_pred_m[m]], dtype=float)
         ax.plot(y, label=m, **_style(m))
     ax.set(xlabel="frame", ylabel=f"depth of keypoint '{kn[j]}' (m)",
-           title=f"End-effector depth, trajectory seed {tr['seed']}")
+           title=f"End-effector depth, trajectory seed {tr.seed}")
     lo, hi = np.nanmin(gt) if np.isfinite(gt).any() else 0.5, np.nanmax(gt) if np.isfinite(gt).any() else 2.0
     ax.set_ylim(lo - 0.3, hi + 0.3)
     ax.legend(fontsize=7, ncol=3)
@@ -229,9 +236,9 @@ def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Seque
     paths.append(_correlation_figure(result, names, out / _FIGURES[2], plt))
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    every = list(result["methods"])
-    means = [100 * (result["methods"][m]["scene_error_m"] or np.nan) for m in every]
-    stds = [100 * (result["methods"][m]["scene_error_std_m"] or 0.0) for m in every]
+    every = list(result.methods)
+    means = [100 * (result.methods[m].scene_error_m or np.nan) for m in every]
+    stds = [100 * (result.methods[m].scene_error_std_m or 0.0) for m in every]
     ax.bar(range(len(every)), means, yerr=stds, capsize=3,
            color=["0.6" if m.startswith("oracle") else "C0" for m in every])
     ax.set_xticks(range(len(every)), every, rotation=40, ha="right", fontsize=8)
@@ -240,29 +247,29 @@ def write_figures(result: dict[str, Any], out_dir: str | Path, *, methods: Seque
     return paths
 
 
-def _correlation_figure(result: dict[str, Any], names: list[str], path: Path, plt) -> Path:
+def _correlation_figure(result: BenchmarkResult, names: list[str], path: Path, plt) -> Path:
     from ..core.regressors import get_regressor
 
-    c = result["correlation"]
+    c = result.correlation
     fig, ax = plt.subplots(figsize=(7, 5))
     if c is not None:
-        ax.scatter(c["rel"], c["depth_gt_m"], s=2, color="0.7", label="task-region pixels (GT)")
-        if c["surface_rel"]:
-            ax.scatter(c["surface_rel"], c["surface_depth_m"], s=4, color="C2", label="robot-surface samples")
-        ax.scatter(c["keypoint_rel"], c["keypoint_depth_m"], s=40, color="C3", marker="x", label="keypoints o^i")
-        rel = np.asarray(c["rel"], dtype=float)
+        ax.scatter(c.rel, c.depth_gt_m, s=2, color="0.7", label="task-region pixels (GT)")
+        if c.surface_rel:
+            ax.scatter(c.surface_rel, c.surface_depth_m, s=4, color="C2", label="robot-surface samples")
+        ax.scatter(c.keypoint_rel, c.keypoint_depth_m, s=40, color="C3", marker="x", label="keypoints o^i")
+        rel = np.asarray(c.rel, dtype=float)
         if rel.size:
             r = np.linspace(np.percentile(rel, 0.5), np.percentile(rel, 99.5), 200)
             for m in names:
-                b = c["betas"].get(m)
+                b = c.betas.get(m)
                 if b is None:
                     continue
                 with np.errstate(all="ignore"):
-                    z = get_regressor(b["family"]).apply(r, np.asarray(b["beta"], dtype=float))
+                    z = get_regressor(b.family).apply(r, np.asarray(b.beta, dtype=float))
                 ax.plot(r, z, label=m, **_style(m))
-            gt = np.asarray(c["depth_gt_m"], dtype=float)
+            gt = np.asarray(c.depth_gt_m, dtype=float)
             ax.set_ylim(0.0, 1.3 * float(np.nanmax(gt)) if gt.size else 3.0)
-        ax.set_title(f"Relative vs true depth, seed {result['traces']['seed']}, frame {c['frame']}")
+        ax.set_title(f"Relative vs true depth, seed {result.traces.seed}, frame {c.frame}")
     ax.set(xlabel="relative depth r (disparity-like)", ylabel="metric depth (m)")
     ax.legend(fontsize=6, ncol=2)
     return _save(fig, path)
@@ -277,12 +284,12 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def write_report(result: dict[str, Any], out_dir: str | Path, *, markdown: str | Path | None = None,
+def write_report(result: BenchmarkResult, out_dir: str | Path, *, markdown: str | Path | None = None,
                  command: str | None = None) -> dict[str, Path]:
     """Write ``benchmark.json``, the figures and the markdown page.
 
     Args:
-        result: ``run_benchmark``'s dict.
+        result: ``run_benchmark``'s result.
         out_dir: folder of the JSON and the PNGs.
         markdown: the markdown file (default ``out_dir/benchmark.md``); its figure links are relative.
         command: the command line, quoted in the page.
@@ -295,7 +302,7 @@ def write_report(result: dict[str, Any], out_dir: str | Path, *, markdown: str |
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     md = Path(markdown) if markdown is not None else out / "benchmark.md"
-    write_json(result, out / "benchmark.json")
+    write_json(result.to_json(), out / "benchmark.json")
     figs = write_figures(result, out)
     rel = os.path.relpath(out.resolve(), md.resolve().parent)
     md.parent.mkdir(parents=True, exist_ok=True)

@@ -1,10 +1,10 @@
 """Markdown of a pick-and-place result (the paper's Table II): success per method and configuration.
 
-Where it sits: after ``pickplace.run_pick_place``; reads only its JSON-ready dict, so a saved
-``pickplace.json`` can be re-rendered without re-running the trials. ``results.write_results_page``
+Where it sits: after ``pickplace.run_pick_place``; reads only its ``schema.PickPlaceResult``, so a saved
+``pickplace.json`` can be re-rendered without re-running the trials (``PickPlaceResult.from_json``). ``results.write_results_page``
 puts this section into ``docs/results.md``.
 
-A method name is an estimator (or a ``benchmark.METHODS`` preset, or ``oracle``) with an optional
+A method name is an estimator (or a ``presets.METHODS`` preset, or ``oracle``) with an optional
 suffix that selects how the end of the approach and the placing are done (``VARIANTS``); the table
 groups the rows by suffix so that every estimator is compared under the same controller.
 """
@@ -12,9 +12,10 @@ groups the rows by suffix so that every estimator is compared under the same con
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any
 
 import numpy as np
+
+from .schema import PickPlaceResult, TrialResult
 
 __all__ = ["BASELINES", "TARGET_SUCCESS", "VARIANTS", "baseline_rates", "best_by_variant", "markdown_pickplace"]
 
@@ -48,25 +49,25 @@ def _split(name: str) -> tuple[str, str]:
     return base, variant
 
 
-def _median_of(per_trial: list[dict[str, Any]], key: str) -> float | None:
-    vals = [r[key] for r in per_trial if r.get(key) is not None]
+def _median_of(per_trial: tuple[TrialResult, ...], key: str) -> float | None:
+    vals = [getattr(r, key) for r in per_trial if getattr(r, key) is not None]
     return float(np.median(vals)) if vals else None
 
 
-def _failures(per_trial: list[dict[str, Any]]) -> str:
-    counts = Counter(r["reason"] for r in per_trial if not r["success"])
+def _failures(per_trial: tuple[TrialResult, ...]) -> str:
+    counts = Counter(r.reason for r in per_trial if not r.success)
     return ", ".join(f"{reason} {n}" for reason, n in sorted(counts.items()))
 
 
-def best_by_variant(result: dict[str, Any]) -> dict[str, tuple[str, float]]:
+def best_by_variant(result: PickPlaceResult) -> dict[str, tuple[str, float]]:
     """Suffix -> (method, success rate) of the best non-oracle method run with that suffix."""
     best: dict[str, tuple[str, float]] = {}
-    for name, m in result["methods"].items():
+    for name, m in result.methods.items():
         base, variant = _split(name)
         if base == "oracle":
             continue
-        if variant not in best or m["success_rate"] > best[variant][1]:
-            best[variant] = (name, m["success_rate"])
+        if variant not in best or m.success_rate > best[variant][1]:
+            best[variant] = (name, m.success_rate)
     return best
 
 
@@ -74,26 +75,26 @@ BASELINES: tuple[str, ...] = ("lsq", "affine")
 """The per-frame baselines, reported beside the best method of each variant."""
 
 
-def baseline_rates(result: dict[str, Any], variant: str) -> dict[str, float]:
+def baseline_rates(result: PickPlaceResult, variant: str) -> dict[str, float]:
     """Method name -> success rate of the per-frame baselines run with suffix ``variant`` ('' = none)."""
-    return {n: m["success_rate"] for n, m in result["methods"].items()
-            if _split(n)[1] == variant and _split(n)[0] in BASELINES}  # fmt: skip
+    return {n: m.success_rate for n, m in result.methods.items()
+            if _split(n)[1] == variant and _split(n)[0] in BASELINES}
 
 
-def markdown_pickplace(result: dict[str, Any], *, command: str | None = None, heading: str = "##") -> str:
+def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, heading: str = "##") -> str:
     """The pick-and-place section: one table row per method, grouped by controller variant."""
-    meth, trials = result["methods"], result["trials"]
+    meth, trials = result.methods, result.trials
     lines = [f"{heading} Table II: closed-loop marker pick-and-place", ""]
     lines += [
-        f"{trials} placements per method (seed {result['seed']}; configurations cycle easy / intermediate / hard, "
+        f"{trials} placements per method (seed {result.seed}; configurations cycle easy / intermediate / hard, "
         "hard = marker near the camera or diagonal to it), the same placements and the same simulated depth-model "
-        f"noise for every method. Wall time **{result.get('wall_s', float('nan')):.0f} s** for "
+        f"noise for every method. Wall time **{result.wall_s:.0f} s** for "
         f"{trials * len(meth)} trials. Success = grasp (the closed fingers enclose the marker: lateral, vertical, "
         "yaw and along-axis tolerances from its size) **and** place (released above the cup's opening, the marker "
         "inside the inner radius). One trial is worth "
         f"{100 / trials:.0f} %. Criteria and controller: [pickplace.md](pickplace.md).",
         "",
-    ]  # fmt: skip
+    ]
     if command:
         lines += ["```", command, "```", ""]
     lines += ["*Marker goal error*: distance of the estimated 3D grasp goal (the marker, from its pixel and the "
@@ -111,12 +112,12 @@ def markdown_pickplace(result: dict[str, Any], *, command: str | None = None, he
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for n in names:
             m = meth[n]
-            by = m["by_config"]
-            row = [f"`{n}`", f"**{_pct(m['success_rate'])}**", _pct(by.get("easy")), _pct(by.get("intermediate")),
-                   _pct(by.get("hard")), _pct(m["grasp_rate"]), _pct(m["place_rate_given_grasp"]),
-                   _mm(m["median_grasp_lateral_error_mm"]), _mm(m["median_release_error_mm"]),
-                   _mm(_median_of(m["per_trial"], "marker_goal_error_mm")),
-                   _mm(_median_of(m["per_trial"], "state_error_mm_median")), _failures(m["per_trial"])]  # fmt: skip
+            by = m.by_config
+            row = [f"`{n}`", f"**{_pct(m.success_rate)}**", _pct(by.get("easy")), _pct(by.get("intermediate")),
+                   _pct(by.get("hard")), _pct(m.grasp_rate), _pct(m.place_rate_given_grasp),
+                   _mm(m.median_grasp_lateral_error_mm), _mm(m.median_release_error_mm),
+                   _mm(_median_of(m.per_trial, "marker_goal_error_mm")),
+                   _mm(_median_of(m.per_trial, "state_error_mm_median")), _failures(m.per_trial)]
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     lines += [f"{heading}# Target (best method >= {100 * TARGET_SUCCESS:.0f} %)", ""]

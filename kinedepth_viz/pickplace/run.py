@@ -1,10 +1,10 @@
 """Closed-loop marker pick-and-place in simulation (paper sections "End Effector Control" and
 "Marker pick place task", Table II); the ``kinedepth-viz pick-place`` subcommand.
 
-Modules: ``pickplace_config`` (``TaskConfig``, method names and suffixes), ``pickplace_episode`` (one
-trial: perception, state, goals, the phase sequence; its module docstring describes the control
-step), ``pickplace_motion`` (hand orientation), ``pickplace_task`` (task geometry and success checks);
-this module draws the trial placements and runs the methods over them.
+Modules: ``config`` (``TaskConfig``, method names and suffixes), ``episode`` (one trial: perception,
+state, goals, the phase sequence; its module docstring describes the control step), ``motion`` (hand
+orientation), ``task`` (task geometry and success checks), ``schema`` (the result types); this module
+draws the trial placements and runs the methods over them (``eval.parallel.map_tasks``).
 
 Image-space final approach (``TaskConfig.final_approach``, method suffix ``+image`` / ``+table``, e.g.
 ``kf+image``): the descent from ``approach_height_m`` above the marker compares the FK TCP (its pixel and
@@ -18,7 +18,7 @@ table plane (``pickplace_task.cup_axis_on_table``), at the known rim height (cup
 
 The oracle method replaces f(r(.), β) by the ground-truth depth at the same pixels (upper bound).
 Trial placements whose marker or cup is partly hidden at the start (``placement_visible``) are
-re-drawn. Methods: the estimators and the presets of ``benchmark.METHODS`` (e.g. kf_disparity_slow).
+re-drawn. Methods: the estimators and the presets of ``presets.METHODS`` (e.g. kf_disparity_slow).
 Phases: warm-up (static, estimator converges) -> rotate the hand to the marker's yaw (joint 7) ->
 approach above the marker -> descend -> close (grasp check, marker attached on success) -> lift
 -> above the cup -> open (place check). Success criteria: ``pickplace_task``.
@@ -26,14 +26,12 @@ approach above the marker -> descend -> close (grasp check, marker attached on s
 
 from __future__ import annotations
 
-import dataclasses
-import multiprocessing as mp
 import time
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
+from ..eval.parallel import map_tasks
 from ..robot.model import default_robot
 from .config import (
     DEFAULT_METHODS,
@@ -43,18 +41,20 @@ from .config import (
     TaskConfig,
 )
 from .episode import Episode
+from .schema import PickPlaceMethod, PickPlaceResult, TrialResult
 from .task import CONFIGS, Placement, placed_scenario, sample_placement
 
 __all__ = ["DEFAULT_METHODS", "EE_KEYPOINTS", "METHOD_VARIANTS", "PLACE_IMAGE_VARIANTS", "TaskConfig",
            "placement_visible", "run_pick_place", "run_trial", "trial_placements"]
 
 
-def run_trial(method: str, placement: Placement, mde_seed: int, cfg: TaskConfig = TaskConfig()) -> dict[str, Any]:
-    """One closed-loop pick-and-place trial; returns its JSON-ready details."""
+def run_trial(method: str, placement: Placement, mde_seed: int, cfg: TaskConfig = TaskConfig(), *,
+              trial: int = 0) -> TrialResult:
+    """One closed-loop pick-and-place trial (``trial``: its index in the run)."""
     t0 = time.perf_counter()
     res = Episode(method, placement, mde_seed, cfg).run()
-    res["wall_s"] = round(time.perf_counter() - t0, 2)
-    return res
+    return TrialResult.from_json({**res, "wall_s": round(time.perf_counter() - t0, 2), "trial": trial,
+                                  "config": placement.config})
 
 
 def placement_visible(placement: Placement, *, min_frac: float = 0.9) -> bool:
@@ -120,26 +120,38 @@ def trial_placements(trials: int, seed: int, *, check_visible: bool = True) -> l
     return out
 
 
-def _worker_init() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def _job(args: tuple[str, int, Placement, int]) -> tuple[str, int, dict[str, Any]]:
+def _trial_task(args: tuple[str, int, Placement, int]) -> TrialResult:
     method, k, placement, mde_seed = args
-    return method, k, run_trial(method, placement, mde_seed)
+    return run_trial(method, placement, mde_seed, trial=k)
+
+
+def _rate(x: list[bool]) -> float:
+    return round(float(np.mean(x)), 4)
+
+
+def _method_row(per: list[TrialResult]) -> PickPlaceMethod:
+    """The Table II row of one method's trials."""
+    by = {}
+    for c in CONFIGS:
+        sel = [r.success for r in per if r.config == c]
+        by[c] = _rate(sel) if sel else None
+    lat = [abs(r.grasp_error_mm[1]) for r in per if r.grasp_error_mm]
+    rel_err = [r.release_error_mm for r in per if r.release_error_mm is not None]
+    grasped = [r.place for r in per if r.grasp]
+    return PickPlaceMethod(
+        success_rate=_rate([r.success for r in per]), by_config=by, trials=len(per),
+        grasp_rate=_rate([r.grasp for r in per]), place_rate_given_grasp=_rate(grasped) if grasped else None,
+        median_grasp_lateral_error_mm=round(float(np.median(lat)), 2) if lat else None,
+        median_release_error_mm=round(float(np.median(rel_err)), 2) if rel_err else None, per_trial=tuple(per))
 
 
 def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = DEFAULT_METHODS,
-                   workers: int = 1, progress: bool = True) -> dict[str, Any]:
-    """Run every method on the same ``trials`` placements; the JSON of ``kinedepth-viz pick-place``.
+                   workers: int = 1, progress: bool = True) -> PickPlaceResult:
+    """Run every method on the same ``trials`` placements (``kinedepth-viz pick-place``).
 
     Deterministic for a seed (each trial's randomness comes from ``SeedSequence([seed, k])``,
-    independent of the worker it runs on).
+    independent of the worker it runs on; ``eval.parallel.map_tasks`` runs the trials).
     """
-    from tqdm import tqdm
-
     from ..core.estimators.registry import ESTIMATORS
     from ..presets import METHODS
 
@@ -154,41 +166,7 @@ def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = 
     t0 = time.perf_counter()
     plan = trial_placements(trials, seed)
     jobs = [(m, k, p, s) for m in methods for k, (p, s) in enumerate(plan)]
-    results: dict[tuple[str, int], dict[str, Any]] = {}
-    bar = tqdm(total=len(jobs), desc="pick-place", unit="trial", disable=not progress, dynamic_ncols=True)
-    if workers == 1:
-        _worker_init()
-        for job in jobs:
-            m, k, r = _job(job)
-            results[m, k] = r
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
-            for m, k, r in pool.imap_unordered(_job, jobs):
-                results[m, k] = r
-                bar.update()
-    bar.close()
-    out: dict[str, Any] = {"methods": {}, "trials": trials, "seed": seed,
-                           "placements": [dataclasses.asdict(p) for p, _ in plan],
-                           "task": dataclasses.asdict(TaskConfig())}
-    for m in methods:
-        per = [dict(results[m, k], trial=k, config=plan[k][0].config) for k in range(trials)]
-        by = {}
-        for c in CONFIGS:
-            sel = [r["success"] for r in per if r["config"] == c]
-            by[c] = round(float(np.mean(sel)), 4) if sel else None
-        lat = [abs(r["grasp_error_mm"][1]) for r in per if r.get("grasp_error_mm")]
-        rel_err = [r["release_error_mm"] for r in per if r.get("release_error_mm") is not None]
-        out["methods"][m] = {
-            "success_rate": round(float(np.mean([r["success"] for r in per])), 4),
-            "by_config": by,
-            "trials": trials,
-            "grasp_rate": round(float(np.mean([r["grasp"] for r in per])), 4),
-            "place_rate_given_grasp": (round(float(np.mean([r["place"] for r in per if r["grasp"]])), 4)
-                                       if any(r["grasp"] for r in per) else None),
-            "median_grasp_lateral_error_mm": round(float(np.median(lat)), 2) if lat else None,
-            "median_release_error_mm": round(float(np.median(rel_err)), 2) if rel_err else None,
-            "per_trial": per,
-        }
-    out["wall_s"] = round(time.perf_counter() - t0, 1)
-    return out
+    done = map_tasks(_trial_task, jobs, workers=workers, desc="pick-place", unit="trial", progress=progress)
+    rows = {m: _method_row(done[i * trials:(i + 1) * trials]) for i, m in enumerate(methods)}
+    return PickPlaceResult(rows, trials, seed, tuple(p for p, _ in plan), TaskConfig(),
+                           round(time.perf_counter() - t0, 1))
