@@ -1,10 +1,11 @@
 """Multi-trajectory benchmark: the paper's Table I (keypoint and scene error) as mean ± std over seeds.
 
 Where it sits: on top of ``scoring`` (the per-frame loop shared with the recording evaluation),
-``metrics`` and ``sim.generate.Simulation`` (frames rendered in memory, never written). ``run_benchmark`` simulates the default scenario with seeds
-S..S+N-1, steps every method through each trajectory and scores every frame: per-keypoint error
-|Ẑ(γ^i) - Z_gt(γ^i)| and scene error over ``TaskRegion``; a trajectory's number is the mean over
-its frames, the table's the mean ± std over trajectories, returned as a ``schema.BenchmarkResult``.
+``metrics`` and ``sim.generate.Simulation`` (frames rendered in memory, never written).
+``run_benchmark`` simulates the default scenario with seeds S..S+N-1, steps every method through each
+trajectory and scores every frame: per-keypoint error |Ẑ(γ^i) - Z_gt(γ^i)| and scene error over
+``TaskRegion``; a trajectory's number is the mean over its frames, the table's the mean ± std over
+trajectories, returned as a ``schema.BenchmarkResult``.
 ``report.write_report`` turns the result into markdown and PNG figures (the CLI's ``benchmark``).
 
 Methods are the named presets of ``presets.METHODS``. Errors are always scored at the M keypoints of
@@ -38,6 +39,7 @@ from .schema import (
     Curve,
     Machine,
     Traces,
+    finite_or_none,
 )
 from .scoring import FrameSnapshot, Scores, score_frames
 
@@ -56,7 +58,7 @@ class TrajectoryScores:
     keypoint_names: tuple[str, ...]
     """The M keypoints scored."""
     scores: Scores
-    """Per-frame scores of every method and oracle (every frame scored)."""
+    """Per-frame scores of every method and oracle (every frame scored; no snapshot)."""
     correlation: Correlation | None
     """The correlation figure's samples of frame ``correlation_frame``."""
 
@@ -99,7 +101,8 @@ def run_trajectory(
     scores = score_frames(sim, observer, estimators, num_keypoints=len(spec), oracles=ORACLES, region=region,
                           snapshot_at=corr_frame)
     corr = None if scores.snapshot is None else _correlation_sample(scores.snapshot, correlation_samples, seed)
-    return TrajectoryScores(int(seed), tuple(k.name for k in spec), scores, corr)
+    # the snapshot holds a whole frame: not worth sending back from a worker once sampled
+    return TrajectoryScores(int(seed), tuple(k.name for k in spec), dataclasses.replace(scores, snapshot=None), corr)
 
 
 def _correlation_sample(snap: FrameSnapshot, n: int, seed: int) -> Correlation:
@@ -200,4 +203,4 @@ def _aggregate(results: list[TrajectoryScores], methods: list[str], *, wall_s: f
 
 
 def _nan_tuple(x: np.ndarray) -> tuple[float | None, ...]:
-    return tuple(None if not np.isfinite(v) else float(v) for v in np.asarray(x, dtype=np.float64).ravel())
+    return tuple(finite_or_none(v) for v in np.asarray(x, dtype=np.float64).ravel())

@@ -21,7 +21,13 @@ import numpy as np
 from ..core.regressors import get_regressor
 from ..presets import ORACLES
 from .metrics import TaskRegion, fit_percent, masked_samples
-from .schema import FamilyFit, FitTable, RecordingEvaluation, RecordingMethod
+from .schema import (
+    FamilyFit,
+    FitTable,
+    RecordingEvaluation,
+    RecordingMethod,
+    finite_or_none,
+)
 from .scoring import score_frames
 
 __all__ = ["DEFAULT_METHODS", "PAPER_FIT_FAMILIES", "evaluate_recording", "fit_table", "write_json"]
@@ -33,10 +39,6 @@ PAPER_FIT_FAMILIES: tuple[str, ...] = ("gaussian", "log", "power", "rational", "
 # ------------------------------------------------------------------------------- recordings
 DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine")
 """Estimators ``evaluate_recording`` runs when none are named (the oracles are added to them)."""
-
-
-def _json_float(x: float) -> float | None:
-    return None if not np.isfinite(x) else float(x)
 
 
 def _open_for_eval(data: str | Path, *, need_gt: bool = True, source: Any | None = None):  # -> (Recording, robot, spec)
@@ -128,12 +130,12 @@ def evaluate_recording(
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns -> NaN, reported as None
             kp_mean, kp_std = np.nanmean(errs, axis=0), np.nanstd(errs, axis=0)
             out_methods[m] = RecordingMethod(
-                keypoint_error_m=tuple(_json_float(x) for x in kp_mean),
-                keypoint_error_std_m=tuple(_json_float(x) for x in kp_std),
+                keypoint_error_m=tuple(finite_or_none(x) for x in kp_mean),
+                keypoint_error_std_m=tuple(finite_or_none(x) for x in kp_std),
                 keypoint_frames=tuple(int(x) for x in np.isfinite(errs).sum(axis=0)),
-                scene_error_m=_json_float(float(np.nanmean(s))) if s.size else None,
-                scene_error_std_m=_json_float(float(np.nanstd(s))) if s.size else None,
-                scene_coverage=_json_float(float(np.mean(t.coverage))) if t.coverage.size else None,
+                scene_error_m=finite_or_none(float(np.nanmean(s))) if s.size else None,
+                scene_error_std_m=finite_or_none(float(np.nanstd(s))) if s.size else None,
+                scene_coverage=finite_or_none(float(np.mean(t.coverage))) if t.coverage.size else None,
                 final_beta=t.final_beta,
                 ms_per_frame=1000.0 * t.seconds / max(1, t.predicted_frames))
     return RecordingEvaluation(str(data), len(frames), scores.scored_frames, tuple(k.name for k in spec), region,
@@ -195,7 +197,7 @@ def fit_table(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             pf = float(np.nanmean(per_frame[f])) if per_frame[f] else float("nan")
-        table[f] = FamilyFit(_json_float(pct), _json_float(pf), tuple(_json_float(b) for b in beta),
+        table[f] = FamilyFit(finite_or_none(pct), finite_or_none(pf), tuple(finite_or_none(b) for b in beta),
                              f in PAPER_FIT_FAMILIES)
     return FitTable(str(data), len(frames), int(r_all.size), stride, table)
 

@@ -12,6 +12,7 @@ over scored frames (recording).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import platform
 from typing import Any
@@ -19,10 +20,16 @@ from typing import Any
 from .metrics import TaskRegion
 
 __all__ = ["BenchmarkConfig", "BenchmarkMethod", "BenchmarkResult", "Correlation", "Curve", "FamilyFit",
-           "FitTable", "Machine", "RecordingEvaluation", "RecordingMethod", "Traces"]
+           "FitTable", "Machine", "RecordingEvaluation", "RecordingMethod", "Traces", "finite_or_none"]
 
 Floats = tuple[float | None, ...]
 """A JSON list of numbers, None (null) where a value could not be computed."""
+
+
+def finite_or_none(x: float) -> float | None:
+    """``float(x)``, or None (JSON null) where ``x`` is NaN or infinite (strict JSON has neither)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def _region_json(region: TaskRegion) -> dict[str, list[float]]:
