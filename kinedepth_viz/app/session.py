@@ -99,10 +99,7 @@ class ReplaySession:
         """
         from ..io.recording.reader import Recording
         from ..observe.keypoints import KeypointProjector
-        from ..robot.keypoint_spec import parse_keypoint_spec
-        from ..robot.model import RobotModel
-
-        path = Path(path)
+        from ..robot.model import robot_with_keypoints
         if source is None and not path.exists():
             raise SessionError(f"{path}: no such recording")
         try:
@@ -115,9 +112,8 @@ class ReplaySession:
         if not meta.has_rel:
             raise SessionError(f"{path}: recording has no relative depth (depth_rel); the app needs it")
         try:
-            robot = RobotModel.from_name(meta.robot, mesh_kind=mesh_kind)
-            spec = parse_keypoint_spec(meta.keypoints_toml, source="meta.json keypoints_toml",
-                                       link_names=tuple(robot.link_names))
+            robot, spec = robot_with_keypoints(meta.robot, meta.keypoints_toml, mesh_kind=mesh_kind,
+                                               source="meta.json keypoints_toml")
             projector = KeypointProjector(robot, spec)
         except Exception as e:
             raise SessionError(f"{path}: robot/keypoints: {one_line(e)}") from None

@@ -39,9 +39,9 @@ def run(args: argparse.Namespace) -> int:
     res = run_benchmark(args.method, trajectories=args.trajectories, seed=args.seed, frames=args.frames,
                         width=args.width, height=args.height, workers=args.workers, progress=not args.no_progress)
     paths = write_report(res, args.out, markdown=args.markdown, command=command_line(args))
-    for name, m in res["methods"].items():
-        print(f"{name:>22}: scene error {100 * (m['scene_error_m'] or float('nan')):.1f} cm", file=sys.stderr)
-    print(f"best: {best_method(res)}; {res['wall_s']:.0f} s; wrote {paths['markdown']} and {args.out}", file=sys.stderr)
+    for name, m in res.methods.items():
+        print(f"{name:>22}: scene error {100 * (m.scene_error_m or float('nan')):.1f} cm", file=sys.stderr)
+    print(f"best: {best_method(res)}; {res.wall_s:.0f} s; wrote {paths['markdown']} and {args.out}", file=sys.stderr)
     return 0
 
 

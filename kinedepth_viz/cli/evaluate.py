@@ -39,9 +39,9 @@ def run(args: argparse.Namespace) -> int:
                              region=args.region, max_frames=args.frames, skip_frames=args.skip_frames,
                              progress=not args.no_progress, source=mde_source(args.data, args.mde_onnx),
                              support_plane=args.support_plane)
-    write_json(res, args.json)
-    for name, m in res["methods"].items():
-        print(f"{name:>16}: scene error {m['scene_error_m']} m", file=sys.stderr)
+    write_json(res.to_json(), args.json)
+    for name, m in res.methods.items():
+        print(f"{name:>16}: scene error {m.scene_error_m} m", file=sys.stderr)
     return 0
 
 

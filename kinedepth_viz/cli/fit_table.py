@@ -25,9 +25,9 @@ def run(args: argparse.Namespace) -> int:
 
     res = fit_table(args.data, region=args.region, stride=args.stride, max_frames=args.frames,
                     progress=not args.no_progress, source=mde_source(args.data, args.mde_onnx))
-    write_json(res, args.json)
-    for name, f in res["families"].items():
-        print(f"{name:>16}: fit {f['fit_percent']:.2f} % (per frame {f['fit_percent_per_frame']:.2f} %)",
+    write_json(res.to_json(), args.json)
+    for name, f in res.families.items():
+        print(f"{name:>16}: fit {f.fit_percent:.2f} % (per frame {f.fit_percent_per_frame:.2f} %)",
               file=sys.stderr)
     return 0
 

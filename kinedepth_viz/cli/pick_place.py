@@ -42,9 +42,9 @@ def run(args: argparse.Namespace) -> int:
     res = run_pick_place(trials=args.trials, seed=args.seed, methods=args.method or DEFAULT_METHODS,
                          workers=args.workers, progress=not args.no_progress)
     with open(args.json, "w", encoding="utf-8") as f:
-        json.dump(res, f, indent=1)
-    for name, m in res["methods"].items():
-        print(f"{name:>8}: success {m['success_rate']:.0%} {m['by_config']}", file=sys.stderr)
+        json.dump(res.to_json(), f, indent=1)
+    for name, m in res.methods.items():
+        print(f"{name:>8}: success {m.success_rate:.0%} {m.by_config}", file=sys.stderr)
     return 0
 
 

@@ -23,7 +23,7 @@ import numpy.typing as npt
 import trimesh
 import yourdfpy
 
-from .keypoint_spec import KeypointSpec
+from .keypoint_spec import KeypointSpec, parse_keypoint_spec
 from .urdf import PANDA, load_urdf
 
 PANDA_HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04])
@@ -279,3 +279,12 @@ class RobotModel:
 def default_robot() -> RobotModel:
     """The Franka Panda with collision meshes, loaded once per process (benchmark and pick-place workers)."""
     return RobotModel.load(None, mesh_kind="collision")
+
+
+def robot_with_keypoints(robot: str, keypoints_toml: str, *, mesh_kind: Literal["collision", "visual"] = "collision",
+                         source: str = "keypoints_toml") -> tuple[RobotModel, tuple[KeypointSpec, ...]]:
+    """The robot and keypoint spec a recording names: ``robot`` as for ``RobotModel.from_name`` and the
+    spec's TOML text (recordings carry it in their meta), checked against the robot's links."""
+    model = RobotModel.from_name(robot, mesh_kind=mesh_kind)
+    return model, parse_keypoint_spec(keypoints_toml, source=source, link_names=tuple(model.link_names))
+
