@@ -65,13 +65,17 @@ class Observation:
     """
 
     rel: np.ndarray
-    """(M,) relative depth r(γ^i) sampled at each keypoint pixel."""
+    """(M,) relative depth r sampled at each entry's pixel ``uv_px``."""
     depth_m: np.ndarray
-    """(M,) observed metric depth o^i in metres: camera z of the robot surface seen at γ^i."""
+    """(M,) observed metric depth o^i in metres: camera z of the robot surface seen at ``uv_px``."""
     visible: np.ndarray | None = None
     """(M,) bool: keypoint in the image and not hidden by another part. None: all visible."""
     uv_px: np.ndarray | None = None
-    """(M, 2) float64 keypoint pixels γ^i (u, v), if known."""
+    """(M, 2) float64 pixel (u, v) of each entry where r and o^i were read, if known: for a
+    ``KeypointProjector`` keypoint the chosen pixel centre near γ^i (its ``rel_sampling``), or γ^i."""
+    uv_proj_px: np.ndarray | None = None
+    """(M, 2) float64 raw kinematic projections γ^i of the keypoints, if known (``KeypointProjector``
+    sets it); None: ``uv_px`` is γ^i, or the entries are no keypoints."""
 
     def __post_init__(self) -> None:
         rel = _vector(self.rel, "rel")
@@ -90,6 +94,11 @@ class Observation:
             if uv.shape != (m, 2):
                 raise ValueError(f"uv_px must have shape ({m}, 2), got {uv.shape}")
             object.__setattr__(self, "uv_px", uv)
+        if self.uv_proj_px is not None:
+            uv = np.asarray(self.uv_proj_px, dtype=np.float64)
+            if uv.shape != (m, 2):
+                raise ValueError(f"uv_proj_px must have shape ({m}, 2), got {uv.shape}")
+            object.__setattr__(self, "uv_proj_px", uv)
 
     @property
     def num_keypoints(self) -> int:
