@@ -11,7 +11,8 @@ import trimesh
 from trimesh.ray.ray_triangle import RayMeshIntersector as NumpyIntersector
 
 from kinedepth_viz.core.camera import PinholeCamera
-from kinedepth_viz.observe.keypoints import KeypointProjector, sample_bilinear
+from kinedepth_viz.observe.keypoints import KeypointProjector
+from kinedepth_viz.observe.rel_sampling import sample_bilinear
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 from kinedepth_viz.robot.model import RobotModel
 

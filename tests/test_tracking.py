@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from kinedepth_viz.observe.keypoints import KeypointProjector, sample_bilinear
+from kinedepth_viz.observe.keypoints import KeypointProjector
+from kinedepth_viz.observe.rel_sampling import sample_bilinear
 from kinedepth_viz.observe.tracking import LKKeypointTracker, RefinedKeypointProjector
 
 W, H = 320, 240

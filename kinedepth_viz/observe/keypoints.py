@@ -32,49 +32,10 @@ from ..core.types import Observation
 from ..robot.keypoint_spec import KeypointSpec
 from ..robot.model import RobotModel
 from ..robot.raycast import MeshScene, add_robot, update_robot
+from .rel_sampling import sample_bilinear
 from .source import check_frame_inputs
 
 _N_RHO_RAYS = 64
-
-
-def sample_bilinear(img: npt.ArrayLike, uv: npt.ArrayLike) -> np.ndarray:
-    """Bilinear samples of an (H, W) image at (N, 2) pixel positions (u, v).
-
-    Pixel (0, 0) is the centre of the top-left pixel. Positions inside the image
-    ([-0.5, W-0.5) x [-0.5, H-0.5)) but beyond the outermost pixel centres use the edge pixels;
-    positions outside the image, or non-finite, give NaN.
-
-    Returns:
-        (N,) float64.
-    """
-    im = np.asarray(img)
-    if im.ndim != 2:
-        raise ValueError(f"img must have shape (H, W), got {im.shape}")
-    pts = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    h, w = im.shape
-    out = np.full(len(pts), np.nan)
-    with np.errstate(invalid="ignore"):
-        inside = (
-            np.isfinite(pts).all(axis=1)
-            & (pts[:, 0] >= -0.5)
-            & (pts[:, 0] < w - 0.5)
-            & (pts[:, 1] >= -0.5)
-            & (pts[:, 1] < h - 0.5)
-        )
-    if not inside.any():
-        return out
-    u = np.clip(pts[inside, 0], 0.0, w - 1.0)
-    v = np.clip(pts[inside, 1], 0.0, h - 1.0)
-    u0 = np.minimum(np.floor(u).astype(np.int64), max(w - 2, 0))
-    v0 = np.minimum(np.floor(v).astype(np.int64), max(h - 2, 0))
-    u1 = np.minimum(u0 + 1, w - 1)
-    v1 = np.minimum(v0 + 1, h - 1)
-    fu, fv = u - u0, v - v0
-    f = im.astype(np.float64, copy=False)
-    out[inside] = (
-        f[v0, u0] * (1 - fu) * (1 - fv) + f[v0, u1] * fu * (1 - fv) + f[v1, u0] * (1 - fu) * fv + f[v1, u1] * fu * fv
-    )
-    return out
 
 
 def _fibonacci_sphere(n: int) -> np.ndarray:

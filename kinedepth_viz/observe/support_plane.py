@@ -42,7 +42,7 @@ from ..core.camera import PinholeCamera
 from ..core.types import Observation
 from ..robot.model import RobotModel
 from ..robot.raycast import MeshScene, add_robot, update_robot
-from .keypoints import sample_bilinear
+from .rel_sampling import sample_bilinear
 from .source import check_frame_inputs
 
 __all__ = ["SupportPlaneSampler", "concat_observations", "plane_depth"]

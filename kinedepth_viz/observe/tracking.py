@@ -55,7 +55,8 @@ import numpy.typing as npt
 
 from ..core.camera import PinholeCamera
 from ..core.types import Observation
-from .keypoints import KeypointProjector, sample_bilinear
+from .keypoints import KeypointProjector
+from .rel_sampling import sample_bilinear
 
 __all__ = ["LKKeypointTracker", "RefinedKeypointProjector"]
 

@@ -41,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from ..observe.keypoints import KeypointProjector, sample_bilinear
+from ..observe.keypoints import KeypointProjector
+from ..observe.rel_sampling import sample_bilinear
 from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 from ..robot.model import default_robot
 from .config import (
