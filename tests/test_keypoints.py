@@ -44,23 +44,31 @@ def test_sample_bilinear_exact_on_linear_images() -> None:
     np.testing.assert_allclose(out[3:], [img[0, 0], img[6, 8]])  # half-pixel border: edge value
 
 
-def test_arm_surface_depth_is_analytic(arm) -> None:
-    robot, kp = arm
+@pytest.mark.parametrize("rel_sampling", ["interior_nearest", "bilinear"])
+def test_arm_surface_depth_is_analytic(arm, rel_sampling: str) -> None:
+    robot, default = arm
+    kp = KeypointProjector(robot, default.spec, rel_sampling=rel_sampling)
     q = np.zeros(4)  # arm straight up: link1 is the box [-0.04, 0.04]^2 x [0.1, 0.4]
     k = np.array([0.0, 0.0, 0.25])  # link1_mid
     cam = PinholeCamera.look_at([1.0, 0.3, 0.45], k, width=200, height=150, fx=180.0, cx=97.2, cy=77.9)
     obs = kp.observe(q, cam)
-    # independent answer: the ray from the camera to k enters the box through its face x = +0.04
+    gamma = cam.project(k[None])[0][0]
+    np.testing.assert_allclose(obs.uv_proj_px[0], gamma, atol=1e-9)
+    if rel_sampling == "bilinear":
+        np.testing.assert_array_equal(obs.uv_px, obs.uv_proj_px)
+    else:  # a pixel centre near γ
+        np.testing.assert_array_equal(obs.uv_px[0], np.round(obs.uv_px[0]))
+        assert np.linalg.norm(obs.uv_px[0] - gamma) <= 3.0
+    # independent answer: the ray through uv_px enters the box through its face x = +0.04
     c = cam.position_base
-    s = (c[0] - 0.04) / (c[0] - k[0])
-    p = c + s * (k - c)
+    d = cam.rays_cam(obs.uv_px[:1]) @ cam.T_base_cam[:3, :3].T
+    p = c + (0.04 - c[0]) / d[0, 0] * d[0]
     assert abs(p[1]) < 0.04 and 0.1 < p[2] < 0.4
     z_face = cam.to_camera(p[None])[0, 2]
     z_kp = cam.to_camera(k[None])[0, 2]
     assert obs.visible[0]
     assert obs.depth_m[0] == pytest.approx(z_face, abs=1e-6)
     assert obs.depth_m[0] < z_kp - 0.03  # nearer than the axis, by about the half-width
-    np.testing.assert_allclose(obs.uv_px[0], cam.project(k[None])[0][0], atol=1e-9)
     assert kp.depth_tolerance_m.shape == (4,)
 
 

@@ -5,7 +5,8 @@ with offset p^i, FK gives ``x_i = T_base_L(q) p^i`` and the camera gives its pix
 depth z_i. Paper eq. observation takes o^i = z_i, but a link-frame origin lies on the joint axis,
 inside the arm, centimetres behind the surface the pixel shows, while the paper also requires
 o^i = Z(γ^i) (the metric depth at the keypoint pixel). So o^i here is the depth of the robot
-surface hit by the ray through γ^i (exact ray cast against the posed robot meshes).
+surface hit by the ray through the keypoint's pixel (exact ray cast against the posed robot
+meshes): γ^i itself, or the pixel centre rule 4 picks.
 
 Visibility rule (all must hold), with ``A_i`` = the links of L's rigid group (links joined by
 fixed joints) and of the rigid groups one movable joint away (``RobotModel.rigid_neighbours``):
@@ -17,6 +18,22 @@ fixed joints) and of the rigid groups one movable joint away (``RobotModel.rigid
    radius: the largest distance from x_i to the surface of the links ``A_i`` (posed at the home
    configuration) along 64 rays from x_i (0 if x_i lies outside that surface). This rejects a hit on a neighbouring link (or a fold of
    its own link) that is far in front of the keypoint's own surface.
+
+With ``rel_sampling="interior_nearest"`` (the default, ``rel_sampling`` module) a fourth rule
+picks the pixel the measurement is read at:
+
+4. some pixel centre within ``interior_radius_px`` of γ^i satisfies rules 2 and 3 itself and lies
+   inside the silhouette (its (2e+1)² window, e = ``interior_erode_px``, shows the robot with no
+   depth step: ``rel_sampling.InteriorPixelFinder``). The nearest such pixel is the keypoint's
+   pixel: r is read there without interpolation, o^i is the surface depth along *its* ray and
+   ``Observation.uv_px`` is that pixel centre (``uv_proj_px`` keeps γ^i). A keypoint with no such
+   pixel (a sliver of its link, a point right at the outline) is not visible. Rules 1-3 still
+   apply at γ^i, so rule 4 only ever removes keypoints. The rays through γ^i and through every
+   keypoint's box of candidate pixels go to one batched cast per frame.
+
+With ``rel_sampling="bilinear"`` rules 1-3 decide, o^i is the depth along the ray through γ^i, r
+is interpolated at γ^i and ``uv_px`` is γ^i (kept so that numbers scored that way can be
+reproduced).
 
 Keypoints outside the image are simply not visible; NaN joint angles raise ValueError.
 """
@@ -32,7 +49,13 @@ from ..core.types import Observation
 from ..robot.keypoint_spec import KeypointSpec
 from ..robot.model import RobotModel
 from ..robot.raycast import MeshScene, add_robot, update_robot
-from .rel_sampling import sample_bilinear
+from .rel_sampling import (
+    REL_SAMPLING,
+    InteriorPixelFinder,
+    RelSampling,
+    sample_bilinear,
+    sample_pixel,
+)
 from .source import check_frame_inputs
 
 _N_RHO_RAYS = 64
@@ -65,7 +88,17 @@ def _enclosing_radius(mesh: trimesh.Trimesh, point: np.ndarray) -> float:
 class KeypointProjector:
     """Kinematic keypoint source: FK + camera projection + surface ray cast (see module doc)."""
 
-    def __init__(self, robot: RobotModel, spec: tuple[KeypointSpec, ...], *, occlusion_tol_m: float = 0.02) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        spec: tuple[KeypointSpec, ...],
+        *,
+        occlusion_tol_m: float = 0.02,
+        rel_sampling: RelSampling = "interior_nearest",
+        interior_radius_px: float = 3.0,
+        interior_erode_px: int = 1,
+        interior_edge_depth_m: float = 0.03,
+    ) -> None:
         """
         Args:
             robot: the robot (its ``mesh_kind`` geometry is what the camera is assumed to see).
@@ -73,9 +106,15 @@ class KeypointProjector:
             occlusion_tol_m: slack of rule 3, metres. 2 cm covers the collision meshes being a
                 slightly inflated hull of the visual ones (about 1 cm on the Panda) plus
                 the polygonal approximation of the enclosing radius.
+            rel_sampling: where and how r is read (module doc): ``"interior_nearest"`` or ``"bilinear"``.
+            interior_radius_px: rule 4's search radius around γ^i, pixels (>= 1).
+            interior_erode_px: rule 4's window half-width e, pixels (0: the pixel alone).
+            interior_edge_depth_m: rule 4's largest depth span inside the window, metres.
         """
         if not spec:
             raise ValueError("keypoint spec is empty")
+        if rel_sampling not in REL_SAMPLING:
+            raise ValueError(f"rel_sampling must be one of {', '.join(REL_SAMPLING)}; got {rel_sampling!r}")
         for s in spec:
             if s.link not in robot.link_names:
                 raise ValueError(f"keypoint {s.name!r}: unknown link {s.link!r}")
@@ -84,6 +123,10 @@ class KeypointProjector:
         self._robot = robot
         self._spec = tuple(spec)
         self._tol = float(occlusion_tol_m)
+        self._sampling = rel_sampling
+        self._finder = (InteriorPixelFinder(radius_px=interior_radius_px, erode_px=interior_erode_px,
+                                            edge_depth_m=interior_edge_depth_m)
+                        if rel_sampling == "interior_nearest" else None)
         self._scene = MeshScene()
         add_robot(self._scene, robot, robot.home_q)
         names = self._scene.names
@@ -115,6 +158,11 @@ class KeypointProjector:
         return self._spec
 
     @property
+    def rel_sampling(self) -> str:
+        """Where and how r is read (module doc)."""
+        return self._sampling
+
+    @property
     def enclosing_radius_m(self) -> np.ndarray:
         """(M,) rho_i of visibility rule 3, metres."""
         return self._rho.copy()
@@ -134,31 +182,47 @@ class KeypointProjector:
         Args:
             q: (J,) joint values.
             camera: the camera of the frame.
-            depth_rel: optional (H, W) relative depth map, sampled bilinearly at γ^i.
+            depth_rel: optional (H, W) relative depth map, read at each keypoint's pixel (``rel_sampling``).
 
         Returns:
-            Observation with uv_px γ^i (NaN behind the camera), depth_m o^i = camera z of the robot
-            surface at γ^i (NaN where the ray misses the robot or γ^i is outside the image), visible
-            (module doc) and rel = r(γ^i) (NaN where not visible or no map).
+            Observation with uv_proj_px γ^i (NaN behind the camera); uv_px the pixel the keypoint
+            was read at: the chosen pixel centre where visible with ``"interior_nearest"``, γ^i
+            otherwise; depth_m o^i = camera z of the robot surface along the ray through uv_px
+            (NaN where that ray misses the robot or γ^i is outside the image); visible (module
+            doc); rel = r at uv_px (NaN where not visible or no map).
         """
         q = check_frame_inputs(self._robot, q, camera, depth_rel)
         p = self._robot.keypoint_positions(q, self._spec)
         uv, z = camera.project(p)
+        m = len(self._spec)
         in_img = camera.in_image(uv) & (z > 0)
         update_robot(self._scene, self._robot, q)
         uv_cast = np.where(in_img[:, None], uv, np.nan)
-        hit_depth, part = self._scene.cast_parts(camera, uv_cast)
+        if self._finder is not None:  # γ^i and every keypoint's box of pixel centres: one batched cast
+            box = self._finder.box_pixels(uv_cast).reshape(-1, 2)
+            box = np.where(camera.in_image(box)[:, None], box, np.nan)
+            uv_cast = np.concatenate([uv_cast, box])
+        depth_all, part_all = self._scene.cast_parts(camera, uv_cast)
+        hit_depth, part = depth_all[:m], part_all[:m]
         hit = np.isfinite(hit_depth) & (part >= 0)
-        rows = np.arange(len(self._spec))
-        own = hit & self._allowed[rows, np.maximum(part, 0)]
+        own = hit & self._allowed[np.arange(m), np.maximum(part, 0)]
+        tol = self._rho + self._tol
         with np.errstate(invalid="ignore"):
-            near = np.abs(z - hit_depth) <= self._rho + self._tol
+            near = np.abs(z - hit_depth) <= tol
         visible = in_img & own & near
         depth_m = np.where(hit, hit_depth, np.nan)
-        rel = np.full(len(self._spec), np.nan)
+        uv_px = uv
+        if self._finder is not None:
+            px = self._finder.find(depth_all[m:].reshape(m, -1), part_all[m:].reshape(m, -1), uv, z,
+                                   self._allowed, tol)
+            visible &= px.found
+            uv_px = np.where(visible[:, None], px.uv_px, uv)
+            depth_m = np.where(visible, px.depth_m, depth_m)
+        rel = np.full(m, np.nan)
         if depth_rel is not None and visible.any():
-            rel[visible] = sample_bilinear(depth_rel, uv[visible])
-        return Observation(rel=rel, depth_m=depth_m, visible=visible, uv_px=uv)
+            read = sample_bilinear if self._finder is None else sample_pixel
+            rel[visible] = read(depth_rel, uv_px[visible])
+        return Observation(rel=rel, depth_m=depth_m, visible=visible, uv_px=uv_px, uv_proj_px=uv)
 
 
 class RobotSurfaceSampler:
@@ -249,7 +313,8 @@ class RobotSurfaceSampler:
 
         Returns:
             Observation with N entries: uv_px (N, 2) pixel centres, depth_m the robot surface's
-            camera z there (exact), rel = r at those pixels (NaN without a map), visible all True.
+            camera z there (exact), rel = r of those pixels (read without interpolation, like a
+            keypoint's ``"interior_nearest"``; NaN without a map), visible all True.
             N = 0 when the robot is not in view.
         """
         q = check_frame_inputs(self._robot, q, camera, depth_rel)
@@ -261,5 +326,5 @@ class RobotSurfaceSampler:
             idx = np.sort(self._draw(idx, depth.ravel()[idx]))
         uv = hits.uv_px.reshape(-1, 2)[idx]
         z = depth.ravel()[idx]
-        rel = np.full(idx.size, np.nan) if depth_rel is None else sample_bilinear(depth_rel, uv)
+        rel = np.full(idx.size, np.nan) if depth_rel is None else sample_pixel(depth_rel, uv)
         return Observation(rel=rel, depth_m=z, visible=np.ones(idx.size, dtype=bool), uv_px=uv)

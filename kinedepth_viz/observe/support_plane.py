@@ -75,11 +75,15 @@ def concat_observations(*obs: Observation) -> Observation:
     if not obs:
         raise ValueError("need at least one observation")
     uv = [o.uv_px if o.uv_px is not None else np.full((o.num_keypoints, 2), np.nan) for o in obs]
+    # γ^i where an input has it, the entry's own pixel elsewhere (Observation.uv_proj_px)
+    proj = [o.uv_proj_px if o.uv_proj_px is not None else u for o, u in zip(obs, uv)]
+    has_proj = any(o.uv_proj_px is not None for o in obs)
     return Observation(
         rel=np.concatenate([o.rel for o in obs]),
         depth_m=np.concatenate([o.depth_m for o in obs]),
         visible=np.concatenate([o.visible for o in obs]),
         uv_px=np.concatenate(uv),
+        uv_proj_px=np.concatenate(proj) if has_proj else None,
     )
 
 
