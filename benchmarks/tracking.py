@@ -88,14 +88,14 @@ def run_seed(seed: int, frames: int, rot_deg: float, trans_m: float, lk: dict) -
         if i == 0:
             for r in refiners.values():
                 r.reset()
-            refiners["lk_true_init"].reset(obs_true.uv_px)
+            refiners["lk_true_init"].reset(obs_true.uv_proj_px)
         obs = {"true_camera": obs_true, "kinematic": obs_bel}
         for s, r in refiners.items():
             base, cam = (obs_true, true_cam) if s == "lk_true_camera" else (obs_bel, bel_cam)
             obs[s] = r.refine(base, cam, frame.rgb, frame.depth_rel)
             ok[s][i] = np.where(obs_true.visible, r.last_ok, np.nan)
         for s in SOURCES:
-            e = np.linalg.norm(obs[s].uv_px - obs_true.uv_px, axis=1)
+            e = np.linalg.norm(obs[s].uv_proj_px - obs_true.uv_proj_px, axis=1)  # γ, not the pixel r is read at
             px[s][i] = np.where(obs_true.visible, e, np.nan)
         mask = region.mask(true_cam, frame.depth_gt_m)
         for (s, e), x in est.items():

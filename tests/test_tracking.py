@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from kinedepth_viz.observe.keypoints import KeypointProjector
-from kinedepth_viz.observe.rel_sampling import sample_bilinear
+from kinedepth_viz.observe.rel_sampling import sample_bilinear, sample_pixel
 from kinedepth_viz.observe.tracking import LKKeypointTracker, RefinedKeypointProjector
 
 W, H = 320, 240
@@ -173,11 +173,11 @@ def sim_frames():
 
     sim = Simulation(with_overrides(default_scenario(), frames=3, seed=0))
     spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
-    return KeypointProjector(sim.robot, spec), list(sim)
+    return KeypointProjector(sim.robot, spec), list(sim), KeypointProjector(sim.robot, spec, rel_sampling="bilinear")
 
 
 def test_refined_projector_keeps_kinematic_depth_and_resamples_rel(sim_frames) -> None:
-    projector, frames = sim_frames
+    projector, frames, _ = sim_frames
     ref = RefinedKeypointProjector(projector, LKKeypointTracker())
     ref.reset()
     for k, f in enumerate(frames):
@@ -189,8 +189,23 @@ def test_refined_projector_keeps_kinematic_depth_and_resamples_rel(sim_frames) -
             np.testing.assert_array_equal(obs.uv_px, kin.uv_px)
             np.testing.assert_array_equal(obs.rel, kin.rel)
         v = obs.visible
-        np.testing.assert_allclose(obs.rel[v], sample_bilinear(f.depth_rel, obs.uv_px[v]))
+        # the projector's pixel moved by the tracker's correction of γ, read without interpolation
+        np.testing.assert_array_equal(obs.rel[v], sample_pixel(f.depth_rel, obs.uv_px[v]))
+        shift = obs.uv_proj_px[v] - kin.uv_proj_px[v]
+        np.testing.assert_array_equal(obs.uv_px[v], np.floor(kin.uv_px[v] + shift + 0.5))
         assert np.isnan(obs.rel[~v]).all()
         np.testing.assert_array_equal(obs.uv_px[~ref.last_ok], kin.uv_px[~ref.last_ok])
+        np.testing.assert_array_equal(obs.uv_proj_px[~ref.last_ok], kin.uv_proj_px[~ref.last_ok])
     with pytest.raises(ValueError):
         ref.observe(frames[0].q, frames[0].camera, frames[0].depth_rel, rgb=frames[0].rgb[:10])
+
+
+def test_refined_projector_bilinear_reads_at_the_refined_pixel(sim_frames) -> None:
+    _, frames, bil = sim_frames
+    ref = RefinedKeypointProjector(bil, LKKeypointTracker())
+    ref.reset()
+    for f in frames:
+        obs = ref.observe(f.q, f.camera, f.depth_rel, rgb=f.rgb)
+        v = obs.visible
+        np.testing.assert_array_equal(obs.uv_px, obs.uv_proj_px)
+        np.testing.assert_allclose(obs.rel[v], sample_bilinear(f.depth_rel, obs.uv_px[v]))

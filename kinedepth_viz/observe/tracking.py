@@ -42,9 +42,12 @@ kf_disparity grow accordingly. A real arm with texture or markers may behave dif
 this is not measured here.
 
 Meaning of o^i for a refined pixel (``RefinedKeypointProjector``): o^i stays the kinematic
-surface depth of the keypoint (``KeypointProjector``'s ray cast at γ_kin), because it is the
-metric measurement the kinematics provides; the refined pixel only changes where r(γ) is
-sampled, i.e. it is the better guess of where that surface point appears in the image.
+surface depth of the keypoint (``KeypointProjector``'s ray cast at its pixel), because it is the
+metric measurement the kinematics provides; the refinement only changes where r is sampled, i.e.
+it is the better guess of where that surface point appears in the image. The tracker follows
+γ_kin (``Observation.uv_proj_px``); with the projector's ``"interior_nearest"`` sampling the pixel
+r is read at is the projector's chosen pixel moved by the same correction γ - γ_kin, rounded to a
+pixel centre and read without interpolation; with ``"bilinear"`` it is γ, interpolated.
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ import numpy.typing as npt
 from ..core.camera import PinholeCamera
 from ..core.types import Observation
 from .keypoints import KeypointProjector
-from .rel_sampling import sample_bilinear
+from .rel_sampling import sample_bilinear, sample_pixel
 
 __all__ = ["LKKeypointTracker", "RefinedKeypointProjector"]
 
@@ -231,10 +234,11 @@ class LKKeypointTracker:
 class RefinedKeypointProjector:
     """A ``KeypointProjector`` whose pixels are refined by an :class:`LKKeypointTracker`.
 
-    ``observe`` takes the frame's image as well. The returned Observation has uv_px = the
-    refined pixels, rel = r sampled there, depth_m = the kinematic surface depth o^i unchanged
-    (module doc), and visible = the projector's visibility, restricted to refined pixels inside
-    the image. Call :meth:`reset` at the start of every sequence.
+    ``observe`` takes the frame's image as well. The returned Observation has uv_proj_px = the
+    refined pixels γ, uv_px = the pixels r is read at (module doc), rel = r sampled there,
+    depth_m = the kinematic surface depth o^i unchanged (module doc), and visible = the
+    projector's visibility, restricted to uv_px inside the image. Call :meth:`reset` at the start
+    of every sequence.
     """
 
     def __init__(self, projector: KeypointProjector, tracker: LKKeypointTracker) -> None:
@@ -261,13 +265,21 @@ class RefinedKeypointProjector:
             raise ValueError("the observation has no uv_px to refine")
         if np.shape(rgb)[:2] != (camera.height, camera.width):
             raise ValueError(f"rgb shape {np.shape(rgb)} != camera size {(camera.height, camera.width)}")
-        uv, ok = self.tracker.step(rgb, obs.uv_px, trackable=obs.visible)
+        uv_kin = obs.uv_px if obs.uv_proj_px is None else obs.uv_proj_px
+        uv, ok = self.tracker.step(rgb, uv_kin, trackable=obs.visible)
         self.last_ok = ok
-        visible = obs.visible & camera.in_image(uv)
+        nearest = self.projector.rel_sampling == "interior_nearest"
+        if nearest:  # the chosen pixel, moved by the tracker's correction (exactly 0 where not refined)
+            with np.errstate(invalid="ignore"):
+                shift = np.where(np.isfinite(uv - uv_kin), uv - uv_kin, 0.0)
+            uv_read = np.where(obs.visible[:, None], np.floor(obs.uv_px + shift + 0.5), uv)
+        else:
+            uv_read = uv
+        visible = obs.visible & camera.in_image(uv_read)
         rel = np.full(obs.num_keypoints, np.nan)
         if depth_rel is not None and visible.any():
-            rel[visible] = sample_bilinear(depth_rel, uv[visible])
-        return Observation(rel=rel, depth_m=obs.depth_m, visible=visible, uv_px=uv)
+            rel[visible] = (sample_pixel if nearest else sample_bilinear)(depth_rel, uv_read[visible])
+        return Observation(rel=rel, depth_m=obs.depth_m, visible=visible, uv_px=uv_read, uv_proj_px=uv)
 
     def observe(
         self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray | None = None, *, rgb: npt.ArrayLike
@@ -277,7 +289,7 @@ class RefinedKeypointProjector:
         Args:
             q: (J,) joint values.
             camera: the (believed) camera of the frame.
-            depth_rel: optional (H, W) relative depth map, sampled bilinearly at the refined pixels.
+            depth_rel: optional (H, W) relative depth map, read at the refined pixels (class doc).
             rgb: (H, W, 3) uint8 image of the frame, which the tracker follows.
         """
         obs = self.projector.observe(q, camera, depth_rel)  # checks the inputs
