@@ -237,7 +237,10 @@ class Episode:
                     z_t = float(np.mean(z[ok] + (z_tcp[0] - z_kp[ok])))  # TCP depth, FK camera-z offsets
                     meas = self.camera.backproject(uv_tcp, np.array([z_t]))[0]
                 else:
-                    meas = (self.camera.backproject(ob.uv_px[vis][ok], z[ok]) + (p_tcp - p_x[vis][ok])).mean(axis=0)
+                    # z is each keypoint's own camera z, so it lies on the ray through γ^i (uv_proj_px),
+                    # not through the pixel r and o^i were read at
+                    uv_kp = ob.uv_px if ob.uv_proj_px is None else ob.uv_proj_px
+                    meas = (self.camera.backproject(uv_kp[vis][ok], z[ok]) + (p_tcp - p_x[vis][ok])).mean(axis=0)
                 a = self.cfg.state_alpha
                 self.x_hat = meas if self.x_hat is None else self.x_hat + a * (meas - self.x_hat)
         else:
