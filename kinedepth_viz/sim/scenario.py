@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from .mde_profiles import DEFAULT_PROFILE, PROFILE_NAMES, resolve_profile
 from .mde_sim import MdeErrorParams
 from .scenario_parse import _parse_camera as _parse_camera
 from .scenario_parse import _parse_mde as _parse_mde
@@ -70,7 +71,11 @@ _MDE_COMMENTS = {
     "jump_prob": "per-frame probability of a scale/shift jump",
     "gamma": "d -> d_ref (d / d_ref)^gamma",
     "near_bias_frac": "near objects over-estimated (fraction of disparity)",
+    "flicker_log_scale_std": "per-frame flicker of log(scale), not accumulated",
+    "segment_scale_std": "frozen per-object disparity error",
     "bias_field_amp": "smooth 'wobbly surface' field",
+    "textureless_gain": "more wobble where the image has no texture",
+    "void_depth_m": "what no-surface pixels read (0 = infinitely far)",
     "patch_px": "ViT patch grid: edge smoothing, flying pixels",
     "thin_kernel_frac": "thin structures smeared into the background",
     "transparent_strength": "transparent/reflective pixels take the depth behind them",
@@ -79,13 +84,18 @@ _MDE_COMMENTS = {
 
 
 def _mde_lines() -> str:
-    """``key = value`` lines of every numeric MdeErrorParams field at its default (never drifts)."""
-    lines = []
+    """The ``profile`` line, then every numeric MdeErrorParams field at the default profile's value,
+    commented out (an explicit key overrides the profile; never drifts from the code)."""
+    profile_line = f'profile = "{DEFAULT_PROFILE}"'
+    names = " or ".join(f'"{n}"' for n in PROFILE_NAMES)
+    lines = [f"{profile_line:<34}# {names}",
+             f"# The {DEFAULT_PROFILE} profile's values; uncomment a key to override it:"]
+    params = resolve_profile(DEFAULT_PROFILE)
     for field in dataclasses.fields(MdeErrorParams):
-        value = getattr(MdeErrorParams(), field.name)
+        value = getattr(params, field.name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             continue
-        line = f"{field.name} = {value!r}"
+        line = f"# {field.name} = {value!r}"
         if field.name in _MDE_COMMENTS:
             line = f"{line:<34}# {_MDE_COMMENTS[field.name]}"
         lines.append(line)
@@ -95,8 +105,8 @@ def _mde_lines() -> str:
 def default_scenario_text() -> str:
     """The commented default scenario file, as ``--dump-scenario`` prints it.
 
-    Its ``[mde]`` section is filled from :class:`MdeErrorParams`' defaults, so it never drifts
-    from the error model's code.
+    Its ``[mde]`` section is filled from the default profile (``mde_profiles.py``), so it never
+    drifts from the error model's code.
     """
     lines = DEFAULT_SCENARIO_PATH.read_text(encoding="utf-8").splitlines()
     out = [_mde_lines() if line.startswith(_MDE_MARKER) else line for line in lines]

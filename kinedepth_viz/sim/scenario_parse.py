@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .mde_sim import MdeErrorParams
+from .mde_profiles import DEFAULT_PROFILE, PROFILE_NAMES, resolve_profile
+from .mde_sim import MdeErrorParams, MdeParamError
 from .scenario_spec import (
     _SIZE_LEN,
     MATERIALS,
@@ -204,18 +205,18 @@ def _parse_trajectory(s: _Section) -> TrajectorySpec:
 
 
 def _parse_mde(s: _Section) -> MdeErrorParams:
-    defaults = MdeErrorParams()
+    profile = s.string("profile", DEFAULT_PROFILE, PROFILE_NAMES)
+    base = resolve_profile(profile)
     values = {}
     for field in dataclasses.fields(MdeErrorParams):
-        default = getattr(defaults, field.name)
-        if isinstance(default, bool) or not isinstance(default, (int, float)):
-            continue  # only plain numbers are configurable from a scenario
-        values[field.name] = s.number(field.name, default, integer=isinstance(default, int))
+        if field.name in s.data:  # explicit keys override the profile's values
+            default = getattr(base, field.name)
+            values[field.name] = s.number(field.name, default, integer=isinstance(default, int))
     s.finish()
     try:
-        return dataclasses.replace(defaults, **values)
-    except (TypeError, ValueError) as exc:  # MdeErrorParams validates its own ranges
-        s.fail("", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        return resolve_profile(profile, values)
+    except MdeParamError as exc:  # MdeErrorParams validates its own ranges
+        s.fail(exc.key, exc.reason)
         raise  # unreachable
 
 
