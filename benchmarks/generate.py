@@ -41,7 +41,7 @@ def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path
             out = sim.renderer.render(tr.q[i], {k: v[i] for k, v in tr.object_poses.items()})
             b = time.perf_counter()
             rel = sim.mde.predict(out.depth_m, seg=out.seg, transparent_mask=out.see_through_mask,
-                                  behind_depth_m=out.behind_depth_m)
+                                  behind_depth_m=out.behind_depth_m, rgb=out.rgb)
             c = time.perf_counter()
             writer.append(Frame(index=i, t=float(tr.t[i]), rgb=out.rgb, q=tr.q[i], camera=sim.camera,
                                 depth_rel=rel, depth_gt_m=out.depth_m, seg=out.seg))

@@ -140,7 +140,7 @@ class _Episode:
         out = self.renderer.render(self.q, poses)
         self.steps += 1
         rel = self.mde.predict(out.depth_m, seg=out.seg, transparent_mask=out.see_through_mask,
-                               behind_depth_m=out.behind_depth_m)
+                               behind_depth_m=out.behind_depth_m, rgb=out.rgb)
         self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
         if self.estimator is not None:
             obs = self.observer.observe(self.q, self.camera, rel)[self.obs_kind]

@@ -78,7 +78,8 @@ class Simulation:
         poses = {name: T[i] for name, T in tr.object_poses.items()}
         out = self.renderer.render(tr.q[i], poses)
         mask = out.see_through_mask if out.behind_depth_m is not None else None
-        rel = self.mde.predict(out.depth_m, seg=out.seg, transparent_mask=mask, behind_depth_m=out.behind_depth_m)
+        rel = self.mde.predict(out.depth_m, seg=out.seg, transparent_mask=mask, behind_depth_m=out.behind_depth_m,
+                               rgb=out.rgb)
         return Frame(index=i, t=float(tr.t[i]), rgb=out.rgb, q=tr.q[i], camera=self.camera,
                      depth_rel=rel, depth_gt_m=out.depth_m, seg=out.seg)
 
