@@ -12,8 +12,8 @@ Two kinds of error, as a static camera shows them:
 - **spatial, tied to content**: a function of what the frame shows (its depth, segments, see-through
   objects, texture), so it is the same on every frame where the scene is static: the see-through
   fill, thin-structure smear, gamma, near bias, a per-segment depth error, a frozen low-frequency
-  "wobble" stronger on texture-less surfaces, the patch grid's edge smoothing; plus small fresh
-  noise every frame.
+  "wobble" stronger on texture-less surfaces, the patch grid's edge smoothing (mixing in the far
+  value no-surface pixels read), a frozen fine detail error; plus small fresh noise every frame.
 
 Order per frame (d = 1/Z in 1/m; no-surface pixels get 1/void_depth_m, or 0):
     see-through fill -> thin-structure smear -> gamma -> near bias -> segment error -> wobble
@@ -106,8 +106,8 @@ class MdeErrorParams:
     """Std of a jump of the shift, raw output units."""
     gamma: float = 1.1
     """Exponent on disparity, d -> d_ref (d / d_ref)^gamma; users' lidar fits show ~0.9-1.1
-    (Depth-Anything issue 101). Below 1 the depth-vs-r curve bends more, which is what makes the
-    paper's quadratic beat a line (its curve-fit table)."""
+    (Depth-Anything issue 101). The top of that range: the larger gamma, the more the depth-vs-r
+    curve bends and the further the paper's quadratic beats a line (its curve-fit table)."""
     gamma_ref_depth_m: float = 1.0
     """Depth (m) left unchanged by the gamma non-linearity (d_ref = 1 / this)."""
     near_bias_frac: float = 0.04
@@ -164,7 +164,9 @@ class MdeErrorParams:
     detail_std: float = 0.035
     """Std of a fine, spatially correlated multiplicative error on disparity that is frozen in the
     image: a network's error is a fixed function of its input, and a static camera's input is the
-    same every frame where the scene is static (issue 11). Correlation length noise_corr_frac."""
+    same every frame where the scene is static (issue 11). Correlation length noise_corr_frac.
+    With segment_scale_std, bias_field_amp and noise_std it sets the AbsRel (target 0.02-0.06,
+    DA-V2-Large NYUv2 0.045); no published figure splits DA-V2's error by kind."""
     noise_std: float = 0.008
     """Std of the multiplicative, spatially correlated noise on disparity, fresh every frame."""
     noise_corr_frac: float = 0.015
@@ -228,8 +230,9 @@ class SimulatedMde:
         p, (h, w) = self.params, self.image_size
         short = min(h, w)
         self._rng = np.random.default_rng(self.seed)
-        # A second stream for the flicker: the first one's draws (and so the walk, jumps, fields
-        # and noise) are the same whatever the flicker parameters.
+        # Own streams for the effects added with the profiles (flicker [seed, 1], segments
+        # [seed, 2, id], detail [seed, 3]): the first stream's draws (walk, jumps, wobble, noise)
+        # are the same whatever their parameters, which keeps `harsh` bit for bit.
         self._flicker_rng = np.random.default_rng([self.seed, 1])
         detail = SmoothField(h, w, max(p.noise_corr_frac * short, 0.5), 1.0, np.random.default_rng([self.seed, 3]))
         self._detail = detail.sample(advance=False) if p.detail_std > 0 else None  # frozen: drawn once
