@@ -12,7 +12,10 @@ from kinedepth_viz.io.recording.reader import Recording
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.mde_sim import MdeErrorParams
 from kinedepth_viz.sim.scenario import (
+    CAMERA_PRESETS,
     CameraSpec,
+    LightSpec,
+    RoomSpec,
     ScenarioError,
     TrajectorySpec,
     default_scenario,
@@ -35,6 +38,10 @@ def test_dump_scenario_parses_back_to_the_default(capsys):
     assert empty.camera == parsed.camera == CameraSpec()
     assert empty.trajectory == parsed.trajectory == TrajectorySpec()
     assert empty.mde == parsed.mde == MdeErrorParams()
+    assert empty.room == parsed.room == RoomSpec() and empty.light == parsed.light == LightSpec()
+    assert parsed.room.enabled and parsed.table.texture == "wood"
+    for name, preset in CAMERA_PRESETS.items():  # the preset list is generated into the comments
+        assert f"{name!r}" in text and f"{preset.width}x{preset.height}" in text
     assert (empty.frames, empty.fps, empty.seed, empty.table) == (parsed.frames, parsed.fps, parsed.seed, parsed.table)
     assert {o.material for o in parsed.objects} >= {"diffuse", "reflective", "transparent"}
     assert {"cup", "marker"} <= {o.name for o in parsed.objects}
@@ -71,6 +78,19 @@ def test_intrinsics_as_K_and_camera_pose():
          "bad.toml: objects[0].material: must be one of"),
         ("[trajectory]\nkind = 'pick_place'\n", "bad.toml: trajectory.pick_object: no object named 'marker'"),
         ("frames = [\n", "bad.toml: invalid TOML"),
+        ("[camera]\npreset = 'kinect_v1'\n", "bad.toml: camera.preset: must be one of 'kinect_320x240'"),
+        ("[camera]\npreset = 'kinect_nfov'\nfx = 500.0\n", "bad.toml: camera.fx: give either preset or"),
+        ("[room]\nenabled = 1\n", "bad.toml: room.enabled: must be true or false"),
+        ("[room]\nfloor_z = 0.2\n", "bad.toml: room.floor_z: must be below the table's underside"),
+        ("[room]\nback_wall_x = -0.1\n", "bad.toml: room.back_wall_x: must lie behind the table"),
+        ("[room]\nfront_wall_x = 1.2\n", "bad.toml: room.front_wall_x: must lie beyond the table and the camera"),
+        ("[room]\nside_walls_y = [-0.5, 1.8]\n", "bad.toml: room.side_walls_y: must be [right, left]"),
+        ("[room]\nceiling_z = 0.3\n", "bad.toml: room.ceiling_z: must be above the camera"),
+        ("[room]\nfloor_texture = 'carpet'\n", "bad.toml: room.floor_texture: must be one of"),
+        ("[room]\nwindow = true\n", "bad.toml: room.window: unknown key"),
+        ("[light]\nambient = 1.5\n", "bad.toml: light.ambient: must be <= 0.95"),
+        ("[[objects]]\nname = 'floor'\nkind = 'box'\nsize = [1, 1, 1]\nposition = [0, 0, 0]\n",
+         "bad.toml: objects[0].name: must be a non-empty name other than"),
     ],
 )
 def test_bad_scenario_gives_one_line_error(tmp_path, capsys, text, message):
@@ -85,6 +105,38 @@ def test_bad_scenario_gives_one_line_error(tmp_path, capsys, text, message):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("kinedepth-viz: error: ") and message.split(": ", 1)[1] in lines[0]
     assert "Traceback" not in err
+    assert not (tmp_path / "rec").exists()
+
+
+def test_room_can_be_switched_off_and_back_wall_moved():
+    s = parse_scenario("[room]\nenabled = false\nfloor_z = 5.0\n")  # disabled: no geometry checks
+    assert not s.room.enabled
+    s = parse_scenario("[room]\nback_wall_x = -2.0\nfloor_texture = 'wood'\nwall_texture = 'plain'\n")
+    assert (s.room.back_wall_x, s.room.floor_texture, s.room.wall_texture) == (-2.0, "wood", "plain")
+
+
+def test_camera_presets_and_resizing():
+    nfov = parse_scenario("[camera]\npreset = 'kinect_nfov'\n").camera
+    assert (nfov.width, nfov.height, nfov.fx, nfov.fy, nfov.cx, nfov.cy) == (640, 576, 504.0, 504.0, 319.5, 287.5)
+    assert nfov.eye == CameraSpec().eye  # the preset sets the lens, not the pose
+    d = default_scenario().camera
+    assert (d.width, d.height) == (320, 240) and d.fx == d.fy == CAMERA_PRESETS["kinect_320x240"].fx
+    assert abs(d.fx - 605.0 / 3) < 1e-9  # the 1280x720 colour camera at a third of its size
+    # same aspect: everything doubles; other aspect: same lens (square pixels), sensor cropped/extended
+    big = with_overrides(default_scenario(), width=640, height=480)
+    assert (big.camera.fx, big.camera.fy, big.camera.cx, big.camera.cy) == (2 * d.fx, 2 * d.fy, 319.5, 239.5)
+    tall = with_overrides(default_scenario(), width=640, height=576).camera
+    assert tall.fx == tall.fy == 2 * d.fx and (tall.cx, tall.cy) == (319.5, 287.5)
+    assert big.trajectory.margin_px == 2 * default_scenario().trajectory.margin_px
+
+
+def test_camera_that_sees_no_robot_is_a_one_line_error(tmp_path, capsys):
+    bad = tmp_path / "away.toml"
+    bad.write_text("[camera]\neye = [1.4, 0.2, 0.5]\ntarget = [1.4, 3.0, 0.5]\n")  # looking sideways
+    code = run(["generate", "--scenario", str(bad), "--out", str(tmp_path / "rec"), "--no-progress"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(lines) == 1
+    assert "away.toml: camera.target: the camera sees no robot" in lines[0]
     assert not (tmp_path / "rec").exists()
 
 

@@ -8,9 +8,15 @@ import numpy as np
 import pytest
 import trimesh
 
+from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.render import Renderer
-from kinedepth_viz.sim.scenario import ObjectSpec, default_scenario, parse_scenario
+from kinedepth_viz.sim.scenario import (
+    ObjectSpec,
+    default_scenario,
+    parse_scenario,
+    with_overrides,
+)
 from kinedepth_viz.sim.scene import SimScene, object_mesh
 from kinedepth_viz.sim.trajectories import (
     ee_link,
@@ -43,7 +49,8 @@ def test_sphere_lands_on_its_projection(robot, scenario):
     """A 2 cm sphere: silhouette centroid within 0.1 px of camera.project, depth within 0.1 mm."""
     centre = np.array([0.75, 0.25, 0.15])
     ball = ObjectSpec(name="ball", kind="sphere", size=(0.02,), position=tuple(centre))
-    cam_spec = dataclasses.replace(scenario.camera, width=640, height=480, fx=520.0, fy=520.0, cx=319.5, cy=239.5)
+    cam_spec = dataclasses.replace(scenario.camera, width=640, height=480, fx=520.0, fy=520.0, cx=319.5, cy=239.5,
+                                   eye=(1.5, 0.6, 1.0), target=(0.35, 0.0, 0.3))  # the ball 1.4 m away, near the axis
     scene = SimScene(dataclasses.replace(scenario, objects=(ball,), camera=cam_spec), robot)
     scene.set_state(robot.home_q)
     cam = scene.camera
@@ -124,7 +131,8 @@ def test_render_outputs_and_see_through(sim, scenario):
     assert frame.depth_m.dtype == np.float32 and frame.seg.dtype == np.int32
     assert np.all(np.isinf(frame.depth_m[frame.seg == 0])) and np.all(np.isfinite(frame.depth_m[frame.seg > 0]))
     names = {scene.seg_labels[s] for s in np.unique(frame.seg)}
-    assert {"background", "table", "panda_hand", "cup", "marker"} <= names
+    assert {"table", "panda_hand", "cup", "marker", "floor", "wall_back", "shelf"} <= names
+    assert "background" not in names  # the room closes every ray
     ids = [scene.object_seg_ids[o.name] for o in scenario.objects if o.material != "diffuse"]
     np.testing.assert_array_equal(frame.see_through_mask, np.isin(frame.seg, ids))
     assert frame.see_through_mask.any()
@@ -133,7 +141,7 @@ def test_render_outputs_and_see_through(sim, scenario):
     assert np.all(frame.behind_depth_m[m] > frame.depth_m[m])
     np.testing.assert_array_equal(frame.behind_depth_m[~m], frame.depth_m[~m])
     # the table texture varies (features for optical flow) and rendering is deterministic
-    assert frame.rgb[frame.seg == scene.table_seg_id].std(axis=0).min() > 10
+    assert frame.rgb[frame.seg == scene.table_seg_id].mean(axis=1).std() > 8  # brightness varies
     np.testing.assert_array_equal(renderer.render(q).rgb, frame.rgb)
 
 
@@ -160,6 +168,10 @@ def test_random_trajectory_within_limits_and_in_view(robot, scenario):
     assert np.all(cam.in_image(uv, spec.margin_px)) and np.all(z > 0)
     for link in robot.link_names[1:]:
         assert np.all(T[link][:, 2, 3] > scenario.table.top_z + spec.min_link_height_m)
+    # not just the hand: with the default camera every keypoint's link stays in the image
+    for kp in load_keypoint_spec(DEFAULT_KEYPOINT_SPEC):
+        uv, z = cam.project(T[kp.link][:, :3, 3])
+        assert np.all(cam.in_image(uv)) and np.all(z > 0), kp.link
     # smooth: joint speeds bounded by the min-jerk peak speed, and it actually moves
     speed = np.abs(np.diff(tr.q[:, :7], axis=0)) * 15.0
     assert speed.max() <= spec.max_joint_speed * 1.01 and speed.max() > 0.1
@@ -208,3 +220,73 @@ def test_infeasible_camera_gives_clear_error(robot, scenario):
     with pytest.raises(ValueError, match="in view"):
         random_trajectory(robot, away, np.random.default_rng(0), num_frames=10, fps=15.0,
                           spec=scenario.trajectory, max_tries=3)
+
+
+# --------------------------------------------------------------------------- the room
+@pytest.fixture(scope="module")
+def small_room_frames(robot, scenario):
+    """Frames 0, 10, 20 of the default recording at 80x60 (same lens, a quarter of the size)."""
+    from kinedepth_viz.sim.generate import Simulation
+
+    sim = Simulation(with_overrides(scenario, frames=21, width=80, height=60), robot=robot)
+    return sim, [sim.frame(i) for i in range(21)][::10]
+
+
+def test_default_camera_sees_a_surface_at_almost_every_pixel(small_room_frames, robot, scenario):
+    sim, frames = small_room_frames
+    for f in frames:
+        assert np.mean(~np.isfinite(f.depth_gt_m)) < 0.05
+        assert np.mean(f.seg == 0) < 0.05
+    # without the room the same camera sees mostly void: the room is what fills it
+    bare = dataclasses.replace(sim.scenario, room=dataclasses.replace(scenario.room, enabled=False))
+    frame = Renderer(SimScene(bare, robot)).render(sim.trajectory.q[0])
+    assert np.mean(~np.isfinite(frame.depth_m)) > 0.3
+
+
+def _plane_depth(cam, uv: np.ndarray, normal, offset: float) -> np.ndarray:
+    """Camera-z depth where the rays through pixels uv (N, 2) meet the plane normal . p = offset."""
+    d_cam = np.c_[(uv - cam.K[:2, 2]) / np.diag(cam.K)[:2], np.ones(len(uv))]  # z = 1
+    d_base = d_cam @ cam.T_base_cam[:3, :3].T
+    o = cam.T_base_cam[:3, 3]
+    return (offset - np.asarray(normal) @ o) / (d_base @ np.asarray(normal))
+
+
+def test_room_depth_is_the_ray_plane_intersection(small_room_frames, scenario):
+    """Floor and wall pixels: rendered depth = analytic ray/plane intersection (float32 rounding)."""
+    sim, frames = small_room_frames
+    cam, room, labels = sim.camera, scenario.room, sim.scene.seg_labels
+    planes = {"floor": ((0, 0, 1), room.floor_z), "wall_back": ((1, 0, 0), room.back_wall_x),
+              "wall_right": ((0, 1, 0), room.side_walls_y[0]), "wall_left": ((0, 1, 0), room.side_walls_y[1]),
+              "ceiling": ((0, 0, 1), room.ceiling_z), "wall_front": ((1, 0, 0), room.front_wall_x)}
+    seen = set()
+    for f in frames:
+        for sid, name in labels.items():
+            if name not in planes:
+                continue
+            rows, cols = np.nonzero(f.seg == sid)
+            if len(rows) == 0:
+                continue
+            seen.add(name)
+            uv = np.stack([cols, rows], axis=1).astype(np.float64)
+            expected = _plane_depth(cam, uv, *planes[name])
+            got = f.depth_gt_m[rows, cols].astype(np.float64)
+            np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-6, err_msg=name)
+    assert {"floor", "wall_back"} <= seen
+
+
+def test_textures_vary_and_room_parts_are_lit(small_room_frames):
+    sim, frames = small_room_frames
+    f, labels = frames[0], sim.scene.seg_labels
+    by_name = {name: f.rgb[f.seg == sid] for sid, name in labels.items() if (f.seg == sid).sum() > 30}
+    assert by_name["table"].mean(axis=1).std() > 8  # wood grain: brightness varies, not a flat colour
+    assert 0 < by_name["wall_back"].std(axis=0).max() < 20  # painted wall: low contrast, not flat
+    for name in ("floor", "wall_back", "table"):
+        assert 40 < by_name[name].mean() < 250, name  # neither black nor blown out
+
+
+def test_camera_that_sees_no_robot_is_refused_before_rendering(robot):
+    from kinedepth_viz.sim.scenario import ScenarioError
+
+    away = parse_scenario("[camera]\neye = [1.4, 0.2, 0.5]\ntarget = [3.0, 1.0, 0.5]\n")
+    with pytest.raises(ScenarioError, match=r"camera\.target: the camera sees no robot"):
+        SimScene(away, robot)

@@ -1,12 +1,13 @@
 """Ground-truth rendering of a :class:`SimScene`: RGB, metric depth and segmentation per frame.
 
 Depth and segmentation come straight from exact ray casting (``raycast.MeshScene``): depth is the
-camera z of the first surface hit, inf where the ray leaves the scene. RGB is shaded from the hit
-normals: Lambert from a fixed key light plus a camera headlight and an ambient term, on the
-part's face colour; the table gets a procedural texture computed from the hit point (checker or
-wood grain plus per-centimetre value noise) so optical flow has features to track. Reflective
-objects add a sharp Blinn-Phong highlight and a tinted environment reflection; transparent ones
-are blended with what lies behind them (``SimScene.cast_behind``).
+camera z of the first surface hit, inf where the ray leaves the scene (only without a room). RGB
+is shaded from the hit normals: Lambert from the scenario's key light (a lamp with inverse-square
+falloff, ``[light]``) plus a camera-side fill and an ambient term, on the part's face colour; the
+table, floor, walls and ceiling get procedural textures computed from the hit point
+(``room.surface_albedo``), so optical flow has features to track. No shadows. Reflective objects
+add a sharp Blinn-Phong highlight and a tinted environment reflection; transparent ones are
+blended with what lies behind them (``SimScene.cast_behind``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import dataclasses
 
 import numpy as np
 
+from .room import surface_albedo
 from .scene import SimScene
 
 _BACKGROUND_TOP = np.array([0.55, 0.60, 0.68])
@@ -37,45 +39,26 @@ class RenderedFrame:
     """(H, W) float32 depth with see-through objects removed (= depth_m elsewhere); None if none."""
 
 
-def _hash01(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
-    """Deterministic per-cell value noise in [0, 1) from integer cell coordinates."""
-    h = (ix.astype(np.int64) * 73856093) ^ (iy.astype(np.int64) * 19349663)
-    h = (h ^ (h >> 13)) * 1274126177
-    return ((h ^ (h >> 16)) & 0xFFFF).astype(np.float32) / 65536.0
-
-
-def table_albedo(p_base: np.ndarray, scene: SimScene) -> np.ndarray:
-    """(N, 3) linear albedo of the table at base-frame points (N, 3)."""
-    t = scene.scenario.table
-    s = t.texture_scale_m
-    x, y = p_base[:, 0], p_base[:, 1]
-    c1, c2 = np.asarray(t.color, np.float32) ** 2.2, np.asarray(t.color2, np.float32) ** 2.2  # sRGB -> linear
-    if t.texture == "checker":
-        w = ((np.floor(x / s) + np.floor(y / s)) % 2).astype(np.float32)
-    else:  # wood: rings of a log along y, warped by a low-frequency wobble
-        r = np.hypot(x - 0.11, 0.45 * (y % (7 * s)) + 0.05 * np.sin(x * 23.0)) / s
-        w = (0.5 + 0.5 * np.sin(2 * np.pi * r + 1.5 * np.sin(y * 9.0))).astype(np.float32) ** 2
-    cell = 0.01  # 1 cm value noise: fine, trackable texture inside each square
-    noise = _hash01(np.floor(x / cell), np.floor(y / cell))
-    albedo = c1 * (1 - w[:, None]) + c2 * w[:, None]
-    return albedo * (0.85 + 0.3 * noise[:, None])
-
-
 class Renderer:
     """Renders a :class:`SimScene` from its camera.
 
     Args:
         scene: the scene (its ``camera`` fixes image size and pose).
-        light_dir_base: direction towards the key light, base frame.
-        ambient: ambient fraction of the shading, in [0, 1].
+        light_position_base: the key light's position, base frame (None: the scenario's ``light``).
+        ambient: ambient fraction of the shading, in [0, 1) (None: the scenario's ``light``).
     """
 
-    def __init__(self, scene: SimScene, *, light_dir_base: tuple[float, float, float] = (0.3, 0.5, 1.0),
-                 ambient: float = 0.3) -> None:
+    def __init__(self, scene: SimScene, *, light_position_base: tuple[float, float, float] | None = None,
+                 ambient: float | None = None) -> None:
         self.scene = scene
-        light = np.asarray(light_dir_base, dtype=np.float64)
-        self.light = (light / np.linalg.norm(light)).astype(np.float32)
-        self.ambient = float(ambient)
+        spec = scene.scenario.light
+        self.light_position = np.asarray(
+            spec.position if light_position_base is None else light_position_base, dtype=np.float32)
+        self.ambient = float(spec.ambient if ambient is None else ambient)
+        # the lamp's irradiance is 1 at the table centre; 1/r^2 elsewhere, capped near the lamp
+        t = scene.scenario.table
+        ref = np.array([t.center_xy[0], t.center_xy[1], t.top_z], dtype=np.float32)
+        self._ref_dist2 = float(np.sum((self.light_position - ref) ** 2))
         cam = scene.camera
         rows = np.linspace(0.0, 1.0, cam.height, dtype=np.float32)[:, None, None]
         self._background = np.broadcast_to(
@@ -86,22 +69,61 @@ class Renderer:
             if mat in ("transparent", "reflective") and name in scene.object_seg_ids:
                 sid[scene.object_seg_ids[name]] = 1 if mat == "transparent" else 2
         self._material_of_seg = sid
+        self._textured = {sid: name for sid, name in scene.seg_labels.items()
+                          if name == "table" or name in scene.room_seg_ids}
+        self._is_textured = np.zeros(len(sid), dtype=bool)
+        self._is_textured[list(self._textured)] = True
+        env = scene.scenario.room.wall_color if scene.room_seg_ids else _BACKGROUND_TOP
+        self._env_up = np.asarray(env, dtype=np.float32) ** 2.2  # what mirrors show above the horizon
+        self._static: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _albedo_at(self, seg: np.ndarray, point: np.ndarray, albedo: np.ndarray) -> np.ndarray:
+        """Replace the colours (N, 3) of textured parts by their procedural albedo at ``point`` (N, 3)."""
+        for sid, name in self._textured.items():
+            sel = seg == sid
+            if sel.any():
+                albedo[sel] = surface_albedo(name, point[sel].astype(np.float64), self.scene.scenario)
+        return albedo
+
+    def _albedo(self, pixel: np.ndarray, seg: np.ndarray, point: np.ndarray, albedo: np.ndarray) -> np.ndarray:
+        """Textured albedo at flat pixel indices ``pixel`` (N,), showing ``seg`` (N,) at ``point`` (N, 3).
+
+        The camera and the textured parts never move, so the albedo image of the textured parts
+        alone (``SimScene.textured_scene``), rendered once, answers every frame; a pixel whose part
+        differs from that image's (a tie at an edge) is computed directly.
+        """
+        if self._static is None:
+            cam = self.scene.camera
+            hits = self.scene.textured_scene().render(cam)
+            s_seg = hits.seg.ravel()
+            s_alb = np.zeros((len(s_seg), 3), dtype=np.float32)
+            ok = s_seg > 0
+            s_alb[ok] = self._albedo_at(s_seg[ok], hits.point_base.reshape(-1, 3)[ok], s_alb[ok])
+            self._static = (s_seg, s_alb)
+        s_seg, s_alb = self._static
+        tex = self._is_textured[seg]
+        cached = tex & (s_seg[pixel] == seg)
+        albedo[cached] = s_alb[pixel[cached]]
+        miss = tex & ~cached
+        if miss.any():
+            albedo[miss] = self._albedo_at(seg[miss], point[miss], albedo[miss])
+        return albedo
 
     def render(self, q: np.ndarray, object_poses: dict[str, np.ndarray] | None = None) -> RenderedFrame:
         """Pose the scene at ``q`` (and objects) and render RGB, depth and segmentation."""
         scene, cam = self.scene, self.scene.camera
         scene.set_state(q, object_poses)
-        hits = scene.mesh_scene.render(cam)
+        hits = scene.render_hits()
         seg, depth = hits.seg, hits.depth_m
         hit = seg > 0
+        pixel = np.flatnonzero(hit)
         point = hits.point_base[hit]
         normal = hits.normal_base[hit]
         albedo = (hits.color[hit].astype(np.float32) / 255.0) ** 2.2  # sRGB face colours -> linear
-        table = seg[hit] == scene.table_seg_id
-        albedo[table] = table_albedo(point[table].astype(np.float64), scene)
+        albedo = self._albedo(pixel, seg[hit], point, albedo)
         to_cam = (cam.position_base[None, :] - point).astype(np.float32)
         to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-        shade = self._shade(normal, to_cam)
+        shade = self._shade(normal, to_cam, point)
         color = albedo * shade[:, None]
 
         mat = self._material_of_seg[seg[hit]]
@@ -109,45 +131,54 @@ class Renderer:
         see_through = np.zeros(seg.shape, dtype=bool)
         if scene.behind_scene is not None and (mat > 0).any():
             see_through[hit] = mat > 0
-            color, behind_full = self._see_through(hits, hit, mat, normal, to_cam, albedo, color, depth)
+            color, behind_full = self._see_through(pixel, mat, normal, to_cam, point, albedo, color, depth)
         image = self._background.copy()
         image[hit] = color
         rgb = np.clip(np.power(np.clip(image, 0, 1), 1 / 2.2) * 255.0 + 0.5, 0, 255).astype(np.uint8)
         return RenderedFrame(rgb=rgb, depth_m=depth, seg=seg, see_through_mask=see_through,
                              behind_depth_m=behind_full)
 
-    def _shade(self, normal: np.ndarray, to_cam: np.ndarray) -> np.ndarray:
-        key = np.clip(normal @ self.light, 0.0, None)
+    def _to_light(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Unit directions (N, 3) from points to the lamp and its irradiance (N,), 1 at the table centre."""
+        d = self.light_position[None, :] - point
+        dist2 = np.einsum("ij,ij->i", d, d)
+        return d / np.sqrt(dist2)[:, None], np.minimum(self._ref_dist2 / dist2, 2.0)
+
+    def _shade(self, normal: np.ndarray, to_cam: np.ndarray, point: np.ndarray) -> np.ndarray:
+        to_light, irradiance = self._to_light(point)
+        key = np.clip(np.einsum("ij,ij->i", normal, to_light), 0.0, None) * irradiance
         head = np.clip(np.einsum("ij,ij->i", normal, to_cam), 0.0, None)  # keeps back-lit faces readable
         return self.ambient + (1 - self.ambient) * (0.75 * key + 0.25 * head)
 
-    def _see_through(self, hits, hit, mat, normal, to_cam, albedo, color, depth):
+    def _see_through(self, pixel, mat, normal, to_cam, point, albedo, color, depth):
         scene = self.scene
         idx = np.flatnonzero(mat > 0)
-        uv = hits.uv_px[hit][idx]
+        w = scene.camera.width
+        uv = np.stack([pixel[idx] % w, pixel[idx] // w], axis=1).astype(np.float64)
         d_b, seg_b, p_b = scene.cast_behind(uv)
         # what shows through: table texture or the part's colour, flatly lit (no normals cast)
         behind = np.empty((len(idx), 3), dtype=np.float32)
         behind[:] = _BACKGROUND_BOTTOM
-        is_table = seg_b == scene.table_seg_id
-        behind[is_table] = table_albedo(p_b[is_table], scene) * 0.9
-        other = (seg_b > 0) & ~is_table
+        textured = np.isin(seg_b, list(self._textured))
+        other = (seg_b > 0) & ~textured
         if other.any():
             behind[other] = 0.7 * self._seg_albedo(seg_b[other])
+        if textured.any():
+            flat = np.zeros((int(textured.sum()), 3), dtype=np.float32)
+            behind[textured] = 0.9 * self._albedo(pixel[idx][textured], seg_b[textured], p_b[textured], flat)
         n, v = normal[idx], to_cam[idx]
-        half = v + self.light
+        half = v + self._to_light(point[idx])[0]
         half /= np.linalg.norm(half, axis=1, keepdims=True)
         spec = np.clip(np.einsum("ij,ij->i", n, half), 0.0, None) ** 60
         transparent = mat[idx] == 1
         out = color.copy()
         glass = 0.25 * color[idx] + 0.75 * behind
         refl = -v + 2 * np.einsum("ij,ij->i", n, v)[:, None] * n  # mirror direction of the view ray
-        env = np.where(refl[:, 2:3] > 0, _BACKGROUND_TOP, np.asarray(scene.scenario.table.color) ** 2.2) * 0.8
+        env = np.where(refl[:, 2:3] > 0, self._env_up, np.asarray(scene.scenario.table.color) ** 2.2) * 0.8
         metal = 0.35 * color[idx] + 0.65 * albedo[idx] * env
         out[idx] = np.where(transparent[:, None], glass, metal) + spec[:, None] * 0.9
         behind_full = depth.copy()
-        rows, cols = np.nonzero(hit)
-        behind_full[rows[idx], cols[idx]] = d_b
+        behind_full.ravel()[pixel[idx]] = d_b
         return out, behind_full
 
     def _seg_albedo(self, seg_ids: np.ndarray) -> np.ndarray:

@@ -1,7 +1,8 @@
 """Scenario files: one TOML file that fully determines a simulated recording.
 
-A scenario holds the camera (intrinsics, size, pose), the table and the objects on it, the
-simulated monocular-depth error parameters, the trajectory and the frame count, rate and seed.
+A scenario holds the camera (a named preset or intrinsics and size, and its pose), the table,
+the room around it, the light, the objects, the simulated monocular-depth error parameters, the
+trajectory and the frame count, rate and seed.
 ``kinedepth-viz generate --dump-scenario`` prints the commented default
 (``default_scenario.toml`` next to this module); every key is optional and falls back to the
 values in the code, which equal the default file's.
@@ -23,22 +24,32 @@ from pathlib import Path
 
 from .mde_sim import MdeErrorParams
 from .scenario_parse import _parse_camera as _parse_camera
+from .scenario_parse import _parse_light as _parse_light
 from .scenario_parse import _parse_mde as _parse_mde
 from .scenario_parse import _parse_object as _parse_object
+from .scenario_parse import _parse_room as _parse_room
 from .scenario_parse import _parse_table as _parse_table
 from .scenario_parse import _parse_trajectory as _parse_trajectory
 from .scenario_parse import _Section as _Section
 from .scenario_parse import parse_scenario as parse_scenario
 from .scenario_spec import _SIZE_DOC as _SIZE_DOC
 from .scenario_spec import _SIZE_LEN as _SIZE_LEN
+from .scenario_spec import CAMERA_PRESETS as CAMERA_PRESETS
+from .scenario_spec import DEFAULT_CAMERA_PRESET as DEFAULT_CAMERA_PRESET
+from .scenario_spec import FLOOR_TEXTURES as FLOOR_TEXTURES
 from .scenario_spec import MATERIALS as MATERIALS
 from .scenario_spec import OBJECT_KINDS as OBJECT_KINDS
+from .scenario_spec import ROOM_PARTS as ROOM_PARTS
 from .scenario_spec import TRAJECTORY_KINDS as TRAJECTORY_KINDS
+from .scenario_spec import WALL_TEXTURES as WALL_TEXTURES
+from .scenario_spec import CameraPreset as CameraPreset
 from .scenario_spec import CameraSpec as CameraSpec
+from .scenario_spec import LightSpec as LightSpec
 from .scenario_spec import Material as Material
 from .scenario_spec import ObjectKind as ObjectKind
 from .scenario_spec import ObjectSpec as ObjectSpec
 from .scenario_spec import RobotSpec as RobotSpec
+from .scenario_spec import RoomSpec as RoomSpec
 from .scenario_spec import Scenario as Scenario
 from .scenario_spec import ScenarioError as ScenarioError
 from .scenario_spec import TableSpec as TableSpec
@@ -63,6 +74,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
 
 
 _MDE_MARKER = "# @MDE_DEFAULTS@"
+_PRESET_MARKER = "# @CAMERA_PRESETS@"
 _MDE_COMMENTS = {
     "scale_init": "raw units per 1/m",
     "log_scale_walk_std": "per-frame random walk of log(scale)",
@@ -92,14 +104,21 @@ def _mde_lines() -> str:
     return "\n".join(lines)
 
 
+def _preset_lines() -> str:
+    """One comment line per camera preset: name, size, focal length and what it stands for."""
+    return "\n".join(f"#   {name!r:<17} {p.width}x{p.height}, fx = fy = {p.fx:.2f}: {p.doc}"
+                     for name, p in CAMERA_PRESETS.items())
+
+
 def default_scenario_text() -> str:
     """The commented default scenario file, as ``--dump-scenario`` prints it.
 
-    Its ``[mde]`` section is filled from :class:`MdeErrorParams`' defaults, so it never drifts
-    from the error model's code.
+    Its ``[mde]`` section is filled from :class:`MdeErrorParams`' defaults and its list of camera
+    presets from :data:`CAMERA_PRESETS`, so neither drifts from the code.
     """
     lines = DEFAULT_SCENARIO_PATH.read_text(encoding="utf-8").splitlines()
-    out = [_mde_lines() if line.startswith(_MDE_MARKER) else line for line in lines]
+    fill = {_MDE_MARKER: _mde_lines, _PRESET_MARKER: _preset_lines}
+    out = [next((f() for m, f in fill.items() if line.startswith(m)), line) for line in lines]
     return "\n".join(out) + "\n"
 
 
@@ -107,7 +126,11 @@ def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int |
                    width: int | None = None, height: int | None = None) -> Scenario:
     """The scenario with frame count, seed or image size replaced.
 
-    A new size scales the intrinsics (same field of view) and the trajectory's pixel margin.
+    A new size scales both focal lengths by one factor, ``width / old width`` (``height / old
+    height`` when only the height is given), and keeps the principal point's offset from the
+    image centre in scaled pixels: the same lens, with the sensor cropped or extended where the
+    aspect ratio changes (pixels stay square). The trajectory's pixel margin scales too. From the
+    default camera (320x240, fx 201.67), ``--width 640 --height 480`` doubles everything.
     """
     out = scenario
     if frames is not None:
@@ -121,11 +144,13 @@ def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int |
     if width is not None or height is not None:
         c = out.camera
         w, h = width or c.width, height or c.height
-        sx, sy = w / c.width, h / c.height
+        k = w / c.width if width is not None else h / c.height
+        # offset of the principal point from the image centre, scaled; centre of the new image
+        cx = (c.cx - (c.width - 1) / 2) * k + (w - 1) / 2
+        cy = (c.cy - (c.height - 1) / 2) * k + (h - 1) / 2
         out = dataclasses.replace(out, camera=dataclasses.replace(
-            c, width=w, height=h, fx=c.fx * sx, fy=c.fy * sy,
-            cx=(c.cx + 0.5) * sx - 0.5, cy=(c.cy + 0.5) * sy - 0.5),
-            trajectory=dataclasses.replace(out.trajectory, margin_px=out.trajectory.margin_px * min(sx, sy)))
+            c, width=w, height=h, fx=c.fx * k, fy=c.fy * k, cx=cx, cy=cy),
+            trajectory=dataclasses.replace(out.trajectory, margin_px=out.trajectory.margin_px * k))
     return out
 
 

@@ -20,12 +20,19 @@ import numpy as np
 from .mde_sim import MdeErrorParams
 from .scenario_spec import (
     _SIZE_LEN,
+    CAMERA_PRESETS,
+    DEFAULT_CAMERA_PRESET,
+    FLOOR_TEXTURES,
     MATERIALS,
     OBJECT_KINDS,
+    ROOM_PARTS,
     TRAJECTORY_KINDS,
+    WALL_TEXTURES,
     CameraSpec,
+    LightSpec,
     ObjectSpec,
     RobotSpec,
+    RoomSpec,
     Scenario,
     ScenarioError,
     TableSpec,
@@ -107,14 +114,21 @@ class _Section:
             self.fail(key, f"must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
         return value
 
+    def flag(self, key: str, default: bool) -> bool:
+        self.used.add(key)
+        value = self.data.get(key, default)
+        if not isinstance(value, bool):
+            self.fail(key, f"must be true or false, got {value!r}")
+        return value
+
     def finish(self) -> None:
         unknown = sorted(set(self.data) - self.used)
         if unknown:
             self.fail(unknown[0], "unknown key")
 
 
-def _parse_camera(s: _Section) -> CameraSpec:
-    d = CameraSpec()
+def _parse_intrinsics(s: _Section, d: CameraSpec) -> tuple[int, int, float, float, float, float]:
+    """Explicit width/height and fx/fy/cx/cy or K (missing focal: the default's field of view)."""
     width = s.number("width", d.width, gt=0, integer=True)
     height = s.number("height", d.height, gt=0, integer=True)
     if "K" in s.data:
@@ -132,12 +146,28 @@ def _parse_camera(s: _Section) -> CameraSpec:
             s.fail("K", "focal lengths K[0][0], K[1][1] must be > 0")
         if K[0, 1] != 0 or np.any(K[2] != (0, 0, 1)) or K[1, 0] != 0:
             s.fail("K", "must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
-        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        return width, height, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    fx = s.number("fx", d.fx * width / d.width, gt=0)
+    fy = s.number("fy", fx, gt=0)
+    cx = s.number("cx", (width - 1) / 2)
+    cy = s.number("cy", (height - 1) / 2)
+    return width, height, fx, fy, cx, cy
+
+
+_INTRINSIC_KEYS = ("width", "height", "K", "fx", "fy", "cx", "cy")
+
+
+def _parse_camera(s: _Section) -> CameraSpec:
+    d = CameraSpec()
+    given = [k for k in _INTRINSIC_KEYS if k in s.data]
+    if "preset" in s.data or not given:  # no intrinsics at all: the default preset
+        name = s.string("preset", DEFAULT_CAMERA_PRESET, tuple(CAMERA_PRESETS))
+        if given:
+            s.fail(given[0], "give either preset or width/height/fx/fy/cx/cy (or K), not both")
+        p = CAMERA_PRESETS[name]
+        width, height, fx, fy, cx, cy = p.width, p.height, p.fx, p.fx, p.cx, p.cy
     else:
-        fx = s.number("fx", d.fx * width / d.width, gt=0)
-        fy = s.number("fy", fx, gt=0)
-        cx = s.number("cx", (width - 1) / 2)
-        cy = s.number("cy", (height - 1) / 2)
+        width, height, fx, fy, cx, cy = _parse_intrinsics(s, d)
     eye = s.vector("eye", d.eye, 3)
     target = s.vector("target", d.target, 3)
     up = s.vector("up", d.up, 3)
@@ -165,10 +195,63 @@ def _parse_table(s: _Section) -> TableSpec:
     return spec
 
 
+def _parse_room(s: _Section, table: TableSpec, camera: CameraSpec) -> RoomSpec:
+    """The room; its box must hold the table and the camera (errors name the wall's key)."""
+    d = RoomSpec()
+    spec = RoomSpec(
+        enabled=s.flag("enabled", d.enabled),
+        floor_z=s.number("floor_z", d.floor_z),
+        ceiling_z=s.number("ceiling_z", d.ceiling_z),
+        back_wall_x=s.number("back_wall_x", d.back_wall_x),
+        front_wall_x=s.number("front_wall_x", d.front_wall_x),
+        side_walls_y=s.vector("side_walls_y", d.side_walls_y, 2),  # type: ignore[arg-type]
+        floor_texture=s.string("floor_texture", d.floor_texture, FLOOR_TEXTURES),  # type: ignore[arg-type]
+        floor_texture_scale_m=s.number("floor_texture_scale_m", d.floor_texture_scale_m, gt=0),
+        floor_color=s.vector("floor_color", d.floor_color, 3, ge=0, le=1),  # type: ignore[arg-type]
+        floor_color2=s.vector("floor_color2", d.floor_color2, 3, ge=0, le=1),  # type: ignore[arg-type]
+        wall_texture=s.string("wall_texture", d.wall_texture, WALL_TEXTURES),  # type: ignore[arg-type]
+        wall_color=s.vector("wall_color", d.wall_color, 3, ge=0, le=1),  # type: ignore[arg-type]
+        table_legs=s.flag("table_legs", d.table_legs),
+    )
+    s.finish()
+    if not spec.enabled:
+        return spec
+    underside = table.top_z - table.size[2]
+    tx = (table.center_xy[0] - 0.5 * table.size[0], table.center_xy[0] + 0.5 * table.size[0])
+    ty = (table.center_xy[1] - 0.5 * table.size[1], table.center_xy[1] + 0.5 * table.size[1])
+    ex, ey, ez = camera.eye
+    if not spec.floor_z < underside:
+        s.fail("floor_z", f"must be below the table's underside (z = {underside:g})")
+    if not spec.ceiling_z > max(ez, table.top_z):
+        s.fail("ceiling_z", f"must be above the camera and the table (z > {max(ez, table.top_z):g})")
+    if not spec.back_wall_x < min(tx[0], ex):
+        s.fail("back_wall_x", f"must lie behind the table and the camera (x < {min(tx[0], ex):g})")
+    if not spec.front_wall_x > max(tx[1], ex):
+        s.fail("front_wall_x", f"must lie beyond the table and the camera (x > {max(tx[1], ex):g})")
+    lo, hi = spec.side_walls_y
+    if not (lo < min(ty[0], ey) and hi > max(ty[1], ey)):
+        s.fail("side_walls_y", f"must be [right, left] with right < {min(ty[0], ey):g} and left > "
+                               f"{max(ty[1], ey):g} (the table and the camera inside)")
+    return spec
+
+
+def _parse_light(s: _Section) -> LightSpec:
+    d = LightSpec()
+    spec = LightSpec(
+        position=s.vector("position", d.position, 3),  # type: ignore[arg-type]
+        ambient=s.number("ambient", d.ambient, ge=0, le=0.95),
+    )
+    s.finish()
+    return spec
+
+
+_RESERVED_NAMES = ("background", "table", *ROOM_PARTS)
+
+
 def _parse_object(s: _Section) -> ObjectSpec:
     name = s.string("name", None)
-    if not name or name in ("background", "table"):
-        s.fail("name", f"must be a non-empty name other than 'background' and 'table', got {name!r}")
+    if not name or name in _RESERVED_NAMES:
+        s.fail("name", f"must be a non-empty name other than {', '.join(map(repr, _RESERVED_NAMES))}, got {name!r}")
     kind = s.string("kind", None, OBJECT_KINDS)
     size = s.vector("size", None, _SIZE_LEN[kind], gt=0)
     if kind == "cup" and size[2] >= size[0]:
@@ -237,6 +320,8 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
     root = _Section(data, "", source)
     camera = _parse_camera(root.sub("camera"))
     table = _parse_table(root.sub("table"))
+    room = _parse_room(root.sub("room"), table, camera)
+    light = _parse_light(root.sub("light"))
     root.used.add("objects")
     raw_objects = data.get("objects", [])
     if not isinstance(raw_objects, list):
@@ -260,7 +345,8 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
                 root.fail(f"trajectory.{key}", f"no object named {getattr(trajectory, key)!r}")
     mde = _parse_mde(root.sub("mde"))
     scenario = Scenario(
-        camera=camera, table=table, objects=objects, robot=robot, trajectory=trajectory, mde=mde,
+        camera=camera, table=table, room=room, light=light, objects=objects, robot=robot,
+        trajectory=trajectory, mde=mde,
         frames=root.number("frames", Scenario.frames, gt=0, integer=True),
         fps=root.number("fps", Scenario.fps, gt=0),
         seed=root.number("seed", Scenario.seed, ge=0, integer=True),

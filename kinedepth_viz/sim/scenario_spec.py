@@ -1,9 +1,10 @@
 """Scenario data: the frozen dataclasses one scenario file is parsed into.
 
-:class:`Scenario` holds the camera, the table, the objects, the robot, the trajectory and the
-simulated monocular-depth error parameters; :func:`pose_matrix` turns an object's position and
-roll-pitch-yaw into a transform. Reading them from TOML is ``scenario_parse.py``; the public face
-(loading files, the default scenario, overrides) is ``scenario.py``, which re-exports all of this.
+:class:`Scenario` holds the camera (and its named presets), the table, the room around it, the
+light, the objects, the robot, the trajectory and the simulated monocular-depth error parameters;
+:func:`pose_matrix` turns an object's position and roll-pitch-yaw into a transform. Reading them
+from TOML is ``scenario_parse.py``; the public face (loading files, the default scenario,
+overrides) is ``scenario.py``, which re-exports all of this.
 """
 
 from __future__ import annotations
@@ -21,9 +22,15 @@ from .mde_sim import MdeErrorParams
 ObjectKind = Literal["box", "cylinder", "cup", "sphere"]
 Material = Literal["diffuse", "reflective", "transparent"]
 TrajectoryKind = Literal["random", "pick_place"]
+FloorTexture = Literal["tiles", "wood", "plain"]
+WallTexture = Literal["paint", "plain"]
 OBJECT_KINDS = ("box", "cylinder", "cup", "sphere")
 MATERIALS = ("diffuse", "reflective", "transparent")
 TRAJECTORY_KINDS = ("random", "pick_place")
+FLOOR_TEXTURES = ("tiles", "wood", "plain")
+WALL_TEXTURES = ("paint", "plain")
+ROOM_PARTS = ("floor", "ceiling", "wall_back", "wall_front", "wall_left", "wall_right", "table_legs")
+"""Segmentation labels of the room's parts (reserved: no object may take these names)."""
 _SIZE_LEN = {"box": 3, "cylinder": 2, "cup": 3, "sphere": 1}
 _SIZE_DOC = {
     "box": "[x, y, z] edge lengths",
@@ -41,27 +48,76 @@ Vec3 = tuple[float, float, float]
 
 
 @dataclasses.dataclass(frozen=True)
-class CameraSpec:
-    """The fixed pinhole camera (OpenCV conventions), placed with a look-at pose."""
+class CameraPreset:
+    """A named image size and pinhole intrinsics (``[camera] preset``); sources in docs/simulator.md."""
 
-    width: int = 320
+    width: int
     """Image width in pixels."""
-    height: int = 240
+    height: int
     """Image height in pixels."""
-    fx: float = 260.0
+    fx: float
+    """Focal length along u, pixels (fy = fx: square pixels)."""
+    doc: str
+    """One line: which camera and mode it stands for."""
+
+    @property
+    def cx(self) -> float:
+        """Principal point u: the image centre (pixel centres at integers)."""
+        return (self.width - 1) / 2
+
+    @property
+    def cy(self) -> float:
+        """Principal point v: the image centre."""
+        return (self.height - 1) / 2
+
+
+# Azure Kinect colour camera at 1280x720: fx = fy ~ 605 px (factory calibrations; the 1920x1080
+# mode's ~919 px scaled by 2/3 gives ~613). The default is that camera at a third of the size
+# (426.7x240, fx 201.7), cropped to 4:3 around the centre: 77 x 62 degrees, about where the colour
+# image and the NFOV depth camera (75 x 65 degrees) overlap, i.e. where a colour pixel has GT depth.
+CAMERA_PRESETS: dict[str, CameraPreset] = {
+    "kinect_320x240": CameraPreset(320, 240, 605.0 / 3, "Azure Kinect colour 720p at 1/3 scale, "
+                                   "4:3 centre crop (77 x 62 deg): the default, fast"),
+    "kinect_720p": CameraPreset(1280, 720, 605.0, "Azure Kinect colour camera, 1280x720 mode (93 x 62 deg)"),
+    "kinect_nfov": CameraPreset(640, 576, 504.0, "Azure Kinect depth camera, NFOV unbinned 640x576 "
+                                "(65 x 60 deg as a distortion-free pinhole)"),
+}
+DEFAULT_CAMERA_PRESET = "kinect_320x240"
+_DP = CAMERA_PRESETS[DEFAULT_CAMERA_PRESET]
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraSpec:
+    """The fixed pinhole camera (OpenCV conventions), placed with a look-at pose.
+
+    The defaults are the ``kinect_320x240`` preset, placed as in the paper's setup: an Azure
+    Kinect facing the Franka across the table, 1.5 m from the robot base.
+    """
+
+    width: int = _DP.width
+    """Image width in pixels."""
+    height: int = _DP.height
+    """Image height in pixels."""
+    fx: float = _DP.fx
     """Focal length in pixels along u."""
-    fy: float = 260.0
+    fy: float = _DP.fx
     """Focal length in pixels along v."""
-    cx: float = 159.5
+    cx: float = _DP.cx
     """Principal point u in pixels (pixel centres at integers)."""
-    cy: float = 119.5
+    cy: float = _DP.cy
     """Principal point v in pixels."""
-    eye: Vec3 = (1.5, 0.6, 1.0)
+    eye: Vec3 = (1.4, 0.2, 0.5)
     """Optical centre in the robot base frame, metres."""
-    target: Vec3 = (0.35, 0.0, 0.3)
+    target: Vec3 = (0.3, 0.0, 0.3)
     """Point the optical axis passes through, base frame, metres."""
     up: Vec3 = (0.0, 0.0, 1.0)
     """Base-frame direction that appears "up" in the image."""
+
+    @staticmethod
+    def from_preset(name: str, **pose: Vec3) -> CameraSpec:
+        """The spec of preset ``name`` (a key of :data:`CAMERA_PRESETS`) with an optional pose."""
+        p = CAMERA_PRESETS[name]
+        return CameraSpec(width=p.width, height=p.height, fx=p.fx, fy=p.fx, cx=p.cx, cy=p.cy, **pose)
 
     def to_camera(self) -> PinholeCamera:
         """The :class:`PinholeCamera` of this spec."""
@@ -81,19 +137,66 @@ class TableSpec:
     """Centre of the top face in the base frame, metres."""
     top_z: float = 0.0
     """Height of the top face (the Panda's base stands at z = 0)."""
-    texture: Literal["checker", "wood"] = "checker"
-    """Procedural texture computed from the hit point, so optical flow has features to track."""
-    texture_scale_m: float = 0.05
-    """Checker square edge, or wood grain period, in metres."""
-    color: Vec3 = (0.62, 0.47, 0.32)
-    """Base colour, sRGB in [0, 1]."""
-    color2: Vec3 = (0.42, 0.30, 0.20)
-    """Second colour of the texture."""
+    texture: Literal["checker", "wood"] = "wood"
+    """Procedural texture computed from the hit point (``textures.py``): "wood" (planks of flat-sawn
+    boards: growth rings, fibres, per-plank tint) or "checker"; both give optical flow features."""
+    texture_scale_m: float = 0.14
+    """Wood: plank width (rings and fibres scale with it); checker: square edge; metres."""
+    color: Vec3 = (0.70, 0.52, 0.34)
+    """Base colour (wood: early wood), sRGB in [0, 1]."""
+    color2: Vec3 = (0.50, 0.34, 0.20)
+    """Second colour of the texture (wood: late wood, the darker rings)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RoomSpec:
+    """The room around the table: floor, four walls and a ceiling, an axis-aligned box of the base frame.
+
+    It exists so that every camera pixel sees a surface (no void behind the table), as a real
+    camera does. Table legs stand on the floor under the table's corners.
+    """
+
+    enabled: bool = True
+    """False: no room (the table floats in a grey void, as before the room existed)."""
+    floor_z: float = -0.75
+    """Height of the floor (a 0.75 m table); below the table's underside."""
+    ceiling_z: float = 1.95
+    """Height of the ceiling (2.7 m room height)."""
+    back_wall_x: float = -1.0
+    """x of the wall behind the robot (the camera faces it), metres."""
+    front_wall_x: float = 2.6
+    """x of the wall behind the camera, metres."""
+    side_walls_y: tuple[float, float] = (-1.8, 1.8)
+    """y of the right and left walls (as seen by the default camera), metres."""
+    floor_texture: FloorTexture = "tiles"
+    """"tiles" (square tiles with grout lines), "wood" (planks) or "plain"."""
+    floor_texture_scale_m: float = 0.30
+    """Tile edge or plank width, metres."""
+    floor_color: Vec3 = (0.70, 0.68, 0.64)
+    """Tile (or early-wood) colour, sRGB in [0, 1]."""
+    floor_color2: Vec3 = (0.46, 0.45, 0.43)
+    """Grout (or late-wood) colour, sRGB in [0, 1]."""
+    wall_texture: WallTexture = "paint"
+    """"paint" (low-contrast roller texture and a skirting board) or "plain"."""
+    wall_color: Vec3 = (0.84, 0.82, 0.76)
+    """Wall paint colour, sRGB in [0, 1] (the ceiling is a lighter shade of it)."""
+    table_legs: bool = True
+    """Four legs from the floor to the table's corners."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LightSpec:
+    """The key light (a lamp, inverse-square falloff) plus an ambient term; no shadows."""
+
+    position: Vec3 = (0.9, 0.5, 1.9)
+    """Lamp position in the base frame, metres: under the ceiling, above the table, camera side."""
+    ambient: float = 0.3
+    """Ambient (and camera-side fill) fraction of the shading, in [0, 1)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class ObjectSpec:
-    """One rigid object on the table, built from a trimesh primitive."""
+    """One rigid object (on the table, or clutter in the room), built from a trimesh primitive."""
 
     name: str
     """Unique name; also its segmentation label."""
@@ -156,6 +259,8 @@ class Scenario:
 
     camera: CameraSpec = CameraSpec()
     table: TableSpec = TableSpec()
+    room: RoomSpec = RoomSpec()
+    light: LightSpec = LightSpec()
     objects: tuple[ObjectSpec, ...] = ()
     robot: RobotSpec = RobotSpec()
     trajectory: TrajectorySpec = TrajectorySpec()

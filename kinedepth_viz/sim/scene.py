@@ -1,10 +1,20 @@
-"""The simulated workspace: the robot on a table with a cup, a marker and clutter.
+"""The simulated workspace: the robot on a table in a room, with a cup, a marker and clutter.
 
 Builds a :class:`~kinedepth_viz.robot.raycast.MeshScene` (exact embree ray casting) from a
 :class:`~kinedepth_viz.sim.scenario.Scenario`: one part per robot link (posed by FK), the table
 (a box whose top face is z = ``table.top_z``) and one part per object, made from trimesh
 primitives (box, cylinder, sphere; a cup is an annulus with a bottom disc). Segmentation ids:
-robot links ``1..`` (``raycast.robot_seg_ids``), then the table, then the objects in file order.
+robot links ``1..`` (``raycast.robot_seg_ids``), then the table, then the room's parts, then the
+objects in file order.
+
+The room (``room.py``: floor, walls, ceiling, table legs) is a second, static scene: nothing in it
+moves and the camera is fixed, so it is cast once per camera and each frame's hits are merged
+with it, pixel by pixel, keeping the nearer surface (:meth:`SimScene.render_hits`). That is the
+same first hit a single scene would give, without re-building and re-casting the room each frame.
+
+Before anything is rendered the scene checks that the camera sees the robot (some link origin of
+the home pose projects into the image), and otherwise raises a one-line
+:class:`~kinedepth_viz.sim.scenario.ScenarioError` naming ``camera.target``.
 
 See-through objects (material "transparent" or "reflective") need the depth *behind* them for
 the simulated MDE, which reports what lies behind glass and mirrors. A second scene without them
@@ -19,8 +29,9 @@ import trimesh
 
 from ..core.camera import PinholeCamera
 from ..robot.model import RobotModel
-from ..robot.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
-from .scenario import ObjectSpec, Scenario
+from ..robot.raycast import MeshScene, RayHits, add_robot, robot_seg_ids, update_robot
+from .room import room_parts
+from .scenario import ObjectSpec, Scenario, ScenarioError
 
 # Panda-like palette for meshes without colours (the collision meshes): white links, light grey
 # alternating so neighbouring links stay distinct, dark fingers.
@@ -51,6 +62,25 @@ def table_mesh(scenario: Scenario) -> tuple[trimesh.Trimesh, np.ndarray]:
     T = np.eye(4)
     T[:3, 3] = [t.center_xy[0], t.center_xy[1], t.top_z - 0.5 * t.size[2]]
     return trimesh.creation.box(extents=t.size), T
+
+
+def check_camera_sees_robot(scenario: Scenario, robot: RobotModel, camera: PinholeCamera) -> None:
+    """Raise :class:`ScenarioError` if no link origin of the robot's home pose lies in the image.
+
+    A cheap guard against a camera pointed away from the robot: without it the trajectory sampler
+    would search at length for a hand that can never be in view.
+    """
+    T = robot.fk(robot.home_q)
+    p = np.stack([T[name][:3, 3] for name in robot.link_names])
+    uv, z = camera.project(p)
+    if np.any(camera.in_image(uv) & (z > 0.05)):
+        return
+    source = scenario.source_path.name if scenario.source_path is not None else "scenario"
+    c = scenario.camera
+    raise ScenarioError(
+        f"{source}: camera.target: the camera sees no robot (no link of its home pose projects into the "
+        f"{c.width}x{c.height} image from eye {list(c.eye)} towards {list(c.target)}): point it at the robot"
+    )
 
 
 def _palette_color(link: str, index: int) -> np.ndarray:
@@ -104,10 +134,15 @@ class SimScene:
         scenario: the scenario it was built from.
         robot: the robot model (meshes of ``scenario.robot.mesh_kind``).
         camera: the scenario's fixed camera.
-        mesh_scene: the full scene (what the camera sees).
-        seg_labels: segmentation id -> name ("background" = 0, link names, "table", objects).
-        materials: part name -> material ("diffuse" for robot links and table).
+        mesh_scene: the robot, the table and the objects (what moves, and what it can occlude).
+        room_scene: the room's static parts alone (None without a room); see :meth:`render_hits`.
+        seg_labels: segmentation id -> name ("background" = 0, link names, "table", room parts, objects).
+        materials: part name -> material ("diffuse" for robot links, table and room).
         table_seg_id: segmentation id of the table.
+        room_seg_ids: room part name -> segmentation id (empty without a room).
+
+    Raises:
+        ScenarioError: the camera sees no robot (:func:`check_camera_sees_robot`).
     """
 
     def __init__(self, scenario: Scenario, robot: RobotModel | None = None) -> None:
@@ -121,6 +156,7 @@ class SimScene:
             robot = RobotModel.load(urdf, mesh_kind=scenario.robot.mesh_kind)
         self.robot = robot
         self.camera: PinholeCamera = scenario.camera.to_camera()
+        check_camera_sees_robot(scenario, robot, self.camera)
         self.q = robot.home_q
         self.mesh_scene = MeshScene()
         ids = robot_seg_ids(robot)
@@ -131,11 +167,23 @@ class SimScene:
         self.materials: dict[str, str] = {link: "diffuse" for link in ids}
         next_id = max(ids.values(), default=0) + 1
         table, T_table = table_mesh(scenario)
+        self._table = (table, T_table)
         self.table_seg_id = next_id
         self.mesh_scene.add("table", table, seg_id=next_id, T_base_part=T_table,
                             color=np.round(np.asarray(scenario.table.color) * 255).astype(np.uint8))
         self.seg_labels[next_id] = "table"
         self.materials["table"] = "diffuse"
+        self._room = room_parts(scenario)
+        self.room_seg_ids: dict[str, int] = {}
+        self.room_scene: MeshScene | None = MeshScene() if self._room else None
+        for part in self._room:
+            next_id += 1
+            self.room_scene.add(part.name, part.mesh, seg_id=next_id, T_base_part=np.eye(4),
+                                color=np.round(np.asarray(part.color) * 255).astype(np.uint8))
+            self.seg_labels[next_id] = part.name
+            self.materials[part.name] = "diffuse"
+            self.room_seg_ids[part.name] = next_id
+        self._room_hits: RayHits | None = None
         self.object_seg_ids: dict[str, int] = {}
         for obj in scenario.objects:
             next_id += 1
@@ -149,6 +197,44 @@ class SimScene:
         self.behind_scene: MeshScene | None = None
         if len(self.see_through_ids):
             self._build_behind_scene(table, T_table)
+
+    def render_hits(self) -> RayHits:
+        """What every pixel of the camera sees now: the posed scene's hits merged with the room's.
+
+        The room's hits are cast once (the room and the camera are static); a pixel takes the
+        room's surface where it is nearer than the scene's (or the scene has none there).
+        """
+        hits = self.mesh_scene.render(self.camera)
+        if self.room_scene is None:
+            return hits
+        if self._room_hits is None:
+            self._room_hits = self.room_scene.render(self.camera)
+        room = self._room_hits
+        nearer = room.depth_m < hits.depth_m
+        pick = nearer[..., None]
+        offset = len(hits.part_names)
+        return RayHits(
+            depth_m=np.where(nearer, room.depth_m, hits.depth_m),
+            seg=np.where(nearer, room.seg, hits.seg),
+            normal_base=np.where(pick, room.normal_base, hits.normal_base),
+            point_base=np.where(pick, room.point_base, hits.point_base),
+            part_index=np.where(nearer, room.part_index + offset, hits.part_index),
+            part_names=hits.part_names + room.part_names,
+            color=np.where(pick, room.color, hits.color),
+            uv_px=hits.uv_px,
+        )
+
+    def textured_scene(self) -> MeshScene:
+        """The table and the room's parts alone: the static parts with procedural textures.
+
+        Whenever a frame's pixel shows one of them, it is also the first of them along that
+        pixel's ray, so one render of this scene gives every frame's texture lookups.
+        """
+        scene = MeshScene()
+        scene.add("table", self._table[0], seg_id=self.table_seg_id, T_base_part=self._table[1])
+        for part in self._room:
+            scene.add(part.name, part.mesh, seg_id=self.room_seg_ids[part.name], T_base_part=np.eye(4))
+        return scene
 
     def _build_behind_scene(self, table: trimesh.Trimesh, T_table: np.ndarray) -> None:
         robot = self.robot
@@ -179,7 +265,8 @@ class SimScene:
         """What the rays through ``uv_px`` (N, 2) hit once see-through objects are removed.
 
         Returns:
-            depth_m (N,), seg (N,) int32, point_base (N, 3), as :meth:`MeshScene.cast`.
+            depth_m (N,), seg (N,) int32, point_base (N, 3), as :meth:`MeshScene.cast` (the room
+            included: the nearer of the scene's and the room's hits).
         """
         if self.behind_scene is None:
             raise RuntimeError("the scene has no transparent or reflective objects")
@@ -189,4 +276,10 @@ class SimScene:
                      if k in self.behind_scene.names}
             self.behind_scene.set_poses(poses)
             self._behind_dirty = False
-        return self.behind_scene.cast(self.camera, uv_px)
+        depth, seg, point = self.behind_scene.cast(self.camera, uv_px)
+        if self.room_scene is not None:
+            d_room, s_room, p_room = self.room_scene.cast(self.camera, uv_px)
+            nearer = d_room < depth
+            depth, seg = np.where(nearer, d_room, depth), np.where(nearer, s_room, seg)
+            point = np.where(nearer[:, None], p_room, point)
+        return depth, seg, point
