@@ -154,6 +154,9 @@ def _parse_intrinsics(s: _Section, d: CameraSpec) -> tuple[int, int, float, floa
     return width, height, fx, fy, cx, cy
 
 
+MAX_ROOM_REACH_M = 6.5
+"""Largest camera-to-corner distance of a room (recordings store depth in 0.1 mm units, <= 6.5535 m)."""
+
 _INTRINSIC_KEYS = ("width", "height", "K", "fx", "fy", "cx", "cy")
 
 
@@ -232,6 +235,15 @@ def _parse_room(s: _Section, table: TableSpec, camera: CameraSpec) -> RoomSpec:
     if not (lo < min(ty[0], ey) and hi > max(ty[1], ey)):
         s.fail("side_walls_y", f"must be [right, left] with right < {min(ty[0], ey):g} and left > "
                                f"{max(ty[1], ey):g} (the table and the camera inside)")
+    # the farthest corner bounds every depth the camera can see; recordings store up to 6.5535 m
+    reach = {"back_wall_x": ex - spec.back_wall_x, "front_wall_x": spec.front_wall_x - ex,
+             "side_walls_y": max(ey - lo, hi - ey), "floor_z": ez - spec.floor_z, "ceiling_z": spec.ceiling_z - ez}
+    far = math.sqrt(max(reach["back_wall_x"], reach["front_wall_x"]) ** 2 + reach["side_walls_y"] ** 2
+                    + max(reach["floor_z"], reach["ceiling_z"]) ** 2)
+    if far > MAX_ROOM_REACH_M:
+        key = max(reach, key=reach.__getitem__)
+        s.fail(key, f"the room's farthest corner is {far:.2f} m from the camera; ground-truth depth is "
+                    f"stored up to {MAX_ROOM_REACH_M:g} m (0.1 mm units): bring the walls closer")
     return spec
 
 
