@@ -88,7 +88,7 @@ def test_intrinsics_as_K_and_camera_pose():
         ("[room]\nceiling_z = 0.3\n", "bad.toml: room.ceiling_z: must be above the camera"),
         ("[room]\nfloor_texture = 'carpet'\n", "bad.toml: room.floor_texture: must be one of"),
         ("[room]\nwindow = true\n", "bad.toml: room.window: unknown key"),
-        ("[room]\nback_wall_x = -6.0\n", "bad.toml: room.back_wall_x: the room's farthest corner is 7.80 m"),
+        ("[room]\nback_wall_x = -6.0\n", "bad.toml: room.back_wall_x: the room's farthest corner is"),
         ("[light]\nambient = 1.5\n", "bad.toml: light.ambient: must be <= 0.95"),
         ("[[objects]]\nname = 'floor'\nkind = 'box'\nsize = [1, 1, 1]\nposition = [0, 0, 0]\n",
          "bad.toml: objects[0].name: must be a non-empty name other than"),

@@ -91,7 +91,7 @@ class CameraSpec:
     """The fixed pinhole camera (OpenCV conventions), placed with a look-at pose.
 
     The defaults are the ``kinect_320x240`` preset, placed as in the paper's setup: an Azure
-    Kinect facing the Franka across the table, 1.5 m from the robot base.
+    Kinect facing the Franka across the table, 1.49 m from the robot base, 0.7 m above the table.
     """
 
     width: int = _DP.width
@@ -106,7 +106,7 @@ class CameraSpec:
     """Principal point u in pixels (pixel centres at integers)."""
     cy: float = _DP.cy
     """Principal point v in pixels."""
-    eye: Vec3 = (1.4, 0.2, 0.5)
+    eye: Vec3 = (1.3, 0.2, 0.7)
     """Optical centre in the robot base frame, metres."""
     target: Vec3 = (0.3, 0.0, 0.3)
     """Point the optical axis passes through, base frame, metres."""
