@@ -290,3 +290,28 @@ def test_camera_that_sees_no_robot_is_refused_before_rendering(robot):
     away = parse_scenario("[camera]\neye = [1.4, 0.2, 0.5]\ntarget = [3.0, 1.0, 0.5]\n")
     with pytest.raises(ScenarioError, match=r"camera\.target: the camera sees no robot"):
         SimScene(away, robot)
+
+
+def test_room_merged_by_depth_equals_one_scene_with_everything(small_room_frames, robot):
+    """The static room is cast once and merged per pixel; casting one scene that holds it all agrees."""
+    from kinedepth_viz.robot.raycast import MeshScene, add_robot
+    from kinedepth_viz.sim.room import room_parts
+    from kinedepth_viz.sim.scene import table_mesh
+
+    sim, _ = small_room_frames
+    scene = sim.scene
+    q = sim.trajectory.q[5]
+    scene.set_state(q)
+    merged = scene.render_hits()
+    one = MeshScene()
+    add_robot(one, robot, q)
+    table, T_table = table_mesh(sim.scenario)
+    one.add("table", table, seg_id=scene.table_seg_id, T_base_part=T_table)
+    for part in room_parts(sim.scenario):
+        one.add(part.name, part.mesh, seg_id=scene.room_seg_ids[part.name])
+    for obj in sim.scenario.objects:
+        one.add(obj.name, object_mesh(obj), seg_id=scene.object_seg_ids[obj.name], T_base_part=obj.T_base_object())
+    full = one.render(sim.camera)
+    np.testing.assert_array_equal(merged.seg, full.seg)
+    np.testing.assert_array_equal(merged.depth_m, full.depth_m)
+    np.testing.assert_array_equal(merged.normal_base, full.normal_base)

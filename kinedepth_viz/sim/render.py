@@ -75,7 +75,7 @@ class Renderer:
         self._is_textured[list(self._textured)] = True
         env = scene.scenario.room.wall_color if scene.room_seg_ids else _BACKGROUND_TOP
         self._env_up = np.asarray(env, dtype=np.float32) ** 2.2  # what mirrors show above the horizon
-        self._static: tuple[np.ndarray, np.ndarray] | None = None
+        self._static: tuple[tuple, np.ndarray, np.ndarray] | None = None  # (camera key, seg, albedo)
 
     def _albedo_at(self, seg: np.ndarray, point: np.ndarray, albedo: np.ndarray) -> np.ndarray:
         """Replace the colours (N, 3) of textured parts by their procedural albedo at ``point`` (N, 3)."""
@@ -92,15 +92,16 @@ class Renderer:
         alone (``SimScene.textured_scene``), rendered once, answers every frame; a pixel whose part
         differs from that image's (a tie at an edge) is computed directly.
         """
-        if self._static is None:
-            cam = self.scene.camera
+        cam = self.scene.camera
+        key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
+        if self._static is None or self._static[0] != key:
             hits = self.scene.textured_scene().render(cam)
             s_seg = hits.seg.ravel()
             s_alb = np.zeros((len(s_seg), 3), dtype=np.float32)
             ok = s_seg > 0
             s_alb[ok] = self._albedo_at(s_seg[ok], hits.point_base.reshape(-1, 3)[ok], s_alb[ok])
-            self._static = (s_seg, s_alb)
-        s_seg, s_alb = self._static
+            self._static = (key, s_seg, s_alb)
+        _, s_seg, s_alb = self._static
         tex = self._is_textured[seg]
         cached = tex & (s_seg[pixel] == seg)
         albedo[cached] = s_alb[pixel[cached]]

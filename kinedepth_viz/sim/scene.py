@@ -183,7 +183,7 @@ class SimScene:
             self.seg_labels[next_id] = part.name
             self.materials[part.name] = "diffuse"
             self.room_seg_ids[part.name] = next_id
-        self._room_hits: RayHits | None = None
+        self._room_hits: tuple[tuple, RayHits] | None = None  # (camera key, hits)
         self.object_seg_ids: dict[str, int] = {}
         for obj in scenario.objects:
             next_id += 1
@@ -207,9 +207,11 @@ class SimScene:
         hits = self.mesh_scene.render(self.camera)
         if self.room_scene is None:
             return hits
-        if self._room_hits is None:
-            self._room_hits = self.room_scene.render(self.camera)
-        room = self._room_hits
+        cam = self.camera
+        key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
+        if self._room_hits is None or self._room_hits[0] != key:
+            self._room_hits = (key, self.room_scene.render(cam))
+        room = self._room_hits[1]
         nearer = room.depth_m < hits.depth_m
         pick = nearer[..., None]
         offset = len(hits.part_names)
