@@ -21,6 +21,7 @@ from .scene import SimScene
 
 _BACKGROUND_TOP = np.array([0.55, 0.60, 0.68])
 _BACKGROUND_BOTTOM = np.array([0.78, 0.79, 0.80])
+_SRGB_TO_LINEAR = ((np.arange(256) / 255.0) ** 2.2).astype(np.float32)  # uint8 sRGB -> linear
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +76,7 @@ class Renderer:
         self._is_textured[list(self._textured)] = True
         env = scene.scenario.room.wall_color if scene.room_seg_ids else _BACKGROUND_TOP
         self._env_up = np.asarray(env, dtype=np.float32) ** 2.2  # what mirrors show above the horizon
-        self._static: tuple[tuple, np.ndarray, np.ndarray] | None = None  # (camera key, seg, albedo)
+        self._static: tuple | None = None  # (camera key, seg, albedo, shaded colour)
 
     def _albedo_at(self, seg: np.ndarray, point: np.ndarray, albedo: np.ndarray) -> np.ndarray:
         """Replace the colours (N, 3) of textured parts by their procedural albedo at ``point`` (N, 3)."""
@@ -85,23 +86,32 @@ class Renderer:
                 albedo[sel] = surface_albedo(name, point[sel].astype(np.float64), self.scene.scenario)
         return albedo
 
-    def _albedo(self, pixel: np.ndarray, seg: np.ndarray, point: np.ndarray, albedo: np.ndarray) -> np.ndarray:
-        """Textured albedo at flat pixel indices ``pixel`` (N,), showing ``seg`` (N,) at ``point`` (N, 3).
+    def _static_image(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Seg (P,), linear albedo (P, 3) and shaded colour (P, 3) per pixel of the textured parts alone.
 
-        The camera and the textured parts never move, so the albedo image of the textured parts
-        alone (``SimScene.textured_scene``), rendered once, answers every frame; a pixel whose part
-        differs from that image's (a tie at an edge) is computed directly.
+        The camera, the lamp and the textured parts (table, room) never move, and a pixel that shows
+        one of them in a frame shows the first of them along its ray, so this image, rendered once
+        per camera (``SimScene.textured_scene``), answers every frame; no shadows are cast, so their
+        shading is static too.
         """
         cam = self.scene.camera
         key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
         if self._static is None or self._static[0] != key:
             hits = self.scene.textured_scene().render(cam)
             s_seg = hits.seg.ravel()
+            ok = np.flatnonzero(s_seg > 0)
             s_alb = np.zeros((len(s_seg), 3), dtype=np.float32)
-            ok = s_seg > 0
-            s_alb[ok] = self._albedo_at(s_seg[ok], hits.point_base.reshape(-1, 3)[ok], s_alb[ok])
-            self._static = (key, s_seg, s_alb)
-        _, s_seg, s_alb = self._static
+            s_col = np.zeros((len(s_seg), 3), dtype=np.float32)
+            point = hits.point_base.reshape(-1, 3)[ok]
+            s_alb[ok] = self._albedo_at(s_seg[ok], point, s_alb[ok])
+            s_col[ok] = s_alb[ok] * self._shade(hits.normal_base.reshape(-1, 3)[ok], self._to_cam(point), point)[:, None]
+            self._static = (key, s_seg, s_alb, s_col)
+        return self._static[1:]
+
+    def _albedo(self, pixel: np.ndarray, seg: np.ndarray, point: np.ndarray, albedo: np.ndarray) -> np.ndarray:
+        """Textured albedo at flat pixel indices ``pixel`` (N,), showing ``seg`` (N,) at ``point`` (N, 3):
+        from :meth:`_static_image`, or computed where the pixel's part differs from it (an edge tie)."""
+        s_seg, s_alb, _ = self._static_image()
         tex = self._is_textured[seg]
         cached = tex & (s_seg[pixel] == seg)
         albedo[cached] = s_alb[pixel[cached]]
@@ -110,31 +120,41 @@ class Renderer:
             albedo[miss] = self._albedo_at(seg[miss], point[miss], albedo[miss])
         return albedo
 
+    def _to_cam(self, point: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 unit directions from points to the camera centre."""
+        v = (self.scene.camera.position_base[None, :] - point).astype(np.float32)
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
     def render(self, q: np.ndarray, object_poses: dict[str, np.ndarray] | None = None) -> RenderedFrame:
         """Pose the scene at ``q`` (and objects) and render RGB, depth and segmentation."""
-        scene, cam = self.scene, self.scene.camera
+        scene = self.scene
         scene.set_state(q, object_poses)
         hits = scene.render_hits()
         seg, depth = hits.seg, hits.depth_m
         hit = seg > 0
         pixel = np.flatnonzero(hit)
-        point = hits.point_base[hit]
-        normal = hits.normal_base[hit]
-        albedo = (hits.color[hit].astype(np.float32) / 255.0) ** 2.2  # sRGB face colours -> linear
-        albedo = self._albedo(pixel, seg[hit], point, albedo)
-        to_cam = (cam.position_base[None, :] - point).astype(np.float32)
-        to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-        shade = self._shade(normal, to_cam, point)
-        color = albedo * shade[:, None]
+        seg_hit = seg.ravel()[pixel]
+        s_seg, _, s_col = self._static_image()
+        static = self._is_textured[seg_hit] & (s_seg[pixel] == seg_hit)  # shaded once, in s_col
+        pixel_s, pixel_d = pixel[static], pixel[~static]
+        seg_d = seg_hit[~static]
+        point = hits.point_base.reshape(-1, 3)[pixel_d]
+        normal = hits.normal_base.reshape(-1, 3)[pixel_d]
+        albedo = _SRGB_TO_LINEAR[hits.color.reshape(-1, 3)[pixel_d]]  # face colours
+        albedo = self._albedo(pixel_d, seg_d, point, albedo)
+        to_cam = self._to_cam(point)
+        color = albedo * self._shade(normal, to_cam, point)[:, None]
 
-        mat = self._material_of_seg[seg[hit]]
+        mat = self._material_of_seg[seg_d]
         behind_full = None
         see_through = np.zeros(seg.shape, dtype=bool)
         if scene.behind_scene is not None and (mat > 0).any():
-            see_through[hit] = mat > 0
-            color, behind_full = self._see_through(pixel, mat, normal, to_cam, point, albedo, color, depth)
+            see_through.ravel()[pixel_d] = mat > 0
+            color, behind_full = self._see_through(pixel_d, mat, normal, to_cam, point, albedo, color, depth)
         image = self._background.copy()
-        image[hit] = color
+        flat = image.reshape(-1, 3)
+        flat[pixel_s] = s_col[pixel_s]
+        flat[pixel_d] = color
         rgb = np.clip(np.power(np.clip(image, 0, 1), 1 / 2.2) * 255.0 + 0.5, 0, 255).astype(np.uint8)
         return RenderedFrame(rgb=rgb, depth_m=depth, seg=seg, see_through_mask=see_through,
                              behind_depth_m=behind_full)
