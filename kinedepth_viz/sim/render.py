@@ -90,14 +90,14 @@ class Renderer:
         """Seg (P,), linear albedo (P, 3) and shaded colour (P, 3) per pixel of the textured parts alone.
 
         The camera, the lamp and the textured parts (table, room) never move, and a pixel that shows
-        one of them in a frame shows the first of them along its ray, so this image, rendered once
-        per camera (``SimScene.textured_scene``), answers every frame; no shadows are cast, so their
+        one of them in a frame shows the first of them along its ray, so this image, made once per
+        camera from ``SimScene.static_hits``, answers every frame; no shadows are cast, so their
         shading is static too.
         """
         cam = self.scene.camera
         key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
         if self._static is None or self._static[0] != key:
-            hits = self.scene.textured_scene().render(cam)
+            hits = self.scene.static_hits()
             s_seg = hits.seg.ravel()
             ok = np.flatnonzero(s_seg > 0)
             s_alb = np.zeros((len(s_seg), 3), dtype=np.float32)

@@ -1,16 +1,17 @@
 """The simulated workspace: the robot on a table in a room, with a cup, a marker and clutter.
 
-Builds a :class:`~kinedepth_viz.robot.raycast.MeshScene` (exact embree ray casting) from a
-:class:`~kinedepth_viz.sim.scenario.Scenario`: one part per robot link (posed by FK), the table
-(a box whose top face is z = ``table.top_z``) and one part per object, made from trimesh
-primitives (box, cylinder, sphere; a cup is an annulus with a bottom disc). Segmentation ids:
-robot links ``1..`` (``raycast.robot_seg_ids``), then the table, then the room's parts, then the
-objects in file order.
+Builds :class:`~kinedepth_viz.robot.raycast.MeshScene` objects (exact embree ray casting) from a
+:class:`~kinedepth_viz.sim.scenario.Scenario`: the moving scene holds one part per robot link
+(posed by FK) and one part per object, made from trimesh primitives (box, cylinder, sphere; a
+cup is an annulus with a bottom disc); the static scene holds the table (a box whose top face is
+z = ``table.top_z``) and the room (``room.py``: floor, walls, ceiling, table legs). Segmentation
+ids: robot links ``1..`` (``raycast.robot_seg_ids``), then the table, then the room's parts, then
+the objects in file order.
 
-The room (``room.py``: floor, walls, ceiling, table legs) is a second, static scene: nothing in it
-moves and the camera is fixed, so it is cast once per camera and each frame's hits are merged
-with it, pixel by pixel, keeping the nearer surface (:meth:`SimScene.render_hits`). That is the
-same first hit a single scene would give, without re-building and re-casting the room each frame.
+Nothing in the static scene moves and the camera is fixed, so it is cast once per camera and each
+frame's hits of the moving scene are merged with it, pixel by pixel, keeping the nearer surface
+(:meth:`SimScene.render_hits`): the same first hit one scene holding both would give, without
+re-building and re-casting the static parts each frame.
 
 Before anything is rendered the scene checks that the camera sees the robot (some link origin of
 the home pose projects into the image), and otherwise raises a one-line
@@ -134,8 +135,8 @@ class SimScene:
         scenario: the scenario it was built from.
         robot: the robot model (meshes of ``scenario.robot.mesh_kind``).
         camera: the scenario's fixed camera.
-        mesh_scene: the robot, the table and the objects (what moves, and what it can occlude).
-        room_scene: the room's static parts alone (None without a room); see :meth:`render_hits`.
+        mesh_scene: the robot and the objects (the parts that move or may be moved).
+        static_scene: the table and the room's parts, which never move; see :meth:`render_hits`.
         seg_labels: segmentation id -> name ("background" = 0, link names, "table", room parts, objects).
         materials: part name -> material ("diffuse" for robot links, table and room).
         table_seg_id: segmentation id of the table.
@@ -167,23 +168,21 @@ class SimScene:
         self.materials: dict[str, str] = {link: "diffuse" for link in ids}
         next_id = max(ids.values(), default=0) + 1
         table, T_table = table_mesh(scenario)
-        self._table = (table, T_table)
         self.table_seg_id = next_id
-        self.mesh_scene.add("table", table, seg_id=next_id, T_base_part=T_table,
-                            color=np.round(np.asarray(scenario.table.color) * 255).astype(np.uint8))
+        self.static_scene = MeshScene()
+        self.static_scene.add("table", table, seg_id=next_id, T_base_part=T_table,
+                              color=np.round(np.asarray(scenario.table.color) * 255).astype(np.uint8))
         self.seg_labels[next_id] = "table"
         self.materials["table"] = "diffuse"
-        self._room = room_parts(scenario)
         self.room_seg_ids: dict[str, int] = {}
-        self.room_scene: MeshScene | None = MeshScene() if self._room else None
-        for part in self._room:
+        for part in room_parts(scenario):
             next_id += 1
-            self.room_scene.add(part.name, part.mesh, seg_id=next_id, T_base_part=np.eye(4),
-                                color=np.round(np.asarray(part.color) * 255).astype(np.uint8))
+            self.static_scene.add(part.name, part.mesh, seg_id=next_id, T_base_part=np.eye(4),
+                                  color=np.round(np.asarray(part.color) * 255).astype(np.uint8))
             self.seg_labels[next_id] = part.name
             self.materials[part.name] = "diffuse"
             self.room_seg_ids[part.name] = next_id
-        self._room_hits: tuple[tuple, RayHits] | None = None  # (camera key, hits)
+        self._static_hits: tuple[tuple, RayHits] | None = None  # (camera key, hits)
         self.object_seg_ids: dict[str, int] = {}
         for obj in scenario.objects:
             next_id += 1
@@ -196,22 +195,24 @@ class SimScene:
             [self.object_seg_ids[o.name] for o in scenario.objects if o.material in SEE_THROUGH], dtype=np.int32)
         self.behind_scene: MeshScene | None = None
         if len(self.see_through_ids):
-            self._build_behind_scene(table, T_table)
+            self._build_behind_scene()
 
-    def render_hits(self) -> RayHits:
-        """What every pixel of the camera sees now: the posed scene's hits merged with the room's.
-
-        The room's hits are cast once (the room and the camera are static); a pixel takes the
-        room's surface where it is nearer than the scene's (or the scene has none there).
-        """
-        hits = self.mesh_scene.render(self.camera)
-        if self.room_scene is None:
-            return hits
+    def static_hits(self) -> RayHits:
+        """What the camera sees of the static scene (table and room) alone, cast once per camera."""
         cam = self.camera
         key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
-        if self._room_hits is None or self._room_hits[0] != key:
-            self._room_hits = (key, self.room_scene.render(cam))
-        room = self._room_hits[1]
+        if self._static_hits is None or self._static_hits[0] != key:
+            self._static_hits = (key, self.static_scene.render(cam))
+        return self._static_hits[1]
+
+    def render_hits(self) -> RayHits:
+        """What every pixel of the camera sees now: the moving scene's hits merged with the static ones.
+
+        A pixel takes the static surface (:meth:`static_hits`) where it is nearer than the moving
+        scene's (or the moving scene has none there): the first hit of one scene holding both.
+        """
+        hits = self.mesh_scene.render(self.camera)
+        room = self.static_hits()
         nearer = room.depth_m < hits.depth_m
         pick = nearer[..., None]
         offset = len(hits.part_names)
@@ -226,19 +227,7 @@ class SimScene:
             uv_px=hits.uv_px,
         )
 
-    def textured_scene(self) -> MeshScene:
-        """The table and the room's parts alone: the static parts with procedural textures.
-
-        Whenever a frame's pixel shows one of them, it is also the first of them along that
-        pixel's ray, so one render of this scene gives every frame's texture lookups.
-        """
-        scene = MeshScene()
-        scene.add("table", self._table[0], seg_id=self.table_seg_id, T_base_part=self._table[1])
-        for part in self._room:
-            scene.add(part.name, part.mesh, seg_id=self.room_seg_ids[part.name], T_base_part=np.eye(4))
-        return scene
-
-    def _build_behind_scene(self, table: trimesh.Trimesh, T_table: np.ndarray) -> None:
+    def _build_behind_scene(self) -> None:
         robot = self.robot
         if robot.mesh_kind != "collision":  # coarse meshes are enough behind glass, and cheap to re-pose
             urdf = self.scenario.resolve(self.scenario.robot.urdf) if self.scenario.robot.urdf else None
@@ -246,7 +235,6 @@ class SimScene:
         self._behind_robot = robot
         scene = MeshScene()
         add_robot(scene, robot, self.q)
-        scene.add("table", table, seg_id=self.table_seg_id, T_base_part=T_table)
         for obj in self.scenario.objects:
             if obj.material not in SEE_THROUGH:
                 scene.add(obj.name, object_mesh(obj), seg_id=self.object_seg_ids[obj.name],
@@ -267,8 +255,8 @@ class SimScene:
         """What the rays through ``uv_px`` (N, 2) hit once see-through objects are removed.
 
         Returns:
-            depth_m (N,), seg (N,) int32, point_base (N, 3), as :meth:`MeshScene.cast` (the room
-            included: the nearer of the scene's and the room's hits).
+            depth_m (N,), seg (N,) int32, point_base (N, 3), as :meth:`MeshScene.cast` (the static
+            scene included: the nearer of its hit and the moving scene's).
         """
         if self.behind_scene is None:
             raise RuntimeError("the scene has no transparent or reflective objects")
@@ -279,9 +267,7 @@ class SimScene:
             self.behind_scene.set_poses(poses)
             self._behind_dirty = False
         depth, seg, point = self.behind_scene.cast(self.camera, uv_px)
-        if self.room_scene is not None:
-            d_room, s_room, p_room = self.room_scene.cast(self.camera, uv_px)
-            nearer = d_room < depth
-            depth, seg = np.where(nearer, d_room, depth), np.where(nearer, s_room, seg)
-            point = np.where(nearer[:, None], p_room, point)
-        return depth, seg, point
+        d_static, s_static, p_static = self.static_scene.cast(self.camera, uv_px)
+        nearer = d_static < depth
+        depth, seg = np.where(nearer, d_static, depth), np.where(nearer, s_static, seg)
+        return depth, seg, np.where(nearer[:, None], p_static, point)
