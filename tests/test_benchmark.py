@@ -17,13 +17,7 @@ from kinedepth_viz.cli.main import run as cli_run
 from kinedepth_viz.eval.benchmark import run_benchmark, run_trajectory
 from kinedepth_viz.eval.metrics import TaskRegion
 from kinedepth_viz.eval.report import best_method, markdown_report, write_report
-from kinedepth_viz.eval.schema import (
-    BenchmarkConfig,
-    BenchmarkMethod,
-    BenchmarkResult,
-    Machine,
-    Traces,
-)
+from kinedepth_viz.eval.schema import BenchmarkConfig, BenchmarkMethod, BenchmarkResult, Machine, Traces
 from kinedepth_viz.observe.keypoints import RobotSurfaceSampler
 from kinedepth_viz.presets import METHODS
 from kinedepth_viz.robot.model import RobotModel

@@ -461,10 +461,7 @@ def test_disparity_kf_rejects_bad_options(bad: dict) -> None:
 
 def test_disparity_kf_defaults_unchanged_by_new_options() -> None:
     """Options off == the plain disparity KF (the base class's step with Σo / o⁴)."""
-    from kinedepth_viz.core.estimators.kalman import (
-        DisparityKalmanEstimator,
-        KalmanEstimator,
-    )
+    from kinedepth_viz.core.estimators.kalman import DisparityKalmanEstimator, KalmanEstimator
 
     a = make_estimator("kf_disparity", sigma_t=1e-3)
     b = make_estimator("kf_disparity", sigma_t=1e-3)

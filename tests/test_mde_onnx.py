@@ -17,11 +17,7 @@ onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
 from kinedepth_viz.io.mde.base import official_input_size, resize_align_corners
-from kinedepth_viz.io.mde.cache import (
-    DepthCache,
-    default_cache_dir,
-    recording_relative_depth,
-)
+from kinedepth_viz.io.mde.cache import DepthCache, default_cache_dir, recording_relative_depth
 from kinedepth_viz.io.mde.onnx import OnnxDepthModel
 
 MEAN = np.array([0.485, 0.456, 0.406])

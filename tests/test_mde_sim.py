@@ -14,13 +14,9 @@ from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.eval.metrics import fit_percent
 from kinedepth_viz.sim.mde_effects import thin_parts
 from kinedepth_viz.sim.mde_profiles import HARSH, PROFILE_NAMES, resolve_profile
-from kinedepth_viz.sim.mde_sim import (
-    MdeErrorParams,
-    MdeParamError,
-    SimulatedMde,
-    aligned_abs_rel,
-)
-from kinedepth_viz.sim.scenario import ScenarioError, parse_scenario
+from kinedepth_viz.sim.mde_sim import MdeErrorParams, MdeParamError, SimulatedMde, aligned_abs_rel
+from kinedepth_viz.sim.scenario_parse import parse_scenario
+from kinedepth_viz.sim.scenario_spec import ScenarioError
 
 # ----------------------------------------------------------------------------- analytic scene
 SEG_TABLE, SEG_WALL, SEG_FLOOR, SEG_GLASS, SEG_POLE = 1, 2, 3, 5, 7

@@ -7,12 +7,7 @@ import pytest
 from regressor_cases import KNOWN_BETAS
 
 from kinedepth_viz.core.estimators.registry import make_estimator
-from kinedepth_viz.core.pipeline import (
-    DepthPipeline,
-    PipelineResult,
-    metric_depth,
-    variance_polynomial,
-)
+from kinedepth_viz.core.pipeline import DepthPipeline, PipelineResult, metric_depth, variance_polynomial
 from kinedepth_viz.core.regressors.registry import REGRESSORS, get_regressor
 from kinedepth_viz.core.types import BetaEstimate, Observation
 

@@ -13,16 +13,8 @@ import trimesh
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.observe.keypoints import KeypointProjector
-from kinedepth_viz.observe.rel_sampling import (
-    InteriorPixelFinder,
-    sample_bilinear,
-    sample_pixel,
-)
-from kinedepth_viz.robot.keypoint_spec import (
-    DEFAULT_KEYPOINT_SPEC,
-    KeypointSpec,
-    load_keypoint_spec,
-)
+from kinedepth_viz.observe.rel_sampling import InteriorPixelFinder, sample_bilinear, sample_pixel
+from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, KeypointSpec, load_keypoint_spec
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.robot.raycast import MeshScene, add_robot, update_robot
 

@@ -117,12 +117,7 @@ def test_figure_methods_and_targets_separate_extra_assumptions() -> None:
     """The best method overall and the best one with only the paper's knowledge are both named."""
     from kinedepth_viz.eval.metrics import TaskRegion
     from kinedepth_viz.eval.report import figure_methods, target_lines
-    from kinedepth_viz.eval.schema import (
-        BenchmarkConfig,
-        BenchmarkMethod,
-        Machine,
-        Traces,
-    )
+    from kinedepth_viz.eval.schema import BenchmarkConfig, BenchmarkMethod, Machine, Traces
 
     def bench_result(errors: dict[str, float]) -> BenchmarkResult:
         methods = {m: BenchmarkMethod("", m.startswith("oracle"), e, 0.0, (), (), 1.0, 1.0, (e,)) for m, e in errors.items()}

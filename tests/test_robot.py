@@ -7,11 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinedepth_viz.robot.keypoint_spec import (
-    DEFAULT_KEYPOINT_SPEC,
-    KeypointSpec,
-    load_keypoint_spec,
-)
+from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, KeypointSpec, load_keypoint_spec
 from kinedepth_viz.robot.model import PANDA_HOME_Q, RobotModel
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -1,7 +1,8 @@
 """Scenario files: one TOML file that fully determines a simulated recording.
 
-A scenario holds the camera (intrinsics, size, pose), the table and the objects on it, the
-simulated monocular-depth error parameters, the trajectory and the frame count, rate and seed.
+A scenario holds the camera (a named preset or intrinsics and size, and its pose), the table,
+the room around it, the light, the objects, the simulated monocular-depth error parameters, the
+trajectory and the frame count, rate and seed.
 ``kinedepth-viz generate --dump-scenario`` prints the commented default
 (``default_scenario.toml`` next to this module); every key is optional and falls back to the
 values in the code, which equal the default file's.
@@ -25,7 +26,7 @@ from ..observe.sources import SupportPlane
 from .mde_profiles import DEFAULT_PROFILE, PROFILE_NAMES, resolve_profile
 from .mde_sim import MdeErrorParams
 from .scenario_parse import parse_scenario
-from .scenario_spec import Scenario, ScenarioError
+from .scenario_spec import CAMERA_PRESETS, Scenario, ScenarioError
 
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("default_scenario.toml")
 
@@ -43,6 +44,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
 
 
 _MDE_MARKER = "# @MDE_DEFAULTS@"
+_PRESET_MARKER = "# @CAMERA_PRESETS@"
 _MDE_COMMENTS = {
     "scale_init": "raw units per 1/m",
     "log_scale_walk_std": "per-frame random walk of log(scale)",
@@ -81,14 +83,21 @@ def _mde_lines() -> str:
     return "\n".join(lines)
 
 
+def _preset_lines() -> str:
+    """One comment line per camera preset: name, size, focal length and what it stands for."""
+    return "\n".join(f"#   {name!r:<17} {p.width}x{p.height}, fx = fy = {p.fx:.2f}: {p.doc}"
+                     for name, p in CAMERA_PRESETS.items())
+
+
 def default_scenario_text() -> str:
     """The commented default scenario file, as ``--dump-scenario`` prints it.
 
-    Its ``[mde]`` section is filled from the default profile (``mde_profiles.py``), so it never
-    drifts from the error model's code.
+    Its ``[mde]`` section is filled from the default profile (``mde_profiles.py``) and its list of camera
+    presets from :data:`CAMERA_PRESETS`, so neither drifts from the code.
     """
     lines = DEFAULT_SCENARIO_PATH.read_text(encoding="utf-8").splitlines()
-    out = [_mde_lines() if line.startswith(_MDE_MARKER) else line for line in lines]
+    fill = {_MDE_MARKER: _mde_lines, _PRESET_MARKER: _preset_lines}
+    out = [next((f() for m, f in fill.items() if line.startswith(m)), line) for line in lines]
     return "\n".join(out) + "\n"
 
 
@@ -96,7 +105,11 @@ def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int |
                    width: int | None = None, height: int | None = None) -> Scenario:
     """The scenario with frame count, seed or image size replaced.
 
-    A new size scales the intrinsics (same field of view) and the trajectory's pixel margin.
+    A new size scales both focal lengths by one factor, ``width / old width`` (``height / old
+    height`` when only the height is given), and keeps the principal point's offset from the
+    image centre in scaled pixels: the same lens, with the sensor cropped or extended where the
+    aspect ratio changes (pixels stay square). The trajectory's pixel margin scales too. From the
+    default camera (320x240, fx 201.67), ``--width 640 --height 480`` doubles everything.
     """
     out = scenario
     if frames is not None:
@@ -110,11 +123,13 @@ def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int |
     if width is not None or height is not None:
         c = out.camera
         w, h = width or c.width, height or c.height
-        sx, sy = w / c.width, h / c.height
+        k = w / c.width if width is not None else h / c.height
+        # offset of the principal point from the image centre, scaled; centre of the new image
+        cx = (c.cx - (c.width - 1) / 2) * k + (w - 1) / 2
+        cy = (c.cy - (c.height - 1) / 2) * k + (h - 1) / 2
         out = dataclasses.replace(out, camera=dataclasses.replace(
-            c, width=w, height=h, fx=c.fx * sx, fy=c.fy * sy,
-            cx=(c.cx + 0.5) * sx - 0.5, cy=(c.cy + 0.5) * sy - 0.5),
-            trajectory=dataclasses.replace(out.trajectory, margin_px=out.trajectory.margin_px * min(sx, sy)))
+            c, width=w, height=h, fx=c.fx * k, fy=c.fy * k, cx=cx, cy=cy),
+            trajectory=dataclasses.replace(out.trajectory, margin_px=out.trajectory.margin_px * k))
     return out
 
 

@@ -1,10 +1,21 @@
-"""The simulated workspace: the robot on a table with a cup, a marker and clutter.
+"""The simulated workspace: the robot on a table in a room, with a cup, a marker and clutter.
 
-Builds a :class:`~kinedepth_viz.robot.raycast.MeshScene` (exact embree ray casting) from a
-:class:`~kinedepth_viz.sim.scenario.Scenario`: one part per robot link (posed by FK), the table
-(a box whose top face is z = ``table.top_z``) and one part per object, made from trimesh
-primitives (box, cylinder, sphere; a cup is an annulus with a bottom disc). Segmentation ids:
-robot links ``1..`` (``raycast.robot_seg_ids``), then the table, then the objects in file order.
+Builds :class:`~kinedepth_viz.robot.raycast.MeshScene` objects (exact embree ray casting) from a
+:class:`~kinedepth_viz.sim.scenario.Scenario`: the moving scene holds one part per robot link
+(posed by FK) and one part per object, made from trimesh primitives (box, cylinder, sphere; a
+cup is an annulus with a bottom disc); the static scene holds the table (a box whose top face is
+z = ``table.top_z``) and the room (``room.py``: floor, walls, ceiling, table legs). Segmentation
+ids: robot links ``1..`` (``raycast.robot_seg_ids``), then the table, then the room's parts, then
+the objects in file order.
+
+Nothing in the static scene moves and the camera is fixed, so it is cast once per camera and each
+frame's hits of the moving scene are merged with it, pixel by pixel, keeping the nearer surface
+(:meth:`SimScene.render_hits`): the same first hit one scene holding both would give, without
+re-building and re-casting the static parts each frame.
+
+Before anything is rendered the scene checks that the camera sees the robot (some link origin of
+the home pose projects into the image), and otherwise raises a one-line
+:class:`~kinedepth_viz.sim.scenario.ScenarioError` naming ``camera.target``.
 
 See-through objects (material "transparent" or "reflective") need the depth *behind* them for
 the simulated MDE, which reports what lies behind glass and mirrors. A second scene without them
@@ -19,8 +30,9 @@ import trimesh
 
 from ..core.camera import PinholeCamera
 from ..robot.model import RobotModel
-from ..robot.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
-from .scenario_spec import ObjectSpec, Scenario
+from ..robot.raycast import MeshScene, RayHits, add_robot, robot_seg_ids, update_robot
+from .room import room_parts
+from .scenario_spec import ObjectSpec, Scenario, ScenarioError
 
 # Panda-like palette for meshes without colours (the collision meshes): white links, light grey
 # alternating so neighbouring links stay distinct, dark fingers.
@@ -51,6 +63,25 @@ def table_mesh(scenario: Scenario) -> tuple[trimesh.Trimesh, np.ndarray]:
     T = np.eye(4)
     T[:3, 3] = [t.center_xy[0], t.center_xy[1], t.top_z - 0.5 * t.size[2]]
     return trimesh.creation.box(extents=t.size), T
+
+
+def check_camera_sees_robot(scenario: Scenario, robot: RobotModel, camera: PinholeCamera) -> None:
+    """Raise :class:`ScenarioError` if no link origin of the robot's home pose lies in the image.
+
+    A cheap guard against a camera pointed away from the robot: without it the trajectory sampler
+    would search at length for a hand that can never be in view.
+    """
+    T = robot.fk(robot.home_q)
+    p = np.stack([T[name][:3, 3] for name in robot.link_names])
+    uv, z = camera.project(p)
+    if np.any(camera.in_image(uv) & (z > 0.05)):
+        return
+    source = scenario.source_path.name if scenario.source_path is not None else "scenario"
+    c = scenario.camera
+    raise ScenarioError(
+        f"{source}: camera.target: the camera sees no robot (no link of its home pose projects into the "
+        f"{c.width}x{c.height} image from eye {list(c.eye)} towards {list(c.target)}): point it at the robot"
+    )
 
 
 def _palette_color(link: str, index: int) -> np.ndarray:
@@ -104,10 +135,15 @@ class SimScene:
         scenario: the scenario it was built from.
         robot: the robot model (meshes of ``scenario.robot.mesh_kind``).
         camera: the scenario's fixed camera.
-        mesh_scene: the full scene (what the camera sees).
-        seg_labels: segmentation id -> name ("background" = 0, link names, "table", objects).
-        materials: part name -> material ("diffuse" for robot links and table).
+        mesh_scene: the robot and the objects (the parts that move or may be moved).
+        static_scene: the table and the room's parts, which never move; see :meth:`render_hits`.
+        seg_labels: segmentation id -> name ("background" = 0, link names, "table", room parts, objects).
+        materials: part name -> material ("diffuse" for robot links, table and room).
         table_seg_id: segmentation id of the table.
+        room_seg_ids: room part name -> segmentation id (empty without a room).
+
+    Raises:
+        ScenarioError: the camera sees no robot (:func:`check_camera_sees_robot`).
     """
 
     def __init__(self, scenario: Scenario, robot: RobotModel | None = None) -> None:
@@ -121,6 +157,7 @@ class SimScene:
             robot = RobotModel.load(urdf, mesh_kind=scenario.robot.mesh_kind)
         self.robot = robot
         self.camera: PinholeCamera = scenario.camera.to_camera()
+        check_camera_sees_robot(scenario, robot, self.camera)
         self.q = robot.home_q
         self.mesh_scene = MeshScene()
         ids = robot_seg_ids(robot)
@@ -132,10 +169,20 @@ class SimScene:
         next_id = max(ids.values(), default=0) + 1
         table, T_table = table_mesh(scenario)
         self.table_seg_id = next_id
-        self.mesh_scene.add("table", table, seg_id=next_id, T_base_part=T_table,
-                            color=np.round(np.asarray(scenario.table.color) * 255).astype(np.uint8))
+        self.static_scene = MeshScene()
+        self.static_scene.add("table", table, seg_id=next_id, T_base_part=T_table,
+                              color=np.round(np.asarray(scenario.table.color) * 255).astype(np.uint8))
         self.seg_labels[next_id] = "table"
         self.materials["table"] = "diffuse"
+        self.room_seg_ids: dict[str, int] = {}
+        for part in room_parts(scenario):
+            next_id += 1
+            self.static_scene.add(part.name, part.mesh, seg_id=next_id, T_base_part=np.eye(4),
+                                  color=np.round(np.asarray(part.color) * 255).astype(np.uint8))
+            self.seg_labels[next_id] = part.name
+            self.materials[part.name] = "diffuse"
+            self.room_seg_ids[part.name] = next_id
+        self._static_hits: tuple[tuple, RayHits] | None = None  # (camera key, hits)
         self.object_seg_ids: dict[str, int] = {}
         for obj in scenario.objects:
             next_id += 1
@@ -148,9 +195,39 @@ class SimScene:
             [self.object_seg_ids[o.name] for o in scenario.objects if o.material in SEE_THROUGH], dtype=np.int32)
         self.behind_scene: MeshScene | None = None
         if len(self.see_through_ids):
-            self._build_behind_scene(table, T_table)
+            self._build_behind_scene()
 
-    def _build_behind_scene(self, table: trimesh.Trimesh, T_table: np.ndarray) -> None:
+    def static_hits(self) -> RayHits:
+        """What the camera sees of the static scene (table and room) alone, cast once per camera."""
+        cam = self.camera
+        key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
+        if self._static_hits is None or self._static_hits[0] != key:
+            self._static_hits = (key, self.static_scene.render(cam))
+        return self._static_hits[1]
+
+    def render_hits(self) -> RayHits:
+        """What every pixel of the camera sees now: the moving scene's hits merged with the static ones.
+
+        A pixel takes the static surface (:meth:`static_hits`) where it is nearer than the moving
+        scene's (or the moving scene has none there): the first hit of one scene holding both.
+        """
+        hits = self.mesh_scene.render(self.camera)
+        room = self.static_hits()
+        nearer = room.depth_m < hits.depth_m
+        pick = nearer[..., None]
+        offset = len(hits.part_names)
+        return RayHits(
+            depth_m=np.where(nearer, room.depth_m, hits.depth_m),
+            seg=np.where(nearer, room.seg, hits.seg),
+            normal_base=np.where(pick, room.normal_base, hits.normal_base),
+            point_base=np.where(pick, room.point_base, hits.point_base),
+            part_index=np.where(nearer, room.part_index + offset, hits.part_index),
+            part_names=hits.part_names + room.part_names,
+            color=np.where(pick, room.color, hits.color),
+            uv_px=hits.uv_px,
+        )
+
+    def _build_behind_scene(self) -> None:
         robot = self.robot
         if robot.mesh_kind != "collision":  # coarse meshes are enough behind glass, and cheap to re-pose
             urdf = self.scenario.resolve(self.scenario.robot.urdf) if self.scenario.robot.urdf else None
@@ -158,7 +235,6 @@ class SimScene:
         self._behind_robot = robot
         scene = MeshScene()
         add_robot(scene, robot, self.q)
-        scene.add("table", table, seg_id=self.table_seg_id, T_base_part=T_table)
         for obj in self.scenario.objects:
             if obj.material not in SEE_THROUGH:
                 scene.add(obj.name, object_mesh(obj), seg_id=self.object_seg_ids[obj.name],
@@ -179,7 +255,8 @@ class SimScene:
         """What the rays through ``uv_px`` (N, 2) hit once see-through objects are removed.
 
         Returns:
-            depth_m (N,), seg (N,) int32, point_base (N, 3), as :meth:`MeshScene.cast`.
+            depth_m (N,), seg (N,) int32, point_base (N, 3), as :meth:`MeshScene.cast` (the static
+            scene included: the nearer of its hit and the moving scene's).
         """
         if self.behind_scene is None:
             raise RuntimeError("the scene has no transparent or reflective objects")
@@ -189,4 +266,8 @@ class SimScene:
                      if k in self.behind_scene.names}
             self.behind_scene.set_poses(poses)
             self._behind_dirty = False
-        return self.behind_scene.cast(self.camera, uv_px)
+        depth, seg, point = self.behind_scene.cast(self.camera, uv_px)
+        d_static, s_static, p_static = self.static_scene.cast(self.camera, uv_px)
+        nearer = d_static < depth
+        depth, seg = np.where(nearer, d_static, depth), np.where(nearer, s_static, seg)
+        return depth, seg, np.where(nearer[:, None], p_static, point)
