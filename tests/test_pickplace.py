@@ -194,11 +194,12 @@ def test_trial_json_has_the_keys_of_the_phases_reached() -> None:
 # ----------------------------------------------------------------------------- fixed bugs
 def test_placement_visibility_resamples_hidden_marker() -> None:
     raw = trial_placements(25, 0, check_visible=False)
-    # seed 0 trial 24: the marker half behind the glass (its centroid pixel showed the glass)
-    assert not placement_visible(raw[24][0])
-    assert placement_visible(raw[0][0])
-    checked = trial_placements(1, 0)
-    assert checked[0] == raw[0]  # visible placements are drawn exactly as without the check
+    hidden = [k for k, (p, _) in enumerate(raw) if not placement_visible(p)]
+    assert hidden and len(hidden) < len(raw)  # seed 0 draws markers hidden behind the glass or the arm
+    checked = trial_placements(25, 0)
+    assert all(placement_visible(p) for p, _ in checked)
+    for k, (p, seed) in enumerate(checked):  # visible placements are drawn exactly as without the check
+        assert (k in hidden) != ((p, seed) == raw[k])
 
 
 def test_goal_below_floor_slides_along_its_pixel_ray() -> None:
