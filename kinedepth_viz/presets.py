@@ -1,9 +1,9 @@
 """The one registry of named methods: estimator presets (``METHODS``) and ground-truth oracles (``ORACLES``).
 
-Methods are named presets (``METHODS``): an estimator of ``estimators.make_estimator`` with config
+Methods are named presets (``METHODS``): an estimator of ``core.estimators.registry.make_estimator`` with config
 overrides and an observation source. The paper's variants ("kf", "lstm", "hybrid") and the
 baselines keep their defaults; the improved presets differ in one documented way each (Σt,
-regressor family, dense robot-surface observations from ``keypoints.RobotSurfaceSampler``), so the
+regressor family, dense robot-surface observations from ``observe.keypoints.RobotSurfaceSampler``), so the
 ablation table shows what each change does; ``kf_disparity_gated``/``_scale``/``_prior`` combine the
 disparity KF's options (noise model and gate; scale walk; shift prior). The improved presets' Σt and Σo were chosen on seeds
 100..105 (60 and 90 frames), disjoint from the benchmark's default seeds 0..24. Errors are always scored at the M keypoints of
@@ -12,7 +12,7 @@ disparity KF's options (noise model and gate; scale walk; shift prior). The impr
 ``kf_disparity_plane`` / ``kf_disparity_kp_plane`` add a different kind of knowledge: they assume the
 robot stands on a visible plane z = ``table.top_z`` (base frame) over the table's rectangle, and
 observe table pixels whose metric depth is the camera ray's intersection with that plane
-(``support_plane.SupportPlaneSampler``, options ``observations.PLANE_SAMPLER_OPTIONS``; the plane and rectangle are
+(``observe.support_plane.SupportPlaneSampler``, options ``observe.sources.PLANE_SAMPLER_OPTIONS``; the plane and rectangle are
 the scenario's table). Their ms/frame excludes the sampler (a robot ray cast, like ``*_surface``).
 """
 
@@ -31,12 +31,12 @@ class MethodSpec:
     """A named estimator preset of the benchmark."""
 
     estimator: str
-    """Name for ``estimators.make_estimator``."""
+    """Name for ``core.estimators.registry.make_estimator``."""
     options: tuple[tuple[str, Any], ...] = ()
     """Config overrides (field, value) on top of the estimator's paper defaults."""
     observation: Literal["keypoints", "surface", "plane", "keypoints+plane"] = "keypoints"
     """``keypoints``: the M keypoints (``KeypointProjector``); ``surface``: ``RobotSurfaceSampler``;
-    ``plane``: support-plane pixels (``support_plane.SupportPlaneSampler`` on the scenario's table top,
+    ``plane``: support-plane pixels (``observe.support_plane.SupportPlaneSampler`` on the scenario's table top,
     assuming the robot stands on a visible plane z = ``table.top_z`` over the table's rectangle);
     ``keypoints+plane``: both, keypoints first."""
     description: str = ""

@@ -11,11 +11,11 @@ import math
 from typing import Any
 
 METHODS: tuple[str, ...] = ("kf", "hybrid", "lstm", "lsq", "affine", "kf_disparity")
-"""Estimator names offered in the GUI (``estimators.make_estimator``)."""
+"""Estimator names offered in the GUI (``core.estimators.registry.make_estimator``)."""
 REGRESSOR_FAMILIES: tuple[str, ...] = ("poly2", "linear", "power", "rational", "log", "gaussian", "inverse_affine")
-"""Regressor families offered in the GUI (``regressors.get_regressor``)."""
+"""Regressor families offered in the GUI (``core.regressors.registry.get_regressor``)."""
 OBSERVATIONS: tuple[str, ...] = ("keypoints", "keypoints+plane")
-"""What the estimator observes (``observations.SOURCES``); ``keypoints+plane`` needs a known support plane."""
+"""What the estimator observes (``observe.sources.SOURCES``); ``keypoints+plane`` needs a known support plane."""
 COLOR_MODES: tuple[str, ...] = ("rgb", "sigma", "error")
 """Point-cloud colouring: camera colour, predicted σ, |error| against ground truth."""
 

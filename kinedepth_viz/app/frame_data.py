@@ -64,7 +64,7 @@ class FrameResult:
     kp_error_m: np.ndarray | None
     """(M,) |Z(γ^i) - GT(γ^i)| (NaN where unknown); None without GT."""
     scene_error_m: float | None
-    """Mean |Z - GT| over the task-space region (``evaluation.TaskRegion``), the cached
+    """Mean |Z - GT| over the task-space region (``eval.metrics.TaskRegion``), the cached
     ``SCENE_STRIDE`` samples (as the re-run's plot); None without GT."""
     compute_s: float
     """Seconds spent computing this result."""

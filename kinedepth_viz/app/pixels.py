@@ -17,7 +17,7 @@ from ..eval.metrics import TaskRegion
 def keypoint_error(depth_at_kp_m: np.ndarray, gt_at_kp_m: np.ndarray, visible: np.ndarray) -> np.ndarray:
     """(M,) |Ẑ(γ^i) - Z_gt(γ^i)| from values already sampled at the keypoint pixels.
 
-    The same metric as ``evaluation.keypoint_abs_errors`` (paper Table I columns γ^i), NaN where a
+    The same metric as ``eval.metrics.keypoint_abs_errors`` (paper Table I columns γ^i), NaN where a
     keypoint is not visible or either depth is not finite.
     """
     with np.errstate(invalid="ignore"):

@@ -2,7 +2,7 @@
 
 The plane is the scenario's table for a simulator recording or one the user declares
 (``serve --support-plane``). The session joins a frame's plane samples to its cached keypoint
-observation (``support_plane.concat_observations``), which is the benchmark's ``keypoints+plane``
+observation (``observe.support_plane.concat_observations``), which is the benchmark's ``keypoints+plane``
 source. The random draw of plane pixels is seeded by the frame index, so the live estimator and the
 background re-run see the same samples whichever computes them first.
 """

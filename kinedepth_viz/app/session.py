@@ -240,7 +240,7 @@ class ReplaySession:
         Metric depth and σ are computed on the pixel grid the cloud uses (every ``stride``-th pixel,
         ``stride`` chosen so the cloud has at most ``max_points``): the display never needs more, and
         it keeps a 640x480 frame cheap. Keypoint depths use the full-resolution pixel nearest γ^i,
-        as ``evaluation.keypoint_abs_errors`` does.
+        as ``eval.metrics.keypoint_abs_errors`` does.
         """
         t0 = time.perf_counter()
         display = (display or DisplayConfig()).clamped(has_gt=self.has_gt)

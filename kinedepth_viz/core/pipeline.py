@@ -10,7 +10,7 @@ propagates its covariance P to a per-pixel standard deviation:
 - other families: σ² = J P Jᵀ with J = dZ/dβ from ``Regressor.jacobian``.
 
 ``DepthPipeline`` chains an estimator and the map step, applying the same documented relative
-depth transform (``regressors.RelTransform``) to the keypoint samples and to the map.
+depth transform (``core.regressors.base.RelTransform``) to the keypoint samples and to the map.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Data passed between the stages of the pipeline (see DESIGN.md, "Data flow").
+"""Data passed between the stages of the pipeline (docs/architecture.md).
 
 Every type is a frozen dataclass; arrays are numpy (float64 for geometry and estimates, float32
 for images of depth). Shapes are checked once, here, at construction.
@@ -121,7 +121,7 @@ class BetaEstimate:
     cov: np.ndarray
     """(P, P) float64 covariance of β (for the LSTM: see its docs for how it is obtained)."""
     family: str = "poly2"
-    """Name of the regressor family β belongs to (see ``regressors.get_regressor``)."""
+    """Name of the regressor family β belongs to (see ``core.regressors.registry.get_regressor``)."""
     nis: float | None = None
     """Normalised innovation squared yᵀ S⁻¹ y of this step's update, if an update ran."""
     num_used: int = 0

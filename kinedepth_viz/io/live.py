@@ -1,10 +1,10 @@
 """Real inputs: a live camera (or a video) with joint angles from the user's driver, and model depth.
 
-Two FrameSources (DESIGN.md, "Data flow") that give a Frame its ``depth_rel`` from a
-``RelativeDepthModel`` (``mde.OnnxDepthModel``):
+Two FrameSources (docs/architecture.md) that give a Frame its ``depth_rel`` from a
+``RelativeDepthModel`` (``io.mde.onnx.OnnxDepthModel``):
 
 - ``RelativeDepthSource`` wraps a recording (random access, ``len``/``[i]``/``meta``) and fills in
-  the model's relative depth from the cache beside it (``mde.DepthCache``); the recording is never
+  the model's relative depth from the cache beside it (``io.mde.cache.DepthCache``); the recording is never
   written. ``evaluate_recording`` and ``ReplaySession`` take it through their ``source=`` argument.
 - ``LiveSource`` reads an OpenCV ``VideoCapture`` (device index, video file or stream URL) and asks
   a joint hook for q at each grab. It is an iterator (no length, no seek).

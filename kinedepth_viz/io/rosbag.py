@@ -3,7 +3,7 @@
 Reads ROS1 ``.bag`` files and ROS2 bags (a folder with ``metadata.yaml`` and ``.db3``/``.mcap``
 files, or one of those files) with ``rosbags``' ``AnyReader``; no ROS installation is needed. The
 result is an RGB-only recording (``has_rel``, ``has_gt``, ``has_seg`` all False): relative depth is
-computed later (``mde.recording_relative_depth``), there is no ground truth.
+computed later (``io.mde.cache.recording_relative_depth``), there is no ground truth.
 
 Messages used:
 

@@ -1,6 +1,6 @@
 """Keypoint observations: pixel γ^i, visibility and observed metric depth o^i of each robot keypoint.
 
-The KeypointSource stage of DESIGN.md's data flow (kinematic projection). For keypoint i on link L
+The KeypointSource stage of the data flow (docs/architecture.md) (kinematic projection). For keypoint i on link L
 with offset p^i, FK gives ``x_i = T_base_L(q) p^i`` and the camera gives its pixel γ^i and its
 depth z_i. Paper eq. observation takes o^i = z_i, but a link-frame origin lies on the joint axis,
 inside the arm, centimetres behind the surface the pixel shows, while the paper also requires
@@ -11,7 +11,7 @@ meshes): γ^i itself, or the pixel centre rule 4 picks.
 Visibility rule (all must hold), with ``A_i`` = the links of L's rigid group (links joined by
 fixed joints) and of the rigid groups one movable joint away (``RobotModel.rigid_neighbours``):
 
-1. γ^i lies in the image (``camera.in_image``) and z_i > 0;
+1. γ^i lies in the image (``PinholeCamera.in_image``) and z_i > 0;
 2. the ray through γ^i hits the robot, and the first part it hits is a link in ``A_i``
    (any other link in front means the keypoint is hidden by another part of the arm);
 3. ``|z_i - depth_hit| <= rho_i + occlusion_tol_m``, where rho_i is the keypoint's enclosing

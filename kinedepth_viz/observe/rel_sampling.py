@@ -1,6 +1,6 @@
 """Reading the relative depth map r at a keypoint: where, and how, r(γ^i) is sampled.
 
-Used by ``keypoints.KeypointProjector`` (and the pixel refinement in ``tracking``). Two rules,
+Used by ``observe.keypoints.KeypointProjector`` (and the pixel refinement in ``tracking``). Two rules,
 ``REL_SAMPLING``:
 
 - ``"interior_nearest"`` (default): the keypoint's measurement is taken at the nearest pixel

@@ -3,9 +3,9 @@
 One place builds them for the benchmark, ``eval`` and pick-and-place, so a preset observes the same
 thing everywhere. A source is one of ``SOURCES``:
 
-- ``keypoints``: the M robot keypoints (``keypoints.KeypointProjector``), the paper's measurements;
-- ``surface``: random robot-surface pixels (``keypoints.RobotSurfaceSampler``);
-- ``plane``: pixels of the plane the robot stands on (``support_plane.SupportPlaneSampler``); needs a
+- ``keypoints``: the M robot keypoints (``observe.keypoints.KeypointProjector``), the paper's measurements;
+- ``surface``: random robot-surface pixels (``observe.keypoints.RobotSurfaceSampler``);
+- ``plane``: pixels of the plane the robot stands on (``observe.support_plane.SupportPlaneSampler``); needs a
   declared ``SupportPlane``;
 - ``keypoints+plane``: both, keypoints first.
 """

@@ -1,6 +1,6 @@
 """Support-plane observations: pixels of the table the robot stands on, with metric depth from geometry.
 
-A third KeypointSource beside ``keypoints.KeypointProjector`` and ``keypoints.RobotSurfaceSampler``.
+A third KeypointSource beside ``observe.keypoints.KeypointProjector`` and ``observe.keypoints.RobotSurfaceSampler``.
 The robot's keypoints span a narrow band of depth, so the shift of a disparity regressor is poorly
 determined and extrapolating to the rest of the scene is off. The plane the robot is mounted on is a
 second measuring stick with a much wider depth range: with a calibrated camera (K, T_cam_base), the

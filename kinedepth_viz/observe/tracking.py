@@ -1,7 +1,7 @@
 """Optional visual refinement of the kinematic keypoint pixels γ^i by pyramidal Lucas-Kanade flow.
 
-Where it sits: between the KeypointSource (``keypoints.KeypointProjector``) and the estimator
-(DESIGN.md, "Data flow"). The paper tracks its keypoints visually (CoTracker); this package
+Where it sits: between the KeypointSource (``observe.keypoints.KeypointProjector``) and the estimator
+(docs/architecture.md). The paper tracks its keypoints visually (CoTracker); this package
 normally projects them kinematically, which is exact only with an exact camera calibration.
 :class:`LKKeypointTracker` follows the keypoints through the images with OpenCV's
 ``calcOpticalFlowPyrLK`` and :class:`RefinedKeypointProjector` wraps a ``KeypointProjector`` so

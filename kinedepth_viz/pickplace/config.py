@@ -13,7 +13,7 @@ from ..robot.keypoint_spec import KeypointSpec
 
 DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow",
                                     "kf_disparity_surface", "oracle")
-"""Paper variants, per-frame baselines, the depth benchmark's best presets (``benchmark.METHODS``), oracle."""
+"""Paper variants, per-frame baselines, the depth benchmark's best presets (``presets.METHODS``), oracle."""
 METHOD_VARIANTS: dict[str, str] = {"image": "image_diff", "table": "image_table",
                                    "imagecup": "image_diff", "tablecup": "image_table"}
 """Method-name suffixes (``kf+image``) selecting ``TaskConfig.final_approach`` for that method."""
@@ -84,14 +84,14 @@ class TaskConfig:
     place_approach: str = "cartesian"
     """Lift and transport to the cup. ``"cartesian"``: regressor state x_t and the regressor-lifted cup
     goal. ``"image_table"``: the FK TCP is servoed onto the cup axis found from the cup's silhouette and
-    the known table plane (``pickplace_task.cup_axis_on_table``: bottom-contour pixel rays meet the
+    the known table plane (``pickplace.task.cup_axis_on_table``: bottom-contour pixel rays meet the
     table, a circle of the known cup radius is fitted), at the known rim height (table top + cup
     height, an object-model constant) + ``release_above_rim_m``; no depth is used after the grasp.
     Suffixes ``+tablecup`` / ``+imagecup`` = ``+table`` / ``+image`` plus this."""
     marker_yaw: str = "regressor"
     """The marker yaw the hand is turned to. ``"regressor"``: principal axis of the regressor-lifted marker
     pixels. ``"table"``: principal axis of the marker pixels' rays cast onto the known axis-height plane
-    (``pickplace_task.marker_yaw_on_table``; no depth). Set by the suffixes ``+table`` / ``+tablecup``."""
+    (``pickplace.task.marker_yaw_on_table``; no depth). Set by the suffixes ``+table`` / ``+tablecup``."""
 
 
 

@@ -145,7 +145,7 @@ def goal_from_pixel(
         rel_at_px: relative depth r(g^p) at that pixel (scalar, or (N,)).
         beta: regressor parameters β_t.
         regressor: a regressor object with ``apply(rel, beta)`` or a family name for
-            ``regressors.get_regressor``.
+            ``core.regressors.registry.get_regressor``.
 
     Returns:
         (3,) base-frame point in metres ((N, 3) for N pixels). NaN where the metric depth is not

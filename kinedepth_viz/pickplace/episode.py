@@ -30,7 +30,7 @@ its outer wall; its axis lies one cup radius further (horizontally); the TCP is 
 ``release_above_rim_m`` above the rim (table + known cup height). A goal whose object is hidden
 (visible pixels < 70 % of the first frame's, e.g. under the gripper) keeps its last 3D value.
 The image-space final approach and placing (``TaskConfig.final_approach`` / ``place_approach``)
-servo the FK TCP instead (``_goal_image``; ``pickplace_task.cup_axis_on_table``).
+servo the FK TCP instead (``_goal_image``; ``pickplace.task.cup_axis_on_table``).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Markdown of a pick-and-place result (the paper's Table II): success per method and configuration.
 
-Where it sits: after ``pickplace.run_pick_place``; reads only its ``schema.PickPlaceResult``, so a saved
+Where it sits: after ``pickplace.run.run_pick_place``; reads only its ``schema.PickPlaceResult``, so a saved
 ``pickplace.json`` can be re-rendered without re-running the trials (``PickPlaceResult.from_json``). ``results.write_results_page``
 puts this section into ``docs/results.md``.
 

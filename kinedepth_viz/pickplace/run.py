@@ -14,7 +14,7 @@ shift of f cancels), or the known marker-axis height above the table (``+table``
 ``+table*`` also take the marker's yaw from its pixels cast onto the table plane, ``TaskConfig.marker_yaw``).
 Image-space placing (``TaskConfig.place_approach``, suffix ``+tablecup`` / ``+imagecup``): after the grasp the
 FK TCP is lifted and servoed onto the cup axis found from the cup silhouette's bottom contour on the known
-table plane (``pickplace_task.cup_axis_on_table``), at the known rim height (cup model) + release height.
+table plane (``pickplace.task.cup_axis_on_table``), at the known rim height (cup model) + release height.
 
 The oracle method replaces f(r(.), β) by the ground-truth depth at the same pixels (upper bound).
 Trial placements whose marker or cup is partly hidden at the start (``placement_visible``) are

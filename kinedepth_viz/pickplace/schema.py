@@ -3,7 +3,7 @@
 
 ``to_json()`` gives the dict written as ``pickplace.json`` (key order as written; a trial has only the
 keys of the phases it reached); ``from_json(d)`` is its inverse, ``from_json(d).to_json() == d``, so a
-saved result re-renders exactly (``report.markdown_pickplace``). Distances are in millimetres.
+saved result re-renders exactly (``pickplace.report.markdown_pickplace``). Distances are in millimetres.
 """
 
 from __future__ import annotations

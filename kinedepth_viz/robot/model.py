@@ -1,6 +1,6 @@
 """The robot: URDF model, batched forward kinematics and link geometry.
 
-Upstream of the keypoint source (DESIGN.md, "Data flow"): joint angles q -> link poses
+Upstream of the keypoint source (docs/architecture.md): joint angles q -> link poses
 ``T_base_link`` (the product of joint transforms in paper eq. observation) -> keypoint positions
 ``T_base_link p^i`` in the base frame. The default robot is the Franka Panda shipped by the PyPI
 package ``example-robot-data``; any URDF works.

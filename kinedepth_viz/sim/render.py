@@ -1,6 +1,6 @@
 """Ground-truth rendering of a :class:`SimScene`: RGB, metric depth and segmentation per frame.
 
-Depth and segmentation come straight from exact ray casting (``raycast.MeshScene``): depth is the
+Depth and segmentation come straight from exact ray casting (``robot.raycast.MeshScene``): depth is the
 camera z of the first surface hit, inf where the ray leaves the scene (only without a room). RGB
 is shaded from the hit normals: Lambert from the scenario's key light (a lamp with inverse-square
 falloff, ``[light]``) plus a camera-side fill and an ambient term, on the part's face colour; the

@@ -5,7 +5,7 @@ Builds :class:`~kinedepth_viz.robot.raycast.MeshScene` objects (exact embree ray
 (posed by FK) and one part per object, made from trimesh primitives (box, cylinder, sphere; a
 cup is an annulus with a bottom disc); the static scene holds the table (a box whose top face is
 z = ``table.top_z``) and the room (``room.py``: floor, walls, ceiling, table legs). Segmentation
-ids: robot links ``1..`` (``raycast.robot_seg_ids``), then the table, then the room's parts, then
+ids: robot links ``1..`` (``robot.raycast.robot_seg_ids``), then the table, then the room's parts, then
 the objects in file order.
 
 Nothing in the static scene moves and the camera is fixed, so it is cast once per camera and each

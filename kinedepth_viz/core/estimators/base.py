@@ -24,7 +24,7 @@ class Estimator(Protocol):
     """Online estimator of β: ``reset()`` once, then ``step(obs)`` per frame."""
 
     family: str
-    """Name of the regressor family of the β it estimates (see ``regressors.get_regressor``)."""
+    """Name of the regressor family of the β it estimates (see ``core.regressors.registry.get_regressor``)."""
 
     def reset(self) -> None:
         """Return to the initial state (Algorithm 1, lines 1-6)."""

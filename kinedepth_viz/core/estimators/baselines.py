@@ -36,7 +36,7 @@ class LsqConfig:
     """Configuration of ``LsqEstimator``."""
 
     regressor: str = "poly2"
-    """Regressor family fitted per frame (any family of ``regressors.REGRESSORS``)."""
+    """Regressor family fitted per frame (any family of ``core.regressors.registry.REGRESSORS``)."""
     sigma_o: CovarianceLike = 0.03
     """Σo (m²) per keypoint, scalar, (M,) or (M, M): weights and covariance of the fit."""
     sigma0: CovarianceLike = 1.0
