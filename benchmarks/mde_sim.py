@@ -1,7 +1,7 @@
 """Benchmark of the simulated MDE: ms per predict() and AbsRel after disparity alignment, as JSON.
 
 Run: .venv/bin/python benchmarks/mde_sim.py [--frames N] [--seeds S]
-Scene: the analytic tabletop of tests/test_mde_sim.py (table, boxes, cylinders, glass, thin pole, wall).
+Scene: the analytic tabletop of tests/sim/test_mde_sim.py (table, boxes, cylinders, glass, thin pole, wall).
 """
 
 from __future__ import annotations

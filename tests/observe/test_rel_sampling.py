@@ -18,7 +18,7 @@ from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, KeypointSpe
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.robot.raycast import MeshScene, add_robot, update_robot
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _render_with_wall(robot: RobotModel, q: np.ndarray, cam: PinholeCamera, wall_m: float) -> tuple:

@@ -356,7 +356,7 @@ def test_clients_connecting_and_dropping_do_not_stop_the_loop(session):
 
 
 # ----------------------------------------------------------------------------- support-plane observations
-DEMO = Path(__file__).resolve().parents[1] / "demo_data" / "panda_random"
+DEMO = Path(__file__).resolve().parents[2] / "demo_data" / "panda_random"
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from kinedepth_viz.observe.rel_sampling import sample_bilinear
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 from kinedepth_viz.robot.model import RobotModel
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import pytest
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, KeypointSpec, load_keypoint_spec
 from kinedepth_viz.robot.model import PANDA_HOME_Q, RobotModel
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TEST_ARM = ROOT / "urdf" / "test_arm.urdf"
 
 
