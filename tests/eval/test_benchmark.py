@@ -131,21 +131,16 @@ def test_markdown_ablation_and_targets() -> None:
 
 
 # ----------------------------------------------------------------------------- surface sampler
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel.load()
-
-
-def test_surface_samples_have_the_robot_depth_of_an_independent_ray_cast(robot: RobotModel) -> None:
+def test_surface_samples_have_the_robot_depth_of_an_independent_ray_cast(panda: RobotModel) -> None:
     cam = default_scenario().camera.to_camera()
-    q = robot.home_q
-    sampler = RobotSurfaceSampler(robot, num_samples=64, rng=0)
+    q = panda.home_q
+    sampler = RobotSurfaceSampler(panda, num_samples=64, rng=0)
     rel = np.full((cam.height, cam.width), 2.0, dtype=np.float32)
     obs = sampler.observe(q, cam, rel)
     assert 0 < obs.num_keypoints <= 64 and obs.valid.all()
     np.testing.assert_allclose(obs.rel, 2.0)
-    T = robot.fk(q)
-    meshes = robot.link_meshes()
+    T = panda.fk(q)
+    meshes = panda.link_meshes()
     posed = trimesh.util.concatenate([meshes[n].copy().apply_transform(T[n]) for n in meshes])
     d_base = cam.rays_cam(obs.uv_px) @ cam.T_base_cam[:3, :3].T
     origins = np.tile(cam.position_base, (len(d_base), 1))
@@ -154,12 +149,12 @@ def test_surface_samples_have_the_robot_depth_of_an_independent_ray_cast(robot: 
     for k in range(len(d_base)):  # nearest hit along each ray, as camera z
         z = (loc[ray == k] - cam.position_base) @ cam.T_cam_base[2, :3]
         assert z.size and abs(z.min() - obs.depth_m[k]) < 1e-3
-    again = RobotSurfaceSampler(robot, num_samples=64, rng=0).observe(q, cam, rel)
+    again = RobotSurfaceSampler(panda, num_samples=64, rng=0).observe(q, cam, rel)
     np.testing.assert_array_equal(again.uv_px, obs.uv_px)
 
 
-def test_interior_mask_erodes_a_square(robot: RobotModel) -> None:
-    sampler = RobotSurfaceSampler(robot, stride=1, erode_px=2, edge_depth_m=0.05)
+def test_interior_mask_erodes_a_square(panda: RobotModel) -> None:
+    sampler = RobotSurfaceSampler(panda, stride=1, erode_px=2, edge_depth_m=0.05)
     depth = np.full((20, 20), np.inf)
     depth[5:15, 5:15] = 1.0
     depth[5:15, 10:15] = 1.2  # a depth step inside the square: its 2 px each side are edges

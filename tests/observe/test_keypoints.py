@@ -3,8 +3,6 @@ Panda), visibility (occlusion by another link, out of image), sampling of r(γ^i
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import trimesh
@@ -16,20 +14,17 @@ from kinedepth_viz.observe.rel_sampling import sample_bilinear
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 from kinedepth_viz.robot.model import RobotModel
 
-ROOT = Path(__file__).resolve().parents[2]
+
+@pytest.fixture(scope="module")
+def arm_kp(arm: RobotModel, arm_spec) -> tuple[RobotModel, KeypointProjector]:
+    """The shared test arm (tests/conftest.py) with a projector for its keypoint file."""
+    return arm, KeypointProjector(arm, arm_spec)
 
 
 @pytest.fixture(scope="module")
-def arm() -> tuple[RobotModel, KeypointProjector]:
-    robot = RobotModel.load(ROOT / "urdf" / "test_arm.urdf")
-    spec = load_keypoint_spec(ROOT / "urdf" / "test_arm_keypoints.toml", link_names=robot.link_names)
-    return robot, KeypointProjector(robot, spec)
-
-
-@pytest.fixture(scope="module")
-def panda() -> tuple[RobotModel, KeypointProjector]:
-    robot = RobotModel.load()
-    return robot, KeypointProjector(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=robot.link_names))
+def panda_kp(panda: RobotModel) -> tuple[RobotModel, KeypointProjector]:
+    """The shared Panda (tests/conftest.py) with a projector for the default keypoints."""
+    return panda, KeypointProjector(panda, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=panda.link_names))
 
 
 def test_sample_bilinear_exact_on_linear_images() -> None:
@@ -45,8 +40,8 @@ def test_sample_bilinear_exact_on_linear_images() -> None:
 
 
 @pytest.mark.parametrize("rel_sampling", ["interior_nearest", "bilinear"])
-def test_arm_surface_depth_is_analytic(arm, rel_sampling: str) -> None:
-    robot, default = arm
+def test_arm_surface_depth_is_analytic(arm_kp, rel_sampling: str) -> None:
+    robot, default = arm_kp
     kp = KeypointProjector(robot, default.spec, rel_sampling=rel_sampling)
     q = np.zeros(4)  # arm straight up: link1 is the box [-0.04, 0.04]^2 x [0.1, 0.4]
     k = np.array([0.0, 0.0, 0.25])  # link1_mid
@@ -72,8 +67,8 @@ def test_arm_surface_depth_is_analytic(arm, rel_sampling: str) -> None:
     assert kp.depth_tolerance_m.shape == (4,)
 
 
-def test_arm_occlusion_by_another_link(arm) -> None:
-    robot, kp = arm
+def test_arm_occlusion_by_another_link(arm_kp) -> None:
+    robot, kp = arm_kp
     q = np.array([0.0, np.pi / 2, np.pi / 2, 0.0])  # link2 horizontal, link3 hanging down in front
     k = kp.keypoints_base(q)[0]  # link1_mid
     T3 = robot.fk(q)["link3"]
@@ -88,8 +83,8 @@ def test_arm_occlusion_by_another_link(arm) -> None:
     assert kp.observe(q_away, cam).visible[0]
 
 
-def test_out_of_image_and_behind(arm) -> None:
-    robot, kp = arm
+def test_out_of_image_and_behind(arm_kp) -> None:
+    robot, kp = arm_kp
     q = np.zeros(4)
     side = PinholeCamera.look_at([1.0, 0.0, 0.25], [1.0, 1.0, 0.25], width=64, height=48, fx=50.0)
     obs = kp.observe(q, side, np.zeros((48, 64), np.float32))
@@ -103,8 +98,8 @@ def test_out_of_image_and_behind(arm) -> None:
         kp.observe(q, behind, np.zeros((5, 5)))
 
 
-def test_panda_surface_depth_matches_second_raycaster(panda) -> None:
-    robot, kp = panda
+def test_panda_surface_depth_matches_second_raycaster(panda_kp) -> None:
+    robot, kp = panda_kp
     cam = PinholeCamera.look_at([1.4, 0.8, 1.0], [0.3, 0.0, 0.4], width=320, height=240, fx=280.0)
     v, u = np.mgrid[0:240, 0:320]
     depth_rel = (0.01 * u + 0.02 * v).astype(np.float32)
@@ -131,9 +126,9 @@ def test_panda_surface_depth_matches_second_raycaster(panda) -> None:
     assert n_visible >= 20  # most of the 42 keypoints are seen from this viewpoint
 
 
-def test_projector_rejects_unknown_link(arm) -> None:
+def test_projector_rejects_unknown_link(arm_kp) -> None:
     from kinedepth_viz.robot.keypoint_spec import KeypointSpec
 
-    robot, _ = arm
+    robot, _ = arm_kp
     with pytest.raises(ValueError, match="unknown link"):
         KeypointProjector(robot, (KeypointSpec("x", "nope", np.zeros(3)),))

@@ -9,7 +9,6 @@ import json
 
 import numpy as np
 import pytest
-from test_app_headless import make_recording
 
 from kinedepth_viz.cli.main import run
 from kinedepth_viz.eval.recording_eval import evaluate_recording
@@ -21,15 +20,9 @@ from kinedepth_viz.robot.model import RobotModel
 PLANE = SupportPlane(0.0, (-0.6, 1.2, -0.9, 0.9))
 
 
-@pytest.fixture(scope="module")
-def plane_rec(tmp_path_factory):
-    """GT depth = the plane z = 0, relative depth = exactly 1 / depth, no scenario in the meta."""
-    return make_recording(tmp_path_factory.mktemp("obs") / "rec", frames=6)
-
-
-def test_plane_observations_are_the_recorded_plane_depth(plane_rec) -> None:
-    rec = Recording.open(plane_rec)
-    robot = RobotModel.load()
+def test_plane_observations_are_the_recorded_plane_depth(tiny_plane_recording, panda: RobotModel) -> None:
+    rec = Recording.open(tiny_plane_recording)
+    robot = panda
     from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 
     spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=robot.link_names)
@@ -44,8 +37,8 @@ def test_plane_observations_are_the_recorded_plane_depth(plane_rec) -> None:
     assert np.allclose(both.rel[plane][vis], 1.0 / both.depth_m[plane][vis], rtol=2e-3)
 
 
-def test_eval_plane_preset_recovers_exact_disparity(plane_rec, tmp_path) -> None:
-    res = evaluate_recording(plane_rec, ["kf_disparity_plane", "kf_disparity_slow"], oracles=False, support_plane=PLANE)
+def test_eval_plane_preset_recovers_exact_disparity(tiny_plane_recording, tmp_path) -> None:
+    res = evaluate_recording(tiny_plane_recording, ["kf_disparity_plane", "kf_disparity_slow"], oracles=False, support_plane=PLANE)
     # the plane samples alone give 1/Z = 1 r + 0 exactly: the filter converges to it from its prior
     a, b = res.methods["kf_disparity_plane"].final_beta
     assert a == pytest.approx(1.0, abs=0.02) and b == pytest.approx(0.0, abs=0.02)
@@ -53,17 +46,17 @@ def test_eval_plane_preset_recovers_exact_disparity(plane_rec, tmp_path) -> None
     assert res.methods["kf_disparity_plane"].scene_error_m < 0.5 * res.methods["kf_disparity_slow"].scene_error_m
 
 
-def test_eval_plane_preset_needs_a_declared_plane(plane_rec, tmp_path, capsys) -> None:
+def test_eval_plane_preset_needs_a_declared_plane(tiny_plane_recording, tmp_path, capsys, panda: RobotModel) -> None:
     with pytest.raises(ValueError, match="no scenario in the recording to take the support plane from"):
-        evaluate_recording(plane_rec, ["kf_disparity_plane"], oracles=False)
+        evaluate_recording(tiny_plane_recording, ["kf_disparity_plane"], oracles=False)
     out = tmp_path / "e.json"
-    assert run(["eval", "--data", str(plane_rec), "--method", "kf_disparity_kp_plane", "--json", str(out),
+    assert run(["eval", "--data", str(tiny_plane_recording), "--method", "kf_disparity_kp_plane", "--json", str(out),
                 "--no-progress", "--no-oracles"]) == 1
     assert "eval --support-plane TOP_Z X0 X1 Y0 Y1" in capsys.readouterr().err
-    assert run(["eval", "--data", str(plane_rec), "--method", "kf_disparity_kp_plane", "--json", str(out),
+    assert run(["eval", "--data", str(tiny_plane_recording), "--method", "kf_disparity_kp_plane", "--json", str(out),
                 "--no-progress", "--no-oracles", "--support-plane", "0", *map(str, PLANE.region_xy_m)]) == 0
     assert "kf_disparity_kp_plane" in json.loads(out.read_text())["methods"]
     with pytest.raises(ValueError, match="x0 < x1"):
         SupportPlane(0.0, (1.0, 0.0, -1.0, 1.0))
     with pytest.raises(ValueError, match="unknown observation source"):
-        ObservationSources(RobotModel.load(), (), {"lidar"})
+        ObservationSources(panda, (), {"lidar"})

@@ -5,8 +5,6 @@ search over a full render finds; a keypoint with no interior pixel near γ^i is 
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import trimesh
@@ -18,8 +16,6 @@ from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, KeypointSpe
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.robot.raycast import MeshScene, add_robot, update_robot
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 def _render_with_wall(robot: RobotModel, q: np.ndarray, cam: PinholeCamera, wall_m: float) -> tuple:
     """Full-resolution render of the robot in front of a wall at camera z = ``wall_m``."""
@@ -30,11 +26,6 @@ def _render_with_wall(robot: RobotModel, q: np.ndarray, cam: PinholeCamera, wall
     T[:3, 3] = cam.T_base_cam[:3, :3] @ [0.0, 0.0, wall_m] + cam.T_base_cam[:3, 3]
     scene.add("wall", trimesh.creation.box(extents=[50.0, 50.0, 0.01]), seg_id=1000, T_base_part=T)
     return scene.render(cam)
-
-
-@pytest.fixture(scope="module")
-def arm() -> RobotModel:
-    return RobotModel.load(ROOT / "urdf" / "test_arm.urdf")
 
 
 def test_sample_pixel_reads_the_nearest_centre() -> None:
@@ -70,8 +61,8 @@ def test_perfect_depth_model_edge_keypoint(arm) -> None:
     np.testing.assert_array_equal(old.uv_px, old.uv_proj_px)  # bilinear: read at γ^i itself
 
 
-def test_perfect_depth_model_panda_every_visible_keypoint() -> None:
-    robot = RobotModel.load()
+def test_perfect_depth_model_panda_every_visible_keypoint(panda: RobotModel) -> None:
+    robot = panda
     spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=robot.link_names)
     new, old = KeypointProjector(robot, spec), KeypointProjector(robot, spec, rel_sampling="bilinear")
     cam = PinholeCamera.look_at([1.4, 0.8, 1.0], [0.3, 0.0, 0.4], width=320, height=240, fx=280.0)
@@ -113,8 +104,8 @@ def _brute_force_pixel(hits, allowed: frozenset[str], uv: np.ndarray, z: float, 
     return best
 
 
-def test_chosen_pixel_matches_brute_force_over_a_render() -> None:
-    robot = RobotModel.load()
+def test_chosen_pixel_matches_brute_force_over_a_render(panda: RobotModel) -> None:
+    robot = panda
     spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=robot.link_names)
     kp = KeypointProjector(robot, spec)
     old = KeypointProjector(robot, spec, rel_sampling="bilinear")

@@ -130,8 +130,8 @@ def test_concat_observations() -> None:
         concat_observations()
 
 
-def test_bad_arguments() -> None:
-    robot = RobotModel.load()
+def test_bad_arguments(panda: RobotModel) -> None:
+    robot = panda
     for kw in (dict(region_xy_m=(0.0, 0.05, 0.0, 1.0)), dict(num_samples=0), dict(min_radius_m=0.5, max_radius_m=0.4),
                dict(reject_k=0.0), dict(top_z=float("nan"))):
         with pytest.raises(ValueError):

@@ -113,56 +113,49 @@ def test_goal_from_pixel_nan_for_non_positive_depth() -> None:
 
 # ----------------------------------------------------------------------------- differential IK
 @pytest.fixture(scope="module")
-def robot():
-    from kinedepth_viz.robot.model import RobotModel
-
-    return RobotModel.load()
+def ik(panda) -> DifferentialIK:
+    return DifferentialIK(panda, "panda_hand_tcp")
 
 
-@pytest.fixture(scope="module")
-def ik(robot) -> DifferentialIK:
-    return DifferentialIK(robot, "panda_hand_tcp")
-
-
-def test_jacobian_matches_pytorch_kinematics(robot, ik) -> None:
+def test_jacobian_matches_pytorch_kinematics(panda, ik) -> None:
     import pytorch_kinematics as pk
     import torch
 
     # An independent Jacobian: pytorch-kinematics' analytic one on the serial chain to panda_hand
     # (a movable-joint frame it can end at), compared with ours for the same link.
-    serial = pk.build_serial_chain_from_urdf(robot.urdf_path.read_bytes(), "panda_hand").to(dtype=torch.float64)
-    ik_hand = DifferentialIK(robot, "panda_hand")
-    q = robot.home_q + np.array([0.2, -0.1, 0.3, 0.2, -0.4, 0.1, 0.5, 0.0])
+    serial = pk.build_serial_chain_from_urdf(panda.urdf_path.read_bytes(), "panda_hand").to(dtype=torch.float64)
+    ik_hand = DifferentialIK(panda, "panda_hand")
+    q = panda.home_q + np.array([0.2, -0.1, 0.3, 0.2, -0.4, 0.1, 0.5, 0.0])
     _, J = ik_hand.jacobian(q)
     J_pk = serial.jacobian(torch.from_numpy(q[:7])[None]).numpy()[0, :3]
     np.testing.assert_allclose(J[:, :7], J_pk, atol=1e-6)
     assert np.all(J[:, 7] == 0)  # the finger does not move the hand
 
 
-def test_ik_reaches_reachable_targets_within_limits(robot, ik) -> None:
+def test_ik_reaches_reachable_targets_within_limits(panda, ik) -> None:
     rng = np.random.default_rng(1)
-    lim = robot.joint_limits
+    lim = panda.joint_limits
     for _ in range(8):
         # Reachable by construction: the TCP of a random configuration.
-        q_goal = robot.random_configuration(rng, margin=0.1)
+        q_goal = panda.random_configuration(rng, margin=0.1)
         target = ik.position(q_goal)
-        q, err = ik.solve(robot.home_q, target, max_iters=300, tol_m=1e-4)
+        q, err = ik.solve(panda.home_q, target, max_iters=300, tol_m=1e-4)
         assert err < 1e-3, f"target {target}: error {err}"
         assert np.linalg.norm(ik.position(q) - target) < 1e-3
         assert np.all(q >= lim[:, 0]) and np.all(q <= lim[:, 1])
-        assert q[7] == robot.home_q[7]  # inactive finger untouched
+        assert q[7] == panda.home_q[7]  # inactive finger untouched
 
 
-def test_ik_step_respects_limits_when_pushed_outward(robot, ik) -> None:
-    lim = robot.joint_limits
-    q = robot.home_q.copy()
+def test_ik_step_respects_limits_when_pushed_outward(panda, ik) -> None:
+    lim = panda.joint_limits
+    q = panda.home_q.copy()
     for _ in range(200):  # push far beyond the workspace: joints must saturate, never exceed
         q = ik.step(q, np.array([0.05, 0.0, 0.05]))
         assert np.all(q >= lim[:, 0] - 1e-12) and np.all(q <= lim[:, 1] + 1e-12)
 
 
-def test_ik_single_step_moves_along_requested_direction(robot, ik) -> None:
-    q = robot.home_q
+def test_ik_single_step_moves_along_requested_direction(panda, ik) -> None:
+    q = panda.home_q
     dx = np.array([0.0, 0.01, -0.005])
     q1 = ik.step(q, dx)
     moved = ik.position(q1) - ik.position(q)
@@ -170,12 +163,12 @@ def test_ik_single_step_moves_along_requested_direction(robot, ik) -> None:
 
 
 # ----------------------------------------------------------------------------- closed loop
-def _run_loop(robot, ik, cam, goal_base, beta, family="poly2", steps=300):
+def _run_loop(panda, ik, cam, goal_base, beta, family="poly2", steps=300):
     """The paper's loop with oracle relative depth r = true camera z at each pixel."""
     reg = get_regressor(family)
     goal_uv, goal_z = cam.project(goal_base[None])
     ctrl = LQRController(Q=1.0, R=0.5, max_step_m=0.02)
-    q = robot.home_q.copy()
+    q = panda.home_q.copy()
     for _ in range(steps):
         tcp = ik.position(q)
         ee_uv, ee_z = cam.project(tcp[None])
@@ -187,10 +180,10 @@ def _run_loop(robot, ik, cam, goal_base, beta, family="poly2", steps=300):
     return q
 
 
-def test_closed_loop_with_oracle_depth_reaches_pixel_goal(robot, ik) -> None:
+def test_closed_loop_with_oracle_depth_reaches_pixel_goal(panda, ik) -> None:
     cam = _camera()
     goal = np.array([0.45, 0.25, 0.15])
-    q = _run_loop(robot, ik, cam, goal, beta=[0.0, 1.0, 0.0])
+    q = _run_loop(panda, ik, cam, goal, beta=[0.0, 1.0, 0.0])
     tcp = ik.position(q)
     assert np.linalg.norm(tcp - goal) < 2e-3
     uv_tcp, _ = cam.project(tcp[None])
@@ -198,10 +191,10 @@ def test_closed_loop_with_oracle_depth_reaches_pixel_goal(robot, ik) -> None:
     assert np.linalg.norm(uv_tcp - uv_goal) < 1.0
 
 
-def test_closed_loop_reaches_goal_despite_monotone_regressor_bias(robot, ik) -> None:
+def test_closed_loop_reaches_goal_despite_monotone_regressor_bias(panda, ik) -> None:
     # The paper lifts goal and state with the same regressor; with any monotone f the fixed
     # point x = g needs equal rays and equal r, i.e. the true goal, even when β is wrong.
     cam = _camera()
     goal = np.array([0.5, -0.2, 0.2])
-    q = _run_loop(robot, ik, cam, goal, beta=[0.1, 1.2, -0.05])
+    q = _run_loop(panda, ik, cam, goal, beta=[0.1, 1.2, -0.05])
     assert np.linalg.norm(ik.position(q) - goal) < 3e-3

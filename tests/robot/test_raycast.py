@@ -128,8 +128,8 @@ def test_errors() -> None:
     assert np.all(np.isinf(empty.depth_m)) and np.all(empty.seg == 0)
 
 
-def test_panda_against_numpy_raycaster() -> None:
-    robot = RobotModel.load()
+def test_panda_against_numpy_raycaster(panda: RobotModel) -> None:
+    robot = panda
     q = robot.random_configuration(np.random.default_rng(5))
     scene = MeshScene()
     ids = add_robot(scene, robot, robot.home_q)

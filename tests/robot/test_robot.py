@@ -6,22 +6,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import TEST_ARM_URDF
 
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, KeypointSpec, load_keypoint_spec
 from kinedepth_viz.robot.model import PANDA_HOME_Q, RobotModel
 
-ROOT = Path(__file__).resolve().parents[2]
-TEST_ARM = ROOT / "urdf" / "test_arm.urdf"
+# ``panda`` and ``arm`` (read-only, shared) come from tests/conftest.py.
 
 
 @pytest.fixture(scope="module")
-def panda() -> RobotModel:
+def own_panda() -> RobotModel:
+    """This module's own Panda: ``_yourdfpy_fk`` moves its yourdfpy scene graph (``update_cfg``)."""
     return RobotModel.load()
 
 
 @pytest.fixture(scope="module")
-def arm() -> RobotModel:
-    return RobotModel.load(TEST_ARM)
+def own_arm() -> RobotModel:
+    """This module's own test arm, for the same reason."""
+    return RobotModel.load(TEST_ARM_URDF)
 
 
 def _yourdfpy_fk(robot: RobotModel, q: np.ndarray) -> dict[str, np.ndarray]:
@@ -43,8 +45,8 @@ def test_panda_joints_and_frames(panda: RobotModel) -> None:
 
 
 @pytest.mark.parametrize("which", ["panda", "arm"])
-def test_fk_matches_yourdfpy(which: str, panda: RobotModel, arm: RobotModel) -> None:
-    robot = panda if which == "panda" else arm
+def test_fk_matches_yourdfpy(which: str, own_panda: RobotModel, own_arm: RobotModel) -> None:
+    robot = own_panda if which == "panda" else own_arm
     qs = robot.random_configuration(np.random.default_rng(0), 20)
     batch = robot.fk(qs)
     for b, q in enumerate(qs):
@@ -68,14 +70,14 @@ def test_panda_mimic_finger(panda: RobotModel) -> None:
     np.testing.assert_allclose(right[:3, 3], [0.0, -0.03, 0.0584], atol=1e-6)
 
 
-def test_arm_mimic_multiplier_offset(arm: RobotModel) -> None:
-    assert arm.actuated_joint_names == ("joint1", "joint2", "joint3", "finger_joint")
+def test_arm_mimic_multiplier_offset(own_arm: RobotModel) -> None:
+    assert own_arm.actuated_joint_names == ("joint1", "joint2", "joint3", "finger_joint")
     q = np.array([0.3, -0.4, 0.5, 0.02])
-    T = arm.fk(q)
+    T = own_arm.fk(q)
     rel = np.linalg.inv(T["tool"]) @ T["finger_right"]
     # finger_joint_mimic = -1 * 0.02 + 0.005 = -0.015 along +y
     np.testing.assert_allclose(rel[:3, 3], [0.0, -0.015, 0.02], atol=1e-6)
-    np.testing.assert_allclose(T["finger_right"], _yourdfpy_fk(arm, q)["finger_right"], atol=1e-6)
+    np.testing.assert_allclose(T["finger_right"], _yourdfpy_fk(own_arm, q)["finger_right"], atol=1e-6)
 
 
 def test_q_validation(panda: RobotModel) -> None:
@@ -190,7 +192,7 @@ def test_missing_urdf(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         RobotModel.load(tmp_path / "none.urdf")
     with pytest.raises(ValueError, match="mesh_kind"):
-        RobotModel.load(TEST_ARM, mesh_kind="shiny")  # type: ignore[arg-type]
+        RobotModel.load(TEST_ARM_URDF, mesh_kind="shiny")  # type: ignore[arg-type]
 
 
 def test_relative_mesh_path(tmp_path: Path, arm: RobotModel) -> None:

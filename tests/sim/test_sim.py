@@ -9,7 +9,6 @@ import pytest
 import trimesh
 
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
-from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.render import Renderer
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 from kinedepth_viz.sim.scenario_parse import parse_scenario
@@ -25,31 +24,26 @@ from kinedepth_viz.sim.trajectories import (
 
 
 @pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel.load(mesh_kind="collision")
-
-
-@pytest.fixture(scope="module")
 def scenario():
     return default_scenario()
 
 
 @pytest.fixture(scope="module")
-def sim(robot, scenario):
-    scene = SimScene(scenario, robot)
+def sim(panda, scenario):
+    scene = SimScene(scenario, panda)
     renderer = Renderer(scene)
     q = np.array([0.3, -0.4, 0.2, -2.0, 0.1, 1.8, 0.6, 0.03])
     return scene, renderer, q, renderer.render(q)
 
 
-def test_sphere_lands_on_its_projection(robot, scenario):
+def test_sphere_lands_on_its_projection(panda, scenario):
     """A 2 cm sphere: silhouette centroid within 0.1 px of camera.project, depth within 0.1 mm."""
     centre = np.array([0.75, 0.25, 0.15])
     ball = ObjectSpec(name="ball", kind="sphere", size=(0.02,), position=tuple(centre))
     cam_spec = dataclasses.replace(scenario.camera, width=640, height=480, fx=520.0, fy=520.0, cx=319.5, cy=239.5,
                                    eye=(1.5, 0.6, 1.0), target=(0.35, 0.0, 0.3))  # the ball 1.4 m away, near the axis
-    scene = SimScene(dataclasses.replace(scenario, objects=(ball,), camera=cam_spec), robot)
-    scene.set_state(robot.home_q)
+    scene = SimScene(dataclasses.replace(scenario, objects=(ball,), camera=cam_spec), panda)
+    scene.set_state(panda.home_q)
     cam = scene.camera
     hits = scene.mesh_scene.render(cam)
     sid = scene.object_seg_ids["ball"]
@@ -96,12 +90,12 @@ def test_table_pixels_lie_on_the_table_plane(sim, scenario):
     assert np.median(np.abs(p[on_top, 2] - t.top_z)) < 1e-6  # exact ray casting, float32 depth
 
 
-def test_robot_pixels_lie_on_fk_posed_meshes(sim, robot):
+def test_robot_pixels_lie_on_fk_posed_meshes(sim, panda):
     """Back-projected robot pixels are within 2 mm of their link's mesh posed by FK (trimesh proximity)."""
     scene, _, q, frame = sim
     cam = scene.camera
-    T = robot.fk(q)
-    meshes = robot.link_meshes()
+    T = panda.fk(q)
+    meshes = panda.link_meshes()
     rng = np.random.default_rng(0)
     checked = 0
     for sid, link in scene.seg_labels.items():
@@ -152,18 +146,18 @@ def test_cup_is_open(scenario):
     assert np.isclose(cup.bounds[1, 0], radius, atol=1e-3) and np.isclose(cup.bounds[1, 2], 0.5 * height)
 
 
-def test_random_trajectory_within_limits_and_in_view(robot, scenario):
+def test_random_trajectory_within_limits_and_in_view(panda, scenario):
     cam = scenario.camera.to_camera()
     spec = scenario.trajectory
-    tr = random_trajectory(robot, cam, np.random.default_rng(3), num_frames=150, fps=15.0, spec=spec)
-    lim = robot.joint_limits
-    assert tr.q.shape == (150, robot.num_joints)
+    tr = random_trajectory(panda, cam, np.random.default_rng(3), num_frames=150, fps=15.0, spec=spec)
+    lim = panda.joint_limits
+    assert tr.q.shape == (150, panda.num_joints)
     assert np.all(tr.q >= lim[:, 0] - 1e-12) and np.all(tr.q <= lim[:, 1] + 1e-12)
     np.testing.assert_allclose(tr.t, np.arange(150) / 15.0)
-    T = robot.fk(tr.q)
-    uv, z = cam.project(T[ee_link(robot)][:, :3, 3])
+    T = panda.fk(tr.q)
+    uv, z = cam.project(T[ee_link(panda)][:, :3, 3])
     assert np.all(cam.in_image(uv, spec.margin_px)) and np.all(z > 0)
-    for link in robot.link_names[1:]:
+    for link in panda.link_names[1:]:
         assert np.all(T[link][:, 2, 3] > scenario.table.top_z + spec.min_link_height_m)
     # not just the hand: with the default camera every keypoint's link stays in the image
     for kp in load_keypoint_spec(DEFAULT_KEYPOINT_SPEC):
@@ -174,7 +168,7 @@ def test_random_trajectory_within_limits_and_in_view(robot, scenario):
     assert speed.max() <= spec.max_joint_speed * 1.01 and speed.max() > 0.1
     assert len(tr.waypoints) >= 3
     # same seed, same trajectory
-    tr2 = random_trajectory(robot, cam, np.random.default_rng(3), num_frames=150, fps=15.0, spec=spec)
+    tr2 = random_trajectory(panda, cam, np.random.default_rng(3), num_frames=150, fps=15.0, spec=spec)
     np.testing.assert_array_equal(tr.q, tr2.q)
 
 
@@ -188,21 +182,21 @@ def test_min_jerk_end_points_and_zero_end_velocity():
     assert np.all(np.abs(q[1] - q0) < 1e-9) and np.all(np.abs(q[3] - q1) < 1e-9)  # s'(0) = s'(1) = 0
 
 
-def test_ik_and_pick_place_reach_above_the_marker(robot, scenario):
+def test_ik_and_pick_place_reach_above_the_marker(panda, scenario):
     target = np.eye(4)
     target[:3, :3] = np.diag([1.0, -1.0, -1.0])  # pointing down
     target[:3, 3] = [0.5, 0.1, 0.2]
-    q, err = solve_ik(robot, target, robot.home_q)
+    q, err = solve_ik(panda, target, panda.home_q)
     assert err < 1e-3
-    T = robot.fk(q)["panda_hand_tcp"]
+    T = panda.fk(q)["panda_hand_tcp"]
     assert np.allclose(T[:3, 2], [0, 0, -1], atol=1e-2)
 
-    tr = pick_place_trajectory(robot, scenario, np.random.default_rng(0), num_frames=200, fps=15.0)
-    lim = robot.joint_limits
+    tr = pick_place_trajectory(panda, scenario, np.random.default_rng(0), num_frames=200, fps=15.0)
+    lim = panda.joint_limits
     assert np.all(tr.q >= lim[:, 0] - 1e-12) and np.all(tr.q <= lim[:, 1] + 1e-12)
-    np.testing.assert_allclose(tr.q[0], robot.home_q)
+    np.testing.assert_allclose(tr.q[0], panda.home_q)
     marker = scenario.object("marker")
-    tcp = robot.fk(tr.waypoints[2])["panda_hand_tcp"][:3, 3]  # pre-grasp
+    tcp = panda.fk(tr.waypoints[2])["panda_hand_tcp"][:3, 3]  # pre-grasp
     np.testing.assert_allclose(tcp[:2], marker.position[:2], atol=3e-3)
     assert tcp[2] > marker.position[2] + 0.5 * scenario.trajectory.approach_height_m
     # the marker is carried: it ends over the cup
@@ -212,31 +206,31 @@ def test_ik_and_pick_place_reach_above_the_marker(robot, scenario):
     np.testing.assert_allclose(tr.object_poses["marker"][0], marker.T_base_object())
 
 
-def test_infeasible_camera_gives_clear_error(robot, scenario):
+def test_infeasible_camera_gives_clear_error(panda, scenario):
     away = parse_scenario("[camera]\neye = [1.5, 0.6, 1.0]\ntarget = [5.0, 5.0, 1.0]\n").camera.to_camera()
     with pytest.raises(ValueError, match="in view"):
-        random_trajectory(robot, away, np.random.default_rng(0), num_frames=10, fps=15.0,
+        random_trajectory(panda, away, np.random.default_rng(0), num_frames=10, fps=15.0,
                           spec=scenario.trajectory, max_tries=3)
 
 
 # --------------------------------------------------------------------------- the room
 @pytest.fixture(scope="module")
-def small_room_frames(robot, scenario):
+def small_room_frames(panda, scenario):
     """Frames 0, 10, 20 of the default recording at 80x60 (same lens, a quarter of the size)."""
     from kinedepth_viz.sim.generate import Simulation
 
-    sim = Simulation(with_overrides(scenario, frames=21, width=80, height=60), robot=robot)
+    sim = Simulation(with_overrides(scenario, frames=21, width=80, height=60), robot=panda)
     return sim, [sim.frame(i) for i in range(21)][::10]
 
 
-def test_default_camera_sees_a_surface_at_almost_every_pixel(small_room_frames, robot, scenario):
+def test_default_camera_sees_a_surface_at_almost_every_pixel(small_room_frames, panda, scenario):
     sim, frames = small_room_frames
     for f in frames:
         assert np.mean(~np.isfinite(f.depth_gt_m)) < 0.05
         assert np.mean(f.seg == 0) < 0.05
     # without the room the same camera sees mostly void: the room is what fills it
     bare = dataclasses.replace(sim.scenario, room=dataclasses.replace(scenario.room, enabled=False))
-    frame = Renderer(SimScene(bare, robot)).render(sim.trajectory.q[0])
+    frame = Renderer(SimScene(bare, panda)).render(sim.trajectory.q[0])
     assert np.mean(~np.isfinite(frame.depth_m)) > 0.3
 
 
@@ -281,15 +275,15 @@ def test_textures_vary_and_room_parts_are_lit(small_room_frames):
         assert 40 < by_name[name].mean() < 250, name  # neither black nor blown out
 
 
-def test_camera_that_sees_no_robot_is_refused_before_rendering(robot):
+def test_camera_that_sees_no_robot_is_refused_before_rendering(panda):
     from kinedepth_viz.sim.scenario_spec import ScenarioError
 
     away = parse_scenario("[camera]\neye = [1.4, 0.2, 0.5]\ntarget = [3.0, 1.0, 0.5]\n")
     with pytest.raises(ScenarioError, match=r"camera\.target: the camera sees no robot"):
-        SimScene(away, robot)
+        SimScene(away, panda)
 
 
-def test_room_merged_by_depth_equals_one_scene_with_everything(small_room_frames, robot):
+def test_room_merged_by_depth_equals_one_scene_with_everything(small_room_frames, panda):
     """The static room is cast once and merged per pixel; casting one scene that holds it all agrees."""
     from kinedepth_viz.robot.raycast import MeshScene, add_robot
     from kinedepth_viz.sim.room import room_parts
@@ -301,7 +295,7 @@ def test_room_merged_by_depth_equals_one_scene_with_everything(small_room_frames
     scene.set_state(q)
     merged = scene.render_hits()
     one = MeshScene()
-    add_robot(one, robot, q)
+    add_robot(one, panda, q)
     table, T_table = table_mesh(sim.scenario)
     one.add("table", table, seg_id=scene.table_seg_id, T_base_part=T_table)
     for part in room_parts(sim.scenario):

@@ -1,0 +1,81 @@
+"""Helpers the tests import as functions: repo paths, the test arm's files, tiny written recordings, a tiny ONNX model.
+
+Importable as ``support`` from every test module: ``tests/conftest.py`` has no ``__init__.py`` beside it, so
+pytest (rootdir import mode "prepend") puts ``tests/`` on ``sys.path`` when it loads that conftest. Test modules
+never import each other; what two of them share lives here (functions) or in ``conftest.py`` (fixtures).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.core.types import Frame
+from kinedepth_viz.io.recording.meta import RecordingMeta
+from kinedepth_viz.io.recording.writer import RecordingWriter
+from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
+from kinedepth_viz.robot.model import PANDA_HOME_Q
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+TEST_ARM_URDF = REPO_ROOT / "urdf" / "test_arm.urdf"
+TEST_ARM_KEYPOINTS = REPO_ROOT / "urdf" / "test_arm_keypoints.toml"
+DEMO = REPO_ROOT / "demo_data" / "panda_random"
+
+PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",)
+
+
+# ----------------------------------------------------------------------------- written recordings
+def plane_depth(cam: PinholeCamera) -> np.ndarray:
+    """(H, W) camera z of the plane z = 0 along each pixel ray (inf where the ray goes up)."""
+    rays = cam.rays_cam(cam.pixel_grid().reshape(-1, 2)) @ cam.T_base_cam[:3, :3].T  # base-frame dirs, z_cam = 1
+    t = -cam.position_base[2] / rays[:, 2]
+    return np.where(t > 0, t, np.inf).reshape(cam.height, cam.width).astype(np.float32)
+
+
+def make_recording(path: Path, *, frames: int = 8, width: int = 160, height: int = 120, gt: bool = True) -> Path:
+    """A small deterministic recording of the Panda moving its joints sinusoidally.
+
+    Ground truth is the table plane z = 0 (:func:`plane_depth`, capped at 4 m); relative depth is exactly
+    1 / GT (disparity), so a regressor has something to fit. No scenario in the meta.
+    """
+    cam = PinholeCamera.look_at([1.6, 0.6, 0.9], [0.3, 0.0, 0.35], width=width, height=height, fx=0.9 * width)
+    meta = RecordingMeta(
+        camera=cam, fps=30.0, joint_names=PANDA_JOINTS, robot="panda", keypoints_toml=DEFAULT_KEYPOINT_SPEC.read_text(),
+        seg_labels={0: "background"}, has_rel=True, has_gt=gt, has_seg=False,
+    )
+    depth = np.minimum(plane_depth(cam), 4.0)
+    rel = (1.0 / depth).astype(np.float32)
+    rgb = np.zeros((height, width, 3), np.uint8)
+    rgb[..., 0] = np.linspace(0, 255, width)[None]
+    rgb[..., 1] = np.linspace(0, 255, height)[:, None]
+    with RecordingWriter(path, meta) as w:
+        for i in range(frames):
+            q = PANDA_HOME_Q + 0.3 * np.sin(0.2 * i + np.arange(8)) * np.r_[np.ones(7), 0.0]
+            w.append(Frame(index=i, t=i / 30.0, rgb=rgb, q=q, camera=cam, depth_rel=rel,
+                           depth_gt_m=depth if gt else None))
+    return path
+
+
+# ----------------------------------------------------------------------------- a tiny ONNX depth model
+def build_mean_model(path: Path) -> Path:
+    """(N, 3, H, W) -> ReduceMean over channels -> (N, 1, H, W), dynamic spatial axes.
+
+    Needs the ``onnx`` package (the test extra); callers skip with ``pytest.importorskip("onnx")`` first.
+    """
+    import onnx
+    from onnx import helper, numpy_helper
+
+    axes = numpy_helper.from_array(np.array([1], dtype=np.int64), "axes")
+    node = helper.make_node("ReduceMean", ["image", "axes"], ["depth"], keepdims=1)
+    graph = helper.make_graph(
+        [node], "mean_depth",
+        [helper.make_tensor_value_info("image", onnx.TensorProto.FLOAT, ["n", 3, "h", "w"])],
+        [helper.make_tensor_value_info("depth", onnx.TensorProto.FLOAT, ["n", 1, "h", "w"])],
+        initializer=[axes],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)], ir_version=8)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path
