@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_app_headless import make_recording
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -43,13 +42,12 @@ def changed(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @pytest.fixture(scope="module")
-def app(tmp_path_factory):
+def app(tiny_plane_recording):
     from kinedepth_viz.app.config import DisplayConfig
     from kinedepth_viz.app.server import App
     from kinedepth_viz.app.session import ReplaySession
 
-    rec = make_recording(tmp_path_factory.mktemp("browser") / "rec", frames=6, width=160, height=120)
-    session = ReplaySession.open(rec)
+    session = ReplaySession.open(tiny_plane_recording)  # 6 frames, 160x120 (tests/conftest.py)
     # Collision meshes: ~2k triangles instead of ~135k keep software WebGL quick.
     app = App(session, port=0, display=DisplayConfig(point_size=0.02), robot_meshes="collision")
     t = threading.Thread(target=app.run, daemon=True)

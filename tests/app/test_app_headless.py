@@ -1,8 +1,8 @@
 """The app without a browser: the replay core against independent geometry, the loop, robustness.
 
-Recordings are written here with ``RecordingWriter``: the Panda at known joint angles, a camera
-looking at it and, as ground truth, the table plane z = 0 (closed-form depth per pixel), with
-relative depth = 1 / GT (exact disparity) so the regressor has something to fit.
+Recordings are written with ``support.make_recording`` (``RecordingWriter``): the Panda at known
+joint angles, a camera looking at it and, as ground truth, the table plane z = 0 (closed-form depth
+per pixel), with relative depth = 1 / GT (exact disparity) so the regressor has something to fit.
 """
 
 from __future__ import annotations
@@ -13,42 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import DEMO, make_recording, plane_depth
 
-from kinedepth_viz.core.camera import PinholeCamera
-from kinedepth_viz.core.types import Frame
-from kinedepth_viz.io.recording.meta import RecordingMeta
 from kinedepth_viz.io.recording.writer import RecordingWriter
-from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
-from kinedepth_viz.robot.model import PANDA_HOME_Q
-
-JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",)
-
-
-def plane_depth(cam: PinholeCamera) -> np.ndarray:
-    """(H, W) camera z of the plane z = 0 along each pixel ray (inf where the ray goes up)."""
-    rays = cam.rays_cam(cam.pixel_grid().reshape(-1, 2)) @ cam.T_base_cam[:3, :3].T  # base-frame dirs, z_cam = 1
-    t = -cam.position_base[2] / rays[:, 2]
-    return np.where(t > 0, t, np.inf).reshape(cam.height, cam.width).astype(np.float32)
-
-
-def make_recording(path: Path, *, frames: int = 8, width: int = 160, height: int = 120, gt: bool = True) -> Path:
-    """A small deterministic recording of the Panda moving its joints sinusoidally."""
-    cam = PinholeCamera.look_at([1.6, 0.6, 0.9], [0.3, 0.0, 0.35], width=width, height=height, fx=0.9 * width)
-    meta = RecordingMeta(
-        camera=cam, fps=30.0, joint_names=JOINTS, robot="panda", keypoints_toml=DEFAULT_KEYPOINT_SPEC.read_text(),
-        seg_labels={0: "background"}, has_rel=True, has_gt=gt, has_seg=False,
-    )
-    depth = np.minimum(plane_depth(cam), 4.0)
-    rel = (1.0 / depth).astype(np.float32)
-    rgb = np.zeros((height, width, 3), np.uint8)
-    rgb[..., 0] = np.linspace(0, 255, width)[None]
-    rgb[..., 1] = np.linspace(0, 255, height)[:, None]
-    with RecordingWriter(path, meta) as w:
-        for i in range(frames):
-            q = PANDA_HOME_Q + 0.3 * np.sin(0.2 * i + np.arange(8)) * np.r_[np.ones(7), 0.0]
-            w.append(Frame(index=i, t=i / 30.0, rgb=rgb, q=q, camera=cam, depth_rel=rel,
-                           depth_gt_m=depth if gt else None))
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -356,7 +323,6 @@ def test_clients_connecting_and_dropping_do_not_stop_the_loop(session):
 
 
 # ----------------------------------------------------------------------------- support-plane observations
-DEMO = Path(__file__).resolve().parents[2] / "demo_data" / "panda_random"
 
 
 @pytest.fixture(scope="module")

@@ -147,22 +147,12 @@ def test_fit_percent_exact_and_misspecified() -> None:
 
 
 # ----------------------------------------------------------------------------- on a recording
-@pytest.fixture(scope="module")
-def tiny_recording(tmp_path_factory):
-    from kinedepth_viz.sim.generate import generate
-    from kinedepth_viz.sim.scenario import default_scenario, with_overrides
-
-    out = tmp_path_factory.mktemp("rec") / "tiny"
-    scenario = with_overrides(default_scenario(), frames=4, seed=3, width=160, height=120)
-    return generate(out, scenario, progress=False)
-
-
-def test_eval_cli_json_and_oracle_against_independent_fit(tiny_recording, tmp_path) -> None:
+def test_eval_cli_json_and_oracle_against_independent_fit(tiny_sim_recording, tmp_path) -> None:
     from kinedepth_viz.cli.main import run
     from kinedepth_viz.io.recording.reader import Recording
 
     out = tmp_path / "eval.json"
-    rc = run(["eval", "--data", str(tiny_recording), "--method", "kf", "lsq", "affine", "--json", str(out), "--no-progress"])
+    rc = run(["eval", "--data", str(tiny_sim_recording), "--method", "kf", "lsq", "affine", "--json", str(out), "--no-progress"])
     assert rc == 0
     res = json.loads(out.read_text())
     assert res["frames"] == 4
@@ -175,7 +165,7 @@ def test_eval_cli_json_and_oracle_against_independent_fit(tiny_recording, tmp_pa
     assert any(e is not None for e in res["methods"]["kf"]["keypoint_error_m"])
 
     # Truth computed another way: numpy's polyfit on the region of each frame, then the MAE.
-    rec = Recording.open(tiny_recording)
+    rec = Recording.open(tiny_sim_recording)
     region = TaskRegion()
     maes = []
     for f in rec:
@@ -188,27 +178,27 @@ def test_eval_cli_json_and_oracle_against_independent_fit(tiny_recording, tmp_pa
     assert json.dumps(RecordingEvaluation.from_json(res).to_json(), indent=2, allow_nan=False) + "\n" == out.read_text()
 
     # skipped frames are stepped (the same final β) but not scored (the oracle's mean over the rest)
-    skipped = evaluate_recording(tiny_recording, ["kf"], skip_frames=2)
+    skipped = evaluate_recording(tiny_sim_recording, ["kf"], skip_frames=2)
     assert skipped.frames == 4 and skipped.scored_frames == 2
     assert skipped.methods["kf"].final_beta == tuple(res["methods"]["kf"]["final_beta"])
     assert max(skipped.methods["kf"].keypoint_frames) <= 2
     assert skipped.methods["oracle_poly2"].scene_error_m == pytest.approx(np.mean(maes[2:]), rel=1e-6)
 
 
-def test_fit_table_cli_nested_families_and_independent_r2(tiny_recording, tmp_path) -> None:
+def test_fit_table_cli_nested_families_and_independent_r2(tiny_sim_recording, tmp_path) -> None:
     from kinedepth_viz.cli.main import run
     from kinedepth_viz.eval.recording_eval import PAPER_FIT_FAMILIES
     from kinedepth_viz.io.recording.reader import Recording
 
     out = tmp_path / "fit.json"
-    assert run(["fit-table", "--data", str(tiny_recording), "--json", str(out), "--no-progress", "--stride", "4"]) == 0
+    assert run(["fit-table", "--data", str(tiny_sim_recording), "--json", str(out), "--no-progress", "--stride", "4"]) == 0
     res = json.loads(out.read_text())
     fams = res["families"]
     assert set(PAPER_FIT_FAMILIES) <= set(fams)
     # poly2 contains the linear model: its least-squares R² cannot be lower.
     assert fams["poly2"]["fit_percent"] >= fams["linear"]["fit_percent"] - 1e-9
     # Independent pooled R² of the polynomial with numpy.
-    rec = Recording.open(tiny_recording)
+    rec = Recording.open(tiny_sim_recording)
     rs, zs = [], []
     for f in rec:
         mask = TaskRegion().mask(f.camera, f.depth_gt_m)[::4, ::4]

@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 import pytest
 
-onnx = pytest.importorskip("onnx")
-from onnx import helper, numpy_helper  # noqa: E402
+pytest.importorskip("onnx")
+from support import build_mean_model  # noqa: E402
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.io.calibration import CalibrationError, load_calibration
@@ -26,22 +26,6 @@ from kinedepth_viz.robot.model import PANDA_HOME_Q
 W, H, FPS, N = 64, 48, 10.0, 6
 MEAN = np.array([0.485, 0.456, 0.406])
 STD = np.array([0.229, 0.224, 0.225])
-
-
-def build_mean_model(path: Path) -> Path:
-    """(N, 3, H, W) -> ReduceMean over channels -> (N, 1, H, W), dynamic spatial axes."""
-    axes = numpy_helper.from_array(np.array([1], dtype=np.int64), "axes")
-    node = helper.make_node("ReduceMean", ["image", "axes"], ["depth"], keepdims=1)
-    graph = helper.make_graph(
-        [node], "mean_depth",
-        [helper.make_tensor_value_info("image", onnx.TensorProto.FLOAT, ["n", 3, "h", "w"])],
-        [helper.make_tensor_value_info("depth", onnx.TensorProto.FLOAT, ["n", 1, "h", "w"])],
-        initializer=[axes],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)], ir_version=8)
-    onnx.checker.check_model(model)
-    onnx.save(model, str(path))
-    return path
 
 
 def colour(k: int) -> tuple[int, int, int]:

@@ -16,7 +16,7 @@ import pytest
 
 pytest.importorskip("onnx")
 
-from test_live import build_mean_model  # noqa: E402
+from support import PANDA_JOINTS, build_mean_model  # noqa: E402
 
 from kinedepth_viz.cli.main import run
 from kinedepth_viz.core.camera import PinholeCamera
@@ -31,7 +31,6 @@ from kinedepth_viz.io.recording.writer import RecordingWriter
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 from kinedepth_viz.robot.model import PANDA_HOME_Q
 
-JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",)
 N, W, H = 5, 80, 60
 
 
@@ -46,7 +45,7 @@ def write(path: Path, *, rel_model: OnnxDepthModel | None = None, rel_const: boo
     """Panda recording with GT; RGB a gradient; depth_rel absent, from ``rel_model``, or constant."""
     cam = PinholeCamera.look_at([1.6, 0.6, 0.9], [0.3, 0.0, 0.35], width=W, height=H, fx=0.9 * W)
     has_rel = rel_model is not None or rel_const
-    meta = RecordingMeta(camera=cam, fps=10.0, joint_names=JOINTS, robot="panda",
+    meta = RecordingMeta(camera=cam, fps=10.0, joint_names=PANDA_JOINTS, robot="panda",
                          keypoints_toml=DEFAULT_KEYPOINT_SPEC.read_text(), seg_labels={0: "background"},
                          has_rel=has_rel, has_gt=True, has_seg=False)
     depth = plane_depth(cam)
