@@ -5,40 +5,34 @@ shows) and (b) the simulator's renderer (RGB + depth + segmentation). General: a
 is any set of named meshes with poses and integer segmentation ids; :func:`add_robot` /
 :func:`update_robot` put one part per robot link into it.
 
-Embree (trimesh's ``RayMeshIntersector`` over embreex) finds the first triangle each ray hits, in
-float32; the hit is then recomputed in float64 as the ray / triangle-plane intersection, so depths
-are exact to float64 for the triangle mesh. The combined BVH is rebuilt only when a part was
-added, removed or moved since the last cast.
+Moving a part costs nothing: a part added with ``moving=True`` (every robot link) keeps one
+static BVH in its own frame (``bvh.TriangleBvh``), and a cast carries the rays into each part's
+frame by the inverse of its pose (the ray parameter t is unchanged by a rigid transform). The
+other parts (table, objects at rest) share one BVH in the base frame; one of them that is moved
+leaves it for a BVH of its own, so that BVH is rebuilt once, not at every pose. A cast
+(``nearest.nearest_hits``) visits the BVHs one by one, only with the rays whose pixels fall in
+the image rectangle of the BVH's posed bounding box, and keeps each ray's nearest hit. The
+result equals one cast against all triangles posed in the base frame (``MeshScene(bvh="merged")``;
+``tests/test_raycast.py`` compares the two pixel by pixel).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
-from concurrent.futures import ThreadPoolExecutor
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import numpy.typing as npt
 import trimesh
-from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from ..core.camera import PinholeCamera
+from .bvh import TriangleBvh
+from .nearest import BvhGroup, NearestHits, PixelRays, nearest_hits
 
 if TYPE_CHECKING:
     from .model import RobotModel
 
 _DEFAULT_COLOR = np.array([180, 180, 180], dtype=np.uint8)
-_WORKERS = max(1, min(8, os.cpu_count() or 1))
-_POOL: ThreadPoolExecutor | None = None
-
-
-def _pool() -> ThreadPoolExecutor:
-    """One shared pool for the embree queries (created on first use)."""
-    global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="raycast")
-    return _POOL
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +64,7 @@ class _Part:
     face_colors: np.ndarray  # (F, 3) uint8
     seg_id: int
     T_base_part: np.ndarray  # (4, 4) float64
+    moving: bool  # added as moving, or moved since: own BVH in the part frame (unless "merged")
 
 
 def _face_colors(mesh: trimesh.Trimesh, color: npt.ArrayLike | None) -> np.ndarray:
@@ -99,19 +94,24 @@ def _check_T(T: npt.ArrayLike, name: str) -> np.ndarray:
     return arr
 
 
-class MeshScene:
-    """Named triangle meshes with poses and segmentation ids, cast against camera rays."""
 
-    def __init__(self) -> None:
+class MeshScene:
+    """Named triangle meshes with poses and segmentation ids, cast against camera rays.
+
+    Args:
+        bvh: ``"per_part"`` (default): moving parts keep a BVH in their own frame (module doc).
+            ``"merged"``: every part goes into the one base-frame BVH, rebuilt whenever any part
+            moves; same results, slow for a moving robot (the reference in tests and benchmarks).
+    """
+
+    def __init__(self, *, bvh: Literal["per_part", "merged"] = "per_part") -> None:
+        if bvh not in ("per_part", "merged"):
+            raise ValueError(f"bvh must be 'per_part' or 'merged', got {bvh!r}")
+        self._merged = bvh == "merged"
         self._parts: dict[str, _Part] = {}
-        self._dirty = True
-        self._intersector: RayMeshIntersector | None = None
-        self._tri: np.ndarray | None = None  # (F, 3, 3) posed triangles, base frame
-        self._normals: np.ndarray | None = None  # (F, 3) unit face normals, base frame
-        self._face_part: np.ndarray | None = None  # (F,) part index
-        self._face_seg: np.ndarray | None = None
-        self._face_color: np.ndarray | None = None
-        self._names: tuple[str, ...] = ()
+        self._rest: BvhGroup | None = None  # the resting parts' shared base-frame BVH
+        self._rest_dirty = True
+        self._own: dict[str, BvhGroup] = {}  # moving part -> its part-frame group
         self._ray_cache: tuple | None = None
 
     # ----------------------------------------------------------------- editing
@@ -123,11 +123,14 @@ class MeshScene:
         seg_id: int,
         T_base_part: npt.ArrayLike = np.eye(4),
         color: npt.ArrayLike | None = None,
+        moving: bool = False,
     ) -> None:
         """Add a part. ``mesh`` is in the part frame; ``seg_id`` > 0 (0 is background).
 
         Args:
             color: (3,) uint8 RGB for every face; None keeps the mesh's own colours (or grey).
+            moving: True for a part that will move often (a robot link): it gets a BVH of its
+                own at once. A resting part (False) that is moved later gets one then.
         """
         if name in self._parts:
             raise ValueError(f"part {name!r} already exists")
@@ -135,22 +138,27 @@ class MeshScene:
             raise ValueError(f"part {name!r}: mesh must be a non-empty trimesh.Trimesh")
         if int(seg_id) <= 0:
             raise ValueError(f"part {name!r}: seg_id must be > 0 (0 is background), got {seg_id}")
-        self._parts[name] = _Part(
+        part = _Part(
             vertices=np.asarray(mesh.vertices, dtype=np.float64).copy(),
             faces=np.asarray(mesh.faces, dtype=np.int64).copy(),
             face_colors=_face_colors(mesh, color),
             seg_id=int(seg_id),
             T_base_part=_check_T(T_base_part, name),
+            moving=bool(moving),
         )
-        self._dirty = True
+        self._parts[name] = part
+        self._rest_dirty |= not self._has_own_bvh(part)
 
     def set_pose(self, name: str, T_base_part: npt.ArrayLike) -> None:
-        """Move a part (the BVH is rebuilt at the next cast only if the pose changed)."""
+        """Move a part (a no-op if the pose is unchanged)."""
         part = self._get(name)
         T = _check_T(T_base_part, name)
-        if not np.array_equal(T, part.T_base_part):
-            part.T_base_part = T
-            self._dirty = True
+        if np.array_equal(T, part.T_base_part):
+            return
+        part.T_base_part = T
+        if not self._has_own_bvh(part):  # it leaves the shared BVH, which is rebuilt once without it
+            self._rest_dirty = True
+            part.moving = True
 
     def set_poses(self, poses: dict[str, npt.ArrayLike]) -> None:
         """Move several parts: name -> (4, 4) ``T_base_part``."""
@@ -159,9 +167,16 @@ class MeshScene:
 
     def remove(self, name: str) -> None:
         """Remove a part."""
-        self._get(name)
+        part = self._get(name)
         del self._parts[name]
-        self._dirty = True
+        self._own.pop(name, None)
+        self._rest_dirty |= not self._has_own_bvh(part)
+
+    def copy(self, *, bvh: Literal["per_part", "merged"] = "per_part") -> MeshScene:
+        """A new scene with the same parts, poses and ids, cast with the ``bvh`` strategy."""
+        out = MeshScene(bvh=bvh)
+        out._parts = {name: dataclasses.replace(p) for name, p in self._parts.items()}
+        return out
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -176,6 +191,9 @@ class MeshScene:
         """Segmentation id of a part."""
         return self._get(name).seg_id
 
+    def _has_own_bvh(self, part: _Part) -> bool:
+        return part.moving and not self._merged
+
     def _get(self, name: str) -> _Part:
         try:
             return self._parts[name]
@@ -183,102 +201,57 @@ class MeshScene:
             raise KeyError(f"no part {name!r} in the scene (parts: {list(self._parts)})") from None
 
     # ----------------------------------------------------------------- casting
-    def _build(self) -> None:
-        if not self._dirty:
-            return
-        if not self._parts:
-            self._intersector = None
-            self._names = ()
-            self._dirty = False
-            return
-        verts, faces, fpart, fseg, fcol = [], [], [], [], []
-        offset = 0
-        for i, part in enumerate(self._parts.values()):
-            T = part.T_base_part
-            verts.append(part.vertices @ T[:3, :3].T + T[:3, 3])
-            faces.append(part.faces + offset)
-            offset += len(part.vertices)
-            fpart.append(np.full(len(part.faces), i, dtype=np.int32))
-            fseg.append(np.full(len(part.faces), part.seg_id, dtype=np.int32))
-            fcol.append(part.face_colors)
-        v = np.concatenate(verts)
-        f = np.concatenate(faces)
-        tri = v[f]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        norm = np.linalg.norm(n, axis=1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            n = np.where(norm > 0, n / norm, 0.0)
-        mesh = trimesh.Trimesh(vertices=v, faces=f, process=False, validate=False)
-        # scale_to_box=False: the float64 re-intersection below fixes precision; no rescaling needed
-        self._intersector = RayMeshIntersector(mesh, scale_to_box=False)
-        self._tri, self._normals = tri, n
-        self._face_part = np.concatenate(fpart)
-        self._face_seg = np.concatenate(fseg)
-        self._face_color = np.concatenate(fcol)
-        self._names = tuple(self._parts)
-        self._dirty = False
-
-    def _embree_first(self, origin: np.ndarray, dirs_unit32: np.ndarray) -> np.ndarray:
-        """Index of the first triangle each ray hits (-1: none). Rays are split over threads:
-        embreex releases the GIL, so 2 cores halve the time."""
-        wrap = self._intersector._scene  # trimesh's cached embree scene (vertices shifted by wrap.origin)
-        o32 = np.empty_like(dirs_unit32)
-        o32[:] = ((origin - wrap.origin) * wrap.scale).astype(np.float32)
-        n = len(dirs_unit32)
-        if n < 20000 or _WORKERS == 1:
-            return wrap.scene.run(o32, dirs_unit32)
-        bounds = np.linspace(0, n, _WORKERS + 1).astype(int)
-        chunks = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
-        return np.concatenate(list(_pool().map(lambda c: wrap.scene.run(o32[c], dirs_unit32[c]), chunks)))
-
-    def _rays(self, camera: PinholeCamera, uv: np.ndarray | None, stride: int):
-        """(grid or None, base-frame directions with camera z = 1, their float32 unit versions).
-        Full-image rays are cached for the last camera, since renders usually repeat one camera."""
-        key = None
-        grid = None
-        if uv is None:
-            key = (camera.K.tobytes(), camera.T_cam_base.tobytes(), camera.width, camera.height, stride)
-            if self._ray_cache is not None and self._ray_cache[0] == key:
-                return self._ray_cache[1]
-            grid = camera.pixel_grid(stride)
-            uv = grid.reshape(-1, 2)
-        d_base = camera.rays_cam(uv) @ camera.T_base_cam[:3, :3].T
-        unit32 = np.ascontiguousarray(d_base / np.linalg.norm(d_base, axis=1, keepdims=True), dtype=np.float32)
-        out = (grid, d_base, unit32)
-        if key is not None:
-            self._ray_cache = (key, out)
+    def _groups(self) -> list[tuple[BvhGroup, np.ndarray | None]]:
+        """(group, its pose or None for the base frame) of every BVH, building what is missing."""
+        if self._rest_dirty:
+            rest = [(n, p) for n, p in self._parts.items() if not self._has_own_bvh(p)]
+            self._rest = None
+            if rest:
+                verts, faces, offset = [], [], 0
+                for _, p in rest:
+                    verts.append(p.vertices @ p.T_base_part[:3, :3].T + p.T_base_part[:3, 3])
+                    faces.append(p.faces + offset)
+                    offset += len(p.vertices)
+                self._rest = BvhGroup(
+                    bvh=TriangleBvh(np.concatenate(verts), np.concatenate(faces)),
+                    members=tuple(n for n, _ in rest),
+                    face_owner=np.concatenate([np.full(len(p.faces), i, np.int32) for i, (_, p) in enumerate(rest)]),
+                    face_color=np.concatenate([p.face_colors for _, p in rest]),
+                )
+            self._rest_dirty = False
+        out = []
+        for name, p in self._parts.items():
+            if self._has_own_bvh(p):
+                if name not in self._own:
+                    self._own[name] = BvhGroup(TriangleBvh(p.vertices, p.faces), (name,),
+                                               np.zeros(len(p.faces), np.int32), p.face_colors)
+                out.append((self._own[name], p.T_base_part))
+        if self._rest is not None:
+            out.append((self._rest, None))
         return out
 
-    def _cast_rays(self, camera: PinholeCamera, d_base: np.ndarray, unit32: np.ndarray):
-        """First hits of rays from the camera centre along ``d_base`` (N, 3) (camera z = 1).
+    def _seg_of_part(self) -> np.ndarray:
+        return np.array([p.seg_id for p in self._parts.values()] or [0], dtype=np.int32)
 
-        Returns:
-            rows: (K,) indices of the rays that hit; tri: (K,) triangle index; t: (K,) camera-z depth.
-        """
-        self._build()
-        if self._intersector is None or len(d_base) == 0:
-            e = np.zeros(0, dtype=np.int64)
-            return e, e, np.zeros(0)
-        origin = camera.position_base
-        first = self._embree_first(origin, unit32)
-        rows = np.flatnonzero(first >= 0)
-        tri = first[rows].astype(np.int64)
-        nrm = self._normals[tri]
-        denom = np.einsum("ij,ij->i", nrm, d_base[rows])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            # float64 ray / triangle-plane intersection; the direction's camera z is 1, so t is the depth
-            t = np.einsum("ij,ij->i", nrm, self._tri[tri, 0] - origin) / denom
-        ok = np.isfinite(t) & (t > 0)
-        return rows[ok], tri[ok], t[ok]
+    def _grid_rays(self, camera: PinholeCamera, stride: int) -> PixelRays:
+        """Rays of every ``stride``-th pixel, cached for the last camera (renders repeat one camera)."""
+        key = (camera.K.tobytes(), camera.T_cam_base.tobytes(), camera.width, camera.height, stride)
+        if self._ray_cache is None or self._ray_cache[0] != key:
+            self._ray_cache = (key, PixelRays.grid(camera, stride))
+        return self._ray_cache[1]
+
+    def _nearest(self, camera: PinholeCamera, rays: PixelRays) -> NearestHits:
+        return nearest_hits(camera, rays, self._groups(), {name: i for i, name in enumerate(self._parts)})
 
     def render(self, camera: PinholeCamera, *, stride: int = 1) -> RayHits:
         """Cast one ray per ``stride``-th pixel (through pixel centres) and return what each sees."""
         if int(stride) < 1:
             raise ValueError(f"stride must be >= 1, got {stride}")
-        grid, d_base, unit32 = self._rays(camera, None, int(stride))
-        h, w = grid.shape[:2]
+        rays = self._grid_rays(camera, int(stride))
+        h, w = rays.shape
         n = h * w
-        rows, tri, t = self._cast_rays(camera, d_base, unit32)
+        near = self._nearest(camera, rays)
+        rows = near.rows
         depth = np.full(n, np.inf, dtype=np.float32)
         seg = np.zeros(n, dtype=np.int32)
         part = np.full(n, -1, dtype=np.int32)
@@ -286,35 +259,34 @@ class MeshScene:
         point = np.full((n, 3), np.nan, dtype=np.float32)
         color = np.zeros((n, 3), dtype=np.uint8)
         if len(rows):
-            d_hit = d_base[rows]
-            depth[rows] = t
-            seg[rows] = self._face_seg[tri]
-            part[rows] = self._face_part[tri]
-            color[rows] = self._face_color[tri]
-            nrm = self._normals[tri]
+            d_hit = rays.d_base[rows]
+            depth[rows] = near.t
+            seg[rows] = self._seg_of_part()[near.part]
+            part[rows] = near.part
+            color[rows] = near.color
+            nrm = near.normal_base
             # the ray points away from the camera, so a camera-facing normal has n . d < 0
-            nrm = np.where((np.einsum("ij,ij->i", nrm, d_hit) > 0)[:, None], -nrm, nrm)
-            normal[rows] = nrm
-            point[rows] = camera.position_base + t[:, None] * d_hit
+            normal[rows] = np.where((np.einsum("ij,ij->i", nrm, d_hit) > 0)[:, None], -nrm, nrm)
+            point[rows] = camera.position_base + near.t[:, None] * d_hit
         return RayHits(
             depth_m=depth.reshape(h, w),
             seg=seg.reshape(h, w),
             normal_base=normal.reshape(h, w, 3),
             point_base=point.reshape(h, w, 3),
             part_index=part.reshape(h, w),
-            part_names=self._names,
+            part_names=self.names,
             color=color.reshape(h, w, 3),
-            uv_px=grid,
+            uv_px=rays.uv.reshape(h, w, 2),
         )
 
-    def _cast_uv(self, camera: PinholeCamera, uv_px: npt.ArrayLike):
+    def _cast_uv(self, camera: PinholeCamera, uv_px: npt.ArrayLike) -> tuple[int, np.ndarray, NearestHits, np.ndarray]:
         uv = np.asarray(uv_px, dtype=np.float64)
         if uv.ndim != 2 or uv.shape[1] != 2:
             raise ValueError(f"uv_px must have shape (N, 2), got {uv.shape}")
         good = np.flatnonzero(np.isfinite(uv).all(axis=1))
-        _, d_base, unit32 = self._rays(camera, uv[good], 1)
-        rows, tri, t = self._cast_rays(camera, d_base, unit32)
-        return len(uv), good[rows], tri, t, d_base[rows]
+        rays = PixelRays.through(camera, uv[good])
+        near = self._nearest(camera, rays)
+        return len(uv), good[near.rows], near, rays.d_base[near.rows]
 
     def cast(self, camera: PinholeCamera, uv_px: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cast the rays through a few pixels.
@@ -327,24 +299,24 @@ class MeshScene:
             seg: (N,) int32 segmentation id (0: no hit).
             point_base: (N, 3) float64 hit points (NaN: no hit).
         """
-        n, rows, tri, t, d = self._cast_uv(camera, uv_px)
+        n, rows, near, d = self._cast_uv(camera, uv_px)
         depth = np.full(n, np.inf)
         seg = np.zeros(n, dtype=np.int32)
         point = np.full((n, 3), np.nan)
         if len(rows):
-            depth[rows] = t
-            seg[rows] = self._face_seg[tri]
-            point[rows] = camera.position_base + t[:, None] * d
+            depth[rows] = near.t
+            seg[rows] = self._seg_of_part()[near.part]
+            point[rows] = camera.position_base + near.t[:, None] * d
         return depth, seg, point
 
     def cast_parts(self, camera: PinholeCamera, uv_px: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`cast`, returning (depth_m (N,), part index (N,) int64 into ``names``, -1: no hit)."""
-        n, rows, tri, t, _ = self._cast_uv(camera, uv_px)
+        n, rows, near, _ = self._cast_uv(camera, uv_px)
         depth = np.full(n, np.inf)
         part = np.full(n, -1, dtype=np.int64)
         if len(rows):
-            depth[rows] = t
-            part[rows] = self._face_part[tri]
+            depth[rows] = near.t
+            part[rows] = near.part
         return depth, part
 
 
@@ -367,7 +339,7 @@ def add_robot(
     prefix: str = "",
     color: npt.ArrayLike | None = None,
 ) -> dict[str, int]:
-    """Add one part per robot link with geometry, posed at configuration ``q`` (J,).
+    """Add one part per robot link with geometry (``moving=True``), posed at configuration ``q`` (J,).
 
     Part names are ``prefix + link name``; seg ids follow :func:`robot_seg_ids`.
 
@@ -381,7 +353,7 @@ def add_robot(
     meshes = robot.link_meshes()
     out = {}
     for link, sid in ids.items():
-        scene.add(prefix + link, meshes[link], seg_id=sid, T_base_part=T[link], color=color)
+        scene.add(prefix + link, meshes[link], seg_id=sid, T_base_part=T[link], color=color, moving=True)
         out[prefix + link] = sid
     return out
 

@@ -126,7 +126,7 @@ class SimScene:
         ids = robot_seg_ids(robot)
         colored = robot_part_meshes(robot)
         for link, sid in ids.items():
-            self.mesh_scene.add(link, colored[link], seg_id=sid, T_base_part=robot.fk(self.q)[link])
+            self.mesh_scene.add(link, colored[link], seg_id=sid, T_base_part=robot.fk(self.q)[link], moving=True)
         self.seg_labels: dict[int, str] = {0: "background", **{sid: link for link, sid in ids.items()}}
         self.materials: dict[str, str] = {link: "diffuse" for link in ids}
         next_id = max(ids.values(), default=0) + 1

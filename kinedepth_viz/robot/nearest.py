@@ -1,0 +1,170 @@
+"""The nearest hit of camera rays over several posed BVHs (``raycast.MeshScene``'s inner loop).
+
+Each BVH (:class:`BvhGroup`) is static in its own frame and posed by a rigid ``T_base_group``.
+:func:`nearest_hits` carries the rays into each group's frame by the inverse pose (a rigid
+transform keeps the ray parameter t), keeps each ray's nearest hit, and maps the winning faces
+back to parts, colours and base-frame normals. Two exact savings: a group is only cast against
+the rays whose pixels fall inside the image rectangle of its posed bounding box
+(:func:`image_rect`), and each ray ignores surfaces beyond the nearest hit found so far.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ..core.camera import PinholeCamera
+from .bvh import TriangleBvh
+
+_RECT_MARGIN_PX = 1.0  # widens each rectangle against rounding at its border
+
+
+@dataclasses.dataclass(frozen=True)
+class BvhGroup:
+    """One BVH of a scene: a single part in its own frame, or several parts in a shared frame."""
+
+    bvh: TriangleBvh
+    """The triangles, in the group's frame."""
+    members: tuple[str, ...]
+    """Names of the parts in the group; ``face_owner`` indexes this."""
+    face_owner: np.ndarray
+    """(F,) int32 member of each face."""
+    face_color: np.ndarray
+    """(F, 3) uint8 colour of each face."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PixelRays:
+    """Rays from the camera centre through pixels."""
+
+    uv: np.ndarray
+    """(N, 2) float64 pixel coordinates (u, v)."""
+    d_base: np.ndarray
+    """(N, 3) float64 base-frame directions with camera z = 1, so a ray's t is the depth."""
+    shape: tuple[int, int] | None = None
+    """(H', W') when the rays are a row-major pixel grid with pixel (i, j) at (stride j, stride i)."""
+    stride: int = 1
+    """Step of that grid, pixels."""
+
+    @classmethod
+    def through(cls, camera: PinholeCamera, uv_px: np.ndarray) -> PixelRays:
+        """Rays through arbitrary pixels (N, 2)."""
+        return cls(uv=uv_px, d_base=camera.rays_cam(uv_px) @ camera.T_base_cam[:3, :3].T)
+
+    @classmethod
+    def grid(cls, camera: PinholeCamera, stride: int) -> PixelRays:
+        """Rays through every ``stride``-th pixel of the image."""
+        grid = camera.pixel_grid(stride)
+        rays = cls.through(camera, grid.reshape(-1, 2))
+        return dataclasses.replace(rays, shape=grid.shape[:2], stride=stride)
+
+    def in_rect(self, rect: tuple[float, float, float, float] | None) -> np.ndarray | None:
+        """Indices of the rays whose pixel lies in ``rect`` (u0, u1, v0, v1); None: all of them."""
+        if rect is None:
+            return None
+        u0, u1, v0, v1 = rect
+        if self.shape is None:
+            u, v = self.uv[:, 0], self.uv[:, 1]
+            return np.flatnonzero((u >= u0) & (u <= u1) & (v >= v0) & (v <= v1))
+        (h, w), s = self.shape, self.stride
+        j0, j1 = max(0, math.ceil(u0 / s)), min(w - 1, math.floor(u1 / s))
+        i0, i1 = max(0, math.ceil(v0 / s)), min(h - 1, math.floor(v1 / s))
+        if j0 > j1 or i0 > i1:
+            return np.zeros(0, dtype=np.int64)
+        if (i0, j0, i1, j1) == (0, 0, h - 1, w - 1):
+            return None
+        return (np.arange(i0, i1 + 1)[:, None] * w + np.arange(j0, j1 + 1)[None, :]).ravel()
+
+
+@dataclasses.dataclass(frozen=True)
+class NearestHits:
+    """The nearest hit of each ray that hits anything (K rays, in no particular order)."""
+
+    rows: np.ndarray
+    """(K,) int64 indices of the rays."""
+    t: np.ndarray
+    """(K,) float64 ray parameter of the hit: the camera-z depth for :class:`PixelRays`."""
+    part: np.ndarray
+    """(K,) int32 index of the part hit, as given by ``part_index``."""
+    color: np.ndarray
+    """(K, 3) uint8 colour of the face hit."""
+    normal_base: np.ndarray
+    """(K, 3) float64 unit normal of the face hit, base frame (its winding's side, not the camera's)."""
+
+
+def image_rect(camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray,
+               T_base_box: np.ndarray | None) -> tuple[float, float, float, float] | None:
+    """(u0, u1, v0, v1) pixel rectangle holding the image of the box [lo, hi] posed by ``T_base_box``.
+
+    Exact bound: the image of a convex set in front of the camera is the convex hull of its
+    corners' images. None when a corner is not in front of the camera (no bound).
+    """
+    corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
+    if T_base_box is not None:
+        corners = corners @ T_base_box[:3, :3].T + T_base_box[:3, 3]
+    p = camera.to_camera(corners)
+    if not np.all(p[:, 2] > 1e-9):
+        return None
+    K = camera.K
+    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+    u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+    v = K[1, 1] * y + K[1, 2]
+    m = _RECT_MARGIN_PX
+    return float(u.min()) - m, float(u.max()) + m, float(v.min()) - m, float(v.max()) + m
+
+
+def nearest_hits(
+    camera: PinholeCamera,
+    rays: PixelRays,
+    groups: list[tuple[BvhGroup, np.ndarray | None]],
+    part_index: dict[str, int],
+) -> NearestHits:
+    """The nearest hit of each ray over all groups.
+
+    Args:
+        camera: the camera the rays start from.
+        rays: the N rays.
+        groups: (group, ``T_base_group`` (4, 4) rigid, or None for the base frame) per BVH.
+        part_index: part name -> the index reported in ``NearestHits.part``.
+    """
+    n = len(rays.d_base)
+    best_t = np.full(n, np.inf)
+    best_g = np.full(n, -1, dtype=np.int32)
+    best_f = np.zeros(n, dtype=np.int64)
+    c = camera.position_base
+    for gi, (g, T) in enumerate(groups):
+        idx = rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T))
+        if idx is not None and len(idx) == 0:
+            continue
+        d = rays.d_base if idx is None else rays.d_base[idx]
+        if T is None:
+            origin, d_g = c, d
+        else:  # p_group = R^T (p_base - p): origin and direction in the group's frame
+            R = T[:3, :3]
+            origin, d_g = R.T @ (c - T[:3, 3]), d @ R
+        cur = best_t if idx is None else best_t[idx]
+        rows, face, t = g.bvh.first_hits(origin, d_g, max_t=cur)
+        better = t < cur[rows]
+        ray = rows[better] if idx is None else idx[rows[better]]
+        best_t[ray] = t[better]
+        best_g[ray] = gi
+        best_f[ray] = face[better]
+    hit = np.flatnonzero(best_g >= 0)
+    order = hit[np.argsort(best_g[hit], kind="stable")]  # rays grouped by the BVH they hit
+    counts = np.bincount(best_g[hit], minlength=len(groups))
+    part = np.empty(len(order), dtype=np.int32)
+    color = np.empty((len(order), 3), dtype=np.uint8)
+    normal = np.empty((len(order), 3))
+    start = 0
+    for (g, T), count in zip(groups, counts):
+        if count == 0:
+            continue
+        sl = slice(start, start + count)
+        start += count
+        f = best_f[order[sl]]
+        part[sl] = np.array([part_index[m] for m in g.members], dtype=np.int32)[g.face_owner[f]]
+        color[sl] = g.face_color[f]
+        normal[sl] = g.bvh.normals[f] if T is None else g.bvh.normals[f] @ T[:3, :3].T
+    return NearestHits(rows=order, t=best_t[order], part=part, color=color, normal_base=normal)
