@@ -59,6 +59,8 @@ class TriangleBvh:
         with np.errstate(invalid="ignore", divide="ignore"):
             self.normals = np.where(norm > 0, n / norm, 0.0)
         """(F, 3) float64 unit face normals (right-hand winding), BVH frame; 0 for degenerate faces."""
+        self.plane_offset = np.einsum("ij,ij->i", self.normals, self.tri[:, 0])
+        """(F,) float64 n . v0 of each face's plane n . p = offset."""
         self._shift = 0.5 * (self.lo + self.hi)
         self._scene = rtcore_scene.EmbreeScene()
         TriangleMesh(self._scene, (v - self._shift).astype(np.float32), f.astype(np.int32))
@@ -66,55 +68,40 @@ class TriangleBvh:
     def __len__(self) -> int:
         return len(self.tri)
 
-    def _first_faces(self, origin32: np.ndarray, unit32: np.ndarray, dist32: np.ndarray) -> np.ndarray:
-        """Index of the first triangle each ray hits within ``dist32`` (-1: none). Rays are split
-        over threads: embreex releases the GIL, so 2 cores halve the time."""
-        n = len(unit32)
-        if n < _SPLIT_RAYS or _WORKERS == 1:
-            return self._scene.run(origin32, unit32, dists=dist32)
-        bounds = np.linspace(0, n, _WORKERS + 1).astype(int)
-        chunks = [slice(a, b) for a, b in itertools.pairwise(bounds)]
-        run = self._scene.run
-        return np.concatenate(list(_pool().map(lambda c: run(origin32[c], unit32[c], dists=dist32[c]), chunks)))
-
-    def first_hits(
-        self,
-        origin: np.ndarray,
-        dirs: np.ndarray,
-        *,
-        max_t: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """First hits of rays ``origin + t dirs``, t > 0, in the BVH's frame.
+    def first_faces(self, origin: np.ndarray, unit32: np.ndarray, max_dist32: np.ndarray | None = None) -> np.ndarray:
+        """Index of the first triangle each ray ``origin + s unit32``, s > 0, hits (embree, float32).
 
         Args:
-            origin: (3,) float64 common ray origin.
-            dirs: (N, 3) float64 ray directions (any non-zero length; t is in units of it).
-            max_t: (N,) float64 optional bound: a ray ignores surfaces beyond it (inf: none). The
-                bound is widened by a float32 margin, so a hit near it may still be returned;
-                compare the returned t to decide.
+            origin: (3,) float64 common ray origin, BVH frame.
+            unit32: (N, 3) float32 unit ray directions, BVH frame.
+            max_dist32: (N,) float32 optional bound on s: surfaces beyond it are ignored.
 
         Returns:
-            rows: (K,) indices of the rays that hit; face: (K,) int64 triangle index; t: (K,)
-            float64 ray parameter of the hit (exact ray / triangle-plane intersection).
+            (N,) int32 triangle index, -1 where the ray hits nothing. Rays are split over threads
+            (embreex releases the GIL, so 2 cores halve the time).
         """
-        if len(dirs) == 0:
-            e = np.zeros(0, dtype=np.int64)
-            return e, e, np.zeros(0)
-        length = np.linalg.norm(dirs, axis=1)
-        unit32 = (dirs / length[:, None]).astype(np.float32)
-        origin32 = np.empty_like(unit32)
-        origin32[:] = (origin - self._shift).astype(np.float32)
-        if max_t is None:
-            dist32 = np.full(len(dirs), np.inf, dtype=np.float32)
-        else:
-            # embree measures along the unit ray; the margin covers its float32 rounding
-            dist32 = (max_t * length * (1.0 + 1e-5) + 1e-6).astype(np.float32)
-        first = self._first_faces(origin32, unit32, dist32)
-        rows = np.flatnonzero(first >= 0)
-        face = first[rows].astype(np.int64)
+        n = len(unit32)
+        if n == 0:
+            return np.zeros(0, dtype=np.int32)
+        origin32 = np.broadcast_to((origin - self._shift).astype(np.float32), (n, 3))
+        if max_dist32 is None:
+            max_dist32 = np.full(n, np.inf, dtype=np.float32)
+        run = self._scene.run
+        if n < _SPLIT_RAYS or _WORKERS == 1:
+            return run(origin32, unit32, dists=max_dist32)
+        bounds = np.linspace(0, n, _WORKERS + 1).astype(int)
+        chunks = [slice(a, b) for a, b in itertools.pairwise(bounds)]
+        return np.concatenate(list(_pool().map(lambda c: run(origin32[c], unit32[c], dists=max_dist32[c]), chunks)))
+
+    def plane_hits(self, face: np.ndarray, origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact float64 hits of the rays ``origin + t dirs`` (K,) on the planes of ``face`` (K,).
+
+        Returns:
+            t: (K,) ray parameter (NaN or inf where a ray runs parallel to the plane; <= 0: behind).
+            normal: (K, 3) unit face normals turned towards the ray origin (n . dir <= 0), BVH frame.
+        """
         nrm = self.normals[face]
-        d = dirs[rows]
+        along = np.einsum("ij,ij->i", nrm, dirs)
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.einsum("ij,ij->i", nrm, self.tri[face, 0] - origin) / np.einsum("ij,ij->i", nrm, d)
-        ok = np.isfinite(t) & (t > 0)
-        return rows[ok], face[ok], t[ok]
+            t = (self.plane_offset[face] - nrm @ origin) / along
+        return t, nrm * np.where(along > 0, -1.0, 1.0)[:, None]

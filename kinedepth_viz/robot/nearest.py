@@ -43,6 +43,10 @@ class PixelRays:
     """(N, 2) float64 pixel coordinates (u, v)."""
     d_base: np.ndarray
     """(N, 3) float64 base-frame directions with camera z = 1, so a ray's t is the depth."""
+    length: np.ndarray
+    """(N,) float64 norm of ``d_base``: distance along a ray per metre of depth."""
+    unit32: np.ndarray
+    """(N, 3) float32 unit base-frame directions (what embree is given)."""
     shape: tuple[int, int] | None = None
     """(H', W') when the rays are a row-major pixel grid with pixel (i, j) at (stride j, stride i)."""
     stride: int = 1
@@ -51,7 +55,9 @@ class PixelRays:
     @classmethod
     def through(cls, camera: PinholeCamera, uv_px: np.ndarray) -> PixelRays:
         """Rays through arbitrary pixels (N, 2)."""
-        return cls(uv=uv_px, d_base=camera.rays_cam(uv_px) @ camera.T_base_cam[:3, :3].T)
+        d = camera.rays_cam(uv_px) @ camera.T_base_cam[:3, :3].T
+        length = np.linalg.norm(d, axis=1)
+        return cls(uv=uv_px, d_base=d, length=length, unit32=(d / length[:, None]).astype(np.float32))
 
     @classmethod
     def grid(cls, camera: PinholeCamera, stride: int) -> PixelRays:
@@ -80,18 +86,16 @@ class PixelRays:
 
 @dataclasses.dataclass(frozen=True)
 class NearestHits:
-    """The nearest hit of each ray that hits anything (K rays, in no particular order)."""
+    """The nearest hit of each of N rays."""
 
-    rows: np.ndarray
-    """(K,) int64 indices of the rays."""
     t: np.ndarray
-    """(K,) float64 ray parameter of the hit: the camera-z depth for :class:`PixelRays`."""
+    """(N,) float64 ray parameter of the hit (the camera-z depth for :class:`PixelRays`); inf: no hit."""
     part: np.ndarray
-    """(K,) int32 index of the part hit, as given by ``part_index``."""
+    """(N,) int32 index of the part hit, as given by ``part_index``; -1: no hit."""
     color: np.ndarray
-    """(K, 3) uint8 colour of the face hit."""
+    """(N, 3) uint8 colour of the face hit; 0: no hit."""
     normal_base: np.ndarray
-    """(K, 3) float64 unit normal of the face hit, base frame (its winding's side, not the camera's)."""
+    """(N, 3) float64 unit normal of the face hit, base frame, facing the camera; 0: no hit."""
 
 
 def image_rect(camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray,
@@ -131,40 +135,35 @@ def nearest_hits(
     """
     n = len(rays.d_base)
     best_t = np.full(n, np.inf)
-    best_g = np.full(n, -1, dtype=np.int32)
-    best_f = np.zeros(n, dtype=np.int64)
+    best_dist32 = np.full(n, np.inf, dtype=np.float32)  # embree's bound: best_t along the unit ray
+    part = np.full(n, -1, dtype=np.int32)
+    color = np.zeros((n, 3), dtype=np.uint8)
+    normal = np.zeros((n, 3))
     c = camera.position_base
-    for gi, (g, T) in enumerate(groups):
+    for g, T in groups:
         idx = rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T))
         if idx is not None and len(idx) == 0:
             continue
-        d = rays.d_base if idx is None else rays.d_base[idx]
+        u32 = rays.unit32 if idx is None else rays.unit32[idx]
+        bound = best_dist32 if idx is None else best_dist32[idx]
         if T is None:
-            origin, d_g = c, d
-        else:  # p_group = R^T (p_base - p): origin and direction in the group's frame
+            origin, R = c, None
+        else:  # p_group = R^T (p_base - p): origin and directions in the group's frame
             R = T[:3, :3]
-            origin, d_g = R.T @ (c - T[:3, 3]), d @ R
-        cur = best_t if idx is None else best_t[idx]
-        rows, face, t = g.bvh.first_hits(origin, d_g, max_t=cur)
-        better = t < cur[rows]
-        ray = rows[better] if idx is None else idx[rows[better]]
-        best_t[ray] = t[better]
-        best_g[ray] = gi
-        best_f[ray] = face[better]
-    hit = np.flatnonzero(best_g >= 0)
-    order = hit[np.argsort(best_g[hit], kind="stable")]  # rays grouped by the BVH they hit
-    counts = np.bincount(best_g[hit], minlength=len(groups))
-    part = np.empty(len(order), dtype=np.int32)
-    color = np.empty((len(order), 3), dtype=np.uint8)
-    normal = np.empty((len(order), 3))
-    start = 0
-    for (g, T), count in zip(groups, counts):
-        if count == 0:
-            continue
-        sl = slice(start, start + count)
-        start += count
-        f = best_f[order[sl]]
-        part[sl] = np.array([part_index[m] for m in g.members], dtype=np.int32)[g.face_owner[f]]
-        color[sl] = g.face_color[f]
-        normal[sl] = g.bvh.normals[f] if T is None else g.bvh.normals[f] @ T[:3, :3].T
-    return NearestHits(rows=order, t=best_t[order], part=part, color=color, normal_base=normal)
+            origin = R.T @ (c - T[:3, 3])
+            u32 = u32 @ R.astype(np.float32)
+        first = g.bvh.first_faces(origin, u32, bound)
+        rows = np.flatnonzero(first >= 0)
+        ray = rows if idx is None else idx[rows]
+        face = first[rows].astype(np.int64)
+        d = rays.d_base[ray]
+        t, nrm = g.bvh.plane_hits(face, origin, d if R is None else d @ R)  # float64, exact
+        better = np.isfinite(t) & (t > 0) & (t < best_t[ray])
+        ray, t, face, nrm = ray[better], t[better], face[better], nrm[better]
+        best_t[ray] = t
+        # the margin covers embree's float32 rounding, so no hit nearer than best_t is cut off
+        best_dist32[ray] = t * rays.length[ray] * (1.0 + 1e-5) + 1e-6
+        part[ray] = np.array([part_index[m] for m in g.members], dtype=np.int32)[g.face_owner[face]]
+        color[ray] = g.face_color[face]
+        normal[ray] = nrm if R is None else nrm @ R.T
+    return NearestHits(t=best_t, part=part, color=color, normal_base=normal)

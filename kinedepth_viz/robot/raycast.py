@@ -230,8 +230,10 @@ class MeshScene:
             out.append((self._rest, None))
         return out
 
-    def _seg_of_part(self) -> np.ndarray:
-        return np.array([p.seg_id for p in self._parts.values()] or [0], dtype=np.int32)
+    def _seg_of(self, part: np.ndarray) -> np.ndarray:
+        """Segmentation ids of part indices (-1: 0, the background)."""
+        lut = np.array([p.seg_id for p in self._parts.values()] + [0], dtype=np.int32)
+        return lut[part]  # -1 picks the trailing 0
 
     def _grid_rays(self, camera: PinholeCamera, stride: int) -> PixelRays:
         """Rays of every ``stride``-th pixel, cached for the last camera (renders repeat one camera)."""
@@ -249,44 +251,34 @@ class MeshScene:
             raise ValueError(f"stride must be >= 1, got {stride}")
         rays = self._grid_rays(camera, int(stride))
         h, w = rays.shape
-        n = h * w
         near = self._nearest(camera, rays)
-        rows = near.rows
-        depth = np.full(n, np.inf, dtype=np.float32)
-        seg = np.zeros(n, dtype=np.int32)
-        part = np.full(n, -1, dtype=np.int32)
-        normal = np.zeros((n, 3), dtype=np.float32)
-        point = np.full((n, 3), np.nan, dtype=np.float32)
-        color = np.zeros((n, 3), dtype=np.uint8)
-        if len(rows):
-            d_hit = rays.d_base[rows]
-            depth[rows] = near.t
-            seg[rows] = self._seg_of_part()[near.part]
-            part[rows] = near.part
-            color[rows] = near.color
-            nrm = near.normal_base
-            # the ray points away from the camera, so a camera-facing normal has n . d < 0
-            normal[rows] = np.where((np.einsum("ij,ij->i", nrm, d_hit) > 0)[:, None], -nrm, nrm)
-            point[rows] = camera.position_base + near.t[:, None] * d_hit
+        hit = near.part >= 0
+        point = np.full((h * w, 3), np.nan, dtype=np.float32)
+        point[hit] = camera.position_base + near.t[hit, None] * rays.d_base[hit]
         return RayHits(
-            depth_m=depth.reshape(h, w),
-            seg=seg.reshape(h, w),
-            normal_base=normal.reshape(h, w, 3),
+            depth_m=near.t.astype(np.float32).reshape(h, w),
+            seg=self._seg_of(near.part).reshape(h, w),
+            normal_base=near.normal_base.astype(np.float32).reshape(h, w, 3),
             point_base=point.reshape(h, w, 3),
-            part_index=part.reshape(h, w),
+            part_index=near.part.reshape(h, w),
             part_names=self.names,
-            color=color.reshape(h, w, 3),
+            color=near.color.reshape(h, w, 3),
             uv_px=rays.uv.reshape(h, w, 2),
         )
 
-    def _cast_uv(self, camera: PinholeCamera, uv_px: npt.ArrayLike) -> tuple[int, np.ndarray, NearestHits, np.ndarray]:
+    def _cast_uv(self, camera: PinholeCamera, uv_px: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(depth (N,) inf: no hit, part index (N,) -1: no hit, base-frame ray directions (N, 3))."""
         uv = np.asarray(uv_px, dtype=np.float64)
         if uv.ndim != 2 or uv.shape[1] != 2:
             raise ValueError(f"uv_px must have shape (N, 2), got {uv.shape}")
-        good = np.flatnonzero(np.isfinite(uv).all(axis=1))
+        good = np.isfinite(uv).all(axis=1)
         rays = PixelRays.through(camera, uv[good])
         near = self._nearest(camera, rays)
-        return len(uv), good[near.rows], near, rays.d_base[near.rows]
+        depth = np.full(len(uv), np.inf)
+        part = np.full(len(uv), -1, dtype=np.int32)
+        d = np.full((len(uv), 3), np.nan)
+        depth[good], part[good], d[good] = near.t, near.part, rays.d_base
+        return depth, part, d
 
     def cast(self, camera: PinholeCamera, uv_px: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cast the rays through a few pixels.
@@ -299,25 +291,16 @@ class MeshScene:
             seg: (N,) int32 segmentation id (0: no hit).
             point_base: (N, 3) float64 hit points (NaN: no hit).
         """
-        n, rows, near, d = self._cast_uv(camera, uv_px)
-        depth = np.full(n, np.inf)
-        seg = np.zeros(n, dtype=np.int32)
-        point = np.full((n, 3), np.nan)
-        if len(rows):
-            depth[rows] = near.t
-            seg[rows] = self._seg_of_part()[near.part]
-            point[rows] = camera.position_base + near.t[:, None] * d
-        return depth, seg, point
+        depth, part, d = self._cast_uv(camera, uv_px)
+        hit = part >= 0
+        point = np.full((len(depth), 3), np.nan)
+        point[hit] = camera.position_base + depth[hit, None] * d[hit]
+        return depth, self._seg_of(part), point
 
     def cast_parts(self, camera: PinholeCamera, uv_px: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`cast`, returning (depth_m (N,), part index (N,) int64 into ``names``, -1: no hit)."""
-        n, rows, near, _ = self._cast_uv(camera, uv_px)
-        depth = np.full(n, np.inf)
-        part = np.full(n, -1, dtype=np.int64)
-        if len(rows):
-            depth[rows] = near.t
-            part[rows] = near.part
-        return depth, part
+        depth, part, _ = self._cast_uv(camera, uv_px)
+        return depth, part.astype(np.int64)
 
 
 # --------------------------------------------------------------------- robots in a scene
