@@ -1,10 +1,13 @@
 """Benchmark of `kinedepth-viz generate`: frames per second of render + simulated MDE + encode/write.
 
-Prints one JSON object: per image size, the setup time (robot load, scene build, trajectory) and
-the per-frame loop rate, with the mean time of each stage. Targets on 2 cores: >= 10 fps at
-320x240 and >= 3 fps at 640x480 (default scenario: collision meshes, 6 objects, 2 see-through).
+Prints one JSON object: per mesh kind and image size, the per-frame loop rate with the mean time
+of each stage, and the setup time (scene build, trajectory). With visual meshes it also runs a
+few frames with the renderer's rebuild-per-pose BVH (``MeshScene(bvh="merged")``, the strategy
+before per-part BVHs) and reports the speed-up in the same run. Targets on 2 cores (issue 11):
+>= 10 fps at 320x240 (the default recording) and >= 5 fps at 640x480 with visual meshes.
+Default scenario otherwise (6 objects, 2 see-through).
 
-    .venv/bin/python benchmarks/generate.py [--frames 40] [--mesh-kind collision|visual]
+    .venv/bin/python benchmarks/generate.py [--frames 40] [--mesh-kind both|collision|visual] [--merged-frames 6]
 """
 
 from __future__ import annotations
@@ -25,15 +28,22 @@ from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 
+SIZES = ((320, 240), (640, 480))
+TARGET_FPS = {"320x240": 10.0, "640x480": 5.0}
 
-def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path) -> dict:
+
+def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path, *, bvh: str = "per_part") -> dict:
+    """Time ``frames`` frames of the default scenario at one size (``bvh``: the MeshScene strategy)."""
     scenario = with_overrides(default_scenario(), frames=frames, width=width, height=height)
     scenario = dataclasses.replace(scenario, robot=dataclasses.replace(scenario.robot, mesh_kind=robot.mesh_kind))
     t0 = time.perf_counter()
     sim = Simulation(scenario, robot=robot)
+    if bvh != "per_part":
+        sim.scene.mesh_scene = sim.scene.mesh_scene.copy(bvh=bvh)
     setup_s = time.perf_counter() - t0
     stages = {"render": [], "mde": [], "write": []}
-    with RecordingWriter(out_dir / f"bench_{width}x{height}", sim.meta(source="benchmark")) as writer:
+    with RecordingWriter(out_dir / f"bench_{robot.mesh_kind}_{bvh}_{width}x{height}",
+                         sim.meta(source="benchmark")) as writer:
         t_loop = time.perf_counter()
         for i in range(len(sim)):
             tr = sim.trajectory
@@ -51,6 +61,8 @@ def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path
             stages["write"].append(d - c)
         loop_s = time.perf_counter() - t_loop
     return {
+        "mesh_kind": robot.mesh_kind,
+        "bvh": bvh,
         "size": f"{width}x{height}",
         "frames": frames,
         "fps": round(frames / loop_s, 2),
@@ -61,15 +73,30 @@ def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=40)
-    parser.add_argument("--mesh-kind", choices=("collision", "visual"), default="collision")
+    parser.add_argument("--frames", type=int, default=40, help="frames at 320x240 (half as many at 640x480)")
+    parser.add_argument("--mesh-kind", choices=("both", "collision", "visual"), default="both")
+    parser.add_argument("--merged-frames", type=int, default=6,
+                        help="frames per size with the rebuild-per-pose BVH (visual meshes; 0: skip)")
     args = parser.parse_args()
-    robot = RobotModel.load(mesh_kind=args.mesh_kind)
+    kinds = ("collision", "visual") if args.mesh_kind == "both" else (args.mesh_kind,)
+    results, speedup = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        results = [bench(w, h, args.frames if w <= 320 else max(args.frames // 2, 5), robot, Path(tmp))
-                   for w, h in ((320, 240), (640, 480))]
-    print(json.dumps({"benchmark": "generate", "mesh_kind": args.mesh_kind, "cpu_count": os.cpu_count(),
-                      "results": results}, indent=1))
+        for kind in kinds:
+            robot = RobotModel.load(mesh_kind=kind)
+            for w, h in SIZES:
+                new = bench(w, h, args.frames if w <= 320 else max(args.frames // 2, 5), robot, Path(tmp))
+                results.append(new)
+                if kind == "visual" and args.merged_frames > 0:
+                    old = bench(w, h, args.merged_frames, robot, Path(tmp), bvh="merged")
+                    results.append(old)
+                    speedup.append({"mesh_kind": kind, "size": new["size"],
+                                    "fps_ratio_per_part_over_merged": round(new["fps"] / old["fps"], 2),
+                                    "render_ms_ratio_merged_over_per_part":
+                                        round(old["render_ms_mean"] / new["render_ms_mean"], 2)})
+    targets = [{"mesh_kind": r["mesh_kind"], "size": r["size"], "fps": r["fps"], "target_fps": TARGET_FPS[r["size"]],
+                "met": r["fps"] >= TARGET_FPS[r["size"]]} for r in results if r["bvh"] == "per_part"]
+    print(json.dumps({"benchmark": "generate", "cpu_count": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
+                      "results": results, "speedup": speedup, "targets": targets}, indent=1))
 
 
 if __name__ == "__main__":
