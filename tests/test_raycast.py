@@ -330,3 +330,11 @@ def test_image_rect_holds_every_projected_vertex() -> None:
         uv, z = cam.project(np.asarray(m.vertices) @ T[name][:3, :3].T + T[name][:3, 3])
         assert np.all(z > 0)
         assert np.all((uv[:, 0] >= rect[0]) & (uv[:, 0] <= rect[1]) & (uv[:, 1] >= rect[2]) & (uv[:, 1] <= rect[3]))
+    # a box wholly behind the camera has an empty rectangle and is never hit
+    behind = _T(cam.position_base - 0.5 * cam.T_base_cam[:3, 2])
+    rect = image_rect(cam, np.full(3, -0.1), np.full(3, 0.1), behind)
+    assert rect[0] > rect[1]
+    scene = MeshScene()
+    scene.add("behind", trimesh.creation.box((0.2, 0.2, 0.2)), seg_id=1, T_base_part=behind, moving=True)
+    assert not scene.render(cam, stride=8).seg.any()
+    assert scene.cast(cam, np.array([[160.0, 120.0]]))[1][0] == 0

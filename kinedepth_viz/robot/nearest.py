@@ -71,6 +71,8 @@ class PixelRays:
         if rect is None:
             return None
         u0, u1, v0, v1 = rect
+        if u0 > u1 or v0 > v1:
+            return np.zeros(0, dtype=np.int64)
         if self.shape is None:
             u, v = self.uv[:, 0], self.uv[:, 1]
             return np.flatnonzero((u >= u0) & (u <= u1) & (v >= v0) & (v <= v1))
@@ -103,12 +105,15 @@ def image_rect(camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray,
     """(u0, u1, v0, v1) pixel rectangle holding the image of the box [lo, hi] posed by ``T_base_box``.
 
     Exact bound: the image of a convex set in front of the camera is the convex hull of its
-    corners' images. None when a corner is not in front of the camera (no bound).
+    corners' images. None when the box straddles the camera plane (no bound); an empty rectangle
+    when it lies wholly behind it (a ray has camera z = t > 0).
     """
     corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
     if T_base_box is not None:
         corners = corners @ T_base_box[:3, :3].T + T_base_box[:3, 3]
     p = camera.to_camera(corners)
+    if np.all(p[:, 2] <= 0):
+        return math.inf, -math.inf, math.inf, -math.inf
     if not np.all(p[:, 2] > 1e-9):
         return None
     K = camera.K
