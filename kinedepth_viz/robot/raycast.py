@@ -65,6 +65,7 @@ class _Part:
     seg_id: int
     T_base_part: np.ndarray  # (4, 4) float64
     moving: bool  # added as moving, or moved since: own BVH in the part frame (unless "merged")
+    rigid: bool  # T_base_part is an isometry, so the rays can be carried into the part frame
 
 
 def _face_colors(mesh: trimesh.Trimesh, color: npt.ArrayLike | None) -> np.ndarray:
@@ -93,6 +94,10 @@ def _check_T(T: npt.ArrayLike, name: str) -> np.ndarray:
         raise ValueError(f"part {name!r}: T_base_part must be a finite (4, 4) matrix, got shape {arr.shape}")
     return arr
 
+
+def _is_isometry(T: np.ndarray) -> bool:
+    R = T[:3, :3]
+    return bool(np.allclose(R.T @ R, np.eye(3), rtol=0.0, atol=1e-9))
 
 
 class MeshScene:
@@ -130,7 +135,8 @@ class MeshScene:
         Args:
             color: (3,) uint8 RGB for every face; None keeps the mesh's own colours (or grey).
             moving: True for a part that will move often (a robot link): it gets a BVH of its
-                own at once. A resting part (False) that is moved later gets one then.
+                own at once. A resting part (False) that is moved later gets one then. A part
+                posed by a transform that is not rigid (a scale) stays in the shared BVH.
         """
         if name in self._parts:
             raise ValueError(f"part {name!r} already exists")
@@ -138,13 +144,15 @@ class MeshScene:
             raise ValueError(f"part {name!r}: mesh must be a non-empty trimesh.Trimesh")
         if int(seg_id) <= 0:
             raise ValueError(f"part {name!r}: seg_id must be > 0 (0 is background), got {seg_id}")
+        T = _check_T(T_base_part, name)
         part = _Part(
             vertices=np.asarray(mesh.vertices, dtype=np.float64).copy(),
             faces=np.asarray(mesh.faces, dtype=np.int64).copy(),
             face_colors=_face_colors(mesh, color),
             seg_id=int(seg_id),
-            T_base_part=_check_T(T_base_part, name),
+            T_base_part=T,
             moving=bool(moving),
+            rigid=_is_isometry(T),
         )
         self._parts[name] = part
         self._rest_dirty |= not self._has_own_bvh(part)
@@ -155,10 +163,11 @@ class MeshScene:
         T = _check_T(T_base_part, name)
         if np.array_equal(T, part.T_base_part):
             return
-        part.T_base_part = T
-        if not self._has_own_bvh(part):  # it leaves the shared BVH, which is rebuilt once without it
-            self._rest_dirty = True
-            part.moving = True
+        was_own = self._has_own_bvh(part)
+        part.T_base_part, part.rigid, part.moving = T, _is_isometry(T), True
+        # a resting part leaves the shared BVH, which is rebuilt once without it (or with it at
+        # its new pose where it cannot have its own: "merged", or a pose that is not rigid)
+        self._rest_dirty |= not (was_own and self._has_own_bvh(part))
 
     def set_poses(self, poses: dict[str, npt.ArrayLike]) -> None:
         """Move several parts: name -> (4, 4) ``T_base_part``."""
@@ -192,7 +201,7 @@ class MeshScene:
         return self._get(name).seg_id
 
     def _has_own_bvh(self, part: _Part) -> bool:
-        return part.moving and not self._merged
+        return part.moving and part.rigid and not self._merged
 
     def _get(self, name: str) -> _Part:
         try:
