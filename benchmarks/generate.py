@@ -5,7 +5,9 @@ of each stage, and the setup time (scene build, trajectory). With visual meshes 
 few frames with the renderer's rebuild-per-pose BVH (``MeshScene(bvh="merged")``, the strategy
 before per-part BVHs) and reports the speed-up in the same run. Targets on 2 cores (issue 11):
 >= 10 fps at 320x240 (the default recording) and >= 5 fps at 640x480 with visual meshes.
-Default scenario otherwise (6 objects, 2 see-through).
+Default scenario otherwise (6 objects, 2 see-through). ``cpu_ms_per_frame`` is the process's CPU
+time (all threads) per frame of the loop: on a shared machine it moves less than ``fps`` with the
+load of other processes; alone on 2 cores, fps lies between 1000 / cpu_ms and 2000 / cpu_ms.
 
     .venv/bin/python benchmarks/generate.py [--frames 40] [--mesh-kind both|collision|visual] [--merged-frames 6]
 """
@@ -44,7 +46,7 @@ def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path
     stages = {"render": [], "mde": [], "write": []}
     with RecordingWriter(out_dir / f"bench_{robot.mesh_kind}_{bvh}_{width}x{height}",
                          sim.meta(source="benchmark")) as writer:
-        t_loop = time.perf_counter()
+        t_loop, cpu_loop = time.perf_counter(), time.process_time()
         for i in range(len(sim)):
             tr = sim.trajectory
             a = time.perf_counter()
@@ -59,13 +61,14 @@ def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path
             stages["render"].append(b - a)
             stages["mde"].append(c - b)
             stages["write"].append(d - c)
-        loop_s = time.perf_counter() - t_loop
+        loop_s, cpu_s = time.perf_counter() - t_loop, time.process_time() - cpu_loop
     return {
         "mesh_kind": robot.mesh_kind,
         "bvh": bvh,
         "size": f"{width}x{height}",
         "frames": frames,
         "fps": round(frames / loop_s, 2),
+        "cpu_ms_per_frame": round(1e3 * cpu_s / frames, 1),
         "setup_s": round(setup_s, 2),
         **{f"{k}_ms_mean": round(1e3 * float(np.mean(v)), 1) for k, v in stages.items()},
     }
