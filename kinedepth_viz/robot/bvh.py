@@ -23,7 +23,7 @@ from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
 _WORKERS = max(1, min(8, os.cpu_count() or 1))
-_SPLIT_RAYS = 20000  # below this, one embree call beats the thread hand-off
+_SPLIT_RAYS = 4096  # below this, one embree call beats the thread hand-off
 _POOL: ThreadPoolExecutor | None = None
 
 
