@@ -340,17 +340,22 @@ def test_image_rect_holds_every_projected_vertex() -> None:
     assert scene.cast(cam, np.array([[160.0, 120.0]]))[1][0] == 0
 
 
-def test_scaled_pose_stays_exact(cam: PinholeCamera) -> None:
-    """A pose that is not rigid (a scale) cannot carry the rays into the part frame; the part
-    is cast in the base frame instead, moving or not."""
-    S = _T([0.05, 0.02, 0.1]) @ np.diag([2.0, 1.0, 0.5, 1.0])
-    scene = MeshScene()
-    scene.add("ball", trimesh.creation.icosphere(3, 0.05), seg_id=1, T_base_part=_T([0.3, 0.3, 0.0]), moving=True)
-    scene.render(cam)
-    scene.set_pose("ball", S)
-    ref = MeshScene()
-    ref.add("ball", trimesh.creation.icosphere(3, 0.05).apply_transform(S), seg_id=1)
-    a, b = scene.render(cam), ref.render(cam)
-    assert (b.seg == 1).sum() > 100
-    np.testing.assert_array_equal(a.seg, b.seg)
-    np.testing.assert_allclose(a.depth_m, b.depth_m, atol=1e-6)
+def test_scaled_and_flattened_poses_are_exact(cam: PinholeCamera) -> None:
+    """A scaled pose carries the rays into the part frame like a rigid one (an affine map keeps
+    the ray parameter; normals map by the inverse transpose); a flattening one cannot, and the
+    part is cast in the base frame instead."""
+    for scale in ([2.0, 1.0, 0.5], [1.5, 1.5, 0.0]):
+        S = _T([0.05, 0.02, 0.1], (0.3, 0.2, 0.1)) @ np.diag([*scale, 1.0])
+        scene = MeshScene()
+        scene.add("ball", trimesh.creation.icosphere(3, 0.05), seg_id=1, T_base_part=_T([0.3, 0.3, 0.0]), moving=True)
+        scene.render(cam)
+        scene.set_pose("ball", S)
+        ref = MeshScene()
+        ref.add("ball", trimesh.creation.icosphere(3, 0.05).apply_transform(S), seg_id=1)
+        a, b = scene.render(cam), ref.render(cam)
+        assert (b.seg == 1).sum() > 100
+        np.testing.assert_array_equal(a.seg, b.seg)
+        np.testing.assert_allclose(a.depth_m, b.depth_m, atol=1e-6)
+        hit = b.seg == 1
+        if scale[2] > 0:
+            np.testing.assert_allclose(a.normal_base[hit], b.normal_base[hit], atol=1e-5)

@@ -2,9 +2,9 @@
 
 :class:`TriangleBvh` is the building block of ``raycast.MeshScene``: a rigid part (a robot link)
 keeps one BVH in its own frame for its whole life, and a cast moves the rays into that frame
-instead of moving the triangles into the base frame. A rigid transform keeps lengths, so the ray
-parameter t of a hit is the same in both frames and hits of several parts can be compared
-directly.
+instead of moving the triangles into the base frame. The ray parameter t of a hit is the same in
+both frames (an affine map takes ``o + t d`` to ``o' + t d'``), so hits of several parts can be
+compared directly.
 
 Embree (embreex) finds the first triangle each ray hits, in float32; the hit is then recomputed
 in float64 as the ray / triangle-plane intersection, so t is exact to float64 for the triangle

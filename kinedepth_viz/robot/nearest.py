@@ -1,11 +1,12 @@
 """The nearest hit of camera rays over several posed BVHs (``raycast.MeshScene``'s inner loop).
 
-Each BVH (:class:`BvhGroup`) is static in its own frame and posed by a rigid ``T_base_group``.
-:func:`nearest_hits` carries the rays into each group's frame by the inverse pose (a rigid
-transform keeps the ray parameter t), keeps each ray's nearest hit, and maps the winning faces
-back to parts, colours and base-frame normals. Two exact savings: a group is only cast against
-the rays whose pixels fall inside the image rectangle of its posed bounding box
-(:func:`image_rect`), and each ray ignores surfaces beyond the nearest hit found so far.
+Each BVH (:class:`BvhGroup`) is static in its own frame and posed by ``T_base_group``.
+:func:`nearest_hits` carries the rays into each group's frame by the inverse pose (an affine map
+keeps the ray parameter t, so hits in different frames compare directly), keeps each ray's
+nearest hit, and maps the winning faces back to parts, colours and base-frame normals. Two
+exact savings: a group is only cast against the rays whose pixels fall inside the image
+rectangle of its posed bounding box (:func:`image_rect`), and each ray ignores surfaces beyond
+the nearest hit found so far.
 """
 
 from __future__ import annotations
@@ -129,46 +130,56 @@ def nearest_hits(
     rays: PixelRays,
     groups: list[tuple[BvhGroup, np.ndarray | None]],
     part_index: dict[str, int],
+    *,
+    start: NearestHits | None = None,
 ) -> NearestHits:
     """The nearest hit of each ray over all groups.
 
     Args:
         camera: the camera the rays start from.
         rays: the N rays.
-        groups: (group, ``T_base_group`` (4, 4) rigid, or None for the base frame) per BVH.
+        groups: (group, ``T_base_group`` (4, 4) affine with an invertible 3x3 block, or None for
+            the base frame) per BVH.
         part_index: part name -> the index reported in ``NearestHits.part``.
+        start: hits of the same rays on other groups (not changed); the result is the nearer.
     """
     n = len(rays.d_base)
-    best_t = np.full(n, np.inf)
-    best_dist32 = np.full(n, np.inf, dtype=np.float32)  # embree's bound: best_t along the unit ray
-    part = np.full(n, -1, dtype=np.int32)
-    color = np.zeros((n, 3), dtype=np.uint8)
-    normal = np.zeros((n, 3))
+    if start is None:
+        best_t = np.full(n, np.inf)
+        part = np.full(n, -1, dtype=np.int32)
+        color = np.zeros((n, 3), dtype=np.uint8)
+        normal = np.zeros((n, 3))
+    else:
+        best_t, part, color, normal = start.t.copy(), start.part.copy(), start.color.copy(), start.normal_base.copy()
     c = camera.position_base
     for g, T in groups:
         idx = rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T))
         if idx is not None and len(idx) == 0:
             continue
-        u32 = rays.unit32 if idx is None else rays.unit32[idx]
-        bound = best_dist32 if idx is None else best_dist32[idx]
+        sel = slice(None) if idx is None else idx
+        d = rays.d_base[sel]
         if T is None:
-            origin, R = c, None
-        else:  # p_group = R^T (p_base - p): origin and directions in the group's frame
-            R = T[:3, :3]
-            origin = R.T @ (c - T[:3, 3])
-            u32 = u32 @ R.astype(np.float32)
+            origin, A_inv, u32, length = c, None, rays.unit32[sel], rays.length[sel]
+        else:  # p_group = A^-1 (p_base - p): an affine map keeps the ray parameter t
+            A_inv = np.linalg.inv(T[:3, :3])
+            origin, d = A_inv @ (c - T[:3, 3]), d @ A_inv.T
+            length = np.linalg.norm(d, axis=1)
+            u32 = (d / length[:, None]).astype(np.float32)
+        # embree's bound: best_t along the unit ray, widened to cover its float32 rounding, so
+        # that no hit nearer than best_t is cut off
+        bound = (best_t[sel] * length * (1.0 + 1e-5) + 1e-6).astype(np.float32)
         first = g.bvh.first_faces(origin, u32, bound)
         rows = np.flatnonzero(first >= 0)
         ray = rows if idx is None else idx[rows]
         face = first[rows].astype(np.int64)
-        d = rays.d_base[ray]
-        t, nrm = g.bvh.plane_hits(face, origin, d if R is None else d @ R)  # float64, exact
+        t, nrm = g.bvh.plane_hits(face, origin, d[rows])  # float64, exact
         better = np.isfinite(t) & (t > 0) & (t < best_t[ray])
         ray, t, face, nrm = ray[better], t[better], face[better], nrm[better]
         best_t[ray] = t
-        # the margin covers embree's float32 rounding, so no hit nearer than best_t is cut off
-        best_dist32[ray] = t * rays.length[ray] * (1.0 + 1e-5) + 1e-6
         part[ray] = np.array([part_index[m] for m in g.members], dtype=np.int32)[g.face_owner[face]]
         color[ray] = g.face_color[face]
-        normal[ray] = nrm if R is None else nrm @ R.T
+        if A_inv is not None:  # normals map by A^-T; n . d keeps its sign, so they still face the camera
+            nrm = nrm @ A_inv
+            nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        normal[ray] = nrm
     return NearestHits(t=best_t, part=part, color=color, normal_base=normal)

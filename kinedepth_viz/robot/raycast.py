@@ -7,7 +7,7 @@ is any set of named meshes with poses and integer segmentation ids; :func:`add_r
 
 Moving a part costs nothing: a part added with ``moving=True`` (every robot link) keeps one
 static BVH in its own frame (``bvh.TriangleBvh``), and a cast carries the rays into each part's
-frame by the inverse of its pose (the ray parameter t is unchanged by a rigid transform). The
+frame by the inverse of its pose (the ray parameter t is unchanged by an affine map). The
 other parts (table, objects at rest) share one BVH in the base frame; one of them that is moved
 leaves it for a BVH of its own, so that BVH is rebuilt once, not at every pose. A cast
 (``nearest.nearest_hits``) visits the BVHs one by one, only with the rays whose pixels fall in
@@ -65,7 +65,7 @@ class _Part:
     seg_id: int
     T_base_part: np.ndarray  # (4, 4) float64
     moving: bool  # added as moving, or moved since: own BVH in the part frame (unless "merged")
-    rigid: bool  # T_base_part is an isometry, so the rays can be carried into the part frame
+    invertible: bool  # T_base_part can carry the rays into the part frame (not a flattening)
 
 
 def _face_colors(mesh: trimesh.Trimesh, color: npt.ArrayLike | None) -> np.ndarray:
@@ -95,9 +95,8 @@ def _check_T(T: npt.ArrayLike, name: str) -> np.ndarray:
     return arr
 
 
-def _is_isometry(T: np.ndarray) -> bool:
-    R = T[:3, :3]
-    return bool(np.allclose(R.T @ R, np.eye(3), rtol=0.0, atol=1e-9))
+def _is_invertible(T: np.ndarray) -> bool:
+    return bool(np.linalg.cond(T[:3, :3]) < 1e8)
 
 
 class MeshScene:
@@ -116,6 +115,8 @@ class MeshScene:
         self._parts: dict[str, _Part] = {}
         self._rest: BvhGroup | None = None  # the resting parts' shared base-frame BVH
         self._rest_dirty = True
+        self._rest_version = 0  # counts the rebuilds of _rest
+        self._rest_hits: tuple | None = None  # (key, NearestHits) of _rest for the cached grid rays
         self._own: dict[str, BvhGroup] = {}  # moving part -> its part-frame group
         self._ray_cache: tuple | None = None
 
@@ -136,7 +137,7 @@ class MeshScene:
             color: (3,) uint8 RGB for every face; None keeps the mesh's own colours (or grey).
             moving: True for a part that will move often (a robot link): it gets a BVH of its
                 own at once. A resting part (False) that is moved later gets one then. A part
-                posed by a transform that is not rigid (a scale) stays in the shared BVH.
+                posed by a transform that flattens it (a zero scale) stays in the shared BVH.
         """
         if name in self._parts:
             raise ValueError(f"part {name!r} already exists")
@@ -152,7 +153,7 @@ class MeshScene:
             seg_id=int(seg_id),
             T_base_part=T,
             moving=bool(moving),
-            rigid=_is_isometry(T),
+            invertible=_is_invertible(T),
         )
         self._parts[name] = part
         self._rest_dirty |= not self._has_own_bvh(part)
@@ -164,9 +165,9 @@ class MeshScene:
         if np.array_equal(T, part.T_base_part):
             return
         was_own = self._has_own_bvh(part)
-        part.T_base_part, part.rigid, part.moving = T, _is_isometry(T), True
+        part.T_base_part, part.invertible, part.moving = T, _is_invertible(T), True
         # a resting part leaves the shared BVH, which is rebuilt once without it (or with it at
-        # its new pose where it cannot have its own: "merged", or a pose that is not rigid)
+        # its new pose where it cannot have its own: "merged", or a pose that flattens it)
         self._rest_dirty |= not (was_own and self._has_own_bvh(part))
 
     def set_poses(self, poses: dict[str, npt.ArrayLike]) -> None:
@@ -201,7 +202,7 @@ class MeshScene:
         return self._get(name).seg_id
 
     def _has_own_bvh(self, part: _Part) -> bool:
-        return part.moving and part.rigid and not self._merged
+        return part.moving and part.invertible and not self._merged
 
     def _get(self, name: str) -> _Part:
         try:
@@ -210,8 +211,8 @@ class MeshScene:
             raise KeyError(f"no part {name!r} in the scene (parts: {list(self._parts)})") from None
 
     # ----------------------------------------------------------------- casting
-    def _groups(self) -> list[tuple[BvhGroup, np.ndarray | None]]:
-        """(group, its pose or None for the base frame) of every BVH, building what is missing."""
+    def _rest_group(self) -> BvhGroup | None:
+        """The resting parts' shared base-frame BVH, rebuilt if a part joined or left it."""
         if self._rest_dirty:
             rest = [(n, p) for n, p in self._parts.items() if not self._has_own_bvh(p)]
             self._rest = None
@@ -227,7 +228,12 @@ class MeshScene:
                     face_owner=np.concatenate([np.full(len(p.faces), i, np.int32) for i, (_, p) in enumerate(rest)]),
                     face_color=np.concatenate([p.face_colors for _, p in rest]),
                 )
+            self._rest_version += 1
             self._rest_dirty = False
+        return self._rest
+
+    def _own_groups(self) -> list[tuple[BvhGroup, np.ndarray]]:
+        """(part-frame BVH, ``T_base_part``) of every part with its own BVH, building new ones."""
         out = []
         for name, p in self._parts.items():
             if self._has_own_bvh(p):
@@ -235,8 +241,6 @@ class MeshScene:
                     self._own[name] = BvhGroup(TriangleBvh(p.vertices, p.faces), (name,),
                                                np.zeros(len(p.faces), np.int32), p.face_colors)
                 out.append((self._own[name], p.T_base_part))
-        if self._rest is not None:
-            out.append((self._rest, None))
         return out
 
     def _seg_of(self, part: np.ndarray) -> np.ndarray:
@@ -251,8 +255,18 @@ class MeshScene:
             self._ray_cache = (key, PixelRays.grid(camera, stride))
         return self._ray_cache[1]
 
-    def _nearest(self, camera: PinholeCamera, rays: PixelRays) -> NearestHits:
-        return nearest_hits(camera, rays, self._groups(), {name: i for i, name in enumerate(self._parts)})
+    def _nearest(self, camera: PinholeCamera, rays: PixelRays, *, rays_key: tuple | None = None) -> NearestHits:
+        """Nearest hits over all BVHs. With ``rays_key`` (the grid rays of a camera), the resting
+        parts' hits are kept for the next cast with the same rays: neither they nor the camera
+        moved, so only the moving parts are cast again, starting from those hits."""
+        rest, own = self._rest_group(), self._own_groups()
+        index = {name: i for i, name in enumerate(self._parts)}
+        if rest is None or rays_key is None:
+            return nearest_hits(camera, rays, own + ([(rest, None)] if rest is not None else []), index)
+        key = (rays_key, self._rest_version, self.names)
+        if self._rest_hits is None or self._rest_hits[0] != key:
+            self._rest_hits = (key, nearest_hits(camera, rays, [(rest, None)], index))
+        return nearest_hits(camera, rays, own, index, start=self._rest_hits[1])
 
     def render(self, camera: PinholeCamera, *, stride: int = 1) -> RayHits:
         """Cast one ray per ``stride``-th pixel (through pixel centres) and return what each sees."""
@@ -260,7 +274,7 @@ class MeshScene:
             raise ValueError(f"stride must be >= 1, got {stride}")
         rays = self._grid_rays(camera, int(stride))
         h, w = rays.shape
-        near = self._nearest(camera, rays)
+        near = self._nearest(camera, rays, rays_key=self._ray_cache[0])
         hit = near.part >= 0
         point = np.full((h * w, 3), np.nan, dtype=np.float32)
         point[hit] = camera.position_base + near.t[hit, None] * rays.d_base[hit]
