@@ -11,6 +11,8 @@ from trimesh.ray.ray_pyembree import RayMeshIntersector as EmbreeIntersector
 from trimesh.ray.ray_triangle import RayMeshIntersector as NumpyIntersector
 
 from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.robot import raycast as raycast_module
+from kinedepth_viz.robot.bvh import TriangleBvh
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.robot.nearest import image_rect
 from kinedepth_viz.robot.raycast import (
@@ -359,3 +361,28 @@ def test_scaled_and_flattened_poses_are_exact(cam: PinholeCamera) -> None:
         hit = b.seg == 1
         if scale[2] > 0:
             np.testing.assert_allclose(a.normal_base[hit], b.normal_base[hit], atol=1e-5)
+
+
+def test_new_poses_build_no_bvh(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each link's BVH is built once: a new robot pose (or a resting object put back where it
+    was) builds none, which is what makes the visual meshes cheap to re-pose."""
+    built = []
+
+    class CountingBvh(TriangleBvh):
+        def __init__(self, vertices, faces):
+            built.append(len(faces))
+            super().__init__(vertices, faces)
+
+    monkeypatch.setattr(raycast_module, "TriangleBvh", CountingBvh)
+    robot = RobotModel.load()
+    qs = robot.random_configuration(np.random.default_rng(6), 4)
+    scene = _workspace(robot, qs[0])
+    cam = PinholeCamera.look_at([1.5, 0.6, 1.0], [0.35, 0.0, 0.3], width=64, height=48, fx=52.0)
+    scene.render(cam)
+    assert len(built) == len(robot_seg_ids(robot)) + 1  # one per link, one for table + objects
+    built.clear()
+    for q in qs[1:]:
+        update_robot(scene, robot, q)
+        scene.set_pose("ball", scene.pose("ball"))
+        scene.render(cam)
+    assert built == []
