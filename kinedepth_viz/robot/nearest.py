@@ -1,0 +1,185 @@
+"""The nearest hit of camera rays over several posed BVHs (``raycast.MeshScene``'s inner loop).
+
+Each BVH (:class:`BvhGroup`) is static in its own frame and posed by ``T_base_group``.
+:func:`nearest_hits` carries the rays into each group's frame by the inverse pose (an affine map
+keeps the ray parameter t, so hits in different frames compare directly), keeps each ray's
+nearest hit, and maps the winning faces back to parts, colours and base-frame normals. Two
+exact savings: a group is only cast against the rays whose pixels fall inside the image
+rectangle of its posed bounding box (:func:`image_rect`), and each ray ignores surfaces beyond
+the nearest hit found so far.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ..core.camera import PinholeCamera
+from .bvh import TriangleBvh
+
+_RECT_MARGIN_PX = 1.0  # widens each rectangle against rounding at its border
+
+
+@dataclasses.dataclass(frozen=True)
+class BvhGroup:
+    """One BVH of a scene: a single part in its own frame, or several parts in a shared frame."""
+
+    bvh: TriangleBvh
+    """The triangles, in the group's frame."""
+    members: tuple[str, ...]
+    """Names of the parts in the group; ``face_owner`` indexes this."""
+    face_owner: np.ndarray
+    """(F,) int32 member of each face."""
+    face_color: np.ndarray
+    """(F, 3) uint8 colour of each face."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PixelRays:
+    """Rays from the camera centre through pixels."""
+
+    uv: np.ndarray
+    """(N, 2) float64 pixel coordinates (u, v)."""
+    d_base: np.ndarray
+    """(N, 3) float64 base-frame directions with camera z = 1, so a ray's t is the depth."""
+    length: np.ndarray
+    """(N,) float64 norm of ``d_base``: distance along a ray per metre of depth."""
+    unit32: np.ndarray
+    """(N, 3) float32 unit base-frame directions (what embree is given)."""
+    shape: tuple[int, int] | None = None
+    """(H', W') when the rays are a row-major pixel grid with pixel (i, j) at (stride j, stride i)."""
+    stride: int = 1
+    """Step of that grid, pixels."""
+
+    @classmethod
+    def through(cls, camera: PinholeCamera, uv_px: np.ndarray) -> PixelRays:
+        """Rays through arbitrary pixels (N, 2)."""
+        d = camera.rays_cam(uv_px) @ camera.T_base_cam[:3, :3].T
+        length = np.linalg.norm(d, axis=1)
+        return cls(uv=uv_px, d_base=d, length=length, unit32=(d / length[:, None]).astype(np.float32))
+
+    @classmethod
+    def grid(cls, camera: PinholeCamera, stride: int) -> PixelRays:
+        """Rays through every ``stride``-th pixel of the image."""
+        grid = camera.pixel_grid(stride)
+        rays = cls.through(camera, grid.reshape(-1, 2))
+        return dataclasses.replace(rays, shape=grid.shape[:2], stride=stride)
+
+    def in_rect(self, rect: tuple[float, float, float, float] | None) -> np.ndarray | None:
+        """Indices of the rays whose pixel lies in ``rect`` (u0, u1, v0, v1); None: all of them."""
+        if rect is None:
+            return None
+        u0, u1, v0, v1 = rect
+        if u0 > u1 or v0 > v1:
+            return np.zeros(0, dtype=np.int64)
+        if self.shape is None:
+            u, v = self.uv[:, 0], self.uv[:, 1]
+            return np.flatnonzero((u >= u0) & (u <= u1) & (v >= v0) & (v <= v1))
+        (h, w), s = self.shape, self.stride
+        j0, j1 = max(0, math.ceil(u0 / s)), min(w - 1, math.floor(u1 / s))
+        i0, i1 = max(0, math.ceil(v0 / s)), min(h - 1, math.floor(v1 / s))
+        if j0 > j1 or i0 > i1:
+            return np.zeros(0, dtype=np.int64)
+        if (i0, j0, i1, j1) == (0, 0, h - 1, w - 1):
+            return None
+        return (np.arange(i0, i1 + 1)[:, None] * w + np.arange(j0, j1 + 1)[None, :]).ravel()
+
+
+@dataclasses.dataclass(frozen=True)
+class NearestHits:
+    """The nearest hit of each of N rays."""
+
+    t: np.ndarray
+    """(N,) float64 ray parameter of the hit (the camera-z depth for :class:`PixelRays`); inf: no hit."""
+    part: np.ndarray
+    """(N,) int32 index of the part hit, as given by ``part_index``; -1: no hit."""
+    color: np.ndarray
+    """(N, 3) uint8 colour of the face hit; 0: no hit."""
+    normal_base: np.ndarray
+    """(N, 3) float64 unit normal of the face hit, base frame, facing the camera; 0: no hit."""
+
+
+def image_rect(camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray,
+               T_base_box: np.ndarray | None) -> tuple[float, float, float, float] | None:
+    """(u0, u1, v0, v1) pixel rectangle holding the image of the box [lo, hi] posed by ``T_base_box``.
+
+    Exact bound: the image of a convex set in front of the camera is the convex hull of its
+    corners' images. None when the box straddles the camera plane (no bound); an empty rectangle
+    when it lies wholly behind it (a ray has camera z = t > 0).
+    """
+    corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
+    if T_base_box is not None:
+        corners = corners @ T_base_box[:3, :3].T + T_base_box[:3, 3]
+    p = camera.to_camera(corners)
+    if np.all(p[:, 2] <= 0):
+        return math.inf, -math.inf, math.inf, -math.inf
+    if not np.all(p[:, 2] > 1e-9):
+        return None
+    K = camera.K
+    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+    u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+    v = K[1, 1] * y + K[1, 2]
+    m = _RECT_MARGIN_PX
+    return float(u.min()) - m, float(u.max()) + m, float(v.min()) - m, float(v.max()) + m
+
+
+def nearest_hits(
+    camera: PinholeCamera,
+    rays: PixelRays,
+    groups: list[tuple[BvhGroup, np.ndarray | None]],
+    part_index: dict[str, int],
+    *,
+    start: NearestHits | None = None,
+) -> NearestHits:
+    """The nearest hit of each ray over all groups.
+
+    Args:
+        camera: the camera the rays start from.
+        rays: the N rays.
+        groups: (group, ``T_base_group`` (4, 4) affine with an invertible 3x3 block, or None for
+            the base frame) per BVH.
+        part_index: part name -> the index reported in ``NearestHits.part``.
+        start: hits of the same rays on other groups (not changed); the result is the nearer.
+    """
+    n = len(rays.d_base)
+    if start is None:
+        best_t = np.full(n, np.inf)
+        part = np.full(n, -1, dtype=np.int32)
+        color = np.zeros((n, 3), dtype=np.uint8)
+        normal = np.zeros((n, 3))
+    else:
+        best_t, part, color, normal = start.t.copy(), start.part.copy(), start.color.copy(), start.normal_base.copy()
+    c = camera.position_base
+    for g, T in groups:
+        idx = rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T))
+        if idx is not None and len(idx) == 0:
+            continue
+        sel = slice(None) if idx is None else idx
+        d = rays.d_base[sel]
+        if T is None:
+            origin, A_inv, u32, length = c, None, rays.unit32[sel], rays.length[sel]
+        else:  # p_group = A^-1 (p_base - p): an affine map keeps the ray parameter t
+            A_inv = np.linalg.inv(T[:3, :3])
+            origin, d = A_inv @ (c - T[:3, 3]), d @ A_inv.T
+            length = np.linalg.norm(d, axis=1)
+            u32 = (d / length[:, None]).astype(np.float32)
+        # embree's bound: best_t along the unit ray, widened to cover its float32 rounding, so
+        # that no hit nearer than best_t is cut off
+        bound = (best_t[sel] * length * (1.0 + 1e-5) + 1e-6).astype(np.float32)
+        first = g.bvh.first_faces(origin, u32, bound)
+        rows = np.flatnonzero(first >= 0)
+        ray = rows if idx is None else idx[rows]
+        face = first[rows].astype(np.int64)
+        t, nrm = g.bvh.plane_hits(face, origin, d[rows])  # float64, exact
+        better = np.isfinite(t) & (t > 0) & (t < best_t[ray])
+        ray, t, face, nrm = ray[better], t[better], face[better], nrm[better]
+        best_t[ray] = t
+        part[ray] = np.array([part_index[m] for m in g.members], dtype=np.int32)[g.face_owner[face]]
+        color[ray] = g.face_color[face]
+        if A_inv is not None:  # normals map by A^-T; n . d keeps its sign, so they still face the camera
+            nrm = nrm @ A_inv
+            nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        normal[ray] = nrm
+    return NearestHits(t=best_t, part=part, color=color, normal_base=normal)
