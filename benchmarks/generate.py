@@ -1,11 +1,12 @@
 """Benchmark of `kinedepth-viz generate`: frames per second of render + simulated MDE + encode/write.
 
 Prints one JSON object: per mesh kind and image size, the per-frame loop rate with the mean time
-of each stage, and the setup time (scene build, trajectory). With visual meshes it also runs a
+of each stage (stages in sequence), ``generate_fps`` of the command's own path (``sim.generate.generate``:
+setup included, each frame's write overlapping the next frame's render), and the setup time (scene build, trajectory). With visual meshes it also runs a
 few frames with the renderer's rebuild-per-pose BVH (``MeshScene(bvh="merged")``, the strategy
 before per-part BVHs) and reports the speed-up in the same run. Targets on 2 cores (issue 11):
 >= 10 fps at 320x240 (the default recording) and >= 5 fps at 640x480 with visual meshes.
-Default scenario otherwise (6 objects, 2 see-through). ``cpu_ms_per_frame`` is the process's CPU
+Default scenario otherwise (the room, 8 objects, 2 see-through). The targets are judged on ``generate_fps``. ``cpu_ms_per_frame`` is the process's CPU
 time (all threads) per frame of the loop: on a shared machine it moves less than ``fps`` with the
 load of other processes; alone on 2 cores, fps lies between 1000 / cpu_ms and 2000 / cpu_ms.
 
@@ -27,7 +28,7 @@ import numpy as np
 from kinedepth_viz.core.types import Frame
 from kinedepth_viz.io.recording.writer import RecordingWriter
 from kinedepth_viz.robot.model import RobotModel
-from kinedepth_viz.sim.generate import Simulation
+from kinedepth_viz.sim.generate import Simulation, generate
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 
 SIZES = ((320, 240), (640, 480))
@@ -62,12 +63,17 @@ def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path
             stages["mde"].append(c - b)
             stages["write"].append(d - c)
         loop_s, cpu_s = time.perf_counter() - t_loop, time.process_time() - cpu_loop
+    # The command's own path (writes overlap the next render on a second thread), setup included.
+    t_gen = time.perf_counter()
+    generate(out_dir / f"gen_{robot.mesh_kind}_{bvh}_{width}x{height}", sim.scenario, robot=robot, progress=False)
+    gen_s = time.perf_counter() - t_gen
     return {
         "mesh_kind": robot.mesh_kind,
         "bvh": bvh,
         "size": f"{width}x{height}",
         "frames": frames,
         "fps": round(frames / loop_s, 2),
+        "generate_fps": round(frames / gen_s, 2),
         "cpu_ms_per_frame": round(1e3 * cpu_s / frames, 1),
         "setup_s": round(setup_s, 2),
         **{f"{k}_ms_mean": round(1e3 * float(np.mean(v)), 1) for k, v in stages.items()},
@@ -96,8 +102,9 @@ def main() -> None:
                                     "fps_ratio_per_part_over_merged": round(new["fps"] / old["fps"], 2),
                                     "render_ms_ratio_merged_over_per_part":
                                         round(old["render_ms_mean"] / new["render_ms_mean"], 2)})
-    targets = [{"mesh_kind": r["mesh_kind"], "size": r["size"], "fps": r["fps"], "target_fps": TARGET_FPS[r["size"]],
-                "met": r["fps"] >= TARGET_FPS[r["size"]]} for r in results if r["bvh"] == "per_part"]
+    targets = [{"mesh_kind": r["mesh_kind"], "size": r["size"], "generate_fps": r["generate_fps"],
+                "target_fps": TARGET_FPS[r["size"]], "met": r["generate_fps"] >= TARGET_FPS[r["size"]]}
+               for r in results if r["bvh"] == "per_part"]
     print(json.dumps({"benchmark": "generate", "cpu_count": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
                       "results": results, "speedup": speedup, "targets": targets}, indent=1))
 

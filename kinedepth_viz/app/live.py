@@ -74,7 +74,7 @@ class LiveSession(ReplaySession):
 
     @staticmethod
     def create(meta: Any, first: Frame, *, robot: str = PANDA, keypoints: str | Path | None = None,
-               config: EstimatorConfig | None = None, mesh_kind: str = "collision") -> LiveSession:
+               config: EstimatorConfig | None = None, mesh_kind: str = "visual") -> LiveSession:
         """Load the robot and keypoint spec; ``first`` fixes the colour range of the relative depth view.
 
         Args:

@@ -80,7 +80,7 @@ class ReplaySession:
 
     # ----------------------------------------------------------------- construction
     @staticmethod
-    def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "collision",
+    def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "visual",
              source: Any | None = None, support_plane: Any | None = None) -> ReplaySession:
         """Open and validate a recording and everything needed to replay it.
 

@@ -88,7 +88,7 @@ def run_trajectory(
     methods = check_methods(methods)
     region = TaskRegion() if region is None else region
     scenario = with_overrides(default_scenario(), frames=frames, seed=seed, width=width, height=height)
-    sim = Simulation(scenario, robot=default_robot())
+    sim = Simulation(scenario, robot=default_robot(scenario.robot.mesh_kind))
     spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
     observer = ObservationSources(sim.robot, spec, {METHODS[m].observation for m in methods},
                                   plane=SupportPlane.from_table(sim.scenario.table),

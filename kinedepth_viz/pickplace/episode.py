@@ -94,8 +94,8 @@ class Episode:
             if variant in TABLE_YAW_VARIANTS:
                 cfg = dataclasses.replace(cfg, marker_yaw="table")
         self.cfg, self.method = cfg, method
-        robot = self.robot = default_robot()
         self.scenario = placed_scenario(default_scenario(), placement)
+        robot = self.robot = default_robot(self.scenario.robot.mesh_kind)
         self.scene = SimScene(self.scenario, robot)
         self.renderer = Renderer(self.scene)
         self.camera = self.scene.camera

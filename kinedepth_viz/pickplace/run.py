@@ -72,8 +72,8 @@ def placement_visible(placement: Placement, *, min_frac: float = 0.9) -> bool:
     from ..sim.scenario import default_scenario
     from ..sim.scene import SimScene
 
-    robot = default_robot()
     sc = placed_scenario(default_scenario(), placement)
+    robot = default_robot(sc.robot.mesh_kind)
     scene = SimScene(sc, robot)
     out = Renderer(scene).render(robot.home_q)
     cam = scene.camera

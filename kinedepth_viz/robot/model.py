@@ -276,12 +276,12 @@ class RobotModel:
 
 
 @functools.cache
-def default_robot() -> RobotModel:
-    """The Franka Panda with collision meshes, loaded once per process (benchmark and pick-place workers)."""
-    return RobotModel.load(None, mesh_kind="collision")
+def default_robot(mesh_kind: Literal["collision", "visual"] = "visual") -> RobotModel:
+    """The Franka Panda, loaded once per process and mesh kind (benchmark and pick-place workers)."""
+    return RobotModel.load(None, mesh_kind=mesh_kind)
 
 
-def robot_with_keypoints(robot: str, keypoints_toml: str, *, mesh_kind: Literal["collision", "visual"] = "collision",
+def robot_with_keypoints(robot: str, keypoints_toml: str, *, mesh_kind: Literal["collision", "visual"] = "visual",
                          source: str = "keypoints_toml") -> tuple[RobotModel, tuple[KeypointSpec, ...]]:
     """The robot and keypoint spec a recording names: ``robot`` as for ``RobotModel.from_name`` and the
     spec's TOML text (recordings carry it in their meta), checked against the robot's links."""

@@ -12,6 +12,7 @@ self-contained and reproducible.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -116,8 +117,16 @@ def generate(out: str | Path, scenario: Scenario, *, force: bool = False, progre
     if out.exists() and not force:
         raise FileExistsError(f"{out}: exists (pass --force to replace it)")
     sim = Simulation(scenario, robot=robot)
-    with RecordingWriter(out, sim.meta(source=source), force=force, rgb_format=rgb_format) as writer:  # type: ignore[arg-type]
+    # Frame i is encoded and written on a second thread while frame i + 1 renders (PNG encoding and
+    # ray casting release the GIL); at most one frame waits, so memory stays bounded and order kept.
+    with RecordingWriter(out, sim.meta(source=source), force=force, rgb_format=rgb_format) as writer, \
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-write") as pool:  # type: ignore[arg-type]
+        pending = None
         for frame in tqdm(sim, total=len(sim), desc=f"generate {out.name}", unit="frame",
                           disable=not progress, dynamic_ncols=True):
-            writer.append(frame)
+            if pending is not None:
+                pending.result()  # re-raises a write error here, before the next frame is queued
+            pending = pool.submit(writer.append, frame)
+        if pending is not None:
+            pending.result()
     return out

@@ -246,9 +246,10 @@ class RobotSpec:
 
     urdf: str = ""
     """URDF path ("" = the Panda from example-robot-data); relative to the scenario file."""
-    mesh_kind: Literal["collision", "visual"] = "collision"
-    """Rendered meshes: "collision" (2.4k triangles, ~20 ms per 320x240 frame) or "visual"
-    (135k triangles with the Panda's own colours, ~15x slower: embree rebuilds its BVH each pose)."""
+    mesh_kind: Literal["collision", "visual"] = "visual"
+    """Rendered meshes: "visual" (135k triangles with the Panda's own colours, one static BVH per link;
+    ``benchmarks/generate.py`` measures the speed) or "collision" (2.4k triangles, coarser and larger
+    than the arm). Observations ray-cast the same meshes: the robot's geometry is known."""
     keypoints: str = ""
     """Keypoint spec TOML path ("" = urdf/panda_keypoints.toml); relative to the scenario file."""
 
