@@ -28,6 +28,7 @@ re-exports every name defined here.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -37,6 +38,7 @@ from ..core.regressors.registry import get_regressor
 
 __all__ = [
     "TaskRegion",
+    "box_masks",
     "fit_percent",
     "keypoint_abs_errors",
     "oracle_beta",
@@ -74,15 +76,24 @@ class TaskRegion:
 
     def mask(self, camera: PinholeCamera, depth_gt_m: npt.ArrayLike) -> np.ndarray:
         """(H, W) bool: pixels with finite positive GT depth whose 3D point lies in the box."""
-        gt = np.asarray(depth_gt_m, dtype=np.float64)
-        if gt.shape != (camera.height, camera.width):
-            raise ValueError(f"GT depth shape {gt.shape} != camera size {(camera.height, camera.width)}")
-        ok = np.isfinite(gt) & (gt > 0)
-        out = np.zeros(gt.shape, dtype=bool)
-        rows, cols = np.nonzero(ok)
-        uv = np.stack([cols, rows], axis=1).astype(np.float64)
-        out[rows, cols] = self.contains(camera.backproject(uv, gt[rows, cols]))
-        return out
+        return box_masks(camera, depth_gt_m, [self])[0]
+
+
+def box_masks(camera: PinholeCamera, depth_gt_m: npt.ArrayLike, boxes: Sequence[TaskRegion]) -> list[np.ndarray]:
+    """``TaskRegion.mask`` of each box, from one back-projection of the GT depth."""
+    gt = np.asarray(depth_gt_m, dtype=np.float64)
+    if gt.shape != (camera.height, camera.width):
+        raise ValueError(f"GT depth shape {gt.shape} != camera size {(camera.height, camera.width)}")
+    ok = np.isfinite(gt) & (gt > 0)
+    rows, cols = np.nonzero(ok)
+    uv = np.stack([cols, rows], axis=1).astype(np.float64)
+    points = camera.backproject(uv, gt[rows, cols])
+    out = []
+    for box in boxes:
+        m = np.zeros(gt.shape, dtype=bool)
+        m[rows, cols] = box.contains(points)
+        out.append(m)
+    return out
 
 
 # ------------------------------------------------------------------------------- metrics
