@@ -5,7 +5,11 @@ Used by ``benchmark.run_trajectory`` (simulated frames, every frame scored) and
 ``recording_eval.evaluate_recording`` (a recording's frames, the first ``skip_frames`` stepped but not
 scored). Per scored frame and method: the keypoint error |Ẑ(γ^i) - Z_gt(γ^i)| at the M keypoints
 (``metrics.keypoint_abs_errors``), the predicted depth there, and the scene error and coverage over the
-``TaskRegion`` (``metrics.scene_abs_error``). The aggregation over frames belongs to the callers.
+``TaskRegion`` (``metrics.scene_abs_error``); the same error over the regions of ``parts.REGIONS``
+(robot, table, objects and room pixels by the frame's segmentation; task-region pixels inside and
+outside the depth span of the visible keypoints; the ``parts.WORKSPACE`` box); and the estimator's NIS
+yᵀ S⁻¹ y with its n (``BetaEstimate.nis`` / ``num_used``) where it ran a Kalman update. The aggregation
+over frames belongs to the callers (``summary``).
 """
 
 from __future__ import annotations
@@ -19,11 +23,13 @@ import numpy as np
 
 from .metrics import (
     TaskRegion,
+    box_masks,
     keypoint_abs_errors,
     oracle_depth,
     sample_nearest,
     scene_abs_error,
 )
+from .parts import REGIONS, WORKSPACE, part_masks, span_masks
 
 __all__ = ["FrameSnapshot", "MethodTrace", "Scores", "score_frames"]
 
@@ -46,6 +52,13 @@ class MethodTrace:
     """Frames it predicted: every stepped frame for an estimator, the scored ones for an oracle."""
     final_beta: tuple[float, ...] | None
     """Regressor parameters of its last prediction (None: an oracle that never had pixels to fit)."""
+    region_error_m: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """Region of ``parts.REGIONS`` -> (T,) mean |Ẑ - Z_gt| over its pixels, metres (NaN: no pixels, or
+    the parts without a segmentation)."""
+    nis: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    """(T,) NIS yᵀ S⁻¹ y of the frame's Kalman update (NaN: no update, or an estimator without one)."""
+    nis_dof: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """(T,) n, the keypoints that entered that update (0 where no NIS)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +89,9 @@ class Scores:
     """Estimators in the order given, then the oracles."""
     snapshot: FrameSnapshot | None
     """The frame asked for by ``snapshot_at`` (None if not asked or not reached)."""
+    region_pixels: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """Region of ``parts.REGIONS`` (and ``"task"``, the task region) -> (T,) its pixels with finite GT,
+    as a fraction of the image's pixels."""
 
 
 def score_frames(
@@ -88,6 +104,8 @@ def score_frames(
     region: TaskRegion | None = None,
     skip_frames: int = 0,
     snapshot_at: int | None = None,
+    seg_parts: Mapping[int, str] | None = None,
+    workspace: TaskRegion | None = None,
 ) -> Scores:
     """Reset every estimator, step it through ``frames`` and score each frame from ``skip_frames`` on.
 
@@ -100,6 +118,9 @@ def score_frames(
         region: task-space box of the scene error (default ``TaskRegion()``).
         skip_frames: leading frames stepped but not scored (the online estimators' warm-up).
         snapshot_at: the 0-based position in ``frames`` of a scored frame to keep as ``Scores.snapshot``.
+        seg_parts: segmentation id -> part (``parts.seg_parts``); None, or a frame without ``seg``:
+            the parts' errors are NaN.
+        workspace: the workspace box (default ``parts.WORKSPACE``).
 
     Returns:
         ``Scores``, arrays over the scored frames.
@@ -108,6 +129,7 @@ def score_frames(
 
     oracles = {} if oracles is None else dict(oracles)
     region = TaskRegion() if region is None else region
+    workspace = WORKSPACE if workspace is None else workspace
     names = [*estimators, *oracles]
     for est, _ in estimators.values():
         est.reset()
@@ -116,6 +138,11 @@ def score_frames(
     kp_err: dict[str, list[np.ndarray]] = {m: [] for m in names}
     kp_pred: dict[str, list[np.ndarray]] = {m: [] for m in names}
     kp_gt: list[np.ndarray] = []
+    reg_err: dict[str, dict[str, list[float]]] = {m: {r: [] for r in REGIONS} for m in names}
+    reg_px: dict[str, list[float]] = {r: [] for r in ("task", *REGIONS)}
+    nis: dict[str, list[float]] = {m: [] for m in names}
+    nis_dof: dict[str, list[int]] = {m: [] for m in names}
+    step_nis: dict[str, tuple[float, int]] = {}
     seconds = dict.fromkeys(names, 0.0)
     predicted = dict.fromkeys(names, 0)
     final_beta: dict[str, tuple[float, ...]] = {}
@@ -134,9 +161,11 @@ def score_frames(
             predicted[m] += 1
             betas[m] = (estimate.family, [float(b) for b in estimate.mean])
             final_beta[m] = tuple(betas[m][1])
+            ok = estimate.nis is not None and estimate.num_used > 0
+            step_nis[m] = (float(estimate.nis), int(estimate.num_used)) if ok else (float("nan"), 0)
         if i < skip_frames:
             continue
-        mask = region.mask(frame.camera, frame.depth_gt_m)
+        mask, ws_mask = box_masks(frame.camera, frame.depth_gt_m, [region, workspace])
         for m, family in oracles.items():
             t0 = time.perf_counter()
             try:
@@ -150,12 +179,26 @@ def score_frames(
         obs = sources["keypoints"]
         gt = np.where(obs.visible, sample_nearest(frame.depth_gt_m, obs.uv_px), np.nan)
         kp_gt.append(np.where(np.isfinite(gt), gt, np.nan))
+        gt_ok = np.isfinite(frame.depth_gt_m)
+        masks = {r: rm & gt_ok for r, rm in _region_masks(frame, mask, ws_mask, kp_gt[-1], seg_parts).items()}
+        reg_px["task"].append(float((mask & gt_ok).sum()) / mask.size)
+        for r, rm in masks.items():
+            reg_px[r].append(float(rm.sum()) / mask.size)
         for m in names:
             kp_err[m].append(keypoint_abs_errors(preds[m], frame.depth_gt_m, obs.uv_px, obs.visible))
             kp_pred[m].append(np.where(obs.visible, sample_nearest(preds[m], obs.uv_px), np.nan))
             mae, cov = scene_abs_error(preds[m], frame.depth_gt_m, mask)
             scene[m].append(mae)
             cover[m].append(cov)
+            with np.errstate(invalid="ignore"):  # inf - inf outside every region
+                err = np.abs(preds[m].astype(np.float64) - frame.depth_gt_m)
+            ok = np.isfinite(err)
+            for r, rm in masks.items():  # = scene_abs_error(preds[m], GT, rm)[0], one error image for all
+                used = rm & ok
+                reg_err[m][r].append(float(err[used].mean()) if used.any() else float("nan"))
+            v, d = step_nis.get(m, (float("nan"), 0))
+            nis[m].append(v)
+            nis_dof[m].append(d)
         if i == snapshot_at:
             snapshot = FrameSnapshot(frame, mask, sources, betas)
     M = num_keypoints
@@ -163,7 +206,24 @@ def score_frames(
     def rows(x: list[np.ndarray]) -> np.ndarray:
         return np.array(x, dtype=np.float64).reshape(-1, M)
 
-    methods = {m: MethodTrace(np.array(scene[m], dtype=np.float64), np.array(cover[m], dtype=np.float64),
-                              rows(kp_err[m]), rows(kp_pred[m]), seconds[m], predicted[m], final_beta.get(m))
+    def arr(x: list[float]) -> np.ndarray:
+        return np.array(x, dtype=np.float64)
+
+    methods = {m: MethodTrace(arr(scene[m]), arr(cover[m]), rows(kp_err[m]), rows(kp_pred[m]), seconds[m],
+                              predicted[m], final_beta.get(m), {r: arr(v) for r, v in reg_err[m].items()},
+                              arr(nis[m]), np.array(nis_dof[m], dtype=np.int64))
                for m in names}
-    return Scores(n, max(0, n - skip_frames), rows(kp_gt), methods, snapshot)
+    return Scores(n, max(0, n - skip_frames), rows(kp_gt), methods, snapshot,
+                  {r: arr(v) for r, v in reg_px.items()})
+
+
+def _region_masks(frame: Any, task: np.ndarray, workspace: np.ndarray, keypoint_gt_m: np.ndarray,
+                  seg_parts: Mapping[int, str] | None) -> dict[str, np.ndarray]:
+    """The masks of ``parts.REGIONS`` on one frame (the parts empty without a segmentation)."""
+    seg = getattr(frame, "seg", None)
+    if seg is None or seg_parts is None:
+        parts = part_masks(np.zeros(task.shape, dtype=np.int32), {})
+    else:
+        parts = part_masks(seg, seg_parts)
+    return {**parts, **span_masks(frame.depth_gt_m, task, keypoint_gt_m),
+            "workspace": workspace}
