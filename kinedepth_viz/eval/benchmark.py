@@ -5,7 +5,10 @@ Where it sits: on top of ``scoring`` (the per-frame loop shared with the recordi
 ``run_benchmark`` simulates the default scenario with seeds S..S+N-1, steps every method through each
 trajectory and scores every frame: per-keypoint error |Ẑ(γ^i) - Z_gt(γ^i)| and scene error over
 ``TaskRegion``; a trajectory's number is the mean over its frames, the table's the mean ± std over
-trajectories, returned as a ``schema.BenchmarkResult``.
+trajectories, returned as a ``schema.BenchmarkResult``. Beside that mean, each method's ``breakdown``
+(``summary.method_breakdown``): the median over trajectories, the median and 90th percentile of the
+per-frame errors, the scene error in parts (robot, table, objects, room; inside / outside the
+keypoints' depth span; the workspace box, ``parts``) and the NIS/n of the Kalman-type estimators.
 ``report.write_report`` turns the result into markdown and PNG figures (the CLI's ``benchmark``).
 
 Methods are the named presets of ``presets.METHODS``. Errors are always scored at the M keypoints of
@@ -31,17 +34,18 @@ from ..presets import METHODS, ORACLES, check_methods, default_methods, make_met
 from ..robot.model import default_robot
 from .metrics import TaskRegion
 from .parallel import map_tasks
+from .parts import WORKSPACE, seg_parts
 from .schema import (
     BenchmarkConfig,
     BenchmarkMethod,
     BenchmarkResult,
-    Correlation,
-    Curve,
     Machine,
     Traces,
-    finite_or_none,
 )
+from .schema_figures import Correlation, Curve
+from .schema_scores import finite_or_none
 from .scoring import FrameSnapshot, Scores, score_frames
+from .summary import method_breakdown
 
 __all__ = ["STREAMS", "TrajectoryScores", "run_benchmark", "run_trajectory"]
 
@@ -98,8 +102,9 @@ def run_trajectory(
     estimators = {m: make_method(m) for m in methods}
     T = len(sim)
     corr_frame = T // 2 if correlation_frame is None else min(correlation_frame, T - 1)
+    parts = seg_parts(sim.scene.seg_labels, sim.robot.link_names)
     scores = score_frames(sim, observer, estimators, num_keypoints=len(spec), oracles=ORACLES, region=region,
-                          snapshot_at=corr_frame)
+                          snapshot_at=corr_frame, seg_parts=parts, workspace=WORKSPACE)
     corr = None if scores.snapshot is None else _correlation_sample(scores.snapshot, correlation_samples, seed)
     # the snapshot holds a whole frame: not worth sending back from a worker once sampled
     return TrajectoryScores(int(seed), tuple(k.name for k in spec), dataclasses.replace(scores, snapshot=None), corr)
@@ -165,7 +170,7 @@ def run_benchmark(
     results = map_tasks(_trajectory_task, tasks, workers=workers, desc="benchmark", unit="traj", progress=progress)
     wall = time.perf_counter() - t0
     config = BenchmarkConfig(trajectories, seed, frames, width, height, surface_samples, workers,
-                             region or TaskRegion())
+                             region or TaskRegion(), WORKSPACE)
     return _aggregate(results, methods, wall_s=wall, config=config)
 
 
@@ -189,7 +194,8 @@ def _aggregate(results: list[TrajectoryScores], methods: list[str], *, wall_s: f
                 oracle=m in ORACLES, scene_error_m=mean, scene_error_std_m=std,
                 keypoint_error_m=tuple(a for a, _ in kp_ms), keypoint_error_std_m=tuple(b for _, b in kp_ms),
                 coverage=float(cov.mean()), ms_per_frame=1000.0 * sum(t.seconds for t in traces) / max(1, n_frames),
-                per_trajectory_scene_error_m=_nan_tuple(per_traj))
+                per_trajectory_scene_error_m=_nan_tuple(per_traj),
+                breakdown=method_breakdown(traces, [r.scores.region_pixels for r in results]))
         scene_trace = {m: np.nanmean(np.stack([r.scores.methods[m].scene_error_m for r in results]), axis=0)
                        for m in names}
     first = results[0]

@@ -20,14 +20,16 @@ import numpy as np
 from ..core.regressors.registry import get_regressor
 from ..presets import ORACLES
 from .metrics import TaskRegion, fit_percent, masked_samples
+from .parts import WORKSPACE, seg_parts
 from .schema import (
     FamilyFit,
     FitTable,
     RecordingEvaluation,
     RecordingMethod,
-    finite_or_none,
 )
+from .schema_scores import finite_or_none
 from .scoring import score_frames
+from .summary import method_breakdown
 
 __all__ = ["DEFAULT_METHODS", "PAPER_FIT_FAMILIES", "evaluate_recording", "fit_table", "write_json"]
 
@@ -93,8 +95,10 @@ def evaluate_recording(
             e.g. ``live.RelativeDepthSource`` adding model relative depth; ``data`` is then only a label.
 
     Returns:
-        ``RecordingEvaluation``: per method the means (std) over the scored frames; None where a
-        keypoint was never visible.
+        ``RecordingEvaluation``: per method the means (std) over the scored frames, None where a
+        keypoint was never visible; its ``breakdown``: medians, the scene error in parts (robot, table,
+        objects, room by the recording's segmentation, when it has one; inside / outside the keypoints'
+        depth span; the workspace box) and the NIS (``summary.method_breakdown``).
     """
     from tqdm import tqdm
 
@@ -114,9 +118,10 @@ def evaluate_recording(
         support_plane = recording_support_plane(rec.meta.scenario_toml, source=str(data))
     observer = ObservationSources(robot, spec, observed, plane=support_plane)
     frames = _frame_range(len(rec), skip_frames, max_frames)
+    parts = seg_parts(rec.meta.seg_labels, robot.link_names) if rec.meta.has_seg else None
     scores = score_frames((rec[i] for i in tqdm(frames, desc="eval", unit="frame", disable=not progress)),
                           observer, made, num_keypoints=len(spec), oracles=ORACLES if oracles else None,
-                          region=region, skip_frames=skip_frames)
+                          region=region, skip_frames=skip_frames, seg_parts=parts, workspace=WORKSPACE)
     out_methods: dict[str, RecordingMethod] = {}
     for m, t in scores.methods.items():
         errs, s = t.keypoint_error_m, t.scene_error_m
@@ -131,9 +136,10 @@ def evaluate_recording(
                 scene_error_std_m=finite_or_none(float(np.nanstd(s))) if s.size else None,
                 scene_coverage=finite_or_none(float(np.mean(t.coverage))) if t.coverage.size else None,
                 final_beta=t.final_beta,
-                ms_per_frame=1000.0 * t.seconds / max(1, t.predicted_frames))
+                ms_per_frame=1000.0 * t.seconds / max(1, t.predicted_frames),
+                breakdown=method_breakdown([t], [scores.region_pixels], std_over="frames"))
     return RecordingEvaluation(str(data), len(frames), scores.scored_frames, tuple(k.name for k in spec), region,
-                               out_methods)
+                               out_methods, WORKSPACE)
 
 
 def fit_table(

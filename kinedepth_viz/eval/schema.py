@@ -6,30 +6,39 @@ Each has ``to_json()``, the dict that is written as JSON (lists, floats, None fo
 scored; key order as written), and ``from_json(d)``, its inverse: ``from_json(d).to_json() == d`` for a
 saved file, so a result re-read from disk renders exactly as the one that was computed. Errors are in
 metres, times in seconds or milliseconds as named; "mean ± std" is over trajectories (benchmark) or
-over scored frames (recording).
+over scored frames (recording). Medians, the scene error in parts and the NIS of each method are its
+``breakdown`` (``schema_scores.ScoreBreakdown``); fields added later have defaults and are written only
+when set, so an older file still reads and round-trips.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import platform
 from typing import Any
 
 from .metrics import TaskRegion
+from .schema_figures import Correlation
+from .schema_scores import Floats, ScoreBreakdown
 
-__all__ = ["BenchmarkConfig", "BenchmarkMethod", "BenchmarkResult", "Correlation", "Curve", "FamilyFit",
-           "FitTable", "Machine", "RecordingEvaluation", "RecordingMethod", "Traces", "finite_or_none"]
-
-Floats = tuple[float | None, ...]
-"""A JSON list of numbers, None (null) where a value could not be computed."""
+__all__ = ["BenchmarkConfig", "BenchmarkMethod", "BenchmarkResult", "FamilyFit", "FitTable", "Machine",
+           "RecordingEvaluation", "RecordingMethod", "Traces"]
 
 
-def finite_or_none(x: float) -> float | None:
-    """``float(x)``, or None (JSON null) where ``x`` is NaN or infinite (strict JSON has neither)."""
-    x = float(x)
-    return x if math.isfinite(x) else None
+def _row_json(row: Any) -> dict[str, Any]:
+    """A method row's JSON: tuples as lists, ``breakdown`` as its JSON and only when set."""
+    d = {f.name: (list(v) if isinstance(v, tuple) else v)
+         for f in dataclasses.fields(row) if f.name != "breakdown" for v in [getattr(row, f.name)]}
+    if row.breakdown is not None:
+        d["breakdown"] = row.breakdown.to_json()
+    return d
+
+
+def _row_kwargs(d: dict[str, Any]) -> dict[str, Any]:
+    """The inverse of ``_row_json``, as keyword arguments."""
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k != "breakdown"}
+    return {**kw, "breakdown": ScoreBreakdown.from_json(d["breakdown"]) if d.get("breakdown") is not None else None}
 
 
 def _region_json(region: TaskRegion) -> dict[str, list[float]]:
@@ -65,14 +74,18 @@ class BenchmarkConfig:
     """Worker processes (the result does not depend on it)."""
     region: TaskRegion
     """Task-space box of the scene error."""
+    workspace: TaskRegion | None = None
+    """The workspace box of the ``workspace`` region (None: a result from before it was scored)."""
 
     def to_json(self) -> dict[str, Any]:
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        return {**d, "region": _region_json(self.region)}
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "workspace"}
+        d = {**d, "region": _region_json(self.region)}
+        return d if self.workspace is None else {**d, "workspace": _region_json(self.workspace)}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> BenchmarkConfig:
-        return cls(**{**d, "region": _region(d["region"])})
+        ws = d.get("workspace")
+        return cls(**{**d, "region": _region(d["region"]), "workspace": None if ws is None else _region(ws)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,14 +138,15 @@ class BenchmarkMethod:
     """Estimator step + metric-depth map (or oracle fit) per frame, milliseconds (wall clock)."""
     per_trajectory_scene_error_m: Floats
     """(N,) each trajectory's mean scene error, in ``BenchmarkResult.seeds`` order."""
+    breakdown: ScoreBreakdown | None = None
+    """Medians, tail, the scene error in parts and the NIS, spread over trajectories (None: an older result)."""
 
     def to_json(self) -> dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v, tuple) else v)
-                for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+        return _row_json(self)
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> BenchmarkMethod:
-        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+        return cls(**_row_kwargs(d))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,54 +172,6 @@ class Traces:
         return cls({m: tuple(v) for m, v in d["scene_error_m"].items()}, d["seed"],
                    tuple(tuple(r) for r in d["keypoint_gt_m"]),
                    {m: tuple(tuple(r) for r in v) for m, v in d["keypoint_pred_m"].items()})
-
-
-@dataclasses.dataclass(frozen=True)
-class Curve:
-    """A fitted regressor Z = f(r, β)."""
-
-    family: str
-    """Regressor family (``core.regressors.get_regressor``)."""
-    beta: tuple[float, ...]
-    """Its parameters β."""
-
-    def to_json(self) -> dict[str, Any]:
-        return {"family": self.family, "beta": list(self.beta)}
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> Curve:
-        return cls(d["family"], tuple(d["beta"]))
-
-
-@dataclasses.dataclass(frozen=True)
-class Correlation:
-    """Relative against GT depth on one frame of the first trajectory (the correlation figure)."""
-
-    frame: int
-    """The frame's index."""
-    rel: tuple[float, ...]
-    """(K,) relative depth r of a random subset of the task-region pixels."""
-    depth_gt_m: tuple[float, ...]
-    """(K,) their GT depth, metres."""
-    keypoint_rel: tuple[float, ...]
-    """Relative depth at the valid keypoint observations."""
-    keypoint_depth_m: tuple[float, ...]
-    """Their kinematic depth, metres."""
-    surface_rel: tuple[float, ...]
-    """Relative depth at the robot-surface samples (empty without a ``*_surface`` method)."""
-    surface_depth_m: tuple[float, ...]
-    """Their kinematic depth, metres."""
-    betas: dict[str, Curve]
-    """Method -> its regressor on this frame (an oracle without pixels to fit is absent)."""
-
-    def to_json(self) -> dict[str, Any]:
-        d: dict[str, Any] = {f.name: list(getattr(self, f.name)) for f in dataclasses.fields(self)[1:-1]}
-        return {"frame": self.frame, **d, "betas": {m: c.to_json() for m, c in self.betas.items()}}
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> Correlation:
-        return cls(d["frame"], *(tuple(d[f.name]) for f in dataclasses.fields(cls)[1:-1]),
-                   betas={m: Curve.from_json(c) for m, c in d["betas"].items()})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -270,14 +236,15 @@ class RecordingMethod:
     """Regressor parameters after the last frame (None: an oracle that never had pixels to fit)."""
     ms_per_frame: float
     """Estimator step + metric-depth map (or oracle fit) per frame, milliseconds (wall clock)."""
+    breakdown: ScoreBreakdown | None = None
+    """Medians, tail, the scene error in parts and the NIS, spread over frames (None: an older result)."""
 
     def to_json(self) -> dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v, tuple) else v)
-                for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+        return _row_json(self)
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> RecordingMethod:
-        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+        return cls(**_row_kwargs(d))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -296,16 +263,21 @@ class RecordingEvaluation:
     """Task-space box of the scene error."""
     methods: dict[str, RecordingMethod]
     """Method -> its errors: the estimators in the order asked for, then the oracles."""
+    workspace: TaskRegion | None = None
+    """The workspace box of the ``workspace`` region (None: a result from before it was scored)."""
 
     def to_json(self) -> dict[str, Any]:
-        return {"data": self.data, "frames": self.frames, "scored_frames": self.scored_frames,
-                "keypoint_names": list(self.keypoint_names), "region": _region_json(self.region),
-                "methods": {m: v.to_json() for m, v in self.methods.items()}}
+        d = {"data": self.data, "frames": self.frames, "scored_frames": self.scored_frames,
+             "keypoint_names": list(self.keypoint_names), "region": _region_json(self.region),
+             "methods": {m: v.to_json() for m, v in self.methods.items()}}
+        return d if self.workspace is None else {**d, "workspace": _region_json(self.workspace)}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> RecordingEvaluation:
+        ws = d.get("workspace")
         return cls(d["data"], d["frames"], d["scored_frames"], tuple(d["keypoint_names"]), _region(d["region"]),
-                   {m: RecordingMethod.from_json(v) for m, v in d["methods"].items()})
+                   {m: RecordingMethod.from_json(v) for m, v in d["methods"].items()},
+                   None if ws is None else _region(ws))
 
 
 @dataclasses.dataclass(frozen=True)
