@@ -40,8 +40,12 @@ def run(args: argparse.Namespace) -> int:
                              progress=not args.no_progress, source=mde_source(args.data, args.mde_onnx),
                              support_plane=args.support_plane)
     write_json(res.to_json(), args.json)
+    from ..eval.report_parts import parts_line
+
     for name, m in res.methods.items():
         print(f"{name:>16}: scene error {m.scene_error_m} m", file=sys.stderr)
+        if m.breakdown is not None:
+            print(f"{'':>18}{parts_line(m.breakdown.scene, m.breakdown.regions)}", file=sys.stderr)
     return 0
 
 

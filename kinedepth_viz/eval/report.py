@@ -10,6 +10,10 @@ Where it sits: after ``benchmark.run_benchmark``; reads only its ``schema.Benchm
 - ``rel_vs_depth.png``: the correlation figure: relative depth r against GT depth for task-region
   pixels of one frame, the keypoint (and robot-surface) observations, and each method's curve;
 - ``scene_error_bars.png``: mean ± std scene error per method.
+
+After Table I the page has the tables of ``report_parts``: the scene error's medians and tail, the scene
+error by part (robot, table, objects, room; inside / outside the keypoints' depth span; the workspace)
+and the Kalman filters' NIS/n against its χ² band.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..presets import PAPER_METHODS
+from .report_parts import breakdown_lines
 from .schema import BenchmarkResult
 
 __all__ = ["ABLATION", "EXTRA_ASSUMPTIONS", "best_method", "figure_methods", "markdown_report", "write_figures",
@@ -143,6 +148,7 @@ def markdown_report(result: BenchmarkResult, *, figure_dir: str = ".", command: 
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "Methods:", ""]
     lines += [f"- `{m}`: {v.description}" for m, v in meth.items()]
+    lines += breakdown_lines(result, h)
     lines += ["", f"{h} Targets", "", *target_lines(result)]
     rows = [(c, m) for c, m in ABLATION if m in meth]
     if rows and "kf" in meth:
