@@ -75,22 +75,29 @@ def test_seg_parts_classifies_labels() -> None:
 
 
 def test_part_errors_span_and_workspace_known_by_construction() -> None:
-    everything = TaskRegion((-100.0, -100.0, -100.0), (100.0, 100.0, 100.0))
-    workspace = TaskRegion((-100.0, -100.0, 1.2), (100.0, 100.0, 3.0))  # the table and the cup (z = depth)
+    task = TaskRegion((-100.0, -100.0, 0.0), (100.0, 100.0, 3.0))  # z = depth: robot, table, cup; not the room
+    workspace = TaskRegion((-100.0, -100.0, 1.2), (100.0, 100.0, 3.0))  # the table and the cup
     frames = [_synthetic_frame(0), _synthetic_frame(1)]
     sc = score_frames(frames, _Observer(), {"id": (_Identity([2.7, None]), "keypoints")}, num_keypoints=3,
-                      region=everything, seg_parts=seg_parts(LABELS, ["link_a", "link_b"]), workspace=workspace)
+                      region=task, seg_parts=seg_parts(LABELS, ["link_a", "link_b"]), workspace=workspace)
     t = sc.methods["id"]
     for part, off in OFFSET.items():
         np.testing.assert_allclose(t.region_error_m[part], abs(off), atol=1e-6, err_msg=part)
-    # span [1.0, 1.5] m: robot (32 px, 0.1) and table (32 px, 0.2) inside; cup (16, 0.3), room (15, 0.4) out
+    # robot (32 px), table (32) and cup (16) split the task region's error: their pixel-weighted mean
+    np.testing.assert_allclose(t.scene_error_m, (32 * 0.1 + 32 * 0.2 + 16 * 0.3) / 80, atol=1e-6)
+    # span [1.0, 1.5] m: robot and table inside, the cup outside (the room is not in the task region)
     np.testing.assert_allclose(t.region_error_m["in_span"], (32 * 0.1 + 32 * 0.2) / 64, atol=1e-6)
-    np.testing.assert_allclose(t.region_error_m["out_of_span"], (16 * 0.3 + 15 * 0.4) / 31, atol=1e-6)
+    np.testing.assert_allclose(t.region_error_m["out_of_span"], 0.3, atol=1e-6)
     np.testing.assert_allclose(t.region_error_m["workspace"], (32 * 0.2 + 16 * 0.3) / 48, atol=1e-6)
-    np.testing.assert_allclose(t.scene_error_m, (32 * 0.1 + 32 * 0.2 + 16 * 0.3 + 15 * 0.4) / 95, atol=1e-6)
     px = {r: v[0] * W * H for r, v in sc.region_pixels.items()}
-    assert px == pytest.approx({"task": 95, "robot": 32, "table": 32, "objects": 16, "room": 15, "in_span": 64,
-                                "out_of_span": 31, "workspace": 48})
+    assert px == pytest.approx({"task": 80, "robot": 32, "table": 32, "objects": 16, "room": 15, "in_span": 64,
+                                "out_of_span": 16, "workspace": 48})
+    # robot, table and objects are cut to the task region, the room is not
+    small = TaskRegion((-100.0, -100.0, 0.0), (100.0, 100.0, 2.0))
+    cut = score_frames(frames[:1], _Observer(), {"id": (_Identity([None]), "keypoints")}, num_keypoints=3,
+                       region=small, seg_parts=seg_parts(LABELS, ["link_a", "link_b"]), workspace=workspace)
+    assert np.isnan(cut.methods["id"].region_error_m["objects"][0])
+    assert cut.methods["id"].region_error_m["room"][0] == pytest.approx(0.4, abs=1e-6)
     np.testing.assert_array_equal(t.nis, [2.7, np.nan])
     np.testing.assert_array_equal(t.nis_dof, [3, 0])
     b = method_breakdown([t], [sc.region_pixels], std_over="frames")
@@ -98,7 +105,7 @@ def test_part_errors_span_and_workspace_known_by_construction() -> None:
     assert b.nis.updates == 1 and b.nis.mean_nis_per_dof == pytest.approx(0.9)
     # without a segmentation the parts are not scored (None), the span and workspace still are
     sc2 = score_frames(frames, _Observer(), {"id": (_Identity([None, None]), "keypoints")}, num_keypoints=3,
-                       region=everything, workspace=workspace)
+                       region=task, workspace=workspace)
     b2 = method_breakdown([sc2.methods["id"]], [sc2.region_pixels])
     assert b2.regions["robot"].mean_m is None and b2.regions["robot"].frames == 0
     assert b2.regions["in_span"].mean_m == pytest.approx(0.15, abs=1e-6) and b2.nis is None
@@ -116,7 +123,8 @@ def test_span_masks_constructed_example() -> None:
 
 def test_robot_offset_on_a_simulated_frame() -> None:
     """A real rendered frame, the prediction offset by 5 cm on the robot's pixels only (found by the
-    ray caster's own link ids): the robot part's error is 5 cm, every other part's 0."""
+    ray caster's own link ids): the robot part's error is 5 cm, every other part's 0; the task region's
+    error is 5 cm times the robot's share of it."""
     from kinedepth_viz.robot.raycast import robot_seg_ids
     from kinedepth_viz.sim.generate import Simulation
     from kinedepth_viz.sim.scenario import default_scenario, with_overrides
@@ -133,7 +141,9 @@ def test_robot_offset_on_a_simulated_frame() -> None:
     assert e["robot"] == pytest.approx(0.05, abs=1e-5)
     assert e["table"] == pytest.approx(0.0, abs=1e-6) and e["objects"] == pytest.approx(0.0, abs=1e-6)
     assert e["room"] == pytest.approx(0.0, abs=1e-6)
-    assert sc.region_pixels["robot"][0] == pytest.approx((robot & np.isfinite(f.depth_gt_m)).mean())
+    task = TaskRegion().mask(f.camera, f.depth_gt_m)
+    assert sc.region_pixels["robot"][0] == pytest.approx((robot & task).mean())
+    assert sc.methods["id"].scene_error_m[0] == pytest.approx(0.05 * (robot & task).sum() / task.sum(), rel=1e-5)
 
 
 def test_medians_and_tail_by_hand() -> None:

@@ -5,11 +5,15 @@ over a region that holds the arm, the table and the objects, of which most pixel
 depth range the keypoints measure (issue 11). ``scoring.score_frames`` also scores these regions,
 each as a mean |Ẑ - Z_gt| over its pixels with finite GT and a finite prediction:
 
-- **parts** (``SCENE_PARTS``), by the frame's segmentation ``seg`` over the **whole image** (not only
-  the task region): ``robot`` (the robot's links), ``table`` (the table box), ``objects`` (every object
-  of the scenario, on the table or clutter in the room), ``room`` (floor, walls, ceiling and table
-  legs: ``sim.scenario_spec.ROOM_PARTS``). Labels come from the recording's ``seg_labels`` (or the
-  simulator's); any other non-background label counts as an object. Background (id 0) is no part.
+- **parts** (``SCENE_PARTS``), by the frame's segmentation ``seg``: ``robot`` (the robot's links),
+  ``table`` (the table box) and ``objects`` (the scenario's objects) are those labels' pixels **inside
+  the task region**, so that they split the task-region scene error by what each pixel shows (its
+  pixel-weighted mean on a frame); ``room`` (floor, walls, ceiling and table legs:
+  ``sim.scenario_spec.ROOM_PARTS``) is those labels' pixels over the **whole image**, which lie
+  outside the task region: what extrapolating the frame's regressor to the rest of the view costs.
+  Clutter objects outside the task region (the default scene's shelf and crate) are in no part.
+  Labels come from the recording's ``seg_labels`` (or the simulator's); any other non-background
+  label counts as an object. Background (id 0) is no part.
 - **span** (``SPAN_PARTS``): the task-region pixels whose GT depth lies inside (``in_span``) or
   outside (``out_of_span``) [min, max] of the GT depth at the frame's visible keypoints (the depths
   the estimator was shown). No visible keypoint: no span, both NaN.
@@ -30,11 +34,13 @@ import numpy.typing as npt
 from ..sim.scenario_spec import ROOM_PARTS
 from .metrics import TaskRegion
 
-__all__ = ["REGIONS", "SCENE_PARTS", "SPAN_PARTS", "WORKSPACE", "nis_band", "part_masks", "seg_parts",
-           "span_masks"]
+__all__ = ["IN_TASK_REGION", "REGIONS", "SCENE_PARTS", "SPAN_PARTS", "WORKSPACE", "nis_band", "part_masks",
+           "seg_parts", "span_masks"]
 
 SCENE_PARTS: tuple[str, ...] = ("robot", "table", "objects", "room")
-"""Segmentation parts of the scene error, over the whole image."""
+"""Segmentation parts of the scene error."""
+IN_TASK_REGION: tuple[str, ...] = ("robot", "table", "objects")
+"""The parts counted inside the task region only (``room`` is counted over the whole image)."""
 SPAN_PARTS: tuple[str, ...] = ("in_span", "out_of_span")
 """Task-region pixels inside / outside the depth span of the frame's visible keypoints."""
 REGIONS: tuple[str, ...] = (*SCENE_PARTS, *SPAN_PARTS, "workspace")
@@ -73,13 +79,20 @@ def seg_parts(seg_labels: Mapping[int, str], robot_links: Iterable[str]) -> dict
     return out
 
 
-def part_masks(seg: npt.ArrayLike, parts: Mapping[int, str]) -> dict[str, np.ndarray]:
-    """(H, W) bool mask of each of ``SCENE_PARTS`` in a segmentation image (ids not in ``parts``: none)."""
+def part_masks(seg: npt.ArrayLike, parts: Mapping[int, str], task: npt.ArrayLike | None = None) -> dict[str, np.ndarray]:
+    """(H, W) bool mask of each of ``SCENE_PARTS`` in a segmentation image (ids not in ``parts``: none).
+
+    ``task``: the (H, W) task-region mask the parts of ``IN_TASK_REGION`` are cut to (None: not cut).
+    """
     s = np.asarray(seg)
     if s.ndim != 2:
         raise ValueError(f"segmentation must be (H, W), got shape {s.shape}")
+    cut = np.ones(s.shape, dtype=bool) if task is None else np.asarray(task, dtype=bool)
+    if cut.shape != s.shape:
+        raise ValueError(f"task mask {cut.shape} and segmentation {s.shape} differ")
     ids = {name: [sid for sid, p in parts.items() if p == name] for name in SCENE_PARTS}
-    return {name: np.isin(s, ids[name]) if ids[name] else np.zeros(s.shape, dtype=bool) for name in SCENE_PARTS}
+    out = {name: np.isin(s, ids[name]) if ids[name] else np.zeros(s.shape, dtype=bool) for name in SCENE_PARTS}
+    return {name: m & cut if name in IN_TASK_REGION else m for name, m in out.items()}
 
 
 def span_masks(depth_gt_m: npt.ArrayLike, region: npt.ArrayLike,

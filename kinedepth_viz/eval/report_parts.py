@@ -59,9 +59,11 @@ def breakdown_lines(result: BenchmarkResult, h: str = "##") -> list[str]:
     ws = result.config.workspace
     lines += ["", f"{h} Scene error by part (cm)", "",
               "Each cell: mean ± std over trajectories of each trajectory's mean over the frames where the part "
-              "is in view (the averaging of Table I). *robot*, *table*, *objects* (every object of the scenario, "
-              "clutter included), *room* (floor, walls, ceiling, table legs): pixels of that segmentation label "
-              "over the **whole image**, not only the task region. *in span* / *out of span*: task-region pixels "
+              "is in view (the averaging of Table I). *robot*, *table*, *objects* (the scenario's objects): the "
+              "task region's pixels of that segmentation label, so they split Table I's scene error by what a "
+              "pixel shows; *room* (floor, walls, ceiling, table legs): those labels' pixels over the **whole "
+              "image**, all outside the task region (what extrapolating to the rest of the view costs); clutter "
+              "outside the task region (e.g. a shelf) is in no part. *in span* / *out of span*: task-region pixels "
               "whose GT depth lies inside / outside [min, max] of the GT depth at the frame's visible keypoints. "
               "*workspace*: the box " + (f"{_box(ws.lower_base, ws.upper_base)} m" if ws is not None else "(not saved)")
               + " (the arm's reach in front of its base, `eval.parts.WORKSPACE`).", "",

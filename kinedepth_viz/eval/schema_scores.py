@@ -92,9 +92,9 @@ class ScoreBreakdown:
     scene: ErrorStats
     """The task-region scene error (its ``mean_m`` and ``std_m`` are ``scene_error_m`` and its std)."""
     regions: dict[str, ErrorStats]
-    """Region of ``parts.REGIONS`` -> its error: robot, table, objects and room pixels of the whole
-    image (by segmentation), task-region pixels inside / outside the visible keypoints' GT depth span,
-    and the ``parts.WORKSPACE`` box."""
+    """Region of ``parts.REGIONS`` -> its error: robot, table and objects pixels of the task region and
+    room pixels of the whole image (by segmentation), task-region pixels inside / outside the visible
+    keypoints' GT depth span, and the ``parts.WORKSPACE`` box."""
     keypoint_frame_median_m: Floats
     """(M,) median over every scored frame where the keypoint is visible of |Ẑ - Z_gt| at it."""
     nis: NisStats | None

@@ -6,7 +6,8 @@ Used by ``benchmark.run_trajectory`` (simulated frames, every frame scored) and
 scored). Per scored frame and method: the keypoint error |Ẑ(γ^i) - Z_gt(γ^i)| at the M keypoints
 (``metrics.keypoint_abs_errors``), the predicted depth there, and the scene error and coverage over the
 ``TaskRegion`` (``metrics.scene_abs_error``); the same error over the regions of ``parts.REGIONS``
-(robot, table, objects and room pixels by the frame's segmentation; task-region pixels inside and
+(robot, table and objects pixels of the task region and room pixels of the image, by the frame's
+segmentation; task-region pixels inside and
 outside the depth span of the visible keypoints; the ``parts.WORKSPACE`` box); and the estimator's NIS
 yᵀ S⁻¹ y with its n (``BetaEstimate.nis`` / ``num_used``) where it ran a Kalman update. The aggregation
 over frames belongs to the callers (``summary``).
@@ -224,6 +225,6 @@ def _region_masks(frame: Any, task: np.ndarray, workspace: np.ndarray, keypoint_
     if seg is None or seg_parts is None:
         parts = part_masks(np.zeros(task.shape, dtype=np.int32), {})
     else:
-        parts = part_masks(seg, seg_parts)
+        parts = part_masks(seg, seg_parts, task)
     return {**parts, **span_masks(frame.depth_gt_m, task, keypoint_gt_m),
             "workspace": workspace}
