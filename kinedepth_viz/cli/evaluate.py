@@ -46,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"{name:>16}: scene error {m.scene_error_m} m", file=sys.stderr)
         if m.breakdown is not None:
             print(f"{'':>18}{parts_line(m.breakdown.scene, m.breakdown.regions)}", file=sys.stderr)
+            nis = m.breakdown.nis
+            if nis is not None and nis.mean_nis_per_dof is not None:
+                print(f"{'':>18}NIS/n {nis.mean_nis_per_dof:.3g} over {nis.updates} updates, "
+                      f"{100 * (nis.in_band_fraction or 0.0):.0f} % inside the central 95 % chi2_n band", file=sys.stderr)
     return 0
 
 
