@@ -87,8 +87,8 @@ class ReplaySession:
         Args:
             path: the recording folder.
             config: estimator settings (default: the paper's).
-            mesh_kind: robot geometry for keypoint visibility ray casts ("collision" is ~50x fewer
-                triangles than "visual"; the browser always shows the visual meshes).
+            mesh_kind: robot geometry of the keypoint ray casts ("visual", the default, is what a camera
+                sees; "collision" is ~50x fewer triangles; the browser always shows the visual meshes).
             source: frames to replay instead of ``Recording.open(path)`` (``len``/``[i]``/``meta``), e.g.
                 ``live.RelativeDepthSource`` adding model relative depth; ``path`` then only names it.
             support_plane: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered;
@@ -100,6 +100,8 @@ class ReplaySession:
         from ..io.recording.reader import Recording
         from ..observe.keypoints import KeypointProjector
         from ..robot.model import robot_with_keypoints
+
+        path = Path(path)
         if source is None and not path.exists():
             raise SessionError(f"{path}: no such recording")
         try:
