@@ -32,7 +32,7 @@ def rec_nogt(tmp_path_factory) -> Path:
 def session(rec):
     from kinedepth_viz.app.session import ReplaySession
 
-    s = ReplaySession.open(rec)
+    s = ReplaySession.open(str(rec))  # the CLI passes the path as typed: a str
     yield s
     s.close()
 
