@@ -8,11 +8,13 @@ import sys
 from .common import (
     BENCHMARK_METHODS,
     Subcommand,
+    add_mde_profile,
     add_method,
     add_no_progress,
     add_workers,
     check_counts,
     command_line,
+    mde_choice,
 )
 
 
@@ -25,6 +27,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=int, default=240, help="image height (default 240)")
     add_method(p, BENCHMARK_METHODS, many=True, help="method presets (default: all; oracles always)")
     add_workers(p, help="worker processes, one trajectory each (default 1)")
+    add_mde_profile(p, what="every trajectory (default: the default scenario's, calibrated)")
     p.add_argument("--out", required=True, help="folder for benchmark.json, benchmark.md and the PNG figures")
     p.add_argument("--markdown", default=None, help="write the markdown page here instead of OUT/benchmark.md")
     add_no_progress(p)
@@ -36,8 +39,10 @@ def run(args: argparse.Namespace) -> int:
     from ..eval.report import best_method, write_report
 
     check_counts(args, "trajectories", "frames", "width", "height", "workers")
+    profile, overrides = mde_choice(args)
     res = run_benchmark(args.method, trajectories=args.trajectories, seed=args.seed, frames=args.frames,
-                        width=args.width, height=args.height, workers=args.workers, progress=not args.no_progress)
+                        width=args.width, height=args.height, workers=args.workers, progress=not args.no_progress,
+                        mde_profile=profile, mde_overrides=overrides)
     paths = write_report(res, args.out, markdown=args.markdown, command=command_line(args))
     for name, m in res.methods.items():
         print(f"{name:>22}: scene error {100 * (m.scene_error_m or float('nan')):.1f} cm", file=sys.stderr)

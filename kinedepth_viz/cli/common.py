@@ -197,6 +197,46 @@ def mde_source(data: str, mde_onnx: str | None) -> Any:  # -> io.live.RelativeDe
     return RelativeDepthSource(rec, OnnxDepthModel(mde_onnx))
 
 
+# ----------------------------------------------------------------------------- --profile, --mde-set
+def _profile_name(value: str) -> str:
+    from ..sim.mde_profiles import PROFILE_NAMES
+
+    if value not in PROFILE_NAMES:
+        raise argparse.ArgumentTypeError(f"must be one of {', '.join(map(repr, PROFILE_NAMES))}, got {value!r}")
+    return value
+
+
+def _mde_assignment(value: str) -> tuple[str, float]:
+    key, eq, number = value.partition("=")
+    try:
+        if not eq:
+            raise ValueError
+        return key.strip(), float(number)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected KEY=NUMBER (an MdeErrorParams field), got {value!r}") from None
+
+
+def add_mde_profile(p: argparse.ArgumentParser, *, what: str) -> None:
+    """``--profile NAME`` (a depth-model profile) and ``--mde-set KEY=NUMBER ...`` (``mde_choice`` checks them)."""
+    p.add_argument("--profile", type=_profile_name, default=None, metavar="NAME",
+                   help=f"depth-model profile of {what}: calibrated or harsh (docs/simulator.md)")
+    p.add_argument("--mde-set", type=_mde_assignment, nargs="+", default=None, metavar="KEY=NUMBER",
+                   help=f"depth-model numbers of {what} replacing the profile's, e.g. bias_field_amp=0.03")
+
+
+def mde_choice(args: argparse.Namespace) -> tuple[str | None, dict[str, float] | None]:
+    """(profile, overrides) of ``--profile`` / ``--mde-set``; a bad key or value is a one-line ``--mde-set`` error."""
+    from ..eval.mde_variants import mde_params
+    from ..sim.mde_sim import MdeErrorParams, MdeParamError
+
+    overrides = dict(args.mde_set) if args.mde_set else None
+    try:
+        mde_params(MdeErrorParams(), args.profile, overrides)
+    except MdeParamError as e:
+        raise CliError(f"--mde-set: {e}") from None
+    return args.profile, overrides
+
+
 # ----------------------------------------------------------------------------- --host/--port, --workers, --no-progress
 def port_number(text: str) -> int:
     """argparse ``type`` of ``--port``: an int in 0..65535 (0: any free port)."""

@@ -3,9 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
-from .common import Subcommand, add_mde_onnx, add_no_progress, add_region, mde_source
+from .common import (
+    CliError,
+    Subcommand,
+    add_mde_onnx,
+    add_mde_profile,
+    add_no_progress,
+    add_region,
+    mde_choice,
+    mde_source,
+)
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -15,6 +25,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     add_region(p)
     add_mde_onnx(p)
+    add_mde_profile(p, what="a re-simulation of the recording's stored scenario (same scene, trajectory and "
+                              "seed; nothing written) used instead of its stored relative depth")
     p.add_argument("--json", required=True, help="output JSON file")
     add_no_progress(p)
 
@@ -23,8 +35,20 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``fit-table``."""
     from ..eval.recording_eval import fit_table, write_json
 
+    profile, overrides = mde_choice(args)
+    resimulate = profile is not None or overrides is not None
+    if resimulate and args.mde_onnx:
+        raise CliError("--profile/--mde-set: not with --mde-onnx (a re-simulation has the simulated depth model)")
+    if resimulate:
+        from ..eval.mde_variants import mde_label, resimulated_recording
+
+        source = resimulated_recording(args.data, profile, overrides, max_frames=args.frames)
+    else:
+        source = mde_source(args.data, args.mde_onnx)
     res = fit_table(args.data, region=args.region, stride=args.stride, max_frames=args.frames,
-                    progress=not args.no_progress, source=mde_source(args.data, args.mde_onnx))
+                    progress=not args.no_progress, source=source)
+    if resimulate:
+        res = dataclasses.replace(res, mde_profile=mde_label(profile, overrides))
     write_json(res.to_json(), args.json)
     for name, f in res.families.items():
         print(f"{name:>16}: fit {f.fit_percent:.2f} % (per frame {f.fit_percent_per_frame:.2f} %)",

@@ -23,12 +23,13 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from ..presets import METHODS, ORACLES, check_methods, default_methods, make_method
 from ..robot.model import default_robot
+from .mde_variants import mde_params, scenario_with_mde
 from .metrics import TaskRegion
 from .parallel import map_tasks
 from .schema import (
@@ -74,11 +75,14 @@ def run_trajectory(
     region: TaskRegion | None = None,
     correlation_frame: int | None = None,
     correlation_samples: int = 3000,
+    mde_profile: str | None = None,
+    mde_overrides: Mapping[str, float] | None = None,
 ) -> TrajectoryScores:
     """Simulate the default scenario with ``seed`` and score every method and oracle on each frame.
 
     ``correlation_frame`` (default: the middle frame) is the frame of the correlation sample, of at
-    most ``correlation_samples`` task-region pixels.
+    most ``correlation_samples`` task-region pixels. ``mde_profile`` / ``mde_overrides`` replace the
+    depth model (``mde_variants.scenario_with_mde``); the rendered frames stay the same.
     """
     from ..observe.sources import ObservationSources, SupportPlane
     from ..robot.keypoint_spec import load_keypoint_spec
@@ -88,6 +92,7 @@ def run_trajectory(
     methods = check_methods(methods)
     region = TaskRegion() if region is None else region
     scenario = with_overrides(default_scenario(), frames=frames, seed=seed, width=width, height=height)
+    scenario = scenario_with_mde(scenario, mde_profile, mde_overrides)
     sim = Simulation(scenario, robot=default_robot())
     spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
     observer = ObservationSources(sim.robot, spec, {METHODS[m].observation for m in methods},
@@ -148,8 +153,14 @@ def run_benchmark(
     workers: int = 1,
     region: TaskRegion | None = None,
     progress: bool = False,
+    mde_profile: str | None = None,
+    mde_overrides: Mapping[str, float] | None = None,
 ) -> BenchmarkResult:
     """Every method and both oracles on ``trajectories`` simulated trajectories (seeds seed, seed+1, ...).
+
+    ``mde_profile`` (a name of ``sim.mde_profiles.PROFILES``; None: the default scenario's) and
+    ``mde_overrides`` (``MdeErrorParams`` field -> value) replace the simulated depth model; both are
+    recorded in the result's config. A bad name, key or value raises ``MdeParamError`` before any work.
 
     Returns:
         ``BenchmarkResult``: per method the mean ± std across trajectories of each trajectory's mean
@@ -159,13 +170,18 @@ def run_benchmark(
     if trajectories < 1 or frames < 1 or workers < 1 or seed < 0:
         raise ValueError(f"need trajectories, frames, workers >= 1 and seed >= 0; got "
                          f"{trajectories}, {frames}, {workers}, {seed}")
-    kw = dict(frames=frames, width=width, height=height, surface_samples=surface_samples, region=region)
+    from ..sim.mde_sim import MdeErrorParams
+
+    overrides = {k: float(v) for k, v in (mde_overrides or {}).items()}
+    mde_params(MdeErrorParams(), mde_profile, overrides)  # one-line error naming the key, before the pool
+    kw = dict(frames=frames, width=width, height=height, surface_samples=surface_samples, region=region,
+              mde_profile=mde_profile, mde_overrides=overrides)
     tasks = [(seed + k, tuple(methods), kw) for k in range(trajectories)]
     t0 = time.perf_counter()
     results = map_tasks(_trajectory_task, tasks, workers=workers, desc="benchmark", unit="traj", progress=progress)
     wall = time.perf_counter() - t0
     config = BenchmarkConfig(trajectories, seed, frames, width, height, surface_samples, workers,
-                             region or TaskRegion())
+                             region or TaskRegion(), mde_profile, overrides or None)
     return _aggregate(results, methods, wall_s=wall, config=config)
 
 

@@ -121,7 +121,10 @@ def markdown_report(result: BenchmarkResult, *, figure_dir: str = ".", command: 
     h = "#" * (level + 1)
     lines = ["#" * level + " Table I: keypoint and scene depth error (simulated)", ""]
     lines += [
-        f"{cfg.trajectories} random trajectories of the default scenario (seeds {cfg.seed}.."
+        f"{cfg.trajectories} random trajectories of the default scenario"
+        f"{'' if cfg.mde_profile is None else f' with the `{cfg.mde_profile}` depth-model profile'}"
+        f"{'' if not cfg.mde_overrides else ' and ' + ', '.join(f'`{k}` = {v:g}' for k, v in cfg.mde_overrides.items())}"
+        f" (seeds {cfg.seed}.."
         f"{cfg.seed + cfg.trajectories - 1}), {cfg.frames} frames each at {cfg.width}x{cfg.height}, "
         f"every frame scored. Each number: mean ± std **across trajectories** of the trajectory's mean over "
         "its frames, in **cm**. Keypoint error γ^i: |Ẑ - Z_gt| at the keypoint pixel where it is visible; "

@@ -65,9 +65,14 @@ class BenchmarkConfig:
     """Worker processes (the result does not depend on it)."""
     region: TaskRegion
     """Task-space box of the scene error."""
+    mde_profile: str | None = None
+    """The depth-model profile asked for (None: the default scenario's; not written when None)."""
+    mde_overrides: dict[str, float] | None = None
+    """``MdeErrorParams`` field -> value replacing the profile's (not written when None)."""
 
     def to_json(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d = {k: v for k, v in d.items() if v is not None or k not in ("mde_profile", "mde_overrides")}
         return {**d, "region": _region_json(self.region)}
 
     @classmethod
@@ -350,6 +355,9 @@ class FitTable:
     """The ``max_frames`` it ran with (None: all); written only together with ``wall_s``."""
     produced_by: str | None = None
     """The command that produced it (set by ``results.run_results``; not written when None)."""
+    mde_profile: str | None = None
+    """Set when the recording was re-simulated with another depth model instead of read as stored
+    (``fit-table --profile``): ``mde_variants.mde_label``, e.g. "harsh"; not written when None."""
 
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {"data": self.data, "frames": self.frames, "samples": self.samples,
@@ -358,10 +366,12 @@ class FitTable:
             d.update(wall_s=self.wall_s, max_frames=self.max_frames)
         if self.produced_by is not None:
             d["produced_by"] = self.produced_by
+        if self.mde_profile is not None:
+            d["mde_profile"] = self.mde_profile
         return d
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> FitTable:
         return cls(d["data"], d["frames"], d["samples"], d["stride"],
                    {f: FamilyFit.from_json(v) for f, v in d["families"].items()},
-                   d.get("wall_s"), d.get("max_frames"), d.get("produced_by"))
+                   d.get("wall_s"), d.get("max_frames"), d.get("produced_by"), d.get("mde_profile"))
