@@ -1,7 +1,9 @@
 """The results page ``docs/results.md``: Table I, the curve-fit table and Table II, from one command.
 
 Where it sits: on top of ``eval.benchmark`` (Table I), ``eval.recording_eval.fit_table`` (regressor
-families on the bundled recording) and ``pickplace`` (Table II). ``run_results`` runs the three, saves
+families on the bundled recording) and ``pickplace`` (Table II); beside them Table I and the curve-fit
+table with the ``harsh`` depth model (``benchmark_harsh``, ``fit_harsh``: ``eval.profile_report``) and
+the sensitivity study (``sensitivity``: ``eval.sensitivity``). ``run_results`` runs them, saves
 each result as JSON beside the figures (``docs/results/``) and writes the page; ``reuse`` re-renders a
 part from its saved JSON (``from_json`` of its result type) instead of re-running it (e.g. after a
 change to the page's wording). ``make results`` calls it through ``kinedepth-viz results``.
@@ -19,17 +21,20 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the CLI imports this module to build its parser: the result types load when used
     from .eval.schema import BenchmarkResult, FitTable
+    from .eval.sensitivity import SensitivityConfig, SensitivityResult
     from .pickplace.schema import PickPlaceResult
 
-    Part = BenchmarkResult | FitTable | PickPlaceResult
+    Part = BenchmarkResult | FitTable | PickPlaceResult | SensitivityResult
     """The result of one part of the page."""
 
 __all__ = ["PARTS", "RESULTS_PICKPLACE_METHODS", "markdown_fit_table", "run_results", "write_results_page"]
 
-PARTS: tuple[str, ...] = ("benchmark", "fit", "pickplace")
+PARTS: tuple[str, ...] = ("benchmark", "fit", "pickplace", "benchmark_harsh", "fit_harsh", "sensitivity")
 """The page's parts, each saved as ``<part>.json`` in the figure folder (``benchmark.json`` etc.)."""
 
-_JSON = {"benchmark": "benchmark.json", "fit": "fit_table.json", "pickplace": "pickplace.json"}
+_JSON = {"benchmark": "benchmark.json", "fit": "fit_table.json", "pickplace": "pickplace.json",
+         "benchmark_harsh": "benchmark_harsh.json", "fit_harsh": "fit_table_harsh.json",
+         "sensitivity": "sensitivity.json"}
 
 _PICK_BASES: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow", "kf_disparity_kp_plane",
                                 "oracle")
@@ -88,6 +93,10 @@ def _summary(parts: dict[str, Part]) -> list[str]:
             top = max(fam, key=fam.get)
             out.append(f"- Curve fit: best family `{top}` {fam[top]:.1f} %" + (
                 f", poly2 {fam['poly2']:.1f} %" if "poly2" in fam and top != "poly2" else "") + ".")
+    if "sensitivity" in parts:
+        from .eval.sensitivity_report import summary_lines
+
+        out += summary_lines(parts["sensitivity"])
     if "pickplace" in parts:
         for variant, (name, rate) in best_by_variant(parts["pickplace"]).items():
             label = "paper loop" if not variant else f"`+{variant}`"
@@ -129,6 +138,15 @@ def write_results_page(parts: dict[str, Part], markdown: str | Path, figure_dir:
         body.append(markdown_report(parts["benchmark"], figure_dir=rel, command=commands.get("benchmark"), level=2))
     if "fit" in parts:
         body.append(markdown_fit_table(parts["fit"], command=commands.get("fit")))
+    if "benchmark_harsh" in parts or "fit_harsh" in parts:
+        from .eval.profile_report import markdown_profiles
+
+        body.append(markdown_profiles(parts.get("benchmark"), parts.get("benchmark_harsh"), parts.get("fit"),
+                                      parts.get("fit_harsh"), commands=commands))
+    if "sensitivity" in parts:
+        from .eval.sensitivity_report import markdown_sensitivity
+
+        body.append(markdown_sensitivity(parts["sensitivity"], figure_dir=rel, command=commands.get("sensitivity")))
     if "pickplace" in parts:
         body.append(markdown_pickplace(parts["pickplace"], command=commands.get("pickplace")))
     md.parent.mkdir(parents=True, exist_ok=True)
@@ -147,6 +165,21 @@ def _commands(parts: dict[str, Part], fig: Path) -> dict[str, str]:
         f = parts["fit"]
         frames = f" --frames {f.max_frames}" if f.max_frames else ""
         out["fit"] = f"kinedepth-viz fit-table --data {f.data}{frames} --json {fig / _JSON['fit']}"
+    if "benchmark_harsh" in parts:
+        c = parts["benchmark_harsh"].config
+        out["benchmark_harsh"] = (f"kinedepth-viz benchmark --profile {c.mde_profile} --trajectories {c.trajectories} "
+                                  f"--frames {c.frames} --seed {c.seed} --workers {c.workers} --out {fig / 'harsh'}")
+    if "fit_harsh" in parts:
+        f = parts["fit_harsh"]
+        frames = f" --frames {f.max_frames}" if f.max_frames else ""
+        out["fit_harsh"] = (f"kinedepth-viz fit-table --data {f.data} --profile {f.mde_profile}{frames} "
+                            f"--json {fig / _JSON['fit_harsh']}")
+    if "sensitivity" in parts:
+        s = parts["sensitivity"].config
+        out["sensitivity"] = (f"kinedepth-viz results --parts sensitivity --sens-trajectories {s.trajectories} "
+                              f"--sens-frames {s.frames} --seed {s.seed} --workers {s.workers} "
+                              f"--sens-bias {' '.join(f'{v:g}' for v in s.bias_amplitudes)} "
+                              f"--sens-flicker {' '.join(f'{v:g}' for v in s.flicker_factors)} --figures {fig}")
     if "pickplace" in parts:
         p = parts["pickplace"]
         workers = 1 if p.workers is None else p.workers
@@ -161,49 +194,79 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
                 fit_data: str | Path = "demo_data/panda_random", fit_frames: int | None = 60,
                 pickplace_methods: Sequence[str] = RESULTS_PICKPLACE_METHODS,
                 benchmark_methods: Sequence[str] | None = None, reuse: Collection[str] = (),
-                progress: bool = True, command: str | None = None) -> dict[str, Any]:
-    """Run (or, for the parts in ``reuse``, load) every part, save its JSON and write the page.
+                progress: bool = True, command: str | None = None, parts: Collection[str] = PARTS,
+                harsh_trajectories: int = 8, harsh_frames: int = 60,
+                sensitivity: SensitivityConfig | None = None) -> dict[str, Any]:
+    """Run (or, for the parts in ``reuse``, load) every part of ``parts`` and ``reuse``, save its JSON and
+    write the page.
+
+    ``benchmark_harsh`` is Table I with the ``harsh`` depth model (``harsh_trajectories`` x ``harsh_frames``,
+    ``benchmark_methods``); ``fit_harsh`` the curve-fit table of ``fit_data`` re-simulated with it;
+    ``sensitivity`` the study of ``eval.sensitivity`` (default ``SensitivityConfig(seed=seed,
+    workers=workers)``: 8 trajectories x 60 frames per point).
 
     Returns:
-        {"markdown": path, "figures": folder, "parts": {part: its ``BenchmarkResult``, ``FitTable`` or
-        ``PickPlaceResult``}}.
+        {"markdown": path, "figures": folder, "parts": {part: its ``BenchmarkResult``, ``FitTable``,
+        ``PickPlaceResult`` or ``SensitivityResult``}}.
 
     Raises:
-        ValueError: an unknown part in ``reuse``; FileNotFoundError: a reused part has no saved JSON.
+        ValueError: an unknown part in ``parts`` or ``reuse``; FileNotFoundError: a reused part has no saved JSON.
     """
     from .eval.benchmark import run_benchmark
     from .eval.recording_eval import fit_table, write_json
     from .eval.report import write_figures
     from .eval.schema import BenchmarkResult, FitTable
+    from .eval.sensitivity import SensitivityConfig, SensitivityResult
     from .pickplace.run import run_pick_place
     from .pickplace.schema import PickPlaceResult
 
-    unknown = set(reuse) - set(PARTS)
-    if unknown:
-        raise ValueError(f"unknown part(s) {sorted(unknown)} in reuse; valid: {', '.join(PARTS)}")
+    for what, names in (("reuse", reuse), ("parts", parts)):
+        unknown = set(names) - set(PARTS)
+        if unknown:
+            raise ValueError(f"unknown part(s) {sorted(unknown)} in {what}; valid: {', '.join(PARTS)}")
+    wanted = [p for p in PARTS if p in parts or p in reuse]
+    if sensitivity is None and "sensitivity" in wanted and "sensitivity" not in reuse:
+        sensitivity = SensitivityConfig(seed=seed, workers=workers)
     fig = Path(figure_dir)
-    missing = [str(fig / _JSON[p]) for p in PARTS if p in reuse and not (fig / _JSON[p]).is_file()]
+    missing = [str(fig / _JSON[p]) for p in wanted if p in reuse and not (fig / _JSON[p]).is_file()]
     if missing:  # before any long run starts
         raise FileNotFoundError(f"no saved result to reuse: {', '.join(missing)}; run those parts without --reuse")
     fig.mkdir(parents=True, exist_ok=True)
-    parts: dict[str, Part] = {}
-    for part in PARTS:
+    from .eval.sensitivity import run_sensitivity
+    from .eval.sensitivity_report import write_sensitivity_figure
+
+    kinds = {"benchmark": BenchmarkResult, "fit": FitTable, "pickplace": PickPlaceResult,
+             "benchmark_harsh": BenchmarkResult, "fit_harsh": FitTable, "sensitivity": SensitivityResult}
+    done: dict[str, Part] = {}
+    for part in wanted:
         path = fig / _JSON[part]
         if part in reuse:
-            kind = {"benchmark": BenchmarkResult, "fit": FitTable, "pickplace": PickPlaceResult}[part]
-            parts[part] = kind.from_json(json.loads(path.read_text()))
+            done[part] = kinds[part].from_json(json.loads(path.read_text()))
             if part == "benchmark":
-                write_figures(parts[part], fig)  # the figures are a rendering of the JSON too
+                write_figures(done[part], fig)  # the figures are a rendering of the JSON too
+            elif part == "sensitivity":
+                write_sensitivity_figure(done[part], fig)
             continue
         res: Part
-        if part == "benchmark":
-            res = run_benchmark(benchmark_methods, trajectories=trajectories, seed=seed, frames=frames,
-                                workers=workers, progress=progress)
-            write_figures(res, fig)
-        elif part == "fit":
+        if part in ("benchmark", "benchmark_harsh"):
+            harsh = part == "benchmark_harsh"
+            res = run_benchmark(benchmark_methods, trajectories=harsh_trajectories if harsh else trajectories,
+                                seed=seed, frames=harsh_frames if harsh else frames, workers=workers,
+                                progress=progress, mde_profile="harsh" if harsh else None)
+            if not harsh:
+                write_figures(res, fig)
+        elif part in ("fit", "fit_harsh"):
+            from .eval.mde_variants import resimulated_recording
+
             t0 = time.perf_counter()
-            res = fit_table(fit_data, max_frames=fit_frames, progress=progress)
-            res = dataclasses.replace(res, wall_s=round(time.perf_counter() - t0, 1), max_frames=fit_frames)
+            harsh = part == "fit_harsh"
+            source = resimulated_recording(fit_data, "harsh", max_frames=fit_frames) if harsh else None
+            res = fit_table(fit_data, max_frames=fit_frames, progress=progress, source=source)
+            res = dataclasses.replace(res, wall_s=round(time.perf_counter() - t0, 1), max_frames=fit_frames,
+                                      mde_profile="harsh" if harsh else None)
+        elif part == "sensitivity":
+            res = run_sensitivity(sensitivity, progress=progress)
+            write_sensitivity_figure(res, fig)
         else:
             res = run_pick_place(trials=trials, seed=seed, methods=pickplace_methods, workers=workers,
                                  progress=progress)
@@ -211,6 +274,6 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
         if command:
             res = dataclasses.replace(res, produced_by=command)
         write_json(res.to_json(), path)
-        parts[part] = res
-    md = write_results_page(parts, markdown, fig, commands=_commands(parts, fig), command=command)
-    return {"markdown": md, "figures": fig, "parts": parts}
+        done[part] = res
+    md = write_results_page(done, markdown, fig, commands=_commands(done, fig), command=command)
+    return {"markdown": md, "figures": fig, "parts": done}

@@ -69,7 +69,8 @@ def test_pickplace_section_counts_and_target(pick_result: PickPlaceResult) -> No
 def test_results_page_small_real_run(tmp_path) -> None:
     md, fig = tmp_path / "results.md", tmp_path / "results"
     out = run_results(md, fig, trajectories=1, frames=3, trials=1, workers=1, fit_frames=2,
-                      benchmark_methods=("kf", "affine"), pickplace_methods=("oracle",), progress=False)
+                      benchmark_methods=("kf", "affine"), pickplace_methods=("oracle",), progress=False,
+                      parts=("benchmark", "fit", "pickplace"))
     assert out["markdown"] == md
     saved = {p: json.loads((fig / name).read_text())
              for p, name in (("benchmark", "benchmark.json"), ("fit", "fit_table.json"), ("pickplace", "pickplace.json"))}
@@ -89,7 +90,7 @@ def test_results_page_small_real_run(tmp_path) -> None:
     assert (fig / "scene_error_over_time.png").stat().st_size > 0
     # every part re-rendered from its JSON gives the same page, without running anything
     md2 = tmp_path / "again.md"
-    again = run_results(md2, fig, reuse=("benchmark", "fit", "pickplace"), progress=False)
+    again = run_results(md2, fig, reuse=("benchmark", "fit", "pickplace"), progress=False, parts=())
     assert again["parts"] == out["parts"]
     assert md2.read_text() == text
     # the stand-alone commands quoted are those of the saved configs
