@@ -213,10 +213,12 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
         ValueError: an unknown part in ``parts`` or ``reuse``; FileNotFoundError: a reused part has no saved JSON.
     """
     from .eval.benchmark import run_benchmark
+    from .eval.mde_variants import resimulated_recording
     from .eval.recording_eval import fit_table, write_json
     from .eval.report import write_figures
     from .eval.schema import BenchmarkResult, FitTable
-    from .eval.sensitivity import SensitivityConfig, SensitivityResult
+    from .eval.sensitivity import SensitivityConfig, SensitivityResult, run_sensitivity
+    from .eval.sensitivity_report import write_sensitivity_figure
     from .pickplace.run import run_pick_place
     from .pickplace.schema import PickPlaceResult
 
@@ -232,8 +234,9 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
     if missing:  # before any long run starts
         raise FileNotFoundError(f"no saved result to reuse: {', '.join(missing)}; run those parts without --reuse")
     fig.mkdir(parents=True, exist_ok=True)
-    from .eval.sensitivity import run_sensitivity
-    from .eval.sensitivity_report import write_sensitivity_figure
+    # refused before any long run: a recording its stored scenario does not reproduce
+    harsh_source = (resimulated_recording(fit_data, "harsh", max_frames=fit_frames)
+                    if "fit_harsh" in wanted and "fit_harsh" not in reuse else None)
 
     kinds = {"benchmark": BenchmarkResult, "fit": FitTable, "pickplace": PickPlaceResult,
              "benchmark_harsh": BenchmarkResult, "fit_harsh": FitTable, "sensitivity": SensitivityResult}
@@ -256,12 +259,9 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
             if not harsh:
                 write_figures(res, fig)
         elif part in ("fit", "fit_harsh"):
-            from .eval.mde_variants import resimulated_recording
-
             t0 = time.perf_counter()
             harsh = part == "fit_harsh"
-            source = resimulated_recording(fit_data, "harsh", max_frames=fit_frames) if harsh else None
-            res = fit_table(fit_data, max_frames=fit_frames, progress=progress, source=source)
+            res = fit_table(fit_data, max_frames=fit_frames, progress=progress, source=harsh_source if harsh else None)
             res = dataclasses.replace(res, wall_s=round(time.perf_counter() - t0, 1), max_frames=fit_frames,
                                       mde_profile="harsh" if harsh else None)
         elif part == "sensitivity":

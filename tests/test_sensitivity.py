@@ -154,3 +154,11 @@ def test_harsh_parts_benchmark_and_refit_of_a_resimulated_recording(tmp_path) ->
     again = run_results(tmp_path / "again.md", fig, parts=(), reuse=("benchmark", "fit", "benchmark_harsh", "fit_harsh"),
                         progress=False)
     assert again["parts"] == parts and (tmp_path / "again.md").read_text() == text
+
+
+def test_a_recording_its_scenario_does_not_reproduce_is_refused_before_anything_runs(tmp_path) -> None:
+    rec = generate(tmp_path / "rec", with_overrides(default_scenario(), frames=2, seed=3), progress=False)
+    with pytest.raises(ValueError, match="does not reproduce its joint angles"):  # the stored text says seed 0
+        run_results(tmp_path / "r.md", tmp_path / "fig", parts=("benchmark", "fit_harsh"), fit_data=rec,
+                    progress=False)
+    assert not (tmp_path / "fig" / "benchmark.json").exists()
