@@ -32,7 +32,8 @@ import numpy as np
 
 from ..presets import METHODS, PAPER_METHODS
 from .mde_variants import FLICKER_FIELDS, SPATIAL_BIAS_FIELD
-from .schema import Floats, Machine
+from .schema import Machine
+from .schema_scores import Floats
 
 __all__ = ["ORACLE", "SWEEPS", "PointScore", "SensitivityConfig", "SensitivityResult", "Sweep", "SweepPoint",
            "keypoint_candidates", "paired_margin", "run_sensitivity", "sweep_overrides"]

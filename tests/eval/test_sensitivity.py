@@ -12,7 +12,12 @@ import pytest
 
 from kinedepth_viz.cli.main import run
 from kinedepth_viz.eval.benchmark import run_benchmark
-from kinedepth_viz.eval.mde_variants import FLICKER_FIELDS, SPATIAL_BIAS_FIELD, resimulated_recording, scenario_with_mde
+from kinedepth_viz.eval.mde_variants import (
+    FLICKER_FIELDS,
+    SPATIAL_BIAS_FIELD,
+    resimulated_recording,
+    scenario_with_mde,
+)
 from kinedepth_viz.eval.recording_eval import fit_table
 from kinedepth_viz.eval.schema import BenchmarkResult
 from kinedepth_viz.eval.sensitivity import SensitivityConfig, SensitivityResult, keypoint_candidates

@@ -15,12 +15,7 @@ from kinedepth_viz.robot import raycast as raycast_module
 from kinedepth_viz.robot.bvh import TriangleBvh
 from kinedepth_viz.robot.model import RobotModel
 from kinedepth_viz.robot.nearest import image_rect
-from kinedepth_viz.robot.raycast import (
-    MeshScene,
-    add_robot,
-    robot_seg_ids,
-    update_robot,
-)
+from kinedepth_viz.robot.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
 
 
 def _T(xyz, rpy=(0.0, 0.0, 0.0)) -> np.ndarray:
