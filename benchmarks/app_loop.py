@@ -34,7 +34,7 @@ def drain(url: str, stop: threading.Event, counter: dict) -> None:
             while not stop.is_set():
                 try:
                     msg = await asyncio.wait_for(ws.recv(), timeout=0.2)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     continue
                 counter["bytes"] += len(msg)
                 counter["messages"] += 1

@@ -64,7 +64,7 @@ def make_stream(cfg: ToyConfig, seed: int) -> list[tuple[Observation, np.ndarray
             s *= np.exp(rng.normal(0, cfg.scale_jump))
             c += rng.normal(0, cfg.shift_jump)
 
-        def mde(z: np.ndarray) -> np.ndarray:
+        def mde(z: np.ndarray, s: float = s, c: float = c) -> np.ndarray:  # this frame's scale and shift
             return (s * (1.0 / z) ** cfg.gamma + c) * (1.0 + rng.normal(0, cfg.rel_noise, z.shape))
 
         z_kp = rng.uniform(0.8, 1.5, cfg.keypoints)

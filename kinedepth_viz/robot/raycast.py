@@ -127,7 +127,7 @@ class MeshScene:
         mesh: trimesh.Trimesh,
         *,
         seg_id: int,
-        T_base_part: npt.ArrayLike = np.eye(4),
+        T_base_part: npt.ArrayLike | None = None,
         color: npt.ArrayLike | None = None,
         moving: bool = False,
     ) -> None:
@@ -145,7 +145,7 @@ class MeshScene:
             raise ValueError(f"part {name!r}: mesh must be a non-empty trimesh.Trimesh")
         if int(seg_id) <= 0:
             raise ValueError(f"part {name!r}: seg_id must be > 0 (0 is background), got {seg_id}")
-        T = _check_T(T_base_part, name)
+        T = _check_T(np.eye(4) if T_base_part is None else T_base_part, name)
         part = _Part(
             vertices=np.asarray(mesh.vertices, dtype=np.float64).copy(),
             faces=np.asarray(mesh.faces, dtype=np.int64).copy(),

@@ -36,7 +36,7 @@ HARSH: dict[str, float] = {
     "thin_kernel_frac": 0.025, "thin_strength": 0.7, "thin_rel_threshold": 0.02,
     "transparent_strength": 1.0, "transparent_ring_px": 4,
     "detail_std": 0.0, "noise_std": 0.025, "noise_corr_frac": 0.015,
-}  # fmt: skip
+}
 """Every field of the ``harsh`` profile: the pre-calibration model; the effects it did not have
 (flicker, segment error, texture-less gain, frozen detail error, a finite void depth) are off."""
 

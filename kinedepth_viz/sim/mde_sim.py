@@ -182,7 +182,7 @@ class MdeErrorParams:
                 raise MdeParamError(f.name, f"must be > 0, got {v}")
             if not lo <= v <= hi:
                 raise MdeParamError(f.name, f"must be in [{lo:g}, {hi:g}], got {v}" if hi < _INF
-                                    else f"must be >= {lo:g}, got {v}")  # fmt: skip
+                                    else f"must be >= {lo:g}, got {v}")
 
     @staticmethod
     def ideal(*, scale_init: float = 2.5, shift_init: float = 0.3) -> MdeErrorParams:
@@ -192,7 +192,7 @@ class MdeErrorParams:
             flicker_log_scale_std=0.0, flicker_shift_std=0.0, jump_prob=0.0, gamma=1.0, near_bias_frac=0.0,
             segment_scale_std=0.0, bias_field_amp=0.0, detail_std=0.0, patch_px=0.0, void_depth_m=0.0,
             thin_strength=0.0, transparent_strength=0.0, noise_std=0.0,
-        )  # fmt: skip
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -324,10 +324,10 @@ class SimulatedMde:
                 raise ValueError(f"transparent_mask shape {mask.shape} != image size {z.shape}")
             if mask.any():
                 d = fill_transparent(d, mask, behind_depth_m, strength=p.transparent_strength,
-                                     ring_px=p.transparent_ring_px)  # fmt: skip
+                                     ring_px=p.transparent_ring_px)
         if p.thin_strength > 0 and self._thin_kernel is not None:
             d = smear_thin(d, None if seg is None else np.asarray(seg), self._thin_kernel,
-                           strength=p.thin_strength, rel_threshold=p.thin_rel_threshold)  # fmt: skip
+                           strength=p.thin_strength, rel_threshold=p.thin_rel_threshold)
         if p.gamma != 1.0:
             d_ref = 1.0 / p.gamma_ref_depth_m
             d = (d_ref * np.power(d / d_ref, p.gamma)).astype(np.float32)
@@ -335,7 +335,7 @@ class SimulatedMde:
             with np.errstate(divide="ignore"):
                 zd = 1.0 / np.maximum(d, 1e-6)
             bias = np.minimum(p.near_bias_frac * np.exp((p.near_bias_ref_m - zd) / p.near_bias_decay_m),
-                              3.0 * p.near_bias_frac)  # fmt: skip
+                              3.0 * p.near_bias_frac)
             d = d * (1.0 + bias.astype(np.float32))
         if p.segment_scale_std > 0 and seg is not None:
             gains = segment_gains(np.asarray(seg), self.seed, self._segment_cache)
@@ -350,7 +350,7 @@ class SimulatedMde:
         if self._grid is not None:
             # The network sees the image on a coarse patch grid: area-average down, bilinear up.
             d = cv2.resize(cv2.resize(d, self._grid, interpolation=cv2.INTER_AREA),
-                           (z.shape[1], z.shape[0]), interpolation=cv2.INTER_LINEAR)  # fmt: skip
+                           (z.shape[1], z.shape[0]), interpolation=cv2.INTER_LINEAR)
         if self._detail is not None:
             d = d * np.maximum(1.0 + p.detail_std * self._detail, 0.2)
         if p.noise_std > 0:

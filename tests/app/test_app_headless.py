@@ -278,7 +278,7 @@ def _client(port: int, seconds: float, out: list) -> None:
             while (left := end - loop.time()) > 0:
                 try:
                     out.extend(_decode_window(await asyncio.wait_for(ws.recv(), timeout=left)))
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     break
 
     asyncio.run(main())

@@ -45,7 +45,7 @@ def test_kf_with_zero_process_noise_is_bayesian_linear_regression() -> None:
     kf = make_estimator("kf", sigma0=sigma0, sigma_t=0.0, sigma_o=sigma_o, beta0=tuple(beta0))
     info = np.linalg.inv(sigma0)
     vec = info @ beta0
-    for t in range(25):
+    for _ in range(25):
         m = int(rng.integers(0, 9))  # variable keypoint count, including zero
         r = rng.uniform(0.3, 3.0, m)
         o = np.polyval(BETA, r) + rng.normal(0, 0.1, m)

@@ -16,9 +16,9 @@ import pytest
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
-from kinedepth_viz.io.mde.base import official_input_size, resize_align_corners
-from kinedepth_viz.io.mde.cache import DepthCache, default_cache_dir, recording_relative_depth
-from kinedepth_viz.io.mde.onnx import OnnxDepthModel
+from kinedepth_viz.io.mde.base import official_input_size, resize_align_corners  # noqa: E402
+from kinedepth_viz.io.mde.cache import DepthCache, default_cache_dir, recording_relative_depth  # noqa: E402
+from kinedepth_viz.io.mde.onnx import OnnxDepthModel  # noqa: E402
 
 MEAN = np.array([0.485, 0.456, 0.406])
 STD = np.array([0.229, 0.224, 0.225])

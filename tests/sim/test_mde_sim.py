@@ -52,7 +52,7 @@ def _hit_cylinder(o: np.ndarray, d: np.ndarray, cx: float, cy: float, r: float, 
 
 def tabletop_camera(width: int = 320, height: int = 240) -> PinholeCamera:
     return PinholeCamera.look_at((1.3, 0.0, 0.8), (0.4, 0.0, 0.2), width=width, height=height,
-                                 fx=300.0 * width / 320)  # fmt: skip
+                                 fx=300.0 * width / 320)
 
 
 def tabletop_scene(camera: PinholeCamera, *, exclude: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
@@ -173,7 +173,7 @@ def test_harsh_abs_rel_after_alignment(scene):
 
 def test_scale_shift_random_walk_statistics():
     p = dataclasses.replace(resolve_profile("harsh"), log_scale_walk_std=0.02, shift_walk_std=0.01, jump_prob=0.02,
-                            affine_reversion_frames=0.0)  # fmt: skip
+                            affine_reversion_frames=0.0)
     mde = SimulatedMde(p, seed=5, image_size=(24, 32))
     z = np.ones((24, 32), np.float32)
     states = []
@@ -381,7 +381,7 @@ def test_harsh_is_the_previous_model():
     behind, _ = tabletop_scene(cam, exclude=(SEG_GLASS,))
     mde = SimulatedMde(harsh, seed=123, image_size=(96, 128))
     out = np.stack([mde.predict(depth, seg=seg, transparent_mask=seg == SEG_GLASS, behind_depth_m=behind,
-                                rgb=tabletop_rgb(seg)) for _ in range(3)])  # fmt: skip
+                                rgb=tabletop_rgb(seg)) for _ in range(3)])
     assert out.dtype == np.float32
     assert hashlib.sha256(out.tobytes()).hexdigest() == PREVIOUS_OUTPUT_SHA256
 
@@ -515,7 +515,7 @@ def test_segment_error_follows_the_segment():
 def test_textureless_surfaces_wobble_more():
     """The frozen wobble is (1 + textureless_gain) times stronger where the image is flat."""
     p = dataclasses.replace(MdeErrorParams.ideal(), bias_field_amp=0.05, bias_field_tau_frames=0.0,
-                            textureless_gain=1.0)  # fmt: skip
+                            textureless_gain=1.0)
     z = np.ones((120, 160), np.float32)
     rows, cols = np.indices(z.shape)
     textured = np.where((rows + cols) % 2 == 0, 60, 200).astype(np.uint8)  # contrast in every window

@@ -8,14 +8,14 @@ Only the entries ``Observation.valid`` marks enter an estimator; the rest never 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, Union, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
 
 from ..types import BetaEstimate, Observation
 
-CovarianceLike = Union[float, Sequence[float], Sequence[Sequence[float]], np.ndarray]
+CovarianceLike = float | Sequence[float] | Sequence[Sequence[float]] | np.ndarray
 """A covariance given as a scalar (times identity), a (P,) diagonal or a full (P, P) matrix."""
 
 
