@@ -78,13 +78,18 @@ def measure(data: Path, method: str, frames: int, *, full_cloud: bool = False) -
         warm_s = time.perf_counter() - t1
         cam = session.camera
         return {
-            "method": method, "full_cloud": full_cloud, "resolution": f"{cam.width}x{cam.height}", "frames": app.frames_shown,
-            "failed": app.frames_failed, "fps": app.frames_shown / wall,
+            "method": method,
+            "full_cloud": full_cloud,
+            "resolution": f"{cam.width}x{cam.height}",
+            "frames": app.frames_shown,
+            "failed": app.frames_failed,
+            "fps": app.frames_shown / wall,
             # Process CPU (all threads, the websocket client included) per frame: less load-dependent.
             "cpu_ms_per_frame": 1e3 * cpu / max(app.frames_shown, 1),
             "cloud_points": int(len(app.last_result.cloud_points)) if app.last_result else 0,
             "mbytes_per_frame": (counter["bytes"] - b0) / 1e6 / max(app.frames_shown, 1),
-            "recording_frames": len(session), "first_rerun_s": rerun_s,
+            "recording_frames": len(session),
+            "first_rerun_s": rerun_s,
             "warm_rerun_s": warm_s if warm is not None else None,
         }
     finally:
@@ -97,8 +102,20 @@ def simulate(out: Path, width: int, height: int, frames: int) -> Path:
     from kinedepth_viz.cli.main import run
 
     if not out.exists():
-        code = run(["generate", "--out", str(out), "--frames", str(frames), "--width", str(width),
-                    "--height", str(height), "--no-progress"])
+        code = run(
+            [
+                "generate",
+                "--out",
+                str(out),
+                "--frames",
+                str(frames),
+                "--width",
+                str(width),
+                "--height",
+                str(height),
+                "--no-progress",
+            ]
+        )
         if code != 0:
             raise SystemExit(f"generate failed ({code})")
     return out
@@ -108,8 +125,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="*", type=Path, default=None, help="recordings (default: simulate two)")
     ap.add_argument("--methods", nargs="*", default=["kf", "hybrid"])
-    ap.add_argument("--full-cloud", action="store_true",
-                    help="keep background pixels in the cloud (every strided pixel, ~77k points)")
+    ap.add_argument(
+        "--full-cloud",
+        action="store_true",
+        help="keep background pixels in the cloud (every strided pixel, ~77k points)",
+    )
     ap.add_argument("--frames", type=int, default=60, help="frames to time per run")
     ap.add_argument("--sim-frames", type=int, default=60, help="frames of the simulated recordings")
     args = ap.parse_args()
@@ -120,8 +140,17 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     with contextlib.redirect_stdout(sys.stderr):  # viser's banners: stdout carries only the JSON
         results = [measure(d, m, args.frames, full_cloud=args.full_cloud) for d in data for m in args.methods]
-    print(json.dumps({"cpus": os.cpu_count(), "load_avg_1min_before": load0, "load_avg_1min_after": os.getloadavg()[0],
-                      "results": results}, indent=1))
+    print(
+        json.dumps(
+            {
+                "cpus": os.cpu_count(),
+                "load_avg_1min_before": load0,
+                "load_avg_1min_after": os.getloadavg()[0],
+                "results": results,
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -39,7 +39,11 @@ def bench_estimator(name: str, steps: int, warmup: int, m: int = 7) -> dict[str,
         if i >= warmup:
             times.append(time.perf_counter() - t0)
     t = np.array(times) * 1e3
-    return {"median_ms": float(np.median(t)), "p10_ms": float(np.percentile(t, 10)), "p90_ms": float(np.percentile(t, 90))}
+    return {
+        "median_ms": float(np.median(t)),
+        "p10_ms": float(np.percentile(t, 10)),
+        "p90_ms": float(np.percentile(t, 90)),
+    }
 
 
 def bench_map(repeat: int) -> dict[str, float]:
@@ -48,7 +52,10 @@ def bench_map(repeat: int) -> dict[str, float]:
     A = rng.normal(size=(3, 3))
     est = BetaEstimate(mean=[0.05, -0.4, 1.6], cov=0.01 * (A @ A.T + np.eye(3)))
     out = {}
-    for family, e in (("poly2", est), ("inverse_affine", BetaEstimate(mean=[0.5, 0.3], cov=1e-4 * np.eye(2), family="inverse_affine"))):
+    for family, e in (
+        ("poly2", est),
+        ("inverse_affine", BetaEstimate(mean=[0.5, 0.3], cov=1e-4 * np.eye(2), family="inverse_affine")),
+    ):
         metric_depth(rel, e)
         times = []
         for _ in range(repeat):
@@ -66,7 +73,11 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=30, help="repeats of the 640x480 map")
     args = parser.parse_args()
     result: dict[str, object] = {
-        "machine": {"cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(), "loadavg_1min": os.getloadavg()[0]},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "loadavg_1min": os.getloadavg()[0],
+        },
         "keypoints": 7,
         "step_ms": {},
     }

@@ -45,19 +45,35 @@ def bench(width: int, height: int, frames: int, robot: RobotModel, out_dir: Path
         sim.scene.mesh_scene = sim.scene.mesh_scene.copy(bvh=bvh)
     setup_s = time.perf_counter() - t0
     stages = {"render": [], "mde": [], "write": []}
-    with RecordingWriter(out_dir / f"bench_{robot.mesh_kind}_{bvh}_{width}x{height}",
-                         sim.meta(source="benchmark")) as writer:
+    with RecordingWriter(
+        out_dir / f"bench_{robot.mesh_kind}_{bvh}_{width}x{height}", sim.meta(source="benchmark")
+    ) as writer:
         t_loop, cpu_loop = time.perf_counter(), time.process_time()
         for i in range(len(sim)):
             tr = sim.trajectory
             a = time.perf_counter()
             out = sim.renderer.render(tr.q[i], {k: v[i] for k, v in tr.object_poses.items()})
             b = time.perf_counter()
-            rel = sim.mde.predict(out.depth_m, seg=out.seg, transparent_mask=out.see_through_mask,
-                                  behind_depth_m=out.behind_depth_m, rgb=out.rgb)
+            rel = sim.mde.predict(
+                out.depth_m,
+                seg=out.seg,
+                transparent_mask=out.see_through_mask,
+                behind_depth_m=out.behind_depth_m,
+                rgb=out.rgb,
+            )
             c = time.perf_counter()
-            writer.append(Frame(index=i, t=float(tr.t[i]), rgb=out.rgb, q=tr.q[i], camera=sim.camera,
-                                depth_rel=rel, depth_gt_m=out.depth_m, seg=out.seg))
+            writer.append(
+                Frame(
+                    index=i,
+                    t=float(tr.t[i]),
+                    rgb=out.rgb,
+                    q=tr.q[i],
+                    camera=sim.camera,
+                    depth_rel=rel,
+                    depth_gt_m=out.depth_m,
+                    seg=out.seg,
+                )
+            )
             d = time.perf_counter()
             stages["render"].append(b - a)
             stages["mde"].append(c - b)
@@ -84,8 +100,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=40, help="frames at 320x240 (half as many at 640x480)")
     parser.add_argument("--mesh-kind", choices=("both", "collision", "visual"), default="both")
-    parser.add_argument("--merged-frames", type=int, default=6,
-                        help="frames per size with the rebuild-per-pose BVH (visual meshes; 0: skip)")
+    parser.add_argument(
+        "--merged-frames",
+        type=int,
+        default=6,
+        help="frames per size with the rebuild-per-pose BVH (visual meshes; 0: skip)",
+    )
     args = parser.parse_args()
     kinds = ("collision", "visual") if args.mesh_kind == "both" else (args.mesh_kind,)
     results, speedup = [], []
@@ -98,15 +118,40 @@ def main() -> None:
                 if kind == "visual" and args.merged_frames > 0:
                     old = bench(w, h, args.merged_frames, robot, Path(tmp), bvh="merged")
                     results.append(old)
-                    speedup.append({"mesh_kind": kind, "size": new["size"],
-                                    "fps_ratio_per_part_over_merged": round(new["fps"] / old["fps"], 2),
-                                    "render_ms_ratio_merged_over_per_part":
-                                        round(old["render_ms_mean"] / new["render_ms_mean"], 2)})
-    targets = [{"mesh_kind": r["mesh_kind"], "size": r["size"], "generate_fps": r["generate_fps"],
-                "target_fps": TARGET_FPS[r["size"]], "met": r["generate_fps"] >= TARGET_FPS[r["size"]]}
-               for r in results if r["bvh"] == "per_part"]
-    print(json.dumps({"benchmark": "generate", "cpu_count": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
-                      "results": results, "speedup": speedup, "targets": targets}, indent=1))
+                    speedup.append(
+                        {
+                            "mesh_kind": kind,
+                            "size": new["size"],
+                            "fps_ratio_per_part_over_merged": round(new["fps"] / old["fps"], 2),
+                            "render_ms_ratio_merged_over_per_part": round(
+                                old["render_ms_mean"] / new["render_ms_mean"], 2
+                            ),
+                        }
+                    )
+    targets = [
+        {
+            "mesh_kind": r["mesh_kind"],
+            "size": r["size"],
+            "generate_fps": r["generate_fps"],
+            "target_fps": TARGET_FPS[r["size"]],
+            "met": r["generate_fps"] >= TARGET_FPS[r["size"]],
+        }
+        for r in results
+        if r["bvh"] == "per_part"
+    ]
+    print(
+        json.dumps(
+            {
+                "benchmark": "generate",
+                "cpu_count": os.cpu_count(),
+                "load_avg_1min": round(os.getloadavg()[0], 2),
+                "results": results,
+                "speedup": speedup,
+                "targets": targets,
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

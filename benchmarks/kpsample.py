@@ -40,9 +40,16 @@ MODES = ("bilinear", "interior_nearest")
 def _stats(err: np.ndarray) -> dict:
     if err.size == 0:
         return {"n": 0}
-    return {"n": int(err.size), "max_m": float(err.max()), "p95_m": float(np.percentile(err, 95)),
-            "p99_m": float(np.percentile(err, 99)), "mean_m": float(err.mean()), "median_m": float(np.median(err)),
-            "n_over_1cm": int((err > 0.01).sum()), "n_over_5cm": int((err > 0.05).sum())}
+    return {
+        "n": int(err.size),
+        "max_m": float(err.max()),
+        "p95_m": float(np.percentile(err, 95)),
+        "p99_m": float(np.percentile(err, 99)),
+        "mean_m": float(err.mean()),
+        "median_m": float(np.median(err)),
+        "n_over_1cm": int((err > 0.01).sum()),
+        "n_over_5cm": int((err > 0.05).sum()),
+    }
 
 
 def _ms(t: list) -> dict:
@@ -58,8 +65,9 @@ def run(seeds: list[int], frames: int, width: int, height: int) -> dict:
     both: dict[str, list] = {m: [] for m in MODES}
     n_candidates = 0
     for seed in seeds:
-        sim = Simulation(with_overrides(default_scenario(), frames=frames, seed=seed, width=width, height=height),
-                         robot=robot)
+        sim = Simulation(
+            with_overrides(default_scenario(), frames=frames, seed=seed, width=width, height=height), robot=robot
+        )
         spec = load_keypoint_spec(sim.keypoints_path(), link_names=robot.link_names)
         proj = {m: KeypointProjector(robot, spec, rel_sampling=m) for m in MODES}
         robot_ids = np.array([sid for sid, name in sim.scene.seg_labels.items() if name in robot.link_names])
@@ -69,7 +77,7 @@ def run(seeds: list[int], frames: int, width: int, height: int) -> dict:
             with np.errstate(divide="ignore"):
                 rel = (1.0 / out.depth_m).astype(np.float32)  # the perfect depth model; 0 where no surface
             obs = {}
-            for m in (MODES if i % 2 == 0 else MODES[::-1]):
+            for m in MODES if i % 2 == 0 else MODES[::-1]:
                 t0 = time.perf_counter()
                 obs[m] = proj[m].observe(tr.q[i], sim.camera, rel)
                 ms[m].append(1e3 * (time.perf_counter() - t0))
@@ -98,10 +106,14 @@ def run(seeds: list[int], frames: int, width: int, height: int) -> dict:
             "observe_ms_same_pose": _ms(ms_same[m]),
         }
     return {
-        "scenario": "default", "seeds": seeds, "frames_per_seed": frames, "image": [width, height],
+        "scenario": "default",
+        "seeds": seeds,
+        "frames_per_seed": frames,
+        "image": [width, height],
         "depth_model": "perfect: r = 1 / depth_gt_m (float32), 0 where no surface",
         "visible_keypoint_frames_bilinear_rules_1_3": n_candidates,
-        "cpu_count": os.cpu_count(), "load_avg_1min": os.getloadavg()[0],
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min": os.getloadavg()[0],
         "modes": res,
     }
 

@@ -43,7 +43,8 @@ def build_tiny_model(path: Path, *, hw: tuple[int, int] | None = None) -> Path:
         helper.make_node("Squeeze", ["relu", "axes"], ["depth"]),
     ]
     graph = helper.make_graph(
-        nodes, "tiny_depth",
+        nodes,
+        "tiny_depth",
         [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["batch", 3, h, w])],
         [helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["batch", h, w])],
         initializer=inits,
@@ -102,19 +103,24 @@ def main() -> None:
             if (h, w) == (480, 640) and model is dynamic:
                 row["cache_hit_ms"] = time_cache_hit(model, rgb, d / "cache", args.runs)
             results.append(row)
-    print(json.dumps({
-        "benchmark": "mde_onnx_overhead",
-        "runs": args.runs,
-        "ort_intra_op_threads": args.threads,
-        "statistic": "median",
-        "note": "tiny 3x3-conv stand-in network: times are the overhead around a real Depth Anything V2",
-        "onnxruntime": onnxruntime.__version__,
-        "providers": dynamic._session.get_providers(),
-        "cpu": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "load_average_1min_before_after": [round(load_before, 2), round(os.getloadavg()[0], 2)],
-        "results": results,
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "benchmark": "mde_onnx_overhead",
+                "runs": args.runs,
+                "ort_intra_op_threads": args.threads,
+                "statistic": "median",
+                "note": "tiny 3x3-conv stand-in network: times are the overhead around a real Depth Anything V2",
+                "onnxruntime": onnxruntime.__version__,
+                "providers": dynamic._session.get_providers(),
+                "cpu": platform.processor() or platform.machine(),
+                "cpu_count": os.cpu_count(),
+                "load_average_1min_before_after": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+                "results": results,
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -36,11 +36,11 @@ import math
 import cv2
 import numpy as np
 
-from kinedepth_viz.eval.metrics import TaskRegion, fit_percent
+from kinedepth_viz.eval.metrics import TaskRegion, aligned_abs_rel, fit_percent
 from kinedepth_viz.eval.recording_eval import PAPER_FIT_FAMILIES
 from kinedepth_viz.sim.generate import Simulation
 from kinedepth_viz.sim.mde_profiles import PROFILE_NAMES, resolve_profile
-from kinedepth_viz.sim.mde_sim import MdeErrorParams, SimulatedMde, aligned_abs_rel
+from kinedepth_viz.sim.mde_sim import MdeErrorParams, SimulatedMde
 from kinedepth_viz.sim.scenario import default_scenario, load_scenario, with_overrides
 
 FAMILIES = ("poly2", "linear", "rational", "power", "log", "gaussian", "inverse_affine")
@@ -53,9 +53,16 @@ def render(sim: Simulation) -> list[dict]:
     region, tr, frames = TaskRegion(), sim.trajectory, []
     for i in range(len(sim)):
         out = sim.renderer.render(tr.q[i], {name: T[i] for name, T in tr.object_poses.items()})
-        frames.append({"depth": out.depth_m, "seg": out.seg, "rgb": out.rgb,
-                       "mask": out.see_through_mask if out.behind_depth_m is not None else None,
-                       "behind": out.behind_depth_m, "region": region.mask(sim.camera, out.depth_m)})
+        frames.append(
+            {
+                "depth": out.depth_m,
+                "seg": out.seg,
+                "rgb": out.rgb,
+                "mask": out.see_through_mask if out.behind_depth_m is not None else None,
+                "behind": out.behind_depth_m,
+                "region": region.mask(sim.camera, out.depth_m),
+            }
+        )
     return frames
 
 
@@ -82,8 +89,9 @@ def evaluate(params, frames: list[dict], seed: int, static: np.ndarray, stride: 
     rs, zs, abs_rel, abs_rel_all, delta1, states, errs, rels = [], [], [], [], [], [], [], []
     d_static = 1.0 / frames[0]["depth"][static].astype(np.float64)
     for f in frames:
-        rel = mde.predict(f["depth"], seg=f["seg"], transparent_mask=f["mask"], behind_depth_m=f["behind"],
-                          rgb=f["rgb"])
+        rel = mde.predict(
+            f["depth"], seg=f["seg"], transparent_mask=f["mask"], behind_depth_m=f["behind"], rgb=f["rgb"]
+        )
         states.append(mde.last_state)
         gt = f["depth"]
         sub = f["region"][::stride, ::stride]
@@ -108,14 +116,25 @@ def evaluate(params, frames: list[dict], seed: int, static: np.ndarray, stride: 
     if r_all.size > MAX_POOLED:
         keep = np.random.default_rng(0).choice(r_all.size, size=MAX_POOLED, replace=False)
         r_all, z_all = r_all[keep], z_all[keep]
-    fit = {fam: {"per_frame": round(float(np.nanmean(per_frame[fam])), 2),
-                 "per_frame_min": round(float(np.nanmin(per_frame[fam])), 2),
-                 "pooled": round(fit_percent(r_all, z_all, fam)[0], 2)} for fam in FAMILIES}
-    return {"fit_percent": fit, "abs_rel": {
-        "region_mean": round(float(np.mean(abs_rel)), 4), "region_median": round(float(np.median(abs_rel)), 4),
-        "region_max": round(float(np.max(abs_rel)), 4), "all_surface_mean": round(float(np.mean(abs_rel_all)), 4),
-        "delta1_region_mean": round(float(np.mean(delta1)), 4)},
-        "temporal": temporal(states, errs, rels)}
+    fit = {
+        fam: {
+            "per_frame": round(float(np.nanmean(per_frame[fam])), 2),
+            "per_frame_min": round(float(np.nanmin(per_frame[fam])), 2),
+            "pooled": round(fit_percent(r_all, z_all, fam)[0], 2),
+        }
+        for fam in FAMILIES
+    }
+    return {
+        "fit_percent": fit,
+        "abs_rel": {
+            "region_mean": round(float(np.mean(abs_rel)), 4),
+            "region_median": round(float(np.median(abs_rel)), 4),
+            "region_max": round(float(np.max(abs_rel)), 4),
+            "all_surface_mean": round(float(np.mean(abs_rel_all)), 4),
+            "delta1_region_mean": round(float(np.mean(delta1)), 4),
+        },
+        "temporal": temporal(states, errs, rels),
+    }
 
 
 def temporal(states, errs: list[np.ndarray], rels: list[np.ndarray]) -> dict:
@@ -123,21 +142,27 @@ def temporal(states, errs: list[np.ndarray], rels: list[np.ndarray]) -> dict:
     log_s = np.log([s.scale for s in states])
     shift = np.array([s.shift for s in states])
     jumped = np.array([s.jumped for s in states])[1:]
-    out = {"jumps": int(jumped.sum()),
-           "dlog_scale_std": round(float(np.std(np.diff(log_s)[~jumped])), 4) if (~jumped).any() else None,
-           "dshift_std": round(float(np.std(np.diff(shift)[~jumped])), 4) if (~jumped).any() else None,
-           "log_scale_range": round(float(np.ptp(log_s)), 4)}
+    out = {
+        "jumps": int(jumped.sum()),
+        "dlog_scale_std": round(float(np.std(np.diff(log_s)[~jumped])), 4) if (~jumped).any() else None,
+        "dshift_std": round(float(np.std(np.diff(shift)[~jumped])), 4) if (~jumped).any() else None,
+        "log_scale_range": round(float(np.ptp(log_s)), 4),
+    }
     if errs:
         after = []
         for t in range(1, len(rels)):
             a, b = _affine(rels[t], rels[0])
             after.append(float(np.std(a * rels[t] + b - rels[0]) / np.mean(rels[0])))
         corr = [float(np.corrcoef(errs[0], errs[t])[0, 1]) for t in range(1, len(errs))]
-        out.update({"static_pixels": int(errs[0].size),
-                    "static_error_std": round(float(np.mean([np.std(e) for e in errs])), 4),
-                    "static_residual_vs_frame0_std": round(float(np.mean(after)), 4) if after else None,
-                    "static_error_corr_vs_frame0_mean": round(float(np.mean(corr)), 4) if corr else None,
-                    "static_error_corr_vs_frame0_last": round(corr[-1], 4) if corr else None})
+        out.update(
+            {
+                "static_pixels": int(errs[0].size),
+                "static_error_std": round(float(np.mean([np.std(e) for e in errs])), 4),
+                "static_residual_vs_frame0_std": round(float(np.mean(after)), 4) if after else None,
+                "static_error_corr_vs_frame0_mean": round(float(np.mean(corr)), 4) if corr else None,
+                "static_error_corr_vs_frame0_last": round(corr[-1], 4) if corr else None,
+            }
+        )
     return out
 
 
@@ -168,8 +193,13 @@ def main() -> None:
     ap.add_argument("--width", type=int)
     ap.add_argument("--height", type=int)
     ap.add_argument("--profile", action="append", choices=PROFILE_NAMES, help="repeatable (default: all)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a parameter of every profile run (repeatable)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter of every profile run (repeatable)",
+    )
     ap.add_argument("--stride", type=int, default=4, help="every N-th row and column, as fit-table")
     ap.add_argument("--static-margin-px", type=int, default=3)
     ap.add_argument("--no-reference", action="store_true", help="skip the perfect-model reference")
@@ -182,14 +212,21 @@ def main() -> None:
     frames = render(sim)
     static = static_pixels(frames, args.static_margin_px)
     region = np.concatenate([f["depth"][f["region"]] for f in frames])
-    result = {"benchmark": "mde_calibration", "scenario": args.scenario or "default", "frames": len(frames),
-              "seed": args.seed, "size": f"{sim.camera.width}x{sim.camera.height}", "stride": args.stride,
-              "overrides": overrides,
-              "region": {"pixel_fraction": round(float(np.mean([f["region"].mean() for f in frames])), 4),
-                         "depth_m_p1_p50_p99": [round(float(x), 3) for x in np.percentile(region, [1, 50, 99])],
-                         "static_pixels": int(static.sum())},
-              "profiles": {name: evaluate(p, frames, sim.mde.seed, static, args.stride)
-                           for name, p in profiles.items()}}
+    result = {
+        "benchmark": "mde_calibration",
+        "scenario": args.scenario or "default",
+        "frames": len(frames),
+        "seed": args.seed,
+        "size": f"{sim.camera.width}x{sim.camera.height}",
+        "stride": args.stride,
+        "overrides": overrides,
+        "region": {
+            "pixel_fraction": round(float(np.mean([f["region"].mean() for f in frames])), 4),
+            "depth_m_p1_p50_p99": [round(float(x), 3) for x in np.percentile(region, [1, 50, 99])],
+            "static_pixels": int(static.sum()),
+        },
+        "profiles": {name: evaluate(p, frames, sim.mde.seed, static, args.stride) for name, p in profiles.items()},
+    }
     if not args.no_reference:
         # What the scene allows: every effect off, so r = scale / Z + shift exactly. Its poly2 - linear
         # gap is the curvature of 1/Z over the region's depth band, the most any depth model shows

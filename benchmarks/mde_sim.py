@@ -17,7 +17,8 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 from test_mde_sim import SEG_GLASS, tabletop_camera, tabletop_scene  # noqa: E402
 
-from kinedepth_viz.sim.mde_sim import MdeErrorParams, SimulatedMde, aligned_abs_rel
+from kinedepth_viz.eval.metrics import aligned_abs_rel
+from kinedepth_viz.sim.mde_sim import MdeErrorParams, SimulatedMde
 
 
 def bench(width: int, height: int, frames: int, *, with_masks: bool, seeds: int) -> dict:

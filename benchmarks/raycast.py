@@ -59,13 +59,18 @@ def main() -> None:
         qs = robot.random_configuration(rng, args.repeats)
         for w, h in ((320, 240), (640, 480)):
             cam = PinholeCamera.look_at([1.6, 0.9, 1.1], [0.35, 0.0, 0.35], width=w, height=h, fx=0.9 * w)
-            row: dict = {"mesh_kind": kind, "size": f"{w}x{h}",
-                         "triangles": int(sum(len(m.faces) for m in robot.link_meshes().values()))}
+            row: dict = {
+                "mesh_kind": kind,
+                "size": f"{w}x{h}",
+                "triangles": int(sum(len(m.faces) for m in robot.link_meshes().values())),
+            }
             for bvh in ("per_part", "merged"):
                 moved, same, frac = _time(_scene(robot, bvh), robot, cam, qs)
                 row[f"{bvh}_ms_new_pose"] = round(moved, 1)
                 row[f"{bvh}_ms_same_pose"] = round(same, 1)
-            row["new_pose_ratio_merged_over_per_part"] = round(row["merged_ms_new_pose"] / row["per_part_ms_new_pose"], 2)
+            row["new_pose_ratio_merged_over_per_part"] = round(
+                row["merged_ms_new_pose"] / row["per_part_ms_new_pose"], 2
+            )
             row["hit_fraction"] = round(frac, 3)
             out["results"].append(row)
     print(json.dumps(out, indent=2))

@@ -122,8 +122,13 @@ def main() -> None:
     ap.add_argument("--max-offset-px", type=float, default=20.0, help="LKKeypointTracker max_offset_px")
     ap.add_argument("--min-eig", type=float, default=1e-4, help="LKKeypointTracker min_eig_threshold")
     a = ap.parse_args()
-    lk = {"win_size": a.win_size, "max_level": a.max_level, "fb_threshold_px": a.fb_threshold_px,
-          "max_offset_px": a.max_offset_px, "min_eig_threshold": a.min_eig}
+    lk = {
+        "win_size": a.win_size,
+        "max_level": a.max_level,
+        "fb_threshold_px": a.fb_threshold_px,
+        "max_offset_px": a.max_offset_px,
+        "min_eig_threshold": a.min_eig,
+    }
     t0 = time.perf_counter()
     runs = [run_seed(s, a.frames, a.rot_deg, a.trans_m, lk) for s in range(a.first_seed, a.first_seed + a.seeds)]
     q = a.frames // 4
@@ -134,8 +139,11 @@ def main() -> None:
         first = np.concatenate([r["px"][s][:q].ravel() for r in runs])
         last = np.concatenate([r["px"][s][-q:].ravel() for r in runs])
         pixel[s] = {
-            "mean_px": _f(allp.mean()), "median_px": _f(np.median(allp)), "p90_px": _f(np.percentile(allp, 90)),
-            "mean_first_quarter_px": _f(np.nanmean(first)), "mean_last_quarter_px": _f(np.nanmean(last)),
+            "mean_px": _f(allp.mean()),
+            "median_px": _f(np.median(allp)),
+            "p90_px": _f(np.percentile(allp, 90)),
+            "mean_first_quarter_px": _f(np.nanmean(first)),
+            "mean_last_quarter_px": _f(np.nanmean(last)),
             "per_seed_mean_px": [_f(np.nanmean(r["px"][s])) for r in runs],
         }
         if s in runs[0]["ok"]:
@@ -148,16 +156,27 @@ def main() -> None:
             kp_seed = [np.nanmean(r["kp"][(s, e)]) for r in runs]
             sc_seed = [np.nanmean(r["scene"][(s, e)]) for r in runs]
             depth[e][s] = {
-                "keypoint_error_m": _f(np.mean(kp_seed)), "keypoint_error_std_over_seeds_m": _f(np.std(kp_seed)),
-                "scene_error_m": _f(np.mean(sc_seed)), "scene_error_std_over_seeds_m": _f(np.std(sc_seed)),
+                "keypoint_error_m": _f(np.mean(kp_seed)),
+                "keypoint_error_std_over_seeds_m": _f(np.std(kp_seed)),
+                "scene_error_m": _f(np.mean(sc_seed)),
+                "scene_error_std_over_seeds_m": _f(np.std(sc_seed)),
                 "per_seed_scene_error_m": [_f(x) for x in sc_seed],
             }
-    print(json.dumps({
-        "seeds": list(range(a.first_seed, a.first_seed + a.seeds)), "frames": a.frames,
-        "perturbation": {"rot_deg": a.rot_deg, "trans_m": a.trans_m}, "tracker": lk, "anchor_gain": ANCHOR_GAIN,
-        "pixel_error_vs_true_projection": pixel, "depth_error": depth,
-        "seconds": round(time.perf_counter() - t0, 1),
-    }, indent=1))
+    print(
+        json.dumps(
+            {
+                "seeds": list(range(a.first_seed, a.first_seed + a.seeds)),
+                "frames": a.frames,
+                "perturbation": {"rot_deg": a.rot_deg, "trans_m": a.trans_m},
+                "tracker": lk,
+                "anchor_gain": ANCHOR_GAIN,
+                "pixel_error_vs_true_projection": pixel,
+                "depth_error": depth,
+                "seconds": round(time.perf_counter() - t0, 1),
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -52,39 +52,62 @@ METHODS: dict[str, MethodSpec] = {
     "kf_disparity": MethodSpec("kf_disparity", description="KF on 1/Z = a r + b, Σt=0.5I"),
     # --- improvements, one change at a time, then combined
     "kf_slow": MethodSpec("kf", (("sigma_t", 1e-5),), description="paper KF with Σt=1e-5 I (integrates over time)"),
-    "kf_disparity_slow": MethodSpec("kf_disparity", (("sigma_t", 1e-5),),
-                                    description="disparity KF with Σt=1e-5 I"),
+    "kf_disparity_slow": MethodSpec("kf_disparity", (("sigma_t", 1e-5),), description="disparity KF with Σt=1e-5 I"),
     "lsq_surface": MethodSpec("lsq", observation="surface", description="per-frame poly2 LSQ on robot-surface pixels"),
-    "affine_surface": MethodSpec("affine", observation="surface",
-                                 description="per-frame disparity scale+shift on robot-surface pixels"),
-    "kf_surface": MethodSpec("kf", (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)), observation="surface",
-                             description="poly2 KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16"),
-    "kf_disparity_surface": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)),
-                                       observation="surface",
-                                       description="disparity KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16"),
+    "affine_surface": MethodSpec(
+        "affine", observation="surface", description="per-frame disparity scale+shift on robot-surface pixels"
+    ),
+    "kf_surface": MethodSpec(
+        "kf",
+        (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)),
+        observation="surface",
+        description="poly2 KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16",
+    ),
+    "kf_disparity_surface": MethodSpec(
+        "kf_disparity",
+        (("sigma_t", 1e-5), ("sigma_o", 0.03 * 16)),
+        observation="surface",
+        description="disparity KF, Σt=1e-5 I, robot-surface pixels, Σo=0.03·16",
+    ),
     # --- noise model, gating and process-noise shape of the disparity KF (tuned on seeds 100..105)
-    "kf_disparity_gated": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
-                                                      ("sigma_rel", 1e-3), ("gate", 9.0), ("jump_gate", 4.0),
-                                                      ("jump_cov", 1e-3)),
-                                     description="disparity KF, Σt=1e-5 I, relative noise 3 % (NIS ≈ 1), "
-                                                 "3σ keypoint gate, jump detection"),
-    "kf_disparity_scale": MethodSpec("kf_disparity", (("sigma_t", 1e-6), ("scale_walk", 1e-3)),
-                                     description="disparity KF, Σt=1e-6 I plus a common log-scale walk 1e-3"),
-    "kf_disparity_prior": MethodSpec("kf_disparity", (("sigma_t", 1e-6), ("scale_walk", 1e-3),
-                                                      ("sigma0", (1.0, 1e-4)), ("beta0", (0.3, 0.05))),
-                                     description="kf_disparity_scale with a prior on the shift, b ~ N(0.05, 0.01²)"),
+    "kf_disparity_gated": MethodSpec(
+        "kf_disparity",
+        (
+            ("sigma_t", 1e-5),
+            ("noise_model", "relative"),
+            ("sigma_rel", 1e-3),
+            ("gate", 9.0),
+            ("jump_gate", 4.0),
+            ("jump_cov", 1e-3),
+        ),
+        description="disparity KF, Σt=1e-5 I, relative noise 3 % (NIS ≈ 1), 3σ keypoint gate, jump detection",
+    ),
+    "kf_disparity_scale": MethodSpec(
+        "kf_disparity",
+        (("sigma_t", 1e-6), ("scale_walk", 1e-3)),
+        description="disparity KF, Σt=1e-6 I plus a common log-scale walk 1e-3",
+    ),
+    "kf_disparity_prior": MethodSpec(
+        "kf_disparity",
+        (("sigma_t", 1e-6), ("scale_walk", 1e-3), ("sigma0", (1.0, 1e-4)), ("beta0", (0.3, 0.05))),
+        description="kf_disparity_scale with a prior on the shift, b ~ N(0.05, 0.01²)",
+    ),
     # --- support-plane observations (support_plane.py): ASSUMES the robot stands on a visible plane
     # z = table.top_z over the table's declared rectangle; tuned on seeds 100..105 (60 frames)
-    "kf_disparity_plane": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
-                                                      ("sigma_rel", 1e-3), ("huber", 2.0)), observation="plane",
-                                     description="disparity KF on 64 table-plane pixels per frame (ray/plane depth; "
-                                                 "assumes a visible plane z = top_z), Σt=1e-5 I, relative noise 3 %, "
-                                                 "Huber k=2"),
-    "kf_disparity_kp_plane": MethodSpec("kf_disparity", (("sigma_t", 1e-5), ("noise_model", "relative"),
-                                                         ("sigma_rel", 1e-3), ("huber", 2.0)),
-                                        observation="keypoints+plane",
-                                        description="kf_disparity_plane plus the M keypoints in the same update "
-                                                    "(assumes a visible plane z = top_z)"),
+    "kf_disparity_plane": MethodSpec(
+        "kf_disparity",
+        (("sigma_t", 1e-5), ("noise_model", "relative"), ("sigma_rel", 1e-3), ("huber", 2.0)),
+        observation="plane",
+        description="disparity KF on 64 table-plane pixels per frame (ray/plane depth; "
+        "assumes a visible plane z = top_z), Σt=1e-5 I, relative noise 3 %, "
+        "Huber k=2",
+    ),
+    "kf_disparity_kp_plane": MethodSpec(
+        "kf_disparity",
+        (("sigma_t", 1e-5), ("noise_model", "relative"), ("sigma_rel", 1e-3), ("huber", 2.0)),
+        observation="keypoints+plane",
+        description="kf_disparity_plane plus the M keypoints in the same update (assumes a visible plane z = top_z)",
+    ),
 }
 """Preset name -> MethodSpec. The first six are the product's estimators with their defaults."""
 
@@ -104,8 +127,9 @@ def method_names() -> tuple[str, ...]:
     return tuple(dict.fromkeys([*METHODS, *ESTIMATORS]))
 
 
-def check_method(name: str, valid: Sequence[str], *, variants: Sequence[str] = (),
-                 error: type[Exception] = ValueError) -> str:
+def check_method(
+    name: str, valid: Sequence[str], *, variants: Sequence[str] = (), error: type[Exception] = ValueError
+) -> str:
     """``name`` if it is one of ``valid``, with an optional ``+variant`` suffix of ``variants``.
 
     The one check of a method name: the CLI's ``--method`` flags, ``make_method``, ``check_methods``,

@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the CLI imports this module to build its parser: the result types load when used
-    from .eval.schema import BenchmarkResult, FitTable
+    from .eval.schema import BenchmarkResult
+    from .eval.schema_recording import FitTable
     from .eval.sensitivity import SensitivityConfig, SensitivityResult
     from .pickplace.schema import PickPlaceResult
 
@@ -32,12 +33,25 @@ __all__ = ["PARTS", "RESULTS_PICKPLACE_METHODS", "markdown_fit_table", "run_resu
 PARTS: tuple[str, ...] = ("benchmark", "fit", "pickplace", "benchmark_harsh", "fit_harsh", "sensitivity")
 """The page's parts, each saved as ``<part>.json`` in the figure folder (``benchmark.json`` etc.)."""
 
-_JSON = {"benchmark": "benchmark.json", "fit": "fit_table.json", "pickplace": "pickplace.json",
-         "benchmark_harsh": "benchmark_harsh.json", "fit_harsh": "fit_table_harsh.json",
-         "sensitivity": "sensitivity.json"}
+_JSON = {
+    "benchmark": "benchmark.json",
+    "fit": "fit_table.json",
+    "pickplace": "pickplace.json",
+    "benchmark_harsh": "benchmark_harsh.json",
+    "fit_harsh": "fit_table_harsh.json",
+    "sensitivity": "sensitivity.json",
+}
 
-_PICK_BASES: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow", "kf_disparity_kp_plane",
-                                "oracle")
+_PICK_BASES: tuple[str, ...] = (
+    "kf",
+    "lstm",
+    "hybrid",
+    "lsq",
+    "affine",
+    "kf_disparity_slow",
+    "kf_disparity_kp_plane",
+    "oracle",
+)
 RESULTS_PICKPLACE_METHODS: tuple[str, ...] = _PICK_BASES + tuple(f"{m}+tablecup" for m in _PICK_BASES)
 """Table II's rows: the paper's variants, the per-frame baselines, the best depth presets and the oracle,
 each in the paper's Cartesian loop and with image-space grasp and place (``+tablecup``)."""
@@ -45,11 +59,15 @@ each in the paper's Cartesian loop and with image-space grasp and place (``+tabl
 
 def markdown_fit_table(result: FitTable, *, command: str | None = None, heading: str = "##") -> str:
     """The curve-fit section: fit % = 100 R² per regressor family, pooled and per frame."""
-    lines = [f"{heading} Curve-fit table: regressor families", "",
-             f"`{result.data}`, {result.frames} frames, task-region pixels of every {result.stride}-th row "
-             f"and column ({result.samples} samples pooled). Fit % = 100 R² of the GT depth predicted from the "
-             "relative depth; *pooled*: one fit to all frames (as the paper fits its collected data), *per frame*: "
-             "the mean of one fit per frame (what an online estimator faces).", ""]
+    lines = [
+        f"{heading} Curve-fit table: regressor families",
+        "",
+        f"`{result.data}`, {result.frames} frames, task-region pixels of every {result.stride}-th row "
+        f"and column ({result.samples} samples pooled). Fit % = 100 R² of the GT depth predicted from the "
+        "relative depth; *pooled*: one fit to all frames (as the paper fits its collected data), *per frame*: "
+        "the mean of one fit per frame (what an online estimator faces).",
+        "",
+    ]
     if command:
         lines += ["```", command, "```", ""]
     lines += ["| family | in paper | fit % pooled | fit % per frame |", "|---|---|---|---|"]
@@ -76,8 +94,10 @@ def _summary(parts: dict[str, Part]) -> list[str]:
         bests = dict.fromkeys([best_method(bench), best_method(bench, exclude=set(EXTRA_ASSUMPTIONS))])
         for best in (b for b in bests if b is not None and "oracle_poly2" in err):
             why = f" ({EXTRA_ASSUMPTIONS[best]})" if best in EXTRA_ASSUMPTIONS else " (keypoints only, as the paper)"
-            line = (f"- Table I, scene error: `{best}`{why} {100 * err[best]:.1f} cm, "
-                    f"{err[best] / err['oracle_poly2']:.2f}x the poly2 oracle ({100 * err['oracle_poly2']:.1f} cm)")
+            line = (
+                f"- Table I, scene error: `{best}`{why} {100 * err[best]:.1f} cm, "
+                f"{err[best] / err['oracle_poly2']:.2f}x the poly2 oracle ({100 * err['oracle_poly2']:.1f} cm)"
+            )
             if "affine" in err:
                 line += f", {100 * (1 - err[best] / err['affine']):.0f} % below per-frame affine ({100 * err['affine']:.1f} cm)"
             out.append(line + ".")
@@ -85,14 +105,19 @@ def _summary(parts: dict[str, Part]) -> list[str]:
         if paper and "affine" in err:
             pb = min(paper, key=err.get)
             verb = "loses to" if err[pb] > err["affine"] else "beats"
-            out.append(f"- The paper's best variant, `{pb}` ({100 * err[pb]:.1f} cm), {verb} per-frame affine "
-                       f"alignment ({100 * err['affine']:.1f} cm) over the scene.")
+            out.append(
+                f"- The paper's best variant, `{pb}` ({100 * err[pb]:.1f} cm), {verb} per-frame affine "
+                f"alignment ({100 * err['affine']:.1f} cm) over the scene."
+            )
     if "fit" in parts:
         fam = {k: v.fit_percent for k, v in parts["fit"].families.items() if v.fit_percent is not None}
         if fam:
             top = max(fam, key=fam.get)
-            out.append(f"- Curve fit: best family `{top}` {fam[top]:.1f} %" + (
-                f", poly2 {fam['poly2']:.1f} %" if "poly2" in fam and top != "poly2" else "") + ".")
+            out.append(
+                f"- Curve fit: best family `{top}` {fam[top]:.1f} %"
+                + (f", poly2 {fam['poly2']:.1f} %" if "poly2" in fam and top != "poly2" else "")
+                + "."
+            )
     if "sensitivity" in parts:
         from .eval.sensitivity_report import summary_lines
 
@@ -101,14 +126,22 @@ def _summary(parts: dict[str, Part]) -> list[str]:
         for variant, (name, rate) in best_by_variant(parts["pickplace"]).items():
             label = "paper loop" if not variant else f"`+{variant}`"
             base = [f"`{n}` {100 * r:.0f} %" for n, r in baseline_rates(parts["pickplace"], variant).items()]
-            out.append(f"- Table II, {label}: best `{name}` {100 * rate:.0f} % "
-                       f"({'meets' if rate >= TARGET_SUCCESS else 'below'} the {100 * TARGET_SUCCESS:.0f} % target)"
-                       + (f"; per-frame baselines {', '.join(base)}." if base else "."))
+            out.append(
+                f"- Table II, {label}: best `{name}` {100 * rate:.0f} % "
+                f"({'meets' if rate >= TARGET_SUCCESS else 'below'} the {100 * TARGET_SUCCESS:.0f} % target)"
+                + (f"; per-frame baselines {', '.join(base)}." if base else ".")
+            )
     return out
 
 
-def write_results_page(parts: dict[str, Part], markdown: str | Path, figure_dir: str | Path, *,
-                       commands: dict[str, str] | None = None, command: str | None = None) -> Path:
+def write_results_page(
+    parts: dict[str, Part],
+    markdown: str | Path,
+    figure_dir: str | Path,
+    *,
+    commands: dict[str, str] | None = None,
+    command: str | None = None,
+) -> Path:
     """Write the results page from the parts' results (any subset of ``PARTS``) and return its path."""
     from .eval.report import markdown_report
     from .pickplace.report import markdown_pickplace
@@ -117,10 +150,13 @@ def write_results_page(parts: dict[str, Part], markdown: str | Path, figure_dir:
     commands = commands or {}
     rel = os.path.relpath(Path(figure_dir).resolve(), md.resolve().parent)
     walls = {k: v.wall_s for k, v in parts.items() if v.wall_s is not None}
-    lines = ["# Results in simulation", "",
-             "Every number on this page was produced by one command on the machine named below; nothing here is "
-             "edited by hand. The simulator and its depth-model error are the defaults (`kinedepth_viz/sim/`); "
-             "they were never tuned to these numbers."]
+    lines = [
+        "# Results in simulation",
+        "",
+        "Every number on this page was produced by one command on the machine named below; nothing here is "
+        "edited by hand. The simulator and its depth-model error are the defaults (`kinedepth_viz/sim/`); "
+        "they were never tuned to these numbers.",
+    ]
     produced = list(dict.fromkeys(v.produced_by for v in parts.values() if v.produced_by))
     if produced:
         lines += ["", "Produced by:", "", "```", *produced, "```"]
@@ -130,8 +166,12 @@ def write_results_page(parts: dict[str, Part], markdown: str | Path, figure_dir:
         mach = parts["benchmark"].machine
         lines += ["", f"Machine: {mach.cpus} CPU cores, no GPU ({mach.platform}, Python {mach.python})."]
     if walls:
-        lines += ["", "Wall time: " + ", ".join(f"{k} {_duration(v)}" for k, v in walls.items())
-                  + f"; total {_duration(sum(walls.values()))}."]
+        lines += [
+            "",
+            "Wall time: "
+            + ", ".join(f"{k} {_duration(v)}" for k, v in walls.items())
+            + f"; total {_duration(sum(walls.values()))}.",
+        ]
     lines += ["", "## Summary", "", *_summary(parts)]
     body = []
     if "benchmark" in parts:
@@ -141,8 +181,15 @@ def write_results_page(parts: dict[str, Part], markdown: str | Path, figure_dir:
     if "benchmark_harsh" in parts or "fit_harsh" in parts:
         from .eval.profile_report import markdown_profiles
 
-        body.append(markdown_profiles(parts.get("benchmark"), parts.get("benchmark_harsh"), parts.get("fit"),
-                                      parts.get("fit_harsh"), commands=commands))
+        body.append(
+            markdown_profiles(
+                parts.get("benchmark"),
+                parts.get("benchmark_harsh"),
+                parts.get("fit"),
+                parts.get("fit_harsh"),
+                commands=commands,
+            )
+        )
     if "sensitivity" in parts:
         from .eval.sensitivity_report import markdown_sensitivity
 
@@ -159,44 +206,67 @@ def _commands(parts: dict[str, Part], fig: Path) -> dict[str, str]:
     out = {}
     if "benchmark" in parts:
         c = parts["benchmark"].config
-        out["benchmark"] = (f"kinedepth-viz benchmark --trajectories {c.trajectories} --frames {c.frames} "
-                            f"--seed {c.seed} --workers {c.workers} --out {fig}")
+        out["benchmark"] = (
+            f"kinedepth-viz benchmark --trajectories {c.trajectories} --frames {c.frames} "
+            f"--seed {c.seed} --workers {c.workers} --out {fig}"
+        )
     if "fit" in parts:
         f = parts["fit"]
         frames = f" --frames {f.max_frames}" if f.max_frames else ""
         out["fit"] = f"kinedepth-viz fit-table --data {f.data}{frames} --json {fig / _JSON['fit']}"
     if "benchmark_harsh" in parts:
         c = parts["benchmark_harsh"].config
-        out["benchmark_harsh"] = (f"kinedepth-viz benchmark --profile {c.mde_profile} --trajectories {c.trajectories} "
-                                  f"--frames {c.frames} --seed {c.seed} --workers {c.workers} --out {fig / 'harsh'}")
+        out["benchmark_harsh"] = (
+            f"kinedepth-viz benchmark --profile {c.mde_profile} --trajectories {c.trajectories} "
+            f"--frames {c.frames} --seed {c.seed} --workers {c.workers} --out {fig / 'harsh'}"
+        )
     if "fit_harsh" in parts:
         f = parts["fit_harsh"]
         frames = f" --frames {f.max_frames}" if f.max_frames else ""
-        out["fit_harsh"] = (f"kinedepth-viz fit-table --data {f.data} --profile {f.mde_profile}{frames} "
-                            f"--json {fig / _JSON['fit_harsh']}")
+        out["fit_harsh"] = (
+            f"kinedepth-viz fit-table --data {f.data} --profile {f.mde_profile}{frames} "
+            f"--json {fig / _JSON['fit_harsh']}"
+        )
     if "sensitivity" in parts:
         s = parts["sensitivity"].config
-        out["sensitivity"] = (f"kinedepth-viz results --parts sensitivity --sens-trajectories {s.trajectories} "
-                              f"--sens-frames {s.frames} --seed {s.seed} --workers {s.workers} "
-                              f"--sens-bias {' '.join(f'{v:g}' for v in s.bias_amplitudes)} "
-                              f"--sens-flicker {' '.join(f'{v:g}' for v in s.flicker_factors)} --figures {fig}")
+        out["sensitivity"] = (
+            f"kinedepth-viz results --parts sensitivity --sens-trajectories {s.trajectories} "
+            f"--sens-frames {s.frames} --seed {s.seed} --workers {s.workers} "
+            f"--sens-bias {' '.join(f'{v:g}' for v in s.bias_amplitudes)} "
+            f"--sens-flicker {' '.join(f'{v:g}' for v in s.flicker_factors)} --figures {fig}"
+        )
     if "pickplace" in parts:
         p = parts["pickplace"]
         workers = 1 if p.workers is None else p.workers
-        out["pickplace"] = (f"kinedepth-viz pick-place --trials {p.trials} --seed {p.seed} "
-                            f"--workers {workers} --method {' '.join(p.methods)} "
-                            f"--json {fig / _JSON['pickplace']}")
+        out["pickplace"] = (
+            f"kinedepth-viz pick-place --trials {p.trials} --seed {p.seed} "
+            f"--workers {workers} --method {' '.join(p.methods)} "
+            f"--json {fig / _JSON['pickplace']}"
+        )
     return out
 
 
-def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path = "docs/results", *,
-                trajectories: int = 25, frames: int = 90, trials: int = 25, seed: int = 0, workers: int = 1,
-                fit_data: str | Path = "demo_data/panda_random", fit_frames: int | None = 60,
-                pickplace_methods: Sequence[str] = RESULTS_PICKPLACE_METHODS,
-                benchmark_methods: Sequence[str] | None = None, reuse: Collection[str] = (),
-                progress: bool = True, command: str | None = None, parts: Collection[str] = PARTS,
-                harsh_trajectories: int = 8, harsh_frames: int = 60,
-                sensitivity: SensitivityConfig | None = None) -> dict[str, Any]:
+def run_results(
+    markdown: str | Path = "docs/results.md",
+    figure_dir: str | Path = "docs/results",
+    *,
+    trajectories: int = 25,
+    frames: int = 90,
+    trials: int = 25,
+    seed: int = 0,
+    workers: int = 1,
+    fit_data: str | Path = "demo_data/panda_random",
+    fit_frames: int | None = 60,
+    pickplace_methods: Sequence[str] = RESULTS_PICKPLACE_METHODS,
+    benchmark_methods: Sequence[str] | None = None,
+    reuse: Collection[str] = (),
+    progress: bool = True,
+    command: str | None = None,
+    parts: Collection[str] = PARTS,
+    harsh_trajectories: int = 8,
+    harsh_frames: int = 60,
+    sensitivity: SensitivityConfig | None = None,
+) -> dict[str, Any]:
     """Run (or, for the parts in ``reuse``, load) every part of ``parts`` and ``reuse``, save its JSON and
     write the page.
 
@@ -216,7 +286,8 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
     from .eval.mde_variants import resimulated_recording
     from .eval.recording_eval import fit_table, write_json
     from .eval.report import write_figures
-    from .eval.schema import BenchmarkResult, FitTable
+    from .eval.schema import BenchmarkResult
+    from .eval.schema_recording import FitTable
     from .eval.sensitivity import SensitivityConfig, SensitivityResult, run_sensitivity
     from .eval.sensitivity_report import write_sensitivity_figure
     from .pickplace.run import run_pick_place
@@ -235,11 +306,20 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
         raise FileNotFoundError(f"no saved result to reuse: {', '.join(missing)}; run those parts without --reuse")
     fig.mkdir(parents=True, exist_ok=True)
     # refused before any long run: a recording its stored scenario does not reproduce
-    harsh_source = (resimulated_recording(fit_data, "harsh", max_frames=fit_frames)
-                    if "fit_harsh" in wanted and "fit_harsh" not in reuse else None)
+    harsh_source = (
+        resimulated_recording(fit_data, "harsh", max_frames=fit_frames)
+        if "fit_harsh" in wanted and "fit_harsh" not in reuse
+        else None
+    )
 
-    kinds = {"benchmark": BenchmarkResult, "fit": FitTable, "pickplace": PickPlaceResult,
-             "benchmark_harsh": BenchmarkResult, "fit_harsh": FitTable, "sensitivity": SensitivityResult}
+    kinds = {
+        "benchmark": BenchmarkResult,
+        "fit": FitTable,
+        "pickplace": PickPlaceResult,
+        "benchmark_harsh": BenchmarkResult,
+        "fit_harsh": FitTable,
+        "sensitivity": SensitivityResult,
+    }
     done: dict[str, Part] = {}
     for part in wanted:
         path = fig / _JSON[part]
@@ -253,23 +333,34 @@ def run_results(markdown: str | Path = "docs/results.md", figure_dir: str | Path
         res: Part
         if part in ("benchmark", "benchmark_harsh"):
             harsh = part == "benchmark_harsh"
-            res = run_benchmark(benchmark_methods, trajectories=harsh_trajectories if harsh else trajectories,
-                                seed=seed, frames=harsh_frames if harsh else frames, workers=workers,
-                                progress=progress, mde_profile="harsh" if harsh else None)
+            res = run_benchmark(
+                benchmark_methods,
+                trajectories=harsh_trajectories if harsh else trajectories,
+                seed=seed,
+                frames=harsh_frames if harsh else frames,
+                workers=workers,
+                progress=progress,
+                mde_profile="harsh" if harsh else None,
+            )
             if not harsh:
                 write_figures(res, fig)
         elif part in ("fit", "fit_harsh"):
             t0 = time.perf_counter()
             harsh = part == "fit_harsh"
             res = fit_table(fit_data, max_frames=fit_frames, progress=progress, source=harsh_source if harsh else None)
-            res = dataclasses.replace(res, wall_s=round(time.perf_counter() - t0, 1), max_frames=fit_frames,
-                                      mde_profile="harsh" if harsh else None)
+            res = dataclasses.replace(
+                res,
+                wall_s=round(time.perf_counter() - t0, 1),
+                max_frames=fit_frames,
+                mde_profile="harsh" if harsh else None,
+            )
         elif part == "sensitivity":
             res = run_sensitivity(sensitivity, progress=progress)
             write_sensitivity_figure(res, fig)
         else:
-            res = run_pick_place(trials=trials, seed=seed, methods=pickplace_methods, workers=workers,
-                                 progress=progress)
+            res = run_pick_place(
+                trials=trials, seed=seed, methods=pickplace_methods, workers=workers, progress=progress
+            )
             res = dataclasses.replace(res, workers=workers)
         if command:
             res = dataclasses.replace(res, produced_by=command)

@@ -42,8 +42,15 @@ def make_recording(path: Path, *, frames: int = 8, width: int = 160, height: int
     """
     cam = PinholeCamera.look_at([1.6, 0.6, 0.9], [0.3, 0.0, 0.35], width=width, height=height, fx=0.9 * width)
     meta = RecordingMeta(
-        camera=cam, fps=30.0, joint_names=PANDA_JOINTS, robot="panda", keypoints_toml=DEFAULT_KEYPOINT_SPEC.read_text(),
-        seg_labels={0: "background"}, has_rel=True, has_gt=gt, has_seg=False,
+        camera=cam,
+        fps=30.0,
+        joint_names=PANDA_JOINTS,
+        robot="panda",
+        keypoints_toml=DEFAULT_KEYPOINT_SPEC.read_text(),
+        seg_labels={0: "background"},
+        has_rel=True,
+        has_gt=gt,
+        has_seg=False,
     )
     depth = np.minimum(plane_depth(cam), 4.0)
     rel = (1.0 / depth).astype(np.float32)
@@ -53,8 +60,9 @@ def make_recording(path: Path, *, frames: int = 8, width: int = 160, height: int
     with RecordingWriter(path, meta) as w:
         for i in range(frames):
             q = PANDA_HOME_Q + 0.3 * np.sin(0.2 * i + np.arange(8)) * np.r_[np.ones(7), 0.0]
-            w.append(Frame(index=i, t=i / 30.0, rgb=rgb, q=q, camera=cam, depth_rel=rel,
-                           depth_gt_m=depth if gt else None))
+            w.append(
+                Frame(index=i, t=i / 30.0, rgb=rgb, q=q, camera=cam, depth_rel=rel, depth_gt_m=depth if gt else None)
+            )
     return path
 
 
@@ -70,7 +78,8 @@ def build_mean_model(path: Path) -> Path:
     axes = numpy_helper.from_array(np.array([1], dtype=np.int64), "axes")
     node = helper.make_node("ReduceMean", ["image", "axes"], ["depth"], keepdims=1)
     graph = helper.make_graph(
-        [node], "mean_depth",
+        [node],
+        "mean_depth",
         [helper.make_tensor_value_info("image", onnx.TensorProto.FLOAT, ["n", 3, "h", "w"])],
         [helper.make_tensor_value_info("depth", onnx.TensorProto.FLOAT, ["n", 1, "h", "w"])],
         initializer=[axes],

@@ -58,8 +58,9 @@ class _Module:
         top = set(map(id, self.tree.body))
         for node in nodes:
             if isinstance(node, ast.ImportFrom):
-                target = (_resolve(self.name, self.is_package, node.level, node.module) if node.level
-                          else node.module or "")
+                target = (
+                    _resolve(self.name, self.is_package, node.level, node.module) if node.level else node.module or ""
+                )
                 yield target, [a.name for a in node.names], node.lineno, id(node) in top
             elif isinstance(node, ast.Import):
                 for a in node.names:
@@ -104,14 +105,16 @@ def test_rooms_import_only_downward() -> None:
     assert not bad, "imports that run upward:\n" + "\n".join(bad)
 
 
-@pytest.mark.parametrize(("room", "forbidden"), [
-    ("core", set(LAYERS) - {"core"}),
-    ("observe", {"sim", "io", "eval"}),
-    ("app", {"sim", "pickplace"}),
-])
+@pytest.mark.parametrize(
+    ("room", "forbidden"),
+    [("core", set(LAYERS) - {"core"}), ("observe", {"sim", "io", "eval"}), ("app", {"sim", "pickplace"})],
+)
 def test_named_import_rules(room: str, forbidden: set[str]) -> None:
-    bad = [f"{m.path.relative_to(ROOT)}:{line} imports {target}" for m, target, _, line, _ in _internal_imports()
-           if m.room == room and _room_of(target) in forbidden]
+    bad = [
+        f"{m.path.relative_to(ROOT)}:{line} imports {target}"
+        for m, target, _, line, _ in _internal_imports()
+        if m.room == room and _room_of(target) in forbidden
+    ]
     assert not bad, "\n".join(bad)
 
 
@@ -129,7 +132,7 @@ def test_no_import_cycles() -> None:
         state[node] = 1
         for nxt in sorted(graph[node]):
             if state.get(nxt) == 1:
-                raise AssertionError("import cycle: " + " -> ".join(path[path.index(nxt):] + [node, nxt]))
+                raise AssertionError("import cycle: " + " -> ".join(path[path.index(nxt) :] + [node, nxt]))
             if nxt not in state:
                 visit(nxt, path + [node] if nxt not in path else path)
         state[node] = 2
@@ -163,7 +166,9 @@ def test_third_party_imports_are_declared() -> None:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     required = {_dist_name(r) for r in project["dependencies"]}
     extras = {_dist_name(r) for reqs in project.get("optional-dependencies", {}).values() for r in reqs}
-    dists_of = {k: {d.lower().replace("_", "-") for d in v} for k, v in importlib.metadata.packages_distributions().items()}
+    dists_of = {
+        k: {d.lower().replace("_", "-") for d in v} for k, v in importlib.metadata.packages_distributions().items()
+    }
     undeclared = []
     for m in MODULES.values():
         for target, _, line, top in m.imports():
@@ -174,7 +179,9 @@ def test_third_party_imports_are_declared() -> None:
             allowed = required if top else required | extras
             if not dists & allowed:
                 kind = "module-level" if top else "lazy"
-                undeclared.append(f"{m.path.relative_to(ROOT)}:{line} {kind} import {name} ({', '.join(sorted(dists))})")
+                undeclared.append(
+                    f"{m.path.relative_to(ROOT)}:{line} {kind} import {name} ({', '.join(sorted(dists))})"
+                )
     assert not undeclared, "imports not declared in pyproject.toml:\n" + "\n".join(undeclared)
 
 

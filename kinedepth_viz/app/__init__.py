@@ -4,4 +4,3 @@ The only package that imports viser. ``ReplaySession`` (``session.py``) is the v
 ``App``/``serve`` (``server.py``) the loop; ``export_static`` (``export.py``) the offline ``.viser`` file.
 Importing this package does not import viser. See docs/architecture.md.
 """
-

@@ -86,4 +86,3 @@ def export_static(
         dest.mkdir(parents=True, exist_ok=True)
         shutil.copy2(client_build_dir() / "index.html", dest / "index.html")
     return out
-

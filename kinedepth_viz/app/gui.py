@@ -58,23 +58,36 @@ class Controls:
                 self.regressor = gui.add_dropdown("Regressor", REGRESSOR_FAMILIES, initial_value=cfg.regressor)
                 choices = getattr(session, "observation_choices", ("keypoints",))
                 self.observations = gui.add_dropdown(
-                    "Observations", choices,
+                    "Observations",
+                    choices,
                     initial_value=cfg.observations if cfg.observations in choices else choices[0],
                     hint="keypoints: the M robot keypoints (the paper); keypoints+plane: also 64 pixels of the "
-                         "support plane the robot stands on, depth from geometry (errors scored at the keypoints)",
+                    "support plane the robot stands on, depth from geometry (errors scored at the keypoints)",
                 )
                 self.observations_note = gui.add_markdown(
-                    "" if "keypoints+plane" in choices else f"*{NO_PLANE_MESSAGE}*")
-                self.sigma0 = self._log_slider(gui, "Σ0", "sigma0", cfg.sigma0,
-                                               "log10 of the variance Σ0 of the initial β")
-                self.sigma_t = self._log_slider(gui, "Σt", "sigma_t", cfg.sigma_t,
-                                                "log10 of the variance Σt of the process noise (per frame)")
-                self.sigma_o = self._log_slider(gui, "Σo", "sigma_o", cfg.sigma_o,
-                                                "log10 of the variance Σo of the observation noise (m²)")
-                self.lstm_lr = self._log_slider(gui, "LSTM lr", "lstm_lr", cfg.lstm_lr, "log10 of the LSTM learning rate")
+                    "" if "keypoints+plane" in choices else f"*{NO_PLANE_MESSAGE}*"
+                )
+                self.sigma0 = self._log_slider(
+                    gui, "Σ0", "sigma0", cfg.sigma0, "log10 of the variance Σ0 of the initial β"
+                )
+                self.sigma_t = self._log_slider(
+                    gui, "Σt", "sigma_t", cfg.sigma_t, "log10 of the variance Σt of the process noise (per frame)"
+                )
+                self.sigma_o = self._log_slider(
+                    gui, "Σo", "sigma_o", cfg.sigma_o, "log10 of the variance Σo of the observation noise (m²)"
+                )
+                self.lstm_lr = self._log_slider(
+                    gui, "LSTM lr", "lstm_lr", cfg.lstm_lr, "log10 of the LSTM learning rate"
+                )
                 self.variances = gui.add_markdown(variances_markdown(cfg))
-                self.tau = gui.add_slider("τ", min=TAU_RANGE[0], max=TAU_RANGE[1], step=1, initial_value=cfg.tau,
-                                          hint="LSTM optimisation steps per frame")
+                self.tau = gui.add_slider(
+                    "τ",
+                    min=TAU_RANGE[0],
+                    max=TAU_RANGE[1],
+                    step=1,
+                    initial_value=cfg.tau,
+                    hint="LSTM optimisation steps per frame",
+                )
                 self.reset = gui.add_button("Reset estimator", icon=viser.Icon.REFRESH)
                 self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
                 self.rerun_info = gui.add_markdown("")
@@ -83,18 +96,26 @@ class Controls:
         with tabs.add_tab("Display", viser.Icon.EYE):
             modes = COLOR_MODES if session.has_gt else tuple(m for m in COLOR_MODES if m != "error")
             self.color_mode = gui.add_dropdown("Colour", modes, initial_value=disp.color_mode)
-            self.point_size = gui.add_slider("Point size", min=0.001, max=0.03, step=0.001, initial_value=disp.point_size)
-            self.max_points = gui.add_slider("Max points", min=1_000, max=100_000, step=1_000, initial_value=disp.max_points)
+            self.point_size = gui.add_slider(
+                "Point size", min=0.001, max=0.03, step=0.001, initial_value=disp.point_size
+            )
+            self.max_points = gui.add_slider(
+                "Max points", min=1_000, max=100_000, step=1_000, initial_value=disp.max_points
+            )
             self.max_depth = gui.add_slider(
-                "Max depth (m)", min=MAX_DEPTH_RANGE_M[0], max=MAX_DEPTH_RANGE_M[1], step=0.1,
+                "Max depth (m)",
+                min=MAX_DEPTH_RANGE_M[0],
+                max=MAX_DEPTH_RANGE_M[1],
+                step=0.1,
                 initial_value=disp.max_depth_m,
                 hint="Drop cloud points farther from the camera (depth) than this: pixels with no surface "
-                     "(background) still get a regressed depth",
+                "(background) still get a regressed depth",
             )
             self.hide_floor = gui.add_checkbox(
-                "Hide no-surface pixels", initial_value=disp.hide_rel_floor,
+                "Hide no-surface pixels",
+                initial_value=disp.hide_rel_floor,
                 hint="Drop pixels at the relative depth's per-frame minimum (the depth model's far limit: "
-                     "background with no surface); they would form a flat wall of points",
+                "background with no surface); they would form a flat wall of points",
             )
             self.show_cloud = gui.add_checkbox("Metric cloud", initial_value=disp.show_cloud)
             self.show_gt = gui.add_checkbox("GT cloud", initial_value=disp.show_gt_cloud, visible=session.has_gt)
@@ -121,8 +142,14 @@ class Controls:
     def _log_slider(gui: viser.GuiApi, label: str, key: str, value: float, hint: str) -> viser.GuiSliderHandle:
         lo, hi = LOG10_RANGES[key]
         v = min(max(math.log10(value), lo), hi)
-        return gui.add_slider(label, min=lo, max=hi, step=0.1, initial_value=round(v, 1),
-                              hint=f"{hint}: the slider shows log10, e.g. -1.5 = 10^-1.5 ≈ 0.032")
+        return gui.add_slider(
+            label,
+            min=lo,
+            max=hi,
+            step=0.1,
+            initial_value=round(v, 1),
+            hint=f"{hint}: the slider shows log10, e.g. -1.5 = 10^-1.5 ≈ 0.032",
+        )
 
     def _wire(self) -> None:
         st = self._state
@@ -149,8 +176,12 @@ class Controls:
         self.method.on_update(lambda _: st.update_config(method=self.method.value))
         self.regressor.on_update(lambda _: st.update_config(regressor=self.regressor.value))
         self.observations.on_update(lambda _: st.update_config(observations=self.observations.value))
-        for handle, key in ((self.sigma0, "sigma0"), (self.sigma_t, "sigma_t"), (self.sigma_o, "sigma_o"),
-                            (self.lstm_lr, "lstm_lr")):
+        for handle, key in (
+            (self.sigma0, "sigma0"),
+            (self.sigma_t, "sigma_t"),
+            (self.sigma_o, "sigma_o"),
+            (self.lstm_lr, "lstm_lr"),
+        ):
             handle.on_update(lambda _, h=handle, k=key: self._set_log(k, h.value))
         self.tau.on_update(lambda _: st.update_config(tau=int(self.tau.value)))
         self.reset.on_click(lambda _: st.request_reset())
@@ -159,11 +190,16 @@ class Controls:
         self.point_size.on_update(lambda _: st.update_display(point_size=self.point_size.value))
         self.max_points.on_update(lambda _: st.update_display(max_points=int(self.max_points.value)))
         self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(self.max_depth.value)))
-        for handle, field in ((self.hide_floor, "hide_rel_floor"), (self.show_cloud, "show_cloud"), (self.show_gt, "show_gt_cloud"),
-                              (self.show_baseline, "show_baseline_cloud"), (self.show_robot, "show_robot"),
-                              (self.show_keypoints, "show_keypoints"), (self.show_frustum, "show_frustum")):
+        for handle, field in (
+            (self.hide_floor, "hide_rel_floor"),
+            (self.show_cloud, "show_cloud"),
+            (self.show_gt, "show_gt_cloud"),
+            (self.show_baseline, "show_baseline_cloud"),
+            (self.show_robot, "show_robot"),
+            (self.show_keypoints, "show_keypoints"),
+            (self.show_frustum, "show_frustum"),
+        ):
             handle.on_update(lambda _, h=handle, f=field: st.update_display(**{f: bool(h.value)}))
-
 
     def _set_log(self, key: str, log10_value: float) -> None:
         cfg = self._state.update_config(**{key: _pow10(log10_value)})
@@ -172,8 +208,10 @@ class Controls:
 
 def variances_markdown(cfg: EstimatorConfig) -> str:
     """The actual variances behind the log10 sliders (one line)."""
-    return (f"variances: Σ0 = {cfg.sigma0:.3g}, Σt = {cfg.sigma_t:.3g}, Σo = {cfg.sigma_o:.3g} m², "
-            f"LSTM lr = {cfg.lstm_lr:.3g}")
+    return (
+        f"variances: Σ0 = {cfg.sigma0:.3g}, Σt = {cfg.sigma_t:.3g}, Σo = {cfg.sigma_o:.3g} m², "
+        f"LSTM lr = {cfg.lstm_lr:.3g}"
+    )
 
 
 def _pow10(x: float) -> float:

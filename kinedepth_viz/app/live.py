@@ -73,8 +73,15 @@ class LiveSession(ReplaySession):
         self.frames_pushed = 0
 
     @staticmethod
-    def create(meta: Any, first: Frame, *, robot: str = PANDA, keypoints: str | Path | None = None,
-               config: EstimatorConfig | None = None, mesh_kind: str = "visual") -> LiveSession:
+    def create(
+        meta: Any,
+        first: Frame,
+        *,
+        robot: str = PANDA,
+        keypoints: str | Path | None = None,
+        config: EstimatorConfig | None = None,
+        mesh_kind: str = "visual",
+    ) -> LiveSession:
         """Load the robot and keypoint spec; ``first`` fixes the colour range of the relative depth view.
 
         Args:
@@ -136,8 +143,17 @@ class LiveSession(ReplaySession):
 class LiveApp:
     """A viser server showing a live source: the replay app's scene and controls, no seek."""
 
-    def __init__(self, session: LiveSession, source: Any, *, host: str = "127.0.0.1", port: int = 8080,
-                 display: DisplayConfig | None = None, image_width: int = 320, robot_meshes: str = "visual") -> None:
+    def __init__(
+        self,
+        session: LiveSession,
+        source: Any,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        display: DisplayConfig | None = None,
+        image_width: int = 320,
+        robot_meshes: str = "visual",
+    ) -> None:
         import viser
 
         from .gui import Controls
@@ -232,9 +248,17 @@ class LiveApp:
             self.server.stop()
 
 
-def serve_live(source: Any, *, method: str = "kf", host: str = "127.0.0.1", port: int = 8080,
-               robot: str = PANDA, keypoints: str | Path | None = None, max_frames: int | None = None,
-               on_start: Any = None) -> LiveApp:
+def serve_live(
+    source: Any,
+    *,
+    method: str = "kf",
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    robot: str = PANDA,
+    keypoints: str | Path | None = None,
+    max_frames: int | None = None,
+    on_start: Any = None,
+) -> LiveApp:
     """Serve the app on a live source until Ctrl-C, the end of the source, or ``max_frames``.
 
     Args:
@@ -259,8 +283,9 @@ def serve_live(source: Any, *, method: str = "kf", host: str = "127.0.0.1", port
         first = source.read()
         if first is None:
             raise SessionError("live source gave no frame")
-        session = LiveSession.create(source.meta, first, robot=robot, keypoints=keypoints,
-                                     config=EstimatorConfig(method=method))
+        session = LiveSession.create(
+            source.meta, first, robot=robot, keypoints=keypoints, config=EstimatorConfig(method=method)
+        )
         app = LiveApp(session, _Prepend(first, source), host=host, port=port)
     except BaseException:
         if hasattr(source, "close"):

@@ -46,8 +46,9 @@ class RayGrid:
             self._dirs[stride] = rays.reshape(grid.shape[0], grid.shape[1], 3).astype(np.float32)
         return self._dirs[stride]
 
-    def points_flat(self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf,
-                    valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def points_flat(
+        self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf, valid: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Back-project a depth map already sampled at every ``stride``-th pixel.
 
         Args:
@@ -73,8 +74,9 @@ class RayGrid:
         p += self._t
         return p, idx
 
-    def points(self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf,
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def points(
+        self, depth_m: np.ndarray, stride: int, *, max_depth_m: float = math.inf
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``points_flat`` with (rows, cols) indices into ``depth_m`` instead of flat ones."""
         p, idx = self.points_flat(depth_m, stride, max_depth_m=max_depth_m)
         rows, cols = np.divmod(idx, np.asarray(depth_m).shape[1])
@@ -99,7 +101,9 @@ def rel_above_floor(rel: np.ndarray) -> np.ndarray:
         return r > lo + REL_FLOOR_FRACTION * max(hi - lo, 1e-12)
 
 
-def region_samples(grid: RayGrid, depth_gt_m: np.ndarray, stride: int, region: TaskRegion) -> tuple[np.ndarray, np.ndarray]:
+def region_samples(
+    grid: RayGrid, depth_gt_m: np.ndarray, stride: int, region: TaskRegion
+) -> tuple[np.ndarray, np.ndarray]:
     """Full-resolution (rows, cols) of every ``stride``-th pixel whose GT point lies in the task-space region."""
     p, rows, cols = grid.points(np.asarray(depth_gt_m)[::stride, ::stride], stride)
     keep = region.contains(p)

@@ -21,15 +21,20 @@ from ..observe.sources import SupportPlane
 
 log = logging.getLogger(__name__)
 
-NO_PLANE_MESSAGE = ("keypoints+plane needs a support plane: the recording has no simulator scenario; "
-                    "declare it with serve --support-plane TOP_Z X0 X1 Y0 Y1")
+NO_PLANE_MESSAGE = (
+    "keypoints+plane needs a support plane: the recording has no simulator scenario; "
+    "declare it with serve --support-plane TOP_Z X0 X1 Y0 Y1"
+)
 
 
 def check_observations(config: Any, choices: tuple[str, ...]) -> Any:
     """``config`` if its observation source is one of ``choices``; else ValueError (one line)."""
     if config.observations not in choices:
-        raise ValueError(NO_PLANE_MESSAGE if config.observations == "keypoints+plane"
-                         else f"observations {config.observations!r} not available; valid: {', '.join(choices)}")
+        raise ValueError(
+            NO_PLANE_MESSAGE
+            if config.observations == "keypoints+plane"
+            else f"observations {config.observations!r} not available; valid: {', '.join(choices)}"
+        )
     return config
 
 
@@ -55,8 +60,9 @@ class PlaneObservations:
             obs = self._cache.get(i)
             if obs is None:
                 frame = load()
-                obs = self._sampler.observe(frame.q, frame.camera, frame.depth_rel,
-                                            rng=np.random.default_rng([self._seed, i]))
+                obs = self._sampler.observe(
+                    frame.q, frame.camera, frame.depth_rel, rng=np.random.default_rng([self._seed, i])
+                )
                 self._cache[i] = obs
             return obs
 

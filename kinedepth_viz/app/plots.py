@@ -45,7 +45,9 @@ class Plots:
                             up.Series(label="-2σ", stroke="#999999", width=1),
                         ),
                         bands=(up.Band(series=(2, 3), fill="rgba(120,120,120,0.2)"),),
-                        scales=_X, title=f"β[{k}]", aspect=2.0,
+                        scales=_X,
+                        title=f"β[{k}]",
+                        aspect=2.0,
                     )
                 )
             self.error = gui.add_uplot(
@@ -55,12 +57,17 @@ class Plots:
                     up.Series(label="keypoint [m]", stroke="#d62728", width=2),
                     up.Series(label="scene [m]", stroke="#1f77b4", width=2),
                 ),
-                scales=_X, title="depth error vs GT", aspect=2.0, visible=has_gt,
+                scales=_X,
+                title="depth error vs GT",
+                aspect=2.0,
+                visible=has_gt,
             )
             self.nis = gui.add_uplot(
                 data=(x0, y0),
                 series=(up.Series(label="t [s]"), up.Series(label="NIS", stroke="#9467bd", width=1)),
-                scales=_X, title="NIS", aspect=2.0,
+                scales=_X,
+                title="NIS",
+                aspect=2.0,
             )
 
     def show(self, res: TuningResult) -> None:

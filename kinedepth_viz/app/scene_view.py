@@ -45,41 +45,61 @@ class SceneView:
         T = cam.T_base_cam
         wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
         collision = robot_meshes == "collision"
-        self.urdf = ViserUrdf(server, session.robot.urdf, root_node_name="/robot", load_meshes=not collision,
-                              load_collision_meshes=collision, collision_mesh_color_override=(0.85, 0.85, 0.88))
+        self.urdf = ViserUrdf(
+            server,
+            session.robot.urdf,
+            root_node_name="/robot",
+            load_meshes=not collision,
+            load_collision_meshes=collision,
+            collision_mesh_color_override=(0.85, 0.85, 0.88),
+        )
         self.grid = scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, 0.0))
         fov = 2.0 * math.atan(cam.height / (2.0 * cam.K[1, 1]))
         self.frustum = scene.add_camera_frustum(
-            "/camera", fov=fov, aspect=cam.width / cam.height, scale=0.15, thickness=0.004,
-            color=(60, 60, 200), wxyz=wxyz, position=T[:3, 3],
+            "/camera",
+            fov=fov,
+            aspect=cam.width / cam.height,
+            scale=0.15,
+            thickness=0.004,
+            color=(60, 60, 200),
+            wxyz=wxyz,
+            position=T[:3, 3],
         )
         self.cloud = scene.add_point_cloud(
-            "/cloud/metric", _EMPTY, _EMPTY_RGB, point_size=0.006, precision="float32", point_shape="square",
+            "/cloud/metric", _EMPTY, _EMPTY_RGB, point_size=0.006, precision="float32", point_shape="square"
         )
         self.gt_cloud = scene.add_point_cloud(
-            "/cloud/gt", _EMPTY, _EMPTY_RGB, point_size=0.006, precision="float32", visible=False,
+            "/cloud/gt", _EMPTY, _EMPTY_RGB, point_size=0.006, precision="float32", visible=False
         )
         self.baseline_cloud = scene.add_point_cloud(
-            "/cloud/baseline", _EMPTY, BASELINE_RGB, point_size=0.006, precision="float32", visible=False,
+            "/cloud/baseline", _EMPTY, BASELINE_RGB, point_size=0.006, precision="float32", visible=False
         )
         # The support-plane samples the estimator observes (keypoints+plane only).
         self.plane_samples = scene.add_point_cloud(
-            "/keypoints/plane", _EMPTY, PLANE_RGB, point_size=0.012, precision="float32", point_shape="circle",
+            "/keypoints/plane",
+            _EMPTY,
+            PLANE_RGB,
+            point_size=0.012,
+            precision="float32",
+            point_shape="circle",
             visible=False,
         )
         m = len(session.spec)
         zeros = np.zeros((m, 3), dtype=np.float32)
         self.kp_kinematic = scene.add_point_cloud(
-            "/keypoints/kinematic", zeros, KP_KINEMATIC_RGB, point_size=0.025, precision="float32",
-            point_shape="circle",
+            "/keypoints/kinematic", zeros, KP_KINEMATIC_RGB, point_size=0.025, precision="float32", point_shape="circle"
         )
         self.kp_estimated = scene.add_point_cloud(
-            "/keypoints/estimated", zeros, KP_ESTIMATED_RGB, point_size=0.025, precision="float32",
+            "/keypoints/estimated",
+            zeros,
+            KP_ESTIMATED_RGB,
+            point_size=0.025,
+            precision="float32",
             point_shape="diamond",
         )
         # One batched node for all M error segments (viser's performance tips).
         self.kp_error = scene.add_line_segments(
-            "/keypoints/error", np.zeros((m, 2, 3), dtype=np.float32), (230, 40, 40), thickness=0.004,
+            "/keypoints/error", np.zeros((m, 2, 3), dtype=np.float32), (230, 40, 40), thickness=0.004
         )
         # Start the browser camera beside the real one (rotated 35° about +Z, a bit further and higher),
         # looking at the robot, so the frustum and the cloud are both in view.
@@ -109,8 +129,14 @@ class SceneView:
         except AttributeError:
             return None
 
-    def update(self, res: FrameResult, display: DisplayConfig, *, frustum_image: np.ndarray | None = None,
-               robot_poses: list[tuple[np.ndarray, np.ndarray]] | None = None) -> None:
+    def update(
+        self,
+        res: FrameResult,
+        display: DisplayConfig,
+        *,
+        frustum_image: np.ndarray | None = None,
+        robot_poses: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> None:
         """Show frame ``res``. Arrays are prepared first; the atomic block only assigns.
 
         Args:

@@ -65,8 +65,9 @@ class App:
 
             torch.set_num_threads(int(torch_threads))
         self.session = session
-        self.state = AppState(len(session), config or session.config,
-                              (display or DisplayConfig()).clamped(has_gt=session.has_gt))
+        self.state = AppState(
+            len(session), config or session.config, (display or DisplayConfig()).clamped(has_gt=session.has_gt)
+        )
         session.set_config(self.state.config)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         try:
@@ -171,8 +172,9 @@ class App:
             return
         self.controls.progress.value = 0.0
         self.controls.progress.visible = True
-        self.controls.rerun_info.content = (f"re-running `{snap.config.method}` on `{snap.config.observations}` "
-                                            f"over {len(self.session)} frames...")
+        self.controls.rerun_info.content = (
+            f"re-running `{snap.config.method}` on `{snap.config.observations}` over {len(self.session)} frames..."
+        )
         self._rerun_started = time.perf_counter()
         self.tuner.submit(snap.config)
 
@@ -222,8 +224,9 @@ class App:
         with_images = key[0] % max(1, self.image_every) == 0 or not self.state.playing
         return self._compute.submit(self._work, i, display, with_images)
 
-    def _show_frame(self, i: int, display: DisplayConfig, *, key: tuple | None = None,
-                    next_key: tuple | None = None) -> None:
+    def _show_frame(
+        self, i: int, display: DisplayConfig, *, key: tuple | None = None, next_key: tuple | None = None
+    ) -> None:
         t0 = time.perf_counter()
         key = key or (i, display, self._config_version)
         ahead, self._ahead = self._ahead, None
@@ -256,13 +259,16 @@ class App:
         self._fps = 1.0 / max(self._dt_avg, 1e-6)
         self.frames_shown += 1
         self.last_result = res
-        self.controls.numbers.content = _numbers_markdown(res, res.compute_s, now - t_draw, self._fps,
-                                                          len(self.session))
+        self.controls.numbers.content = _numbers_markdown(
+            res, res.compute_s, now - t_draw, self._fps, len(self.session)
+        )
 
 
 def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: float, n: int) -> str:
-    lines = [f"**frame** {res.index + 1}/{n}, t = {res.t:.2f} s  ",
-             f"**compute** {1e3 * compute_s:.1f} ms, **draw** {1e3 * draw_s:.1f} ms, {fps:.0f} fps  "]
+    lines = [
+        f"**frame** {res.index + 1}/{n}, t = {res.t:.2f} s  ",
+        f"**compute** {1e3 * compute_s:.1f} ms, **draw** {1e3 * draw_s:.1f} ms, {fps:.0f} fps  ",
+    ]
     if res.estimate is not None:
         b = ", ".join(f"{x:.4g}" for x in res.estimate.mean)
         nis = "-" if res.estimate.nis is None else f"{res.estimate.nis:.2f}"
@@ -296,14 +302,17 @@ def serve(
     from .session import SessionError
 
     check_method(method, METHODS, error=SessionError)
-    session = ReplaySession.open(data, config=EstimatorConfig(method=method), source=source,
-                                 support_plane=support_plane)
+    session = ReplaySession.open(
+        data, config=EstimatorConfig(method=method), source=source, support_plane=support_plane
+    )
     app = App(session, host=host, port=port, config=EstimatorConfig(method=method))
     print(f"KineDepth-Viz: http://{host}:{app.port} ({len(session)} frames, {session.fps:g} fps)", flush=True)
     if session.plane_obs is not None:
         pl = session.plane_obs.plane
-        print(f"support plane z = {pl.top_z:g} m over x, y = {pl.region_xy_m}: Observations keypoints+plane offered",
-              flush=True)
+        print(
+            f"support plane z = {pl.top_z:g} m over x, y = {pl.region_xy_m}: Observations keypoints+plane offered",
+            flush=True,
+        )
     try:
         app.run()
     except KeyboardInterrupt:

@@ -26,11 +26,7 @@ from . import views
 from .config import DisplayConfig, EstimatorConfig, build_estimator
 from .frame_data import FrameCache, FrameResult
 from .pixels import RayGrid, keypoint_error, region_samples, rel_above_floor
-from .plane_obs import (
-    NO_PLANE_MESSAGE,
-    PlaneObservations,
-    check_observations,
-)
+from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
 
 log = logging.getLogger(__name__)
@@ -53,8 +49,17 @@ class ReplaySession:
     observation cache may be filled concurrently by the re-run thread.
     """
 
-    def __init__(self, recording: Any, robot: Any, spec: Any, projector: Any, config: EstimatorConfig,
-                 plane: Any | None = None, *, reader: Any | None = None) -> None:
+    def __init__(
+        self,
+        recording: Any,
+        robot: Any,
+        spec: Any,
+        projector: Any,
+        config: EstimatorConfig,
+        plane: Any | None = None,
+        *,
+        reader: Any | None = None,
+    ) -> None:
         self.recording = recording
         self.meta = recording.meta
         self.robot = robot
@@ -80,8 +85,14 @@ class ReplaySession:
 
     # ----------------------------------------------------------------- construction
     @staticmethod
-    def open(path: str | Path, *, config: EstimatorConfig | None = None, mesh_kind: str = "visual",
-             source: Any | None = None, support_plane: Any | None = None) -> ReplaySession:
+    def open(
+        path: str | Path,
+        *,
+        config: EstimatorConfig | None = None,
+        mesh_kind: str = "visual",
+        source: Any | None = None,
+        support_plane: Any | None = None,
+    ) -> ReplaySession:
         """Open and validate a recording and everything needed to replay it.
 
         Args:
@@ -114,14 +125,14 @@ class ReplaySession:
         if not meta.has_rel:
             raise SessionError(f"{path}: recording has no relative depth (depth_rel); the app needs it")
         try:
-            robot, spec = robot_with_keypoints(meta.robot, meta.keypoints_toml, mesh_kind=mesh_kind,
-                                               source="meta.json keypoints_toml")
+            robot, spec = robot_with_keypoints(
+                meta.robot, meta.keypoints_toml, mesh_kind=mesh_kind, source="meta.json keypoints_toml"
+            )
             projector = KeypointProjector(robot, spec)
         except Exception as e:
             raise SessionError(f"{path}: robot/keypoints: {one_line(e)}") from None
         try:
-            return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(),
-                                 support_plane)
+            return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(), support_plane)
         except Exception as e:
             raise SessionError(f"{path}: {one_line(e)}") from None
 
@@ -171,8 +182,13 @@ class ReplaySession:
             rel_sub, gt_sub = rel[r, c], np.asarray(frame.depth_gt_m, dtype=np.float32)[r, c]
         else:
             rel_sub = rel[::SCENE_STRIDE, ::SCENE_STRIDE]
-        c = FrameCache(obs=obs, gt_at_kp_m=gt_kp, rel_sub=rel_sub.ravel(), gt_sub_m=gt_sub,
-                       kp_base=self.projector.keypoints_base(frame.q))
+        c = FrameCache(
+            obs=obs,
+            gt_at_kp_m=gt_kp,
+            rel_sub=rel_sub.ravel(),
+            gt_sub_m=gt_sub,
+            kp_base=self.projector.keypoints_base(frame.q),
+        )
         with self._cache_lock:
             self._cache[i] = c
         return c
@@ -270,8 +286,9 @@ class ReplaySession:
         if display.color_mode == "sigma":
             colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M)
         elif display.color_mode == "error" and gt is not None:
-            colors = views.map_colors(np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)),
-                                      *ERROR_RANGE_M)
+            colors = views.map_colors(
+                np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)), *ERROR_RANGE_M
+            )
         else:
             colors = np.take(rgb_flat, idx, axis=0)
 
@@ -306,16 +323,33 @@ class ReplaySession:
         plane_obs = None if self.config.observations == "keypoints" else self.plane_obs.get(i)
 
         return FrameResult(
-            index=i, t=float(frame.t), q=frame.q, rgb=frame.rgb, obs=obs, estimate=est, stride=stride,
-            depth_rel=rel, depth_m=depth_m, sigma_m=sigma_m, depth_gt_m=gt,
-            cloud_points=pts, cloud_colors=np.ascontiguousarray(colors, dtype=np.uint8),
-            gt_points=gt_pts, gt_colors=gt_cols, baseline_points=base_pts,
-            kp_kinematic=kp_kin, kp_estimated=kp_est, kp_error_m=kp_err, scene_error_m=scene_err,
-            compute_s=time.perf_counter() - t0, plane_points=PlaneObservations.points(plane_obs, self.camera),
+            index=i,
+            t=float(frame.t),
+            q=frame.q,
+            rgb=frame.rgb,
+            obs=obs,
+            estimate=est,
+            stride=stride,
+            depth_rel=rel,
+            depth_m=depth_m,
+            sigma_m=sigma_m,
+            depth_gt_m=gt,
+            cloud_points=pts,
+            cloud_colors=np.ascontiguousarray(colors, dtype=np.uint8),
+            gt_points=gt_pts,
+            gt_colors=gt_cols,
+            baseline_points=base_pts,
+            kp_kinematic=kp_kin,
+            kp_estimated=kp_est,
+            kp_error_m=kp_err,
+            scene_error_m=scene_err,
+            compute_s=time.perf_counter() - t0,
+            plane_points=PlaneObservations.points(plane_obs, self.camera),
         )
 
-    def _baseline_cloud(self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float,
-                        valid: np.ndarray | None) -> np.ndarray | None:
+    def _baseline_cloud(
+        self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float, valid: np.ndarray | None
+    ) -> np.ndarray | None:
         """The naive per-frame affine alignment's cloud (estimator "affine"), for comparison."""
         try:
             self._baseline.reset()
@@ -347,5 +381,3 @@ def _metric(rel: np.ndarray, estimate: BetaEstimate | None) -> tuple[np.ndarray,
         return nan, nan.copy()
     depth_m, sigma_m = metric_depth(rel, estimate)
     return np.asarray(depth_m, dtype=np.float32), np.asarray(sigma_m, dtype=np.float32)
-
-

@@ -125,8 +125,13 @@ class AppState:
         """Copy the state and consume a pending reset request."""
         with self._lock:
             snap = Snapshot(
-                playing=self._playing, frame=self._frame, speed=self._speed, loop=self._loop,
-                config=self._config, display=self._display, reset_requested=self._reset,
+                playing=self._playing,
+                frame=self._frame,
+                speed=self._speed,
+                loop=self._loop,
+                config=self._config,
+                display=self._display,
+                reset_requested=self._reset,
                 config_version=self._config_version,
             )
             self._reset = False
@@ -172,4 +177,3 @@ def apply_settings(session: Any, state: AppState, snap: Any) -> str | None:
         state.restore_config(session.config)
         return one_line(e)
     return None
-

@@ -170,7 +170,13 @@ class Tuner:
                 self._on_progress((i + 1) / n)
         names = tuple(getattr(reg, "param_names", ())) or tuple(f"β[{k}]" for k in range(p))
         return TuningResult(
-            config=config, t=np.asarray(times, dtype=np.float64)[:n], beta=beta, beta_std=beta_std,
-            param_names=names, kp_error_m=kp_err, scene_error_m=scene_err, nis=nis,
+            config=config,
+            t=np.asarray(times, dtype=np.float64)[:n],
+            beta=beta,
+            beta_std=beta_std,
+            param_names=names,
+            kp_error_m=kp_err,
+            scene_error_m=scene_err,
+            nis=nis,
             seconds=time.perf_counter() - t0,
         )

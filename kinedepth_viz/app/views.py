@@ -35,12 +35,7 @@ def map_colors(values: np.ndarray, lo: float, hi: float, colormap: int = cv2.COL
 
 
 def colormap_image(
-    values: np.ndarray,
-    lo: float,
-    hi: float,
-    *,
-    colormap: int = cv2.COLORMAP_TURBO,
-    width: int | None = None,
+    values: np.ndarray, lo: float, hi: float, *, colormap: int = cv2.COLORMAP_TURBO, width: int | None = None
 ) -> np.ndarray:
     """(H, W) values -> (H', W', 3) uint8 RGB, non-finite pixels black, resized to ``width``."""
     values = np.asarray(values, dtype=np.float32)
@@ -53,11 +48,7 @@ def colormap_image(
 
 
 def rgb_with_keypoints(
-    rgb: np.ndarray,
-    uv_px: np.ndarray | None,
-    visible: np.ndarray | None,
-    *,
-    width: int | None = None,
+    rgb: np.ndarray, uv_px: np.ndarray | None, visible: np.ndarray | None, *, width: int | None = None
 ) -> np.ndarray:
     """The camera image with each keypoint drawn: green = used, grey = not visible.
 
@@ -84,8 +75,9 @@ def rgb_with_keypoints(
         c = (int(round((uv[0] + 0.5) * s - 0.5)), int(round((uv[1] + 0.5) * s - 0.5)))
         color = (40, 220, 60) if ok else (150, 150, 150)
         cv2.circle(img, c, radius, color, thickness=-1 if ok else 1, lineType=cv2.LINE_AA)
-        cv2.putText(img, str(i), (c[0] + radius + 1, c[1] - radius), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.35, color, 1, cv2.LINE_AA)
+        cv2.putText(
+            img, str(i), (c[0] + radius + 1, c[1] - radius), cv2.FONT_HERSHEY_SIMPLEX, 0.35, color, 1, cv2.LINE_AA
+        )
     return img
 
 
@@ -98,4 +90,3 @@ def frustum_thumbnail(rgb: np.ndarray) -> np.ndarray:
     h, w = rgb.shape[:2]
     width = FRUSTUM_IMAGE_WIDTH
     return cv2.resize(rgb, (width, max(1, round(width * h / w))), interpolation=cv2.INTER_AREA)
-

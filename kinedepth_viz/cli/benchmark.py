@@ -40,9 +40,18 @@ def run(args: argparse.Namespace) -> int:
 
     check_counts(args, "trajectories", "frames", "width", "height", "workers")
     profile, overrides = mde_choice(args)
-    res = run_benchmark(args.method, trajectories=args.trajectories, seed=args.seed, frames=args.frames,
-                        width=args.width, height=args.height, workers=args.workers, progress=not args.no_progress,
-                        mde_profile=profile, mde_overrides=overrides)
+    res = run_benchmark(
+        args.method,
+        trajectories=args.trajectories,
+        seed=args.seed,
+        frames=args.frames,
+        width=args.width,
+        height=args.height,
+        workers=args.workers,
+        progress=not args.no_progress,
+        mde_profile=profile,
+        mde_overrides=overrides,
+    )
     paths = write_report(res, args.out, markdown=args.markdown, command=command_line(args))
     for name, m in res.methods.items():
         print(f"{name:>22}: scene error {100 * (m.scene_error_m or float('nan')):.1f} cm", file=sys.stderr)

@@ -117,8 +117,15 @@ PICK_METHODS = MethodNames(_pick_methods, _pick_variants)
 """``pickplace.config.pick_method_names()`` with a ``+suffix``: pick-place, results --pick-method."""
 
 
-def add_method(p: argparse.ArgumentParser, names: MethodNames, *, help: str, many: bool = False,
-               default: Any = None, flag: str = "--method") -> None:
+def add_method(
+    p: argparse.ArgumentParser,
+    names: MethodNames,
+    *,
+    help: str,
+    many: bool = False,
+    default: Any = None,
+    flag: str = "--method",
+) -> None:
     """``--method NAME`` (``many``: ``NAME [NAME ...]``), each value checked against ``names``."""
     p.add_argument(flag, type=names, nargs="+" if many else None, default=default, help=help)
 
@@ -127,8 +134,13 @@ def add_method(p: argparse.ArgumentParser, names: MethodNames, *, help: str, man
 class _SupportPlaneAction(argparse.Action):
     """Turns the five numbers into an ``observe.sources.SupportPlane`` (its own check) while parsing."""
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-                 option_string: str | None = None) -> None:
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
         from ..observe.sources import SupportPlane
 
         z, x0, x1, y0, y1 = values
@@ -144,17 +156,28 @@ def add_support_plane(p: argparse.ArgumentParser, *, use: str) -> None:
     Args:
         use: what the subcommand does with it, inserted in the help after the rectangle.
     """
-    p.add_argument("--support-plane", type=float, nargs=5, default=None, action=_SupportPlaneAction,
-                   metavar=("TOP_Z", "X0", "X1", "Y0", "Y1"),
-                   help="the plane z = TOP_Z (base frame, m) the robot stands on, visible over the rectangle "
-                        f"X0..X1 x Y0..Y1{use} (default: the table of a simulator recording)")
+    p.add_argument(
+        "--support-plane",
+        type=float,
+        nargs=5,
+        default=None,
+        action=_SupportPlaneAction,
+        metavar=("TOP_Z", "X0", "X1", "Y0", "Y1"),
+        help="the plane z = TOP_Z (base frame, m) the robot stands on, visible over the rectangle "
+        f"X0..X1 x Y0..Y1{use} (default: the table of a simulator recording)",
+    )
 
 
 class _RegionAction(argparse.Action):
     """Turns the six numbers into an ``eval.metrics.TaskRegion`` (its own check) while parsing."""
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-                 option_string: str | None = None) -> None:
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
         from ..eval.metrics import TaskRegion
 
         try:
@@ -165,17 +188,29 @@ class _RegionAction(argparse.Action):
 
 def add_region(p: argparse.ArgumentParser) -> None:
     """``--region XMIN YMIN ZMIN XMAX YMAX ZMAX`` -> ``args.region``: a ``TaskRegion`` or None (the default one)."""
-    p.add_argument("--region", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
-                   default=None, action=_RegionAction,
-                   help="task-space box in the base frame, metres (default: the default table)")
+    p.add_argument(
+        "--region",
+        type=float,
+        nargs=6,
+        metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+        default=None,
+        action=_RegionAction,
+        help="task-space box in the base frame, metres (default: the default table)",
+    )
 
 
 # ----------------------------------------------------------------------------- --mde-onnx
 def add_mde_onnx(p: argparse.ArgumentParser, *, required: bool = False, help: str | None = None) -> None:
     """``--mde-onnx MODEL``: an ONNX relative-depth model (default help: for a recording's frames)."""
-    p.add_argument("--mde-onnx", metavar="MODEL", default=None, required=required,
-                   help=help or "ONNX relative-depth model (Depth Anything V2 export); replaces the recording's "
-                                "depth_rel, cached in <recording>.mde-cache/ beside it (the recording is never written)")
+    p.add_argument(
+        "--mde-onnx",
+        metavar="MODEL",
+        default=None,
+        required=required,
+        help=help
+        or "ONNX relative-depth model (Depth Anything V2 export); replaces the recording's "
+        "depth_rel, cached in <recording>.mde-cache/ beside it (the recording is never written)",
+    )
 
 
 def mde_source(data: str, mde_onnx: str | None) -> Any:  # -> io.live.RelativeDepthSource | None
@@ -218,10 +253,21 @@ def _mde_assignment(value: str) -> tuple[str, float]:
 
 def add_mde_profile(p: argparse.ArgumentParser, *, what: str) -> None:
     """``--profile NAME`` (a depth-model profile) and ``--mde-set KEY=NUMBER ...`` (``mde_choice`` checks them)."""
-    p.add_argument("--profile", type=_profile_name, default=None, metavar="NAME",
-                   help=f"depth-model profile of {what}: calibrated or harsh (docs/simulator.md)")
-    p.add_argument("--mde-set", type=_mde_assignment, nargs="+", default=None, metavar="KEY=NUMBER",
-                   help=f"depth-model numbers of {what} replacing the profile's, e.g. bias_field_amp=0.03")
+    p.add_argument(
+        "--profile",
+        type=_profile_name,
+        default=None,
+        metavar="NAME",
+        help=f"depth-model profile of {what}: calibrated or harsh (docs/simulator.md)",
+    )
+    p.add_argument(
+        "--mde-set",
+        type=_mde_assignment,
+        nargs="+",
+        default=None,
+        metavar="KEY=NUMBER",
+        help=f"depth-model numbers of {what} replacing the profile's, e.g. bias_field_amp=0.03",
+    )
 
 
 def mde_choice(args: argparse.Namespace) -> tuple[str | None, dict[str, float] | None]:
@@ -251,7 +297,9 @@ def port_number(text: str) -> int:
 
 def add_server(p: argparse.ArgumentParser) -> None:
     """``--host`` and ``--port`` of the app's web server."""
-    p.add_argument("--host", type=str, default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    p.add_argument(
+        "--host", type=str, default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)"
+    )
     p.add_argument("--port", type=port_number, default=8080, help="port (the next free one if busy)")
 
 

@@ -35,10 +35,17 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``eval``."""
     from ..eval.recording_eval import DEFAULT_METHODS, evaluate_recording, write_json
 
-    res = evaluate_recording(args.data, args.method or DEFAULT_METHODS, oracles=not args.no_oracles,
-                             region=args.region, max_frames=args.frames, skip_frames=args.skip_frames,
-                             progress=not args.no_progress, source=mde_source(args.data, args.mde_onnx),
-                             support_plane=args.support_plane)
+    res = evaluate_recording(
+        args.data,
+        args.method or DEFAULT_METHODS,
+        oracles=not args.no_oracles,
+        region=args.region,
+        max_frames=args.frames,
+        skip_frames=args.skip_frames,
+        progress=not args.no_progress,
+        source=mde_source(args.data, args.mde_onnx),
+        support_plane=args.support_plane,
+    )
     write_json(res.to_json(), args.json)
     from ..eval.report_parts import parts_line
 
@@ -48,8 +55,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"{'':>18}{parts_line(m.breakdown.scene, m.breakdown.regions)}", file=sys.stderr)
             nis = m.breakdown.nis
             if nis is not None and nis.mean_nis_per_dof is not None:
-                print(f"{'':>18}NIS/n {nis.mean_nis_per_dof:.3g} over {nis.updates} updates, "
-                      f"{100 * (nis.in_band_fraction or 0.0):.0f} % inside the central 95 % chi2_n band", file=sys.stderr)
+                print(
+                    f"{'':>18}NIS/n {nis.mean_nis_per_dof:.3g} over {nis.updates} updates, "
+                    f"{100 * (nis.in_band_fraction or 0.0):.0f} % inside the central 95 % chi2_n band",
+                    file=sys.stderr,
+                )
     return 0
 
 

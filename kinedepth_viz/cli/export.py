@@ -23,10 +23,19 @@ def run(args: argparse.Namespace) -> int:
     check_counts(args, "max_points", "frames")
     from ..app.export import export_static
 
-    out = export_static(args.data, args.out, method=args.method, max_points=args.max_points,
-                        max_frames=args.frames, client_dir=args.client_dir)
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB); play: python -m http.server -d DIR_WITH_index.html "
-          f"then open http://127.0.0.1:8000/?playbackPath={out.name}", file=sys.stderr)
+    out = export_static(
+        args.data,
+        args.out,
+        method=args.method,
+        max_points=args.max_points,
+        max_frames=args.frames,
+        client_dir=args.client_dir,
+    )
+    print(
+        f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB); play: python -m http.server -d DIR_WITH_index.html "
+        f"then open http://127.0.0.1:8000/?playbackPath={out.name}",
+        file=sys.stderr,
+    )
     return 0
 
 

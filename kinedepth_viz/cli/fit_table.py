@@ -25,8 +25,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     add_region(p)
     add_mde_onnx(p)
-    add_mde_profile(p, what="a re-simulation of the recording's stored scenario (same scene, trajectory and "
-                              "seed; nothing written) used instead of its stored relative depth")
+    add_mde_profile(
+        p,
+        what="a re-simulation of the recording's stored scenario (same scene, trajectory and "
+        "seed; nothing written) used instead of its stored relative depth",
+    )
     p.add_argument("--json", required=True, help="output JSON file")
     add_no_progress(p)
 
@@ -45,16 +48,20 @@ def run(args: argparse.Namespace) -> int:
         source = resimulated_recording(args.data, profile, overrides, max_frames=args.frames)
     else:
         source = mde_source(args.data, args.mde_onnx)
-    res = fit_table(args.data, region=args.region, stride=args.stride, max_frames=args.frames,
-                    progress=not args.no_progress, source=source)
+    res = fit_table(
+        args.data,
+        region=args.region,
+        stride=args.stride,
+        max_frames=args.frames,
+        progress=not args.no_progress,
+        source=source,
+    )
     if resimulate:
         res = dataclasses.replace(res, mde_profile=mde_label(profile, overrides))
     write_json(res.to_json(), args.json)
     for name, f in res.families.items():
-        print(f"{name:>16}: fit {f.fit_percent:.2f} % (per frame {f.fit_percent_per_frame:.2f} %)",
-              file=sys.stderr)
+        print(f"{name:>16}: fit {f.fit_percent:.2f} % (per frame {f.fit_percent_per_frame:.2f} %)", file=sys.stderr)
     return 0
 
 
-COMMAND = Subcommand("fit percentage of each regressor family on a recording (paper curve-fit table)",
-                     add_args, run)
+COMMAND = Subcommand("fit percentage of each regressor family on a recording (paper curve-fit table)", add_args, run)

@@ -34,10 +34,17 @@ def run(args: argparse.Namespace) -> int:
     from ..sim.generate import generate
 
     check_counts(args, "width", "height")
-    scenario = with_overrides(load_scenario(args.scenario), frames=args.frames, seed=args.seed,
-                              width=args.width, height=args.height)
-    out = generate(args.out, scenario, force=args.force, progress=not args.no_progress, source=command_line(args),
-                   rgb_format=args.rgb_format)
+    scenario = with_overrides(
+        load_scenario(args.scenario), frames=args.frames, seed=args.seed, width=args.width, height=args.height
+    )
+    out = generate(
+        args.out,
+        scenario,
+        force=args.force,
+        progress=not args.no_progress,
+        source=command_line(args),
+        rgb_format=args.rgb_format,
+    )
     print(f"wrote {scenario.frames} frames to {out}", file=sys.stderr)
     return 0
 

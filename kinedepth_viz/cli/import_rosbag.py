@@ -17,15 +17,26 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--extrinsics", required=True, help="TOML/JSON with T_cam_base 4x4 (optional K, width, height)")
     p.add_argument("--out", required=True, help="recording folder to write")
     p.add_argument("--robot", default="panda", help="'panda' (default) or a URDF path: gives the joint order")
-    p.add_argument("--joint-names", nargs="+", default=None, help="the recording's joint order (instead of the robot's)")
+    p.add_argument(
+        "--joint-names", nargs="+", default=None, help="the recording's joint order (instead of the robot's)"
+    )
     p.add_argument("--joint-map", nargs="+", default=[], metavar="ROBOT=BAG", help="robot joint name = name in the bag")
-    p.add_argument("--joint-default", nargs="+", default=[], metavar="JOINT=VALUE",
-                   help="constant value for a joint absent from the bag (e.g. panda_finger_joint1=0.04)")
+    p.add_argument(
+        "--joint-default",
+        nargs="+",
+        default=[],
+        metavar="JOINT=VALUE",
+        help="constant value for a joint absent from the bag (e.g. panda_finger_joint1=0.04)",
+    )
     p.add_argument("--keypoints", default=None, help="keypoint spec TOML (default: the Panda's; required with a URDF)")
     p.add_argument("--stride", type=int, default=1, help="keep every N-th image (default 1)")
     p.add_argument("--max-frames", type=int, default=None, help="write at most N frames")
-    p.add_argument("--distortion", choices=("undistort", "ignore"), default="undistort",
-                   help="CameraInfo distortion: remap to an ideal pinhole (default) or keep the raw pixels")
+    p.add_argument(
+        "--distortion",
+        choices=("undistort", "ignore"),
+        default="undistort",
+        help="CameraInfo distortion: remap to an ideal pinhole (default) or keep the raw pixels",
+    )
     p.add_argument("--rgb-format", choices=("png", "jpeg"), default="png", help="RGB encoding (default png)")
     p.add_argument("--force", action="store_true", help="replace an existing recording at --out")
     add_no_progress(p)
@@ -36,15 +47,31 @@ def run(args: argparse.Namespace) -> int:
     from ..io.rosbag import import_rosbag, parse_assignments
 
     rep = import_rosbag(
-        args.bag, args.out, image_topic=args.image_topic, joint_topic=args.joint_topic,
-        camera_info_topic=args.camera_info_topic, extrinsics=args.extrinsics, robot=args.robot,
-        joint_names=args.joint_names, joint_map=parse_assignments(args.joint_map, "--joint-map"),
-        joint_defaults=parse_assignments(args.joint_default, "--joint-default", float), keypoints=args.keypoints,
-        stride=args.stride, max_frames=args.max_frames, distortion=args.distortion, rgb_format=args.rgb_format,
-        force=args.force, progress=not args.no_progress, source=command_line(args))
+        args.bag,
+        args.out,
+        image_topic=args.image_topic,
+        joint_topic=args.joint_topic,
+        camera_info_topic=args.camera_info_topic,
+        extrinsics=args.extrinsics,
+        robot=args.robot,
+        joint_names=args.joint_names,
+        joint_map=parse_assignments(args.joint_map, "--joint-map"),
+        joint_defaults=parse_assignments(args.joint_default, "--joint-default", float),
+        keypoints=args.keypoints,
+        stride=args.stride,
+        max_frames=args.max_frames,
+        distortion=args.distortion,
+        rgb_format=args.rgb_format,
+        force=args.force,
+        progress=not args.no_progress,
+        source=command_line(args),
+    )
     for note in rep.notes:
         print(f"note: {note}", file=sys.stderr)
-    print(f"wrote {rep.num_frames} frames ({rep.fps:.3g} fps) of {rep.images_in_bag} images to {rep.path}", file=sys.stderr)
+    print(
+        f"wrote {rep.num_frames} frames ({rep.fps:.3g} fps) of {rep.images_in_bag} images to {rep.path}",
+        file=sys.stderr,
+    )
     return 0
 
 

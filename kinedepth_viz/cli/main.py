@@ -16,18 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from ..core.errors import one_line
-from . import (
-    benchmark,
-    evaluate,
-    export,
-    fit_table,
-    generate,
-    import_rosbag,
-    pick_place,
-    results,
-    serve,
-    serve_live,
-)
+from . import benchmark, evaluate, export, fit_table, generate, import_rosbag, pick_place, results, serve, serve_live
 from .common import PROG, CliError, Parser, Subcommand
 
 SUBCOMMANDS: dict[str, Subcommand] = {

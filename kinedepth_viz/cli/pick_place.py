@@ -5,25 +5,25 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import (
-    PICK_METHODS,
-    Subcommand,
-    add_method,
-    add_no_progress,
-    add_workers,
-    check_counts,
-)
+from .common import PICK_METHODS, Subcommand, add_method, add_no_progress, add_workers, check_counts
 
-METHOD_HELP = ("estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lsq affine "
-               "kf_disparity_slow kf_disparity_surface oracle); a suffix picks the final approach: "
-               "+table (grasp aligned in pixels, height from the known table), +tablecup (the same for "
-               "placing over the cup), +image, +imagecup (depth difference from the regressor)")
+METHOD_HELP = (
+    "estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lsq affine "
+    "kf_disparity_slow kf_disparity_surface oracle); a suffix picks the final approach: "
+    "+table (grasp aligned in pixels, height from the known table), +tablecup (the same for "
+    "placing over the cup), +image, +imagecup (depth difference from the regressor)"
+)
 """Help of pick-place's ``--method``."""
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
     """Declares the flags of ``pick-place``."""
-    p.add_argument("--trials", type=int, default=25, help="placements per method (default 25, configs cycle easy/intermediate/hard)")
+    p.add_argument(
+        "--trials",
+        type=int,
+        default=25,
+        help="placements per method (default 25, configs cycle easy/intermediate/hard)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the placements and the simulated MDE (default 0)")
     add_method(p, PICK_METHODS, many=True, help=METHOD_HELP)
     add_workers(p, help="worker processes (spawn, 1 torch thread each)")
@@ -39,8 +39,13 @@ def run(args: argparse.Namespace) -> int:
     from ..pickplace.run import run_pick_place
 
     check_counts(args, "trials", "workers")
-    res = run_pick_place(trials=args.trials, seed=args.seed, methods=args.method or DEFAULT_METHODS,
-                         workers=args.workers, progress=not args.no_progress)
+    res = run_pick_place(
+        trials=args.trials,
+        seed=args.seed,
+        methods=args.method or DEFAULT_METHODS,
+        workers=args.workers,
+        progress=not args.no_progress,
+    )
     with open(args.json, "w", encoding="utf-8") as f:
         json.dump(res.to_json(), f, indent=1)
     for name, m in res.methods.items():

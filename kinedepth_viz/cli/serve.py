@@ -4,15 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import (
-    APP_METHODS,
-    Subcommand,
-    add_mde_onnx,
-    add_method,
-    add_server,
-    add_support_plane,
-    mde_source,
-)
+from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, add_support_plane, mde_source
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -42,8 +34,14 @@ def run(args: argparse.Namespace) -> int:
     from ..app.server import serve
 
     plane = args.support_plane if args.support_plane is not None else _scenario_plane(args.data)
-    serve(args.data, method=args.method, host=args.host, port=args.port, source=mde_source(args.data, args.mde_onnx),
-          support_plane=plane)
+    serve(
+        args.data,
+        method=args.method,
+        host=args.host,
+        port=args.port,
+        source=mde_source(args.data, args.mde_onnx),
+        support_plane=plane,
+    )
     return 0
 
 

@@ -5,14 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import (
-    APP_METHODS,
-    Subcommand,
-    add_mde_onnx,
-    add_method,
-    add_server,
-    check_counts,
-)
+from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, check_counts
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -20,14 +13,22 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("capture", help="camera device index (0), video file, or stream URL (rtsp://..., http://...)")
     p.add_argument("--calib", required=True, help="camera TOML/JSON: K, width, height and T_cam_base (or T_base_cam)")
     add_mde_onnx(p, required=True, help="ONNX relative-depth model (Depth Anything V2 export), run on every frame")
-    p.add_argument("--joints-from", required=True, metavar="FILE",
-                   help="CSV (header t,<joints...>) or NPZ (t, q) of joint angles over the video's time, "
-                        "interpolated per frame (a driver stand-in; for a real robot use kinedepth_viz.io.live in Python)")
+    p.add_argument(
+        "--joints-from",
+        required=True,
+        metavar="FILE",
+        help="CSV (header t,<joints...>) or NPZ (t, q) of joint angles over the video's time, "
+        "interpolated per frame (a driver stand-in; for a real robot use kinedepth_viz.io.live in Python)",
+    )
     p.add_argument("--robot", default="panda", help="'panda' (default) or a URDF path")
     p.add_argument("--keypoints", default=None, help="keypoint spec TOML (default: the Panda's; required with a URDF)")
     add_method(p, APP_METHODS, default="kf", help="estimator (as for serve)")
-    p.add_argument("--fps", type=float, default=None, help="read at most this many frames per second (default: as they come)")
-    p.add_argument("--resize", action="store_true", help="scale frames of another size (same aspect) to the calibration's")
+    p.add_argument(
+        "--fps", type=float, default=None, help="read at most this many frames per second (default: as they come)"
+    )
+    p.add_argument(
+        "--resize", action="store_true", help="scale frames of another size (same aspect) to the calibration's"
+    )
     p.add_argument("--max-frames", type=int, default=None, help="stop after N frames (default: end of the source)")
     add_server(p)
 
@@ -40,18 +41,36 @@ def run(args: argparse.Namespace) -> int:
     from ..io.live import JointTrajectory, LiveSource
     from ..io.mde.onnx import OnnxDepthModel
 
-    source = LiveSource(args.capture, load_calibration(args.calib), JointTrajectory.load(args.joints_from),
-                        model=OnnxDepthModel(args.mde_onnx), fps=args.fps, resize=args.resize)
+    source = LiveSource(
+        args.capture,
+        load_calibration(args.calib),
+        JointTrajectory.load(args.joints_from),
+        model=OnnxDepthModel(args.mde_onnx),
+        fps=args.fps,
+        resize=args.resize,
+    )
 
     def started(app) -> None:
         print(f"KineDepth-Viz (live {source.kind}): http://{args.host}:{app.port}", flush=True)
 
-    app = serve_live(source, method=args.method, host=args.host, port=args.port, robot=args.robot,
-                     keypoints=args.keypoints, max_frames=args.max_frames, on_start=started)
-    print(f"showed {app.frames_shown} frames ({app.frames_failed} failed, {source.frames_skipped} skipped: "
-          "joints not finite)", file=sys.stderr)
+    app = serve_live(
+        source,
+        method=args.method,
+        host=args.host,
+        port=args.port,
+        robot=args.robot,
+        keypoints=args.keypoints,
+        max_frames=args.max_frames,
+        on_start=started,
+    )
+    print(
+        f"showed {app.frames_shown} frames ({app.frames_failed} failed, {source.frames_skipped} skipped: "
+        "joints not finite)",
+        file=sys.stderr,
+    )
     return 0
 
 
-COMMAND = Subcommand("the browser app on a camera, video or stream (joints from a file, depth from ONNX)",
-                     add_args, run)
+COMMAND = Subcommand(
+    "the browser app on a camera, video or stream (joints from a file, depth from ONNX)", add_args, run
+)

@@ -171,11 +171,7 @@ class PinholeCamera:
         return np.stack([u, v], axis=-1).astype(np.float64)
 
     def depth_to_points(
-        self,
-        depth_m: np.ndarray,
-        *,
-        mask: np.ndarray | None = None,
-        stride: int = 1,
+        self, depth_m: np.ndarray, *, mask: np.ndarray | None = None, stride: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         """A depth map -> a point cloud in the base frame.
 

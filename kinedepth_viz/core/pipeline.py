@@ -93,7 +93,9 @@ def metric_depth(
         raise ValueError(f"depth_rel must be (H, W), got shape {arr.shape}")
     reg = get_regressor(estimate.family if regressor is None else regressor)
     if estimate.mean.shape != (reg.num_params,):
-        raise ValueError(f"estimate has {estimate.mean.shape[0]} parameters, regressor {reg.name!r} needs {reg.num_params}")
+        raise ValueError(
+            f"estimate has {estimate.mean.shape[0]} parameters, regressor {reg.name!r} needs {reg.num_params}"
+        )
     r = transform_rel(arr, transform, stats=stats)
     with np.errstate(invalid="ignore", over="ignore"):
         depth_m = reg.apply(r, estimate.mean).astype(np.float32)
@@ -127,7 +129,9 @@ class DepthPipeline:
         self.estimator = estimator
         self.regressor = get_regressor(estimator.family if regressor is None else regressor)
         if self.regressor.name != estimator.family:
-            raise ValueError(f"regressor {self.regressor.name!r} does not match the estimator's family {estimator.family!r}")
+            raise ValueError(
+                f"regressor {self.regressor.name!r} does not match the estimator's family {estimator.family!r}"
+            )
         transform_rel(np.ones(1), transform, stats=RelStats(0.0, 1.0))  # validates the name
         self.transform = transform
 
@@ -146,5 +150,7 @@ class DepthPipeline:
         if self.transform != "identity":
             obs = dataclasses.replace(obs, rel=transform_rel(obs.rel, self.transform, stats=stats))
         estimate = self.estimator.step(obs)
-        depth_m, sigma_m = metric_depth(depth_rel, estimate, regressor=self.regressor, transform=self.transform, stats=stats)
+        depth_m, sigma_m = metric_depth(
+            depth_rel, estimate, regressor=self.regressor, transform=self.transform, stats=stats
+        )
         return PipelineResult(estimate=estimate, depth_m=depth_m, sigma_m=sigma_m)

@@ -36,13 +36,7 @@ from .mde_variants import mde_params, scenario_with_mde
 from .metrics import TaskRegion
 from .parallel import map_tasks
 from .parts import WORKSPACE, seg_parts
-from .schema import (
-    BenchmarkConfig,
-    BenchmarkMethod,
-    BenchmarkResult,
-    Machine,
-    Traces,
-)
+from .schema import BenchmarkConfig, BenchmarkMethod, BenchmarkResult, Machine, Traces
 from .schema_figures import Correlation, Curve
 from .schema_scores import finite_or_none
 from .scoring import FrameSnapshot, Scores, score_frames
@@ -99,17 +93,30 @@ def run_trajectory(
     scenario = scenario_with_mde(scenario, mde_profile, mde_overrides)
     sim = Simulation(scenario, robot=default_robot(scenario.robot.mesh_kind))
     spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
-    observer = ObservationSources(sim.robot, spec, {METHODS[m].observation for m in methods},
-                                  plane=SupportPlane.from_table(sim.scenario.table),
-                                  surface_rng=np.random.default_rng([seed, STREAMS["surface"]]),
-                                  plane_rng=np.random.default_rng([seed, STREAMS["plane"]]),
-                                  surface_samples=surface_samples)
+    observer = ObservationSources(
+        sim.robot,
+        spec,
+        {METHODS[m].observation for m in methods},
+        plane=SupportPlane.from_table(sim.scenario.table),
+        surface_rng=np.random.default_rng([seed, STREAMS["surface"]]),
+        plane_rng=np.random.default_rng([seed, STREAMS["plane"]]),
+        surface_samples=surface_samples,
+    )
     estimators = {m: make_method(m) for m in methods}
     T = len(sim)
     corr_frame = T // 2 if correlation_frame is None else min(correlation_frame, T - 1)
     parts = seg_parts(sim.scene.seg_labels, sim.robot.link_names)
-    scores = score_frames(sim, observer, estimators, num_keypoints=len(spec), oracles=ORACLES, region=region,
-                          snapshot_at=corr_frame, seg_parts=parts, workspace=WORKSPACE)
+    scores = score_frames(
+        sim,
+        observer,
+        estimators,
+        num_keypoints=len(spec),
+        oracles=ORACLES,
+        region=region,
+        snapshot_at=corr_frame,
+        seg_parts=parts,
+        workspace=WORKSPACE,
+    )
     corr = None if scores.snapshot is None else _correlation_sample(scores.snapshot, correlation_samples, seed)
     # the snapshot holds a whole frame: not worth sending back from a worker once sampled
     return TrajectoryScores(int(seed), tuple(k.name for k in spec), dataclasses.replace(scores, snapshot=None), corr)
@@ -128,9 +135,16 @@ def _correlation_sample(snap: FrameSnapshot, n: int, seed: int) -> Correlation:
     surface: tuple[list[float], list[float]] = ([], [])
     if surf is not None:
         surface = surf.rel[surf.valid].tolist(), surf.depth_m[surf.valid].tolist()
-    return Correlation(int(frame.index), tuple(rel.tolist()), tuple(gt.tolist()), tuple(obs.rel[v].tolist()),
-                       tuple(obs.depth_m[v].tolist()), tuple(surface[0]), tuple(surface[1]),
-                       {m: Curve(f, tuple(b)) for m, (f, b) in snap.betas.items()})
+    return Correlation(
+        int(frame.index),
+        tuple(rel.tolist()),
+        tuple(gt.tolist()),
+        tuple(obs.rel[v].tolist()),
+        tuple(obs.depth_m[v].tolist()),
+        tuple(surface[0]),
+        tuple(surface[1]),
+        {m: Curve(f, tuple(b)) for m, (f, b) in snap.betas.items()},
+    )
 
 
 def _trajectory_task(args: tuple[int, tuple[str, ...], dict]) -> TrajectoryScores:
@@ -173,25 +187,45 @@ def run_benchmark(
     """
     methods = check_methods(default_methods() if methods is None else methods)
     if trajectories < 1 or frames < 1 or workers < 1 or seed < 0:
-        raise ValueError(f"need trajectories, frames, workers >= 1 and seed >= 0; got "
-                         f"{trajectories}, {frames}, {workers}, {seed}")
+        raise ValueError(
+            f"need trajectories, frames, workers >= 1 and seed >= 0; got {trajectories}, {frames}, {workers}, {seed}"
+        )
     from ..sim.mde_sim import MdeErrorParams
 
     overrides = {k: float(v) for k, v in (mde_overrides or {}).items()}
     mde_params(MdeErrorParams(), mde_profile, overrides)  # one-line error naming the key, before the pool
-    kw = dict(frames=frames, width=width, height=height, surface_samples=surface_samples, region=region,
-              mde_profile=mde_profile, mde_overrides=overrides)
+    kw = dict(
+        frames=frames,
+        width=width,
+        height=height,
+        surface_samples=surface_samples,
+        region=region,
+        mde_profile=mde_profile,
+        mde_overrides=overrides,
+    )
     tasks = [(seed + k, tuple(methods), kw) for k in range(trajectories)]
     t0 = time.perf_counter()
     results = map_tasks(_trajectory_task, tasks, workers=workers, desc="benchmark", unit="traj", progress=progress)
     wall = time.perf_counter() - t0
-    config = BenchmarkConfig(trajectories, seed, frames, width, height, surface_samples, workers,
-                             region or TaskRegion(), WORKSPACE, mde_profile, overrides or None)
+    config = BenchmarkConfig(
+        trajectories,
+        seed,
+        frames,
+        width,
+        height,
+        surface_samples,
+        workers,
+        region or TaskRegion(),
+        WORKSPACE,
+        mde_profile,
+        overrides or None,
+    )
     return _aggregate(results, methods, wall_s=wall, config=config)
 
 
-def _aggregate(results: list[TrajectoryScores], methods: list[str], *, wall_s: float,
-               config: BenchmarkConfig) -> BenchmarkResult:
+def _aggregate(
+    results: list[TrajectoryScores], methods: list[str], *, wall_s: float, config: BenchmarkConfig
+) -> BenchmarkResult:
     names = methods + list(ORACLES)
     M = len(results[0].keypoint_names)
     out_methods: dict[str, BenchmarkMethod] = {}
@@ -207,21 +241,36 @@ def _aggregate(results: list[TrajectoryScores], methods: list[str], *, wall_s: f
             kp_ms = [_mean_std(kp[:, j]) for j in range(M)]
             out_methods[m] = BenchmarkMethod(
                 description=METHODS[m].description if m in METHODS else f"{ORACLES[m]} fitted to the frame's GT",
-                oracle=m in ORACLES, scene_error_m=mean, scene_error_std_m=std,
-                keypoint_error_m=tuple(a for a, _ in kp_ms), keypoint_error_std_m=tuple(b for _, b in kp_ms),
-                coverage=float(cov.mean()), ms_per_frame=1000.0 * sum(t.seconds for t in traces) / max(1, n_frames),
+                oracle=m in ORACLES,
+                scene_error_m=mean,
+                scene_error_std_m=std,
+                keypoint_error_m=tuple(a for a, _ in kp_ms),
+                keypoint_error_std_m=tuple(b for _, b in kp_ms),
+                coverage=float(cov.mean()),
+                ms_per_frame=1000.0 * sum(t.seconds for t in traces) / max(1, n_frames),
                 per_trajectory_scene_error_m=_nan_tuple(per_traj),
-                breakdown=method_breakdown(traces, [r.scores.region_pixels for r in results]))
-        scene_trace = {m: np.nanmean(np.stack([r.scores.methods[m].scene_error_m for r in results]), axis=0)
-                       for m in names}
+                breakdown=method_breakdown(traces, [r.scores.region_pixels for r in results]),
+            )
+        scene_trace = {
+            m: np.nanmean(np.stack([r.scores.methods[m].scene_error_m for r in results]), axis=0) for m in names
+        }
     first = results[0]
     traces = Traces(
         scene_error_m={m: _nan_tuple(v) for m, v in scene_trace.items()},
         seed=first.seed,
         keypoint_gt_m=tuple(_nan_tuple(row) for row in first.scores.keypoint_gt_m),
-        keypoint_pred_m={m: tuple(_nan_tuple(row) for row in first.scores.methods[m].keypoint_pred_m) for m in names})
-    return BenchmarkResult(config, Machine.current(), wall_s, first.keypoint_names, tuple(r.seed for r in results),
-                           out_methods, traces, first.correlation)
+        keypoint_pred_m={m: tuple(_nan_tuple(row) for row in first.scores.methods[m].keypoint_pred_m) for m in names},
+    )
+    return BenchmarkResult(
+        config,
+        Machine.current(),
+        wall_s,
+        first.keypoint_names,
+        tuple(r.seed for r in results),
+        out_methods,
+        traces,
+        first.correlation,
+    )
 
 
 def _nan_tuple(x: np.ndarray) -> tuple[float | None, ...]:

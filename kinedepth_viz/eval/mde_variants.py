@@ -32,8 +32,15 @@ if TYPE_CHECKING:
     from ..sim.mde_sim import MdeErrorParams
     from ..sim.scenario_spec import Scenario
 
-__all__ = ["FLICKER_FIELDS", "SPATIAL_BIAS_FIELD", "SimulatedRecording", "mde_label", "mde_params",
-           "resimulated_recording", "scenario_with_mde"]
+__all__ = [
+    "FLICKER_FIELDS",
+    "SPATIAL_BIAS_FIELD",
+    "SimulatedRecording",
+    "mde_label",
+    "mde_params",
+    "resimulated_recording",
+    "scenario_with_mde",
+]
 
 SPATIAL_BIAS_FIELD = "bias_field_amp"
 """The spatial-bias amplitude: std of the smooth multiplicative field on disparity (the harsh profile's
@@ -45,8 +52,9 @@ FLICKER_FIELDS: tuple[str, ...] = ("flicker_log_scale_std", "flicker_shift_std")
 flicker factor k multiplies both of the profile's values."""
 
 
-def mde_params(base: MdeErrorParams, profile: str | None = None,
-               overrides: Mapping[str, float] | None = None) -> MdeErrorParams:
+def mde_params(
+    base: MdeErrorParams, profile: str | None = None, overrides: Mapping[str, float] | None = None
+) -> MdeErrorParams:
     """``base`` (a scenario's depth model), or profile ``profile`` if given, with ``overrides`` applied.
 
     Raises:
@@ -66,12 +74,12 @@ def mde_params(base: MdeErrorParams, profile: str | None = None,
 
 def mde_label(profile: str | None, overrides: Mapping[str, float] | None = None) -> str:
     """``"harsh"``, ``"calibrated, bias_field_amp=0.03"``; ``"stored"`` stands for no profile (the scenario's own)."""
-    return ", ".join([profile or "stored"]
-                     + [f"{k}={v:g}" for k, v in (overrides or {}).items()])
+    return ", ".join([profile or "stored"] + [f"{k}={v:g}" for k, v in (overrides or {}).items()])
 
 
-def scenario_with_mde(scenario: Scenario, profile: str | None = None,
-                      overrides: Mapping[str, float] | None = None) -> Scenario:
+def scenario_with_mde(
+    scenario: Scenario, profile: str | None = None, overrides: Mapping[str, float] | None = None
+) -> Scenario:
     """The scenario with its depth model replaced (``mde_params``); unchanged when both are None.
 
     The TOML text of a changed scenario is dropped (``text = ""``): it no longer describes the depth
@@ -109,9 +117,13 @@ class SimulatedRecording:
         return self.sim.frame(i)
 
 
-def resimulated_recording(data: str | Path, profile: str | None = None,
-                          overrides: Mapping[str, float] | None = None, *,
-                          max_frames: int | None = None) -> SimulatedRecording:
+def resimulated_recording(
+    data: str | Path,
+    profile: str | None = None,
+    overrides: Mapping[str, float] | None = None,
+    *,
+    max_frames: int | None = None,
+) -> SimulatedRecording:
     """The scenario stored in simulator recording ``data``, simulated again with another depth model.
 
     Same camera, scene, trajectory and seed as the recording (its ``meta.json`` scenario, with the
@@ -134,8 +146,11 @@ def resimulated_recording(data: str | Path, profile: str | None = None,
     stored = parse_scenario(rec.meta.scenario_toml, source=f"{data}: meta.json scenario_toml")
     # the frame count may have come from the command line (the stored text is the file's)
     scenario = scenario_with_mde(with_overrides(stored, frames=len(rec)), profile, overrides)
-    out = SimulatedRecording(Simulation(scenario), frames=max_frames,
-                             label=f"{data} re-simulated, depth model {mde_label(profile, overrides)}")
+    out = SimulatedRecording(
+        Simulation(scenario),
+        frames=max_frames,
+        label=f"{data} re-simulated, depth model {mde_label(profile, overrides)}",
+    )
     _check_reproduces(out, rec, str(data))
     return out
 
@@ -147,15 +162,21 @@ def _check_reproduces(sim: SimulatedRecording, rec, data: str) -> None:
     import numpy as np
 
     a, b = sim.sim.camera, rec.meta.camera
-    if (a.width, a.height) != (b.width, b.height) or not (np.allclose(a.K, b.K) and np.allclose(a.T_cam_base, b.T_cam_base)):
+    if (a.width, a.height) != (b.width, b.height) or not (
+        np.allclose(a.K, b.K) and np.allclose(a.T_cam_base, b.T_cam_base)
+    ):
         raise ValueError(f"{data}: its stored scenario does not reproduce its camera; cannot re-simulate it")
     n = min(len(sim), len(rec))
     if not np.allclose(sim.sim.trajectory.q[:n], rec.joint_trajectory()[:n], atol=1e-6):
-        raise ValueError(f"{data}: its stored scenario does not reproduce its joint angles (generated with another "
-                         "--seed or --frames?); cannot re-simulate it")
+        raise ValueError(
+            f"{data}: its stored scenario does not reproduce its joint angles (generated with another "
+            "--seed or --frames?); cannot re-simulate it"
+        )
     z_sim, z_rec = sim[0].depth_gt_m, rec[0].depth_gt_m
     both = np.isfinite(z_sim) & np.isfinite(z_rec)
     same = (np.isfinite(z_sim) == np.isfinite(z_rec)) & (~both | (np.abs(np.where(both, z_sim - z_rec, 0)) < 1e-3))
     if same.mean() < 0.99:
-        raise ValueError(f"{data}: its stored scenario renders another frame 0 ({100 * (1 - same.mean()):.0f} % of the "
-                         "pixels' depth differ by >= 1 mm: an older simulator?); regenerate the recording")
+        raise ValueError(
+            f"{data}: its stored scenario renders another frame 0 ({100 * (1 - same.mean()):.0f} % of the "
+            "pixels' depth differ by >= 1 mm: an older simulator?); regenerate the recording"
+        )

@@ -114,10 +114,7 @@ def sample_nearest(img: npt.ArrayLike, uv_px: npt.ArrayLike) -> np.ndarray:
 
 
 def keypoint_abs_errors(
-    depth_pred_m: npt.ArrayLike,
-    depth_gt_m: npt.ArrayLike,
-    uv_px: npt.ArrayLike,
-    visible: npt.ArrayLike | None = None,
+    depth_pred_m: npt.ArrayLike, depth_gt_m: npt.ArrayLike, uv_px: npt.ArrayLike, visible: npt.ArrayLike | None = None
 ) -> np.ndarray:
     """(M,) |Ẑ(γ^i) - Z_gt(γ^i)| at the nearest pixel of each keypoint (paper Table traj_comparison).
 
@@ -146,9 +143,7 @@ def keypoint_abs_errors(
     return err
 
 
-def scene_abs_error(
-    depth_pred_m: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.ArrayLike
-) -> tuple[float, float]:
+def scene_abs_error(depth_pred_m: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.ArrayLike) -> tuple[float, float]:
     """Mean absolute depth error over a region, and the fraction of it the prediction covers.
 
     Args:
@@ -192,14 +187,18 @@ def r_squared(pred: npt.ArrayLike, truth: npt.ArrayLike) -> float:
 # ------------------------------------------------------------------------------- oracles
 
 
-def masked_samples(depth_rel: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def masked_samples(
+    depth_rel: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     rel = np.asarray(depth_rel, dtype=np.float64)
     gt = np.asarray(depth_gt_m, dtype=np.float64)
     m = np.asarray(mask, dtype=bool) & np.isfinite(rel) & np.isfinite(gt) & (gt > 0)
     return rel[m], gt[m]
 
 
-def oracle_beta(depth_rel: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.ArrayLike, family: str = "poly2") -> np.ndarray:
+def oracle_beta(
+    depth_rel: npt.ArrayLike, depth_gt_m: npt.ArrayLike, mask: npt.ArrayLike, family: str = "poly2"
+) -> np.ndarray:
     """β of ``family`` fitted by least squares to (r, Z_gt) of the region's pixels.
 
     poly2: least squares in depth (the best 2nd-order polynomial in the L2 sense); inverse_affine:
@@ -233,3 +232,31 @@ def fit_percent(rel: npt.ArrayLike, depth_m: npt.ArrayLike, family: str) -> tupl
     with np.errstate(all="ignore"):
         pred = reg.apply(r, beta)
     return 100.0 * r_squared(pred, z), beta
+
+
+def aligned_abs_rel(
+    depth_rel: np.ndarray, depth_gt_m: np.ndarray, mask: np.ndarray | None = None
+) -> tuple[float, np.ndarray]:
+    """MiDaS-style evaluation: least-squares scale and shift in disparity, then AbsRel in depth.
+
+    Args:
+        depth_rel: (H, W) relative disparity.
+        depth_gt_m: (H, W) ground truth depth (inf = no surface, excluded).
+        mask: optional (H, W) bool, pixels to evaluate.
+
+    Returns:
+        abs_rel: mean |Z_pred - Z| / Z over the evaluated pixels.
+        depth_pred_m: (H, W) float64 aligned depth (NaN outside the evaluated pixels).
+    """
+    z = np.asarray(depth_gt_m, dtype=np.float64)
+    valid = np.isfinite(z) & (z > 0)
+    if mask is not None:
+        valid &= np.asarray(mask, dtype=bool)
+    r = np.asarray(depth_rel, dtype=np.float64)[valid]
+    A = np.stack([r, np.ones_like(r)], axis=1)
+    (s, t), *_ = np.linalg.lstsq(A, 1.0 / z[valid], rcond=None)
+    # As in the MiDaS evaluation, clamp the aligned disparity so a near-zero value cannot explode.
+    disp = np.maximum(s * r + t, 1.0 / (10.0 * z[valid].max()))
+    pred = np.full(z.shape, np.nan)
+    pred[valid] = 1.0 / disp
+    return float(np.mean(np.abs(pred[valid] - z[valid]) / z[valid])), pred

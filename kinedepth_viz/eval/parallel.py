@@ -34,8 +34,15 @@ def _call(job: tuple[Callable[[Any], Any], int, Any]) -> tuple[int, Any]:
     return i, fn(task)
 
 
-def map_tasks(fn: Callable[[T], R], tasks: Sequence[T], *, workers: int = 1, desc: str = "", unit: str = "it",
-              progress: bool = False) -> list[R]:
+def map_tasks(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    *,
+    workers: int = 1,
+    desc: str = "",
+    unit: str = "it",
+    progress: bool = False,
+) -> list[R]:
     """``[fn(t) for t in tasks]`` on ``workers`` processes (at most one per task), with a tqdm bar.
 
     Args:

@@ -34,8 +34,17 @@ import numpy.typing as npt
 from ..sim.scenario_spec import ROOM_PARTS
 from .metrics import TaskRegion
 
-__all__ = ["IN_TASK_REGION", "REGIONS", "SCENE_PARTS", "SPAN_PARTS", "WORKSPACE", "nis_band", "part_masks",
-           "seg_parts", "span_masks"]
+__all__ = [
+    "IN_TASK_REGION",
+    "REGIONS",
+    "SCENE_PARTS",
+    "SPAN_PARTS",
+    "WORKSPACE",
+    "nis_band",
+    "part_masks",
+    "seg_parts",
+    "span_masks",
+]
 
 SCENE_PARTS: tuple[str, ...] = ("robot", "table", "objects", "room")
 """Segmentation parts of the scene error."""
@@ -79,7 +88,9 @@ def seg_parts(seg_labels: Mapping[int, str], robot_links: Iterable[str]) -> dict
     return out
 
 
-def part_masks(seg: npt.ArrayLike, parts: Mapping[int, str], task: npt.ArrayLike | None = None) -> dict[str, np.ndarray]:
+def part_masks(
+    seg: npt.ArrayLike, parts: Mapping[int, str], task: npt.ArrayLike | None = None
+) -> dict[str, np.ndarray]:
     """(H, W) bool mask of each of ``SCENE_PARTS`` in a segmentation image (ids not in ``parts``: none).
 
     ``task``: the (H, W) task-region mask the parts of ``IN_TASK_REGION`` are cut to (None: not cut).
@@ -95,8 +106,7 @@ def part_masks(seg: npt.ArrayLike, parts: Mapping[int, str], task: npt.ArrayLike
     return {name: m & cut if name in IN_TASK_REGION else m for name, m in out.items()}
 
 
-def span_masks(depth_gt_m: npt.ArrayLike, region: npt.ArrayLike,
-               keypoint_gt_m: npt.ArrayLike) -> dict[str, np.ndarray]:
+def span_masks(depth_gt_m: npt.ArrayLike, region: npt.ArrayLike, keypoint_gt_m: npt.ArrayLike) -> dict[str, np.ndarray]:
     """The region's pixels inside / outside [min, max] of the keypoints' GT depth (``SPAN_PARTS``).
 
     Args:

@@ -3,7 +3,7 @@
 ``evaluate_recording`` runs estimators and oracles over a recording in one pass of
 ``scoring.score_frames`` (the CLI's ``eval``, paper Table "traj_comparison"); ``fit_table`` reproduces
 the paper's curve-fit table (the CLI's ``fit-table``); ``write_json`` stores a result's JSON. The
-results are ``schema.RecordingEvaluation`` and ``schema.FitTable``; the metrics they score with
+results are ``schema_recording.RecordingEvaluation`` and ``schema_recording.FitTable``; the metrics they score with
 (keypoint error, task-space scene error, ``TaskRegion``, the oracles, fit percentage) are in ``metrics``.
 """
 
@@ -21,12 +21,7 @@ from ..core.regressors.registry import get_regressor
 from ..presets import ORACLES
 from .metrics import TaskRegion, fit_percent, masked_samples
 from .parts import WORKSPACE, seg_parts
-from .schema import (
-    FamilyFit,
-    FitTable,
-    RecordingEvaluation,
-    RecordingMethod,
-)
+from .schema_recording import FamilyFit, FitTable, RecordingEvaluation, RecordingMethod
 from .schema_scores import finite_or_none
 from .scoring import score_frames
 from .summary import method_breakdown
@@ -51,7 +46,9 @@ def _open_for_eval(data: str | Path, *, need_gt: bool = True, source: Any | None
         raise ValueError(f"{data}: recording has no relative depth (needed to evaluate)")
     if need_gt and not rec.meta.has_gt:
         raise ValueError(f"{data}: recording has no ground-truth depth (needed to evaluate)")
-    robot, spec = robot_with_keypoints(rec.meta.robot, rec.meta.keypoints_toml, source=f"{data}: meta.json keypoints_toml")
+    robot, spec = robot_with_keypoints(
+        rec.meta.robot, rec.meta.keypoints_toml, source=f"{data}: meta.json keypoints_toml"
+    )
     return rec, robot, spec
 
 
@@ -119,9 +116,17 @@ def evaluate_recording(
     observer = ObservationSources(robot, spec, observed, plane=support_plane)
     frames = _frame_range(len(rec), skip_frames, max_frames)
     parts = seg_parts(rec.meta.seg_labels, robot.link_names) if rec.meta.has_seg else None
-    scores = score_frames((rec[i] for i in tqdm(frames, desc="eval", unit="frame", disable=not progress)),
-                          observer, made, num_keypoints=len(spec), oracles=ORACLES if oracles else None,
-                          region=region, skip_frames=skip_frames, seg_parts=parts, workspace=WORKSPACE)
+    scores = score_frames(
+        (rec[i] for i in tqdm(frames, desc="eval", unit="frame", disable=not progress)),
+        observer,
+        made,
+        num_keypoints=len(spec),
+        oracles=ORACLES if oracles else None,
+        region=region,
+        skip_frames=skip_frames,
+        seg_parts=parts,
+        workspace=WORKSPACE,
+    )
     out_methods: dict[str, RecordingMethod] = {}
     for m, t in scores.methods.items():
         errs, s = t.keypoint_error_m, t.scene_error_m
@@ -137,9 +142,11 @@ def evaluate_recording(
                 scene_coverage=finite_or_none(float(np.mean(t.coverage))) if t.coverage.size else None,
                 final_beta=t.final_beta,
                 ms_per_frame=1000.0 * t.seconds / max(1, t.predicted_frames),
-                breakdown=method_breakdown([t], [scores.region_pixels], std_over="frames"))
-    return RecordingEvaluation(str(data), len(frames), scores.scored_frames, tuple(k.name for k in spec), region,
-                               out_methods, WORKSPACE)
+                breakdown=method_breakdown([t], [scores.region_pixels], std_over="frames"),
+            )
+    return RecordingEvaluation(
+        str(data), len(frames), scores.scored_frames, tuple(k.name for k in spec), region, out_methods, WORKSPACE
+    )
 
 
 def fit_table(
@@ -182,7 +189,9 @@ def fit_table(
     for i in tqdm(frames, desc="fit-table", unit="frame", disable=not progress):
         frame = rec[i]
         mask = region.mask(frame.camera, frame.depth_gt_m)
-        r, z = masked_samples(frame.depth_rel[::stride, ::stride], frame.depth_gt_m[::stride, ::stride], mask[::stride, ::stride])
+        r, z = masked_samples(
+            frame.depth_rel[::stride, ::stride], frame.depth_gt_m[::stride, ::stride], mask[::stride, ::stride]
+        )
         rels.append(r)
         gts.append(z)
         for f in families:
@@ -197,8 +206,9 @@ def fit_table(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             pf = float(np.nanmean(per_frame[f])) if per_frame[f] else float("nan")
-        table[f] = FamilyFit(finite_or_none(pct), finite_or_none(pf), tuple(finite_or_none(b) for b in beta),
-                             f in PAPER_FIT_FAMILIES)
+        table[f] = FamilyFit(
+            finite_or_none(pct), finite_or_none(pf), tuple(finite_or_none(b) for b in beta), f in PAPER_FIT_FAMILIES
+        )
     return FitTable(str(data), len(frames), int(r_all.size), stride, table)
 
 

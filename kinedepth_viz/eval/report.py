@@ -29,8 +29,15 @@ from ..presets import PAPER_METHODS
 from .report_parts import breakdown_lines
 from .schema import BenchmarkResult
 
-__all__ = ["ABLATION", "EXTRA_ASSUMPTIONS", "best_method", "figure_methods", "markdown_report", "write_figures",
-           "write_report"]
+__all__ = [
+    "ABLATION",
+    "EXTRA_ASSUMPTIONS",
+    "best_method",
+    "figure_methods",
+    "markdown_report",
+    "write_figures",
+    "write_report",
+]
 
 ABLATION: tuple[tuple[str, str], ...] = (
     ("paper KF (reference)", "kf"),
@@ -68,8 +75,11 @@ EXTRA_ASSUMPTIONS: dict[str, str] = {
 
 def best_method(result: BenchmarkResult, *, exclude: frozenset[str] | set[str] = frozenset()) -> str | None:
     """The non-oracle method with the smallest mean scene error (``exclude``: names to leave out)."""
-    cands = [(v.scene_error_m, m) for m, v in result.methods.items()
-             if not v.oracle and v.scene_error_m is not None and m not in exclude]
+    cands = [
+        (v.scene_error_m, m)
+        for m, v in result.methods.items()
+        if not v.oracle and v.scene_error_m is not None and m not in exclude
+    ]
     return min(cands)[1] if cands else None
 
 
@@ -90,9 +100,13 @@ def target_lines(result: BenchmarkResult) -> list[str]:
     a = _scene_error(result, "affine")
     lines: list[str] = []
     seen: set[str] = set()
-    for label, best in (("Best estimator", best_method(result)),
-                        ("Best estimator that knows only what the paper's method knows",
-                         best_method(result, exclude=set(EXTRA_ASSUMPTIONS)))):
+    for label, best in (
+        ("Best estimator", best_method(result)),
+        (
+            "Best estimator that knows only what the paper's method knows",
+            best_method(result, exclude=set(EXTRA_ASSUMPTIONS)),
+        ),
+    ):
         if best is None or best in seen:
             continue
         seen.add(best)
@@ -101,22 +115,29 @@ def target_lines(result: BenchmarkResult) -> list[str]:
         why = f" ({EXTRA_ASSUMPTIONS[best]})" if best in EXTRA_ASSUMPTIONS else ""
         lines += [f"{label}: `{best}`{why}, scene error {_cm(e)} cm.", ""]
         if r_o is not None:
-            lines.append(f"- within 1.3x of `oracle_poly2` ({_cm(o)} cm): ratio **{r_o:.2f}** -> "
-                         f"{'met' if r_o <= 1.3 else 'not met'}")
+            lines.append(
+                f"- within 1.3x of `oracle_poly2` ({_cm(o)} cm): ratio **{r_o:.2f}** -> "
+                f"{'met' if r_o <= 1.3 else 'not met'}"
+            )
         if r_a is not None:
-            lines.append(f"- at least 20 % below `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
-                         f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= 0.8 else 'not met'}")
+            lines.append(
+                f"- at least 20 % below `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
+                f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= 0.8 else 'not met'}"
+            )
         lines.append("")
     paper = [m for m in PAPER_METHODS if _scene_error(result, m) is not None]
     if paper:
         pb = min(paper, key=lambda m: meth[m].scene_error_m)
-        lines.append(f"Best paper variant: `{pb}`, {_cm(meth[pb].scene_error_m)} cm "
-                     f"({_ratio(meth[pb].scene_error_m, o) or float('nan'):.2f}x oracle_poly2).")
+        lines.append(
+            f"Best paper variant: `{pb}`, {_cm(meth[pb].scene_error_m)} cm "
+            f"({_ratio(meth[pb].scene_error_m, o) or float('nan'):.2f}x oracle_poly2)."
+        )
     return lines
 
 
-def markdown_report(result: BenchmarkResult, *, figure_dir: str = ".", command: str | None = None,
-                    level: int = 1) -> str:
+def markdown_report(
+    result: BenchmarkResult, *, figure_dir: str = ".", command: str | None = None, level: int = 1
+) -> str:
     """The markdown page of a benchmark result (figure links relative to ``figure_dir``).
 
     ``level`` is the heading level of its title (2 when it is a section of ``docs/results.md``).
@@ -158,30 +179,39 @@ def markdown_report(result: BenchmarkResult, *, figure_dir: str = ".", command: 
         ref = meth["kf"].scene_error_m
         o = _scene_error(result, "oracle_poly2")
         a = _scene_error(result, "affine")
-        lines += ["", f"{h} What each change does (scene error, cm)", "",
-                  "| change | method | scene | vs paper KF | / oracle_poly2 | / affine |", "|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"{h} What each change does (scene error, cm)",
+            "",
+            "| change | method | scene | vs paper KF | / oracle_poly2 | / affine |",
+            "|---|---|---|---|---|---|",
+        ]
         for change, m in rows:
             e = meth[m].scene_error_m
             cells = [change, f"`{m}`", _cm(e, meth[m].scene_error_std_m)]
             cells.append("–" if e is None or ref is None else f"{100 * (e - ref):+.1f}")
             cells += ["–" if _ratio(e, x) is None else f"{_ratio(e, x):.2f}" for x in (o, a)]
             lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", f"{h} Notes", "",
-              "- The wall time is the whole run (simulation, rendering, every method, scoring) and depends on "
-              "what else the machine runs; ms/frame is the estimator step plus the metric-depth map only "
-              "(not the observation: the robot-surface ray cast of the `*_surface` methods is extra).",
-              "- The improved presets' Σt and Σo were chosen on seeds 100..105, not on the seeds of this table.",
-              "- `kf_disparity_prior`'s shift prior is fitted to this simulator's depth model: a real depth "
-              "model needs its own calibration of b. What else was tried for the disparity KF, and why it did "
-              "not help: [disparity_kf_options.md](disparity_kf_options.md).",
-              "- Keypoint errors are scored at the M keypoints for every method, including those that "
-              "observe robot-surface pixels instead.",
-              "- `kf_disparity_plane` / `kf_disparity_kp_plane` assume more than the paper: the robot stands on a "
-              "visible flat plane z = `table.top_z` over the table's rectangle, whose pixels then have a known depth "
-              "(ray / plane intersection with the calibrated camera). They observe a much wider depth range than the "
-              "arm, so the scene error drops, but one global regressor cannot fit both the table and the arm: their "
-              "keypoint errors are about twice those of the keypoint-only filters. Use them for scene depth, the "
-              "keypoint filters for depth at the arm."]
+    lines += [
+        "",
+        f"{h} Notes",
+        "",
+        "- The wall time is the whole run (simulation, rendering, every method, scoring) and depends on "
+        "what else the machine runs; ms/frame is the estimator step plus the metric-depth map only "
+        "(not the observation: the robot-surface ray cast of the `*_surface` methods is extra).",
+        "- The improved presets' Σt and Σo were chosen on seeds 100..105, not on the seeds of this table.",
+        "- `kf_disparity_prior`'s shift prior is fitted to this simulator's depth model: a real depth "
+        "model needs its own calibration of b. What else was tried for the disparity KF, and why it did "
+        "not help: [disparity_kf_options.md](disparity_kf_options.md).",
+        "- Keypoint errors are scored at the M keypoints for every method, including those that "
+        "observe robot-surface pixels instead.",
+        "- `kf_disparity_plane` / `kf_disparity_kp_plane` assume more than the paper: the robot stands on a "
+        "visible flat plane z = `table.top_z` over the table's rectangle, whose pixels then have a known depth "
+        "(ray / plane intersection with the calibrated camera). They observe a much wider depth range than the "
+        "arm, so the scene error drops, but one global regressor cannot fit both the table and the arm: their "
+        "keypoint errors are about twice those of the keypoint-only filters. Use them for scene depth, the "
+        "keypoint filters for depth at the arm.",
+    ]
     lines += ["", f"{h} Figures", ""]
     for f in _FIGURES:
         lines += [f"![{f[:-4]}]({figure_dir.rstrip('/')}/{f})", ""]
@@ -199,8 +229,13 @@ def _style(m: str) -> dict[str, Any]:
 def figure_methods(result: BenchmarkResult) -> list[str]:
     """The curves worth drawing: the paper's variants, per-frame affine, the best method, the best one that
     knows only what the paper's method knows, and the poly2 oracle (every method gets a bar)."""
-    picks = [*PAPER_METHODS, "affine", best_method(result), best_method(result, exclude=set(EXTRA_ASSUMPTIONS)),
-             "oracle_poly2"]
+    picks = [
+        *PAPER_METHODS,
+        "affine",
+        best_method(result),
+        best_method(result, exclude=set(EXTRA_ASSUMPTIONS)),
+        "oracle_poly2",
+    ]
     return [m for m in dict.fromkeys(picks) if m is not None and m in result.methods]
 
 
@@ -222,8 +257,12 @@ def write_figures(result: BenchmarkResult, out_dir: str | Path, *, methods: Sequ
     for m in names:
         y = np.array(tr.scene_error_m[m], dtype=float)
         ax.plot(np.arange(len(y)), 100 * y, label=m, **_style(m))
-    ax.set(xlabel="frame", ylabel="scene error (cm)", yscale="log",
-           title=f"Scene error per frame, mean over {result.config.trajectories} trajectories")
+    ax.set(
+        xlabel="frame",
+        ylabel="scene error (cm)",
+        yscale="log",
+        title=f"Scene error per frame, mean over {result.config.trajectories} trajectories",
+    )
     ax.legend(fontsize=7, ncol=3)
     paths.append(_save(fig, out / _FIGURES[0]))
 
@@ -235,8 +274,11 @@ def write_figures(result: BenchmarkResult, out_dir: str | Path, *, methods: Sequ
     for m in names:
         y = np.array([np.nan if r[j] is None else r[j] for r in tr.keypoint_pred_m[m]], dtype=float)
         ax.plot(y, label=m, **_style(m))
-    ax.set(xlabel="frame", ylabel=f"depth of keypoint '{kn[j]}' (m)",
-           title=f"End-effector depth, trajectory seed {tr.seed}")
+    ax.set(
+        xlabel="frame",
+        ylabel=f"depth of keypoint '{kn[j]}' (m)",
+        title=f"End-effector depth, trajectory seed {tr.seed}",
+    )
     lo, hi = np.nanmin(gt) if np.isfinite(gt).any() else 0.5, np.nanmax(gt) if np.isfinite(gt).any() else 2.0
     ax.set_ylim(lo - 0.3, hi + 0.3)
     ax.legend(fontsize=7, ncol=3)
@@ -248,8 +290,9 @@ def write_figures(result: BenchmarkResult, out_dir: str | Path, *, methods: Sequ
     every = list(result.methods)
     means = [100 * (result.methods[m].scene_error_m or np.nan) for m in every]
     stds = [100 * (result.methods[m].scene_error_std_m or 0.0) for m in every]
-    ax.bar(range(len(every)), means, yerr=stds, capsize=3,
-           color=["0.6" if m.startswith("oracle") else "C0" for m in every])
+    ax.bar(
+        range(len(every)), means, yerr=stds, capsize=3, color=["0.6" if m.startswith("oracle") else "C0" for m in every]
+    )
     ax.set_xticks(range(len(every)), every, rotation=40, ha="right", fontsize=8)
     ax.set(ylabel="scene error (cm)", yscale="log", title="Scene error, mean ± std across trajectories")
     paths.append(_save(fig, out / _FIGURES[3]))
@@ -293,8 +336,9 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def write_report(result: BenchmarkResult, out_dir: str | Path, *, markdown: str | Path | None = None,
-                 command: str | None = None) -> dict[str, Path]:
+def write_report(
+    result: BenchmarkResult, out_dir: str | Path, *, markdown: str | Path | None = None, command: str | None = None
+) -> dict[str, Path]:
     """Write ``benchmark.json``, the figures and the markdown page.
 
     Args:

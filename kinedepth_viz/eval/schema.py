@@ -20,37 +20,9 @@ from typing import Any
 
 from .metrics import TaskRegion
 from .schema_figures import Correlation
-from .schema_scores import Floats, ScoreBreakdown
+from .schema_scores import Floats, ScoreBreakdown, region_from_json, region_json, row_json, row_kwargs, rows_json
 
-__all__ = ["BenchmarkConfig", "BenchmarkMethod", "BenchmarkResult", "FamilyFit", "FitTable", "Machine",
-           "RecordingEvaluation", "RecordingMethod", "Traces"]
-
-
-def _row_json(row: Any) -> dict[str, Any]:
-    """A method row's JSON: tuples as lists, ``breakdown`` as its JSON and only when set."""
-    d = {f.name: (list(v) if isinstance(v, tuple) else v)
-         for f in dataclasses.fields(row) if f.name != "breakdown" for v in [getattr(row, f.name)]}
-    if row.breakdown is not None:
-        d["breakdown"] = row.breakdown.to_json()
-    return d
-
-
-def _row_kwargs(d: dict[str, Any]) -> dict[str, Any]:
-    """The inverse of ``_row_json``, as keyword arguments."""
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k != "breakdown"}
-    return {**kw, "breakdown": ScoreBreakdown.from_json(d["breakdown"]) if d.get("breakdown") is not None else None}
-
-
-def _region_json(region: TaskRegion) -> dict[str, list[float]]:
-    return {"lower_base": list(region.lower_base), "upper_base": list(region.upper_base)}
-
-
-def _region(d: dict[str, Any]) -> TaskRegion:
-    return TaskRegion(tuple(d["lower_base"]), tuple(d["upper_base"]))
-
-
-def _rows(x: tuple[Floats, ...]) -> list[list[float | None]]:
-    return [list(r) for r in x]
+__all__ = ["BenchmarkConfig", "BenchmarkMethod", "BenchmarkResult", "Machine", "Traces"]
 
 
 # ------------------------------------------------------------------------------------ benchmark
@@ -84,13 +56,15 @@ class BenchmarkConfig:
     def to_json(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "workspace"}
         d = {k: v for k, v in d.items() if v is not None or k not in ("mde_profile", "mde_overrides")}
-        d = {**d, "region": _region_json(self.region)}
-        return d if self.workspace is None else {**d, "workspace": _region_json(self.workspace)}
+        d = {**d, "region": region_json(self.region)}
+        return d if self.workspace is None else {**d, "workspace": region_json(self.workspace)}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> BenchmarkConfig:
         ws = d.get("workspace")
-        return cls(**{**d, "region": _region(d["region"]), "workspace": None if ws is None else _region(ws)})
+        return cls(
+            **{**d, "region": region_from_json(d["region"]), "workspace": None if ws is None else region_from_json(ws)}
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,8 +83,9 @@ class Machine:
     @classmethod
     def current(cls) -> Machine:
         """This machine."""
-        return cls(os.cpu_count(), platform.platform(), platform.python_version(),
-                   platform.processor() or platform.machine())
+        return cls(
+            os.cpu_count(), platform.platform(), platform.python_version(), platform.processor() or platform.machine()
+        )
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -147,11 +122,11 @@ class BenchmarkMethod:
     """Medians, tail, the scene error in parts and the NIS, spread over trajectories (None: an older result)."""
 
     def to_json(self) -> dict[str, Any]:
-        return _row_json(self)
+        return row_json(self)
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> BenchmarkMethod:
-        return cls(**_row_kwargs(d))
+        return cls(**row_kwargs(d))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,15 +143,21 @@ class Traces:
     """Method -> (T, M) its predicted depth at each visible keypoint on trajectory ``seed``, metres."""
 
     def to_json(self) -> dict[str, Any]:
-        return {"scene_error_m": {m: list(v) for m, v in self.scene_error_m.items()}, "seed": self.seed,
-                "keypoint_gt_m": _rows(self.keypoint_gt_m),
-                "keypoint_pred_m": {m: _rows(v) for m, v in self.keypoint_pred_m.items()}}
+        return {
+            "scene_error_m": {m: list(v) for m, v in self.scene_error_m.items()},
+            "seed": self.seed,
+            "keypoint_gt_m": rows_json(self.keypoint_gt_m),
+            "keypoint_pred_m": {m: rows_json(v) for m, v in self.keypoint_pred_m.items()},
+        }
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Traces:
-        return cls({m: tuple(v) for m, v in d["scene_error_m"].items()}, d["seed"],
-                   tuple(tuple(r) for r in d["keypoint_gt_m"]),
-                   {m: tuple(tuple(r) for r in v) for m, v in d["keypoint_pred_m"].items()})
+        return cls(
+            {m: tuple(v) for m, v in d["scene_error_m"].items()},
+            d["seed"],
+            tuple(tuple(r) for r in d["keypoint_gt_m"]),
+            {m: tuple(tuple(r) for r in v) for m, v in d["keypoint_pred_m"].items()},
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,147 +184,30 @@ class BenchmarkResult:
     """The command that produced it (set by ``results.run_results``; not written when None)."""
 
     def to_json(self) -> dict[str, Any]:
-        d = {"config": self.config.to_json(), "machine": self.machine.to_json(), "wall_s": self.wall_s,
-             "keypoint_names": list(self.keypoint_names), "seeds": list(self.seeds),
-             "methods": {m: v.to_json() for m, v in self.methods.items()}, "traces": self.traces.to_json(),
-             "correlation": None if self.correlation is None else self.correlation.to_json()}
+        d = {
+            "config": self.config.to_json(),
+            "machine": self.machine.to_json(),
+            "wall_s": self.wall_s,
+            "keypoint_names": list(self.keypoint_names),
+            "seeds": list(self.seeds),
+            "methods": {m: v.to_json() for m, v in self.methods.items()},
+            "traces": self.traces.to_json(),
+            "correlation": None if self.correlation is None else self.correlation.to_json(),
+        }
         if self.produced_by is not None:
             d["produced_by"] = self.produced_by
         return d
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> BenchmarkResult:
-        return cls(BenchmarkConfig.from_json(d["config"]), Machine.from_json(d["machine"]), d["wall_s"],
-                   tuple(d["keypoint_names"]), tuple(d["seeds"]),
-                   {m: BenchmarkMethod.from_json(v) for m, v in d["methods"].items()}, Traces.from_json(d["traces"]),
-                   None if d["correlation"] is None else Correlation.from_json(d["correlation"]),
-                   d.get("produced_by"))
-
-
-# ------------------------------------------------------------------------------------ recordings
-@dataclasses.dataclass(frozen=True)
-class RecordingMethod:
-    """One method's (or oracle's) errors on a recording: mean (std) over the scored frames."""
-
-    keypoint_error_m: Floats
-    """(M,) mean |Ẑ - Z_gt| at each keypoint, metres (None: the keypoint was never visible)."""
-    keypoint_error_std_m: Floats
-    """(M,) its std over the frames where the keypoint was visible."""
-    keypoint_frames: tuple[int, ...]
-    """(M,) frames in which each keypoint was visible and scored."""
-    scene_error_m: float | None
-    """Mean scene error |Ẑ - Z_gt| over the task region, metres (None: nothing scored)."""
-    scene_error_std_m: float | None
-    """Its std over the frames."""
-    scene_coverage: float | None
-    """Mean fraction of task-region pixels with a finite prediction."""
-    final_beta: tuple[float, ...] | None
-    """Regressor parameters after the last frame (None: an oracle that never had pixels to fit)."""
-    ms_per_frame: float
-    """Estimator step + metric-depth map (or oracle fit) per frame, milliseconds (wall clock)."""
-    breakdown: ScoreBreakdown | None = None
-    """Medians, tail, the scene error in parts and the NIS, spread over frames (None: an older result)."""
-
-    def to_json(self) -> dict[str, Any]:
-        return _row_json(self)
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> RecordingMethod:
-        return cls(**_row_kwargs(d))
-
-
-@dataclasses.dataclass(frozen=True)
-class RecordingEvaluation:
-    """``evaluate_recording``'s result (the CLI's ``eval --json``)."""
-
-    data: str
-    """The recording (or the label of the frame source)."""
-    frames: int
-    """Frames stepped."""
-    scored_frames: int
-    """Frames scored (after ``skip_frames``)."""
-    keypoint_names: tuple[str, ...]
-    """The M keypoints, in the order of every keypoint list."""
-    region: TaskRegion
-    """Task-space box of the scene error."""
-    methods: dict[str, RecordingMethod]
-    """Method -> its errors: the estimators in the order asked for, then the oracles."""
-    workspace: TaskRegion | None = None
-    """The workspace box of the ``workspace`` region (None: a result from before it was scored)."""
-
-    def to_json(self) -> dict[str, Any]:
-        d = {"data": self.data, "frames": self.frames, "scored_frames": self.scored_frames,
-             "keypoint_names": list(self.keypoint_names), "region": _region_json(self.region),
-             "methods": {m: v.to_json() for m, v in self.methods.items()}}
-        return d if self.workspace is None else {**d, "workspace": _region_json(self.workspace)}
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> RecordingEvaluation:
-        ws = d.get("workspace")
-        return cls(d["data"], d["frames"], d["scored_frames"], tuple(d["keypoint_names"]), _region(d["region"]),
-                   {m: RecordingMethod.from_json(v) for m, v in d["methods"].items()},
-                   None if ws is None else _region(ws))
-
-
-@dataclasses.dataclass(frozen=True)
-class FamilyFit:
-    """One regressor family's row of the curve-fit table."""
-
-    fit_percent: float | None
-    """100 R² of one fit to the samples of all frames (pooled)."""
-    fit_percent_per_frame: float | None
-    """Mean over frames of 100 R² of a fit to each frame alone."""
-    beta: Floats
-    """The pooled fit's parameters β."""
-    in_paper: bool
-    """Whether the paper's curve-fit table has this family."""
-
-    def to_json(self) -> dict[str, Any]:
-        return {"fit_percent": self.fit_percent, "fit_percent_per_frame": self.fit_percent_per_frame,
-                "beta": list(self.beta), "in_paper": self.in_paper}
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> FamilyFit:
-        return cls(d["fit_percent"], d["fit_percent_per_frame"], tuple(d["beta"]), d["in_paper"])
-
-
-@dataclasses.dataclass(frozen=True)
-class FitTable:
-    """``fit_table``'s result: the paper's curve-fit table (the CLI's ``fit-table --json``)."""
-
-    data: str
-    """The recording (or the label of the frame source)."""
-    frames: int
-    """Frames used."""
-    samples: int
-    """Pixels in the pooled fit."""
-    stride: int
-    """Every ``stride``-th pixel row and column was sampled."""
-    families: dict[str, FamilyFit]
-    """Family -> its fit %."""
-    wall_s: float | None = None
-    """Wall-clock time, seconds (set by ``results.run_results``, with ``max_frames``; else not written)."""
-    max_frames: int | None = None
-    """The ``max_frames`` it ran with (None: all); written only together with ``wall_s``."""
-    produced_by: str | None = None
-    """The command that produced it (set by ``results.run_results``; not written when None)."""
-    mde_profile: str | None = None
-    """Set when the recording was re-simulated with another depth model instead of read as stored
-    (``fit-table --profile``): ``mde_variants.mde_label``, e.g. "harsh"; not written when None."""
-
-    def to_json(self) -> dict[str, Any]:
-        d: dict[str, Any] = {"data": self.data, "frames": self.frames, "samples": self.samples,
-                             "stride": self.stride, "families": {f: v.to_json() for f, v in self.families.items()}}
-        if self.wall_s is not None:
-            d.update(wall_s=self.wall_s, max_frames=self.max_frames)
-        if self.produced_by is not None:
-            d["produced_by"] = self.produced_by
-        if self.mde_profile is not None:
-            d["mde_profile"] = self.mde_profile
-        return d
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> FitTable:
-        return cls(d["data"], d["frames"], d["samples"], d["stride"],
-                   {f: FamilyFit.from_json(v) for f, v in d["families"].items()},
-                   d.get("wall_s"), d.get("max_frames"), d.get("produced_by"), d.get("mde_profile"))
+        return cls(
+            BenchmarkConfig.from_json(d["config"]),
+            Machine.from_json(d["machine"]),
+            d["wall_s"],
+            tuple(d["keypoint_names"]),
+            tuple(d["seeds"]),
+            {m: BenchmarkMethod.from_json(v) for m, v in d["methods"].items()},
+            Traces.from_json(d["traces"]),
+            None if d["correlation"] is None else Correlation.from_json(d["correlation"]),
+            d.get("produced_by"),
+        )

@@ -55,5 +55,8 @@ class Correlation:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Correlation:
-        return cls(d["frame"], *(tuple(d[f.name]) for f in dataclasses.fields(cls)[1:-1]),
-                   betas={m: Curve.from_json(c) for m, c in d["betas"].items()})
+        return cls(
+            d["frame"],
+            *(tuple(d[f.name]) for f in dataclasses.fields(cls)[1:-1]),
+            betas={m: Curve.from_json(c) for m, c in d["betas"].items()},
+        )

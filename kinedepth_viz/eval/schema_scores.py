@@ -13,6 +13,8 @@ import dataclasses
 import math
 from typing import Any
 
+from .metrics import TaskRegion
+
 __all__ = ["ErrorStats", "Floats", "NisStats", "ScoreBreakdown", "finite_or_none"]
 
 Floats = tuple[float | None, ...]
@@ -102,11 +104,50 @@ class ScoreBreakdown:
     squares, the oracles) or never ran an update."""
 
     def to_json(self) -> dict[str, Any]:
-        return {"scene": self.scene.to_json(), "regions": {r: s.to_json() for r, s in self.regions.items()},
-                "keypoint_frame_median_m": list(self.keypoint_frame_median_m),
-                "nis": None if self.nis is None else self.nis.to_json()}
+        return {
+            "scene": self.scene.to_json(),
+            "regions": {r: s.to_json() for r, s in self.regions.items()},
+            "keypoint_frame_median_m": list(self.keypoint_frame_median_m),
+            "nis": None if self.nis is None else self.nis.to_json(),
+        }
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ScoreBreakdown:
-        return cls(ErrorStats.from_json(d["scene"]), {r: ErrorStats.from_json(s) for r, s in d["regions"].items()},
-                   tuple(d["keypoint_frame_median_m"]), None if d["nis"] is None else NisStats.from_json(d["nis"]))
+        return cls(
+            ErrorStats.from_json(d["scene"]),
+            {r: ErrorStats.from_json(s) for r, s in d["regions"].items()},
+            tuple(d["keypoint_frame_median_m"]),
+            None if d["nis"] is None else NisStats.from_json(d["nis"]),
+        )
+
+
+# ------------------------------------------------------------------------------------ JSON helpers
+def row_json(row: Any) -> dict[str, Any]:
+    """A method row's JSON: tuples as lists, ``breakdown`` as its JSON and only when set."""
+    d = {
+        f.name: (list(v) if isinstance(v, tuple) else v)
+        for f in dataclasses.fields(row)
+        if f.name != "breakdown"
+        for v in [getattr(row, f.name)]
+    }
+    if row.breakdown is not None:
+        d["breakdown"] = row.breakdown.to_json()
+    return d
+
+
+def row_kwargs(d: dict[str, Any]) -> dict[str, Any]:
+    """The inverse of ``row_json``, as keyword arguments."""
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k != "breakdown"}
+    return {**kw, "breakdown": ScoreBreakdown.from_json(d["breakdown"]) if d.get("breakdown") is not None else None}
+
+
+def region_json(region: TaskRegion) -> dict[str, list[float]]:
+    return {"lower_base": list(region.lower_base), "upper_base": list(region.upper_base)}
+
+
+def region_from_json(d: dict[str, Any]) -> TaskRegion:
+    return TaskRegion(tuple(d["lower_base"]), tuple(d["upper_base"]))
+
+
+def rows_json(x: tuple[Floats, ...]) -> list[list[float | None]]:
+    return [list(r) for r in x]

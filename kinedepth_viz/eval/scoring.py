@@ -22,14 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import (
-    TaskRegion,
-    box_masks,
-    keypoint_abs_errors,
-    oracle_depth,
-    sample_nearest,
-    scene_abs_error,
-)
+from .metrics import TaskRegion, box_masks, keypoint_abs_errors, oracle_depth, sample_nearest, scene_abs_error
 from .parts import REGIONS, WORKSPACE, part_masks, span_masks
 
 __all__ = ["FrameSnapshot", "MethodTrace", "Scores", "score_frames"]
@@ -210,21 +203,31 @@ def score_frames(
     def arr(x: list[float]) -> np.ndarray:
         return np.array(x, dtype=np.float64)
 
-    methods = {m: MethodTrace(arr(scene[m]), arr(cover[m]), rows(kp_err[m]), rows(kp_pred[m]), seconds[m],
-                              predicted[m], final_beta.get(m), {r: arr(v) for r, v in reg_err[m].items()},
-                              arr(nis[m]), np.array(nis_dof[m], dtype=np.int64))
-               for m in names}
-    return Scores(n, max(0, n - skip_frames), rows(kp_gt), methods, snapshot,
-                  {r: arr(v) for r, v in reg_px.items()})
+    methods = {
+        m: MethodTrace(
+            arr(scene[m]),
+            arr(cover[m]),
+            rows(kp_err[m]),
+            rows(kp_pred[m]),
+            seconds[m],
+            predicted[m],
+            final_beta.get(m),
+            {r: arr(v) for r, v in reg_err[m].items()},
+            arr(nis[m]),
+            np.array(nis_dof[m], dtype=np.int64),
+        )
+        for m in names
+    }
+    return Scores(n, max(0, n - skip_frames), rows(kp_gt), methods, snapshot, {r: arr(v) for r, v in reg_px.items()})
 
 
-def _region_masks(frame: Any, task: np.ndarray, workspace: np.ndarray, keypoint_gt_m: np.ndarray,
-                  seg_parts: Mapping[int, str] | None) -> dict[str, np.ndarray]:
+def _region_masks(
+    frame: Any, task: np.ndarray, workspace: np.ndarray, keypoint_gt_m: np.ndarray, seg_parts: Mapping[int, str] | None
+) -> dict[str, np.ndarray]:
     """The masks of ``parts.REGIONS`` on one frame (the parts empty without a segmentation)."""
     seg = getattr(frame, "seg", None)
     if seg is None or seg_parts is None:
         parts = part_masks(np.zeros(task.shape, dtype=np.int32), {})
     else:
         parts = part_masks(seg, seg_parts, task)
-    return {**parts, **span_masks(frame.depth_gt_m, task, keypoint_gt_m),
-            "workspace": workspace}
+    return {**parts, **span_masks(frame.depth_gt_m, task, keypoint_gt_m), "workspace": workspace}

@@ -35,8 +35,19 @@ from .mde_variants import FLICKER_FIELDS, SPATIAL_BIAS_FIELD
 from .schema import Machine
 from .schema_scores import Floats
 
-__all__ = ["ORACLE", "SWEEPS", "PointScore", "SensitivityConfig", "SensitivityResult", "Sweep", "SweepPoint",
-           "keypoint_candidates", "paired_margin", "run_sensitivity", "sweep_overrides"]
+__all__ = [
+    "ORACLE",
+    "SWEEPS",
+    "PointScore",
+    "SensitivityConfig",
+    "SensitivityResult",
+    "Sweep",
+    "SweepPoint",
+    "keypoint_candidates",
+    "paired_margin",
+    "run_sensitivity",
+    "sweep_overrides",
+]
 
 SWEEPS: dict[str, tuple[str, ...]] = {"spatial_bias": (SPATIAL_BIAS_FIELD,), "flicker": FLICKER_FIELDS}
 """Sweep name -> the ``MdeErrorParams`` fields it sets: the amplitude itself (spatial_bias), or the
@@ -50,8 +61,11 @@ def keypoint_candidates(exclude: Sequence[str] = ()) -> tuple[str, ...]:
     """Presets that observe only the keypoints and know only what the paper's method knows, minus ``exclude``."""
     from .report import EXTRA_ASSUMPTIONS
 
-    return tuple(m for m, s in METHODS.items()
-                 if s.observation == "keypoints" and m not in EXTRA_ASSUMPTIONS and m not in exclude)
+    return tuple(
+        m
+        for m, s in METHODS.items()
+        if s.observation == "keypoints" and m not in EXTRA_ASSUMPTIONS and m not in exclude
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,8 +111,11 @@ class SensitivityConfig:
         return keypoint_candidates(self.methods) if self.candidates is None else self.candidates
 
     def to_json(self) -> dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v, tuple) else v)
-                for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+        return {
+            f.name: (list(v) if isinstance(v, tuple) else v)
+            for f in dataclasses.fields(self)
+            for v in [getattr(self, f.name)]
+        }
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> SensitivityConfig:
@@ -117,8 +134,11 @@ class PointScore:
     """(N,) each trajectory's mean scene error, in ``SensitivityResult.seeds`` order."""
 
     def to_json(self) -> dict[str, Any]:
-        return {"scene_error_m": self.scene_error_m, "scene_error_std_m": self.scene_error_std_m,
-                "per_trajectory_scene_error_m": list(self.per_trajectory_scene_error_m)}
+        return {
+            "scene_error_m": self.scene_error_m,
+            "scene_error_std_m": self.scene_error_std_m,
+            "per_trajectory_scene_error_m": list(self.per_trajectory_scene_error_m),
+        }
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> PointScore:
@@ -141,13 +161,23 @@ class SweepPoint:
     """Method -> its score; the oracle included."""
 
     def to_json(self) -> dict[str, Any]:
-        return {"value": self.value, "overrides": dict(self.overrides), "at_profile": self.at_profile,
-                "wall_s": self.wall_s, "methods": {m: s.to_json() for m, s in self.methods.items()}}
+        return {
+            "value": self.value,
+            "overrides": dict(self.overrides),
+            "at_profile": self.at_profile,
+            "wall_s": self.wall_s,
+            "methods": {m: s.to_json() for m, s in self.methods.items()},
+        }
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> SweepPoint:
-        return cls(d["value"], dict(d["overrides"]), d["at_profile"], d["wall_s"],
-                   {m: PointScore.from_json(s) for m, s in d["methods"].items()})
+        return cls(
+            d["value"],
+            dict(d["overrides"]),
+            d["at_profile"],
+            d["wall_s"],
+            {m: PointScore.from_json(s) for m, s in d["methods"].items()},
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,12 +194,18 @@ class Sweep:
     """In increasing value."""
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "fields": list(self.fields), "profile_value": self.profile_value,
-                "points": [p.to_json() for p in self.points]}
+        return {
+            "name": self.name,
+            "fields": list(self.fields),
+            "profile_value": self.profile_value,
+            "points": [p.to_json() for p in self.points],
+        }
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Sweep:
-        return cls(d["name"], tuple(d["fields"]), d["profile_value"], tuple(SweepPoint.from_json(p) for p in d["points"]))
+        return cls(
+            d["name"], tuple(d["fields"]), d["profile_value"], tuple(SweepPoint.from_json(p) for p in d["points"])
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,18 +230,31 @@ class SensitivityResult:
     """The command that produced it (set by ``results.run_results``; not written when None)."""
 
     def to_json(self) -> dict[str, Any]:
-        d = {"config": self.config.to_json(), "machine": self.machine.to_json(), "wall_s": self.wall_s,
-             "seeds": list(self.seeds), "best_keypoints": self.best_keypoints, "methods": list(self.methods),
-             "sweeps": [s.to_json() for s in self.sweeps]}
+        d = {
+            "config": self.config.to_json(),
+            "machine": self.machine.to_json(),
+            "wall_s": self.wall_s,
+            "seeds": list(self.seeds),
+            "best_keypoints": self.best_keypoints,
+            "methods": list(self.methods),
+            "sweeps": [s.to_json() for s in self.sweeps],
+        }
         if self.produced_by is not None:
             d["produced_by"] = self.produced_by
         return d
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> SensitivityResult:
-        return cls(SensitivityConfig.from_json(d["config"]), Machine.from_json(d["machine"]), d["wall_s"],
-                   tuple(d["seeds"]), d["best_keypoints"], tuple(d["methods"]),
-                   tuple(Sweep.from_json(s) for s in d["sweeps"]), d.get("produced_by"))
+        return cls(
+            SensitivityConfig.from_json(d["config"]),
+            Machine.from_json(d["machine"]),
+            d["wall_s"],
+            tuple(d["seeds"]),
+            d["best_keypoints"],
+            tuple(d["methods"]),
+            tuple(Sweep.from_json(s) for s in d["sweeps"]),
+            d.get("produced_by"),
+        )
 
     def sweep(self, name: str) -> Sweep:
         """The sweep called ``name``."""
@@ -220,13 +269,18 @@ def sweep_overrides(config: SensitivityConfig) -> dict[str, list[tuple[float, di
     amp = getattr(base, SPATIAL_BIAS_FIELD)
     amps = sorted({float(a) for a in config.bias_amplitudes} | {float(amp)})
     factors = sorted({float(k) for k in config.flicker_factors} | {1.0})
-    return {"spatial_bias": [(a, {SPATIAL_BIAS_FIELD: a}) for a in amps],
-            "flicker": [(k, {f: k * getattr(base, f) for f in FLICKER_FIELDS}) for k in factors]}
+    return {
+        "spatial_bias": [(a, {SPATIAL_BIAS_FIELD: a}) for a in amps],
+        "flicker": [(k, {f: k * getattr(base, f) for f in FLICKER_FIELDS}) for k in factors],
+    }
 
 
 def _scores(bench: Any) -> dict[str, PointScore]:  # bench: schema.BenchmarkResult
-    return {m: PointScore(v.scene_error_m, v.scene_error_std_m, v.per_trajectory_scene_error_m)
-            for m, v in bench.methods.items() if not v.oracle or m == ORACLE}
+    return {
+        m: PointScore(v.scene_error_m, v.scene_error_std_m, v.per_trajectory_scene_error_m)
+        for m, v in bench.methods.items()
+        if not v.oracle or m == ORACLE
+    }
 
 
 def _best(scores: dict[str, PointScore], names: Sequence[str]) -> str | None:
@@ -254,8 +308,16 @@ def run_sensitivity(config: SensitivityConfig = SensitivityConfig(), *, progress
     plan = sweep_overrides(config)
     params = {(name, v): resolve_profile(config.profile, o) for name, pts in plan.items() for v, o in pts}
     base = resolve_profile(config.profile)
-    kw = dict(trajectories=config.trajectories, seed=config.seed, frames=config.frames, width=config.width,
-              height=config.height, workers=config.workers, progress=progress, mde_profile=config.profile)
+    kw = dict(
+        trajectories=config.trajectories,
+        seed=config.seed,
+        frames=config.frames,
+        width=config.width,
+        height=config.height,
+        workers=config.workers,
+        progress=progress,
+        mde_profile=config.profile,
+    )
     t0 = time.perf_counter()
     bench = run_benchmark([*methods, *candidates], **kw, mde_overrides={})
     seeds = tuple(bench.seeds)
@@ -271,8 +333,9 @@ def run_sensitivity(config: SensitivityConfig = SensitivityConfig(), *, progress
             p = params[(name, value)]
             if p in done:  # the profile's point, or an equal depth model of the other sweep
                 prev = done[p]
-                points.append(SweepPoint(value, overrides, prev.at_profile, 0.0 if p in counted else prev.wall_s,
-                                         prev.methods))
+                points.append(
+                    SweepPoint(value, overrides, prev.at_profile, 0.0 if p in counted else prev.wall_s, prev.methods)
+                )
                 counted.add(p)
                 continue
             res = run_benchmark(shown, **kw, mde_overrides=overrides)
@@ -281,8 +344,9 @@ def run_sensitivity(config: SensitivityConfig = SensitivityConfig(), *, progress
             points.append(point)
         profile_value = getattr(base, SPATIAL_BIAS_FIELD) if name == "spatial_bias" else 1.0
         sweeps.append(Sweep(name, SWEEPS[name], float(profile_value), tuple(points)))
-    return SensitivityResult(config, Machine.current(), round(time.perf_counter() - t0, 1), seeds, best,
-                             (*shown, ORACLE), tuple(sweeps))
+    return SensitivityResult(
+        config, Machine.current(), round(time.perf_counter() - t0, 1), seeds, best, (*shown, ORACLE), tuple(sweeps)
+    )
 
 
 def paired_margin(point: SweepPoint, a: str, b: str) -> tuple[float, float, int] | None:

@@ -80,7 +80,9 @@ def load_extrinsics(path: str | Path) -> Extrinsics:
     T = _matrix(d, keys[0], (4, 4), str(path))
     R = T[:3, :3]
     if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
-        raise CalibrationError(f"{path}: {keys[0]}: not a rigid transform (rotation not proper or last row not 0 0 0 1)")
+        raise CalibrationError(
+            f"{path}: {keys[0]}: not a rigid transform (rotation not proper or last row not 0 0 0 1)"
+        )
     if keys[0] == "T_base_cam":
         T = np.linalg.inv(T)
     K = _matrix(d, "K", (3, 3), str(path)) if "K" in d else None

@@ -90,8 +90,9 @@ class RelativeDepthSource:
             frames without one are filled.
     """
 
-    def __init__(self, recording: Any, model: RelativeDepthModel, *, cache: DepthCache | None = None,
-                 override: bool = True) -> None:
+    def __init__(
+        self, recording: Any, model: RelativeDepthModel, *, cache: DepthCache | None = None, override: bool = True
+    ) -> None:
         self.recording = recording
         self.model = model
         self.path = getattr(recording, "path", None)
@@ -209,10 +210,17 @@ class LiveSource:
             cannot be resized); q has the wrong length.
     """
 
-    def __init__(self, capture: int | str, camera: PinholeCamera,
-                 joint_reader: Callable[[], np.ndarray] | JointReader | TimedJointReader, *,
-                 model: RelativeDepthModel, fps: float | None = None, resize: bool = False,
-                 joint_names: tuple[str, ...] = ()) -> None:
+    def __init__(
+        self,
+        capture: int | str,
+        camera: PinholeCamera,
+        joint_reader: Callable[[], np.ndarray] | JointReader | TimedJointReader,
+        *,
+        model: RelativeDepthModel,
+        fps: float | None = None,
+        resize: bool = False,
+        joint_names: tuple[str, ...] = (),
+    ) -> None:
         if not (isinstance(joint_reader, (JointReader, TimedJointReader)) or callable(joint_reader)):
             raise TypeError("joint_reader must be a callable () -> q, or have read() -> (t, q) or at(t) -> q")
         if fps is not None and not (math.isfinite(fps) and fps > 0):
@@ -266,7 +274,9 @@ class LiveSource:
             same_aspect = abs(w * cam.height - h * cam.width) <= 0.01 * w * cam.height
             if not (self.resize and same_aspect):
                 how = "pass resize=True (--resize) to scale it" if same_aspect else "recalibrate at the capture's size"
-                raise LiveSourceError(f"capture delivers {w}x{h} frames, calibration is {cam.width}x{cam.height}: {how}")
+                raise LiveSourceError(
+                    f"capture delivers {w}x{h} frames, calibration is {cam.width}x{cam.height}: {how}"
+                )
             bgr = cv2.resize(bgr, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         if bgr.ndim == 2:
             return cv2.cvtColor(bgr, cv2.COLOR_GRAY2RGB)
@@ -294,8 +304,11 @@ class LiveSource:
                 return None
             if not np.all(np.isfinite(q)):
                 self.frames_skipped += 1
-                log.warning("frame grabbed at t=%.3f s: joint angles not finite (%s); skipped", t,
-                            np.array2string(q, precision=3))
+                log.warning(
+                    "frame grabbed at t=%.3f s: joint angles not finite (%s); skipped",
+                    t,
+                    np.array2string(q, precision=3),
+                )
                 continue
             rgb = self._image(bgr)
             depth_rel = np.asarray(self.model.predict(rgb), dtype=np.float32)

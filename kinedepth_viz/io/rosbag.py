@@ -37,7 +37,6 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 
 from ..core.camera import PinholeCamera
@@ -46,14 +45,7 @@ from ..robot.urdf import PANDA
 from .calibration import CalibrationError, Extrinsics, load_extrinsics
 from .recording.meta import FALLBACK_FPS, RecordingMeta
 from .recording.writer import RecordingWriter
-
-_RAW_CHANNELS = {"rgb8": (3, None), "bgr8": (3, cv2.COLOR_BGR2RGB), "mono8": (1, cv2.COLOR_GRAY2RGB),
-                 "rgba8": (4, cv2.COLOR_RGBA2RGB), "bgra8": (4, cv2.COLOR_BGRA2RGB)}
-"""Raw ``sensor_msgs/Image`` encoding -> (channels, cv2 conversion to RGB or None)."""
-
-
-class RosbagImportError(ValueError):
-    """A bag, topic, message or extrinsics file cannot be imported (one-line message)."""
+from .ros_messages import RosbagImportError, decode_image, interpolate_joints, short_type, stamp_ns, undistorter
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,94 +66,6 @@ class ImportReport:
     """The recording's camera."""
     notes: tuple[str, ...]
     """Human-readable remarks (distortion handling, which K was used, ...)."""
-
-
-# ----------------------------------------------------------------------------- messages
-def _short_type(msgtype: str) -> str:
-    """'sensor_msgs/msg/Image' -> 'sensor_msgs/Image' (ROS1 and ROS2 spellings compare equal)."""
-    return msgtype.replace("/msg/", "/")
-
-
-def stamp_ns(msg: Any, bag_time_ns: int) -> int:
-    """A message's ``header.stamp`` in ns, or the bag's receive time where it has none (or zero)."""
-    header = getattr(msg, "header", None)
-    stamp = getattr(header, "stamp", None)
-    if stamp is not None:
-        ns = int(stamp.sec) * 1_000_000_000 + int(getattr(stamp, "nanosec", getattr(stamp, "nsec", 0)))
-        if ns > 0:
-            return ns
-    return int(bag_time_ns)
-
-
-def decode_image(msg: Any, msgtype: str) -> np.ndarray:
-    """An Image or CompressedImage message as (H, W, 3) uint8 RGB.
-
-    Raises:
-        RosbagImportError: unsupported raw encoding (named), undecodable compressed data, or a
-            data size that does not match width/height/step.
-    """
-    kind = _short_type(msgtype)
-    if kind == "sensor_msgs/CompressedImage":
-        fmt = str(msg.format)
-        if "compresseddepth" in fmt.lower():
-            raise RosbagImportError(f"CompressedImage format {fmt!r} (a depth image) is not supported; give a colour topic")
-        img = cv2.imdecode(np.frombuffer(np.asarray(msg.data, dtype=np.uint8).tobytes(), np.uint8), cv2.IMREAD_COLOR)
-        if img is None:
-            raise RosbagImportError(f"CompressedImage format {fmt!r}: cv2.imdecode cannot decode the data")
-        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    if kind != "sensor_msgs/Image":
-        raise RosbagImportError(f"{msgtype} is not an image message type")
-    enc = str(msg.encoding).lower()
-    if enc not in _RAW_CHANNELS:
-        raise RosbagImportError(f"Image encoding {msg.encoding!r} is not supported (supported: {', '.join(_RAW_CHANNELS)})")
-    ch, code = _RAW_CHANNELS[enc]
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    data = np.asarray(msg.data, dtype=np.uint8).ravel()
-    if h <= 0 or w <= 0 or step < w * ch or data.size < h * step:
-        raise RosbagImportError(f"Image {w}x{h} {enc}: step {step} and {data.size} data bytes do not fit")
-    # rows may be padded to `step` bytes
-    img = data[: h * step].reshape(h, step)[:, : w * ch].reshape(h, w, ch)
-    return np.ascontiguousarray(img if code is None else cv2.cvtColor(img, code))
-
-
-def interpolate_joints(t_query: np.ndarray, samples: Mapping[str, tuple[np.ndarray, np.ndarray]],
-                       names: Sequence[str]) -> np.ndarray:
-    """Joint angles at ``t_query`` by linear interpolation, per joint, of its own samples.
-
-    Args:
-        t_query: (N,) times, inside every joint's sample span (not checked here).
-        samples: joint name -> ((S,) increasing times, (S,) positions).
-        names: the output column order.
-
-    Returns:
-        (N, len(names)) float64.
-    """
-    return np.stack([np.interp(t_query, *samples[n]) for n in names], axis=1) if names else np.zeros((len(t_query), 0))
-
-
-# ----------------------------------------------------------------------------- distortion
-def _undistorter(ci: Any, K_src: np.ndarray, K: np.ndarray, w: int, h: int,
-                 mode: Literal["undistort", "ignore"], notes: list[str]) -> Callable[[np.ndarray], np.ndarray] | None:
-    """An image -> undistorted image function for the CameraInfo's D, or None when not needed.
-
-    The source camera matrix is the CameraInfo's own (``K_src``, the one D was calibrated with); the
-    output follows ``K``, the recording's (the same unless the extrinsics file overrides it).
-    """
-    D = np.asarray(getattr(ci, "D", getattr(ci, "d", [])), dtype=np.float64).ravel()
-    model = str(ci.distortion_model)
-    if D.size == 0 or not np.any(D):
-        return None
-    if mode == "ignore":
-        notes.append(f"CameraInfo has {model} distortion D={D.round(5).tolist()}; kept as is (--distortion ignore)")
-        return None
-    if model in ("plumb_bob", "rational_polynomial"):
-        m1, m2 = cv2.initUndistortRectifyMap(K_src, D, None, K, (w, h), cv2.CV_32FC1)
-    elif model == "equidistant":
-        m1, m2 = cv2.fisheye.initUndistortRectifyMap(K_src, D[:4].reshape(4, 1), np.eye(3), K, (w, h), cv2.CV_32FC1)
-    else:
-        raise RosbagImportError(f"CameraInfo distortion_model {model!r} cannot be undistorted; pass --distortion ignore")
-    notes.append(f"images undistorted ({model}, D={D.round(5).tolist()}) onto the same K")
-    return lambda img: cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
 
 # ----------------------------------------------------------------------------- import
@@ -187,9 +91,11 @@ def _open_reader(bag: Path):  # -> an open AnyReader
 def _connections(reader: Any, topic: str, allowed: tuple[str, ...], what: str) -> list[Any]:
     conns = [c for c in reader.connections if c.topic == topic]
     if not conns:
-        avail = ", ".join(f"{c.topic} ({_short_type(c.msgtype)})" for c in sorted(reader.connections, key=lambda c: c.topic))
+        avail = ", ".join(
+            f"{c.topic} ({short_type(c.msgtype)})" for c in sorted(reader.connections, key=lambda c: c.topic)
+        )
         raise RosbagImportError(f"{what} topic {topic!r} is not in the bag; topics: {avail or 'none'}")
-    bad = sorted({_short_type(c.msgtype) for c in conns} - set(allowed))
+    bad = sorted({short_type(c.msgtype) for c in conns} - set(allowed))
     if bad:
         raise RosbagImportError(f"{what} topic {topic!r} has type {bad[0]}, expected {' or '.join(allowed)}")
     return conns
@@ -201,8 +107,14 @@ def _robot_joint_names(robot: str) -> tuple[str, ...]:
     return RobotModel.from_name(robot).actuated_joint_names
 
 
-def _joint_series(raw: Mapping[str, list[tuple[int, float]]], names: Sequence[str], joint_map: Mapping[str, str],
-                  joint_defaults: Mapping[str, float], topic: str, t_ref: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _joint_series(
+    raw: Mapping[str, list[tuple[int, float]]],
+    names: Sequence[str],
+    joint_map: Mapping[str, str],
+    joint_defaults: Mapping[str, float],
+    topic: str,
+    t_ref: int,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per recording joint: (times in s from ``t_ref``, positions), sorted; a default is constant forever."""
     samples = {}
     for n in names:
@@ -214,18 +126,33 @@ def _joint_series(raw: Mapping[str, list[tuple[int, float]]], names: Sequence[st
             samples[n] = (np.array([-np.inf, np.inf]), np.full(2, joint_defaults[n]))
         else:
             alias = f" (looked for {bag_name!r})" if bag_name != n else ""
-            raise RosbagImportError(f"joint {n!r}{alias} is not in the {topic!r} messages, which name "
-                                    f"{sorted(raw)}; map it (--joint-map) or fix it (--joint-default)")
+            raise RosbagImportError(
+                f"joint {n!r}{alias} is not in the {topic!r} messages, which name "
+                f"{sorted(raw)}; map it (--joint-map) or fix it (--joint-default)"
+            )
     return samples
 
 
 def import_rosbag(
-    bag: str | Path, out: str | Path, *, image_topic: str, joint_topic: str, camera_info_topic: str | None = None,
-    extrinsics: str | Path | Extrinsics | None = None, robot: str = PANDA, joint_names: Sequence[str] | None = None,
-    joint_map: Mapping[str, str] | None = None, joint_defaults: Mapping[str, float] | None = None,
-    keypoints: str | Path | None = None, stride: int = 1, max_frames: int | None = None,
-    distortion: Literal["undistort", "ignore"] = "undistort", rgb_format: Literal["png", "jpeg"] = "png",
-    force: bool = False, progress: bool = True, source: str = "",
+    bag: str | Path,
+    out: str | Path,
+    *,
+    image_topic: str,
+    joint_topic: str,
+    camera_info_topic: str | None = None,
+    extrinsics: str | Path | Extrinsics | None = None,
+    robot: str = PANDA,
+    joint_names: Sequence[str] | None = None,
+    joint_map: Mapping[str, str] | None = None,
+    joint_defaults: Mapping[str, float] | None = None,
+    keypoints: str | Path | None = None,
+    stride: int = 1,
+    max_frames: int | None = None,
+    distortion: Literal["undistort", "ignore"] = "undistort",
+    rgb_format: Literal["png", "jpeg"] = "png",
+    force: bool = False,
+    progress: bool = True,
+    source: str = "",
 ) -> ImportReport:
     """Convert a ROS bag into an RGB-only recording at ``out`` (details in the module docstring).
 
@@ -275,14 +202,19 @@ def import_rosbag(
     joint_map, joint_defaults = dict(joint_map or {}), {k: float(v) for k, v in (joint_defaults or {}).items()}
     unknown = sorted((set(joint_map) | set(joint_defaults)) - set(names))
     if unknown:
-        raise RosbagImportError(f"joint {unknown[0]!r} (in joint_map/joint_defaults) is not one of the robot's joints {list(names)}")
+        raise RosbagImportError(
+            f"joint {unknown[0]!r} (in joint_map/joint_defaults) is not one of the robot's joints {list(names)}"
+        )
 
     reader = _open_reader(bag)
     with contextlib.closing(reader):
         img_conns = _connections(reader, image_topic, ("sensor_msgs/Image", "sensor_msgs/CompressedImage"), "image")
         joint_conns = _connections(reader, joint_topic, ("sensor_msgs/JointState",), "joint")
-        info_conns = (_connections(reader, camera_info_topic, ("sensor_msgs/CameraInfo",), "camera info")
-                      if camera_info_topic else [])
+        info_conns = (
+            _connections(reader, camera_info_topic, ("sensor_msgs/CameraInfo",), "camera info")
+            if camera_info_topic
+            else []
+        )
 
         # pass 1: joint samples, first CameraInfo, image stamps (images deserialized, not decoded)
         raw: dict[str, list[tuple[int, float]]] = {}
@@ -298,8 +230,13 @@ def import_rosbag(
             break
         if info_conns and ci is None:
             raise RosbagImportError(f"camera info topic {camera_info_topic!r} has no messages")
-        img_t = np.array([stamp_ns(reader.deserialize(data, c.msgtype), tb)
-                          for c, tb, data in reader.messages(connections=img_conns)], dtype=np.int64)
+        img_t = np.array(
+            [
+                stamp_ns(reader.deserialize(data, c.msgtype), tb)
+                for c, tb, data in reader.messages(connections=img_conns)
+            ],
+            dtype=np.int64,
+        )
         if img_t.size == 0:
             raise RosbagImportError(f"image topic {image_topic!r} has no messages")
 
@@ -322,8 +259,18 @@ def import_rosbag(
         camera, undistort = _camera(ci, ext, reader, img_conns, distortion, notes)
         spacing = np.diff(t_s[keep])
         fps = float(1.0 / np.median(spacing)) if spacing.size and np.median(spacing) > 0 else FALLBACK_FPS
-        meta = RecordingMeta(camera=camera, fps=fps, joint_names=names, robot=robot, keypoints_toml=keypoints_toml,
-                             seg_labels={}, has_rel=False, has_gt=False, has_seg=False, source=source)
+        meta = RecordingMeta(
+            camera=camera,
+            fps=fps,
+            joint_names=names,
+            robot=robot,
+            keypoints_toml=keypoints_toml,
+            seg_labels={},
+            has_rel=False,
+            has_gt=False,
+            has_seg=False,
+            source=source,
+        )
 
         # pass 2: decode and write the kept images in time order
         rank = {int(i): k for k, i in enumerate(keep)}
@@ -331,15 +278,18 @@ def import_rosbag(
         t0 = float(t_s[keep[0]])
         from tqdm import tqdm
 
-        with RecordingWriter(out, meta, force=force, rgb_format=rgb_format) as writer, \
-                tqdm(total=keep.size, desc="import", unit="frame", disable=not progress) as bar:
+        with (
+            RecordingWriter(out, meta, force=force, rgb_format=rgb_format) as writer,
+            tqdm(total=keep.size, desc="import", unit="frame", disable=not progress) as bar,
+        ):
             for i, (conn, _, data) in enumerate(reader.messages(connections=img_conns)):
                 if i not in rank:
                     continue
                 rgb = decode_image(reader.deserialize(data, conn.msgtype), conn.msgtype)
                 if rgb.shape[:2] != (camera.height, camera.width):
-                    raise RosbagImportError(f"image {i} is {rgb.shape[1]}x{rgb.shape[0]}, camera is "
-                                            f"{camera.width}x{camera.height}")
+                    raise RosbagImportError(
+                        f"image {i} is {rgb.shape[1]}x{rgb.shape[0]}, camera is {camera.width}x{camera.height}"
+                    )
                 pending[rank[i]] = undistort(rgb) if undistort else rgb
                 while writer.num_frames in pending:  # stamps may be out of bag order: write in rank order
                     k = writer.num_frames
@@ -347,15 +297,30 @@ def import_rosbag(
                     bar.update(1)
                 if writer.num_frames == keep.size:
                     break
-    return ImportReport(path=Path(out), num_frames=int(keep.size), images_in_bag=int(img_t.size),
-                        dropped_outside=dropped, fps=fps, camera=camera, notes=tuple(notes))
+    return ImportReport(
+        path=Path(out),
+        num_frames=int(keep.size),
+        images_in_bag=int(img_t.size),
+        dropped_outside=dropped,
+        fps=fps,
+        camera=camera,
+        notes=tuple(notes),
+    )
 
 
-def _camera(ci: Any, ext: Extrinsics, reader: Any, img_conns: list[Any], distortion: Literal["undistort", "ignore"],
-            notes: list[str]) -> tuple[PinholeCamera, Callable[[np.ndarray], np.ndarray] | None]:
+def _camera(
+    ci: Any,
+    ext: Extrinsics,
+    reader: Any,
+    img_conns: list[Any],
+    distortion: Literal["undistort", "ignore"],
+    notes: list[str],
+) -> tuple[PinholeCamera, Callable[[np.ndarray], np.ndarray] | None]:
     """The fixed camera (K and size from CameraInfo or the extrinsics file) and the undistorter."""
     if ci is None and ext.K is None:
-        raise RosbagImportError("no intrinsics: give --camera-info-topic, or K (and width/height) in the extrinsics file")
+        raise RosbagImportError(
+            "no intrinsics: give --camera-info-topic, or K (and width/height) in the extrinsics file"
+        )
     w = h = K_ci = None
     if ci is not None:
         K = K_ci = np.asarray(getattr(ci, "K", getattr(ci, "k", None)), dtype=np.float64).reshape(3, 3)
@@ -364,7 +329,9 @@ def _camera(ci: Any, ext: Extrinsics, reader: Any, img_conns: list[Any], distort
             notes.append("K from the extrinsics file (overrides the CameraInfo's)")
             K = ext.K
         elif not (K[0, 0] > 0 and K[1, 1] > 0):
-            raise RosbagImportError("CameraInfo K has no focal length (uncalibrated camera); give K in the extrinsics file")
+            raise RosbagImportError(
+                "CameraInfo K has no focal length (uncalibrated camera); give K in the extrinsics file"
+            )
     else:
         K = ext.K
     w, h = ext.width or w, ext.height or h
@@ -377,7 +344,7 @@ def _camera(ci: Any, ext: Extrinsics, reader: Any, img_conns: list[Any], distort
         camera = PinholeCamera(K=K, width=w, height=h, T_cam_base=ext.T_cam_base)
     except ValueError as e:
         raise RosbagImportError(f"camera: {e}") from None
-    undistort = _undistorter(ci, K_ci, K, w, h, distortion, notes) if ci is not None else None
+    undistort = undistorter(ci, K_ci, K, w, h, distortion, notes) if ci is not None else None
     return camera, undistort
 
 

@@ -49,13 +49,7 @@ from ..core.types import Observation
 from ..robot.keypoint_spec import KeypointSpec
 from ..robot.model import RobotModel
 from ..robot.raycast import MeshScene, add_robot, update_robot
-from .rel_sampling import (
-    REL_SAMPLING,
-    InteriorPixelFinder,
-    RelSampling,
-    sample_bilinear,
-    sample_pixel,
-)
+from .rel_sampling import REL_SAMPLING, InteriorPixelFinder, RelSampling, sample_bilinear, sample_pixel
 from .source import check_frame_inputs
 
 _N_RHO_RAYS = 64
@@ -124,9 +118,13 @@ class KeypointProjector:
         self._spec = tuple(spec)
         self._tol = float(occlusion_tol_m)
         self._sampling = rel_sampling
-        self._finder = (InteriorPixelFinder(radius_px=interior_radius_px, erode_px=interior_erode_px,
-                                            edge_depth_m=interior_edge_depth_m)
-                        if rel_sampling == "interior_nearest" else None)
+        self._finder = (
+            InteriorPixelFinder(
+                radius_px=interior_radius_px, erode_px=interior_erode_px, edge_depth_m=interior_edge_depth_m
+            )
+            if rel_sampling == "interior_nearest"
+            else None
+        )
         self._scene = MeshScene()
         add_robot(self._scene, robot, robot.home_q)
         names = self._scene.names
@@ -136,7 +134,10 @@ class KeypointProjector:
         self._rho = self._enclosing_radii()
 
     def _enclosing_radii(self) -> np.ndarray:
-        meshes = self._robot.link_meshes()
+        # From the collision meshes whatever is ray-cast: they are closed hulls around the visual
+        # surface, while the visual COLLADA pieces are open shells whose inside cannot be told apart
+        # from the outside (rho would be 0 and every keypoint inside them rejected).
+        meshes = self._robot.link_meshes("collision")
         T = self._robot.fk(self._robot.home_q)
         pts = self._robot.keypoint_positions(self._robot.home_q, self._spec)
         rho = np.zeros(len(self._spec))
@@ -213,8 +214,7 @@ class KeypointProjector:
         depth_m = np.where(hit, hit_depth, np.nan)
         uv_px = uv
         if self._finder is not None:
-            px = self._finder.find(depth_all[m:].reshape(m, -1), part_all[m:].reshape(m, -1), uv, z,
-                                   self._allowed, tol)
+            px = self._finder.find(depth_all[m:].reshape(m, -1), part_all[m:].reshape(m, -1), uv, z, self._allowed, tol)
             visible &= px.found
             uv_px = np.where(visible[:, None], px.uv_px, uv)
             depth_m = np.where(visible, px.depth_m, depth_m)
@@ -304,8 +304,10 @@ class RobotSurfaceSampler:
         edges = np.linspace(z.min(), z.max(), self._bins + 1)
         which = np.clip(np.searchsorted(edges, z, side="right") - 1, 0, self._bins - 1)
         per = self._n // self._bins
-        out = [self._rng.choice(idx[which == b], size=min(per, int((which == b).sum())), replace=False)
-               for b in range(self._bins)]
+        out = [
+            self._rng.choice(idx[which == b], size=min(per, int((which == b).sum())), replace=False)
+            for b in range(self._bins)
+        ]
         return np.concatenate(out)
 
     def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray | None = None) -> Observation:

@@ -27,8 +27,9 @@ class ObservationSource(Protocol):
         ...
 
 
-def check_frame_inputs(robot: RobotModel, q: npt.ArrayLike, camera: PinholeCamera,
-                       depth_rel: np.ndarray | None) -> np.ndarray:
+def check_frame_inputs(
+    robot: RobotModel, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray | None
+) -> np.ndarray:
     """Validate one frame's inputs to ``observe``: q is one finite configuration of the robot and
     ``depth_rel`` (if given) has the camera's size. Returns q as (J,) float64. Raises ValueError."""
     q = robot.check_q(q)

@@ -29,8 +29,13 @@ __all__ = ["PLANE_SAMPLER_OPTIONS", "PLANE_STREAM", "SOURCES", "SURFACE_STREAM",
 
 SOURCES: tuple[str, ...] = ("keypoints", "surface", "plane", "keypoints+plane")
 
-PLANE_SAMPLER_OPTIONS: dict[str, Any] = {"num_samples": 64, "stride": 4, "edge_margin_m": 0.05,
-                                         "robot_margin_px": 8.0, "reject_k": None}
+PLANE_SAMPLER_OPTIONS: dict[str, Any] = {
+    "num_samples": 64,
+    "stride": 4,
+    "edge_margin_m": 0.05,
+    "robot_margin_px": 8.0,
+    "reject_k": None,
+}
 """``SupportPlaneSampler`` options of the ``plane`` source (tuned on seeds 100..105; 64 samples keep
 the KF update ~2 ms)."""
 
@@ -49,15 +54,17 @@ class SupportPlane:
     def __post_init__(self) -> None:
         x0, x1, y0, y1 = self.region_xy_m
         if not (np.isfinite([self.top_z, x0, x1, y0, y1]).all() and x0 < x1 and y0 < y1):
-            raise ValueError(f"support plane: need finite top_z and x0 < x1, y0 < y1; got {self.top_z}, "
-                             f"{self.region_xy_m}")
+            raise ValueError(
+                f"support plane: need finite top_z and x0 < x1, y0 < y1; got {self.top_z}, {self.region_xy_m}"
+            )
 
     def sampler(self, robot: RobotModel, *, rng: Any = 0) -> Any:  # -> support_plane.SupportPlaneSampler
         """The sampler of this plane with the ``plane`` source's options (``PLANE_SAMPLER_OPTIONS``)."""
         from .support_plane import SupportPlaneSampler
 
-        return SupportPlaneSampler(robot, top_z=self.top_z, region_xy_m=self.region_xy_m, rng=rng,
-                                   **PLANE_SAMPLER_OPTIONS)
+        return SupportPlaneSampler(
+            robot, top_z=self.top_z, region_xy_m=self.region_xy_m, rng=rng, **PLANE_SAMPLER_OPTIONS
+        )
 
     @classmethod
     def from_table(cls, table: Any) -> SupportPlane:
@@ -87,9 +94,17 @@ class ObservationSources:
         ValueError: an unknown source, or a ``plane`` source without ``plane``.
     """
 
-    def __init__(self, robot: RobotModel, spec: tuple[KeypointSpec, ...], sources: Collection[str], *,
-                 plane: SupportPlane | None = None, surface_rng: Any = 0, plane_rng: Any = 0,
-                 surface_samples: int = 256) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        spec: tuple[KeypointSpec, ...],
+        sources: Collection[str],
+        *,
+        plane: SupportPlane | None = None,
+        surface_rng: Any = 0,
+        plane_rng: Any = 0,
+        surface_samples: int = 256,
+    ) -> None:
         from .keypoints import RobotSurfaceSampler
 
         unknown = set(sources) - set(SOURCES)
@@ -97,8 +112,11 @@ class ObservationSources:
             raise ValueError(f"unknown observation source(s) {sorted(unknown)}; valid: {', '.join(SOURCES)}")
         self.sources = frozenset(sources) | {"keypoints"}
         self.projector = KeypointProjector(robot, spec)
-        self.surface = (RobotSurfaceSampler(robot, num_samples=surface_samples, rng=surface_rng)
-                        if "surface" in self.sources else None)
+        self.surface = (
+            RobotSurfaceSampler(robot, num_samples=surface_samples, rng=surface_rng)
+            if "surface" in self.sources
+            else None
+        )
         self.plane = None
         if any("plane" in s for s in self.sources):
             if plane is None:
@@ -106,12 +124,27 @@ class ObservationSources:
             self.plane = plane.sampler(robot, rng=plane_rng)
 
     @classmethod
-    def seeded(cls, robot: RobotModel, spec: tuple[KeypointSpec, ...], sources: Collection[str], *, seed: int,
-               plane: SupportPlane | None = None, surface_samples: int = 256) -> ObservationSources:
+    def seeded(
+        cls,
+        robot: RobotModel,
+        spec: tuple[KeypointSpec, ...],
+        sources: Collection[str],
+        *,
+        seed: int,
+        plane: SupportPlane | None = None,
+        surface_samples: int = 256,
+    ) -> ObservationSources:
         """The sources of one seeded run (a benchmark trajectory, a pick-place trial): each sampler draws
         from its own stream of ``seed`` (``SURFACE_STREAM``, ``PLANE_STREAM``)."""
-        return cls(robot, spec, sources, plane=plane, surface_rng=np.random.default_rng([seed, SURFACE_STREAM]),
-                   plane_rng=np.random.default_rng([seed, PLANE_STREAM]), surface_samples=surface_samples)
+        return cls(
+            robot,
+            spec,
+            sources,
+            plane=plane,
+            surface_rng=np.random.default_rng([seed, SURFACE_STREAM]),
+            plane_rng=np.random.default_rng([seed, PLANE_STREAM]),
+            surface_samples=surface_samples,
+        )
 
     def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray) -> dict[str, Observation]:
         """Source name -> this frame's Observation, for every source asked for (and ``keypoints``)."""

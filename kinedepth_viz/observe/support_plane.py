@@ -165,8 +165,10 @@ class SupportPlaneSampler:
         if not (x1 - x0 > 2 * edge_margin_m and y1 - y0 > 2 * edge_margin_m and edge_margin_m >= 0):
             raise ValueError(f"region_xy_m {region_xy_m} is empty after the edge margin {edge_margin_m}")
         if num_samples < 1 or int(stride) < 1 or not robot_margin_px >= 0 or not np.isfinite(top_z):
-            raise ValueError(f"need num_samples >= 1, stride >= 1, robot_margin_px >= 0, finite top_z; got "
-                             f"{num_samples}, {stride}, {robot_margin_px}, {top_z}")
+            raise ValueError(
+                f"need num_samples >= 1, stride >= 1, robot_margin_px >= 0, finite top_z; got "
+                f"{num_samples}, {stride}, {robot_margin_px}, {top_z}"
+            )
         if min_radius_m < 0 or (max_radius_m is not None and not max_radius_m > min_radius_m):
             raise ValueError(f"need 0 <= min_radius_m < max_radius_m, got {min_radius_m}, {max_radius_m}")
         if reject_k is not None and not reject_k > 0:
@@ -223,8 +225,14 @@ class SupportPlaneSampler:
             covered = np.isfinite(robot_z) & ~(robot_z > depth)  # robot at or in front of the plane
         return grid, depth, ok & ~_dilate(covered, self._k)
 
-    def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray | None = None, *,
-                rng: np.random.Generator | None = None) -> Observation:
+    def observe(
+        self,
+        q: npt.ArrayLike,
+        camera: PinholeCamera,
+        depth_rel: np.ndarray | None = None,
+        *,
+        rng: np.random.Generator | None = None,
+    ) -> Observation:
         """One frame's plane samples (``rng``: draw them with this generator instead of the sampler's own,
         e.g. one seeded per frame so that the draw does not depend on the order frames are visited).
 

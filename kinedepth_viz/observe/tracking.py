@@ -157,9 +157,15 @@ class LKKeypointTracker:
 
     def _flow(self, a: np.ndarray, b: np.ndarray, p: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out, status, _ = cv2.calcOpticalFlowPyrLK(
-            a, b, p.astype(np.float32).reshape(-1, 1, 2), guess.astype(np.float32).reshape(-1, 1, 2).copy(),
-            winSize=(self.win_size, self.win_size), maxLevel=self.max_level, criteria=self._criteria,
-            flags=cv2.OPTFLOW_USE_INITIAL_FLOW, minEigThreshold=self.min_eig_threshold,
+            a,
+            b,
+            p.astype(np.float32).reshape(-1, 1, 2),
+            guess.astype(np.float32).reshape(-1, 1, 2).copy(),
+            winSize=(self.win_size, self.win_size),
+            maxLevel=self.max_level,
+            criteria=self._criteria,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            minEigThreshold=self.min_eig_threshold,
         )
         return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool)
 
@@ -215,7 +221,10 @@ class LKKeypointTracker:
                 err_fb = np.linalg.norm(p0_back - p0, axis=1)
                 with np.errstate(invalid="ignore"):
                     good = (
-                        st_f & st_b & (err_fb <= self.fb_threshold_px) & _inside(p1, w, h, self.border_px)
+                        st_f
+                        & st_b
+                        & (err_fb <= self.fb_threshold_px)
+                        & _inside(p1, w, h, self.border_px)
                         & (np.linalg.norm(p1 - pred[src], axis=1) <= self.max_offset_px)
                     )
                 idx = np.flatnonzero(src)

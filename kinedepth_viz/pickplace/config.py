@@ -11,18 +11,32 @@ import numpy as np
 
 from ..robot.keypoint_spec import KeypointSpec
 
-DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity_slow",
-                                    "kf_disparity_surface", "oracle")
+DEFAULT_METHODS: tuple[str, ...] = (
+    "kf",
+    "lstm",
+    "hybrid",
+    "lsq",
+    "affine",
+    "kf_disparity_slow",
+    "kf_disparity_surface",
+    "oracle",
+)
 """Paper variants, per-frame baselines, the depth benchmark's best presets (``presets.METHODS``), oracle."""
-METHOD_VARIANTS: dict[str, str] = {"image": "image_diff", "table": "image_table",
-                                   "imagecup": "image_diff", "tablecup": "image_table"}
+METHOD_VARIANTS: dict[str, str] = {
+    "image": "image_diff",
+    "table": "image_table",
+    "imagecup": "image_diff",
+    "tablecup": "image_table",
+}
 """Method-name suffixes (``kf+image``) selecting ``TaskConfig.final_approach`` for that method."""
 PLACE_IMAGE_VARIANTS: frozenset[str] = frozenset({"imagecup", "tablecup"})
 """Suffixes that also set ``TaskConfig.place_approach = "image_table"`` (``kf+tablecup``)."""
 TABLE_YAW_VARIANTS: frozenset[str] = frozenset({"table", "tablecup"})
 """Suffixes that also set ``TaskConfig.marker_yaw = "table"`` (``kf+table``, ``kf+tablecup``)."""
-EE_KEYPOINTS = tuple(KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.array([0.0, y, 0.03]))
-                     for i, y in enumerate((0.0, -0.05, 0.05)))
+EE_KEYPOINTS = tuple(
+    KeypointSpec(name=f"ee{i}", link="panda_hand", offset_m=np.array([0.0, y, 0.03]))
+    for i, y in enumerate((0.0, -0.05, 0.05))
+)
 """End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
 
 
@@ -92,6 +106,3 @@ class TaskConfig:
     """The marker yaw the hand is turned to. ``"regressor"``: principal axis of the regressor-lifted marker
     pixels. ``"table"``: principal axis of the marker pixels' rays cast onto the known axis-height plane
     (``pickplace.task.marker_yaw_on_table``; no depth). Set by the suffixes ``+table`` / ``+tablecup``."""
-
-
-

@@ -23,14 +23,7 @@ from ..core.camera import PinholeCamera
 from ..core.regressors.registry import get_regressor
 from ..robot.kinematics import perturbed_poses
 
-__all__ = [
-    "DifferentialIK",
-    "LQRController",
-    "goal_from_pixel",
-    "lqr_step",
-    "solve_lqr",
-    "state_from_keypoint",
-]
+__all__ = ["DifferentialIK", "LQRController", "goal_from_pixel", "lqr_step", "solve_lqr", "state_from_keypoint"]
 
 
 # --------------------------------------------------------------------------------------- LQR
@@ -72,13 +65,7 @@ def solve_lqr(Q: npt.ArrayLike, R: npt.ArrayLike, *, dim: int = 3) -> np.ndarray
     return np.linalg.solve(Rm + P, P)
 
 
-def lqr_step(
-    x: npt.ArrayLike,
-    goal: npt.ArrayLike,
-    K: np.ndarray,
-    *,
-    max_step: float | None = None,
-) -> np.ndarray:
+def lqr_step(x: npt.ArrayLike, goal: npt.ArrayLike, K: np.ndarray, *, max_step: float | None = None) -> np.ndarray:
     """One LQR action u = -K (x - goal), optionally clamped in Euclidean norm.
 
     The clamp scales the whole vector (direction kept) so that a far goal gives a straight-line
@@ -329,4 +316,3 @@ class DifferentialIK:
         else:
             err = float(np.linalg.norm(target - self.position(q)))
         return q, err
-

@@ -8,29 +8,7 @@ x_t = f(r(γ^x), β_t) K^-1 γ^x (eq. state) -> one LQR action u_t on x_{t+1} = 
 ``DifferentialIK`` joint step on the Panda, with a null-space term holding the hand's orientation
 (``pickplace_motion``).
 
-End-effector keypoint. The TCP pixel shows what lies between the fingers (marker, table), so γ^x
-is a point on the hand housing's visible face: ``panda_hand`` + (0, 0, 0.03) m, its centre. The
-regressor gives the depth of the surface seen at γ^x; the robot's own mesh gives how far behind
-that surface the keypoint lies along the ray (δ, the same kinematic surface cast that yields o^i),
-and forward kinematics the rigid hand offset from keypoint to TCP. The TCP estimate (``state_model="ray"``)
-lies on the TCP's own pixel ray (FK + calibrated camera) at depth f(r(γ^x), β) + δ + (z_tcp - z_x), the
-last term the camera-z offset keypoint -> TCP from FK: every depth comes from the regressor, and near the
-goal state and goal share (nearly) one ray, so a common depth error moves both alike and cancels in the
-image (the paper's reason for not using FK for x_t). Between measurements the state is predicted
-with the FK displacement of the executed joint step (not the commanded u, which the IK only
-approximates: that lag stopped the oracle 11-13 mm above the marker), then blended with the
-measurement (``state_alpha``).
-
-Goal offsets. The marker's pixel shows its upper surface; its axis lies one radius further along
-the ray, perpendicular to the axis (``axis_point_behind_surface``), and the TCP is sent there
-(plus ``grasp_z_offset_m``, never below a fingertip floor 2 mm above the table: the robot knows the
-table it is mounted on; a goal below it slides back along its pixel ray to the floor height). The
-marker depth is the median of f(r) over its pixels, on the centroid ray. The cup's centroid pixel shows
-its outer wall; its axis lies one cup radius further (horizontally); the TCP is sent
-``release_above_rim_m`` above the rim (table + known cup height). A goal whose object is hidden
-(visible pixels < 70 % of the first frame's, e.g. under the gripper) keeps its last 3D value.
-The image-space final approach and placing (``TaskConfig.final_approach`` / ``place_approach``)
-servo the FK TCP instead (``_goal_image``; ``pickplace.task.cup_axis_on_table``).
+How γ^x becomes the TCP estimate and how goals are offset from what pixels show: docs/pickplace.md.
 """
 
 from __future__ import annotations
@@ -45,13 +23,7 @@ from ..observe.keypoints import KeypointProjector
 from ..observe.rel_sampling import sample_bilinear
 from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 from ..robot.model import default_robot
-from .config import (
-    EE_KEYPOINTS,
-    METHOD_VARIANTS,
-    PLACE_IMAGE_VARIANTS,
-    TABLE_YAW_VARIANTS,
-    TaskConfig,
-)
+from .config import EE_KEYPOINTS, METHOD_VARIANTS, PLACE_IMAGE_VARIANTS, TABLE_YAW_VARIANTS, TaskConfig
 from .control import DifferentialIK, LQRController
 from .motion import hand_down_orientation, hold_orientation, joint7_for_yaw
 from .task import (
@@ -68,10 +40,8 @@ from .task import (
 )
 
 MARKER_ABOVE_TABLE_TOL_M = 0.01
-"""An ``image_diff`` goal whose axis point lies more than this above the known axis height (table top +
-marker radius: the marker lies on the table) contradicts the known table; the table goal is used instead.
-The regressor put the marker 5-30 cm too close to the camera with the hand right above it (seed 0,
-kf+image trials 3, 5, 13, 19, 23). 1 cm is about the grasp's vertical window (+9.5 mm), not tuned."""
+"""An ``image_diff`` goal whose axis point lies more than this above the known axis height (table top + marker
+radius) contradicts the known table; the table goal is used instead. About the grasp's vertical window, not tuned."""
 
 
 class Episode:
@@ -103,8 +73,13 @@ class Episode:
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
         self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
         # what the preset observes (robot-surface and table-plane samplers seeded per trial)
-        self.observer = ObservationSources.seeded(robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC), {self.obs_kind},
-                                                  seed=mde_seed, plane=SupportPlane.from_table(self.scenario.table))
+        self.observer = ObservationSources.seeded(
+            robot,
+            load_keypoint_spec(DEFAULT_KEYPOINT_SPEC),
+            {self.obs_kind},
+            seed=mde_seed,
+            plane=SupportPlane.from_table(self.scenario.table),
+        )
         self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
         self.marker, self.cup = self.scenario.object("marker"), self.scenario.object("cup")
         self.marker_id = self.scene.object_seg_ids["marker"]
@@ -138,8 +113,13 @@ class Episode:
         poses = {"marker": self.T_marker}
         out = self.renderer.render(self.q, poses)
         self.steps += 1
-        rel = self.mde.predict(out.depth_m, seg=out.seg, transparent_mask=out.see_through_mask,
-                               behind_depth_m=out.behind_depth_m, rgb=out.rgb)
+        rel = self.mde.predict(
+            out.depth_m,
+            seg=out.seg,
+            transparent_mask=out.see_through_mask,
+            behind_depth_m=out.behind_depth_m,
+            rgb=out.rgb,
+        )
         self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
         if self.estimator is not None:
             obs = self.observer.observe(self.q, self.camera, rel)[self.obs_kind]
@@ -181,8 +161,7 @@ class Episode:
                     self.marker_f = float(np.median(self.camera.project(p)[1]))
                     if self.cfg.marker_depth == "median":
                         # robust: median depth of the marker's pixels, on the centroid pixel's ray
-                        z_med = float(np.median(self.camera.project(p)[1]))
-                        c = self.camera.backproject(det.uv_px[None], np.array([z_med]))[0]
+                        c = self.camera.backproject(det.uv_px[None], np.array([self.marker_f]))[0]
                     w, V = np.linalg.eigh(np.cov((p[:, :2] - c[:2]).T))
                     axis = np.r_[V[:, -1], 0.0]  # the marker lies on the table
                     self.marker_axis = axis
@@ -191,18 +170,20 @@ class Episode:
                     self.goal_marker = self._blend(self.goal_marker, g)
                     yaw = math.atan2(axis[1], axis[0])
                     if self.cfg.marker_yaw == "table":
-                        yaw_t = marker_yaw_on_table(self.camera, self.seg, self.marker_id,
-                                                    plane_z=self.top_z + self.marker.size[0])
+                        yaw_t = marker_yaw_on_table(
+                            self.camera, self.seg, self.marker_id, plane_z=self.top_z + self.marker.size[0]
+                        )
                         yaw = yaw if yaw_t is None else yaw_t
                     if self.marker_yaw is not None:  # axis sign is arbitrary: keep the nearer one
                         yaw = self.marker_yaw + ((yaw - self.marker_yaw + math.pi / 2) % math.pi - math.pi / 2)
-                    self.marker_yaw = yaw if self.marker_yaw is None else self._blend(
-                        np.array(self.marker_yaw), np.array(yaw)).item()
+                    self.marker_yaw = (
+                        yaw if self.marker_yaw is None else self._blend(np.array(self.marker_yaw), np.array(yaw)).item()
+                    )
         det = detect(self.seg, self.cup_id)
         if self._visible(det, self.cup_id):
             # median depth of the cup pixels in a 5x5 window: the wall the centroid ray hits
             u0, v0 = np.round(det.uv_px).astype(int)
-            vv, uu = np.mgrid[v0 - 2:v0 + 3, u0 - 2:u0 + 3]
+            vv, uu = np.mgrid[v0 - 2 : v0 + 3, u0 - 2 : u0 + 3]
             ok = (vv >= 0) & (uu >= 0) & (vv < self.seg.shape[0]) & (uu < self.seg.shape[1])
             vv, uu = vv[ok], uu[ok]
             sel = self.seg[vv, uu] == self.cup_id
@@ -213,8 +194,9 @@ class Episode:
                 self.goal_cup = self._blend(self.goal_cup, g)
             if self.cfg.place_approach == "image_table" and self.held is None:
                 # frozen once the marker is held: the arm may then cover the cup's bottom contour
-                c_xy = cup_axis_on_table(self.camera, self.seg, self.cup_id, table_z=self.top_z,
-                                         radius=self.cup.size[0])
+                c_xy = cup_axis_on_table(
+                    self.camera, self.seg, self.cup_id, table_z=self.top_z, radius=self.cup.size[0]
+                )
                 if c_xy is not None:
                     self.cup_xy_img = self._blend(self.cup_xy_img, c_xy)
 
@@ -249,7 +231,9 @@ class Episode:
         if self.final and self.marker_f is not None and self.ee_f is not None:
             # the depth difference marker - hand, both through the same regressor in the same frame
             d = self.marker_f - float(np.mean(self.ee_f[0]))
-            self.depth_diff = d if self.depth_diff is None else self.depth_diff + self.cfg.goal_alpha * (d - self.depth_diff)
+            self.depth_diff = (
+                d if self.depth_diff is None else self.depth_diff + self.cfg.goal_alpha * (d - self.depth_diff)
+            )
             # the marker's surface depth: the hand surface's kinematic depth *of this frame* plus the difference.
             # Fused as an absolute depth: the first version added the running difference to the hand's
             # current FK depth, so while the marker was hidden (under the hand) the goal moved with the hand
@@ -353,14 +337,21 @@ class Episode:
             self.final = False
         T_tcp = robot.fk(self.q)["panda_hand_tcp"]
         m_true = self.T_marker[:3, 3]
-        grasp = grasp_check(T_tcp, m_true, self.T_marker[:3, 2], radius=self.marker.size[0],
-                            length=self.marker.size[1], table_top_z=self.top_z)
+        grasp = grasp_check(
+            T_tcp,
+            m_true,
+            self.T_marker[:3, 2],
+            radius=self.marker.size[0],
+            length=self.marker.size[1],
+            table_top_z=self.top_z,
+        )
         res: dict[str, Any] = {
-            "grasp": grasp.success, "grasp_reason": grasp.reason,
+            "grasp": grasp.success,
+            "grasp_reason": grasp.reason,
             "grasp_error_mm": [round(v, 2) for v in grasp.error_tcp_mm],
             "grasp_yaw_error_deg": round(grasp.yaw_error_deg, 2),
             "marker_goal_error_mm": round(float(np.linalg.norm(self.goal_marker - m_true)) * 1000, 2),
-        "depth_diff_m": None if self.depth_diff is None else round(self.depth_diff, 4),
+            "depth_diff_m": None if self.depth_diff is None else round(self.depth_diff, 4),
         }
         if grasp.success:
             self.q[-1] = self.marker.size[0]  # fingers on the marker
@@ -379,14 +370,27 @@ class Episode:
                 self._servo(lambda: np.r_[self.goal_cup[:2], rim_z + cfg.release_above_rim_m], cfg.tol_transport_m, tr)
             self.final = False
             cup_xy = np.asarray(self.cup.position[:2])
-            place = place_check(self.T_marker[:3, 3], cup_xy, cup_inner_radius=self.cup.size[0] - self.cup.size[2],
-                                rim_z=rim_z, marker_radius=self.marker.size[0])
-            res.update({"place": place.success, "place_reason": place.reason,
-                        "release_error_mm": round(place.horizontal_error_mm, 2),
-                        "release_height_above_rim_mm": round(place.height_above_rim_mm, 2),
-                        "cup_goal_error_mm": round(float(np.hypot(*(self.goal_cup[:2] - cup_xy))) * 1000, 2),
-                        "cup_image_goal_error_mm": (None if self.cup_xy_img is None else
-                                                    round(float(np.hypot(*(self.cup_xy_img - cup_xy))) * 1000, 2))})
+            place = place_check(
+                self.T_marker[:3, 3],
+                cup_xy,
+                cup_inner_radius=self.cup.size[0] - self.cup.size[2],
+                rim_z=rim_z,
+                marker_radius=self.marker.size[0],
+            )
+            res.update(
+                {
+                    "place": place.success,
+                    "place_reason": place.reason,
+                    "release_error_mm": round(place.horizontal_error_mm, 2),
+                    "release_height_above_rim_mm": round(place.height_above_rim_mm, 2),
+                    "cup_goal_error_mm": round(float(np.hypot(*(self.goal_cup[:2] - cup_xy))) * 1000, 2),
+                    "cup_image_goal_error_mm": (
+                        None
+                        if self.cup_xy_img is None
+                        else round(float(np.hypot(*(self.cup_xy_img - cup_xy))) * 1000, 2)
+                    ),
+                }
+            )
         else:
             res.update({"place": False, "place_reason": "no_grasp", "release_error_mm": None})
         res["success"] = bool(res["grasp"] and res["place"])

@@ -14,8 +14,9 @@ from ..robot.kinematics import perturbed_poses, rotation_error
 from ..robot.model import RobotModel
 
 
-def hold_orientation(robot: RobotModel, q: np.ndarray, R_des: np.ndarray, link: str, arm: np.ndarray,
-                      gain: float = 0.7) -> np.ndarray:
+def hold_orientation(
+    robot: RobotModel, q: np.ndarray, R_des: np.ndarray, link: str, arm: np.ndarray, gain: float = 0.7
+) -> np.ndarray:
     """One orientation correction in the null space of the link's position Jacobian."""
     eps = 1e-6
     T0, T_plus, T_minus = perturbed_poses(robot, q, link, arm, eps)
@@ -28,7 +29,6 @@ def hold_orientation(robot: RobotModel, q: np.ndarray, R_des: np.ndarray, link: 
     out = q.copy()
     out[arm] = np.clip(q[arm] + np.clip(dq, -0.2, 0.2), robot.joint_limits[arm, 0], robot.joint_limits[arm, 1])
     return out
-
 
 
 def joint7_for_yaw(robot: RobotModel, q: np.ndarray, yaw: float) -> float:

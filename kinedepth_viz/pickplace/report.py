@@ -21,13 +21,13 @@ __all__ = ["BASELINES", "TARGET_SUCCESS", "VARIANTS", "baseline_rates", "best_by
 
 VARIANTS: dict[str, str] = {
     "": "**paper loop (Cartesian)**: goal and end-effector state both lifted to 3D through the regressor "
-        "(paper eqs. compute_goal and state), LQR + differential IK to the grasp and to the cup",
+    "(paper eqs. compute_goal and state), LQR + differential IK to the grasp and to the cup",
     "table": "**image-space grasp**: the final descent aligns the FK gripper pixel with the marker pixel; height "
-             "from the known table plane; the cup goal still through the regressor",
+    "from the known table plane; the cup goal still through the regressor",
     "image": "**image-space grasp, regressor height**: as `+table`, but the grasp height from the regressor's depth "
-             "difference between marker and hand",
+    "difference between marker and hand",
     "tablecup": "**image-space grasp and place**: `+table`, and the cup axis from its silhouette on the known table "
-                "plane, the release height from the known cup model",
+    "plane, the release height from the known cup model",
     "imagecup": "**image-space grasp (regressor height) and place**: `+image` with the placing of `+tablecup`",
 }
 """Method-name suffix ('' = none) -> what the controller does with it."""
@@ -77,8 +77,9 @@ BASELINES: tuple[str, ...] = ("lsq", "affine")
 
 def baseline_rates(result: PickPlaceResult, variant: str) -> dict[str, float]:
     """Method name -> success rate of the per-frame baselines run with suffix ``variant`` ('' = none)."""
-    return {n: m.success_rate for n, m in result.methods.items()
-            if _split(n)[1] == variant and _split(n)[0] in BASELINES}
+    return {
+        n: m.success_rate for n, m in result.methods.items() if _split(n)[1] == variant and _split(n)[0] in BASELINES
+    }
 
 
 def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, heading: str = "##") -> str:
@@ -97,14 +98,28 @@ def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, h
     ]
     if command:
         lines += ["```", command, "```", ""]
-    lines += ["*Marker goal error*: distance of the estimated 3D grasp goal (the marker, from its pixel and the "
-              "regressor's depth) to the true marker at the grasp; *state error*: the per-trial median distance of "
-              "the regressor-based end-effector state x̂ (paper eq. state) to the true TCP (the `+table*` final "
-              "approach and placing use the FK TCP instead). Both are the regressor's depth error made visible; "
-              "the grasp's vertical window is 15 mm (5.5 mm below to 9.5 mm above the marker axis).", ""]
-    head = ["method", "success", "easy", "intermediate", "hard", "grasp", "place \\| grasp",
-            "median lateral grasp error (mm)", "median release error (mm)", "median marker goal error (mm)",
-            "median state error (mm)", "failures"]
+    lines += [
+        "*Marker goal error*: distance of the estimated 3D grasp goal (the marker, from its pixel and the "
+        "regressor's depth) to the true marker at the grasp; *state error*: the per-trial median distance of "
+        "the regressor-based end-effector state x̂ (paper eq. state) to the true TCP (the `+table*` final "
+        "approach and placing use the FK TCP instead). Both are the regressor's depth error made visible; "
+        "the grasp's vertical window is 15 mm (5.5 mm below to 9.5 mm above the marker axis).",
+        "",
+    ]
+    head = [
+        "method",
+        "success",
+        "easy",
+        "intermediate",
+        "hard",
+        "grasp",
+        "place \\| grasp",
+        "median lateral grasp error (mm)",
+        "median release error (mm)",
+        "median marker goal error (mm)",
+        "median state error (mm)",
+        "failures",
+    ]
     variants = list(dict.fromkeys(_split(n)[1] for n in meth))
     for variant in variants:
         names = [n for n in meth if _split(n)[1] == variant]
@@ -113,11 +128,20 @@ def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, h
         for n in names:
             m = meth[n]
             by = m.by_config
-            row = [f"`{n}`", f"**{_pct(m.success_rate)}**", _pct(by.get("easy")), _pct(by.get("intermediate")),
-                   _pct(by.get("hard")), _pct(m.grasp_rate), _pct(m.place_rate_given_grasp),
-                   _mm(m.median_grasp_lateral_error_mm), _mm(m.median_release_error_mm),
-                   _mm(_median_of(m.per_trial, "marker_goal_error_mm")),
-                   _mm(_median_of(m.per_trial, "state_error_mm_median")), _failures(m.per_trial)]
+            row = [
+                f"`{n}`",
+                f"**{_pct(m.success_rate)}**",
+                _pct(by.get("easy")),
+                _pct(by.get("intermediate")),
+                _pct(by.get("hard")),
+                _pct(m.grasp_rate),
+                _pct(m.place_rate_given_grasp),
+                _mm(m.median_grasp_lateral_error_mm),
+                _mm(m.median_release_error_mm),
+                _mm(_median_of(m.per_trial, "marker_goal_error_mm")),
+                _mm(_median_of(m.per_trial, "state_error_mm_median")),
+                _failures(m.per_trial),
+            ]
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     lines += [f"{heading}# Target (best method >= {100 * TARGET_SUCCESS:.0f} %)", ""]

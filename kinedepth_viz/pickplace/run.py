@@ -33,29 +33,33 @@ import numpy as np
 
 from ..eval.parallel import map_tasks
 from ..robot.model import default_robot
-from .config import (
-    DEFAULT_METHODS,
-    EE_KEYPOINTS,
-    METHOD_VARIANTS,
-    PLACE_IMAGE_VARIANTS,
-    TaskConfig,
-    pick_method_names,
-)
+from .config import DEFAULT_METHODS, EE_KEYPOINTS, METHOD_VARIANTS, PLACE_IMAGE_VARIANTS, TaskConfig, pick_method_names
 from .episode import Episode
 from .schema import PickPlaceMethod, PickPlaceResult, TrialResult
 from .task import CONFIGS, Placement, placed_scenario, sample_placement
 
-__all__ = ["DEFAULT_METHODS", "EE_KEYPOINTS", "METHOD_VARIANTS", "PLACE_IMAGE_VARIANTS", "TaskConfig",
-           "placement_visible", "run_pick_place", "run_trial", "trial_placements"]
+__all__ = [
+    "DEFAULT_METHODS",
+    "EE_KEYPOINTS",
+    "METHOD_VARIANTS",
+    "PLACE_IMAGE_VARIANTS",
+    "TaskConfig",
+    "placement_visible",
+    "run_pick_place",
+    "run_trial",
+    "trial_placements",
+]
 
 
-def run_trial(method: str, placement: Placement, mde_seed: int, cfg: TaskConfig = TaskConfig(), *,
-              trial: int = 0) -> TrialResult:
+def run_trial(
+    method: str, placement: Placement, mde_seed: int, cfg: TaskConfig = TaskConfig(), *, trial: int = 0
+) -> TrialResult:
     """One closed-loop pick-and-place trial (``trial``: its index in the run)."""
     t0 = time.perf_counter()
     res = Episode(method, placement, mde_seed, cfg).run()
-    return TrialResult.from_json({**res, "wall_s": round(time.perf_counter() - t0, 2), "trial": trial,
-                                  "config": placement.config})
+    return TrialResult.from_json(
+        {**res, "wall_s": round(time.perf_counter() - t0, 2), "trial": trial, "config": placement.config}
+    )
 
 
 def placement_visible(placement: Placement, *, min_frac: float = 0.9) -> bool:
@@ -95,8 +99,9 @@ def placement_visible(placement: Placement, *, min_frac: float = 0.9) -> bool:
         hit[ok] = out.seg[ij[:, 1], ij[:, 0]] == seg_id
         return float(hit.mean())
 
-    return (seen(pts_m, scene.object_seg_ids["marker"]) >= min_frac
-            and seen(pts_c, scene.object_seg_ids["cup"]) >= min_frac)
+    return (
+        seen(pts_m, scene.object_seg_ids["marker"]) >= min_frac and seen(pts_c, scene.object_seg_ids["cup"]) >= min_frac
+    )
 
 
 def trial_placements(trials: int, seed: int, *, check_visible: bool = True) -> list[tuple[Placement, int]]:
@@ -140,14 +145,25 @@ def _method_row(per: list[TrialResult]) -> PickPlaceMethod:
     rel_err = [r.release_error_mm for r in per if r.release_error_mm is not None]
     grasped = [r.place for r in per if r.grasp]
     return PickPlaceMethod(
-        success_rate=_rate([r.success for r in per]), by_config=by, trials=len(per),
-        grasp_rate=_rate([r.grasp for r in per]), place_rate_given_grasp=_rate(grasped) if grasped else None,
+        success_rate=_rate([r.success for r in per]),
+        by_config=by,
+        trials=len(per),
+        grasp_rate=_rate([r.grasp for r in per]),
+        place_rate_given_grasp=_rate(grasped) if grasped else None,
         median_grasp_lateral_error_mm=round(float(np.median(lat)), 2) if lat else None,
-        median_release_error_mm=round(float(np.median(rel_err)), 2) if rel_err else None, per_trial=tuple(per))
+        median_release_error_mm=round(float(np.median(rel_err)), 2) if rel_err else None,
+        per_trial=tuple(per),
+    )
 
 
-def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = DEFAULT_METHODS,
-                   workers: int = 1, progress: bool = True) -> PickPlaceResult:
+def run_pick_place(
+    *,
+    trials: int = 25,
+    seed: int = 0,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    workers: int = 1,
+    progress: bool = True,
+) -> PickPlaceResult:
     """Run every method on the same ``trials`` placements (``kinedepth-viz pick-place``).
 
     Deterministic for a seed (each trial's randomness comes from ``SeedSequence([seed, k])``,
@@ -163,6 +179,7 @@ def run_pick_place(*, trials: int = 25, seed: int = 0, methods: Sequence[str] = 
     plan = trial_placements(trials, seed)
     jobs = [(m, k, p, s) for m in methods for k, (p, s) in enumerate(plan)]
     done = map_tasks(_trial_task, jobs, workers=workers, desc="pick-place", unit="trial", progress=progress)
-    rows = {m: _method_row(done[i * trials:(i + 1) * trials]) for i, m in enumerate(methods)}
-    return PickPlaceResult(rows, trials, seed, tuple(p for p, _ in plan), TaskConfig(),
-                           round(time.perf_counter() - t0, 1))
+    rows = {m: _method_row(done[i * trials : (i + 1) * trials]) for i, m in enumerate(methods)}
+    return PickPlaceResult(
+        rows, trials, seed, tuple(p for p, _ in plan), TaskConfig(), round(time.perf_counter() - t0, 1)
+    )

@@ -27,8 +27,17 @@ def _tuples(d: dict[str, Any]) -> dict[str, Any]:
 
 
 # The keys of a trial after its grasp check, in the order written; the place details only after a grasp.
-_GRASP_KEYS = ("grasp", "grasp_reason", "grasp_error_mm", "grasp_yaw_error_deg", "marker_goal_error_mm",
-               "depth_diff_m", "place", "place_reason", "release_error_mm")
+_GRASP_KEYS = (
+    "grasp",
+    "grasp_reason",
+    "grasp_error_mm",
+    "grasp_yaw_error_deg",
+    "marker_goal_error_mm",
+    "depth_diff_m",
+    "place",
+    "place_reason",
+    "release_error_mm",
+)
 _PLACE_KEYS = ("release_height_above_rim_mm", "cup_goal_error_mm", "cup_image_goal_error_mm")
 _END_KEYS = ("success", "reason", "steps", "state_error_mm_median")
 
@@ -127,8 +136,13 @@ class PickPlaceMethod:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> PickPlaceMethod:
-        return cls(**{**d, "by_config": dict(d["by_config"]),
-                      "per_trial": tuple(TrialResult.from_json(t) for t in d["per_trial"])})
+        return cls(
+            **{
+                **d,
+                "by_config": dict(d["by_config"]),
+                "per_trial": tuple(TrialResult.from_json(t) for t in d["per_trial"]),
+            }
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,9 +167,14 @@ class PickPlaceResult:
     """The command that produced it (set by ``results.run_results``; not written when None)."""
 
     def to_json(self) -> dict[str, Any]:
-        d: dict[str, Any] = {"methods": {m: v.to_json() for m, v in self.methods.items()}, "trials": self.trials,
-                             "seed": self.seed, "placements": [_plain(p) for p in self.placements],
-                             "task": _plain(self.task), "wall_s": self.wall_s}
+        d: dict[str, Any] = {
+            "methods": {m: v.to_json() for m, v in self.methods.items()},
+            "trials": self.trials,
+            "seed": self.seed,
+            "placements": [_plain(p) for p in self.placements],
+            "task": _plain(self.task),
+            "wall_s": self.wall_s,
+        }
         if self.workers is not None:
             d["workers"] = self.workers
         if self.produced_by is not None:
@@ -164,6 +183,13 @@ class PickPlaceResult:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> PickPlaceResult:
-        return cls({m: PickPlaceMethod.from_json(v) for m, v in d["methods"].items()}, d["trials"], d["seed"],
-                   tuple(Placement(**_tuples(p)) for p in d["placements"]), TaskConfig(**_tuples(d["task"])),
-                   d["wall_s"], d.get("workers"), d.get("produced_by"))
+        return cls(
+            {m: PickPlaceMethod.from_json(v) for m, v in d["methods"].items()},
+            d["trials"],
+            d["seed"],
+            tuple(Placement(**_tuples(p)) for p in d["placements"]),
+            TaskConfig(**_tuples(d["task"])),
+            d["wall_s"],
+            d.get("workers"),
+            d.get("produced_by"),
+        )

@@ -116,8 +116,15 @@ def _footprint_radius(obj: ObjectSpec) -> float:
     return obj.size[0]
 
 
-def sample_placement(scenario: Scenario, config: Config, rng: np.random.Generator, *,
-                     pick: str = "marker", place: str = "cup", max_tries: int = 20000) -> Placement:
+def sample_placement(
+    scenario: Scenario,
+    config: Config,
+    rng: np.random.Generator,
+    *,
+    pick: str = "marker",
+    place: str = "cup",
+    max_tries: int = 20000,
+) -> Placement:
     """Rejection-sample a placement of ``config`` (positions uniform over the workspace ring)."""
     cam_xy = np.asarray(scenario.camera.eye[:2], dtype=np.float64)
     others = [o for o in scenario.objects if o.name not in (pick, place)]
@@ -127,8 +134,10 @@ def sample_placement(scenario: Scenario, config: Config, rng: np.random.Generato
         r = float(np.hypot(*xy))
         if not (_WORKSPACE_BASE_R[0] <= r <= _WORKSPACE_BASE_R[1]) or xy[0] < 0.2:
             return False
-        return all(np.hypot(xy[0] - o.position[0], xy[1] - o.position[1]) > radius + _footprint_radius(o)
-                   + _CLEARANCE_M for o in others)
+        return all(
+            np.hypot(xy[0] - o.position[0], xy[1] - o.position[1]) > radius + _footprint_radius(o) + _CLEARANCE_M
+            for o in others
+        )
 
     for _ in range(max_tries):
         xy = np.array([rng.uniform(0.2, 0.72), rng.uniform(-0.45, 0.45)])
@@ -138,15 +147,18 @@ def sample_placement(scenario: Scenario, config: Config, rng: np.random.Generato
         for _ in range(200):
             cxy = np.array([rng.uniform(0.2, 0.72), rng.uniform(-0.45, 0.45)])
             if clear(cxy, cup_r) and np.hypot(*(cxy - xy)) > _CUP_MARKER_MIN_M:
-                return Placement(config=config, marker_xy=(float(xy[0]), float(xy[1])), marker_axis_yaw=yaw,
-                                 cup_xy=(float(cxy[0]), float(cxy[1])),
-                                 camera_distance_m=float(np.hypot(*(xy - cam_xy))),
-                                 misalignment_deg=_misalignment_deg(cam_xy, xy, yaw))
+                return Placement(
+                    config=config,
+                    marker_xy=(float(xy[0]), float(xy[1])),
+                    marker_axis_yaw=yaw,
+                    cup_xy=(float(cxy[0]), float(cxy[1])),
+                    camera_distance_m=float(np.hypot(*(xy - cam_xy))),
+                    misalignment_deg=_misalignment_deg(cam_xy, xy, yaw),
+                )
     raise ValueError(f"no {config} placement found in {max_tries} tries: check the camera and the table")
 
 
-def placed_scenario(scenario: Scenario, placement: Placement, *, pick: str = "marker",
-                    place: str = "cup") -> Scenario:
+def placed_scenario(scenario: Scenario, placement: Placement, *, pick: str = "marker", place: str = "cup") -> Scenario:
     """The scenario with the marker lying on the table and the cup standing at the placement."""
     top = scenario.table.top_z
     objs = []
@@ -187,8 +199,9 @@ def detect(seg: np.ndarray, seg_id: int) -> Detection | None:
     return Detection(uv_px=c, num_px=len(u), axis_end_px=ends)
 
 
-def axis_point_behind_surface(camera: PinholeCamera, uv_px: np.ndarray, p_surface: np.ndarray,
-                              axis_dir: np.ndarray, radius: float) -> np.ndarray:
+def axis_point_behind_surface(
+    camera: PinholeCamera, uv_px: np.ndarray, p_surface: np.ndarray, axis_dir: np.ndarray, radius: float
+) -> np.ndarray:
     """The point of a cylinder's axis on the ray through ``uv_px``, from the surface point it shows.
 
     A centroid ray of a cylinder passes (nearly) through its axis; the visible surface is then
@@ -216,8 +229,15 @@ class GraspResult:
     """Angle between the marker axis and the hand x axis, degrees in [0, 90]."""
 
 
-def grasp_check(T_base_tcp: np.ndarray, marker_center: np.ndarray, marker_axis: np.ndarray, *,
-                radius: float, length: float, table_top_z: float = 0.0) -> GraspResult:
+def grasp_check(
+    T_base_tcp: np.ndarray,
+    marker_center: np.ndarray,
+    marker_axis: np.ndarray,
+    *,
+    radius: float,
+    length: float,
+    table_top_z: float = 0.0,
+) -> GraspResult:
     """The grasp criterion of the module docstring (true poses, not estimates)."""
     R, p = T_base_tcp[:3, :3], T_base_tcp[:3, 3]
     e = R.T @ (np.asarray(marker_center, float) - p)
@@ -237,8 +257,9 @@ def grasp_check(T_base_tcp: np.ndarray, marker_center: np.ndarray, marker_axis: 
         reason = "yaw"
     else:
         reason = "ok"
-    return GraspResult(success=reason == "ok", reason=reason,
-                       error_tcp_mm=tuple(float(x) * 1000 for x in e), yaw_error_deg=yaw_err)  # type: ignore[arg-type]
+    return GraspResult(
+        success=reason == "ok", reason=reason, error_tcp_mm=tuple(float(x) * 1000 for x in e), yaw_error_deg=yaw_err
+    )  # type: ignore[arg-type]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,16 +274,21 @@ class PlaceResult:
     """Marker's lowest point (centre - radius) above the rim, mm."""
 
 
-def place_check(marker_center: np.ndarray, cup_axis_xy: np.ndarray, *, cup_inner_radius: float,
-                rim_z: float, marker_radius: float) -> PlaceResult:
+def place_check(
+    marker_center: np.ndarray, cup_axis_xy: np.ndarray, *, cup_inner_radius: float, rim_z: float, marker_radius: float
+) -> PlaceResult:
     """The place criterion of the module docstring (true poses)."""
     c = np.asarray(marker_center, float)
     h_err = float(np.hypot(*(c[:2] - np.asarray(cup_axis_xy, float))))
     above = float(c[2] - marker_radius - rim_z)
-    reason = "ok" if h_err < cup_inner_radius and above > 0 else ("outside_opening" if h_err >= cup_inner_radius
-                                                                   else "below_rim")
-    return PlaceResult(success=reason == "ok", reason=reason, horizontal_error_mm=h_err * 1000,
-                       height_above_rim_mm=above * 1000)
+    reason = (
+        "ok"
+        if h_err < cup_inner_radius and above > 0
+        else ("outside_opening" if h_err >= cup_inner_radius else "below_rim")
+    )
+    return PlaceResult(
+        success=reason == "ok", reason=reason, horizontal_error_mm=h_err * 1000, height_above_rim_mm=above * 1000
+    )
 
 
 def point_at_height(origin: np.ndarray, through: np.ndarray, z: float) -> np.ndarray:
@@ -270,8 +296,9 @@ def point_at_height(origin: np.ndarray, through: np.ndarray, z: float) -> np.nda
     return origin + (through - origin) * (z - origin[2]) / (through[2] - origin[2])
 
 
-def cup_axis_on_table(camera: PinholeCamera, seg: np.ndarray, seg_id: int, *, table_z: float,
-                      radius: float, iters: int = 20) -> np.ndarray | None:
+def cup_axis_on_table(
+    camera: PinholeCamera, seg: np.ndarray, seg_id: int, *, table_z: float, radius: float, iters: int = 20
+) -> np.ndarray | None:
     """The cup axis (x, y) from its silhouette's bottom contour and the known table plane (no depth).
 
     A cup standing on the table shows the front half of its base circle as the lowest cup pixel of

@@ -48,8 +48,9 @@ def load_keypoint_spec(path: str | Path, *, link_names: tuple[str, ...] | None =
     return parse_keypoint_spec(path.read_text(encoding="utf-8"), source=str(path), link_names=link_names)
 
 
-def parse_keypoint_spec(text: str, *, source: str = "keypoint spec",
-                        link_names: tuple[str, ...] | None = None) -> tuple[KeypointSpec, ...]:
+def parse_keypoint_spec(
+    text: str, *, source: str = "keypoint spec", link_names: tuple[str, ...] | None = None
+) -> tuple[KeypointSpec, ...]:
     """Parse keypoint-spec TOML text (e.g. the copy a recording carries in its ``meta.json``).
 
     Args:

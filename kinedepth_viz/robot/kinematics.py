@@ -21,8 +21,9 @@ def rotation_error(R: np.ndarray, R_des: np.ndarray) -> np.ndarray:
     return 0.5 * np.cross(np.swapaxes(R, -1, -2), R_des.T).sum(axis=-2)
 
 
-def perturbed_poses(robot: RobotModel, q: np.ndarray, link: str, joints: Sequence[int],
-                    eps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def perturbed_poses(
+    robot: RobotModel, q: np.ndarray, link: str, joints: Sequence[int], eps: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``T_base_link`` at q and at q ± eps along each joint of ``joints``, in one batched FK call.
 
     A central-difference Jacobian of any function f of the pose is then

@@ -29,6 +29,7 @@ from .urdf import PANDA, load_urdf
 PANDA_HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04])
 """A neutral Panda configuration (7 arm joints in rad + finger opening in m), inside the limits."""
 
+
 class RobotModel:
     """A URDF robot: joint limits, batched FK (pytorch-kinematics) and per-link meshes.
 
@@ -43,14 +44,21 @@ class RobotModel:
         self._urdf = urdf
         self._urdf_path = urdf_path
         self._mesh_kind = mesh_kind
-        self._link_meshes: dict[str, trimesh.Trimesh] | None = None
+        self._link_meshes: dict[str, dict[str, trimesh.Trimesh]] = {}
         self._actuated = tuple(urdf.actuated_joint_names)
         self._links = tuple(link.name for link in urdf.robot.links)
         lim = []
         for name in self._actuated:
             j = urdf.joint_map[name]
-            lo, hi = (-np.pi, np.pi) if j.type == "continuous" else (-1.0, 1.0) if j.type == "prismatic" else (-np.pi, np.pi)
-            if j.limit is not None and j.type != "continuous" and j.limit.lower is not None and j.limit.upper is not None:
+            lo, hi = (
+                (-np.pi, np.pi) if j.type == "continuous" else (-1.0, 1.0) if j.type == "prismatic" else (-np.pi, np.pi)
+            )
+            if (
+                j.limit is not None
+                and j.type != "continuous"
+                and j.limit.lower is not None
+                and j.limit.upper is not None
+            ):
                 lo, hi = float(j.limit.lower), float(j.limit.upper)
             lim.append((lo, hi))
         self._limits = np.array(lim, dtype=np.float64).reshape(-1, 2)
@@ -61,7 +69,9 @@ class RobotModel:
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                     self._chain = pk.build_chain_from_urdf(urdf_path.read_bytes()).to(dtype=torch.float64)
         except Exception as e:  # one clear line instead of a parser traceback
-            raise ValueError(f"{urdf_path}: pytorch-kinematics cannot build a chain ({type(e).__name__}: {e})") from None
+            raise ValueError(
+                f"{urdf_path}: pytorch-kinematics cannot build a chain ({type(e).__name__}: {e})"
+            ) from None
         # chain joint i <- actuated column src[i] * mult[i] + off[i] (mimic joints; see module doc)
         chain_joints = [] if self._chain is None else self._chain.get_joint_parameter_names()
         src, mult, off = [], [], []
@@ -84,9 +94,7 @@ class RobotModel:
     # ----------------------------------------------------------------- construction
     @staticmethod
     def load(
-        urdf_path: str | Path | None = None,
-        *,
-        mesh_kind: Literal["collision", "visual"] = "collision",
+        urdf_path: str | Path | None = None, *, mesh_kind: Literal["collision", "visual"] = "collision"
     ) -> RobotModel:
         """Load a URDF (None: the Franka Panda from ``example-robot-data``).
 
@@ -170,7 +178,9 @@ class RobotModel:
         arr = self.check_q(q)
         return np.clip(arr, self._limits[:, 0], self._limits[:, 1])
 
-    def random_configuration(self, rng: np.random.Generator, n: int | None = None, *, margin: float = 0.05) -> np.ndarray:
+    def random_configuration(
+        self, rng: np.random.Generator, n: int | None = None, *, margin: float = 0.05
+    ) -> np.ndarray:
         """Uniform random q within the limits, ``margin`` (a fraction of each joint's range) away from them.
 
         Returns:
@@ -233,23 +243,24 @@ class RobotModel:
             if isinstance(geom, trimesh.Trimesh) and len(geom.faces) > 0:
                 yield link, T_link_geom, geom
 
-    def link_meshes(self) -> dict[str, trimesh.Trimesh]:
-        """Each link's geometry (``mesh_kind``) merged into one mesh in the link frame (cached).
+    def link_meshes(self, kind: Literal["collision", "visual"] | None = None) -> dict[str, trimesh.Trimesh]:
+        """Each link's geometry (``kind``, default ``mesh_kind``) merged into one mesh in the link frame (cached).
 
         Links without geometry are absent. Origins and mesh scales of the URDF are applied; the
         pieces are concatenated in ``geometry_pieces`` order.
         """
-        if self._link_meshes is None:
+        kind = self._mesh_kind if kind is None else kind
+        if kind not in self._link_meshes:
             pieces: dict[str, list[trimesh.Trimesh]] = {}
-            for link, T_link_geom, geom in self.geometry_pieces():
+            for link, T_link_geom, geom in self.geometry_pieces(kind):
                 # primitives (Box, Cylinder...) refuse the slightly non-rigid float32-parsed transforms
                 m = geom.to_mesh() if isinstance(geom, trimesh.primitives.Primitive) else geom.copy()
                 m.apply_transform(T_link_geom)
                 pieces.setdefault(link, []).append(m)
-            self._link_meshes = {
+            self._link_meshes[kind] = {
                 link: (ms[0] if len(ms) == 1 else trimesh.util.concatenate(ms)) for link, ms in pieces.items()
             }
-        return self._link_meshes
+        return self._link_meshes[kind]
 
     def rigid_neighbours(self, link: str) -> frozenset[str]:
         """Links rigidly attached to ``link`` (via fixed joints) plus those one movable joint away
@@ -281,10 +292,14 @@ def default_robot(mesh_kind: Literal["collision", "visual"] = "visual") -> Robot
     return RobotModel.load(None, mesh_kind=mesh_kind)
 
 
-def robot_with_keypoints(robot: str, keypoints_toml: str, *, mesh_kind: Literal["collision", "visual"] = "visual",
-                         source: str = "keypoints_toml") -> tuple[RobotModel, tuple[KeypointSpec, ...]]:
+def robot_with_keypoints(
+    robot: str,
+    keypoints_toml: str,
+    *,
+    mesh_kind: Literal["collision", "visual"] = "visual",
+    source: str = "keypoints_toml",
+) -> tuple[RobotModel, tuple[KeypointSpec, ...]]:
     """The robot and keypoint spec a recording names: ``robot`` as for ``RobotModel.from_name`` and the
     spec's TOML text (recordings carry it in their meta), checked against the robot's links."""
     model = RobotModel.from_name(robot, mesh_kind=mesh_kind)
     return model, parse_keypoint_spec(keypoints_toml, source=source, link_names=tuple(model.link_names))
-

@@ -101,8 +101,9 @@ class NearestHits:
     """(N, 3) float64 unit normal of the face hit, base frame, facing the camera; 0: no hit."""
 
 
-def image_rect(camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray,
-               T_base_box: np.ndarray | None) -> tuple[float, float, float, float] | None:
+def image_rect(
+    camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray, T_base_box: np.ndarray | None
+) -> tuple[float, float, float, float] | None:
     """(u0, u1, v0, v1) pixel rectangle holding the image of the box [lo, hi] posed by ``T_base_box``.
 
     Exact bound: the image of a convex set in front of the camera is the convex hull of its

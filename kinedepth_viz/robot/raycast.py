@@ -238,8 +238,9 @@ class MeshScene:
         for name, p in self._parts.items():
             if self._has_own_bvh(p):
                 if name not in self._own:
-                    self._own[name] = BvhGroup(TriangleBvh(p.vertices, p.faces), (name,),
-                                               np.zeros(len(p.faces), np.int32), p.face_colors)
+                    self._own[name] = BvhGroup(
+                        TriangleBvh(p.vertices, p.faces), (name,), np.zeros(len(p.faces), np.int32), p.face_colors
+                    )
                 out.append((self._own[name], p.T_base_part))
         return out
 

@@ -27,7 +27,9 @@ def erd_share_dir() -> Path:
     try:
         dist = importlib.metadata.distribution("example-robot-data")
     except importlib.metadata.PackageNotFoundError as e:
-        raise FileNotFoundError("the Panda needs the PyPI package example-robot-data (pip install example-robot-data)") from e
+        raise FileNotFoundError(
+            "the Panda needs the PyPI package example-robot-data (pip install example-robot-data)"
+        ) from e
     for f in dist.files or ():
         s = str(f).replace(os.sep, "/")
         if s.endswith("example-robot-data/" + PANDA_RELATIVE):

@@ -48,8 +48,9 @@ class Simulation:
         self.camera = self.scene.camera
         traj_seed, mde_seed = np.random.SeedSequence(scenario.seed).spawn(2)
         self.trajectory: Trajectory = make_trajectory(self.scene.robot, scenario, np.random.default_rng(traj_seed))
-        self.mde = SimulatedMde(scenario.mde, seed=int(mde_seed.generate_state(1)[0]),
-                                image_size=(self.camera.height, self.camera.width))
+        self.mde = SimulatedMde(
+            scenario.mde, seed=int(mde_seed.generate_state(1)[0]), image_size=(self.camera.height, self.camera.width)
+        )
 
     @property
     def robot(self) -> RobotModel:
@@ -68,11 +69,17 @@ class Simulation:
         """The recording metadata of this simulation."""
         urdf = self.scenario.robot.urdf
         return RecordingMeta(
-            camera=self.camera, fps=self.scenario.fps, joint_names=self.robot.actuated_joint_names,
+            camera=self.camera,
+            fps=self.scenario.fps,
+            joint_names=self.robot.actuated_joint_names,
             robot=str(self.scenario.resolve(urdf)) if urdf else PANDA,
             keypoints_toml=self.keypoints_path().read_text(encoding="utf-8"),
-            seg_labels=dict(self.scene.seg_labels), has_rel=True, has_gt=True, has_seg=True,
-            scenario_toml=self.scenario.text or None, source=source,
+            seg_labels=dict(self.scene.seg_labels),
+            has_rel=True,
+            has_gt=True,
+            has_seg=True,
+            scenario_toml=self.scenario.text or None,
+            source=source,
         )
 
     def frame(self, i: int) -> Frame:
@@ -81,10 +88,19 @@ class Simulation:
         poses = {name: T[i] for name, T in tr.object_poses.items()}
         out = self.renderer.render(tr.q[i], poses)
         mask = out.see_through_mask if out.behind_depth_m is not None else None
-        rel = self.mde.predict(out.depth_m, seg=out.seg, transparent_mask=mask, behind_depth_m=out.behind_depth_m,
-                               rgb=out.rgb)
-        return Frame(index=i, t=float(tr.t[i]), rgb=out.rgb, q=tr.q[i], camera=self.camera,
-                     depth_rel=rel, depth_gt_m=out.depth_m, seg=out.seg)
+        rel = self.mde.predict(
+            out.depth_m, seg=out.seg, transparent_mask=mask, behind_depth_m=out.behind_depth_m, rgb=out.rgb
+        )
+        return Frame(
+            index=i,
+            t=float(tr.t[i]),
+            rgb=out.rgb,
+            q=tr.q[i],
+            camera=self.camera,
+            depth_rel=rel,
+            depth_gt_m=out.depth_m,
+            seg=out.seg,
+        )
 
     def __iter__(self) -> Iterator[Frame]:
         self.mde.reset()
@@ -92,8 +108,16 @@ class Simulation:
             yield self.frame(i)
 
 
-def generate(out: str | Path, scenario: Scenario, *, force: bool = False, progress: bool = True,
-             source: str = "", robot: RobotModel | None = None, rgb_format: str = "png") -> Path:
+def generate(
+    out: str | Path,
+    scenario: Scenario,
+    *,
+    force: bool = False,
+    progress: bool = True,
+    source: str = "",
+    robot: RobotModel | None = None,
+    rgb_format: str = "png",
+) -> Path:
     """Simulate a scenario and write it as a recording.
 
     Args:
@@ -119,11 +143,14 @@ def generate(out: str | Path, scenario: Scenario, *, force: bool = False, progre
     sim = Simulation(scenario, robot=robot)
     # Frame i is encoded and written on a second thread while frame i + 1 renders (PNG encoding and
     # ray casting release the GIL); at most one frame waits, so memory stays bounded and order kept.
-    with RecordingWriter(out, sim.meta(source=source), force=force, rgb_format=rgb_format) as writer, \
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-write") as pool:  # type: ignore[arg-type]
+    with (
+        RecordingWriter(out, sim.meta(source=source), force=force, rgb_format=rgb_format) as writer,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-write") as pool,
+    ):  # type: ignore[arg-type]
         pending = None
-        for frame in tqdm(sim, total=len(sim), desc=f"generate {out.name}", unit="frame",
-                          disable=not progress, dynamic_ncols=True):
+        for frame in tqdm(
+            sim, total=len(sim), desc=f"generate {out.name}", unit="frame", disable=not progress, dynamic_ncols=True
+        ):
             if pending is not None:
                 pending.result()  # re-raises a write error here, before the next frame is queued
             pending = pool.submit(writer.append, frame)

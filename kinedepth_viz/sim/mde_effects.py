@@ -55,8 +55,9 @@ class SmoothField:
         return cv2.resize(inner, (self._w, self._h), interpolation=cv2.INTER_LINEAR)
 
 
-def fill_transparent(d: np.ndarray, mask: np.ndarray, behind_depth_m: np.ndarray | None, *,
-                     strength: float, ring_px: int) -> np.ndarray:
+def fill_transparent(
+    d: np.ndarray, mask: np.ndarray, behind_depth_m: np.ndarray | None, *, strength: float, ring_px: int
+) -> np.ndarray:
     """Move masked pixels' disparity ``strength`` of the way to what lies behind them.
 
     Args:
@@ -106,8 +107,9 @@ def thin_parts(seg: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     return cv2.dilate(uniform, kernel) == 0
 
 
-def smear_thin(d: np.ndarray, seg: np.ndarray | None, kernel: np.ndarray, *, strength: float,
-               rel_threshold: float) -> np.ndarray:
+def smear_thin(
+    d: np.ndarray, seg: np.ndarray | None, kernel: np.ndarray, *, strength: float, rel_threshold: float
+) -> np.ndarray:
     """Thin near structures -> the background behind them (grey opening = the surroundings).
 
     A pixel is thin if the opening lowers its disparity by more than ``rel_threshold`` of it; with

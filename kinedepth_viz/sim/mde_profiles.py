@@ -24,26 +24,45 @@ DEFAULT_PROFILE = "calibrated"
 """The profile of a scenario that names none."""
 
 HARSH: dict[str, float] = {
-    "scale_init": 2.5, "shift_init": 0.3, "log_scale_walk_std": 0.01, "shift_walk_std": 0.01,
-    "affine_reversion_frames": 300.0, "flicker_log_scale_std": 0.0, "flicker_shift_std": 0.0,
-    "jump_prob": 0.01, "jump_log_scale_std": 0.15, "jump_shift_std": 0.15,
-    "gamma": 1.05, "gamma_ref_depth_m": 1.0,
-    "near_bias_frac": 0.04, "near_bias_ref_m": 0.5, "near_bias_decay_m": 0.3,
+    "scale_init": 2.5,
+    "shift_init": 0.3,
+    "log_scale_walk_std": 0.01,
+    "shift_walk_std": 0.01,
+    "affine_reversion_frames": 300.0,
+    "flicker_log_scale_std": 0.0,
+    "flicker_shift_std": 0.0,
+    "jump_prob": 0.01,
+    "jump_log_scale_std": 0.15,
+    "jump_shift_std": 0.15,
+    "gamma": 1.05,
+    "gamma_ref_depth_m": 1.0,
+    "near_bias_frac": 0.04,
+    "near_bias_ref_m": 0.5,
+    "near_bias_decay_m": 0.3,
     "segment_scale_std": 0.0,
-    "bias_field_amp": 0.09, "bias_field_corr_frac": 0.3, "bias_field_tau_frames": 150.0,
-    "textureless_gain": 0.0, "textureless_contrast": 0.04, "texture_window_frac": 0.02,
-    "patch_px": 14.0, "network_short_side_px": 518.0, "head_upsample": 4.0, "void_depth_m": 0.0,
-    "thin_kernel_frac": 0.025, "thin_strength": 0.7, "thin_rel_threshold": 0.02,
-    "transparent_strength": 1.0, "transparent_ring_px": 4,
-    "detail_std": 0.0, "noise_std": 0.025, "noise_corr_frac": 0.015,
+    "bias_field_amp": 0.09,
+    "bias_field_corr_frac": 0.3,
+    "bias_field_tau_frames": 150.0,
+    "textureless_gain": 0.0,
+    "textureless_contrast": 0.04,
+    "texture_window_frac": 0.02,
+    "patch_px": 14.0,
+    "network_short_side_px": 518.0,
+    "head_upsample": 4.0,
+    "void_depth_m": 0.0,
+    "thin_kernel_frac": 0.025,
+    "thin_strength": 0.7,
+    "thin_rel_threshold": 0.02,
+    "transparent_strength": 1.0,
+    "transparent_ring_px": 4,
+    "detail_std": 0.0,
+    "noise_std": 0.025,
+    "noise_corr_frac": 0.015,
 }
 """Every field of the ``harsh`` profile: the pre-calibration model; the effects it did not have
 (flicker, segment error, texture-less gain, frozen detail error, a finite void depth) are off."""
 
-PROFILES: dict[str, MdeErrorParams] = {
-    "calibrated": MdeErrorParams(),
-    "harsh": MdeErrorParams(**HARSH),
-}
+PROFILES: dict[str, MdeErrorParams] = {"calibrated": MdeErrorParams(), "harsh": MdeErrorParams(**HARSH)}
 """Profile name -> its complete parameters."""
 
 PROFILE_NAMES: tuple[str, ...] = tuple(PROFILES)

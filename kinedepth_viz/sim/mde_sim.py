@@ -32,13 +32,7 @@ import math
 import cv2
 import numpy as np
 
-from .mde_effects import (
-    SmoothField,
-    fill_transparent,
-    segment_gains,
-    smear_thin,
-    textureless_weight,
-)
+from .mde_effects import SmoothField, fill_transparent, segment_gains, smear_thin, textureless_weight
 
 
 class MdeParamError(ValueError):
@@ -181,17 +175,31 @@ class MdeErrorParams:
             if f.name in _POSITIVE and not v > 0:
                 raise MdeParamError(f.name, f"must be > 0, got {v}")
             if not lo <= v <= hi:
-                raise MdeParamError(f.name, f"must be in [{lo:g}, {hi:g}], got {v}" if hi < _INF
-                                    else f"must be >= {lo:g}, got {v}")
+                raise MdeParamError(
+                    f.name, f"must be in [{lo:g}, {hi:g}], got {v}" if hi < _INF else f"must be >= {lo:g}, got {v}"
+                )
 
     @staticmethod
     def ideal(*, scale_init: float = 2.5, shift_init: float = 0.3) -> MdeErrorParams:
         """Every effect off: the output is exactly ``scale_init / Z + shift_init`` on every frame."""
         return MdeErrorParams(
-            scale_init=scale_init, shift_init=shift_init, log_scale_walk_std=0.0, shift_walk_std=0.0,
-            flicker_log_scale_std=0.0, flicker_shift_std=0.0, jump_prob=0.0, gamma=1.0, near_bias_frac=0.0,
-            segment_scale_std=0.0, bias_field_amp=0.0, detail_std=0.0, patch_px=0.0, void_depth_m=0.0,
-            thin_strength=0.0, transparent_strength=0.0, noise_std=0.0,
+            scale_init=scale_init,
+            shift_init=shift_init,
+            log_scale_walk_std=0.0,
+            shift_walk_std=0.0,
+            flicker_log_scale_std=0.0,
+            flicker_shift_std=0.0,
+            jump_prob=0.0,
+            gamma=1.0,
+            near_bias_frac=0.0,
+            segment_scale_std=0.0,
+            bias_field_amp=0.0,
+            detail_std=0.0,
+            patch_px=0.0,
+            void_depth_m=0.0,
+            thin_strength=0.0,
+            transparent_strength=0.0,
+            noise_std=0.0,
         )
 
 
@@ -323,19 +331,26 @@ class SimulatedMde:
             if mask.shape != z.shape:
                 raise ValueError(f"transparent_mask shape {mask.shape} != image size {z.shape}")
             if mask.any():
-                d = fill_transparent(d, mask, behind_depth_m, strength=p.transparent_strength,
-                                     ring_px=p.transparent_ring_px)
+                d = fill_transparent(
+                    d, mask, behind_depth_m, strength=p.transparent_strength, ring_px=p.transparent_ring_px
+                )
         if p.thin_strength > 0 and self._thin_kernel is not None:
-            d = smear_thin(d, None if seg is None else np.asarray(seg), self._thin_kernel,
-                           strength=p.thin_strength, rel_threshold=p.thin_rel_threshold)
+            d = smear_thin(
+                d,
+                None if seg is None else np.asarray(seg),
+                self._thin_kernel,
+                strength=p.thin_strength,
+                rel_threshold=p.thin_rel_threshold,
+            )
         if p.gamma != 1.0:
             d_ref = 1.0 / p.gamma_ref_depth_m
             d = (d_ref * np.power(d / d_ref, p.gamma)).astype(np.float32)
         if p.near_bias_frac > 0:
             with np.errstate(divide="ignore"):
                 zd = 1.0 / np.maximum(d, 1e-6)
-            bias = np.minimum(p.near_bias_frac * np.exp((p.near_bias_ref_m - zd) / p.near_bias_decay_m),
-                              3.0 * p.near_bias_frac)
+            bias = np.minimum(
+                p.near_bias_frac * np.exp((p.near_bias_ref_m - zd) / p.near_bias_decay_m), 3.0 * p.near_bias_frac
+            )
             d = d * (1.0 + bias.astype(np.float32))
         if p.segment_scale_std > 0 and seg is not None:
             gains = segment_gains(np.asarray(seg), self.seed, self._segment_cache)
@@ -349,8 +364,11 @@ class SimulatedMde:
             d = d * np.maximum(1.0 + amp * bias_field, 0.2)
         if self._grid is not None:
             # The network sees the image on a coarse patch grid: area-average down, bilinear up.
-            d = cv2.resize(cv2.resize(d, self._grid, interpolation=cv2.INTER_AREA),
-                           (z.shape[1], z.shape[0]), interpolation=cv2.INTER_LINEAR)
+            d = cv2.resize(
+                cv2.resize(d, self._grid, interpolation=cv2.INTER_AREA),
+                (z.shape[1], z.shape[0]),
+                interpolation=cv2.INTER_LINEAR,
+            )
         if self._detail is not None:
             d = d * np.maximum(1.0 + p.detail_std * self._detail, 0.2)
         if p.noise_std > 0:
@@ -364,31 +382,3 @@ class SimulatedMde:
         out = np.maximum(scale * d + shift, 0.0).astype(np.float32)
         self.last_state = MdeState(frame_index=self._frame, scale=scale, shift=shift, jumped=jumped)
         return out
-
-
-def aligned_abs_rel(
-    depth_rel: np.ndarray, depth_gt_m: np.ndarray, mask: np.ndarray | None = None
-) -> tuple[float, np.ndarray]:
-    """MiDaS-style evaluation: least-squares scale and shift in disparity, then AbsRel in depth.
-
-    Args:
-        depth_rel: (H, W) relative disparity.
-        depth_gt_m: (H, W) ground truth depth (inf = no surface, excluded).
-        mask: optional (H, W) bool, pixels to evaluate.
-
-    Returns:
-        abs_rel: mean |Z_pred - Z| / Z over the evaluated pixels.
-        depth_pred_m: (H, W) float64 aligned depth (NaN outside the evaluated pixels).
-    """
-    z = np.asarray(depth_gt_m, dtype=np.float64)
-    valid = np.isfinite(z) & (z > 0)
-    if mask is not None:
-        valid &= np.asarray(mask, dtype=bool)
-    r = np.asarray(depth_rel, dtype=np.float64)[valid]
-    A = np.stack([r, np.ones_like(r)], axis=1)
-    (s, t), *_ = np.linalg.lstsq(A, 1.0 / z[valid], rcond=None)
-    # As in the MiDaS evaluation, clamp the aligned disparity so a near-zero value cannot explode.
-    disp = np.maximum(s * r + t, 1.0 / (10.0 * z[valid].max()))
-    pred = np.full(z.shape, np.nan)
-    pred[valid] = 1.0 / disp
-    return float(np.mean(np.abs(pred[valid] - z[valid]) / z[valid])), pred

@@ -49,12 +49,18 @@ class Renderer:
         ambient: ambient fraction of the shading, in [0, 1) (None: the scenario's ``light``).
     """
 
-    def __init__(self, scene: SimScene, *, light_position_base: tuple[float, float, float] | None = None,
-                 ambient: float | None = None) -> None:
+    def __init__(
+        self,
+        scene: SimScene,
+        *,
+        light_position_base: tuple[float, float, float] | None = None,
+        ambient: float | None = None,
+    ) -> None:
         self.scene = scene
         spec = scene.scenario.light
         self.light_position = np.asarray(
-            spec.position if light_position_base is None else light_position_base, dtype=np.float32)
+            spec.position if light_position_base is None else light_position_base, dtype=np.float32
+        )
         self.ambient = float(spec.ambient if ambient is None else ambient)
         # the lamp's irradiance is 1 at the table centre; 1/r^2 elsewhere, capped near the lamp
         t = scene.scenario.table
@@ -70,8 +76,9 @@ class Renderer:
             if mat in ("transparent", "reflective") and name in scene.object_seg_ids:
                 sid[scene.object_seg_ids[name]] = 1 if mat == "transparent" else 2
         self._material_of_seg = sid
-        self._textured = {sid: name for sid, name in scene.seg_labels.items()
-                          if name == "table" or name in scene.room_seg_ids}
+        self._textured = {
+            sid: name for sid, name in scene.seg_labels.items() if name == "table" or name in scene.room_seg_ids
+        }
         self._is_textured = np.zeros(len(sid), dtype=bool)
         self._is_textured[list(self._textured)] = True
         env = scene.scenario.room.wall_color if scene.room_seg_ids else _BACKGROUND_TOP
@@ -104,7 +111,9 @@ class Renderer:
             s_col = np.zeros((len(s_seg), 3), dtype=np.float32)
             point = hits.point_base.reshape(-1, 3)[ok]
             s_alb[ok] = self._albedo_at(s_seg[ok], point, s_alb[ok])
-            s_col[ok] = s_alb[ok] * self._shade(hits.normal_base.reshape(-1, 3)[ok], self._to_cam(point), point)[:, None]
+            s_col[ok] = (
+                s_alb[ok] * self._shade(hits.normal_base.reshape(-1, 3)[ok], self._to_cam(point), point)[:, None]
+            )
             self._static = (key, s_seg, s_alb, s_col)
         return self._static[1:]
 
@@ -156,8 +165,7 @@ class Renderer:
         flat[pixel_s] = s_col[pixel_s]
         flat[pixel_d] = color
         rgb = np.clip(np.power(np.clip(image, 0, 1), 1 / 2.2) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        return RenderedFrame(rgb=rgb, depth_m=depth, seg=seg, see_through_mask=see_through,
-                             behind_depth_m=behind_full)
+        return RenderedFrame(rgb=rgb, depth_m=depth, seg=seg, see_through_mask=see_through, behind_depth_m=behind_full)
 
     def _to_light(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unit directions (N, 3) from points to the lamp and its irradiance (N,), 1 at the table centre."""

@@ -18,13 +18,7 @@ import numpy as np
 import trimesh
 
 from .scenario_spec import RoomSpec, Scenario, TableSpec
-from .textures import (
-    checker_albedo,
-    paint_albedo,
-    srgb_to_linear,
-    tile_albedo,
-    wood_albedo,
-)
+from .textures import checker_albedo, paint_albedo, srgb_to_linear, tile_albedo, wood_albedo
 
 LEG_SIZE_M = 0.06
 """Edge of a table leg's square section."""
@@ -46,8 +40,7 @@ class RoomPart:
 
 
 def _quad(corners: list[list[float]]) -> trimesh.Trimesh:
-    return trimesh.Trimesh(vertices=np.asarray(corners, dtype=np.float64), faces=[[0, 1, 2], [0, 2, 3]],
-                           process=False)
+    return trimesh.Trimesh(vertices=np.asarray(corners, dtype=np.float64), faces=[[0, 1, 2], [0, 2, 3]], process=False)
 
 
 def ceiling_color(room: RoomSpec) -> tuple[float, float, float]:
@@ -64,8 +57,9 @@ def table_legs(table: TableSpec, floor_z: float) -> trimesh.Trimesh:
         for sy in (-1, 1):
             leg = trimesh.creation.box(extents=(LEG_SIZE_M, LEG_SIZE_M, h))
             off = 0.5 * np.asarray(table.size[:2]) - LEG_INSET_M - 0.5 * LEG_SIZE_M
-            leg.apply_translation([table.center_xy[0] + sx * off[0], table.center_xy[1] + sy * off[1],
-                                   floor_z + 0.5 * h])
+            leg.apply_translation(
+                [table.center_xy[0] + sx * off[0], table.center_xy[1] + sy * off[1], floor_z + 0.5 * h]
+            )
             legs.append(leg)
     return trimesh.util.concatenate(legs)
 

@@ -10,11 +10,11 @@ values in the code, which equal the default file's.
 Parsing uses ``tomllib`` and validates every key, raising :class:`ScenarioError` with one line
 that names the file and the key, e.g. ``scenario.toml: camera.fx: must be > 0``.
 
-The parts live in two modules, re-exported here so everything is still imported from this one:
-``scenario_spec.py`` holds the dataclasses (:class:`Scenario`, :class:`CameraSpec`, ...),
-:class:`ScenarioError` and :func:`pose_matrix`; ``scenario_parse.py`` holds the TOML reader
-(``_Section``, the ``_parse_*`` functions and :func:`parse_scenario`). This module keeps loading
-files, the default scenario text and overrides.
+The parts: ``scenario_spec.py`` holds the dataclasses (:class:`Scenario`, :class:`CameraSpec`, ...),
+:class:`ScenarioError` and :func:`pose_matrix`; ``scenario_parse.py`` the TOML reader
+(:func:`parse_scenario`), with ``scenario_section.py`` (one table, read key by key) and
+``scenario_room.py`` (the ``[room]`` and ``[light]`` sections). This module loads files and holds the
+default scenario text and overrides.
 """
 
 from __future__ import annotations
@@ -69,8 +69,10 @@ def _mde_lines() -> str:
     commented out (an explicit key overrides the profile; never drifts from the code)."""
     profile_line = f'profile = "{DEFAULT_PROFILE}"'
     names = " or ".join(f'"{n}"' for n in PROFILE_NAMES)
-    lines = [f"{profile_line:<34}# {names}",
-             f"# The {DEFAULT_PROFILE} profile's values; uncomment a key to override it:"]
+    lines = [
+        f"{profile_line:<34}# {names}",
+        f"# The {DEFAULT_PROFILE} profile's values; uncomment a key to override it:",
+    ]
     params = resolve_profile(DEFAULT_PROFILE)
     for field in dataclasses.fields(MdeErrorParams):
         value = getattr(params, field.name)
@@ -85,8 +87,9 @@ def _mde_lines() -> str:
 
 def _preset_lines() -> str:
     """One comment line per camera preset: name, size, focal length and what it stands for."""
-    return "\n".join(f"#   {name!r:<17} {p.width}x{p.height}, fx = fy = {p.fx:.2f}: {p.doc}"
-                     for name, p in CAMERA_PRESETS.items())
+    return "\n".join(
+        f"#   {name!r:<17} {p.width}x{p.height}, fx = fy = {p.fx:.2f}: {p.doc}" for name, p in CAMERA_PRESETS.items()
+    )
 
 
 def default_scenario_text() -> str:
@@ -101,8 +104,14 @@ def default_scenario_text() -> str:
     return "\n".join(out) + "\n"
 
 
-def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int | None = None,
-                   width: int | None = None, height: int | None = None) -> Scenario:
+def with_overrides(
+    scenario: Scenario,
+    *,
+    frames: int | None = None,
+    seed: int | None = None,
+    width: int | None = None,
+    height: int | None = None,
+) -> Scenario:
     """The scenario with frame count, seed or image size replaced.
 
     A new size scales both focal lengths by one factor, ``width / old width`` (``height / old
@@ -127,9 +136,11 @@ def with_overrides(scenario: Scenario, *, frames: int | None = None, seed: int |
         # offset of the principal point from the image centre, scaled; centre of the new image
         cx = (c.cx - (c.width - 1) / 2) * k + (w - 1) / 2
         cy = (c.cy - (c.height - 1) / 2) * k + (h - 1) / 2
-        out = dataclasses.replace(out, camera=dataclasses.replace(
-            c, width=w, height=h, fx=c.fx * k, fy=c.fy * k, cx=cx, cy=cy),
-            trajectory=dataclasses.replace(out.trajectory, margin_px=out.trajectory.margin_px * k))
+        out = dataclasses.replace(
+            out,
+            camera=dataclasses.replace(c, width=w, height=h, fx=c.fx * k, fy=c.fy * k, cx=cx, cy=cy),
+            trajectory=dataclasses.replace(out.trajectory, margin_px=out.trajectory.margin_px * k),
+        )
     return out
 
 
@@ -145,7 +156,8 @@ def recording_support_plane(scenario_toml: str | None, *, source: str = "recordi
         ValueError: no scenario (a real recording): the plane must then be declared by hand.
     """
     if not scenario_toml:
-        raise ValueError(f"{source}: no scenario in the recording to take the support plane from; "
-                         "declare it (eval --support-plane TOP_Z X0 X1 Y0 Y1)")
+        raise ValueError(
+            f"{source}: no scenario in the recording to take the support plane from; "
+            "declare it (eval --support-plane TOP_Z X0 X1 Y0 Y1)"
+        )
     return SupportPlane.from_table(parse_scenario(scenario_toml, source=source).table)
-

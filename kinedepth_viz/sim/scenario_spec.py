@@ -76,11 +76,13 @@ class CameraPreset:
 # (426.7x240, fx 201.7), cropped to 4:3 around the centre: 77 x 62 degrees, about where the colour
 # image and the NFOV depth camera (75 x 65 degrees) overlap, i.e. where a colour pixel has GT depth.
 CAMERA_PRESETS: dict[str, CameraPreset] = {
-    "kinect_320x240": CameraPreset(320, 240, 605.0 / 3, "Azure Kinect colour 720p at 1/3 scale, "
-                                   "4:3 centre crop (77 x 62 deg): the default, fast"),
+    "kinect_320x240": CameraPreset(
+        320, 240, 605.0 / 3, "Azure Kinect colour 720p at 1/3 scale, 4:3 centre crop (77 x 62 deg): the default, fast"
+    ),
     "kinect_720p": CameraPreset(1280, 720, 605.0, "Azure Kinect colour camera, 1280x720 mode (93 x 62 deg)"),
-    "kinect_nfov": CameraPreset(640, 576, 504.0, "Azure Kinect depth camera, NFOV unbinned 640x576 "
-                                "(65 x 60 deg as a distortion-free pinhole)"),
+    "kinect_nfov": CameraPreset(
+        640, 576, 504.0, "Azure Kinect depth camera, NFOV unbinned 640x576 (65 x 60 deg as a distortion-free pinhole)"
+    ),
 }
 DEFAULT_CAMERA_PRESET = "kinect_320x240"
 _DP = CAMERA_PRESETS[DEFAULT_CAMERA_PRESET]
@@ -122,8 +124,15 @@ class CameraSpec:
     def to_camera(self) -> PinholeCamera:
         """The :class:`PinholeCamera` of this spec."""
         return PinholeCamera.look_at(
-            self.eye, self.target, width=self.width, height=self.height,
-            fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, up_base=self.up,
+            self.eye,
+            self.target,
+            width=self.width,
+            height=self.height,
+            fx=self.fx,
+            fy=self.fy,
+            cx=self.cx,
+            cy=self.cy,
+            up_base=self.up,
         )
 
 

@@ -170,15 +170,25 @@ class SimScene:
         table, T_table = table_mesh(scenario)
         self.table_seg_id = next_id
         self.static_scene = MeshScene()
-        self.static_scene.add("table", table, seg_id=next_id, T_base_part=T_table,
-                              color=np.round(np.asarray(scenario.table.color) * 255).astype(np.uint8))
+        self.static_scene.add(
+            "table",
+            table,
+            seg_id=next_id,
+            T_base_part=T_table,
+            color=np.round(np.asarray(scenario.table.color) * 255).astype(np.uint8),
+        )
         self.seg_labels[next_id] = "table"
         self.materials["table"] = "diffuse"
         self.room_seg_ids: dict[str, int] = {}
         for part in room_parts(scenario):
             next_id += 1
-            self.static_scene.add(part.name, part.mesh, seg_id=next_id, T_base_part=np.eye(4),
-                                  color=np.round(np.asarray(part.color) * 255).astype(np.uint8))
+            self.static_scene.add(
+                part.name,
+                part.mesh,
+                seg_id=next_id,
+                T_base_part=np.eye(4),
+                color=np.round(np.asarray(part.color) * 255).astype(np.uint8),
+            )
             self.seg_labels[next_id] = part.name
             self.materials[part.name] = "diffuse"
             self.room_seg_ids[part.name] = next_id
@@ -186,13 +196,19 @@ class SimScene:
         self.object_seg_ids: dict[str, int] = {}
         for obj in scenario.objects:
             next_id += 1
-            self.mesh_scene.add(obj.name, object_mesh(obj), seg_id=next_id, T_base_part=obj.T_base_object(),
-                                color=np.round(np.asarray(obj.color) * 255).astype(np.uint8))
+            self.mesh_scene.add(
+                obj.name,
+                object_mesh(obj),
+                seg_id=next_id,
+                T_base_part=obj.T_base_object(),
+                color=np.round(np.asarray(obj.color) * 255).astype(np.uint8),
+            )
             self.seg_labels[next_id] = obj.name
             self.materials[obj.name] = obj.material
             self.object_seg_ids[obj.name] = next_id
         self.see_through_ids = np.array(
-            [self.object_seg_ids[o.name] for o in scenario.objects if o.material in SEE_THROUGH], dtype=np.int32)
+            [self.object_seg_ids[o.name] for o in scenario.objects if o.material in SEE_THROUGH], dtype=np.int32
+        )
         self.behind_scene: MeshScene | None = None
         if len(self.see_through_ids):
             self._build_behind_scene()
@@ -237,8 +253,9 @@ class SimScene:
         add_robot(scene, robot, self.q)
         for obj in self.scenario.objects:
             if obj.material not in SEE_THROUGH:
-                scene.add(obj.name, object_mesh(obj), seg_id=self.object_seg_ids[obj.name],
-                          T_base_part=obj.T_base_object())
+                scene.add(
+                    obj.name, object_mesh(obj), seg_id=self.object_seg_ids[obj.name], T_base_part=obj.T_base_object()
+                )
         self.behind_scene = scene
 
     def set_state(self, q: np.ndarray, object_poses: dict[str, np.ndarray] | None = None) -> None:
@@ -262,8 +279,9 @@ class SimScene:
             raise RuntimeError("the scene has no transparent or reflective objects")
         if getattr(self, "_behind_dirty", True):
             update_robot(self.behind_scene, self._behind_robot, self.q)
-            poses = {k: v for k, v in (getattr(self, "_behind_poses", None) or {}).items()
-                     if k in self.behind_scene.names}
+            poses = {
+                k: v for k, v in (getattr(self, "_behind_poses", None) or {}).items() if k in self.behind_scene.names
+            }
             self.behind_scene.set_poses(poses)
             self._behind_dirty = False
         depth, seg, point = self.behind_scene.cast(self.camera, uv_px)

@@ -55,8 +55,9 @@ def fractal_noise(x: np.ndarray, y: np.ndarray, octaves: int = 3, seed: int = 0)
     return total / norm
 
 
-def wood_albedo(u: np.ndarray, v: np.ndarray, plank_m: float, light: np.ndarray, dark: np.ndarray,
-                seed: int = 0) -> np.ndarray:
+def wood_albedo(
+    u: np.ndarray, v: np.ndarray, plank_m: float, light: np.ndarray, dark: np.ndarray, seed: int = 0
+) -> np.ndarray:
     """(N, 3) linear albedo of planks laid along u, ``plank_m`` wide across v (coordinates in metres).
 
     Args:
@@ -85,13 +86,15 @@ def wood_albedo(u: np.ndarray, v: np.ndarray, plank_m: float, light: np.ndarray,
     tint = 0.88 + 0.24 * hash01(plank, board, seed + 6)  # boards differ in colour
     albedo = (light[None] * (1 - w[:, None]) + dark[None] * w[:, None]) * tint[:, None]
     joint = (np.minimum(across, 1 - across) * plank_m < 0.0015) | (
-        np.abs(u_p / length_m - np.round(u_p / length_m)) * length_m < 0.0015)
+        np.abs(u_p / length_m - np.round(u_p / length_m)) * length_m < 0.0015
+    )
     albedo[joint] *= 0.55
     return albedo
 
 
-def tile_albedo(u: np.ndarray, v: np.ndarray, tile_m: float, tile: np.ndarray, grout: np.ndarray,
-                seed: int = 0) -> np.ndarray:
+def tile_albedo(
+    u: np.ndarray, v: np.ndarray, tile_m: float, tile: np.ndarray, grout: np.ndarray, seed: int = 0
+) -> np.ndarray:
     """(N, 3) linear albedo of square tiles of edge ``tile_m`` with 5 mm grout (coordinates in metres)."""
     iu, iv = np.floor(u / tile_m), np.floor(v / tile_m)
     fu, fv = u / tile_m - iu, v / tile_m - iv
@@ -105,8 +108,7 @@ def tile_albedo(u: np.ndarray, v: np.ndarray, tile_m: float, tile: np.ndarray, g
     return albedo
 
 
-def paint_albedo(u: np.ndarray, v: np.ndarray, height_m: np.ndarray, paint: np.ndarray,
-                 seed: int = 0) -> np.ndarray:
+def paint_albedo(u: np.ndarray, v: np.ndarray, height_m: np.ndarray, paint: np.ndarray, seed: int = 0) -> np.ndarray:
     """(N, 3) linear albedo of a painted wall; ``height_m`` above the floor (< 0.08 m: skirting)."""
     roller = fractal_noise(u / 0.05, v / 0.05, 3, seed)  # a few per cent: plaster and roller marks
     stroke = value_noise(u / 0.25, v / 0.9, seed + 1)  # long vertical roller strokes

@@ -60,8 +60,9 @@ def min_jerk(q0: np.ndarray, q1: np.ndarray, tau: np.ndarray) -> np.ndarray:
     return q0 + (q1 - q0) * s
 
 
-def _feasible(robot: RobotModel, camera: PinholeCamera, q: np.ndarray, spec: TrajectorySpec,
-              table_top_z: float) -> np.ndarray:
+def _feasible(
+    robot: RobotModel, camera: PinholeCamera, q: np.ndarray, spec: TrajectorySpec, table_top_z: float
+) -> np.ndarray:
     """(B,) bool: hand inside the image with margin and every non-root link frame above the table."""
     T = robot.fk(np.atleast_2d(q))
     hand = T[ee_link(robot)][:, :3, 3]
@@ -79,8 +80,9 @@ def _segment_duration(rng: np.random.Generator, q0: np.ndarray, q1: np.ndarray, 
     return max(float(rng.uniform(lo, hi)), _PEAK_SPEED * float(np.max(np.abs(q1 - q0))) / spec.max_joint_speed)
 
 
-def _sample_keyframes(keyframes: list[np.ndarray], durations: list[float], num_frames: int,
-                      fps: float) -> tuple[np.ndarray, np.ndarray]:
+def _sample_keyframes(
+    keyframes: list[np.ndarray], durations: list[float], num_frames: int, fps: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Min-jerk through keyframes (stopping at each) sampled at k / fps; holds the last one."""
     t = np.arange(num_frames, dtype=np.float64) / fps
     q = np.repeat(keyframes[-1][None], num_frames, axis=0)
@@ -93,9 +95,17 @@ def _sample_keyframes(keyframes: list[np.ndarray], durations: list[float], num_f
     return t, q
 
 
-def random_trajectory(robot: RobotModel, camera: PinholeCamera, rng: np.random.Generator, *,
-                      num_frames: int, fps: float, spec: TrajectorySpec = TrajectorySpec(),
-                      table_top_z: float = 0.0, max_tries: int = 200) -> Trajectory:
+def random_trajectory(
+    robot: RobotModel,
+    camera: PinholeCamera,
+    rng: np.random.Generator,
+    *,
+    num_frames: int,
+    fps: float,
+    spec: TrajectorySpec = TrajectorySpec(),
+    table_top_z: float = 0.0,
+    max_tries: int = 200,
+) -> Trajectory:
     """A random smooth trajectory that keeps the hand in view and the arm above the table.
 
     Args:
@@ -125,8 +135,15 @@ def random_trajectory(robot: RobotModel, camera: PinholeCamera, rng: np.random.G
     return Trajectory(t=t, q=q, waypoints=np.stack(keyframes))
 
 
-def _draw_waypoint(robot: RobotModel, camera: PinholeCamera, rng: np.random.Generator, spec: TrajectorySpec,
-                   table_top_z: float, previous: np.ndarray | None, max_tries: int) -> np.ndarray:
+def _draw_waypoint(
+    robot: RobotModel,
+    camera: PinholeCamera,
+    rng: np.random.Generator,
+    spec: TrajectorySpec,
+    table_top_z: float,
+    previous: np.ndarray | None,
+    max_tries: int,
+) -> np.ndarray:
     """A random feasible configuration; with ``previous``, the whole min-jerk segment is feasible."""
     check = np.linspace(0.0, 1.0, 24)
     for _ in range(max_tries):
@@ -145,8 +162,16 @@ def _draw_waypoint(robot: RobotModel, camera: PinholeCamera, rng: np.random.Gene
 
 
 # --------------------------------------------------------------------------- pick and place
-def solve_ik(robot: RobotModel, T_goal: np.ndarray, q_seed: np.ndarray, *, link: str | None = None,
-             iters: int = 200, damping: float = 1e-2, tol_m: float = 1e-4) -> tuple[np.ndarray, float]:
+def solve_ik(
+    robot: RobotModel,
+    T_goal: np.ndarray,
+    q_seed: np.ndarray,
+    *,
+    link: str | None = None,
+    iters: int = 200,
+    damping: float = 1e-2,
+    tol_m: float = 1e-4,
+) -> tuple[np.ndarray, float]:
     """Damped least-squares IK of one link's pose (position + orientation), arm joints only.
 
     The orientation error is ½ Σ_i r_i × r*_i over the rotation columns, a standard gradient that
@@ -197,8 +222,9 @@ def _grasp_pose(T_obj: np.ndarray, p_tcp: np.ndarray) -> np.ndarray:
     return T
 
 
-def pick_place_trajectory(robot: RobotModel, scenario: Scenario, rng: np.random.Generator, *,
-                          num_frames: int, fps: float) -> Trajectory:
+def pick_place_trajectory(
+    robot: RobotModel, scenario: Scenario, rng: np.random.Generator, *, num_frames: int, fps: float
+) -> Trajectory:
     """Home -> above ``pick_object`` -> grasp -> lift -> above ``place_object`` -> open.
 
     Object sizes and positions come from the scenario; the picked object follows the TCP from
@@ -224,8 +250,13 @@ def pick_place_trajectory(robot: RobotModel, scenario: Scenario, rng: np.random.
     home = with_finger(robot.home_q, finger_open)
     T_pre = _grasp_pose(T_pick, np.r_[T_pick[:2, 3], grasp_z] + spec.approach_height_m * up)
     T_grasp = _grasp_pose(T_pick, np.r_[T_pick[:2, 3], grasp_z])
-    place_top = T_place[2, 3] + 0.5 * (place.size[1] if place.kind in ("cup", "cylinder") else
-                                       place.size[0] if place.kind == "sphere" else place.size[2])
+    place_top = T_place[2, 3] + 0.5 * (
+        place.size[1]
+        if place.kind in ("cup", "cylinder")
+        else place.size[0]
+        if place.kind == "sphere"
+        else place.size[2]
+    )
     T_over = _grasp_pose(T_pick, np.r_[T_place[:2, 3], place_top + spec.approach_height_m])
     q_pre, _ = solve_ik(robot, T_pre, home)
     q_grasp, _ = solve_ik(robot, T_grasp, q_pre)
@@ -252,5 +283,12 @@ def make_trajectory(robot: RobotModel, scenario: Scenario, rng: np.random.Genera
     camera = scenario.camera.to_camera()
     if scenario.trajectory.kind == "pick_place":
         return pick_place_trajectory(robot, scenario, rng, num_frames=scenario.frames, fps=scenario.fps)
-    return random_trajectory(robot, camera, rng, num_frames=scenario.frames, fps=scenario.fps,
-                             spec=scenario.trajectory, table_top_z=scenario.table.top_z)
+    return random_trajectory(
+        robot,
+        camera,
+        rng,
+        num_frames=scenario.frames,
+        fps=scenario.fps,
+        spec=scenario.trajectory,
+        table_top_z=scenario.table.top_z,
+    )

@@ -15,9 +15,18 @@ import numpy as np
 import pytest
 
 CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
 
 pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium not installed at /usr/bin/chromium")
 
@@ -122,5 +131,8 @@ def test_method_change_takes_effect(app, page):
     page.get_by_role("option", name="lsq", exact=True).click()
     wait_for(lambda: app.session.config.method == "lsq", what="method change")
     assert type(app.session.estimator).__name__ == "LsqEstimator"
-    wait_for(lambda: app.tuner.latest()[1] is not None and app.tuner.latest()[1].config.method == "lsq",
-             timeout=30, what="the re-run of the new method")
+    wait_for(
+        lambda: app.tuner.latest()[1] is not None and app.tuner.latest()[1].config.method == "lsq",
+        timeout=30,
+        what="the re-run of the new method",
+    )

@@ -92,8 +92,11 @@ def test_max_depth_drops_far_points_from_every_cloud(session):
     full = session.result(0, DisplayConfig(max_depth_m=20.0, **kw))
     cut = session.result(0, DisplayConfig(max_depth_m=2.0, **kw))
     R, t = session.camera.T_cam_base[:3, :3], session.camera.T_cam_base[:3, 3]
-    for a, b in ((full.cloud_points, cut.cloud_points), (full.gt_points, cut.gt_points),
-                 (full.baseline_points, cut.baseline_points)):
+    for a, b in (
+        (full.cloud_points, cut.cloud_points),
+        (full.gt_points, cut.gt_points),
+        (full.baseline_points, cut.baseline_points),
+    ):
         z_a = a @ R[2] + t[2]
         assert (z_a > 2.0 + 1e-3).any(), "the test scene has nothing beyond 2.0 m"
         np.testing.assert_allclose(b, a[z_a <= 2.0 + 1e-4][: len(b)], atol=1e-5)
@@ -136,8 +139,9 @@ def test_sigma_and_error_colour_modes(session):
 
     for mode in ("sigma", "error"):
         session.reset()
-        res = session.result(0, DisplayConfig(color_mode=mode, max_points=2_000, show_gt_cloud=True,
-                                              show_baseline_cloud=True))
+        res = session.result(
+            0, DisplayConfig(color_mode=mode, max_points=2_000, show_gt_cloud=True, show_baseline_cloud=True)
+        )
         assert res.cloud_colors.shape == res.cloud_points.shape
         assert res.gt_points is not None and res.baseline_points is not None
 
@@ -179,12 +183,15 @@ def test_no_ground_truth_hides_error_views(rec_nogt):
         app.stop()
 
 
-@pytest.mark.parametrize("changes", [
-    {"sigma_o": 1e300, "sigma_t": 0.0, "sigma0": float("nan")},
-    {"sigma_o": -1.0, "sigma_t": float("inf"), "sigma0": 1e-300, "tau": -5, "lstm_lr": 1e9},
-    {"method": "bogus", "regressor": "nope"},
-    {"method": "kf", "regressor": "power"},  # a KF needs a family linear in β: rejected, old one kept
-])
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"sigma_o": 1e300, "sigma_t": 0.0, "sigma0": float("nan")},
+        {"sigma_o": -1.0, "sigma_t": float("inf"), "sigma0": 1e-300, "tau": -5, "lstm_lr": 1e9},
+        {"method": "bogus", "regressor": "nope"},
+        {"method": "kf", "regressor": "power"},  # a KF needs a family linear in β: rejected, old one kept
+    ],
+)
 def test_extreme_settings_do_not_break_the_loop(session, changes):
     from kinedepth_viz.app.config import LOG10_RANGES
     from kinedepth_viz.app.server import App
@@ -259,7 +266,7 @@ def _decode_window(raw: bytes) -> list[dict]:
 
     inner_len = int.from_bytes(raw[:8], "little")
     comp_len = int.from_bytes(raw[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(raw[16:16 + comp_len], max_output_size=inner_len)
+    inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + comp_len], max_output_size=inner_len)
     return list(msgspec.msgpack.decode(inner)["messages"])
 
 
@@ -271,8 +278,9 @@ def _client(port: int, seconds: float, out: list) -> None:
     import websockets
 
     async def main() -> None:
-        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
-                                      max_size=None) as ws:
+        async with websockets.connect(
+            f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
+        ) as ws:
             loop = asyncio.get_running_loop()
             end = loop.time() + seconds
             while (left := end - loop.time()) > 0:
@@ -309,7 +317,9 @@ def test_clients_connecting_and_dropping_do_not_stop_the_loop(session):
         for t in ts:
             t.join(timeout=30)
         for msgs in both:  # each client got the scene and several cloud updates
-            updates = [m for m in msgs if m.get("type") == "SceneNodeUpdateMessage" and m.get("name") == "/cloud/metric"]
+            updates = [
+                m for m in msgs if m.get("type") == "SceneNodeUpdateMessage" and m.get("name") == "/cloud/metric"
+            ]
             assert len(updates) >= 2, "a client received no stream of metric-cloud updates"
         assert app.frames_shown > shown[-1] and app.frames_failed == 0 and loop.is_alive()
         deadline = time.monotonic() + 10
@@ -404,8 +414,9 @@ def test_rerun_with_plane_equals_stepping_frame_by_frame(sim_rec):
         obs = []
         for i in range(len(s)):
             f = s.frame(i)
-            src = ObservationSources(s.robot, s.spec, {"keypoints+plane"}, plane=plane,
-                                     plane_rng=np.random.default_rng([0, i]))
+            src = ObservationSources(
+                s.robot, s.spec, {"keypoints+plane"}, plane=plane, plane_rng=np.random.default_rng([0, i])
+            )
             obs.append(src.observe(f.q, f.camera, f.depth_rel)["keypoints+plane"])
         want = _step_all(build_estimator(cfg), obs)
         np.testing.assert_allclose(res.beta, want, rtol=1e-9, atol=1e-12)

@@ -68,15 +68,18 @@ def test_every_method_flag_uses_the_shared_check() -> None:
     assert set(flags) == {"serve", "serve-live", "export", "eval", "benchmark", "pick-place", "results"}
 
 
-@pytest.mark.parametrize("argv", [
-    ["serve", "--data", "d", "--method", "nope"],
-    ["serve-live", *REQUIRED["serve-live"], "--method", "nope"],
-    ["export", *REQUIRED["export"], "--method", "nope"],
-    ["eval", *REQUIRED["eval"], "--method", "kf", "nope"],
-    ["benchmark", *REQUIRED["benchmark"], "--method", "nope"],
-    ["pick-place", *REQUIRED["pick-place"], "--method", "nope"],
-    ["results", "--pick-method", "nope"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["serve", "--data", "d", "--method", "nope"],
+        ["serve-live", *REQUIRED["serve-live"], "--method", "nope"],
+        ["export", *REQUIRED["export"], "--method", "nope"],
+        ["eval", *REQUIRED["eval"], "--method", "kf", "nope"],
+        ["benchmark", *REQUIRED["benchmark"], "--method", "nope"],
+        ["pick-place", *REQUIRED["pick-place"], "--method", "nope"],
+        ["results", "--pick-method", "nope"],
+    ],
+)
 def test_unknown_method_is_one_usage_error(argv: list[str], capsys) -> None:
     """Every --method rejects an unknown name while parsing, in the same words (only the valid list differs)."""
     assert run(argv) == 2
@@ -109,11 +112,14 @@ def test_method_check_is_the_library_check(capsys) -> None:
     assert _error_line(capsys) == eval_line
 
 
-@pytest.mark.parametrize("flag, values, commands", [
-    ("--support-plane", ["0", "1", "0", "-1", "1"], ["serve", "eval"]),
-    ("--region", ["0", "0", "0", "-1", "1", "1"], ["eval", "fit-table"]),
-    ("--port", ["70000"], ["serve", "serve-live"]),
-])
+@pytest.mark.parametrize(
+    "flag, values, commands",
+    [
+        ("--support-plane", ["0", "1", "0", "-1", "1"], ["serve", "eval"]),
+        ("--region", ["0", "0", "0", "-1", "1", "1"], ["eval", "fit-table"]),
+        ("--port", ["70000"], ["serve", "serve-live"]),
+    ],
+)
 def test_shared_flags_fail_alike_while_parsing(flag: str, values: list[str], commands: list[str], capsys) -> None:
     lines = set()
     for name in commands:
@@ -122,8 +128,9 @@ def test_shared_flags_fail_alike_while_parsing(flag: str, values: list[str], com
     assert len(lines) == 1 and lines.pop().startswith(f"kinedepth-viz: error: {flag}: ")
 
 
-@pytest.mark.parametrize("flag", ["--support-plane", "--region", "--mde-onnx", "--host", "--port", "--workers",
-                                  "--no-progress"])
+@pytest.mark.parametrize(
+    "flag", ["--support-plane", "--region", "--mde-onnx", "--host", "--port", "--workers", "--no-progress"]
+)
 def test_shared_flags_are_declared_alike(flag: str) -> None:
     """One ``add_*`` function per shared flag: the same action class, type, nargs and metavar everywhere."""
     seen = {}
@@ -138,8 +145,28 @@ def test_shared_flags_arrive_converted() -> None:
     from kinedepth_viz.eval.metrics import TaskRegion
     from kinedepth_viz.observe.sources import SupportPlane
 
-    args = build_parser().parse_args(["eval", *REQUIRED["eval"], "--support-plane", "0", "-1", "1", "-1", "1",
-                                      "--region", "-1", "-1", "0", "1", "1", "1", "--method", "kf", "kf_slow"])
+    args = build_parser().parse_args(
+        [
+            "eval",
+            *REQUIRED["eval"],
+            "--support-plane",
+            "0",
+            "-1",
+            "1",
+            "-1",
+            "1",
+            "--region",
+            "-1",
+            "-1",
+            "0",
+            "1",
+            "1",
+            "1",
+            "--method",
+            "kf",
+            "kf_slow",
+        ]
+    )
     assert args.support_plane == SupportPlane(0.0, (-1.0, 1.0, -1.0, 1.0))
     assert args.region == TaskRegion((-1.0, -1.0, 0.0), (1.0, 1.0, 1.0))
     assert args.method == ["kf", "kf_slow"]
@@ -149,9 +176,11 @@ def test_shared_flags_arrive_converted() -> None:
 
 
 def test_count_checks(capsys) -> None:
-    for argv, flag in ((["serve-live", *REQUIRED["serve-live"], "--fps", "nan"], "--fps"),
-                       (["export", *REQUIRED["export"], "--max-points", "0"], "--max-points"),
-                       (["benchmark", *REQUIRED["benchmark"], "--workers", "0"], "--workers"),
-                       (["pick-place", *REQUIRED["pick-place"], "--seed", "-1"], "--seed")):
+    for argv, flag in (
+        (["serve-live", *REQUIRED["serve-live"], "--fps", "nan"], "--fps"),
+        (["export", *REQUIRED["export"], "--max-points", "0"], "--max-points"),
+        (["benchmark", *REQUIRED["benchmark"], "--workers", "0"], "--workers"),
+        (["pick-place", *REQUIRED["pick-place"], "--seed", "-1"], "--seed"),
+    ):
         assert run(argv) == 2
         assert _error_line(capsys).startswith(f"kinedepth-viz: error: {flag}: must be ")

@@ -31,11 +31,7 @@ def test_look_at_centre_pixel_sees_target() -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(
-    u=st.floats(-0.5, 319.4),
-    v=st.floats(-0.5, 239.4),
-    depth=st.floats(0.05, 20.0),
-)
+@given(u=st.floats(-0.5, 319.4), v=st.floats(-0.5, 239.4), depth=st.floats(0.05, 20.0))
 def test_backproject_project_round_trip(u: float, v: float, depth: float) -> None:
     cam = _camera()
     p = cam.backproject([[u, v]], [depth])

@@ -169,10 +169,15 @@ def test_tracks_a_slowly_drifting_beta(name: str) -> None:
 
     kw = dict(FAST_LSTM, tau=10) if name == "hybrid" else dict(sigma_t=1e-3)  # hybrid: the paper's Σt
     est = make_estimator(name, **kw)
-    errs = [depth_error(est.step(o), beta(t)) for t, o in enumerate(poly2_stream(np.random.default_rng(9), 150, beta=beta))]
+    errs = [
+        depth_error(est.step(o), beta(t)) for t, o in enumerate(poly2_stream(np.random.default_rng(9), 150, beta=beta))
+    ]
     assert np.mean(errs[30:]) < (0.06 if name == "hybrid" else 0.03), np.mean(errs[30:])
     static = make_estimator("kf", sigma_t=0.0)  # a filter that assumes a constant β lags behind
-    errs0 = [depth_error(static.step(o), beta(t)) for t, o in enumerate(poly2_stream(np.random.default_rng(9), 150, beta=beta))]
+    errs0 = [
+        depth_error(static.step(o), beta(t))
+        for t, o in enumerate(poly2_stream(np.random.default_rng(9), 150, beta=beta))
+    ]
     assert np.mean(errs[30:]) < 0.7 * np.mean(errs0[30:])
 
 
@@ -307,7 +312,15 @@ def test_lstm_restores_the_callers_thread_count() -> None:
 def test_lstm_paper_defaults_over_30_frames() -> None:
     est = make_estimator("lstm")  # N = 10, hidden 128, lr 1e-2, τ = 20, δ = 1, α1 = α2 = 1
     cfg = est.config
-    assert (cfg.history, cfg.hidden_size, cfg.lr, cfg.tau, cfg.huber_delta, cfg.alpha1, cfg.alpha2) == (10, 128, 1e-2, 20, 1.0, 1.0, 1.0)
+    assert (cfg.history, cfg.hidden_size, cfg.lr, cfg.tau, cfg.huber_delta, cfg.alpha1, cfg.alpha2) == (
+        10,
+        128,
+        1e-2,
+        20,
+        1.0,
+        1.0,
+        1.0,
+    )
     errs = []
     for o in poly2_stream(np.random.default_rng(17), 30):
         b = est.step(o)
@@ -451,8 +464,17 @@ def test_prior_on_shift_is_respected_with_no_spread_in_r() -> None:
 
 @pytest.mark.parametrize(
     "bad",
-    [{"noise_model": "cauchy"}, {"sigma_rel": 0.0}, {"disparity_floor": -1.0}, {"gate": 0.0}, {"huber": -1.0},
-     {"jump_gate": float("nan")}, {"jump_min_keypoints": 0}, {"scale_walk": -1e-3}, {"jump_cov": -1.0}],
+    [
+        {"noise_model": "cauchy"},
+        {"sigma_rel": 0.0},
+        {"disparity_floor": -1.0},
+        {"gate": 0.0},
+        {"huber": -1.0},
+        {"jump_gate": float("nan")},
+        {"jump_min_keypoints": 0},
+        {"scale_walk": -1e-3},
+        {"jump_cov": -1.0},
+    ],
 )
 def test_disparity_kf_rejects_bad_options(bad: dict) -> None:
     with pytest.raises(ValueError):

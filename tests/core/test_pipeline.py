@@ -35,7 +35,9 @@ def test_sigma_map_equals_direct_per_pixel_quadratic_form(name: str) -> None:
                 h = reg.design(np.array([r]))[0]
             else:
                 b = np.asarray(BETAS[name], float)
-                h = np.array([(reg.apply(r, b + e) - reg.apply(r, b - e)) / 2e-6 for e in 1e-6 * np.eye(reg.num_params)])
+                h = np.array(
+                    [(reg.apply(r, b + e) - reg.apply(r, b - e)) / 2e-6 for e in 1e-6 * np.eye(reg.num_params)]
+                )
             assert sigma[v, u] == pytest.approx(np.sqrt(h @ est.cov @ h), rel=1e-5)
             assert depth[v, u] == pytest.approx(reg.apply(r, BETAS[name]), rel=1e-6)
 

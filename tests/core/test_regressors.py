@@ -125,7 +125,9 @@ def test_poly2_fit_apply_roundtrip(b2: float, b1: float, b0: float, lo: float, w
     r = np.linspace(lo, lo + width, n)
     beta = np.array([b2, b1, b0])
     fit = reg.fit(r, reg.apply(r, beta))
-    np.testing.assert_allclose(reg.apply(r, fit), reg.apply(r, beta), atol=1e-8 * (1 + np.abs(beta).sum()) * (1 + r.max() ** 2))
+    np.testing.assert_allclose(
+        reg.apply(r, fit), reg.apply(r, beta), atol=1e-8 * (1 + np.abs(beta).sum()) * (1 + r.max() ** 2)
+    )
 
 
 def test_rel_transforms() -> None:

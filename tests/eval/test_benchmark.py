@@ -76,8 +76,12 @@ def test_aggregation_matches_numpy_on_per_frame_arrays(small_result: BenchmarkRe
         np.testing.assert_allclose(got[both], want[both], rtol=1e-12)
         # keypoint error = |pred - GT| at the keypoint pixel, recomputed from the stored samples
         p = per[0]
-        np.testing.assert_allclose(np.abs(p.methods[m].keypoint_pred_m - p.keypoint_gt_m), p.methods[m].keypoint_error_m,
-                                   equal_nan=True, rtol=1e-12)
+        np.testing.assert_allclose(
+            np.abs(p.methods[m].keypoint_pred_m - p.keypoint_gt_m),
+            p.methods[m].keypoint_error_m,
+            equal_nan=True,
+            rtol=1e-12,
+        )
 
 
 def test_deterministic_and_independent_of_workers(small_result: BenchmarkResult) -> None:
@@ -110,14 +114,30 @@ def test_report_files(small_result: BenchmarkResult, tmp_path) -> None:
 
 def bench_result(errors: dict[str, float]) -> BenchmarkResult:
     """A one-trajectory result with these scene errors (names starting with "oracle" are oracles)."""
-    def entry(e: float, oracle: bool) -> BenchmarkMethod:
-        return BenchmarkMethod(description="", oracle=oracle, scene_error_m=e, scene_error_std_m=0.01,
-                               keypoint_error_m=(0.02,), keypoint_error_std_m=(0.0,), coverage=1.0, ms_per_frame=1.0,
-                               per_trajectory_scene_error_m=(e,))
 
-    return BenchmarkResult(BenchmarkConfig(1, 0, 2, 8, 6, 256, 1, TaskRegion()), Machine(2, "x", "3", "x"), 1.0,
-                           ("hand",), (0,), {m: entry(e, m.startswith("oracle")) for m, e in errors.items()},
-                           Traces({}, 0, (), {}), None)
+    def entry(e: float, oracle: bool) -> BenchmarkMethod:
+        return BenchmarkMethod(
+            description="",
+            oracle=oracle,
+            scene_error_m=e,
+            scene_error_std_m=0.01,
+            keypoint_error_m=(0.02,),
+            keypoint_error_std_m=(0.0,),
+            coverage=1.0,
+            ms_per_frame=1.0,
+            per_trajectory_scene_error_m=(e,),
+        )
+
+    return BenchmarkResult(
+        BenchmarkConfig(1, 0, 2, 8, 6, 256, 1, TaskRegion()),
+        Machine(2, "x", "3", "x"),
+        1.0,
+        ("hand",),
+        (0,),
+        {m: entry(e, m.startswith("oracle")) for m, e in errors.items()},
+        Traces({}, 0, (), {}),
+        None,
+    )
 
 
 def test_markdown_ablation_and_targets() -> None:
@@ -144,8 +164,9 @@ def test_surface_samples_have_the_robot_depth_of_an_independent_ray_cast(panda: 
     posed = trimesh.util.concatenate([meshes[n].copy().apply_transform(T[n]) for n in meshes])
     d_base = cam.rays_cam(obs.uv_px) @ cam.T_base_cam[:3, :3].T
     origins = np.tile(cam.position_base, (len(d_base), 1))
-    loc, ray, _ = posed.ray.intersects_location(origins, d_base / np.linalg.norm(d_base, axis=1, keepdims=True),
-                                                multiple_hits=True)
+    loc, ray, _ = posed.ray.intersects_location(
+        origins, d_base / np.linalg.norm(d_base, axis=1, keepdims=True), multiple_hits=True
+    )
     for k in range(len(d_base)):  # nearest hit along each ray, as camera z
         z = (loc[ray == k] - cam.position_base) @ cam.T_cam_base[2, :3]
         assert z.size and abs(z.min() - obs.depth_m[k]) < 1e-3
@@ -170,6 +191,21 @@ def test_bad_input() -> None:
     with pytest.raises(ValueError, match="oracle"):
         run_benchmark(["oracle_poly2"], trajectories=1, frames=1)
     assert cli_run(["benchmark", "--trajectories", "0", "--out", "/tmp/x"]) == 2
-    assert cli_run(["benchmark", "--method", "nope", "--frames", "1", "--trajectories", "1", "--out", "/tmp/x",
-                    "--no-progress"]) == 2
+    assert (
+        cli_run(
+            [
+                "benchmark",
+                "--method",
+                "nope",
+                "--frames",
+                "1",
+                "--trajectories",
+                "1",
+                "--out",
+                "/tmp/x",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert all(spec.estimator in ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity") for spec in METHODS.values())

@@ -21,7 +21,7 @@ from kinedepth_viz.eval.metrics import (
     scene_abs_error,
 )
 from kinedepth_viz.eval.recording_eval import evaluate_recording
-from kinedepth_viz.eval.schema import FitTable, RecordingEvaluation
+from kinedepth_viz.eval.schema_recording import FitTable, RecordingEvaluation
 
 W, H = 40, 30
 
@@ -152,7 +152,20 @@ def test_eval_cli_json_and_oracle_against_independent_fit(tiny_sim_recording, tm
     from kinedepth_viz.io.recording.reader import Recording
 
     out = tmp_path / "eval.json"
-    rc = run(["eval", "--data", str(tiny_sim_recording), "--method", "kf", "lsq", "affine", "--json", str(out), "--no-progress"])
+    rc = run(
+        [
+            "eval",
+            "--data",
+            str(tiny_sim_recording),
+            "--method",
+            "kf",
+            "lsq",
+            "affine",
+            "--json",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     res = json.loads(out.read_text())
     assert res["frames"] == 4
@@ -191,7 +204,9 @@ def test_fit_table_cli_nested_families_and_independent_r2(tiny_sim_recording, tm
     from kinedepth_viz.io.recording.reader import Recording
 
     out = tmp_path / "fit.json"
-    assert run(["fit-table", "--data", str(tiny_sim_recording), "--json", str(out), "--no-progress", "--stride", "4"]) == 0
+    assert (
+        run(["fit-table", "--data", str(tiny_sim_recording), "--json", str(out), "--no-progress", "--stride", "4"]) == 0
+    )
     res = json.loads(out.read_text())
     fams = res["families"]
     assert set(PAPER_FIT_FAMILIES) <= set(fams)

@@ -8,7 +8,8 @@ import json
 import pytest
 
 from kinedepth_viz.cli.main import run
-from kinedepth_viz.eval.schema import BenchmarkResult, FitTable
+from kinedepth_viz.eval.schema import BenchmarkResult
+from kinedepth_viz.eval.schema_recording import FitTable
 from kinedepth_viz.pickplace.config import TaskConfig
 from kinedepth_viz.pickplace.report import best_by_variant, markdown_pickplace
 from kinedepth_viz.pickplace.schema import PickPlaceMethod, PickPlaceResult, TrialResult
@@ -16,20 +17,36 @@ from kinedepth_viz.results import run_results, write_results_page
 
 
 def _trial(success: bool, reason: str, config: str) -> TrialResult:
-    return TrialResult(trial=0, config=config, success=success, grasp=success or reason == "outside_opening",
-                       place=success, reason=reason, steps=0, wall_s=0.0)
+    return TrialResult(
+        trial=0,
+        config=config,
+        success=success,
+        grasp=success or reason == "outside_opening",
+        place=success,
+        reason=reason,
+        steps=0,
+        wall_s=0.0,
+    )
 
 
 def _method(per: list[TrialResult]) -> PickPlaceMethod:
     """A method row as ``run_pick_place`` makes it, its rates computed here from ``per``."""
     n = len(per)
-    by = {c: sum(r.success for r in per if r.config == c) / max(1, sum(r.config == c for r in per))
-          for c in ("easy", "intermediate", "hard")}
+    by = {
+        c: sum(r.success for r in per if r.config == c) / max(1, sum(r.config == c for r in per))
+        for c in ("easy", "intermediate", "hard")
+    }
     grasps = [r for r in per if r.grasp]
-    return PickPlaceMethod(success_rate=sum(r.success for r in per) / n, by_config=by, trials=n,
-                           grasp_rate=len(grasps) / n,
-                           place_rate_given_grasp=sum(r.success for r in grasps) / len(grasps) if grasps else None,
-                           median_grasp_lateral_error_mm=1.5, median_release_error_mm=None, per_trial=tuple(per))
+    return PickPlaceMethod(
+        success_rate=sum(r.success for r in per) / n,
+        by_config=by,
+        trials=n,
+        grasp_rate=len(grasps) / n,
+        place_rate_given_grasp=sum(r.success for r in grasps) / len(grasps) if grasps else None,
+        median_grasp_lateral_error_mm=1.5,
+        median_release_error_mm=None,
+        per_trial=tuple(per),
+    )
 
 
 @pytest.fixture
@@ -41,11 +58,19 @@ def pick_result() -> PickPlaceResult:
     kf[2] = _trial(False, "yaw", "hard")
     # affine: 7 of 10 (two lateral, one outside the opening)
     aff = list(ok)
-    aff[0], aff[1], aff[4] = _trial(False, "lateral", "easy"), _trial(False, "lateral", "intermediate"), \
-        _trial(False, "outside_opening", "intermediate")
+    aff[0], aff[1], aff[4] = (
+        _trial(False, "lateral", "easy"),
+        _trial(False, "lateral", "intermediate"),
+        _trial(False, "outside_opening", "intermediate"),
+    )
     lsq = [_trial(False, "vertical", c) for c in cfgs]
-    methods = {"kf": _method(lsq), "oracle": _method(ok), "kf+tablecup": _method(kf),
-               "affine+tablecup": _method(aff), "oracle+tablecup": _method(ok)}
+    methods = {
+        "kf": _method(lsq),
+        "oracle": _method(ok),
+        "kf+tablecup": _method(kf),
+        "affine+tablecup": _method(aff),
+        "oracle+tablecup": _method(ok),
+    }
     return PickPlaceResult(methods, trials=10, seed=3, placements=(), task=TaskConfig(), wall_s=12.0)
 
 
@@ -68,12 +93,24 @@ def test_pickplace_section_counts_and_target(pick_result: PickPlaceResult) -> No
 
 def test_results_page_small_real_run(tmp_path) -> None:
     md, fig = tmp_path / "results.md", tmp_path / "results"
-    out = run_results(md, fig, trajectories=1, frames=3, trials=1, workers=1, fit_frames=2,
-                      benchmark_methods=("kf", "affine"), pickplace_methods=("oracle",), progress=False,
-                      parts=("benchmark", "fit", "pickplace"))
+    out = run_results(
+        md,
+        fig,
+        trajectories=1,
+        frames=3,
+        trials=1,
+        workers=1,
+        fit_frames=2,
+        benchmark_methods=("kf", "affine"),
+        pickplace_methods=("oracle",),
+        progress=False,
+        parts=("benchmark", "fit", "pickplace"),
+    )
     assert out["markdown"] == md
-    saved = {p: json.loads((fig / name).read_text())
-             for p, name in (("benchmark", "benchmark.json"), ("fit", "fit_table.json"), ("pickplace", "pickplace.json"))}
+    saved = {
+        p: json.loads((fig / name).read_text())
+        for p, name in (("benchmark", "benchmark.json"), ("fit", "fit_table.json"), ("pickplace", "pickplace.json"))
+    }
     assert {p: r.to_json() for p, r in out["parts"].items()} == saved
     assert saved["fit"]["max_frames"] == 2 and saved["pickplace"]["workers"] == 1
     assert isinstance(out["parts"]["benchmark"], BenchmarkResult) and isinstance(out["parts"]["fit"], FitTable)
@@ -110,8 +147,10 @@ def test_results_reuse_errors_and_cli(tmp_path, pick_result: PickPlaceResult) ->
     page = write_results_page({"pickplace": pick_result}, tmp_path / "only.md", tmp_path)
     text = page.read_text()
     assert "## Table II" in text and "## Table I:" not in text
-    assert ("Table II, `+tablecup`: best `kf+tablecup` 90 % (meets the 90 % target); per-frame baselines "
-            "`affine+tablecup` 70 %.") in text
+    assert (
+        "Table II, `+tablecup`: best `kf+tablecup` 90 % (meets the 90 % target); per-frame baselines "
+        "`affine+tablecup` 70 %."
+    ) in text
 
 
 def test_figure_methods_and_targets_separate_extra_assumptions() -> None:
@@ -121,14 +160,32 @@ def test_figure_methods_and_targets_separate_extra_assumptions() -> None:
     from kinedepth_viz.eval.schema import BenchmarkConfig, BenchmarkMethod, Machine, Traces
 
     def bench_result(errors: dict[str, float]) -> BenchmarkResult:
-        methods = {m: BenchmarkMethod("", m.startswith("oracle"), e, 0.0, (), (), 1.0, 1.0, (e,)) for m, e in errors.items()}
-        return BenchmarkResult(BenchmarkConfig(1, 0, 2, 8, 6, 256, 1, TaskRegion()), Machine(2, "x", "3", "x"), 1.0,
-                               (), (0,), methods, Traces({}, 0, (), {}), None)
+        methods = {
+            m: BenchmarkMethod("", m.startswith("oracle"), e, 0.0, (), (), 1.0, 1.0, (e,)) for m, e in errors.items()
+        }
+        return BenchmarkResult(
+            BenchmarkConfig(1, 0, 2, 8, 6, 256, 1, TaskRegion()),
+            Machine(2, "x", "3", "x"),
+            1.0,
+            (),
+            (0,),
+            methods,
+            Traces({}, 0, (), {}),
+            None,
+        )
 
-    res = bench_result({"kf": 0.20, "lstm": 0.19, "affine": 0.15, "kf_disparity_slow": 0.115,
-                        "kf_disparity_kp_plane": 0.079, "lsq": 0.9, "oracle_poly2": 0.077})
-    assert figure_methods(res) == ["kf", "lstm", "affine", "kf_disparity_kp_plane", "kf_disparity_slow",
-                                   "oracle_poly2"]
+    res = bench_result(
+        {
+            "kf": 0.20,
+            "lstm": 0.19,
+            "affine": 0.15,
+            "kf_disparity_slow": 0.115,
+            "kf_disparity_kp_plane": 0.079,
+            "lsq": 0.9,
+            "oracle_poly2": 0.077,
+        }
+    )
+    assert figure_methods(res) == ["kf", "lstm", "affine", "kf_disparity_kp_plane", "kf_disparity_slow", "oracle_poly2"]
     text = "\n".join(target_lines(res))
     assert "Best estimator: `kf_disparity_kp_plane` (assumes the known table plane), scene error 7.9 cm." in text
     assert "what the paper's method knows: `kf_disparity_slow`, scene error 11.5 cm." in text

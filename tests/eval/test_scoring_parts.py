@@ -18,7 +18,8 @@ from kinedepth_viz.core.types import BetaEstimate, Frame, Observation
 from kinedepth_viz.eval.metrics import TaskRegion
 from kinedepth_viz.eval.parts import REGIONS, WORKSPACE, nis_band, seg_parts, span_masks
 from kinedepth_viz.eval.report_parts import breakdown_lines
-from kinedepth_viz.eval.schema import BenchmarkResult, RecordingEvaluation
+from kinedepth_viz.eval.schema import BenchmarkResult
+from kinedepth_viz.eval.schema_recording import RecordingEvaluation
 from kinedepth_viz.eval.scoring import score_frames
 from kinedepth_viz.eval.summary import error_stats, method_breakdown, nis_stats
 
@@ -65,21 +66,42 @@ def _synthetic_frame(index: int = 0) -> Frame:
     rel = gt + np.vectorize(lambda s: OFFSET.get(parts.get(int(s), ""), 0.0))(seg)
     K = np.array([[10.0, 0, W / 2], [0, 10.0, H / 2], [0, 0, 1]])
     cam = PinholeCamera(K, W, H, np.eye(4))  # camera frame = base frame: a pixel's base z is its depth
-    return Frame(index=index, t=0.0, rgb=np.zeros((H, W, 3), np.uint8), q=np.zeros(7), camera=cam,
-                 depth_rel=rel, depth_gt_m=gt, seg=seg)
+    return Frame(
+        index=index,
+        t=0.0,
+        rgb=np.zeros((H, W, 3), np.uint8),
+        q=np.zeros(7),
+        camera=cam,
+        depth_rel=rel,
+        depth_gt_m=gt,
+        seg=seg,
+    )
 
 
 def test_seg_parts_classifies_labels() -> None:
-    assert seg_parts(LABELS, ["link_a", "link_b"]) == {1: "robot", 2: "robot", 3: "table", 4: "room", 5: "room",
-                                                      10: "objects"}
+    assert seg_parts(LABELS, ["link_a", "link_b"]) == {
+        1: "robot",
+        2: "robot",
+        3: "table",
+        4: "room",
+        5: "room",
+        10: "objects",
+    }
 
 
 def test_part_errors_span_and_workspace_known_by_construction() -> None:
     task = TaskRegion((-100.0, -100.0, 0.0), (100.0, 100.0, 3.0))  # z = depth: robot, table, cup; not the room
     workspace = TaskRegion((-100.0, -100.0, 1.2), (100.0, 100.0, 3.0))  # the table and the cup
     frames = [_synthetic_frame(0), _synthetic_frame(1)]
-    sc = score_frames(frames, _Observer(), {"id": (_Identity([2.7, None]), "keypoints")}, num_keypoints=3,
-                      region=task, seg_parts=seg_parts(LABELS, ["link_a", "link_b"]), workspace=workspace)
+    sc = score_frames(
+        frames,
+        _Observer(),
+        {"id": (_Identity([2.7, None]), "keypoints")},
+        num_keypoints=3,
+        region=task,
+        seg_parts=seg_parts(LABELS, ["link_a", "link_b"]),
+        workspace=workspace,
+    )
     t = sc.methods["id"]
     for part, off in OFFSET.items():
         np.testing.assert_allclose(t.region_error_m[part], abs(off), atol=1e-6, err_msg=part)
@@ -90,12 +112,29 @@ def test_part_errors_span_and_workspace_known_by_construction() -> None:
     np.testing.assert_allclose(t.region_error_m["out_of_span"], 0.3, atol=1e-6)
     np.testing.assert_allclose(t.region_error_m["workspace"], (32 * 0.2 + 16 * 0.3) / 48, atol=1e-6)
     px = {r: v[0] * W * H for r, v in sc.region_pixels.items()}
-    assert px == pytest.approx({"task": 80, "robot": 32, "table": 32, "objects": 16, "room": 15, "in_span": 64,
-                                "out_of_span": 16, "workspace": 48})
+    assert px == pytest.approx(
+        {
+            "task": 80,
+            "robot": 32,
+            "table": 32,
+            "objects": 16,
+            "room": 15,
+            "in_span": 64,
+            "out_of_span": 16,
+            "workspace": 48,
+        }
+    )
     # robot, table and objects are cut to the task region, the room is not
     small = TaskRegion((-100.0, -100.0, 0.0), (100.0, 100.0, 2.0))
-    cut = score_frames(frames[:1], _Observer(), {"id": (_Identity([None]), "keypoints")}, num_keypoints=3,
-                       region=small, seg_parts=seg_parts(LABELS, ["link_a", "link_b"]), workspace=workspace)
+    cut = score_frames(
+        frames[:1],
+        _Observer(),
+        {"id": (_Identity([None]), "keypoints")},
+        num_keypoints=3,
+        region=small,
+        seg_parts=seg_parts(LABELS, ["link_a", "link_b"]),
+        workspace=workspace,
+    )
     assert np.isnan(cut.methods["id"].region_error_m["objects"][0])
     assert cut.methods["id"].region_error_m["room"][0] == pytest.approx(0.4, abs=1e-6)
     np.testing.assert_array_equal(t.nis, [2.7, np.nan])
@@ -104,8 +143,14 @@ def test_part_errors_span_and_workspace_known_by_construction() -> None:
     assert b.regions["robot"].mean_m == pytest.approx(0.1, abs=1e-6) and b.regions["robot"].frames == 2
     assert b.nis.updates == 1 and b.nis.mean_nis_per_dof == pytest.approx(0.9)
     # without a segmentation the parts are not scored (None), the span and workspace still are
-    sc2 = score_frames(frames, _Observer(), {"id": (_Identity([None, None]), "keypoints")}, num_keypoints=3,
-                       region=task, workspace=workspace)
+    sc2 = score_frames(
+        frames,
+        _Observer(),
+        {"id": (_Identity([None, None]), "keypoints")},
+        num_keypoints=3,
+        region=task,
+        workspace=workspace,
+    )
     b2 = method_breakdown([sc2.methods["id"]], [sc2.region_pixels])
     assert b2.regions["robot"].mean_m is None and b2.regions["robot"].frames == 0
     assert b2.regions["in_span"].mean_m == pytest.approx(0.15, abs=1e-6) and b2.nis is None
@@ -133,10 +178,23 @@ def test_robot_offset_on_a_simulated_frame() -> None:
     f = next(iter(sim))
     robot = np.isin(f.seg, list(robot_seg_ids(sim.robot).values()))
     assert robot.any()
-    f = Frame(index=0, t=0.0, rgb=f.rgb, q=f.q, camera=f.camera, depth_rel=f.depth_gt_m + 0.05 * robot,
-              depth_gt_m=f.depth_gt_m, seg=f.seg)
-    sc = score_frames([f], _Observer(), {"id": (_Identity([None]), "keypoints")}, num_keypoints=3,
-                      seg_parts=seg_parts(sim.scene.seg_labels, sim.robot.link_names))
+    f = Frame(
+        index=0,
+        t=0.0,
+        rgb=f.rgb,
+        q=f.q,
+        camera=f.camera,
+        depth_rel=f.depth_gt_m + 0.05 * robot,
+        depth_gt_m=f.depth_gt_m,
+        seg=f.seg,
+    )
+    sc = score_frames(
+        [f],
+        _Observer(),
+        {"id": (_Identity([None]), "keypoints")},
+        num_keypoints=3,
+        seg_parts=seg_parts(sim.scene.seg_labels, sim.robot.link_names),
+    )
     e = {r: float(v[0]) for r, v in sc.methods["id"].region_error_m.items()}
     assert e["robot"] == pytest.approx(0.05, abs=1e-5)
     assert e["table"] == pytest.approx(0.0, abs=1e-6) and e["objects"] == pytest.approx(0.0, abs=1e-6)
@@ -251,8 +309,9 @@ def test_eval_cli_breakdown_round_trip(tmp_path) -> None:
     from kinedepth_viz.sim.generate import generate
     from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 
-    rec = generate(tmp_path / "rec", with_overrides(default_scenario(), frames=3, seed=4, width=96, height=72),
-                   progress=False)
+    rec = generate(
+        tmp_path / "rec", with_overrides(default_scenario(), frames=3, seed=4, width=96, height=72), progress=False
+    )
     out = tmp_path / "eval.json"
     assert run(["eval", "--data", str(rec), "--method", "kf", "lsq", "--json", str(out), "--no-progress"]) == 0
     d = json.loads(out.read_text())

@@ -12,12 +12,7 @@ import pytest
 
 from kinedepth_viz.cli.main import run
 from kinedepth_viz.eval.benchmark import run_benchmark
-from kinedepth_viz.eval.mde_variants import (
-    FLICKER_FIELDS,
-    SPATIAL_BIAS_FIELD,
-    resimulated_recording,
-    scenario_with_mde,
-)
+from kinedepth_viz.eval.mde_variants import FLICKER_FIELDS, SPATIAL_BIAS_FIELD, resimulated_recording, scenario_with_mde
 from kinedepth_viz.eval.recording_eval import fit_table
 from kinedepth_viz.eval.schema import BenchmarkResult
 from kinedepth_viz.eval.sensitivity import SensitivityConfig, SensitivityResult, keypoint_candidates
@@ -26,8 +21,14 @@ from kinedepth_viz.sim.generate import Simulation, generate
 from kinedepth_viz.sim.mde_sim import MdeErrorParams, MdeParamError
 from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 
-TINY = SensitivityConfig(trajectories=2, frames=10, methods=("affine",), candidates=("kf",),
-                         bias_amplitudes=(0.0, 0.09), flicker_factors=(0.0,))
+TINY = SensitivityConfig(
+    trajectories=2,
+    frames=10,
+    methods=("affine",),
+    candidates=("kf",),
+    bias_amplitudes=(0.0, 0.09),
+    flicker_factors=(0.0,),
+)
 """4 depth models (the profile's, amplitude 0 and 9 %, no flicker) x 2 trajectories x 10 frames, 2 methods."""
 
 
@@ -123,9 +124,24 @@ def test_sensitivity_study_json_round_trip_and_reuse(tmp_path) -> None:
     assert again["parts"]["sensitivity"] == res and (tmp_path / "again.md").read_text() == text
     # ... and through the CLI (its page names the command, the section is the same)
     md3 = tmp_path / "cli.md"
-    assert run(["results", "--parts", "sensitivity", "--reuse", "sensitivity", "--markdown", str(md3),
-                "--figures", str(fig), "--no-progress"]) == 0
-    section = text[text.index("## Sensitivity study"):]
+    assert (
+        run(
+            [
+                "results",
+                "--parts",
+                "sensitivity",
+                "--reuse",
+                "sensitivity",
+                "--markdown",
+                str(md3),
+                "--figures",
+                str(fig),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    section = text[text.index("## Sensitivity study") :]
     assert md3.read_text().endswith(section)
 
 
@@ -146,9 +162,19 @@ def test_harsh_parts_benchmark_and_refit_of_a_resimulated_recording(tmp_path) ->
         harsh[2]
     assert fit_table(rec, max_frames=2, source=resimulated_recording(rec, "harsh")).frames == 2
     md, fig = tmp_path / "r.md", tmp_path / "fig"
-    out = run_results(md, fig, parts=("benchmark", "fit", "benchmark_harsh", "fit_harsh"), trajectories=1, frames=3,
-                      harsh_trajectories=1, harsh_frames=3, benchmark_methods=("affine",), fit_data=rec, fit_frames=2,
-                      progress=False)
+    out = run_results(
+        md,
+        fig,
+        parts=("benchmark", "fit", "benchmark_harsh", "fit_harsh"),
+        trajectories=1,
+        frames=3,
+        harsh_trajectories=1,
+        harsh_frames=3,
+        benchmark_methods=("affine",),
+        fit_data=rec,
+        fit_frames=2,
+        progress=False,
+    )
     parts = out["parts"]
     assert parts["benchmark_harsh"].config.mde_profile == "harsh" and parts["benchmark"].config.mde_profile is None
     assert parts["fit_harsh"].mde_profile == "harsh" and parts["fit"].mde_profile is None
@@ -156,14 +182,14 @@ def test_harsh_parts_benchmark_and_refit_of_a_resimulated_recording(tmp_path) ->
     text = md.read_text()
     assert "### Table I, both profiles" in text and "### Curve-fit table, both profiles" in text
     assert "kinedepth-viz benchmark --profile harsh --trajectories 1 --frames 3" in text
-    again = run_results(tmp_path / "again.md", fig, parts=(), reuse=("benchmark", "fit", "benchmark_harsh", "fit_harsh"),
-                        progress=False)
+    again = run_results(
+        tmp_path / "again.md", fig, parts=(), reuse=("benchmark", "fit", "benchmark_harsh", "fit_harsh"), progress=False
+    )
     assert again["parts"] == parts and (tmp_path / "again.md").read_text() == text
 
 
 def test_a_recording_its_scenario_does_not_reproduce_is_refused_before_anything_runs(tmp_path) -> None:
     rec = generate(tmp_path / "rec", with_overrides(default_scenario(), frames=2, seed=3), progress=False)
     with pytest.raises(ValueError, match="does not reproduce its joint angles"):  # the stored text says seed 0
-        run_results(tmp_path / "r.md", tmp_path / "fig", parts=("benchmark", "fit_harsh"), fit_data=rec,
-                    progress=False)
+        run_results(tmp_path / "r.md", tmp_path / "fig", parts=("benchmark", "fit_harsh"), fit_data=rec, progress=False)
     assert not (tmp_path / "fig" / "benchmark.json").exists()

@@ -191,12 +191,38 @@ def test_serve_live_cli(files, capsys) -> None:
     calib.write_text(json.dumps({"K": cam.K.tolist(), "width": W, "height": H, "T_cam_base": cam.T_cam_base.tolist()}))
     joints = files["dir"] / "joints_all.npz"
     np.savez(joints, t=np.array([0.0, 10.0]), q=np.stack([PANDA_HOME_Q, PANDA_HOME_Q]))
-    code = run(["serve-live", str(files["video"]), "--calib", str(calib), "--mde-onnx", str(files["model"]),
-                "--joints-from", str(joints), "--port", "0", "--max-frames", "3"])
+    code = run(
+        [
+            "serve-live",
+            str(files["video"]),
+            "--calib",
+            str(calib),
+            "--mde-onnx",
+            str(files["model"]),
+            "--joints-from",
+            str(joints),
+            "--port",
+            "0",
+            "--max-frames",
+            "3",
+        ]
+    )
     out = capsys.readouterr()
     assert code == 0, out.err
     assert "live file" in out.out and "showed 3 frames (0 failed, 0 skipped" in out.err
-    code = run(["serve-live", str(files["dir"] / "nope.avi"), "--calib", str(calib), "--mde-onnx",
-                str(files["model"]), "--joints-from", str(joints), "--port", "0"])
+    code = run(
+        [
+            "serve-live",
+            str(files["dir"] / "nope.avi"),
+            "--calib",
+            str(calib),
+            "--mde-onnx",
+            str(files["model"]),
+            "--joints-from",
+            str(joints),
+            "--port",
+            "0",
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and len(err) == 1 and "cannot open" in err[0]

@@ -16,9 +16,9 @@ import pytest
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
-from kinedepth_viz.io.mde.base import official_input_size, resize_align_corners  # noqa: E402
-from kinedepth_viz.io.mde.cache import DepthCache, default_cache_dir, recording_relative_depth  # noqa: E402
-from kinedepth_viz.io.mde.onnx import OnnxDepthModel  # noqa: E402
+from kinedepth_viz.io.mde.base import official_input_size, resize_align_corners
+from kinedepth_viz.io.mde.cache import DepthCache, default_cache_dir, recording_relative_depth
+from kinedepth_viz.io.mde.onnx import OnnxDepthModel
 
 MEAN = np.array([0.485, 0.456, 0.406])
 STD = np.array([0.229, 0.224, 0.225])
@@ -157,7 +157,9 @@ def test_input_size_for_fixed_and_dynamic(models: dict[str, Path]) -> None:
 
 
 @pytest.mark.parametrize("colour", [(200, 50, 120), (0, 0, 0), (255, 255, 255), (17, 99, 254)])
-@pytest.mark.parametrize(("hw", "size_in"), [((480, 640), (518, 686)), ((1080, 1920), (518, 924)), ((100, 37), (1400, 518))])
+@pytest.mark.parametrize(
+    ("hw", "size_in"), [((480, 640), (518, 686)), ((1080, 1920), (518, 924)), ((100, 37), (1400, 518))]
+)
 def test_preprocess_constant_colour_exact(models: dict[str, Path], colour, hw, size_in) -> None:
     m = OnnxDepthModel(models["dynamic"])
     rgb = np.broadcast_to(np.array(colour, dtype=np.uint8), (*hw, 3)).copy()
@@ -192,7 +194,9 @@ def test_postprocess_matches_torch_align_corners(models: dict[str, Path], src, d
     torch = pytest.importorskip("torch")
     m = OnnxDepthModel(models["dynamic"])
     out = np.random.default_rng(3).random((1, *src)).astype(np.float32) * 5
-    ref = torch.nn.functional.interpolate(torch.from_numpy(out.astype(np.float64))[:, None], dst, mode="bilinear", align_corners=True)[0, 0]
+    ref = torch.nn.functional.interpolate(
+        torch.from_numpy(out.astype(np.float64))[:, None], dst, mode="bilinear", align_corners=True
+    )[0, 0]
     got = m.postprocess(out, dst)
     assert got.shape == dst and got.dtype == np.float32
     np.testing.assert_allclose(got, ref.numpy(), rtol=0, atol=1e-5)
@@ -232,8 +236,15 @@ def test_names_read_from_session(models: dict[str, Path]) -> None:
 
 def test_symbolic_channels_and_fp16_input(tmp_path: Path, models: dict[str, Path]) -> None:
     # Hugging Face exports name every axis, the channel one included ("num_channels").
-    hf = OnnxDepthModel(build_model(tmp_path / "hf_sym.onnx", input_name="pixel_values", output_name="predicted_depth",
-                                    batch_dim="batch_size", channel_dim="num_channels"))
+    hf = OnnxDepthModel(
+        build_model(
+            tmp_path / "hf_sym.onnx",
+            input_name="pixel_values",
+            output_name="predicted_depth",
+            batch_dim="batch_size",
+            channel_dim="num_channels",
+        )
+    )
     half = OnnxDepthModel(build_model(tmp_path / "half.onnx", fp16_input=True))
     ref = OnnxDepthModel(models["dynamic"])
     rgb = _image(60, 80, seed=4)
@@ -361,8 +372,15 @@ def test_recording_wiring(models: dict[str, Path], tmp_path: Path) -> None:
 
     cam = PinholeCamera.look_at((1.0, 0.0, 0.5), (0.0, 0.0, 0.3), width=64, height=48, fx=60.0)
     meta = RecordingMeta(
-        camera=cam, fps=10.0, joint_names=("j1",), robot="panda", keypoints_toml="", seg_labels={0: "background"},
-        has_rel=False, has_gt=False, has_seg=False,
+        camera=cam,
+        fps=10.0,
+        joint_names=("j1",),
+        robot="panda",
+        keypoints_toml="",
+        seg_labels={0: "background"},
+        has_rel=False,
+        has_gt=False,
+        has_seg=False,
     )
     path = tmp_path / "rec"
     rgbs = [_image(48, 64, seed=20 + i) for i in range(2)]

@@ -45,9 +45,17 @@ def write(path: Path, *, rel_model: OnnxDepthModel | None = None, rel_const: boo
     """Panda recording with GT; RGB a gradient; depth_rel absent, from ``rel_model``, or constant."""
     cam = PinholeCamera.look_at([1.6, 0.6, 0.9], [0.3, 0.0, 0.35], width=W, height=H, fx=0.9 * W)
     has_rel = rel_model is not None or rel_const
-    meta = RecordingMeta(camera=cam, fps=10.0, joint_names=PANDA_JOINTS, robot="panda",
-                         keypoints_toml=DEFAULT_KEYPOINT_SPEC.read_text(), seg_labels={0: "background"},
-                         has_rel=has_rel, has_gt=True, has_seg=False)
+    meta = RecordingMeta(
+        camera=cam,
+        fps=10.0,
+        joint_names=PANDA_JOINTS,
+        robot="panda",
+        keypoints_toml=DEFAULT_KEYPOINT_SPEC.read_text(),
+        seg_labels={0: "background"},
+        has_rel=has_rel,
+        has_gt=True,
+        has_seg=False,
+    )
     depth = plane_depth(cam)
     with RecordingWriter(path, meta, rel_precision="float32") as w:
         for i in range(N):
@@ -79,8 +87,13 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> dict:
     d = tmp_path_factory.mktemp("wiring")
     model_path = build_mean_model(d / "mean.onnx")
     model = OnnxDepthModel(model_path)
-    return {"d": d, "model_path": model_path, "model": model, "rgb_only": write(d / "rgb_only"),
-            "with_rel": write(d / "with_rel", rel_model=model)}
+    return {
+        "d": d,
+        "model_path": model_path,
+        "model": model,
+        "rgb_only": write(d / "rgb_only"),
+        "with_rel": write(d / "with_rel", rel_model=model),
+    }
 
 
 def _strip(res: dict) -> dict:
@@ -95,8 +108,21 @@ def test_eval_cli_on_rgb_only_fills_cache_and_leaves_recording(setup, capsys) ->
     rec, d = setup["rgb_only"], setup["d"]
     before = tree_hash(rec)
     out = d / "eval.json"
-    code = run(["eval", "--data", str(rec), "--mde-onnx", str(setup["model_path"]), "--method", "kf", "affine",
-                "--json", str(out), "--no-progress"])
+    code = run(
+        [
+            "eval",
+            "--data",
+            str(rec),
+            "--mde-onnx",
+            str(setup["model_path"]),
+            "--method",
+            "kf",
+            "affine",
+            "--json",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     assert tree_hash(rec) == before
     cache = default_cache_dir(rec) / setup["model"].cache_key
@@ -130,7 +156,10 @@ def test_override_replaces_stored_depth(setup) -> None:
 
 def test_missing_rel_error_one_line(setup, capsys) -> None:
     rec = setup["rgb_only"]
-    for argv in (["eval", "--data", str(rec), "--json", str(setup["d"] / "x.json")], ["serve", "--data", str(rec), "--port", "0"]):
+    for argv in (
+        ["eval", "--data", str(rec), "--json", str(setup["d"] / "x.json")],
+        ["serve", "--data", str(rec), "--port", "0"],
+    ):
         code = run(argv)
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 1 and len(err) == 1
@@ -175,8 +204,20 @@ def test_fit_table_cli_on_rgb_only_equals_stored_depth(setup, capsys) -> None:
     rec, d = setup["rgb_only"], setup["d"]
     before = tree_hash(rec)
     out = d / "fit.json"
-    code = run(["fit-table", "--data", str(rec), "--mde-onnx", str(setup["model_path"]), "--stride", "2",
-                "--json", str(out), "--no-progress"])
+    code = run(
+        [
+            "fit-table",
+            "--data",
+            str(rec),
+            "--mde-onnx",
+            str(setup["model_path"]),
+            "--stride",
+            "2",
+            "--json",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     assert tree_hash(rec) == before
     got = json.loads(out.read_text())

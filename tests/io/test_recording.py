@@ -36,9 +36,17 @@ F16_REL = 2.0**-11  # float16's unit roundoff
 
 def make_meta(**kw) -> RecordingMeta:
     base = dict(
-        camera=CAM, fps=15.0, joint_names=("j1", "j2", "j3"), robot="panda",
-        keypoints_toml='[[keypoint]]\nlink = "panda_link0"\n', seg_labels={0: "background", 1: "table", 300: "cup"},
-        has_rel=True, has_gt=True, has_seg=True, scenario_toml="seed = 0\n", source="pytest",
+        camera=CAM,
+        fps=15.0,
+        joint_names=("j1", "j2", "j3"),
+        robot="panda",
+        keypoints_toml='[[keypoint]]\nlink = "panda_link0"\n',
+        seg_labels={0: "background", 1: "table", 300: "cup"},
+        has_rel=True,
+        has_gt=True,
+        has_seg=True,
+        scenario_toml="seed = 0\n",
+        source="pytest",
     )
     base.update(kw)
     return RecordingMeta(**base)
@@ -56,8 +64,13 @@ def make_frame(k: int, meta: RecordingMeta, rng: np.random.Generator) -> Frame:
     seg[15:, :] = 1
     rel = (1.0 / depth + 0.01 * rng.standard_normal((H, W))).astype(np.float32)
     return Frame(
-        index=k, t=0.1 * k + 0.001, rgb=rgb, q=rng.uniform(-2, 2, J), camera=meta.camera,
-        depth_rel=rel if meta.has_rel else None, depth_gt_m=depth if meta.has_gt else None,
+        index=k,
+        t=0.1 * k + 0.001,
+        rgb=rgb,
+        q=rng.uniform(-2, 2, J),
+        camera=meta.camera,
+        depth_rel=rel if meta.has_rel else None,
+        depth_gt_m=depth if meta.has_gt else None,
         seg=seg if meta.has_seg else None,
     )
 
@@ -119,8 +132,9 @@ def test_float32_rel_jpeg_rgb_and_coarse_gt_unit(tmp_path):
     v, u = np.mgrid[0:H, 0:W]
     smooth = np.stack([40 + 5 * u, 60 + 4 * v, 120 + 2 * u + 2 * v], axis=-1).astype(np.uint8)  # rendered-like
     frames = [dataclasses.replace(make_frame(k, meta, np.random.default_rng(k)), rgb=smooth) for k in range(2)]
-    with RecordingWriter(path, meta, rgb_format="jpeg", jpeg_quality=95, rel_precision="float32",
-                         depth_gt_unit_m=1e-3) as w:
+    with RecordingWriter(
+        path, meta, rgb_format="jpeg", jpeg_quality=95, rel_precision="float32", depth_gt_unit_m=1e-3
+    ) as w:
         for f in frames:
             w.append(f)
     assert sorted(p.name for p in (path / "rgb").iterdir()) == ["000000.jpg", "000001.jpg"]
@@ -245,17 +259,29 @@ def _flip_middle(p: Path) -> None:
 @pytest.mark.parametrize(
     "damage, match",
     [
-        (lambda r: (r / "rgb/000002.png").write_bytes((r / "rgb/000002.png").read_bytes()[:-20]), "frame 2: rgb: corrupt PNG"),
+        (
+            lambda r: (r / "rgb/000002.png").write_bytes((r / "rgb/000002.png").read_bytes()[:-20]),
+            "frame 2: rgb: corrupt PNG",
+        ),
         (lambda r: _flip_middle(r / "rgb/000002.png"), "frame 2: rgb: corrupt PNG"),
         (lambda r: (r / "seg/000002.png").write_bytes(b"not a png"), "frame 2: seg: corrupt PNG"),
-        (lambda r: (r / "depth_rel/000002.npz").write_bytes((r / "depth_rel/000002.npz").read_bytes()[:100]),
-         "frame 2: depth_rel: corrupt"),
+        (
+            lambda r: (r / "depth_rel/000002.npz").write_bytes((r / "depth_rel/000002.npz").read_bytes()[:100]),
+            "frame 2: depth_rel: corrupt",
+        ),
         (lambda r: _flip_middle(r / "depth_rel/000002.npz"), "frame 2: depth_rel: corrupt"),
-        (lambda r: np.savez(r / "depth_rel/000002.npz", other=np.zeros(3)), "frame 2: depth_rel: no 'f16_zigzag_lo/hi'"),
-        (lambda r: cv2.imwrite(str(r / "rgb/000002.png"), np.zeros((12, 16, 3), np.uint8)),
-         "frame 2: rgb: size 16x12x3, expected 32x24x3"),
-        (lambda r: cv2.imwrite(str(r / "depth_gt/000002.png"), np.zeros((H, W), np.uint8)),
-         "frame 2: depth_gt: dtype uint8, expected uint16"),
+        (
+            lambda r: np.savez(r / "depth_rel/000002.npz", other=np.zeros(3)),
+            "frame 2: depth_rel: no 'f16_zigzag_lo/hi'",
+        ),
+        (
+            lambda r: cv2.imwrite(str(r / "rgb/000002.png"), np.zeros((12, 16, 3), np.uint8)),
+            "frame 2: rgb: size 16x12x3, expected 32x24x3",
+        ),
+        (
+            lambda r: cv2.imwrite(str(r / "depth_gt/000002.png"), np.zeros((H, W), np.uint8)),
+            "frame 2: depth_gt: dtype uint8, expected uint16",
+        ),
     ],
 )
 def test_damaged_frame_file_names_frame_and_field(tmp_path, damage, match):
@@ -274,14 +300,22 @@ def test_damaged_frame_file_names_frame_and_field(tmp_path, damage, match):
         (lambda r: (r / "meta.json").unlink(), r"meta\.json: missing"),
         (lambda r: (r / "meta.json").write_text('{"format_version": 1,'), r"meta\.json: invalid JSON"),
         (lambda r: edit_meta(r, format_version=99), r"meta\.json: format_version: unsupported version 99"),
-        (lambda r: edit_meta(r, camera={**camera_to_json(CAM), "K": [[1.0, 0, 0]]}),
-         r"meta\.json: camera\.K: expected shape \(3, 3\), got \(1, 3\)"),
+        (
+            lambda r: edit_meta(r, camera={**camera_to_json(CAM), "K": [[1.0, 0, 0]]}),
+            r"meta\.json: camera\.K: expected shape \(3, 3\), got \(1, 3\)",
+        ),
         (lambda r: edit_meta(r, fps=0), r"meta\.json: fps: must be finite and > 0"),
         (lambda r: edit_meta(r, has_gt="yes"), r"meta\.json: has_gt: expected bool"),
         (lambda r: edit_meta(r, num_frames=None), r"meta\.json: num_frames: missing \(the recording was never closed"),
         (lambda r: edit_meta(r, num_frames=7), r"joints\.npz: t: expected \(7,\)"),
-        (lambda r: (r / "seg/000004.png").unlink(), r"seg: 4 of num_frames=5 frame files present \(first missing: frame 4"),
-        (lambda r: shutil.copy(r / "rgb/000000.png", r / "rgb/000005.png"), r"rgb: 6 files for num_frames=5 \(unexpected rgb/000005\.png\)"),
+        (
+            lambda r: (r / "seg/000004.png").unlink(),
+            r"seg: 4 of num_frames=5 frame files present \(first missing: frame 4",
+        ),
+        (
+            lambda r: shutil.copy(r / "rgb/000000.png", r / "rgb/000005.png"),
+            r"rgb: 6 files for num_frames=5 \(unexpected rgb/000005\.png\)",
+        ),
         (lambda r: (r / "joints.npz").unlink(), r"joints\.npz: missing"),
         (lambda r: (r / "joints.npz").write_bytes(b"PK\x03\x04garbage"), r"joints\.npz: corrupt"),
     ],
@@ -321,8 +355,10 @@ def test_nan_joint_angle_names_frame(tmp_path):
         (dict(depth_gt_m=np.full((H, W), np.nan, np.float32)), r"frame 0: depth_gt_m: NaN"),
         (dict(depth_gt_m=np.zeros((H, W), np.float32)), r"frame 0: depth_gt_m: depth 0\.0 m <= 0"),
         (dict(seg=np.full((H, W), -1)), r"frame 0: seg: ids must lie in 0\.\.65535"),
-        (dict(camera=PinholeCamera.look_at([1, 1, 1], [0, 0, 0], width=W, height=H, fx=30.0)),
-         r"frame 0: camera: K or T_cam_base differs"),
+        (
+            dict(camera=PinholeCamera.look_at([1, 1, 1], [0, 0, 0], width=W, height=H, fx=30.0)),
+            r"frame 0: camera: K or T_cam_base differs",
+        ),
     ],
 )
 def test_writer_rejects_bad_frames(tmp_path, change, match):

@@ -18,7 +18,8 @@ from rosbags.typesys import Stores, get_typestore
 from kinedepth_viz.cli.main import run
 from kinedepth_viz.io.calibration import CalibrationError, load_extrinsics
 from kinedepth_viz.io.recording.reader import Recording
-from kinedepth_viz.io.rosbag import RosbagImportError, import_rosbag, interpolate_joints
+from kinedepth_viz.io.ros_messages import RosbagImportError, interpolate_joints
+from kinedepth_viz.io.rosbag import import_rosbag
 
 W, H = 16, 12
 K = np.array([[20.0, 0, 7.5], [0, 21.0, 5.5], [0, 0, 1]])
@@ -44,9 +45,20 @@ def image(k: int) -> np.ndarray:
     return np.random.default_rng(k).integers(0, 256, (H, W, 3), dtype=np.uint8)
 
 
-def write_bag(path: Path, ros: int, *, kind: str = "raw", encoding: str = "rgb8", info: bool = True,
-              zero_stamps: bool = False, D: list[float] | None = None, images: list[np.ndarray] | None = None,
-              K_info: np.ndarray = K, mcap: bool = False, reverse_arrival: bool = False) -> Path:
+def write_bag(
+    path: Path,
+    ros: int,
+    *,
+    kind: str = "raw",
+    encoding: str = "rgb8",
+    info: bool = True,
+    zero_stamps: bool = False,
+    D: list[float] | None = None,
+    images: list[np.ndarray] | None = None,
+    K_info: np.ndarray = K,
+    mcap: bool = False,
+    reverse_arrival: bool = False,
+) -> Path:
     """A bag with images on /cam/image, split joint states on /joint_states, CameraInfo on /cam/info."""
     ts = get_typestore(Stores.ROS1_NOETIC if ros == 1 else Stores.ROS2_HUMBLE)
     Ty = ts.types
@@ -65,14 +77,19 @@ def write_bag(path: Path, ros: int, *, kind: str = "raw", encoding: str = "rgb8"
     for t, t_bag, rgb in zip(IMG_T, arrival, images):
         if kind == "raw":
             ch = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}.get(encoding, 2)
-            conv = {"bgr8": cv2.COLOR_RGB2BGR, "mono8": cv2.COLOR_RGB2GRAY, "rgba8": cv2.COLOR_RGB2RGBA,
-                    "bgra8": cv2.COLOR_RGB2BGRA}.get(encoding)
+            conv = {
+                "bgr8": cv2.COLOR_RGB2BGR,
+                "mono8": cv2.COLOR_RGB2GRAY,
+                "rgba8": cv2.COLOR_RGB2RGBA,
+                "bgra8": cv2.COLOR_RGB2BGRA,
+            }.get(encoding)
             px = rgb if conv is None else cv2.cvtColor(rgb, conv)
             step = wid * ch + 3  # padded rows, as some drivers send
             buf = np.zeros((hgt, step), np.uint8)
             buf[:, : wid * ch] = px.reshape(hgt, -1)[:, : wid * ch] if ch != 2 else 7
-            m = Ty["sensor_msgs/msg/Image"](header=header(t), height=hgt, width=wid, encoding=encoding,
-                                            is_bigendian=0, step=step, data=buf.ravel())
+            m = Ty["sensor_msgs/msg/Image"](
+                header=header(t), height=hgt, width=wid, encoding=encoding, is_bigendian=0, step=step, data=buf.ravel()
+            )
             msgs.append(("/cam/image", "sensor_msgs/msg/Image", t_bag, m))
         else:
             ok, enc = cv2.imencode(".png" if kind == "png" else ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
@@ -81,24 +98,66 @@ def write_bag(path: Path, ros: int, *, kind: str = "raw", encoding: str = "rgb8"
     JS = Ty["sensor_msgs/msg/JointState"]
     for t in ARM_T:  # arm joints in another order than the robot's
         a, b = arm_q(t)
-        msgs.append(("/joint_states", "sensor_msgs/msg/JointState", t + 3_000_000,
-                     JS(header=header(t), name=["j2", "j1"], position=np.array([b, a]),
-                        velocity=np.zeros(0), effort=np.zeros(0))))
+        msgs.append(
+            (
+                "/joint_states",
+                "sensor_msgs/msg/JointState",
+                t + 3_000_000,
+                JS(
+                    header=header(t),
+                    name=["j2", "j1"],
+                    position=np.array([b, a]),
+                    velocity=np.zeros(0),
+                    effort=np.zeros(0),
+                ),
+            )
+        )
     for t in FING_T:  # the gripper published separately on the same topic
-        msgs.append(("/joint_states", "sensor_msgs/msg/JointState", t,
-                     JS(header=header(t), name=["finger"], position=np.array([finger_q(t)]),
-                        velocity=np.zeros(0), effort=np.zeros(0))))
+        msgs.append(
+            (
+                "/joint_states",
+                "sensor_msgs/msg/JointState",
+                t,
+                JS(
+                    header=header(t),
+                    name=["finger"],
+                    position=np.array([finger_q(t)]),
+                    velocity=np.zeros(0),
+                    effort=np.zeros(0),
+                ),
+            )
+        )
     if info:
         CI, roi = Ty["sensor_msgs/msg/CameraInfo"], Ty["sensor_msgs/msg/RegionOfInterest"]
         d = np.array(D or [0.0] * 5)
-        fields = dict(D=d, K=K_info.ravel(), R=np.eye(3).ravel(), P=np.zeros(12)) if ros == 1 else \
-            dict(d=d, k=K_info.ravel(), r=np.eye(3).ravel(), p=np.zeros(12))
-        msgs.append(("/cam/info", "sensor_msgs/msg/CameraInfo", T0, CI(
-            header=header(T0), height=hgt, width=wid, distortion_model="plumb_bob", binning_x=0, binning_y=0,
-            roi=roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False), **fields)))
+        fields = (
+            dict(D=d, K=K_info.ravel(), R=np.eye(3).ravel(), P=np.zeros(12))
+            if ros == 1
+            else dict(d=d, k=K_info.ravel(), r=np.eye(3).ravel(), p=np.zeros(12))
+        )
+        msgs.append(
+            (
+                "/cam/info",
+                "sensor_msgs/msg/CameraInfo",
+                T0,
+                CI(
+                    header=header(T0),
+                    height=hgt,
+                    width=wid,
+                    distortion_model="plumb_bob",
+                    binning_x=0,
+                    binning_y=0,
+                    roi=roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+                    **fields,
+                ),
+            )
+        )
     msgs.sort(key=lambda m: m[2])  # a bag is in receive-time order
-    writer = Writer1(path) if ros == 1 else Writer2(
-        path, version=9, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
+    writer = (
+        Writer1(path)
+        if ros == 1
+        else Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
+    )
     with writer as w:
         conns = {}
         for topic, typ, t, m in msgs:
@@ -118,8 +177,7 @@ def ext_file(tmp_path: Path) -> Path:
 def do_import(bag: Path, out: Path, ext: Path, **kw) -> Recording:
     kw.setdefault("camera_info_topic", "/cam/info")
     kw.setdefault("joint_names", NAMES)
-    import_rosbag(bag, out, image_topic="/cam/image", joint_topic="/joint_states", extrinsics=ext,
-                  progress=False, **kw)
+    import_rosbag(bag, out, image_topic="/cam/image", joint_topic="/joint_states", extrinsics=ext, progress=False, **kw)
     return Recording.open(out)
 
 
@@ -166,12 +224,16 @@ def test_raw_encodings(tmp_path: Path, ext_file: Path, encoding: str) -> None:
 @pytest.mark.parametrize("ros", [1, 2])
 def test_compressed_png_exact_jpeg_close(tmp_path: Path, ext_file: Path, ros: int) -> None:
     smooth = [np.full((H, W, 3), (10 * k, 100, 200 - 10 * k), np.uint8) for k in range(len(IMG_T))]
-    png = do_import(write_bag(tmp_path / "p.bag" if ros == 1 else tmp_path / "p2", ros, kind="png"),
-                    tmp_path / "rp", ext_file)
+    png = do_import(
+        write_bag(tmp_path / "p.bag" if ros == 1 else tmp_path / "p2", ros, kind="png"), tmp_path / "rp", ext_file
+    )
     for i, k in enumerate(KEPT):
         np.testing.assert_array_equal(png[i].rgb, image(k))
-    jpg = do_import(write_bag(tmp_path / "j.bag" if ros == 1 else tmp_path / "j2", ros, kind="jpeg", images=smooth),
-                    tmp_path / "rj", ext_file)
+    jpg = do_import(
+        write_bag(tmp_path / "j.bag" if ros == 1 else tmp_path / "j2", ros, kind="jpeg", images=smooth),
+        tmp_path / "rj",
+        ext_file,
+    )
     for i, k in enumerate(KEPT):
         assert np.abs(jpg[i].rgb.astype(int) - smooth[k]).max() <= 8
 
@@ -242,13 +304,30 @@ def test_interpolate_joints_closed_form() -> None:
 # ----------------------------------------------------------------------------- errors
 def test_unknown_topic_lists_available(tmp_path: Path, ext_file: Path) -> None:
     bag = write_bag(tmp_path / "in.bag", 1)
-    with pytest.raises(RosbagImportError, match=r"'/nope' is not in the bag; topics: /cam/image \(sensor_msgs/Image\), "
-                       r"/cam/info \(sensor_msgs/CameraInfo\), /joint_states \(sensor_msgs/JointState\)"):
-        import_rosbag(bag, tmp_path / "r", image_topic="/nope", joint_topic="/joint_states", extrinsics=ext_file,
-                      joint_names=NAMES, progress=False)
+    with pytest.raises(
+        RosbagImportError,
+        match=r"'/nope' is not in the bag; topics: /cam/image \(sensor_msgs/Image\), "
+        r"/cam/info \(sensor_msgs/CameraInfo\), /joint_states \(sensor_msgs/JointState\)",
+    ):
+        import_rosbag(
+            bag,
+            tmp_path / "r",
+            image_topic="/nope",
+            joint_topic="/joint_states",
+            extrinsics=ext_file,
+            joint_names=NAMES,
+            progress=False,
+        )
     with pytest.raises(RosbagImportError, match="has type sensor_msgs/JointState, expected sensor_msgs/Image"):
-        import_rosbag(bag, tmp_path / "r", image_topic="/joint_states", joint_topic="/joint_states",
-                      extrinsics=ext_file, joint_names=NAMES, progress=False)
+        import_rosbag(
+            bag,
+            tmp_path / "r",
+            image_topic="/joint_states",
+            joint_topic="/joint_states",
+            extrinsics=ext_file,
+            joint_names=NAMES,
+            progress=False,
+        )
     assert not (tmp_path / "r").exists()
 
 
@@ -268,23 +347,38 @@ def test_unsupported_encoding_named(tmp_path: Path, ext_file: Path) -> None:
 
 def test_missing_joint_named_and_fixes(tmp_path: Path, ext_file: Path) -> None:
     bag = write_bag(tmp_path / "in2", 2)
-    with pytest.raises(RosbagImportError, match=r"joint 'j7' is not in the '/joint_states' messages, which name "
-                       r"\['finger', 'j1', 'j2'\]"):
+    with pytest.raises(
+        RosbagImportError,
+        match=r"joint 'j7' is not in the '/joint_states' messages, which name "
+        r"\['finger', 'j1', 'j2'\]",
+    ):
         do_import(bag, tmp_path / "r", ext_file, joint_names=("j1", "j7"))
-    rec = do_import(bag, tmp_path / "r", ext_file, joint_names=("j1", "j7", "grip"), joint_map={"j7": "j2"},
-                    joint_defaults={"grip": 0.04})
+    rec = do_import(
+        bag,
+        tmp_path / "r",
+        ext_file,
+        joint_names=("j1", "j7", "grip"),
+        joint_map={"j7": "j2"},
+        joint_defaults={"grip": 0.04},
+    )
     t = IMG_T[KEPT[0]]
     assert rec[0].q[2] == 0.04 and rec[0].q[0] == pytest.approx(arm_q(t)[0], abs=1e-9)
     assert len(rec) == len([k for k in range(len(IMG_T)) if ARM_T[0] <= IMG_T[k] <= ARM_T[-1]])  # no finger span
 
 
-@pytest.mark.parametrize("text, match", [
-    ('{"K": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}', "exactly one of T_cam_base or T_base_cam"),
-    ('{"T_cam_base": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}', r"T_cam_base: expected shape \(4, 4\)"),
-    ('{"T_cam_base": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}', "not a rigid transform"),
-    ('{"T_cam_base": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], "width": 1.5}', "width: expected a positive integer"),
-    ("{not json", "not valid JSON"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ('{"K": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}', "exactly one of T_cam_base or T_base_cam"),
+        ('{"T_cam_base": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}', r"T_cam_base: expected shape \(4, 4\)"),
+        ('{"T_cam_base": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}', "not a rigid transform"),
+        (
+            '{"T_cam_base": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], "width": 1.5}',
+            "width: expected a positive integer",
+        ),
+        ("{not json", "not valid JSON"),
+    ],
+)
 def test_bad_extrinsics(tmp_path: Path, text: str, match: str) -> None:
     p = tmp_path / "e.json"
     p.write_text(text)
@@ -299,7 +393,11 @@ def test_no_intrinsics_error(tmp_path: Path, ext_file: Path) -> None:
 
 def test_cli_panda_defaults_and_one_line_errors(tmp_path: Path, ext_file: Path, capsys) -> None:
     ts = get_typestore(Stores.ROS1_NOETIC)
-    JS, Hd, Tm = ts.types["sensor_msgs/msg/JointState"], ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    JS, Hd, Tm = (
+        ts.types["sensor_msgs/msg/JointState"],
+        ts.types["std_msgs/msg/Header"],
+        ts.types["builtin_interfaces/msg/Time"],
+    )
     panda = [f"panda_joint{i}" for i in range(1, 8)]
     with Writer1(tmp_path / "p.bag") as w:  # arm joints only: the finger comes from --joint-default
         cj = w.add_connection("/joint_states", JS.__msgtype__, typestore=ts)
@@ -307,15 +405,33 @@ def test_cli_panda_defaults_and_one_line_errors(tmp_path: Path, ext_file: Path, 
         for k in range(5):
             t = T0 + k * 100_000_000
             hd = Hd(seq=k, stamp=Tm(sec=t // 10**9, nanosec=t % 10**9), frame_id="")
-            w.write(cj, t, ts.serialize_ros1(JS(header=hd, name=panda, position=np.full(7, 0.1 * k),
-                                                velocity=np.zeros(0), effort=np.zeros(0)), JS.__msgtype__))
-            img = ts.types["sensor_msgs/msg/Image"](header=hd, height=H, width=W, encoding="rgb8", is_bigendian=0,
-                                                    step=3 * W, data=image(k).ravel())
+            w.write(
+                cj,
+                t,
+                ts.serialize_ros1(
+                    JS(header=hd, name=panda, position=np.full(7, 0.1 * k), velocity=np.zeros(0), effort=np.zeros(0)),
+                    JS.__msgtype__,
+                ),
+            )
+            img = ts.types["sensor_msgs/msg/Image"](
+                header=hd, height=H, width=W, encoding="rgb8", is_bigendian=0, step=3 * W, data=image(k).ravel()
+            )
             w.write(ci, t, ts.serialize_ros1(img, "sensor_msgs/msg/Image"))
     ext = tmp_path / "ext.toml"
     ext.write_text(f"T_cam_base = {T_CAM_BASE.tolist()}\nK = {K.tolist()}\nwidth = {W}\nheight = {H}\n")
-    argv = ["import-rosbag", str(tmp_path / "p.bag"), "--image-topic", "/img", "--joint-topic", "/joint_states",
-            "--extrinsics", str(ext), "--out", str(tmp_path / "rec"), "--no-progress"]
+    argv = [
+        "import-rosbag",
+        str(tmp_path / "p.bag"),
+        "--image-topic",
+        "/img",
+        "--joint-topic",
+        "/joint_states",
+        "--extrinsics",
+        str(ext),
+        "--out",
+        str(tmp_path / "rec"),
+        "--no-progress",
+    ]
     assert run(argv) == 1
     assert capsys.readouterr().err.strip().count("\n") == 0  # one line: the missing finger joint
     assert run([*argv, "--joint-default", "panda_finger_joint1=0.02"]) == 0
@@ -325,4 +441,7 @@ def test_cli_panda_defaults_and_one_line_errors(tmp_path: Path, ext_file: Path, 
     assert "import-rosbag" in rec.meta.source and "wrote 5 frames" in capsys.readouterr().err
     assert run([*argv, "--image-topic", "/x", "--force"]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("kinedepth-viz: error: image topic '/x' is not in the bag; topics: /img") and err.count("\n") == 1
+    assert (
+        err.startswith("kinedepth-viz: error: image topic '/x' is not in the bag; topics: /img")
+        and err.count("\n") == 1
+    )

@@ -132,3 +132,26 @@ def test_projector_rejects_unknown_link(arm_kp) -> None:
     robot, _ = arm_kp
     with pytest.raises(ValueError, match="unknown link"):
         KeypointProjector(robot, (KeypointSpec("x", "nope", np.zeros(3)),))
+
+
+def test_visual_meshes_keep_every_keypoint_observable(panda) -> None:
+    """The enclosing radius comes from the closed collision hulls whatever is ray-cast: the visual
+    COLLADA shells are open, and a radius of 0 there would reject every keypoint inside them."""
+    from support import DEMO
+
+    from kinedepth_viz.io.recording.reader import Recording
+
+    visual = RobotModel.load(mesh_kind="visual")
+    spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=visual.link_names)
+    kp_visual, kp_collision = KeypointProjector(visual, spec), KeypointProjector(panda, spec)
+    np.testing.assert_array_equal(kp_visual.enclosing_radius_m, kp_collision.enclosing_radius_m)
+    assert np.all(kp_visual.enclosing_radius_m > 0.05)
+    rec = Recording.open(DEMO)  # rendered with the visual meshes: o^i is the rendered depth at the pixel used
+    seen = np.zeros(len(spec), dtype=bool)
+    for i in range(0, len(rec), 15):
+        f = rec[i]
+        obs = kp_visual.observe(f.q, f.camera, f.depth_rel)
+        uv = np.round(obs.uv_px[obs.visible]).astype(int)
+        np.testing.assert_allclose(obs.depth_m[obs.visible], f.depth_gt_m[uv[:, 1], uv[:, 0]], atol=1e-3)
+        seen |= obs.visible
+    assert seen.all()

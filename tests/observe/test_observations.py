@@ -26,7 +26,9 @@ def test_plane_observations_are_the_recorded_plane_depth(tiny_plane_recording, p
     from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 
     spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=robot.link_names)
-    obs = ObservationSources(robot, spec, {"keypoints+plane"}, plane=PLANE).observe(rec[0].q, rec[0].camera, rec[0].depth_rel)
+    obs = ObservationSources(robot, spec, {"keypoints+plane"}, plane=PLANE).observe(
+        rec[0].q, rec[0].camera, rec[0].depth_rel
+    )
     both, kp = obs["keypoints+plane"], obs["keypoints"]
     assert set(obs) == {"keypoints", "keypoints+plane"}
     plane = slice(len(kp.depth_m), None)
@@ -38,7 +40,9 @@ def test_plane_observations_are_the_recorded_plane_depth(tiny_plane_recording, p
 
 
 def test_eval_plane_preset_recovers_exact_disparity(tiny_plane_recording, tmp_path) -> None:
-    res = evaluate_recording(tiny_plane_recording, ["kf_disparity_plane", "kf_disparity_slow"], oracles=False, support_plane=PLANE)
+    res = evaluate_recording(
+        tiny_plane_recording, ["kf_disparity_plane", "kf_disparity_slow"], oracles=False, support_plane=PLANE
+    )
     # the plane samples alone give 1/Z = 1 r + 0 exactly: the filter converges to it from its prior
     a, b = res.methods["kf_disparity_plane"].final_beta
     assert a == pytest.approx(1.0, abs=0.02) and b == pytest.approx(0.0, abs=0.02)
@@ -50,11 +54,42 @@ def test_eval_plane_preset_needs_a_declared_plane(tiny_plane_recording, tmp_path
     with pytest.raises(ValueError, match="no scenario in the recording to take the support plane from"):
         evaluate_recording(tiny_plane_recording, ["kf_disparity_plane"], oracles=False)
     out = tmp_path / "e.json"
-    assert run(["eval", "--data", str(tiny_plane_recording), "--method", "kf_disparity_kp_plane", "--json", str(out),
-                "--no-progress", "--no-oracles"]) == 1
+    assert (
+        run(
+            [
+                "eval",
+                "--data",
+                str(tiny_plane_recording),
+                "--method",
+                "kf_disparity_kp_plane",
+                "--json",
+                str(out),
+                "--no-progress",
+                "--no-oracles",
+            ]
+        )
+        == 1
+    )
     assert "eval --support-plane TOP_Z X0 X1 Y0 Y1" in capsys.readouterr().err
-    assert run(["eval", "--data", str(tiny_plane_recording), "--method", "kf_disparity_kp_plane", "--json", str(out),
-                "--no-progress", "--no-oracles", "--support-plane", "0", *map(str, PLANE.region_xy_m)]) == 0
+    assert (
+        run(
+            [
+                "eval",
+                "--data",
+                str(tiny_plane_recording),
+                "--method",
+                "kf_disparity_kp_plane",
+                "--json",
+                str(out),
+                "--no-progress",
+                "--no-oracles",
+                "--support-plane",
+                "0",
+                *map(str, PLANE.region_xy_m),
+            ]
+        )
+        == 0
+    )
     assert "kf_disparity_kp_plane" in json.loads(out.read_text())["methods"]
     with pytest.raises(ValueError, match="x0 < x1"):
         SupportPlane(0.0, (1.0, 0.0, -1.0, 1.0))

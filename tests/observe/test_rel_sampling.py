@@ -84,8 +84,9 @@ def test_perfect_depth_model_panda_every_visible_keypoint(panda: RobotModel) -> 
     assert n >= 20
 
 
-def _brute_force_pixel(hits, allowed: frozenset[str], uv: np.ndarray, z: float, tol: float,
-                       radius: float, e: int, edge: float):
+def _brute_force_pixel(
+    hits, allowed: frozenset[str], uv: np.ndarray, z: float, tol: float, radius: float, e: int, edge: float
+):
     """The nearest qualifying pixel centre by scanning the full render (row-major ties)."""
     depth = hits.depth_m.astype(np.float64)
     h, w = depth.shape
@@ -119,8 +120,9 @@ def test_chosen_pixel_matches_brute_force_over_a_render(panda: RobotModel) -> No
         a, b = kp.observe(q, cam), old.observe(q, cam)
         z = cam.project(kp.keypoints_base(q))[1]
         for i in np.flatnonzero(b.visible):  # rules 1-3 hold; rule 4 decides
-            ref = _brute_force_pixel(hits, robot.rigid_neighbours(spec[i].link), a.uv_proj_px[i], z[i],
-                                     kp.depth_tolerance_m[i], 3.0, 1, 0.03)
+            ref = _brute_force_pixel(
+                hits, robot.rigid_neighbours(spec[i].link), a.uv_proj_px[i], z[i], kp.depth_tolerance_m[i], 3.0, 1, 0.03
+            )
             assert a.visible[i] == (ref is not None)
             if ref is not None:
                 np.testing.assert_array_equal(a.uv_px[i], ref)

@@ -25,8 +25,17 @@ from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 
 def _down_camera(height_m: float) -> PinholeCamera:
     """A camera at (0.3, 0, height) looking straight down (image plane parallel to z = const)."""
-    return PinholeCamera.look_at((0.3, 0.0, height_m), (0.3, 0.0, 0.0), width=64, height=48, fx=50.0, fy=50.0,
-                                 cx=31.5, cy=23.5, up_base=(1.0, 0.0, 0.0))
+    return PinholeCamera.look_at(
+        (0.3, 0.0, height_m),
+        (0.3, 0.0, 0.0),
+        width=64,
+        height=48,
+        fx=50.0,
+        fy=50.0,
+        cx=31.5,
+        cy=23.5,
+        up_base=(1.0, 0.0, 0.0),
+    )
 
 
 def test_plane_depth_analytic_down_camera() -> None:
@@ -42,8 +51,17 @@ def test_plane_depth_analytic_down_camera() -> None:
 
 
 def test_plane_depth_round_trips_through_projection() -> None:
-    cam = PinholeCamera.look_at((1.5, 0.6, 1.0), (0.35, 0.0, 0.3), width=320, height=240, fx=260.0, fy=260.0,
-                                cx=159.5, cy=119.5, up_base=(0.0, 0.0, 1.0))
+    cam = PinholeCamera.look_at(
+        (1.5, 0.6, 1.0),
+        (0.35, 0.0, 0.3),
+        width=320,
+        height=240,
+        fx=260.0,
+        fy=260.0,
+        cx=159.5,
+        cy=119.5,
+        up_base=(0.0, 0.0, 1.0),
+    )
     rng = np.random.default_rng(0)
     x = np.stack([rng.uniform(-0.3, 1.0, 50), rng.uniform(-0.6, 0.6, 50), np.full(50, 0.02)], axis=1)
     uv, z = cam.project(x)
@@ -91,8 +109,9 @@ def test_fixed_length_padding_and_region(sim_frames) -> None:
     f = frames[0]
     obs = SupportPlaneSampler(sim.robot, num_samples=50, reject_k=None, rng=1).observe(f.q, f.camera, f.depth_rel)
     assert obs.num_keypoints == 50 and obs.visible.sum() == 50
-    small = SupportPlaneSampler(sim.robot, region_xy_m=(0.6, 0.7, 0.0, 0.1), edge_margin_m=0.0, num_samples=500,
-                                stride=1, reject_k=None)
+    small = SupportPlaneSampler(
+        sim.robot, region_xy_m=(0.6, 0.7, 0.0, 0.1), edge_margin_m=0.0, num_samples=500, stride=1, reject_k=None
+    )
     o = small.observe(f.q, f.camera, f.depth_rel)
     assert o.num_keypoints == 500 and 0 < o.visible.sum() < 500
     assert np.all(np.isnan(o.depth_m[~o.visible])) and np.all(o.valid == o.visible)
@@ -132,8 +151,13 @@ def test_concat_observations() -> None:
 
 def test_bad_arguments(panda: RobotModel) -> None:
     robot = panda
-    for kw in (dict(region_xy_m=(0.0, 0.05, 0.0, 1.0)), dict(num_samples=0), dict(min_radius_m=0.5, max_radius_m=0.4),
-               dict(reject_k=0.0), dict(top_z=float("nan"))):
+    for kw in (
+        dict(region_xy_m=(0.0, 0.05, 0.0, 1.0)),
+        dict(num_samples=0),
+        dict(min_radius_m=0.5, max_radius_m=0.4),
+        dict(reject_k=0.0),
+        dict(top_z=float("nan")),
+    ):
         with pytest.raises(ValueError):
             SupportPlaneSampler(robot, **kw)
 

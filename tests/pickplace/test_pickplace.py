@@ -41,19 +41,23 @@ def _tcp_down(p: tuple[float, float, float], yaw: float = 0.0) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- criteria
 def test_grasp_centred_succeeds() -> None:
-    r = grasp_check(_tcp_down((0.5, 0.0, 0.014)), np.array([0.5, 0.0, 0.01]), np.array([1.0, 0, 0]),
-                    radius=R_M, length=L_M)
+    r = grasp_check(
+        _tcp_down((0.5, 0.0, 0.014)), np.array([0.5, 0.0, 0.01]), np.array([1.0, 0, 0]), radius=R_M, length=L_M
+    )
     assert r.success and r.reason == "ok"
     np.testing.assert_allclose(r.error_tcp_mm, (0.0, 0.0, 4.0), atol=1e-9)
 
 
-@pytest.mark.parametrize(("offset", "reason"), [
-    ((0.0, 0.029, 0.0), "ok"),  # 29 mm across: just inside 40 - 10 mm
-    ((0.0, 0.031, 0.0), "lateral"),
-    ((0.0, -0.031, 0.0), "lateral"),
-    ((0.053, 0.0, 0.0), "ok"),  # along the axis: 65 - 11 = 54 mm
-    ((0.056, 0.0, 0.0), "along_axis"),
-])
+@pytest.mark.parametrize(
+    ("offset", "reason"),
+    [
+        ((0.0, 0.029, 0.0), "ok"),  # 29 mm across: just inside 40 - 10 mm
+        ((0.0, 0.031, 0.0), "lateral"),
+        ((0.0, -0.031, 0.0), "lateral"),
+        ((0.053, 0.0, 0.0), "ok"),  # along the axis: 65 - 11 = 54 mm
+        ((0.056, 0.0, 0.0), "along_axis"),
+    ],
+)
 def test_grasp_lateral_and_axial_tolerances(offset: tuple[float, float, float], reason: str) -> None:
     # hand x along base x (the marker's axis), so base offsets map to TCP x, -y directly
     m = np.array([0.5, 0.0, 0.01]) + np.asarray(offset)
@@ -104,8 +108,9 @@ def test_detect_centroid_and_axis() -> None:
 
 
 def test_axis_point_behind_surface_on_a_real_cylinder() -> None:
-    cam = PinholeCamera.look_at((1.5, 0.6, 1.0), (0.35, 0.0, 0.3), width=320, height=240, fx=260, fy=260,
-                                cx=159.5, cy=119.5)
+    cam = PinholeCamera.look_at(
+        (1.5, 0.6, 1.0), (0.35, 0.0, 0.3), width=320, height=240, fx=260, fy=260, cx=159.5, cy=119.5
+    )
     axis_pt, axis_dir, r = np.array([0.5, 0.1, 0.01]), np.array([0.0, 1.0, 0.0]), 0.01
     uv, _ = cam.project(axis_pt[None])
     d = axis_pt - cam.position_base
@@ -145,9 +150,26 @@ def test_oracle_closed_loop_grasps_easy_placement() -> None:
     assert res.marker_goal_error_mm < 15.0
     # the JSON of a grasped trial: every phase's keys, in the order the episode wrote them
     assert list(res.to_json()) == [
-        "grasp", "grasp_reason", "grasp_error_mm", "grasp_yaw_error_deg", "marker_goal_error_mm", "depth_diff_m",
-        "place", "place_reason", "release_error_mm", "release_height_above_rim_mm", "cup_goal_error_mm",
-        "cup_image_goal_error_mm", "success", "reason", "steps", "state_error_mm_median", "wall_s", "trial", "config"]
+        "grasp",
+        "grasp_reason",
+        "grasp_error_mm",
+        "grasp_yaw_error_deg",
+        "marker_goal_error_mm",
+        "depth_diff_m",
+        "place",
+        "place_reason",
+        "release_error_mm",
+        "release_height_above_rim_mm",
+        "cup_goal_error_mm",
+        "cup_image_goal_error_mm",
+        "success",
+        "reason",
+        "steps",
+        "state_error_mm_median",
+        "wall_s",
+        "trial",
+        "config",
+    ]
 
 
 def test_cli_pick_place_json(tmp_path) -> None:
@@ -174,17 +196,45 @@ def test_cli_pick_place_bad_input(tmp_path, capsys) -> None:
 def test_trial_json_has_the_keys_of_the_phases_reached() -> None:
     """A trial without detection and one without a grasp: their JSON keys as ``Episode.run`` writes them,
     and ``from_json`` inverts ``to_json``."""
-    lost = TrialResult(trial=3, config="hard", success=False, grasp=False, place=False, reason="not_detected",
-                       steps=6, wall_s=0.5)
+    lost = TrialResult(
+        trial=3, config="hard", success=False, grasp=False, place=False, reason="not_detected", steps=6, wall_s=0.5
+    )
     assert not lost.detected
     assert list(lost.to_json()) == ["success", "grasp", "place", "reason", "steps", "wall_s", "trial", "config"]
-    missed = TrialResult(trial=0, config="easy", success=False, grasp=False, place=False, reason="lateral", steps=40,
-                         wall_s=1.0, grasp_reason="lateral", grasp_error_mm=(1.0, 9.0, 2.0), grasp_yaw_error_deg=3.0,
-                         marker_goal_error_mm=4.0, place_reason="no_grasp", state_error_mm_median=2.5)
+    missed = TrialResult(
+        trial=0,
+        config="easy",
+        success=False,
+        grasp=False,
+        place=False,
+        reason="lateral",
+        steps=40,
+        wall_s=1.0,
+        grasp_reason="lateral",
+        grasp_error_mm=(1.0, 9.0, 2.0),
+        grasp_yaw_error_deg=3.0,
+        marker_goal_error_mm=4.0,
+        place_reason="no_grasp",
+        state_error_mm_median=2.5,
+    )
     assert list(missed.to_json()) == [
-        "grasp", "grasp_reason", "grasp_error_mm", "grasp_yaw_error_deg", "marker_goal_error_mm", "depth_diff_m",
-        "place", "place_reason", "release_error_mm", "success", "reason", "steps", "state_error_mm_median",
-        "wall_s", "trial", "config"]
+        "grasp",
+        "grasp_reason",
+        "grasp_error_mm",
+        "grasp_yaw_error_deg",
+        "marker_goal_error_mm",
+        "depth_diff_m",
+        "place",
+        "place_reason",
+        "release_error_mm",
+        "success",
+        "reason",
+        "steps",
+        "state_error_mm_median",
+        "wall_s",
+        "trial",
+        "config",
+    ]
     for t in (lost, missed):
         assert TrialResult.from_json(t.to_json()) == t
     with pytest.raises(ValueError, match="unknown trial field"):
@@ -368,8 +418,8 @@ def test_cup_axis_on_table_from_a_rendered_silhouette() -> None:
     a = d[:, 0] ** 2 + d[:, 1] ** 2
     w = o[:2] - axis
     b = 2 * (d[:, :2] @ w)
-    c = w @ w - R ** 2
-    disc = b ** 2 - 4 * a * c
+    c = w @ w - R**2
+    disc = b**2 - 4 * a * c
     t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
     z = o[2] + t * d[:, 2]
     hit = (disc > 0) & (z >= 0) & (z <= H)

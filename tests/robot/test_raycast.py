@@ -89,7 +89,9 @@ def test_sphere_depth_and_centre_pixel(cam: PinholeCamera) -> None:
 def test_occlusion_pose_updates_and_stride(cam: PinholeCamera) -> None:
     scene = MeshScene()
     scene.add("far", trimesh.creation.box((2.0, 2.0, 0.02)), seg_id=1, T_base_part=_T([0, 0, -0.01]))
-    scene.add("near", trimesh.creation.icosphere(3, 0.1), seg_id=2, T_base_part=_T([0.05, 0.02, 0.1]), color=(255, 0, 0))
+    scene.add(
+        "near", trimesh.creation.icosphere(3, 0.1), seg_id=2, T_base_part=_T([0.05, 0.02, 0.1]), color=(255, 0, 0)
+    )
     hits = scene.render(cam)
     assert (hits.seg == 2).sum() > 100 and (hits.seg == 1).sum() > 100
     assert np.all(hits.color[hits.seg == 2] == [255, 0, 0])
@@ -149,7 +151,9 @@ def test_panda_against_numpy_raycaster(panda: RobotModel) -> None:
     pick = rng.choice(rows, 40, replace=False)
     uv = hits.uv_px.reshape(-1, 2)[pick]
     d = cam.rays_cam(uv) @ cam.T_base_cam[:3, :3].T
-    loc, ray, _ = NumpyIntersector(posed).intersects_location(np.tile(cam.position_base, (len(d), 1)), d, multiple_hits=True)
+    loc, ray, _ = NumpyIntersector(posed).intersects_location(
+        np.tile(cam.position_base, (len(d), 1)), d, multiple_hits=True
+    )
     z = cam.to_camera(loc)[:, 2]
     ref = np.full(len(d), np.inf)
     np.minimum.at(ref, ray, z)
@@ -165,8 +169,7 @@ def _workspace(robot: RobotModel, q: np.ndarray, **kw) -> MeshScene:
     add_robot(scene, robot, robot.home_q)
     update_robot(scene, robot, q)
     scene.add("table", trimesh.creation.box((1.3, 1.2, 0.05)), seg_id=50, T_base_part=_T([0.35, 0.0, -0.025]))
-    scene.add("cup", trimesh.creation.cylinder(0.045, 0.1, sections=32), seg_id=51,
-              T_base_part=_T([0.45, -0.28, 0.05]))
+    scene.add("cup", trimesh.creation.cylinder(0.045, 0.1, sections=32), seg_id=51, T_base_part=_T([0.45, -0.28, 0.05]))
     scene.add("ball", trimesh.creation.icosphere(3, 0.04), seg_id=52, T_base_part=_T([0.5, 0.25, 0.04]))
     return scene
 
@@ -184,7 +187,8 @@ def _posed_reference(scene: MeshScene, meshes: dict[str, trimesh.Trimesh], cam: 
     posed = trimesh.Trimesh(vertices=tri.reshape(-1, 3), faces=np.arange(3 * len(tri)).reshape(-1, 3), process=False)
     d = cam.rays_cam(uv) @ cam.T_base_cam[:3, :3].T
     face, ray, loc = EmbreeIntersector(posed).intersects_id(
-        np.tile(cam.position_base, (len(d), 1)), d, multiple_hits=False, return_locations=True)
+        np.tile(cam.position_base, (len(d), 1)), d, multiple_hits=False, return_locations=True
+    )
     depth = np.full(len(d), np.inf)
     ids = np.zeros(len(d), dtype=np.int64)
     normal = np.zeros((len(d), 3))
@@ -218,8 +222,11 @@ def test_per_part_bvhs_match_posed_triangles(mesh_kind: str) -> None:
     workspace (where part boxes straddle the camera plane and are not culled)."""
     robot = RobotModel.load(mesh_kind=mesh_kind)
     meshes = dict(robot.link_meshes())
-    meshes.update(table=trimesh.creation.box((1.3, 1.2, 0.05)), cup=trimesh.creation.cylinder(0.045, 0.1, sections=32),
-                  ball=trimesh.creation.icosphere(3, 0.04))
+    meshes.update(
+        table=trimesh.creation.box((1.3, 1.2, 0.05)),
+        cup=trimesh.creation.cylinder(0.045, 0.1, sections=32),
+        ball=trimesh.creation.icosphere(3, 0.04),
+    )
     far = PinholeCamera.look_at([1.5, 0.6, 1.0], [0.35, 0.0, 0.3], width=160, height=120, fx=130.0)
     near = PinholeCamera.look_at([0.35, 0.3, 0.45], [0.3, -0.2, 0.25], width=120, height=90, fx=70.0)
     rng = np.random.default_rng(11)
@@ -252,8 +259,7 @@ def test_per_part_bvhs_match_posed_triangles(mesh_kind: str) -> None:
             edge = robot_px[:, 1:] != robot_px[:, :-1]
             assert edge.sum() > 50
     # the near camera sees parts whose box straddles its plane (the uncullable case)
-    assert any(image_rect(near, m.bounds[0], m.bounds[1], scene.pose(name)) is None
-               for name, m in meshes.items())
+    assert any(image_rect(near, m.bounds[0], m.bounds[1], scene.pose(name)) is None for name, m in meshes.items())
 
 
 def test_merged_bvh_is_the_same_scene() -> None:

@@ -119,7 +119,13 @@ def test_link_meshes_in_link_frame(arm: RobotModel, panda: RobotModel) -> None:
 def test_keypoint_spec_and_positions(panda: RobotModel) -> None:
     spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC, link_names=panda.link_names)
     assert [s.link for s in spec] == [
-        "panda_link0", "panda_link2", "panda_link3", "panda_link4", "panda_link6", "panda_link7", "panda_hand",
+        "panda_link0",
+        "panda_link2",
+        "panda_link3",
+        "panda_link4",
+        "panda_link6",
+        "panda_link7",
+        "panda_hand",
     ]
     q = panda.random_configuration(np.random.default_rng(1), 4)
     p = panda.keypoint_positions(q, spec)
@@ -127,7 +133,9 @@ def test_keypoint_spec_and_positions(panda: RobotModel) -> None:
     T = panda.fk(q[2])
     np.testing.assert_allclose(p[2, 3], T["panda_link4"][:3, 3], atol=1e-12)
     off = (KeypointSpec("tip", "panda_hand", np.array([0.0, 0.0, 0.1034])),)
-    np.testing.assert_allclose(panda.keypoint_positions(q[0], off)[0], panda.fk(q[0])["panda_hand_tcp"][:3, 3], atol=1e-6)
+    np.testing.assert_allclose(
+        panda.keypoint_positions(q[0], off)[0], panda.fk(q[0])["panda_hand_tcp"][:3, 3], atol=1e-6
+    )
 
 
 @pytest.mark.parametrize(

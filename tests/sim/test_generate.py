@@ -45,8 +45,10 @@ def test_dump_scenario_parses_back_to_the_default(capsys):
 
 
 def test_intrinsics_as_K_and_camera_pose():
-    s = parse_scenario("[camera]\nwidth = 64\nheight = 48\nK = [[50.0, 0, 31.5], [0, 55.0, 23.5], [0, 0, 1]]\n"
-                       "eye = [1.0, 0.0, 0.5]\ntarget = [0.0, 0.0, 0.5]\n")
+    s = parse_scenario(
+        "[camera]\nwidth = 64\nheight = 48\nK = [[50.0, 0, 31.5], [0, 55.0, 23.5], [0, 0, 1]]\n"
+        "eye = [1.0, 0.0, 0.5]\ntarget = [0.0, 0.0, 0.5]\n"
+    )
     cam = s.camera.to_camera()
     np.testing.assert_allclose(cam.K, [[50, 0, 31.5], [0, 55, 23.5], [0, 0, 1]])
     uv, z = cam.project(np.array([[0.0, 0.0, 0.5]]))
@@ -67,13 +69,19 @@ def test_intrinsics_as_K_and_camera_pose():
         ("[mde]\ngamma = 5.0\n", "bad.toml: mde.gamma: must be in [0.5, 2]"),
         ("[mde]\nprofile = 'soft'\n", "bad.toml: mde.profile: must be one of 'calibrated', 'harsh'"),
         ("[mde]\nnoise = 1.0\n", "bad.toml: mde.noise: unknown key"),
-        ("[[objects]]\nname = 'a'\nkind = 'cone'\nsize = [1]\nposition = [0, 0, 0]\n",
-         "bad.toml: objects[0].kind: must be one of"),
-        ("[[objects]]\nname = 'a'\nkind = 'box'\nsize = [1, 1]\nposition = [0, 0, 0]\n",
-         "bad.toml: objects[0].size: must have 3 numbers"),
+        (
+            "[[objects]]\nname = 'a'\nkind = 'cone'\nsize = [1]\nposition = [0, 0, 0]\n",
+            "bad.toml: objects[0].kind: must be one of",
+        ),
+        (
+            "[[objects]]\nname = 'a'\nkind = 'box'\nsize = [1, 1]\nposition = [0, 0, 0]\n",
+            "bad.toml: objects[0].size: must have 3 numbers",
+        ),
         ("[[objects]]\nname = 'a'\nkind = 'box'\nsize = [1, 1, 1]\n", "bad.toml: objects[0].position: is required"),
-        ("[[objects]]\nname = 'a'\nkind = 'box'\nsize = [1, 1, 1]\nposition = [0, 0, 0]\nmaterial = 'glass'\n",
-         "bad.toml: objects[0].material: must be one of"),
+        (
+            "[[objects]]\nname = 'a'\nkind = 'box'\nsize = [1, 1, 1]\nposition = [0, 0, 0]\nmaterial = 'glass'\n",
+            "bad.toml: objects[0].material: must be one of",
+        ),
         ("[trajectory]\nkind = 'pick_place'\n", "bad.toml: trajectory.pick_object: no object named 'marker'"),
         ("frames = [\n", "bad.toml: invalid TOML"),
         ("[camera]\npreset = 'kinect_v1'\n", "bad.toml: camera.preset: must be one of 'kinect_320x240'"),
@@ -88,8 +96,10 @@ def test_intrinsics_as_K_and_camera_pose():
         ("[room]\nwindow = true\n", "bad.toml: room.window: unknown key"),
         ("[room]\nback_wall_x = -6.0\n", "bad.toml: room.back_wall_x: the room's farthest corner is"),
         ("[light]\nambient = 1.5\n", "bad.toml: light.ambient: must be <= 0.95"),
-        ("[[objects]]\nname = 'floor'\nkind = 'box'\nsize = [1, 1, 1]\nposition = [0, 0, 0]\n",
-         "bad.toml: objects[0].name: must be a non-empty name other than"),
+        (
+            "[[objects]]\nname = 'floor'\nkind = 'box'\nsize = [1, 1, 1]\nposition = [0, 0, 0]\n",
+            "bad.toml: objects[0].name: must be a non-empty name other than",
+        ),
     ],
 )
 def test_bad_scenario_gives_one_line_error(tmp_path, capsys, text, message):
@@ -140,9 +150,14 @@ def test_camera_that_sees_no_robot_is_a_one_line_error(tmp_path, capsys):
 
 
 def test_cli_usage_errors_are_one_line(tmp_path, capsys):
-    for argv in (["generate"], ["generate", "--frames", "x", "--out", "o"], ["nope"], [],
-                 ["generate", "--out", str(tmp_path / "r"), "--frames", "-3"],
-                 ["generate", "--out", str(tmp_path / "r"), "--scenario", str(tmp_path / "missing.toml")]):
+    for argv in (
+        ["generate"],
+        ["generate", "--frames", "x", "--out", "o"],
+        ["nope"],
+        [],
+        ["generate", "--out", str(tmp_path / "r"), "--frames", "-3"],
+        ["generate", "--out", str(tmp_path / "r"), "--scenario", str(tmp_path / "missing.toml")],
+    ):
         assert run(argv) != 0
         lines = capsys.readouterr().err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("kinedepth-viz: error: "), (argv, lines)
@@ -154,8 +169,20 @@ def test_cli_usage_errors_are_one_line(tmp_path, capsys):
 
 def test_generate_tiny_recording_end_to_end(tmp_path, capsys):
     out = tmp_path / "tiny"
-    argv = ["generate", "--out", str(out), "--frames", "4", "--width", "96", "--height", "72", "--seed", "5",
-            "--no-progress"]
+    argv = [
+        "generate",
+        "--out",
+        str(out),
+        "--frames",
+        "4",
+        "--width",
+        "96",
+        "--height",
+        "72",
+        "--seed",
+        "5",
+        "--no-progress",
+    ]
     assert run(argv) == 0
     rec = Recording.open(out)
     assert len(rec) == 4

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from kinedepth_viz.core.camera import PinholeCamera
-from kinedepth_viz.eval.metrics import fit_percent
+from kinedepth_viz.eval.metrics import aligned_abs_rel, fit_percent
 from kinedepth_viz.sim.mde_effects import thin_parts
 from kinedepth_viz.sim.mde_profiles import HARSH, PROFILE_NAMES, resolve_profile
-from kinedepth_viz.sim.mde_sim import MdeErrorParams, MdeParamError, SimulatedMde, aligned_abs_rel
+from kinedepth_viz.sim.mde_sim import MdeErrorParams, MdeParamError, SimulatedMde
 from kinedepth_viz.sim.scenario_parse import parse_scenario
 from kinedepth_viz.sim.scenario_spec import ScenarioError
 
@@ -51,8 +51,7 @@ def _hit_cylinder(o: np.ndarray, d: np.ndarray, cx: float, cy: float, r: float, 
 
 
 def tabletop_camera(width: int = 320, height: int = 240) -> PinholeCamera:
-    return PinholeCamera.look_at((1.3, 0.0, 0.8), (0.4, 0.0, 0.2), width=width, height=height,
-                                 fx=300.0 * width / 320)
+    return PinholeCamera.look_at((1.3, 0.0, 0.8), (0.4, 0.0, 0.2), width=width, height=height, fx=300.0 * width / 320)
 
 
 def tabletop_scene(camera: PinholeCamera, *, exclude: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
@@ -172,8 +171,13 @@ def test_harsh_abs_rel_after_alignment(scene):
 
 
 def test_scale_shift_random_walk_statistics():
-    p = dataclasses.replace(resolve_profile("harsh"), log_scale_walk_std=0.02, shift_walk_std=0.01, jump_prob=0.02,
-                            affine_reversion_frames=0.0)
+    p = dataclasses.replace(
+        resolve_profile("harsh"),
+        log_scale_walk_std=0.02,
+        shift_walk_std=0.01,
+        jump_prob=0.02,
+        affine_reversion_frames=0.0,
+    )
     mde = SimulatedMde(p, seed=5, image_size=(24, 32))
     z = np.ones((24, 32), np.float32)
     states = []
@@ -218,8 +222,9 @@ def test_transparent_gets_background_depth(scene):
     table_behind = mask & (tabletop_scene(tabletop_camera(), exclude=(SEG_GLASS,))[1] == SEG_TABLE)
     np.testing.assert_allclose(planar[table_behind], 2.5 / behind[table_behind] + 0.3, rtol=1e-3)
     # With all default effects, the glass reads much nearer to the background than to the glass.
-    full = SimulatedMde(resolve_profile("harsh"), seed=1).predict(depth, seg=seg, transparent_mask=mask,
-                                                                  behind_depth_m=behind)
+    full = SimulatedMde(resolve_profile("harsh"), seed=1).predict(
+        depth, seg=seg, transparent_mask=mask, behind_depth_m=behind
+    )
     # Align on the rest of the scene, then read the glass's depth with the same alignment.
     valid = np.isfinite(depth) & (seg != SEG_GLASS)
     A = np.stack([full[valid], np.ones(valid.sum())], axis=1)
@@ -295,14 +300,16 @@ def _multiplicative_field(params: MdeErrorParams, frames: int, size=(120, 160)) 
 
 def test_bias_field_amplitude_and_drift():
     # Fast drift (tau = 1 frame) for many nearly independent samples of the amplitude.
-    p = dataclasses.replace(MdeErrorParams.ideal(), bias_field_amp=0.05, bias_field_corr_frac=0.3,
-                            bias_field_tau_frames=1.0)
+    p = dataclasses.replace(
+        MdeErrorParams.ideal(), bias_field_amp=0.05, bias_field_corr_frac=0.3, bias_field_tau_frames=1.0
+    )
     rel = _multiplicative_field(p, 150)
     assert np.std(rel) == pytest.approx(0.05, rel=0.1)
     assert abs(np.mean(rel)) < 0.005
     # Slow drift: frame-to-frame correlation exp(-1/tau); smooth in space (lag 20 px still correlated).
-    p = dataclasses.replace(MdeErrorParams.ideal(), bias_field_amp=0.05, bias_field_corr_frac=0.3,
-                            bias_field_tau_frames=20.0)
+    p = dataclasses.replace(
+        MdeErrorParams.ideal(), bias_field_amp=0.05, bias_field_corr_frac=0.3, bias_field_tau_frames=20.0
+    )
     rel = _multiplicative_field(p, 200)
     assert np.corrcoef(rel[:-1].ravel(), rel[1:].ravel())[0, 1] == pytest.approx(np.exp(-1 / 20), abs=0.02)
     assert np.corrcoef(rel[:, :, :-20].ravel(), rel[:, :, 20:].ravel())[0, 1] > 0.7
@@ -356,15 +363,41 @@ def test_bad_inputs_raise():
 # ----------------------------------------------------------------------------- profiles
 # The model before the calibration, field by field (what `harsh` must stay).
 PREVIOUS_DEFAULTS = dict(
-    scale_init=2.5, shift_init=0.3, log_scale_walk_std=0.01, shift_walk_std=0.01, affine_reversion_frames=300.0,
-    jump_prob=0.01, jump_log_scale_std=0.15, jump_shift_std=0.15, gamma=1.05, gamma_ref_depth_m=1.0,
-    near_bias_frac=0.04, near_bias_ref_m=0.5, near_bias_decay_m=0.3, bias_field_amp=0.09, bias_field_corr_frac=0.3,
-    bias_field_tau_frames=150.0, patch_px=14.0, network_short_side_px=518.0, head_upsample=4.0,
-    thin_kernel_frac=0.025, thin_strength=0.7, thin_rel_threshold=0.02, transparent_strength=1.0,
-    transparent_ring_px=4, noise_std=0.025, noise_corr_frac=0.015,
+    scale_init=2.5,
+    shift_init=0.3,
+    log_scale_walk_std=0.01,
+    shift_walk_std=0.01,
+    affine_reversion_frames=300.0,
+    jump_prob=0.01,
+    jump_log_scale_std=0.15,
+    jump_shift_std=0.15,
+    gamma=1.05,
+    gamma_ref_depth_m=1.0,
+    near_bias_frac=0.04,
+    near_bias_ref_m=0.5,
+    near_bias_decay_m=0.3,
+    bias_field_amp=0.09,
+    bias_field_corr_frac=0.3,
+    bias_field_tau_frames=150.0,
+    patch_px=14.0,
+    network_short_side_px=518.0,
+    head_upsample=4.0,
+    thin_kernel_frac=0.025,
+    thin_strength=0.7,
+    thin_rel_threshold=0.02,
+    transparent_strength=1.0,
+    transparent_ring_px=4,
+    noise_std=0.025,
+    noise_corr_frac=0.015,
 )
-NEW_EFFECTS_OFF = dict(flicker_log_scale_std=0.0, flicker_shift_std=0.0, segment_scale_std=0.0,
-                       textureless_gain=0.0, detail_std=0.0, void_depth_m=0.0)
+NEW_EFFECTS_OFF = dict(
+    flicker_log_scale_std=0.0,
+    flicker_shift_std=0.0,
+    segment_scale_std=0.0,
+    textureless_gain=0.0,
+    detail_std=0.0,
+    void_depth_m=0.0,
+)
 # sha256 of the float32 output of the model before the calibration (3 frames, seed 123, 128x96
 # tabletop with seg, glass mask and behind-depth), recorded on this project's environment.
 PREVIOUS_OUTPUT_SHA256 = "637666bbf682ffabf4c7bd9ddce0e58788f5a4914ffa811f68b47e130b4ac926"
@@ -380,8 +413,12 @@ def test_harsh_is_the_previous_model():
     depth, seg = tabletop_scene(cam)
     behind, _ = tabletop_scene(cam, exclude=(SEG_GLASS,))
     mde = SimulatedMde(harsh, seed=123, image_size=(96, 128))
-    out = np.stack([mde.predict(depth, seg=seg, transparent_mask=seg == SEG_GLASS, behind_depth_m=behind,
-                                rgb=tabletop_rgb(seg)) for _ in range(3)])
+    out = np.stack(
+        [
+            mde.predict(depth, seg=seg, transparent_mask=seg == SEG_GLASS, behind_depth_m=behind, rgb=tabletop_rgb(seg))
+            for _ in range(3)
+        ]
+    )
     assert out.dtype == np.float32
     assert hashlib.sha256(out.tobytes()).hexdigest() == PREVIOUS_OUTPUT_SHA256
 
@@ -463,6 +500,7 @@ def test_calibrated_static_error_is_frozen_but_for_the_global_affine(scene):
     # ... while that frozen error is a real error, not the truth.
     rel_err = spatial[0] / (1.0 / depth[valid]) - 1.0
     assert np.std(rel_err) > 0.02
+
     # With the noise on, what is left after one affine fit to frame 0 is the noise, far below the
     # spatial error; the harsh profile's drifting field leaves several times more after 40 frames.
     def residual(params) -> tuple[float, float]:
@@ -472,6 +510,7 @@ def test_calibrated_static_error_is_frozen_but_for_the_global_affine(scene):
         coef, *_ = np.linalg.lstsq(A, outs[0], rcond=None)
         err0 = np.polyval(np.polyfit(outs[0], 1.0 / depth[valid], 1), outs[0]) * depth[valid] - 1.0
         return float(np.std(A @ coef - outs[0]) / np.mean(outs[0])), float(np.std(err0))
+
     calibrated_left, calibrated_spatial = residual(MdeErrorParams())
     harsh_left, _ = residual(resolve_profile("harsh"))
     assert calibrated_left < 0.02 < calibrated_spatial and calibrated_left < 0.5 * calibrated_spatial
@@ -514,8 +553,9 @@ def test_segment_error_follows_the_segment():
 
 def test_textureless_surfaces_wobble_more():
     """The frozen wobble is (1 + textureless_gain) times stronger where the image is flat."""
-    p = dataclasses.replace(MdeErrorParams.ideal(), bias_field_amp=0.05, bias_field_tau_frames=0.0,
-                            textureless_gain=1.0)
+    p = dataclasses.replace(
+        MdeErrorParams.ideal(), bias_field_amp=0.05, bias_field_tau_frames=0.0, textureless_gain=1.0
+    )
     z = np.ones((120, 160), np.float32)
     rows, cols = np.indices(z.shape)
     textured = np.where((rows + cols) % 2 == 0, 60, 200).astype(np.uint8)  # contrast in every window

@@ -14,13 +14,7 @@ from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 from kinedepth_viz.sim.scenario_parse import parse_scenario
 from kinedepth_viz.sim.scenario_spec import ObjectSpec
 from kinedepth_viz.sim.scene import SimScene, object_mesh
-from kinedepth_viz.sim.trajectories import (
-    ee_link,
-    min_jerk,
-    pick_place_trajectory,
-    random_trajectory,
-    solve_ik,
-)
+from kinedepth_viz.sim.trajectories import ee_link, min_jerk, pick_place_trajectory, random_trajectory, solve_ik
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +34,17 @@ def test_sphere_lands_on_its_projection(panda, scenario):
     """A 2 cm sphere: silhouette centroid within 0.1 px of camera.project, depth within 0.1 mm."""
     centre = np.array([0.75, 0.25, 0.15])
     ball = ObjectSpec(name="ball", kind="sphere", size=(0.02,), position=tuple(centre))
-    cam_spec = dataclasses.replace(scenario.camera, width=640, height=480, fx=520.0, fy=520.0, cx=319.5, cy=239.5,
-                                   eye=(1.5, 0.6, 1.0), target=(0.35, 0.0, 0.3))  # the ball 1.4 m away, near the axis
+    cam_spec = dataclasses.replace(
+        scenario.camera,
+        width=640,
+        height=480,
+        fx=520.0,
+        fy=520.0,
+        cx=319.5,
+        cy=239.5,
+        eye=(1.5, 0.6, 1.0),
+        target=(0.35, 0.0, 0.3),
+    )  # the ball 1.4 m away, near the axis
     scene = SimScene(dataclasses.replace(scenario, objects=(ball,), camera=cam_spec), panda)
     scene.set_state(panda.home_q)
     cam = scene.camera
@@ -209,8 +212,9 @@ def test_ik_and_pick_place_reach_above_the_marker(panda, scenario):
 def test_infeasible_camera_gives_clear_error(panda, scenario):
     away = parse_scenario("[camera]\neye = [1.5, 0.6, 1.0]\ntarget = [5.0, 5.0, 1.0]\n").camera.to_camera()
     with pytest.raises(ValueError, match="in view"):
-        random_trajectory(panda, away, np.random.default_rng(0), num_frames=10, fps=15.0,
-                          spec=scenario.trajectory, max_tries=3)
+        random_trajectory(
+            panda, away, np.random.default_rng(0), num_frames=10, fps=15.0, spec=scenario.trajectory, max_tries=3
+        )
 
 
 # --------------------------------------------------------------------------- the room
@@ -246,9 +250,14 @@ def test_room_depth_is_the_ray_plane_intersection(small_room_frames, scenario):
     """Floor and wall pixels: rendered depth = analytic ray/plane intersection (float32 rounding)."""
     sim, frames = small_room_frames
     cam, room, labels = sim.camera, scenario.room, sim.scene.seg_labels
-    planes = {"floor": ((0, 0, 1), room.floor_z), "wall_back": ((1, 0, 0), room.back_wall_x),
-              "wall_right": ((0, 1, 0), room.side_walls_y[0]), "wall_left": ((0, 1, 0), room.side_walls_y[1]),
-              "ceiling": ((0, 0, 1), room.ceiling_z), "wall_front": ((1, 0, 0), room.front_wall_x)}
+    planes = {
+        "floor": ((0, 0, 1), room.floor_z),
+        "wall_back": ((1, 0, 0), room.back_wall_x),
+        "wall_right": ((0, 1, 0), room.side_walls_y[0]),
+        "wall_left": ((0, 1, 0), room.side_walls_y[1]),
+        "ceiling": ((0, 0, 1), room.ceiling_z),
+        "wall_front": ((1, 0, 0), room.front_wall_x),
+    }
     seen = set()
     for f in frames:
         for sid, name in labels.items():

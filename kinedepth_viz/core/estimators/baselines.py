@@ -22,13 +22,7 @@ import numpy as np
 
 from ..regressors.registry import get_regressor
 from ..types import BetaEstimate, Observation
-from .base import (
-    CovarianceLike,
-    as_covariance,
-    check_observation_noise,
-    observation_noise,
-    usable_keypoints,
-)
+from .base import CovarianceLike, as_covariance, check_observation_noise, observation_noise, usable_keypoints
 
 
 @dataclasses.dataclass(frozen=True)

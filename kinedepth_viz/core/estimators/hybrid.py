@@ -25,13 +25,7 @@ from typing import Literal
 import numpy as np
 
 from ..types import BetaEstimate, Observation
-from .base import (
-    CovarianceLike,
-    as_covariance,
-    check_observation_noise,
-    observation_noise,
-    usable_keypoints,
-)
+from .base import CovarianceLike, as_covariance, check_observation_noise, observation_noise, usable_keypoints
 from .kalman import kalman_update
 from .lstm import LstmConfig, LstmEstimator
 
@@ -60,9 +54,7 @@ class HybridEstimator:
         self.regressor = self.lstm.regressor
         self.family = self.lstm.family
         p = self.regressor.num_params
-        self._Q = as_covariance(
-            self.config.sigma_t, p, "sigma_t", allow_singular=self.config.prior_cov == "propagate"
-        )
+        self._Q = as_covariance(self.config.sigma_t, p, "sigma_t", allow_singular=self.config.prior_cov == "propagate")
         sigma_o = self.config.sigma_o if self.config.sigma_o_kf is None else self.config.sigma_o_kf
         self._sigma_o = check_observation_noise(sigma_o)
         self._P0 = as_covariance(self.config.sigma0, p, "sigma0")
@@ -91,4 +83,6 @@ class HybridEstimator:
             self._x, self._P = prior_mean.copy(), prior_cov.copy()
             return BetaEstimate(mean=self._x.copy(), cov=self._P.copy(), family=self.family, num_used=0)
         self._x, self._P, nis = upd
-        return BetaEstimate(mean=self._x.copy(), cov=self._P.copy(), family=self.family, nis=nis, num_used=int(idx.size))
+        return BetaEstimate(
+            mean=self._x.copy(), cov=self._P.copy(), family=self.family, nis=nis, num_used=int(idx.size)
+        )

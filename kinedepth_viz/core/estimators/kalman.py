@@ -28,13 +28,7 @@ from filterpy.kalman import KalmanFilter
 
 from ..regressors.registry import get_regressor
 from ..types import BetaEstimate, Observation
-from .base import (
-    CovarianceLike,
-    as_covariance,
-    check_observation_noise,
-    observation_noise,
-    usable_keypoints,
-)
+from .base import CovarianceLike, as_covariance, check_observation_noise, observation_noise, usable_keypoints
 
 
 def kalman_update(
@@ -234,7 +228,9 @@ class DisparityKalmanEstimator(KalmanEstimator):
         self.disparity_config = cfg
         self._jump_Q = as_covariance(cfg.jump_cov, 2, "jump_cov", allow_singular=True)
         super().__init__(
-            KalmanConfig(sigma0=cfg.sigma0, sigma_t=cfg.sigma_t, sigma_o=cfg.sigma_o, beta0=cfg.beta0, regressor="inverse_affine")
+            KalmanConfig(
+                sigma0=cfg.sigma0, sigma_t=cfg.sigma_t, sigma_o=cfg.sigma_o, beta0=cfg.beta0, regressor="inverse_affine"
+            )
         )
         self.config = cfg
 

@@ -120,8 +120,12 @@ class _BetaNet(nn.Module):
     def __init__(self, cfg: LstmConfig, num_params: int, beta0: np.ndarray, generator: torch.Generator) -> None:
         super().__init__()
         self.cell = nn.LSTMCell(cfg.history, cfg.hidden_size)
-        self.beta_head = nn.Sequential(nn.Linear(cfg.hidden_size, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, num_params))
-        self.depth_head = nn.Sequential(nn.Linear(num_params + 1, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, 1))
+        self.beta_head = nn.Sequential(
+            nn.Linear(cfg.hidden_size, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, num_params)
+        )
+        self.depth_head = nn.Sequential(
+            nn.Linear(num_params + 1, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, 1)
+        )
         self.register_buffer("beta0", torch.as_tensor(beta0, dtype=torch.float32))
         with torch.no_grad():
             # PyTorch's default initialisation, but drawn from our generator (deterministic).

@@ -8,12 +8,7 @@ from typing import Any
 from .base import Estimator
 from .baselines import AffineConfig, AffineEstimator, LsqConfig, LsqEstimator
 from .hybrid import HybridConfig, HybridEstimator
-from .kalman import (
-    DisparityKalmanConfig,
-    DisparityKalmanEstimator,
-    KalmanConfig,
-    KalmanEstimator,
-)
+from .kalman import DisparityKalmanConfig, DisparityKalmanEstimator, KalmanConfig, KalmanEstimator
 from .lstm import LstmConfig, LstmEstimator
 
 ESTIMATORS: dict[str, tuple[type, type]] = {

@@ -54,7 +54,9 @@ class RelStats:
         return cls(lo=float(lo), hi=float(hi))
 
 
-def transform_rel(rel: npt.ArrayLike, transform: RelTransform = "identity", *, stats: RelStats | None = None) -> np.ndarray:
+def transform_rel(
+    rel: npt.ArrayLike, transform: RelTransform = "identity", *, stats: RelStats | None = None
+) -> np.ndarray:
     """Apply the documented input transform to raw relative depth (see module docstring).
 
     Args:

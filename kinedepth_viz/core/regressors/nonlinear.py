@@ -41,8 +41,9 @@ class _NonlinearRegressor(Regressor):
         for start in [x0, *self._extra_starts(r, z)]:
             if not np.all(np.isfinite(start)):
                 continue
-            sol = least_squares(residual, start, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12,
-                                max_nfev=2000)
+            sol = least_squares(
+                residual, start, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000
+            )
             if best is None or sol.cost < best.cost:
                 best = sol
         return best.x

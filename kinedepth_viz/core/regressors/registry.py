@@ -4,12 +4,7 @@ from __future__ import annotations
 
 from .base import Regressor
 from .linear import LinearRegressor, LogRegressor, Poly2Regressor
-from .nonlinear import (
-    GaussianRegressor,
-    InverseAffineRegressor,
-    PowerRegressor,
-    RationalRegressor,
-)
+from .nonlinear import GaussianRegressor, InverseAffineRegressor, PowerRegressor, RationalRegressor
 
 REGRESSORS: dict[str, Regressor] = {
     reg.name: reg

@@ -26,7 +26,6 @@ PATCH = 14
 """ViT patch size: the network input's sides must be multiples of it."""
 
 
-
 @runtime_checkable
 class RelativeDepthModel(Protocol):
     """Anything that maps an RGB image to relative depth (disparity, larger = nearer)."""
@@ -41,9 +40,7 @@ class RelativeDepthModel(Protocol):
         ...
 
 
-def official_input_size(
-    height: int, width: int, *, target: int = INPUT_SIZE, multiple: int = PATCH
-) -> tuple[int, int]:
+def official_input_size(height: int, width: int, *, target: int = INPUT_SIZE, multiple: int = PATCH) -> tuple[int, int]:
     """Network input size (h_in, w_in) for an image, per the official ``Resize`` rule.
 
     ``lower_bound`` with ``keep_aspect_ratio``: one scale ``max(target/h, target/w)`` for both sides,

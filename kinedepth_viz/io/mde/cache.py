@@ -18,7 +18,6 @@ from .base import RelativeDepthModel
 _CACHE_FORMAT = 1
 
 
-
 def default_cache_dir(recording_dir: str | os.PathLike[str]) -> Path:
     """``<recording>.mde-cache``: beside the recording, so the recording itself is never modified."""
     rec = Path(recording_dir)
@@ -110,10 +109,7 @@ class DepthCache:
 
 
 def recording_relative_depth(
-    recording_dir: str | os.PathLike[str],
-    model: RelativeDepthModel,
-    *,
-    cache_dir: str | os.PathLike[str] | None = None,
+    recording_dir: str | os.PathLike[str], model: RelativeDepthModel, *, cache_dir: str | os.PathLike[str] | None = None
 ) -> Iterator[tuple[int, np.ndarray]]:
     """Model relative depth of every frame of a recording (``kinedepth_viz.io.recording.reader``), cached.
 

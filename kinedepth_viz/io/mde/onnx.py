@@ -12,12 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .base import (
-    IMAGENET_MEAN,
-    IMAGENET_STD,
-    official_input_size,
-    resize_align_corners,
-)
+from .base import IMAGENET_MEAN, IMAGENET_STD, official_input_size, resize_align_corners
 
 _KNOWN_OUTPUT_NAMES = ("depth", "predicted_depth")
 
@@ -73,7 +68,9 @@ class OnnxDepthModel:
             if "CUDAExecutionProvider" in available:
                 providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
         try:
-            self._session = ort.InferenceSession(str(self.path), sess_options=session_options, providers=list(providers))
+            self._session = ort.InferenceSession(
+                str(self.path), sess_options=session_options, providers=list(providers)
+            )
         except Exception as e:  # onnxruntime raises its own pybind exception types
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             raise ValueError(f"cannot load ONNX model {self.path}: {first}") from e
@@ -96,9 +93,7 @@ class OnnxDepthModel:
             raise ValueError(f"model input {inp.name!r} has {len(shape)} dimensions {shape}, expected 4 (N, 3, H, W)")
         n, c, h, w = (_dim(s) for s in shape)
         if c is not None and c != 3:
-            raise ValueError(
-                f"model input {inp.name!r} has {c} channel{'s' if c != 1 else ''}, expected 3"
-            )
+            raise ValueError(f"model input {inp.name!r} has {c} channel{'s' if c != 1 else ''}, expected 3")
         if n is not None and n != 1:
             raise ValueError(f"model input {inp.name!r} has fixed batch size {n}, expected 1 or dynamic")
         if (h is None) != (w is None):
@@ -124,9 +119,13 @@ class OnnxDepthModel:
         if len(oshape) == 4:
             oc = _dim(oshape[1])
             if oc is not None and oc != 1:
-                raise ValueError(f"model output {out.name!r} has shape {oshape} with {oc} channels, expected (N, H, W) or (N, 1, H, W)")
+                raise ValueError(
+                    f"model output {out.name!r} has shape {oshape} with {oc} channels, expected (N, H, W) or (N, 1, H, W)"
+                )
         elif len(oshape) != 3:
-            raise ValueError(f"model output {out.name!r} has {len(oshape)} dimensions {oshape}, expected (N, H, W) or (N, 1, H, W)")
+            raise ValueError(
+                f"model output {out.name!r} has {len(oshape)} dimensions {oshape}, expected (N, H, W) or (N, 1, H, W)"
+            )
 
     @property
     def sha256(self) -> str:
@@ -179,7 +178,9 @@ class OnnxDepthModel:
         elif out.ndim == 3 and out.shape[0] == 1:
             d = out[0]
         else:
-            raise ValueError(f"model output {self.output_name!r} has shape {out.shape}, expected (1, h, w) or (1, 1, h, w)")
+            raise ValueError(
+                f"model output {self.output_name!r} has shape {out.shape}, expected (1, h, w) or (1, 1, h, w)"
+            )
         return resize_align_corners(d.astype(np.float32, copy=False), int(size[0]), int(size[1]))
 
     def infer(self, x: np.ndarray) -> np.ndarray:

@@ -70,8 +70,9 @@ def decode_rel(data: bytes) -> np.ndarray:
         if "f16_zigzag_lo" in z.files and "f16_zigzag_hi" in z.files:
             lo, hi = z["f16_zigzag_lo"], z["f16_zigzag_hi"]
             if lo.dtype != np.uint8 or hi.dtype != np.uint8 or lo.ndim != 2 or lo.shape != hi.shape:
-                raise ValueError(f"f16_zigzag: expected two equal 2-D uint8 arrays, got {lo.shape} {lo.dtype}, "
-                                 f"{hi.shape} {hi.dtype}")
+                raise ValueError(
+                    f"f16_zigzag: expected two equal 2-D uint8 arrays, got {lo.shape} {lo.dtype}, {hi.shape} {hi.dtype}"
+                )
             zz = lo.astype(np.int32) | (hi.astype(np.int32) << 8)
             s = ((zz >> 1) ^ -(zz & 1)).astype(np.int16).view(np.uint16)
             return np.cumsum(s, axis=1, dtype=np.uint16).view(np.float16).astype(np.float32)
@@ -96,8 +97,10 @@ def encode_depth_gt(depth_m: np.ndarray, unit_m: float) -> bytes:
         if lo <= 0:
             raise ValueError(f"depth {lo} m <= 0")
         if hi / unit_m >= 65535.5:
-            raise ValueError(f"depth {hi:.4f} m beyond the range 0..{65535 * unit_m:.4f} m of "
-                             f"depth_gt_unit_m={unit_m} (write with a larger depth_gt_unit_m, e.g. 1e-3)")
+            raise ValueError(
+                f"depth {hi:.4f} m beyond the range 0..{65535 * unit_m:.4f} m of "
+                f"depth_gt_unit_m={unit_m} (write with a larger depth_gt_unit_m, e.g. 1e-3)"
+            )
     # A surface nearer than half a unit still has code 1, so it never reads as "no surface".
     code = np.where(surface, np.clip(np.round(np.where(surface, d, 0) / unit_m), 1, 65535), 0)
     return encode_png(code.astype(np.uint16))

@@ -84,8 +84,12 @@ class RecordingMeta:
 # ----------------------------------------------------------------------------- JSON of the metadata
 def camera_to_json(camera: PinholeCamera) -> dict[str, Any]:
     """A camera as a JSON-able dict (float64 survives JSON exactly)."""
-    return {"K": camera.K.tolist(), "width": camera.width, "height": camera.height,
-            "T_cam_base": camera.T_cam_base.tolist()}
+    return {
+        "K": camera.K.tolist(),
+        "width": camera.width,
+        "height": camera.height,
+        "T_cam_base": camera.T_cam_base.tolist(),
+    }
 
 
 def camera_from_json(d: dict[str, Any]) -> PinholeCamera:
@@ -104,8 +108,12 @@ def camera_from_json(d: dict[str, Any]) -> PinholeCamera:
         if not isinstance(d[key], int) or isinstance(d[key], bool):
             raise ValueError(f"camera.{key}: expected an integer, got {d[key]!r}")
     try:
-        return PinholeCamera(K=np.asarray(d["K"], float), width=d["width"], height=d["height"],
-                             T_cam_base=np.asarray(d["T_cam_base"], float))
+        return PinholeCamera(
+            K=np.asarray(d["K"], float),
+            width=d["width"],
+            height=d["height"],
+            T_cam_base=np.asarray(d["T_cam_base"], float),
+        )
     except ValueError as e:
         raise ValueError(f"camera: {e}") from None
 
@@ -113,12 +121,21 @@ def camera_from_json(d: dict[str, Any]) -> PinholeCamera:
 def meta_to_json(meta: RecordingMeta, *, num_frames: int | None, encoding: dict[str, Any]) -> dict[str, Any]:
     """The ``meta.json`` content. ``num_frames`` None marks a recording still being written."""
     return {
-        "format": "kinedepth-viz-recording", "format_version": FORMAT_VERSION, "num_frames": num_frames,
-        "fps": meta.fps, "camera": camera_to_json(meta.camera), "robot": meta.robot,
-        "joint_names": list(meta.joint_names), "keypoints_toml": meta.keypoints_toml,
+        "format": "kinedepth-viz-recording",
+        "format_version": FORMAT_VERSION,
+        "num_frames": num_frames,
+        "fps": meta.fps,
+        "camera": camera_to_json(meta.camera),
+        "robot": meta.robot,
+        "joint_names": list(meta.joint_names),
+        "keypoints_toml": meta.keypoints_toml,
         "seg_labels": {str(k): v for k, v in sorted(meta.seg_labels.items())},
-        "has_rel": meta.has_rel, "has_gt": meta.has_gt, "has_seg": meta.has_seg,
-        "scenario_toml": meta.scenario_toml, "source": meta.source, "encoding": encoding,
+        "has_rel": meta.has_rel,
+        "has_gt": meta.has_gt,
+        "has_seg": meta.has_seg,
+        "scenario_toml": meta.scenario_toml,
+        "source": meta.source,
+        "encoding": encoding,
     }
 
 
@@ -165,10 +182,18 @@ def meta_from_json(d: Any) -> tuple[RecordingMeta, dict[str, Any]]:
     if not (isinstance(unit, (int, float)) and not isinstance(unit, bool) and unit > 0):
         raise ValueError(f"encoding.depth_gt_unit_m: expected a positive number, got {unit!r}")
     meta = RecordingMeta(
-        camera=camera, fps=fps, joint_names=tuple(names), robot=get_field(d, "robot", str),
-        keypoints_toml=get_field(d, "keypoints_toml", str), seg_labels=labels,
-        has_rel=get_field(d, "has_rel", bool), has_gt=get_field(d, "has_gt", bool), has_seg=get_field(d, "has_seg", bool),
-        scenario_toml=get_field(d, "scenario_toml", str, optional=True), source=get_field(d, "source", str),
-        format_version=version, num_frames=num_frames,
+        camera=camera,
+        fps=fps,
+        joint_names=tuple(names),
+        robot=get_field(d, "robot", str),
+        keypoints_toml=get_field(d, "keypoints_toml", str),
+        seg_labels=labels,
+        has_rel=get_field(d, "has_rel", bool),
+        has_gt=get_field(d, "has_gt", bool),
+        has_seg=get_field(d, "has_seg", bool),
+        scenario_toml=get_field(d, "scenario_toml", str, optional=True),
+        source=get_field(d, "source", str),
+        format_version=version,
+        num_frames=num_frames,
     )
     return meta, encoding

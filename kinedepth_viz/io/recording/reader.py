@@ -56,8 +56,11 @@ class Recording:
         self._enc: dict[str, Any] = {}
         self._name = name = str(path)  # errors quote the path as the caller wrote it
         if self.path.name.endswith(PARTIAL_SUFFIX):
-            raise meta_error(name, "path", f"'*{PARTIAL_SUFFIX}' is a recording being written or left by an "
-                        "interrupted write; it is never opened")
+            raise meta_error(
+                name,
+                "path",
+                f"'*{PARTIAL_SUFFIX}' is a recording being written or left by an interrupted write; it is never opened",
+            )
         if not self.path.exists():
             hint = " (an unfinished write exists next to it: *.partial)" if self._partial().exists() else ""
             raise meta_error(name, "path", f"not found{hint}")
@@ -77,8 +80,9 @@ class Recording:
         except ValueError as e:
             raise meta_error(name, "meta.json", str(e)) from None
         self._t, self._q = self._read_joints(name)
-        self._streams = stream_files(self.meta.has_rel, self.meta.has_gt, self.meta.has_seg,
-                                      ".png" if self._enc["rgb"] == "png" else ".jpg")
+        self._streams = stream_files(
+            self.meta.has_rel, self.meta.has_gt, self.meta.has_seg, ".png" if self._enc["rgb"] == "png" else ".jpg"
+        )
         self._check_files(name)
 
     @staticmethod
@@ -103,14 +107,20 @@ class Recording:
         if t.shape != (n,) or not np.issubdtype(t.dtype, np.floating):
             raise meta_error(name, "joints.npz", f"t: expected ({n},) float, got {t.shape} {t.dtype} (num_frames={n})")
         if q.shape != (n, len(names)) or not np.issubdtype(q.dtype, np.floating):
-            raise meta_error(name, "joints.npz", f"q: expected ({n}, {len(names)}) float for num_frames={n} and "
-                        f"{len(names)} joint_names, got {q.shape} {q.dtype}")
+            raise meta_error(
+                name,
+                "joints.npz",
+                f"q: expected ({n}, {len(names)}) float for num_frames={n} and "
+                f"{len(names)} joint_names, got {q.shape} {q.dtype}",
+            )
         bad_t = np.flatnonzero(~np.isfinite(t))
         if bad_t.size:
             raise meta_error(name, f"frame {bad_t[0]}", f"t: not finite ({t[bad_t[0]]})")
         back = np.flatnonzero(np.diff(t) < 0)
         if back.size:
-            raise meta_error(name, f"frame {back[0] + 1}", f"t: {t[back[0] + 1]} s before previous frame's {t[back[0]]} s")
+            raise meta_error(
+                name, f"frame {back[0] + 1}", f"t: {t[back[0] + 1]} s before previous frame's {t[back[0]]} s"
+            )
         bad_q = np.argwhere(~np.isfinite(q))
         if bad_q.size:
             i, j = bad_q[0]
@@ -126,11 +136,16 @@ class Recording:
             expected = {frame_name(i, ext) for i in range(n)}
             missing, extra = sorted(expected - present), sorted(present - expected)
             if missing:
-                raise meta_error(name, stream, f"{len(expected) - len(missing)} of num_frames={n} frame files present "
-                            f"(first missing: frame {int(missing[0][:6])}, {stream}/{missing[0]})")
+                raise meta_error(
+                    name,
+                    stream,
+                    f"{len(expected) - len(missing)} of num_frames={n} frame files present "
+                    f"(first missing: frame {int(missing[0][:6])}, {stream}/{missing[0]})",
+                )
             if extra:
-                raise meta_error(name, stream, f"{len(present)} files for num_frames={n} "
-                            f"(unexpected {stream}/{extra[0]})")
+                raise meta_error(
+                    name, stream, f"{len(present)} files for num_frames={n} (unexpected {stream}/{extra[0]})"
+                )
 
     # --------------------------------------------------------------- FrameSource
     def __len__(self) -> int:
@@ -171,11 +186,18 @@ class Recording:
             except OSError as e:
                 raise meta_error(self._name, where, f"{stream}: unreadable ({e.strerror or e})") from None
             except Exception as e:  # npz/zlib/cv2 failures: a damaged file
-                raise meta_error(self._name, where, f"{stream}: {e}" if isinstance(e, ValueError)
-                            else f"{stream}: corrupt ({type(e).__name__}: {e})") from None
+                raise meta_error(
+                    self._name,
+                    where,
+                    f"{stream}: {e}" if isinstance(e, ValueError) else f"{stream}: corrupt ({type(e).__name__}: {e})",
+                ) from None
             want = (h, w, 3) if stream == "rgb" else (h, w)
-            dtypes = {"rgb": (np.uint8,), "depth_gt": (np.uint16,), "seg": (np.uint8, np.uint16),
-                      "depth_rel": (np.float32,)}[stream]
+            dtypes = {
+                "rgb": (np.uint8,),
+                "depth_gt": (np.uint16,),
+                "seg": (np.uint8, np.uint16),
+                "depth_rel": (np.float32,),
+            }[stream]
             if arr.shape != want:
                 got = f"{arr.shape[1]}x{arr.shape[0]}" + (f"x{arr.shape[2]}" if arr.ndim == 3 else "")
                 exp = f"{w}x{h}" + ("x3" if stream == "rgb" else "")
@@ -189,8 +211,13 @@ class Recording:
             code = arrays["depth_gt"]
             gt = decode_depth_gt(code, self._enc["depth_gt_unit_m"])
         return Frame(
-            index=i, t=float(self._t[i]), rgb=cv2.cvtColor(arrays["rgb"], cv2.COLOR_BGR2RGB), q=self._q[i].copy(),
-            camera=cam, depth_rel=arrays.get("depth_rel"), depth_gt_m=gt,
+            index=i,
+            t=float(self._t[i]),
+            rgb=cv2.cvtColor(arrays["rgb"], cv2.COLOR_BGR2RGB),
+            q=self._q[i].copy(),
+            camera=cam,
+            depth_rel=arrays.get("depth_rel"),
+            depth_gt_m=gt,
             seg=arrays["seg"].astype(np.int32) if "seg" in arrays else None,
         )
 

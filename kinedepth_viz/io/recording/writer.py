@@ -18,21 +18,8 @@ import cv2
 import numpy as np
 
 from ...core.types import Frame
-from .codecs import (
-    encode_depth_gt,
-    encode_rel,
-    encode_rgb,
-    encode_seg,
-    frame_name,
-    stream_files,
-)
-from .meta import (
-    PARTIAL_SUFFIX,
-    RecordingError,
-    RecordingMeta,
-    meta_error,
-    meta_to_json,
-)
+from .codecs import encode_depth_gt, encode_rel, encode_rgb, encode_seg, frame_name, stream_files
+from .meta import PARTIAL_SUFFIX, RecordingError, RecordingMeta, meta_error, meta_to_json
 
 
 def looks_like_recording(path: Path) -> bool:
@@ -57,9 +44,17 @@ class RecordingWriter:
         depth_gt_unit_m: ground-truth depth quantum; range is 0..65535 units (1e-4: 0.1 mm, 6.5535 m).
     """
 
-    def __init__(self, path: str | os.PathLike[str], meta: RecordingMeta, *, force: bool = False,
-                 rgb_format: Literal["png", "jpeg"] = "png", jpeg_quality: int = 95,
-                 rel_precision: Literal["float16", "float32"] = "float16", depth_gt_unit_m: float = 1e-4) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        meta: RecordingMeta,
+        *,
+        force: bool = False,
+        rgb_format: Literal["png", "jpeg"] = "png",
+        jpeg_quality: int = 95,
+        rel_precision: Literal["float16", "float32"] = "float16",
+        depth_gt_unit_m: float = 1e-4,
+    ) -> None:
         self.path = Path(path)
         self.meta = meta
         self.force = force
@@ -76,12 +71,18 @@ class RecordingWriter:
                 raise FileExistsError(f"{self._partial}: exists and is not a partial recording; remove it")
             shutil.rmtree(self._partial)  # left by an interrupted write: never a valid recording
         self._rgb_ext = ".png" if rgb_format == "png" else ".jpg"
-        self._rgb_params = ([cv2.IMWRITE_PNG_COMPRESSION, 6] if rgb_format == "png"
-                            else [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        self._rgb_params = (
+            [cv2.IMWRITE_PNG_COMPRESSION, 6] if rgb_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
+        )
         self._rel_precision = rel_precision
         self._unit = float(depth_gt_unit_m)
-        self._encoding = {"rgb": rgb_format, "jpeg_quality": int(jpeg_quality) if rgb_format == "jpeg" else None,
-                          "depth_rel": f"npz {rel_precision}", "depth_gt_unit_m": self._unit, "seg": "png"}
+        self._encoding = {
+            "rgb": rgb_format,
+            "jpeg_quality": int(jpeg_quality) if rgb_format == "jpeg" else None,
+            "depth_rel": f"npz {rel_precision}",
+            "depth_gt_unit_m": self._unit,
+            "seg": "png",
+        }
         self._streams = stream_files(meta.has_rel, meta.has_gt, meta.has_seg, self._rgb_ext)
         self._t: list[float] = []
         self._q: list[np.ndarray] = []
@@ -127,7 +128,9 @@ class RecordingWriter:
         fc = frame.camera
         if (fc.width, fc.height) != (cam.width, cam.height):
             raise fail("camera", f"size {fc.width}x{fc.height}, recording is {cam.width}x{cam.height}")
-        same = np.allclose(fc.K, cam.K, rtol=0, atol=1e-9) and np.allclose(fc.T_cam_base, cam.T_cam_base, rtol=0, atol=1e-9)
+        same = np.allclose(fc.K, cam.K, rtol=0, atol=1e-9) and np.allclose(
+            fc.T_cam_base, cam.T_cam_base, rtol=0, atol=1e-9
+        )
         if not same:
             raise fail("camera", "K or T_cam_base differs from the recording's (fixed) camera")
         q = frame.q
@@ -143,8 +146,12 @@ class RecordingWriter:
             raise fail("t", f"{t} s before previous frame's {self._t[-1]} s")
         for field, flag in (("depth_rel", meta.has_rel), ("depth_gt_m", meta.has_gt), ("seg", meta.has_seg)):
             if (getattr(frame, field) is None) == flag:
-                raise fail(field, "missing but meta says it is recorded" if flag
-                           else "given but meta does not record it (set the has_* flag)")
+                raise fail(
+                    field,
+                    "missing but meta says it is recorded"
+                    if flag
+                    else "given but meta does not record it (set the has_* flag)",
+                )
         files = {"rgb": self._rgb(frame.rgb)}
         if meta.has_rel:
             files["depth_rel"] = encode_rel(frame.depth_rel, self._rel_precision)
