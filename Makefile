@@ -27,6 +27,8 @@ demo: setup
 	$(BIN)/kinedepth-viz serve --data demo_data/panda_random
 
 test: setup
+	$(BIN)/ruff check kinedepth_viz tests benchmarks
+	$(BIN)/ruff format --check kinedepth_viz tests benchmarks
 	$(BIN)/python -m pytest -q
 
 bench: setup

@@ -264,6 +264,7 @@ def add_mde_profile(p: argparse.ArgumentParser, *, what: str) -> None:
         "--mde-set",
         type=_mde_assignment,
         nargs="+",
+        action="extend",  # repeated flags add up (the last one does not silently win)
         default=None,
         metavar="KEY=NUMBER",
         help=f"depth-model numbers of {what} replacing the profile's, e.g. bias_field_amp=0.03",

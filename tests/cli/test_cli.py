@@ -184,3 +184,13 @@ def test_count_checks(capsys) -> None:
     ):
         assert run(argv) == 2
         assert _error_line(capsys).startswith(f"kinedepth-viz: error: {flag}: must be ")
+
+
+def test_repeated_mde_set_flags_add_up() -> None:
+    """``--mde-set a=1 --mde-set b=2 c=3`` sets all three (a repeated flag must not drop the earlier ones)."""
+    from kinedepth_viz.cli.common import mde_choice
+    from kinedepth_viz.cli.main import build_parser
+
+    argv = ["benchmark", "--out", "x", "--mde-set", "noise_std=0.01", "--mde-set", "jump_prob=0.02", "gamma=1.05"]
+    _, overrides = mde_choice(build_parser().parse_args(argv))
+    assert overrides == {"noise_std": 0.01, "jump_prob": 0.02, "gamma": 1.05}
