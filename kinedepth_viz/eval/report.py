@@ -93,6 +93,12 @@ def _scene_error(result: BenchmarkResult, method: str) -> float | None:
     return None if m is None else m.scene_error_m
 
 
+ORACLE_RATIO_TARGET = 1.2
+"""Table I target (the test-bed issue): the best method's scene error at most this times the poly2 oracle's."""
+AFFINE_RATIO_TARGET = 0.8
+"""... and at most this times per-frame ``affine``'s."""
+
+
 def target_lines(result: BenchmarkResult) -> list[str]:
     """The issue's accuracy targets, for the best method and for the best one not fitted to the simulator."""
     meth = result.methods
@@ -116,13 +122,13 @@ def target_lines(result: BenchmarkResult) -> list[str]:
         lines += [f"{label}: `{best}`{why}, scene error {_cm(e)} cm.", ""]
         if r_o is not None:
             lines.append(
-                f"- within 1.3x of `oracle_poly2` ({_cm(o)} cm): ratio **{r_o:.2f}** -> "
-                f"{'met' if r_o <= 1.3 else 'not met'}"
+                f"- within {ORACLE_RATIO_TARGET:g}x of `oracle_poly2` ({_cm(o)} cm): ratio **{r_o:.2f}** -> "
+                f"{'met' if r_o <= ORACLE_RATIO_TARGET else 'not met'}"
             )
         if r_a is not None:
             lines.append(
-                f"- at least 20 % below `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
-                f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= 0.8 else 'not met'}"
+                f"- at most {AFFINE_RATIO_TARGET:g}x `affine` ({_cm(a)} cm): ratio **{r_a:.2f}** "
+                f"({100 * (1 - r_a):.0f} % below) -> {'met' if r_a <= AFFINE_RATIO_TARGET else 'not met'}"
             )
         lines.append("")
     paper = [m for m in PAPER_METHODS if _scene_error(result, m) is not None]
