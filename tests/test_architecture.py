@@ -185,6 +185,33 @@ def test_third_party_imports_are_declared() -> None:
     assert not undeclared, "imports not declared in pyproject.toml:\n" + "\n".join(undeclared)
 
 
+def test_test_imports_are_declared() -> None:
+    """What the tests import is installed by ``make test`` (``.[test]``): a dependency or an extra."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    declared = {_dist_name(r) for r in project["dependencies"]}
+    declared |= {_dist_name(r) for reqs in project.get("optional-dependencies", {}).values() for r in reqs}
+    dists_of = {
+        k: {d.lower().replace("_", "-") for d in v} for k, v in importlib.metadata.packages_distributions().items()
+    }
+    local = {p.stem for p in (ROOT / "tests").rglob("*.py")} | {
+        p.name for p in (ROOT / "tests").iterdir() if p.is_dir()
+    }
+    undeclared = []
+    for path in sorted((ROOT / "tests").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else ([node.module] if isinstance(node, ast.ImportFrom) and not node.level and node.module else [])
+            )
+            for name in (n.split(".")[0] for n in names):
+                if name in sys.stdlib_module_names or name in local or name == "kinedepth_viz":
+                    continue
+                if not dists_of.get(name, {name.lower()}) & declared:
+                    undeclared.append(f"{path.relative_to(ROOT)}:{node.lineno} {name}")
+    assert not undeclared, "test imports not declared in pyproject.toml:\n" + "\n".join(undeclared)
+
+
 def test_module_size_and_top_level_count() -> None:
     long = [f"{m.path.relative_to(ROOT)} ({m.lines} lines)" for m in MODULES.values() if m.lines > 400]
     assert not long, "modules over 400 lines:\n" + "\n".join(long)
