@@ -16,7 +16,7 @@ import pytest
 
 pytest.importorskip("onnx")
 
-from support import PANDA_JOINTS, build_mean_model  # noqa: E402
+from support import PANDA_JOINTS, build_mean_model, plane_depth  # noqa: E402
 
 from kinedepth_viz.cli.main import run
 from kinedepth_viz.core.camera import PinholeCamera
@@ -34,13 +34,6 @@ from kinedepth_viz.robot.model import PANDA_HOME_Q
 N, W, H = 5, 80, 60
 
 
-def plane_depth(cam: PinholeCamera) -> np.ndarray:
-    """(H, W) camera z of the table plane z = 0 along each pixel ray, capped at 4 m."""
-    rays = cam.rays_cam(cam.pixel_grid().reshape(-1, 2)) @ cam.T_base_cam[:3, :3]
-    t = -cam.position_base[2] / rays[:, 2]
-    return np.minimum(np.where(t > 0, t, np.inf), 4.0).reshape(cam.height, cam.width).astype(np.float32)
-
-
 def write(path: Path, *, rel_model: OnnxDepthModel | None = None, rel_const: bool = False) -> Path:
     """Panda recording with GT; RGB a gradient; depth_rel absent, from ``rel_model``, or constant."""
     cam = PinholeCamera.look_at([1.6, 0.6, 0.9], [0.3, 0.0, 0.35], width=W, height=H, fx=0.9 * W)
@@ -56,7 +49,7 @@ def write(path: Path, *, rel_model: OnnxDepthModel | None = None, rel_const: boo
         has_gt=True,
         has_seg=False,
     )
-    depth = plane_depth(cam)
+    depth = np.minimum(plane_depth(cam), 4.0)  # the table plane z = 0, capped at 4 m
     with RecordingWriter(path, meta, rel_precision="float32") as w:
         for i in range(N):
             rgb = np.zeros((H, W, 3), np.uint8)
