@@ -9,6 +9,11 @@ disparity KF's options (noise model and gate; scale walk; shift prior). The impr
 100..105 (60 and 90 frames), disjoint from the benchmark's default seeds 0..24. Errors are always scored at the M keypoints of
 ``KeypointProjector``, whatever a method observes.
 
+``*_anchored`` observe the keypoints in the coordinates of a static reference of the scene
+(``core.anchoring``, ``core.estimators.anchored``): the depth model's per-frame scale and shift are
+measured on the static pixels and removed, so one relation holds for the whole history. Their only
+extra input is the depth model's own output outside the robot's FK silhouette.
+
 ``kf_disparity_plane`` / ``kf_disparity_kp_plane`` add a different kind of knowledge: they assume the
 robot stands on a visible plane z = ``table.top_z`` (base frame) over the table's rectangle, and
 observe table pixels whose metric depth is the camera ray's intersection with that plane
@@ -34,11 +39,12 @@ class MethodSpec:
     """Name for ``core.estimators.registry.make_estimator``."""
     options: tuple[tuple[str, Any], ...] = ()
     """Config overrides (field, value) on top of the estimator's paper defaults."""
-    observation: Literal["keypoints", "surface", "plane", "keypoints+plane"] = "keypoints"
+    observation: Literal["keypoints", "surface", "plane", "keypoints+plane", "anchored"] = "keypoints"
     """``keypoints``: the M keypoints (``KeypointProjector``); ``surface``: ``RobotSurfaceSampler``;
     ``plane``: support-plane pixels (``observe.support_plane.SupportPlaneSampler`` on the scenario's table top,
     assuming the robot stands on a visible plane z = ``table.top_z`` over the table's rectangle);
-    ``keypoints+plane``: both, keypoints first."""
+    ``keypoints+plane``: both, keypoints first; ``anchored``: the keypoints in static-scene reference
+    coordinates (the estimator is wrapped in ``core.estimators.anchored.AnchoredEstimator``)."""
     description: str = ""
     """One line for the report."""
 
@@ -108,6 +114,21 @@ METHODS: dict[str, MethodSpec] = {
         observation="keypoints+plane",
         description="kf_disparity_plane plus the M keypoints in the same update (assumes a visible plane z = top_z)",
     ),
+    # --- static-scene anchoring (core.anchoring): the keypoints of the whole history in one regression,
+    # in the coordinates of a static reference (no knowledge beyond the paper's: the depth model's own
+    # output on the static scene and the FK silhouette)
+    "kf_anchored": MethodSpec(
+        "kf", observation="anchored", description="paper KF (poly2, paper Σ) on keypoints anchored to the static scene"
+    ),
+    "hybrid_anchored": MethodSpec(
+        "hybrid", observation="anchored", description="paper hybrid on keypoints anchored to the static scene"
+    ),
+    "kf_disparity_anchored": MethodSpec(
+        "kf_disparity",
+        (("sigma_t", 1e-5),),
+        observation="anchored",
+        description="kf_disparity_slow on keypoints anchored to the static scene (Σt chosen on seeds 100..105)",
+    ),
 }
 """Preset name -> MethodSpec. The first six are the product's estimators with their defaults."""
 
@@ -164,7 +185,12 @@ def make_method(name: str) -> tuple[Any, str]:
     check_method(name, method_names())
     if name in METHODS:
         spec = METHODS[name]
-        return make_estimator(spec.estimator, **dict(spec.options)), spec.observation
+        est = make_estimator(spec.estimator, **dict(spec.options))
+        if spec.observation == "anchored":
+            from .core.estimators.anchored import AnchoredEstimator
+
+            est = AnchoredEstimator(est)
+        return est, spec.observation
     return make_estimator(name), "keypoints"
 
 

@@ -7,11 +7,15 @@ for images of depth). Shapes are checked once, here, at construction.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from .camera import PinholeCamera
+
+if TYPE_CHECKING:
+    from .anchoring import AnchorFit
 
 
 def _vector(x: npt.ArrayLike, name: str) -> np.ndarray:
@@ -76,6 +80,9 @@ class Observation:
     uv_proj_px: np.ndarray | None = None
     """(M, 2) float64 raw kinematic projections γ^i of the keypoints, if known (``KeypointProjector``
     sets it); None: ``uv_px`` is γ^i, or the entries are no keypoints."""
+    anchor: AnchorFit | None = None
+    """This frame's alignment to the static reference (``core.anchoring``), set by the ``anchored``
+    observation source for ``core.estimators.anchored.AnchoredEstimator``; None otherwise."""
 
     def __post_init__(self) -> None:
         rel = _vector(self.rel, "rel")

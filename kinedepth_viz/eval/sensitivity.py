@@ -58,13 +58,14 @@ ORACLE = "oracle_poly2"
 
 
 def keypoint_candidates(exclude: Sequence[str] = ()) -> tuple[str, ...]:
-    """Presets that observe only the keypoints and know only what the paper's method knows, minus ``exclude``."""
+    """Presets that observe only the keypoints (anchored to the static scene or not) and know only what
+    the paper's method knows, minus ``exclude``."""
     from .report import EXTRA_ASSUMPTIONS
 
     return tuple(
         m
         for m, s in METHODS.items()
-        if s.observation == "keypoints" and m not in EXTRA_ASSUMPTIONS and m not in exclude
+        if s.observation in ("keypoints", "anchored") and m not in EXTRA_ASSUMPTIONS and m not in exclude
     )
 
 

@@ -7,7 +7,11 @@ thing everywhere. A source is one of ``SOURCES``:
 - ``surface``: random robot-surface pixels (``observe.keypoints.RobotSurfaceSampler``);
 - ``plane``: pixels of the plane the robot stands on (``observe.support_plane.SupportPlaneSampler``); needs a
   declared ``SupportPlane``;
-- ``keypoints+plane``: both, keypoints first.
+- ``keypoints+plane``: both, keypoints first;
+- ``anchored``: the keypoints with the frame's alignment to the static scene attached
+  (``Observation.anchor``: ``core.anchoring.StaticAnchor`` on the relative depth outside the robot's
+  FK silhouette, ``observe.robot_mask.RobotMask``), for ``core.estimators.anchored.AnchoredEstimator``.
+  The anchor keeps its reference across frames: one ``ObservationSources`` per run, frames in order.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from .keypoints import KeypointProjector
 
 __all__ = ["PLANE_SAMPLER_OPTIONS", "PLANE_STREAM", "SOURCES", "SURFACE_STREAM", "ObservationSources", "SupportPlane"]
 
-SOURCES: tuple[str, ...] = ("keypoints", "surface", "plane", "keypoints+plane")
+SOURCES: tuple[str, ...] = ("keypoints", "surface", "plane", "keypoints+plane", "anchored")
 
 PLANE_SAMPLER_OPTIONS: dict[str, Any] = {
     "num_samples": 64,
@@ -89,6 +93,7 @@ class ObservationSources:
         plane: the declared support plane; required for ``plane`` sources.
         surface_rng, plane_rng: the samplers' random generators (or seeds).
         surface_samples: robot-surface pixels per frame.
+        anchor_config: options of the ``anchored`` source's ``StaticAnchor`` (default ``AnchorConfig()``).
 
     Raises:
         ValueError: an unknown source, or a ``plane`` source without ``plane``.
@@ -104,6 +109,7 @@ class ObservationSources:
         surface_rng: Any = 0,
         plane_rng: Any = 0,
         surface_samples: int = 256,
+        anchor_config: Any = None,
     ) -> None:
         from .keypoints import RobotSurfaceSampler
 
@@ -122,6 +128,15 @@ class ObservationSources:
             if plane is None:
                 raise ValueError("a method observes the support plane, but none is declared")
             self.plane = plane.sampler(robot, rng=plane_rng)
+        self.anchor = self.robot_mask = None
+        self.last_anchor = None
+        """The last frame's ``AnchorFit`` (``anchored`` source only)."""
+        if "anchored" in self.sources:
+            from ..core.anchoring import StaticAnchor
+            from .robot_mask import RobotMask
+
+            self.anchor = StaticAnchor(anchor_config)
+            self.robot_mask = RobotMask(robot)
 
     @classmethod
     def seeded(
@@ -159,4 +174,8 @@ class ObservationSources:
                 out["plane"] = plane
             if "keypoints+plane" in self.sources:
                 out["keypoints+plane"] = concat_observations(out["keypoints"], plane)
+        if self.anchor is not None:
+            stride = self.anchor.stride(camera.height, camera.width)
+            self.last_anchor = self.anchor.update(depth_rel, self.robot_mask(q, camera, stride=stride))
+            out["anchored"] = dataclasses.replace(out["keypoints"], anchor=self.last_anchor)
         return out

@@ -135,6 +135,16 @@ class KalmanEstimator:
         """(P, P) current covariance of β."""
         return np.array(self.kf.P, dtype=np.float64)
 
+    def set_state(self, mean: np.ndarray, cov: np.ndarray) -> None:
+        """Replace β and P (e.g. when its coordinates change: ``anchored.AnchoredEstimator``)."""
+        p = self.regressor.num_params
+        x, P = np.asarray(mean, dtype=np.float64), np.asarray(cov, dtype=np.float64)
+        if x.shape != (p,) or P.shape != (p, p) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            raise ValueError(f"set_state: need finite ({p},) mean and ({p}, {p}) covariance")
+        self._x = x.copy()
+        self.kf.x = x.reshape(p, 1).copy()
+        self.kf.P = 0.5 * (P + P.T)
+
     def _measurement(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z (n,), H (n, P), R (n, n)) for this frame's usable keypoints."""
         with np.errstate(over="ignore", invalid="ignore"):

@@ -1,0 +1,126 @@
+"""An estimator of β in static-scene reference coordinates (``core.anchoring``), usable around any estimator.
+
+``AnchoredEstimator(inner)`` steps ``inner`` on the keypoints' relative depth mapped into the
+reference, r' = (r - d_t) / s_t (``Observation.anchor``, built by the ``anchored`` observation source),
+so the inner estimator's β_ref describes one relation between r' and metric depth for the whole
+history, whatever the depth model's per-frame scale and shift did. Its output is converted back to
+the frame's own r, so every consumer (``pipeline.metric_depth``, the app, pick-and-place) uses it
+like any estimate:
+
+- polynomial families (``poly2``, ``linear``): Z = Σ_k β_k r'^k is again a polynomial of the same
+  degree in r, with coefficients A(s, d) β_ref (binomial expansion);
+- ``inverse_affine``: 1/Z = a r' + b = (a / s) r + (b - a d / s), the degree-1 case in disparity.
+
+The covariance is A P Aᵀ plus the anchor's own uncertainty of (s, d) propagated through A.
+
+When the reference changes (``AnchorFit.epoch``: a re-anchoring after a camera bump, or the first
+reference after frames without one), the new reference is the current frame, so the last output
+β (in the previous frame's own r, which differs from this frame's only by one frame's flicker)
+becomes the inner state in the new coordinates; on a re-anchoring its covariance is widened by
+(``reanchor_frac`` · β)² so the keypoints re-acquire β. Inner estimators without ``set_state``
+(the LSTM, the hybrid) are reset instead. A frame without a usable anchor is stepped in the frame's
+own r (the estimator runs as without anchoring) and the next reference starts from there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from math import comb
+
+import numpy as np
+
+from ..anchoring import AnchorFit
+from ..types import BetaEstimate, Observation
+from .base import Estimator
+
+__all__ = ["ANCHORABLE_FAMILIES", "AnchoredEstimator", "reparametrize"]
+
+ANCHORABLE_FAMILIES: dict[str, int] = {"poly2": 2, "linear": 1, "inverse_affine": 1}
+"""Regressor family -> degree of its polynomial (in depth, or in disparity for inverse_affine): the
+families whose form survives an affine change of r exactly."""
+
+
+def reparametrize(family: str, scale: float, shift: float) -> np.ndarray:
+    """(P, P) A with β_frame = A β_ref for r_ref = (r - shift) / scale (β ordered highest power first)."""
+    if family not in ANCHORABLE_FAMILIES:
+        raise ValueError(
+            f"anchoring needs a regressor family whose form survives an affine change of r "
+            f"({', '.join(ANCHORABLE_FAMILIES)}), got {family!r}"
+        )
+    n = ANCHORABLE_FAMILIES[family]
+    A = np.zeros((n + 1, n + 1))
+    # coefficient of r^j in ((r - d) / s)^k = C(k, j) (-d)^(k-j) / s^k; index 0 is the highest power
+    for k in range(n + 1):
+        for j in range(k + 1):
+            A[n - j, n - k] = comb(k, j) * (-shift) ** (k - j) / scale**k
+    return A
+
+
+class AnchoredEstimator:
+    """Wraps an estimator so that it works in the static reference's coordinates (module doc)."""
+
+    def __init__(self, inner: Estimator, *, reanchor_frac: float = 0.1) -> None:
+        self.inner = inner
+        self.family = inner.family
+        reparametrize(self.family, 1.0, 0.0)  # an unsupported family fails here, not on the first frame
+        if not (np.isfinite(reanchor_frac) and reanchor_frac >= 0):
+            raise ValueError(f"anchored: reanchor_frac must be >= 0, got {reanchor_frac!r}")
+        self.reanchor_frac = float(reanchor_frac)
+        self.reset()
+
+    def reset(self) -> None:
+        """Reset the inner estimator; the next anchor's reference starts a new epoch."""
+        self.inner.reset()
+        self._epoch: int | str | None = None
+        self._last: BetaEstimate | None = None
+        self.num_reanchored = 0
+        """Re-anchorings seen (camera moved or scene changed)."""
+        self.num_unanchored = 0
+        """Frames stepped without a usable anchor."""
+
+    def step(self, obs: Observation) -> BetaEstimate:
+        """Step the inner estimator on this frame's keypoints in reference coordinates."""
+        fit = obs.anchor
+        if fit is None:
+            raise ValueError("an anchored estimator needs observations with an anchor (the 'anchored' source)")
+        epoch: int | str = fit.epoch if fit.usable else "frame"
+        if epoch != self._epoch:
+            self._change_coordinates(widen=fit.status == "reanchored")
+            self._epoch = epoch
+        if not fit.usable:
+            self.num_unanchored += 1
+            est = self.inner.step(dataclasses.replace(obs, anchor=None))
+            self._last = est
+            return est
+        est = self.inner.step(dataclasses.replace(obs, rel=fit.to_reference(obs.rel), anchor=None))
+        out = self._to_frame(est, fit)
+        self._last = out
+        return out
+
+    def _to_frame(self, est: BetaEstimate, fit: AnchorFit) -> BetaEstimate:
+        A = reparametrize(self.family, fit.scale, fit.shift)
+        mean = A @ est.mean
+        cov = A @ est.cov @ A.T
+        if np.all(np.isfinite(fit.cov)) and np.any(fit.cov):
+            # the anchor's uncertainty of (s, d), by central differences of A(s, d) β_ref
+            J = np.empty((mean.shape[0], 2))
+            for i, (ds, dd) in enumerate(((1e-6, 0.0), (0.0, 1e-6))):
+                hi = reparametrize(self.family, fit.scale + ds, fit.shift + dd) @ est.mean
+                lo = reparametrize(self.family, fit.scale - ds, fit.shift - dd) @ est.mean
+                J[:, i] = (hi - lo) / 2e-6
+            cov = cov + J @ fit.cov @ J.T
+        return BetaEstimate(mean=mean, cov=0.5 * (cov + cov.T), family=est.family, nis=est.nis, num_used=est.num_used)
+
+    def _change_coordinates(self, *, widen: bool) -> None:
+        """The new coordinates are (up to one frame's flicker) the last frame's own r: start from its β."""
+        if widen:
+            self.num_reanchored += 1
+        last = self._last
+        set_state = getattr(self.inner, "set_state", None)
+        if last is None:
+            return
+        if set_state is None:
+            self.inner.reset()
+            return
+        cov = last.cov + (np.diag((self.reanchor_frac * last.mean) ** 2) if widen else 0.0)
+        set_state(last.mean, cov)
