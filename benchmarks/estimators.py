@@ -1,7 +1,10 @@
 """Speed of the estimation core; prints JSON.
 
 - ms per ``step`` of each estimator at M = 7 keypoints (median over many steps after a warm-up);
-- ms of the regressor + σ map (``pipeline.metric_depth``) on a 640x480 relative depth map.
+- ms of the regressor + σ map (``pipeline.metric_depth``) on a 640x480 relative depth map;
+- ms of the static-scene anchoring stage per 640x480 frame (``observe.robot_mask.RobotMask`` at the
+  grid's resolution + ``core.anchoring.StaticAnchor.update``; the ``anchored`` source's per-frame work),
+  on simulated frames of the default scenario (issue 16 target: <= 3 ms on 2 cores).
 
 Usage: ``.venv/bin/python benchmarks/estimators.py [--steps N] [--repeat K]``. The machine load
 (1-minute load average) is printed too: other processes change these numbers a lot.
@@ -21,7 +24,7 @@ from kinedepth_viz.core.estimators.registry import make_estimator
 from kinedepth_viz.core.pipeline import metric_depth
 from kinedepth_viz.core.types import BetaEstimate, Observation
 
-TARGET_MS = {"kf": 0.3, "lstm": 25.0, "hybrid": 25.0, "metric_depth_640x480": 10.0}
+TARGET_MS = {"kf": 0.3, "lstm": 25.0, "hybrid": 25.0, "metric_depth_640x480": 10.0, "anchoring_640x480": 3.0}
 
 
 def bench_estimator(name: str, steps: int, warmup: int, m: int = 7) -> dict[str, float]:
@@ -66,6 +69,36 @@ def bench_map(repeat: int) -> dict[str, float]:
     return out
 
 
+def bench_anchoring(repeat: int, frames: int = 6) -> dict[str, float]:
+    from kinedepth_viz.core.anchoring import StaticAnchor
+    from kinedepth_viz.observe.robot_mask import RobotMask
+    from kinedepth_viz.sim.generate import Simulation
+    from kinedepth_viz.sim.scenario import default_scenario, with_overrides
+
+    sim = Simulation(with_overrides(default_scenario(), frames=frames, width=640, height=480))
+    shots = list(sim)
+    mask_of, anchor = RobotMask(sim.robot), StaticAnchor()
+    stride = anchor.stride(480, 640)
+    t_mask, t_fit = [], []
+    for i in range(repeat):
+        f = shots[i % len(shots)]
+        t0 = time.perf_counter()
+        mask = mask_of(f.q, f.camera, stride=stride)
+        t1 = time.perf_counter()
+        anchor.update(f.depth_rel, mask)
+        t2 = time.perf_counter()
+        t_mask.append(t1 - t0)
+        t_fit.append(t2 - t1)
+    total = np.add(t_mask, t_fit)
+    return {
+        "robot_mask_ms": float(np.median(t_mask) * 1e3),
+        "anchor_update_ms": float(np.median(t_fit) * 1e3),
+        "total_median_ms": float(np.median(total) * 1e3),
+        "total_p90_ms": float(np.percentile(total, 90) * 1e3),
+        "grid_stride_px": stride,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=200, help="timed steps per cheap estimator")
@@ -87,12 +120,15 @@ def main() -> None:
         result["step_ms"][name] = bench_estimator(name, args.lstm_steps, warmup=10)
     maps = bench_map(args.repeat)
     result["metric_depth_640x480_ms"] = maps
+    anch = bench_anchoring(args.repeat * 4)
+    result["anchoring_640x480_ms"] = anch
     result["targets_ms"] = TARGET_MS
     result["meets_targets"] = {
         "kf": result["step_ms"]["kf"]["median_ms"] <= TARGET_MS["kf"],
         "lstm": result["step_ms"]["lstm"]["median_ms"] <= TARGET_MS["lstm"],
         "hybrid": result["step_ms"]["hybrid"]["median_ms"] <= TARGET_MS["hybrid"],
         "metric_depth_640x480": maps["poly2"] <= TARGET_MS["metric_depth_640x480"],
+        "anchoring_640x480": anch["total_median_ms"] <= TARGET_MS["anchoring_640x480"],
     }
     result["machine"]["loadavg_1min_after"] = os.getloadavg()[0]
     print(json.dumps(result, indent=2))
