@@ -124,6 +124,11 @@ def with_overrides(
     if frames is not None:
         if frames <= 0:
             raise ScenarioError(f"--frames: must be > 0, got {frames}")
+        bump = out.camera.bump
+        if bump is not None and not bump.frame < frames:
+            raise ScenarioError(
+                f"--frames: {frames} frames end before the camera bump (camera.bump.frame = {bump.frame})"
+            )
         out = dataclasses.replace(out, frames=frames)
     if seed is not None:
         if seed < 0:

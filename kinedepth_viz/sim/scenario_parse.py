@@ -26,8 +26,11 @@ from .scenario_spec import (
     OBJECT_KINDS,
     ROOM_PARTS,
     SIZE_LEN,
+    SLIDE_PROFILES,
     TRAJECTORY_KINDS,
+    CameraBump,
     CameraSpec,
+    ObjectSlide,
     ObjectSpec,
     RobotSpec,
     Scenario,
@@ -85,6 +88,7 @@ def _parse_camera(s: Section) -> CameraSpec:
         s.fail("target", "must differ from eye")
     if np.linalg.norm(np.cross(np.subtract(target, eye), up)) < 1e-9:
         s.fail("up", "must not be parallel to the viewing direction")
+    bump = _parse_bump(s.sub("bump")) if "bump" in s.data else None
     s.finish()
     return CameraSpec(
         width=width,
@@ -96,6 +100,40 @@ def _parse_camera(s: Section) -> CameraSpec:
         eye=eye,
         target=target,
         up=up,
+        bump=bump,
+    )
+
+
+def _parse_bump(s: Section) -> CameraBump:
+    """``[camera.bump]``; that ``frame`` lies inside the recording is checked once ``frames`` is known."""
+    bump = CameraBump(
+        frame=s.number("frame", None, ge=0, integer=True),
+        translation_m=s.vector("translation_m", (0.0, 0.0, 0.0), 3),  # type: ignore[arg-type]
+        rotation_deg=s.vector("rotation_deg", (0.0, 0.0, 0.0), 3),  # type: ignore[arg-type]
+    )
+    s.finish()
+    return bump
+
+
+_SLIDE_KEYS = ("slide_to", "slide_frames", "slide_yaw", "slide_profile")
+
+
+def _parse_slide(s: Section) -> ObjectSlide | None:
+    """The ``slide_*`` keys of one object (None: it does not slide); slide_to and slide_frames go together."""
+    if not any(k in s.data for k in _SLIDE_KEYS):
+        return None
+    for key, other in (("slide_to", "slide_frames"), ("slide_frames", "slide_to")):
+        if key not in s.data:
+            given = next(k for k in _SLIDE_KEYS if k in s.data)
+            s.fail(key, f"is required with {given} (a slide needs both {key} and {other})")
+    start, end = s.vector("slide_frames", None, 2, ge=0, integer=True)
+    if not start < end:
+        s.fail("slide_frames", f"must be [start, end] with start < end, got [{start}, {end}]")
+    return ObjectSlide(
+        to=s.vector("slide_to", None, 3),  # type: ignore[arg-type]
+        frames=(int(start), int(end)),
+        yaw=s.number("slide_yaw", 0.0) if "slide_yaw" in s.data else None,
+        profile=s.string("slide_profile", "min_jerk", SLIDE_PROFILES),  # type: ignore[arg-type]
     )
 
 
@@ -133,6 +171,7 @@ def _parse_object(s: Section) -> ObjectSpec:
         rpy=s.vector("rpy", (0.0, 0.0, 0.0), 3),  # type: ignore[arg-type]
         color=s.vector("color", (0.5, 0.5, 0.5), 3, ge=0, le=1),  # type: ignore[arg-type]
         material=s.string("material", "diffuse", MATERIALS),  # type: ignore[arg-type]
+        slide=_parse_slide(s),
     )
     s.finish()
     return spec
@@ -214,7 +253,15 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
         for key in ("pick_object", "place_object"):
             if getattr(trajectory, key) not in names:
                 root.fail(f"trajectory.{key}", f"no object named {getattr(trajectory, key)!r}")
+        if trajectory.pick_object in names and objects[names.index(trajectory.pick_object)].slide is not None:
+            root.fail(
+                f"objects[{names.index(trajectory.pick_object)}].slide_to",
+                f"{trajectory.pick_object!r} is the pick_place trajectory's pick_object (it moves with the hand)",
+            )
     mde = _parse_mde(root.sub("mde"))
+    frames = root.number("frames", Scenario.frames, gt=0, integer=True)
+    if camera.bump is not None and not camera.bump.frame < frames:
+        root.fail("camera.bump.frame", f"must be < frames ({frames}), got {camera.bump.frame}")
     scenario = Scenario(
         camera=camera,
         table=table,
@@ -224,7 +271,7 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
         robot=robot,
         trajectory=trajectory,
         mde=mde,
-        frames=root.number("frames", Scenario.frames, gt=0, integer=True),
+        frames=frames,
         fps=root.number("fps", Scenario.fps, gt=0),
         seed=root.number("seed", Scenario.seed, ge=0, integer=True),
         source_path=path,

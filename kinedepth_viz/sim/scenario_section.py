@@ -19,7 +19,8 @@ class Section:
         self.used: set[str] = set()
 
     def fail(self, key: str, reason: str) -> None:
-        raise ScenarioError(f"{self.source}: {self.prefix}{key}: {reason}")
+        where = f"{self.prefix}{key}" if key else self.prefix.rstrip(".")  # "camera", not "camera."
+        raise ScenarioError(f"{self.source}: {where}: {reason}")
 
     def sub(self, key: str) -> Section:
         self.used.add(key)
@@ -28,7 +29,7 @@ class Section:
     def number(
         self,
         key: str,
-        default: float,
+        default: float | None,
         *,
         gt: float | None = None,
         ge: float | None = None,
@@ -36,6 +37,8 @@ class Section:
         integer: bool = False,
     ) -> Any:
         self.used.add(key)
+        if key not in self.data and default is None:
+            self.fail(key, "is required")
         value = self.data.get(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(key, f"must be a number, got {value!r}")
@@ -60,6 +63,7 @@ class Section:
         gt: float | None = None,
         ge: float | None = None,
         le: float | None = None,
+        integer: bool = False,
     ) -> tuple[float, ...]:
         self.used.add(key)
         if key not in self.data and default is None:
@@ -71,6 +75,8 @@ class Section:
             self.fail(key, f"must be a list of numbers, got {value!r}")
         if length is not None and len(value) != length:
             self.fail(key, f"must have {length} numbers, got {len(value)}")
+        if integer and not all(isinstance(v, int) for v in value):
+            self.fail(key, f"must be a list of integers, got {value!r}")
         for v in value:
             if not math.isfinite(v):
                 self.fail(key, "must be finite")
@@ -80,7 +86,7 @@ class Section:
                 self.fail(key, f"every entry must be >= {ge:g}")
             if le is not None and not v <= le:
                 self.fail(key, f"every entry must be <= {le:g}")
-        return tuple(float(v) for v in value)
+        return tuple(int(v) if integer else float(v) for v in value)
 
     def string(self, key: str, default: str | None, choices: tuple[str, ...] | None = None) -> str:
         self.used.add(key)

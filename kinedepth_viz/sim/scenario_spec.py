@@ -1,7 +1,8 @@
 """Scenario data: the frozen dataclasses one scenario file is parsed into.
 
 :class:`Scenario` holds the camera (and its named presets), the table, the room around it, the
-light, the objects, the robot, the trajectory and the simulated monocular-depth error parameters;
+light, the objects, the robot, the trajectory and the simulated monocular-depth error parameters,
+with the scene events (a camera bump, :class:`CameraBump`; objects that slide, :class:`ObjectSlide`);
 :func:`pose_matrix` turns an object's position and roll-pitch-yaw into a transform. Reading them
 from TOML is ``scenario_parse.py``; the public face (loading files, the default scenario,
 overrides) is ``scenario.py``, which re-exports all of this.
@@ -14,6 +15,7 @@ import math
 from pathlib import Path
 from typing import Literal
 
+import cv2
 import numpy as np
 
 from ..core.camera import PinholeCamera
@@ -29,6 +31,8 @@ MATERIALS = ("diffuse", "reflective", "transparent")
 TRAJECTORY_KINDS = ("random", "pick_place")
 FLOOR_TEXTURES = ("tiles", "wood", "plain")
 WALL_TEXTURES = ("paint", "plain")
+SlideProfile = Literal["min_jerk", "linear"]
+SLIDE_PROFILES = ("min_jerk", "linear")
 ROOM_PARTS = ("floor", "ceiling", "wall_back", "wall_front", "wall_left", "wall_right", "table_legs")
 """Segmentation labels of the room's parts (reserved: no object may take these names)."""
 SIZE_LEN = {"box": 3, "cylinder": 2, "cup": 3, "sphere": 1}
@@ -89,6 +93,35 @@ _DP = CAMERA_PRESETS[DEFAULT_CAMERA_PRESET]
 
 
 @dataclasses.dataclass(frozen=True)
+class CameraBump:
+    """A knock to the physical camera that nobody told the software about (``[camera.bump]``).
+
+    From frame ``frame`` on, the images (RGB, ground-truth depth, segmentation, hence the simulated
+    relative depth) are taken from the moved pose; the calibration (``CameraSpec.to_camera``, the
+    camera of the recording and of every frame) stays the old one. docs/simulator.md, "Scene events".
+    """
+
+    frame: int
+    """First frame seen from the moved pose, in [0, frames)."""
+    translation_m: Vec3 = (0.0, 0.0, 0.0)
+    """Where the optical centre moves, in the old camera frame (x right, y down, z forward), metres."""
+    rotation_deg: Vec3 = (0.0, 0.0, 0.0)
+    """Rotation vector (axis times angle) of the move in the old camera frame, degrees: for small
+    angles [tilt about x, pan about y, roll about z]."""
+
+    def T_cam_moved(self) -> np.ndarray:
+        """(4, 4) pose of the moved camera in the old camera's frame."""
+        T = np.eye(4)
+        T[:3, :3] = cv2.Rodrigues(np.radians(np.asarray(self.rotation_deg, dtype=np.float64)))[0]
+        T[:3, 3] = self.translation_m
+        return T
+
+    def apply(self, camera: PinholeCamera) -> PinholeCamera:
+        """The moved camera: the intrinsics of ``camera``, its pose moved by this bump."""
+        return dataclasses.replace(camera, T_cam_base=np.linalg.inv(self.T_cam_moved()) @ camera.T_cam_base)
+
+
+@dataclasses.dataclass(frozen=True)
 class CameraSpec:
     """The fixed pinhole camera (OpenCV conventions), placed with a look-at pose.
 
@@ -114,6 +147,8 @@ class CameraSpec:
     """Point the optical axis passes through, base frame, metres."""
     up: Vec3 = (0.0, 0.0, 1.0)
     """Base-frame direction that appears "up" in the image."""
+    bump: CameraBump | None = None
+    """The physical camera moved during the recording, the calibration not (None: it stands still)."""
 
     @staticmethod
     def from_preset(name: str, **pose: Vec3) -> CameraSpec:
@@ -122,7 +157,7 @@ class CameraSpec:
         return CameraSpec(width=p.width, height=p.height, fx=p.fx, fy=p.fx, cx=p.cx, cy=p.cy, **pose)
 
     def to_camera(self) -> PinholeCamera:
-        """The :class:`PinholeCamera` of this spec."""
+        """The :class:`PinholeCamera` of this spec: the calibration, whatever ``bump`` says."""
         return PinholeCamera.look_at(
             self.eye,
             self.target,
@@ -204,6 +239,20 @@ class LightSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class ObjectSlide:
+    """An object sliding from its pose to ``to`` (``slide_*`` keys of ``[[objects]]``, ``trajectories.slide_poses``)."""
+
+    to: Vec3
+    """Position of the centre at the end, base frame, metres."""
+    frames: tuple[int, int]
+    """(start, end), start < end: at ``position`` up to frame start, at ``to`` from frame end on."""
+    yaw: float | None = None
+    """Yaw (radians) at the end, interpolated like the position; None: the object keeps its yaw."""
+    profile: SlideProfile = "min_jerk"
+    """"min_jerk" (starts and stops smoothly: a pushed object) or "linear" (constant speed: a walk)."""
+
+
+@dataclasses.dataclass(frozen=True)
 class ObjectSpec:
     """One rigid object (on the table, or clutter in the room), built from a trimesh primitive."""
 
@@ -221,9 +270,11 @@ class ObjectSpec:
     """sRGB colour in [0, 1]."""
     material: Material = "diffuse"
     """"diffuse", "reflective" (mirror-like highlights) or "transparent" (see-through)."""
+    slide: ObjectSlide | None = None
+    """How it moves during the recording (None: it stands still, unless the trajectory picks it)."""
 
     def T_base_object(self) -> np.ndarray:
-        """(4, 4) pose of the object frame in the base frame."""
+        """(4, 4) pose of the object frame in the base frame (where a sliding object starts)."""
         return pose_matrix(self.position, self.rpy)
 
 
