@@ -5,6 +5,8 @@ disparity map and what the renderer knows about the frame (segments, see-through
 behind see-through objects, the RGB image), so each can be tested alone:
 
 - :class:`SmoothField`: a Gaussian random field, frozen or drifting (AR(1)) in time;
+- :class:`FrozenErrors`: the errors frozen in the image (bias field, detail error, per-segment gains)
+  and their random streams, re-drawn when the network's input changes as a whole;
 - :func:`fill_transparent`: transparent/reflective pixels move to the depth behind them;
 - :func:`thin_parts` and :func:`smear_thin`: thin structures smeared into their background;
 - :func:`textureless_weight`: 1 where the image has no texture, 0 where it has;
@@ -43,6 +45,10 @@ class SmoothField:
         self._norm = float(1.0 / np.sum(k1**2))  # std of blurred white noise = sum(k1^2) (separable)
         self._rho = float(rho)
         self._white = rng.standard_normal(shape).astype(np.float32)
+
+    def redraw(self, rng: np.random.Generator) -> None:
+        """Replace the white noise by a fresh draw from ``rng`` (a new field); later AR(1) steps use the own stream."""
+        self._white = rng.standard_normal(self._white.shape).astype(np.float32)
 
     def sample(self, *, advance: bool) -> np.ndarray:
         """(H, W) float32 field; ``advance`` draws new white noise (or one AR(1) step) first."""
@@ -140,20 +146,74 @@ def textureless_weight(rgb: np.ndarray, *, window_px: int, contrast: float) -> n
     return np.clip(1.0 - np.sqrt(var) / contrast, 0.0, 1.0).astype(np.float32)
 
 
-def segment_gains(seg: np.ndarray, seed: int, cache: dict[int, float]) -> np.ndarray:
+def segment_gains(seg: np.ndarray, seed: int, cache: dict[int, float], *, redraw: int = 0) -> np.ndarray:
     """(H, W) float32: one standard-normal number per segment id, 0 for id 0 (no surface).
 
-    The number of id ``k`` is drawn from ``default_rng([seed, 2, k])``: it depends on the seed and
-    the id only, not on which segments a frame shows or in what order, so an object keeps its
-    error for the whole recording. ``cache`` keeps the drawn numbers between frames.
+    The number of id ``k`` is drawn from ``default_rng([seed, 2, k])`` (``[seed, 2, k, redraw]`` after
+    the ``redraw``-th re-draw of :class:`FrozenErrors`): it depends on the seed and the id only, not on
+    which segments a frame shows or in what order, so an object keeps its error for the whole
+    recording. ``cache`` keeps the drawn numbers between frames.
     """
     ids = np.unique(seg)
     for k in ids:
         k = int(k)
         if k not in cache:
-            cache[k] = 0.0 if k == 0 else float(np.random.default_rng([seed, 2, k]).standard_normal())
+            key = [seed, 2, k] if redraw == 0 else [seed, 2, k, redraw]
+            cache[k] = 0.0 if k == 0 else float(np.random.default_rng(key).standard_normal())
     lut_ids = np.fromiter(cache.keys(), dtype=np.int64)
     lut_vals = np.fromiter(cache.values(), dtype=np.float32)
     order = np.argsort(lut_ids)
     idx = np.searchsorted(lut_ids[order], seg.astype(np.int64))
     return lut_vals[order][idx]
+
+
+class FrozenErrors:
+    """The spatial errors a static camera sees frozen in the image, with their random streams.
+
+    The smooth bias field ("wobble": frozen, or drifting by AR(1) when it has a correlation time), the
+    fine detail error and one gain per segment id stand for a network's error as a function of its
+    input image, which is the same on every frame while the camera and the scene stand still.
+    :meth:`redraw` draws new ones for an input that changed as a whole (the camera moved). Streams:
+    the detail error ``[seed, 3]``, the gains ``[seed, 2, id]`` (:func:`segment_gains`) and the bias
+    field's first white noise from ``rng``, the caller's main stream (which also drives its
+    drift); the k-th redraw takes ``[seed, 3, k]``, ``[seed, 2, id, k]`` and ``[seed, 4, k]``, so it
+    leaves every other stream where it is.
+
+    Attributes:
+        bias: the bias field (``sample(advance=...)`` per frame).
+        detail: (H, W) float32 unit-variance detail error.
+        redraws: how many times :meth:`redraw` ran.
+
+    Args:
+        h, w: image size.
+        seed: the model's seed.
+        bias_px: correlation length of the bias field (Gaussian sigma), pixels.
+        rho: its AR(1) coefficient per frame (1 = frozen).
+        detail_px: correlation length of the detail error, pixels.
+        rng: the stream of the bias field's first draw and of its drift.
+    """
+
+    def __init__(
+        self, h: int, w: int, *, seed: int, bias_px: float, rho: float, detail_px: float, rng: np.random.Generator
+    ) -> None:
+        self.seed, self.redraws = seed, 0
+        self._detail_shape = (h, w, detail_px)
+        self.bias = SmoothField(h, w, bias_px, rho, rng)
+        self.detail = self._draw_detail(np.random.default_rng([seed, 3]))
+        self._gains: dict[int, float] = {}
+
+    def _draw_detail(self, rng: np.random.Generator) -> np.ndarray:
+        h, w, sigma = self._detail_shape
+        return SmoothField(h, w, sigma, 1.0, rng).sample(advance=False)
+
+    def segment_gains(self, seg: np.ndarray) -> np.ndarray:
+        """(H, W) float32 gain of each pixel's segment (:func:`segment_gains` of the current draw)."""
+        return segment_gains(seg, self.seed, self._gains, redraw=self.redraws)
+
+    def redraw(self) -> None:
+        """New bias field, detail error and segment gains, from the streams of the next redraw."""
+        self.redraws += 1
+        k = self.redraws
+        self.bias.redraw(np.random.default_rng([self.seed, 4, k]))
+        self.detail = self._draw_detail(np.random.default_rng([self.seed, 3, k]))
+        self._gains = {}

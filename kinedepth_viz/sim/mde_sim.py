@@ -21,7 +21,8 @@ Order per frame (d = 1/Z in 1/m; no-surface pixels get 1/void_depth_m, or 0):
 
 The numbers live in :class:`MdeErrorParams`; its defaults are the ``calibrated`` profile, and
 ``mde_profiles.py`` holds the named profiles (``calibrated``, ``harsh``) and resolves a scenario's
-``[mde]`` section. The spatial effects themselves are functions in ``mde_effects.py``.
+``[mde]`` section. The spatial effects themselves are functions in ``mde_effects.py``. When the camera
+moves (a scene event, ``generate.Simulation``), :meth:`SimulatedMde.redraw_frozen` draws new frozen errors.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import math
 import cv2
 import numpy as np
 
-from .mde_effects import SmoothField, fill_transparent, segment_gains, smear_thin, textureless_weight
+from .mde_effects import FrozenErrors, SmoothField, fill_transparent, smear_thin, textureless_weight
 
 
 class MdeParamError(ValueError):
@@ -239,18 +240,17 @@ class SimulatedMde:
         short = min(h, w)
         self._rng = np.random.default_rng(self.seed)
         # Own streams for the effects added with the profiles (flicker [seed, 1], segments
-        # [seed, 2, id], detail [seed, 3]): the first stream's draws (walk, jumps, wobble, noise)
-        # are the same whatever their parameters, which keeps `harsh` bit for bit.
+        # [seed, 2, id], detail [seed, 3]; redraws: FrozenErrors): the first stream's draws (walk,
+        # jumps, wobble, noise) are the same whatever their parameters, which keeps `harsh` bit for bit.
         self._flicker_rng = np.random.default_rng([self.seed, 1])
-        detail = SmoothField(h, w, max(p.noise_corr_frac * short, 0.5), 1.0, np.random.default_rng([self.seed, 3]))
-        self._detail = detail.sample(advance=False) if p.detail_std > 0 else None  # frozen: drawn once
-        self._segment_cache: dict[int, float] = {}
         self._log_scale = math.log(p.scale_init)
         self._shift = p.shift_init
         self._frame = -1
         rho = math.exp(-1.0 / p.bias_field_tau_frames) if p.bias_field_tau_frames > 0 else 1.0
-        self._bias = SmoothField(h, w, p.bias_field_corr_frac * short, rho, self._rng)
-        self._noise = SmoothField(h, w, max(p.noise_corr_frac * short, 0.5), 0.0, self._rng)
+        bias_px, noise_px = p.bias_field_corr_frac * short, max(p.noise_corr_frac * short, 0.5)
+        # bias field, detail error, segment gains (redraw_frozen); then the noise, from the same stream
+        self._frozen = FrozenErrors(h, w, seed=self.seed, bias_px=bias_px, rho=rho, detail_px=noise_px, rng=self._rng)
+        self._noise = SmoothField(h, w, noise_px, 0.0, self._rng)
         # Odd size: an even kernel's off-centre anchor makes cv2's erode+dilate shift by a pixel.
         # A square (not a disc) because cv2 runs rectangular morphology separably: ~10x faster.
         k = int(round(p.thin_kernel_frac * short)) | 1
@@ -289,6 +289,16 @@ class SimulatedMde:
         return scale, abs(self._shift + p.flicker_shift_std * f_t), jumped
 
     # ----------------------------------------------------------------- public
+    def redraw_frozen(self) -> None:
+        """The input image changed as a whole (the camera moved): new frozen errors from the next frame on.
+
+        The bias field, the detail error and the per-segment error are the network's error as a
+        function of its input, frozen while that input stands still; a moved camera changes every
+        pixel of it, so they are drawn again, deterministically (``mde_effects.FrozenErrors``). The
+        affine walk, flicker, jumps and noise go on untouched; ``reset()`` restores the first draw.
+        """
+        self._frozen.redraw()
+
     def predict(
         self,
         depth_gt_m: np.ndarray,
@@ -353,9 +363,9 @@ class SimulatedMde:
             )
             d = d * (1.0 + bias.astype(np.float32))
         if p.segment_scale_std > 0 and seg is not None:
-            gains = segment_gains(np.asarray(seg), self.seed, self._segment_cache)
+            gains = self._frozen.segment_gains(np.asarray(seg))
             d = d * np.maximum(1.0 + p.segment_scale_std * gains, 0.2)
-        bias_field = self._bias.sample(advance=self._frame > 0) if p.bias_field_amp > 0 else None
+        bias_field = self._frozen.bias.sample(advance=self._frame > 0) if p.bias_field_amp > 0 else None
         if bias_field is not None:
             amp: float | np.ndarray = p.bias_field_amp
             if p.textureless_gain > 0 and rgb is not None:
@@ -369,8 +379,8 @@ class SimulatedMde:
                 (z.shape[1], z.shape[0]),
                 interpolation=cv2.INTER_LINEAR,
             )
-        if self._detail is not None:
-            d = d * np.maximum(1.0 + p.detail_std * self._detail, 0.2)
+        if p.detail_std > 0:
+            d = d * np.maximum(1.0 + p.detail_std * self._frozen.detail, 0.2)
         if p.noise_std > 0:
             d = d * np.maximum(1.0 + p.noise_std * self._noise.sample(advance=True), 0.2)
         if void_d > 0:
