@@ -253,15 +253,7 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
         for key in ("pick_object", "place_object"):
             if getattr(trajectory, key) not in names:
                 root.fail(f"trajectory.{key}", f"no object named {getattr(trajectory, key)!r}")
-        if trajectory.pick_object in names and objects[names.index(trajectory.pick_object)].slide is not None:
-            root.fail(
-                f"objects[{names.index(trajectory.pick_object)}].slide_to",
-                f"{trajectory.pick_object!r} is the pick_place trajectory's pick_object (it moves with the hand)",
-            )
     mde = _parse_mde(root.sub("mde"))
-    frames = root.number("frames", Scenario.frames, gt=0, integer=True)
-    if camera.bump is not None and not camera.bump.frame < frames:
-        root.fail("camera.bump.frame", f"must be < frames ({frames}), got {camera.bump.frame}")
     scenario = Scenario(
         camera=camera,
         table=table,
@@ -271,11 +263,55 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
         robot=robot,
         trajectory=trajectory,
         mde=mde,
-        frames=frames,
+        frames=root.number("frames", Scenario.frames, gt=0, integer=True),
         fps=root.number("fps", Scenario.fps, gt=0),
         seed=root.number("seed", Scenario.seed, ge=0, integer=True),
         source_path=path,
         text=text,
     )
     root.finish()
+    check_scene_events(scenario, source=source)
     return scenario
+
+
+def _finite(values: tuple[float, ...] | float | None) -> bool:
+    return values is None or bool(np.all(np.isfinite(np.asarray(values, dtype=np.float64))))
+
+
+def check_scene_events(scenario: Scenario, *, source: str = "scenario") -> None:
+    """Check the scene events of a scenario, read from a file or made in code (``sim.events``).
+
+    The bump's frame lies in [0, frames) and its motion is finite; a slide has a finite target and
+    yaw, 0 <= start < end, a known profile, and is not the pick_place trajectory's picked object.
+
+    Raises:
+        ScenarioError: one line, ``"<source>: <key>: <reason>"``.
+    """
+    s = Section({}, "", source)
+    bump, n = scenario.camera.bump, scenario.frames
+    if bump is not None:
+        if isinstance(bump.frame, bool) or not isinstance(bump.frame, int) or not 0 <= bump.frame < n:
+            s.fail("camera.bump.frame", f"must be an integer in [0, frames) = [0, {n}), got {bump.frame!r}")
+        for key in ("translation_m", "rotation_deg"):
+            if np.shape(getattr(bump, key)) != (3,) or not _finite(getattr(bump, key)):
+                s.fail(f"camera.bump.{key}", f"must be 3 finite numbers, got {getattr(bump, key)!r}")
+    picked = scenario.trajectory.pick_object if scenario.trajectory.kind == "pick_place" else None
+    for i, obj in enumerate(scenario.objects):
+        slide, at = obj.slide, f"objects[{i}]."
+        if slide is None:
+            continue
+        if obj.name == picked:
+            s.fail(f"{at}slide_to", f"{obj.name!r} is the pick_place trajectory's pick_object (it moves with the hand)")
+        if np.shape(slide.to) != (3,) or not _finite(slide.to):
+            s.fail(f"{at}slide_to", f"must be 3 finite numbers, got {slide.to!r}")
+        start, end = slide.frames
+        if not all(isinstance(f, int) and not isinstance(f, bool) for f in (start, end)) or not 0 <= start < end:
+            s.fail(
+                f"{at}slide_frames", f"must be [start, end], integers with 0 <= start < end, got {list(slide.frames)}"
+            )
+        if not _finite(slide.yaw):
+            s.fail(f"{at}slide_yaw", f"must be finite, got {slide.yaw!r}")
+        if slide.profile not in SLIDE_PROFILES:
+            s.fail(
+                f"{at}slide_profile", f"must be one of {', '.join(map(repr, SLIDE_PROFILES))}, got {slide.profile!r}"
+            )
