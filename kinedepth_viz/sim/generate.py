@@ -7,6 +7,11 @@ mask and the depth behind them) and yields :class:`~kinedepth_viz.core.types.Fra
 :func:`generate` writes them with :class:`~kinedepth_viz.io.recording.reader.RecordingWriter`, storing the
 scenario text, the keypoint spec text and the command in the metadata, so a recording is
 self-contained and reproducible.
+
+Scene events (docs/simulator.md, "Scene events"): objects that slide move through the trajectory's
+``object_poses``; a camera bump (``[camera.bump]``) renders frames ``frame`` on from the moved camera
+and re-draws the depth model's frozen errors there, while every frame and the metadata keep the
+calibration, ``Simulation.camera``.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.camera import PinholeCamera
 from ..core.types import Frame
 from ..io.recording.meta import RecordingMeta
 from ..io.recording.writer import RecordingWriter
@@ -39,6 +45,10 @@ class Simulation:
     Args:
         scenario: what to simulate.
         robot: an already loaded robot model to reuse (must match ``scenario.robot``).
+
+    Attributes:
+        camera: the calibration: the camera of every frame and of the metadata, also after a bump.
+        bumped_camera: the physical camera from ``scenario.camera.bump.frame`` on (None: no bump).
     """
 
     def __init__(self, scenario: Scenario, *, robot: RobotModel | None = None) -> None:
@@ -46,6 +56,8 @@ class Simulation:
         self.scene = SimScene(scenario, robot)
         self.renderer = Renderer(self.scene)
         self.camera = self.scene.camera
+        bump = scenario.camera.bump
+        self.bumped_camera: PinholeCamera | None = None if bump is None else bump.apply(self.camera)
         traj_seed, mde_seed = np.random.SeedSequence(scenario.seed).spawn(2)
         self.trajectory: Trajectory = make_trajectory(self.scene.robot, scenario, np.random.default_rng(traj_seed))
         self.mde = SimulatedMde(
@@ -82,10 +94,19 @@ class Simulation:
             source=source,
         )
 
+    def render_camera(self, i: int) -> PinholeCamera:
+        """The camera frame ``i`` is seen from: the bumped one from the bump on, else the calibration."""
+        bump = self.scenario.camera.bump
+        return self.bumped_camera if bump is not None and i >= bump.frame else self.camera  # type: ignore[return-value]
+
     def frame(self, i: int) -> Frame:
         """Render frame ``i``. Frames must be requested in order 0, 1, ... (the MDE has state)."""
         tr = self.trajectory
         poses = {name: T[i] for name, T in tr.object_poses.items()}
+        self.scene.set_camera(self.render_camera(i))
+        bump = self.scenario.camera.bump
+        if bump is not None and i == bump.frame:
+            self.mde.redraw_frozen()  # the network's whole input changed: new frozen errors
         out = self.renderer.render(tr.q[i], poses)
         mask = out.see_through_mask if out.behind_depth_m is not None else None
         rel = self.mde.predict(

@@ -134,7 +134,7 @@ class SimScene:
     Attributes:
         scenario: the scenario it was built from.
         robot: the robot model (meshes of ``scenario.robot.mesh_kind``).
-        camera: the scenario's fixed camera.
+        camera: the camera rendered from: the scenario's calibration, unless :meth:`set_camera` moved it.
         mesh_scene: the robot and the objects (the parts that move or may be moved).
         static_scene: the table and the room's parts, which never move; see :meth:`render_hits`.
         seg_labels: segmentation id -> name ("background" = 0, link names, "table", room parts, objects).
@@ -212,6 +212,10 @@ class SimScene:
         self.behind_scene: MeshScene | None = None
         if len(self.see_through_ids):
             self._build_behind_scene()
+
+    def set_camera(self, camera: PinholeCamera) -> None:
+        """Render from ``camera`` from now on (a bumped camera); the static hits are cast again for it."""
+        self.camera = camera
 
     def static_hits(self) -> RayHits:
         """What the camera sees of the static scene (table and room) alone, cast once per camera."""

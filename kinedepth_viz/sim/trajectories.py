@@ -13,6 +13,9 @@ from the robot model, finite-difference Jacobian) and joined by min-jerk segment
 space. This is an open-loop, ground-truth approach path; the closed-loop LQR controller of the
 paper lives in ``kinedepth_viz.pickplace.control``. The picked object is attached to the TCP from the
 grasp on, so its pose moves with the hand. Self-collision is not checked.
+
+Sliding objects (a scene event, ``[[objects]] slide_*``): :func:`slide_poses` interpolates an object's
+position (and yaw) between two frames; :func:`make_trajectory` adds them to ``Trajectory.object_poses``.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 from ..core.camera import PinholeCamera
 from ..robot.kinematics import perturbed_poses, rotation_error
 from ..robot.model import RobotModel
-from .scenario_spec import Scenario, TrajectorySpec
+from .scenario_spec import ObjectSpec, Scenario, TrajectorySpec, pose_matrix
 
 _MIN_JERK = (10.0, -15.0, 6.0)
 _PEAK_SPEED = 1.875  # max of d/dτ of the min-jerk blend
@@ -41,7 +44,7 @@ class Trajectory:
     waypoints: np.ndarray
     """(K, J) float64 configurations the trajectory stops at."""
     object_poses: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
-    """Object name -> (T, 4, 4) ``T_base_object`` for objects that move (picked objects)."""
+    """Object name -> (T, 4, 4) ``T_base_object`` for objects that move (picked and sliding objects)."""
 
 
 def ee_link(robot: RobotModel) -> str:
@@ -278,17 +281,46 @@ def pick_place_trajectory(
     return Trajectory(t=t, q=q, waypoints=np.stack(keyframes), object_poses={pick.name: poses})
 
 
+# --------------------------------------------------------------------------- sliding objects
+def slide_poses(obj: ObjectSpec, num_frames: int) -> np.ndarray:
+    """(T, 4, 4) ``T_base_object`` of a sliding object at frames 0..T-1 (``obj.slide``).
+
+    Up to frame ``start`` it stands at its pose, from frame ``end`` on at ``slide.to`` (with yaw
+    ``slide.yaw``), exactly; in between position and yaw follow the min-jerk blend (or a straight
+    line at constant speed, ``profile = "linear"``) at τ = (k - start) / (end - start). Roll and
+    pitch stay.
+    """
+    slide = obj.slide
+    if slide is None:
+        raise ValueError(f"object {obj.name!r} does not slide")
+    start, end = slide.frames
+    tau = np.clip((np.arange(num_frames, dtype=np.float64) - start) / (end - start), 0.0, 1.0)
+    roll, pitch, yaw = obj.rpy
+    p0 = np.array([*obj.position, yaw])
+    p1 = np.array([*slide.to, yaw if slide.yaw is None else slide.yaw])
+    path = min_jerk(p0, p1, tau) if slide.profile == "min_jerk" else p0 + (p1 - p0) * tau[:, None]
+    path[tau >= 1.0] = p1  # the blend's end point up to rounding: exactly the target
+    return np.stack([pose_matrix(tuple(x[:3]), (roll, pitch, x[3])) for x in path])
+
+
 def make_trajectory(robot: RobotModel, scenario: Scenario, rng: np.random.Generator) -> Trajectory:
-    """The trajectory a scenario asks for (``trajectory.kind``), ``scenario.frames`` long."""
+    """The trajectory a scenario asks for (``trajectory.kind``), ``scenario.frames`` long.
+
+    The objects that slide (``ObjectSpec.slide``) join ``object_poses``; they draw nothing from ``rng``,
+    so the joint trajectory is the same with and without them.
+    """
     camera = scenario.camera.to_camera()
     if scenario.trajectory.kind == "pick_place":
-        return pick_place_trajectory(robot, scenario, rng, num_frames=scenario.frames, fps=scenario.fps)
-    return random_trajectory(
-        robot,
-        camera,
-        rng,
-        num_frames=scenario.frames,
-        fps=scenario.fps,
-        spec=scenario.trajectory,
-        table_top_z=scenario.table.top_z,
-    )
+        traj = pick_place_trajectory(robot, scenario, rng, num_frames=scenario.frames, fps=scenario.fps)
+    else:
+        traj = random_trajectory(
+            robot,
+            camera,
+            rng,
+            num_frames=scenario.frames,
+            fps=scenario.fps,
+            spec=scenario.trajectory,
+            table_top_z=scenario.table.top_z,
+        )
+    slides = {o.name: slide_poses(o, scenario.frames) for o in scenario.objects if o.slide is not None}
+    return dataclasses.replace(traj, object_poses={**traj.object_poses, **slides}) if slides else traj
