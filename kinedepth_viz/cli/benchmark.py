@@ -18,6 +18,16 @@ from .common import (
 )
 
 
+def _event_name(value: str) -> str:
+    """argparse ``type`` of ``--event``: a name of ``sim.events.EVENTS``."""
+    from ..sim.events import check_events
+
+    try:
+        return check_events([value])[0]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def add_args(p: argparse.ArgumentParser) -> None:
     """Declares the flags of ``benchmark``."""
     p.add_argument("--trajectories", type=int, default=25, help="random trajectories, seeds S..S+N-1 (default 25)")
@@ -28,6 +38,15 @@ def add_args(p: argparse.ArgumentParser) -> None:
     add_method(p, BENCHMARK_METHODS, many=True, help="method presets (default: all; oracles always)")
     add_workers(p, help="worker processes, one trajectory each (default 1)")
     add_mde_profile(p, what="every trajectory (default: the default scenario's, calibrated)")
+    p.add_argument(
+        "--event",
+        type=_event_name,
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a scene event in every trajectory, repeatable: camera_bump, object_moved, person "
+        "(sim/events.py, docs/simulator.md 'Scene events'; default: none)",
+    )
     p.add_argument("--out", required=True, help="folder for benchmark.json, benchmark.md and the PNG figures")
     p.add_argument("--markdown", default=None, help="write the markdown page here instead of OUT/benchmark.md")
     add_no_progress(p)
@@ -51,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         mde_profile=profile,
         mde_overrides=overrides,
+        events=args.event,
     )
     paths = write_report(res, args.out, markdown=args.markdown, command=command_line(args))
     for name, m in res.methods.items():

@@ -75,22 +75,31 @@ def run_trajectory(
     correlation_samples: int = 3000,
     mde_profile: str | None = None,
     mde_overrides: Mapping[str, float] | None = None,
+    events: Sequence[str] = (),
 ) -> TrajectoryScores:
     """Simulate the default scenario with ``seed`` and score every method and oracle on each frame.
 
     ``correlation_frame`` (default: the middle frame) is the frame of the correlation sample, of at
     most ``correlation_samples`` task-region pixels. ``mde_profile`` / ``mde_overrides`` replace the
-    depth model (``mde_variants.scenario_with_mde``); the rendered frames stay the same.
+    depth model (``mde_variants.scenario_with_mde``); the rendered frames stay the same. ``events``
+    names scene events of ``sim.events.EVENTS`` (a camera bump, a moved object, a passing person),
+    placed in the run after those overrides, in order; none: the plain default scenario.
+
+    Raises:
+        ValueError: an unknown method or event name (``unknown event 'x'; valid: ...``).
     """
     from ..observe.sources import ObservationSources, SupportPlane
     from ..robot.keypoint_spec import load_keypoint_spec
+    from ..sim.events import apply_events, check_events
     from ..sim.generate import Simulation
     from ..sim.scenario import default_scenario, with_overrides
 
     methods = check_methods(methods)
+    events = check_events(events)
     region = TaskRegion() if region is None else region
     scenario = with_overrides(default_scenario(), frames=frames, seed=seed, width=width, height=height)
     scenario = scenario_with_mde(scenario, mde_profile, mde_overrides)
+    scenario = apply_events(scenario, events)
     sim = Simulation(scenario, robot=default_robot(scenario.robot.mesh_kind))
     spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
     observer = ObservationSources(
@@ -174,12 +183,15 @@ def run_benchmark(
     progress: bool = False,
     mde_profile: str | None = None,
     mde_overrides: Mapping[str, float] | None = None,
+    events: Sequence[str] = (),
 ) -> BenchmarkResult:
     """Every method and both oracles on ``trajectories`` simulated trajectories (seeds seed, seed+1, ...).
 
     ``mde_profile`` (a name of ``sim.mde_profiles.PROFILES``; None: the default scenario's) and
-    ``mde_overrides`` (``MdeErrorParams`` field -> value) replace the simulated depth model; both are
-    recorded in the result's config. A bad name, key or value raises ``MdeParamError`` before any work.
+    ``mde_overrides`` (``MdeErrorParams`` field -> value) replace the simulated depth model; ``events``
+    (names of ``sim.events.EVENTS``) puts scene events in every trajectory (``run_trajectory``); all are
+    recorded in the result's config. A bad name, key or value raises ``MdeParamError`` (the depth
+    model) or ``ValueError`` (an event) before any work.
 
     Returns:
         ``BenchmarkResult``: per method the mean ± std across trajectories of each trajectory's mean
@@ -190,10 +202,12 @@ def run_benchmark(
         raise ValueError(
             f"need trajectories, frames, workers >= 1 and seed >= 0; got {trajectories}, {frames}, {workers}, {seed}"
         )
+    from ..sim.events import check_events
     from ..sim.mde_sim import MdeErrorParams
 
     overrides = {k: float(v) for k, v in (mde_overrides or {}).items()}
     mde_params(MdeErrorParams(), mde_profile, overrides)  # one-line error naming the key, before the pool
+    events = check_events(events)
     kw = dict(
         frames=frames,
         width=width,
@@ -202,6 +216,7 @@ def run_benchmark(
         region=region,
         mde_profile=mde_profile,
         mde_overrides=overrides,
+        events=events,
     )
     tasks = [(seed + k, tuple(methods), kw) for k in range(trajectories)]
     t0 = time.perf_counter()
@@ -219,6 +234,7 @@ def run_benchmark(
         WORKSPACE,
         mde_profile,
         overrides or None,
+        events,
     )
     return _aggregate(results, methods, wall_s=wall, config=config)
 

@@ -156,6 +156,7 @@ def markdown_report(
         f"{cfg.trajectories} random trajectories of the default scenario"
         f"{'' if cfg.mde_profile is None else f' with the `{cfg.mde_profile}` depth-model profile'}"
         f"{'' if not cfg.mde_overrides else ' and ' + ', '.join(f'`{k}` = {v:g}' for k, v in cfg.mde_overrides.items())}"
+        f"{'' if not cfg.events else ', with the scene events ' + ', '.join(f'`{e}`' for e in cfg.events)}"
         f" (seeds {cfg.seed}.."
         f"{cfg.seed + cfg.trajectories - 1}), {cfg.frames} frames each at {cfg.width}x{cfg.height}, "
         f"every frame scored. Each number: mean ± std **across trajectories** of the trajectory's mean over "

@@ -52,18 +52,26 @@ class BenchmarkConfig:
     """The depth-model profile asked for (None: the default scenario's; not written when None)."""
     mde_overrides: dict[str, float] | None = None
     """``MdeErrorParams`` field -> value replacing the profile's (not written when None)."""
+    events: tuple[str, ...] = ()
+    """Scene events of every trajectory, names of ``sim.events.EVENTS`` (not written when none)."""
 
     def to_json(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "workspace"}
         d = {k: v for k, v in d.items() if v is not None or k not in ("mde_profile", "mde_overrides")}
         d = {**d, "region": region_json(self.region)}
+        d = {k: v for k, v in d.items() if k != "events"} if not self.events else {**d, "events": list(self.events)}
         return d if self.workspace is None else {**d, "workspace": region_json(self.workspace)}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> BenchmarkConfig:
         ws = d.get("workspace")
         return cls(
-            **{**d, "region": region_from_json(d["region"]), "workspace": None if ws is None else region_from_json(ws)}
+            **{
+                **d,
+                "region": region_from_json(d["region"]),
+                "workspace": None if ws is None else region_from_json(ws),
+                "events": tuple(d.get("events", ())),
+            }
         )
 
 

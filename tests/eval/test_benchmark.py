@@ -209,3 +209,40 @@ def test_bad_input() -> None:
         == 2
     )
     assert all(spec.estimator in ("kf", "lstm", "hybrid", "lsq", "affine", "kf_disparity") for spec in METHODS.values())
+
+
+def test_camera_bump_changes_a_trajectory_only_from_its_frame_on() -> None:
+    """``events=("camera_bump",)`` bumps the camera at the middle frame: every score is the plain run's before
+    it (same trajectory, same depth model) and differs from it on."""
+    kw = dict(frames=6, width=80, height=60, surface_samples=64)
+    plain = run_trajectory(3, ["kf", "affine"], **kw)
+    bumped = run_trajectory(3, ["kf", "affine"], events=("camera_bump",), **kw)
+    k = 3  # frames // 2
+    assert set(plain.scores.methods) == set(bumped.scores.methods)
+    for m, a in plain.scores.methods.items():
+        b = bumped.scores.methods[m]
+        np.testing.assert_array_equal(a.scene_error_m[:k], b.scene_error_m[:k])
+        np.testing.assert_array_equal(a.keypoint_pred_m[:k], b.keypoint_pred_m[:k])
+        assert not np.array_equal(a.scene_error_m[k:], b.scene_error_m[k:]), m
+    np.testing.assert_array_equal(plain.scores.keypoint_gt_m[:k], bumped.scores.keypoint_gt_m[:k])
+    with pytest.raises(ValueError, match="unknown event 'nope'; valid: camera_bump, object_moved, person"):
+        run_trajectory(3, ["kf"], events=("nope",), **kw)
+    with pytest.raises(ValueError, match="unknown event 'nope'"):
+        run_benchmark(["kf"], trajectories=1, frames=2, events=["nope"])
+
+
+def test_events_through_the_cli_are_recorded(tmp_path, capsys, small_result: BenchmarkResult) -> None:
+    out = tmp_path / "bench"
+    argv = ["benchmark", "--trajectories", "1", "--frames", "3", "--width", "80", "--height", "60"]
+    argv += ["--method", "kf", "--event", "camera_bump", "--event", "person", "--out", str(out), "--no-progress"]
+    assert cli_run(argv) == 0
+    data = json.loads((out / "benchmark.json").read_text())
+    assert data["config"]["events"] == ["camera_bump", "person"]
+    assert BenchmarkResult.from_json(data).config.events == ("camera_bump", "person")
+    text = (out / "benchmark.md").read_text()
+    assert "--event camera_bump --event person" in text and "scene events `camera_bump`, `person`" in text
+    # no event: nothing written, and a result from before the field reads back without one
+    cfg = small_result.to_json()["config"]
+    assert "events" not in cfg and BenchmarkConfig.from_json(cfg).events == ()
+    assert cli_run([*argv[:11], "--event", "rain", "--out", str(out), "--no-progress"]) == 2
+    assert "--event: unknown event 'rain'; valid: camera_bump, object_moved, person" in capsys.readouterr().err
