@@ -105,8 +105,9 @@ def camera_bump(scenario: Scenario, frames: int) -> Scenario:
     The values are a judgement, not a measurement: a hand or an elbow that brushes a tripod or a
     clamp-mounted camera without toppling it moves the head by millimetres to a centimetre and turns
     it by a fraction of a degree where a pan head or a clamp gives a little. At the default camera
-    (fx 201.7 px at 320x240, the scene 1.5-2 m away) that moves the image by 1-3 px: too little for a
-    person to notice in the video, enough to move every static pixel off its reference.
+    (fx 201.7 px at 320x240) that shifts the image by about 3 px (2.5-5.4 px over the table and the
+    back wall): too little for a person to notice in the video, enough to move every static pixel off
+    its reference.
     """
     return bump_camera(scenario, frame=frames // 2, translation_m=(0.01, 0.0, 0.0), rotation_deg=(0.0, 0.5, 0.0))
 
@@ -116,7 +117,7 @@ def object_moved(scenario: Scenario, frames: int) -> Scenario:
     smoothly (min-jerk), in the middle of the run; in short runs over a third of the frames."""
     duration = min(15, max(frames // 3, 1))
     start = (frames - duration) // 2
-    box = scenario.object("box") if "box" in (o.name for o in scenario.objects) else None
+    box = next((o for o in scenario.objects if o.name == "box"), None)
     if box is None:
         raise ScenarioError(f"{_source(scenario, 'object_moved')}: objects: no object named 'box' to move")
     to = (box.position[0], box.position[1] + 0.20, box.position[2])
