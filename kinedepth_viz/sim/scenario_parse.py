@@ -26,8 +26,11 @@ from .scenario_spec import (
     OBJECT_KINDS,
     ROOM_PARTS,
     SIZE_LEN,
+    SLIDE_PROFILES,
     TRAJECTORY_KINDS,
+    CameraBump,
     CameraSpec,
+    ObjectSlide,
     ObjectSpec,
     RobotSpec,
     Scenario,
@@ -85,6 +88,7 @@ def _parse_camera(s: Section) -> CameraSpec:
         s.fail("target", "must differ from eye")
     if np.linalg.norm(np.cross(np.subtract(target, eye), up)) < 1e-9:
         s.fail("up", "must not be parallel to the viewing direction")
+    bump = _parse_bump(s.sub("bump")) if "bump" in s.data else None
     s.finish()
     return CameraSpec(
         width=width,
@@ -96,6 +100,40 @@ def _parse_camera(s: Section) -> CameraSpec:
         eye=eye,
         target=target,
         up=up,
+        bump=bump,
+    )
+
+
+def _parse_bump(s: Section) -> CameraBump:
+    """``[camera.bump]``; that ``frame`` lies inside the recording is checked once ``frames`` is known."""
+    bump = CameraBump(
+        frame=s.number("frame", None, ge=0, integer=True),
+        translation_m=s.vector("translation_m", (0.0, 0.0, 0.0), 3),  # type: ignore[arg-type]
+        rotation_deg=s.vector("rotation_deg", (0.0, 0.0, 0.0), 3),  # type: ignore[arg-type]
+    )
+    s.finish()
+    return bump
+
+
+_SLIDE_KEYS = ("slide_to", "slide_frames", "slide_yaw", "slide_profile")
+
+
+def _parse_slide(s: Section) -> ObjectSlide | None:
+    """The ``slide_*`` keys of one object (None: it does not slide); slide_to and slide_frames go together."""
+    if not any(k in s.data for k in _SLIDE_KEYS):
+        return None
+    for key, other in (("slide_to", "slide_frames"), ("slide_frames", "slide_to")):
+        if key not in s.data:
+            given = next(k for k in _SLIDE_KEYS if k in s.data)
+            s.fail(key, f"is required with {given} (a slide needs both {key} and {other})")
+    start, end = s.vector("slide_frames", None, 2, ge=0, integer=True)
+    if not start < end:
+        s.fail("slide_frames", f"must be [start, end] with start < end, got [{start}, {end}]")
+    return ObjectSlide(
+        to=s.vector("slide_to", None, 3),  # type: ignore[arg-type]
+        frames=(int(start), int(end)),
+        yaw=s.number("slide_yaw", 0.0) if "slide_yaw" in s.data else None,
+        profile=s.string("slide_profile", "min_jerk", SLIDE_PROFILES),  # type: ignore[arg-type]
     )
 
 
@@ -133,6 +171,7 @@ def _parse_object(s: Section) -> ObjectSpec:
         rpy=s.vector("rpy", (0.0, 0.0, 0.0), 3),  # type: ignore[arg-type]
         color=s.vector("color", (0.5, 0.5, 0.5), 3, ge=0, le=1),  # type: ignore[arg-type]
         material=s.string("material", "diffuse", MATERIALS),  # type: ignore[arg-type]
+        slide=_parse_slide(s),
     )
     s.finish()
     return spec
@@ -231,4 +270,48 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
         text=text,
     )
     root.finish()
+    check_scene_events(scenario, source=source)
     return scenario
+
+
+def _finite(values: tuple[float, ...] | float | None) -> bool:
+    return values is None or bool(np.all(np.isfinite(np.asarray(values, dtype=np.float64))))
+
+
+def check_scene_events(scenario: Scenario, *, source: str = "scenario") -> None:
+    """Check the scene events of a scenario, read from a file or made in code (``sim.events``).
+
+    The bump's frame lies in [0, frames) and its motion is finite; a slide has a finite target and
+    yaw, 0 <= start < end, a known profile, and is not the pick_place trajectory's picked object.
+
+    Raises:
+        ScenarioError: one line, ``"<source>: <key>: <reason>"``.
+    """
+    s = Section({}, "", source)
+    bump, n = scenario.camera.bump, scenario.frames
+    if bump is not None:
+        if isinstance(bump.frame, bool) or not isinstance(bump.frame, int) or not 0 <= bump.frame < n:
+            s.fail("camera.bump.frame", f"must be an integer in [0, frames) = [0, {n}), got {bump.frame!r}")
+        for key in ("translation_m", "rotation_deg"):
+            if np.shape(getattr(bump, key)) != (3,) or not _finite(getattr(bump, key)):
+                s.fail(f"camera.bump.{key}", f"must be 3 finite numbers, got {getattr(bump, key)!r}")
+    picked = scenario.trajectory.pick_object if scenario.trajectory.kind == "pick_place" else None
+    for i, obj in enumerate(scenario.objects):
+        slide, at = obj.slide, f"objects[{i}]."
+        if slide is None:
+            continue
+        if obj.name == picked:
+            s.fail(f"{at}slide_to", f"{obj.name!r} is the pick_place trajectory's pick_object (it moves with the hand)")
+        if np.shape(slide.to) != (3,) or not _finite(slide.to):
+            s.fail(f"{at}slide_to", f"must be 3 finite numbers, got {slide.to!r}")
+        start, end = slide.frames
+        if not all(isinstance(f, int) and not isinstance(f, bool) for f in (start, end)) or not 0 <= start < end:
+            s.fail(
+                f"{at}slide_frames", f"must be [start, end], integers with 0 <= start < end, got {list(slide.frames)}"
+            )
+        if not _finite(slide.yaw):
+            s.fail(f"{at}slide_yaw", f"must be finite, got {slide.yaw!r}")
+        if slide.profile not in SLIDE_PROFILES:
+            s.fail(
+                f"{at}slide_profile", f"must be one of {', '.join(map(repr, SLIDE_PROFILES))}, got {slide.profile!r}"
+            )
