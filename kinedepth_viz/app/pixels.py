@@ -1,7 +1,8 @@
-"""Per-pixel helpers of the replay core: cached base-frame rays, the no-surface mask, error samples.
+"""Per-pixel helpers of the replay core: metric depth maps, cached base-frame rays, the no-surface mask,
+error samples.
 
 No viser here. ``RayGrid`` back-projects a depth map sampled every ``stride``-th pixel with rays
-computed once per recording (the camera is fixed).
+computed once per recording (the camera is fixed); ``metric_maps`` gives metric depth and σ from β.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from ..core.pipeline import metric_depth
+from ..core.types import BetaEstimate
 from ..eval.metrics import TaskRegion
 
 
@@ -108,3 +111,12 @@ def region_samples(
     p, rows, cols = grid.points(np.asarray(depth_gt_m)[::stride, ::stride], stride)
     keep = region.contains(p)
     return rows[keep] * stride, cols[keep] * stride
+
+
+def metric_maps(rel: np.ndarray, estimate: BetaEstimate | None) -> tuple[np.ndarray, np.ndarray]:
+    """(depth_m, sigma_m) float32 maps of ``rel`` (NaN everywhere without an estimate)."""
+    if estimate is None:
+        nan = np.full(rel.shape, np.nan, np.float32)
+        return nan, nan.copy()
+    depth_m, sigma_m = metric_depth(rel, estimate)
+    return np.asarray(depth_m, dtype=np.float32), np.asarray(sigma_m, dtype=np.float32)
