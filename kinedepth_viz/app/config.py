@@ -73,6 +73,10 @@ class EstimatorConfig:
     """τ: LSTM optimisation steps per frame (lstm, hybrid)."""
     observations: str = "keypoints"
     """Observation source, one of ``OBSERVATIONS`` (errors are always scored at the keypoints)."""
+    anchor: bool = False
+    """Anchor to the static scene: each frame's relative depth is aligned to a static reference
+    (``core.anchoring``, ``app.anchor``) and the estimator runs in its coordinates
+    (``core.estimators.anchored.AnchoredEstimator``); only for families in ``ANCHORABLE_FAMILIES``."""
 
     def clamped(self) -> EstimatorConfig:
         """The same config with every value forced into its valid range (unknown names -> default)."""
@@ -86,6 +90,7 @@ class EstimatorConfig:
             lstm_lr=_clamp_log(self.lstm_lr, "lstm_lr", d.lstm_lr),
             tau=int(round(_clamp(self.tau, *TAU_RANGE, d.tau))),
             observations=self.observations if self.observations in OBSERVATIONS else d.observations,
+            anchor=not isinstance(self.anchor, str) and self.anchor in (True, 1),  # a flag, never a truthy string
         )
 
     def replace(self, **changes: Any) -> EstimatorConfig:
@@ -99,10 +104,14 @@ def build_estimator(config: EstimatorConfig) -> Any:
     The families take different options (a per-frame least-squares fit has no Σt, the affine
     baseline has no regressor choice); our names are matched against the config dataclass's fields.
 
+    With ``config.anchor`` the estimator is wrapped in ``AnchoredEstimator`` (its observations then
+    need ``Observation.anchor``, ``app.anchor.AnchorRun``).
+
     Raises:
         ValueError: the estimator rejects the combination (e.g. a Kalman filter on a family that is
-            not linear in β).
+            not linear in β, or anchoring on a family that an affine change of r does not preserve).
     """
+    from ..core.estimators.anchored import ANCHORABLE_FAMILIES, AnchoredEstimator
     from ..core.estimators.registry import ESTIMATORS, make_estimator
 
     config = config.clamped()
@@ -116,7 +125,16 @@ def build_estimator(config: EstimatorConfig) -> Any:
     }
     _, config_cls = ESTIMATORS[config.method]
     fields = {f.name for f in dataclasses.fields(config_cls)}
-    return make_estimator(config.method, **{k: v for k, v in values.items() if k in fields})
+    estimator = make_estimator(config.method, **{k: v for k, v in values.items() if k in fields})
+    if not config.anchor:
+        return estimator
+    family = getattr(estimator, "family", config.regressor)
+    if family not in ANCHORABLE_FAMILIES:
+        raise ValueError(
+            f"anchor to static scene: {config.method} with the {family} regressor cannot be anchored "
+            f"(needs {', '.join(ANCHORABLE_FAMILIES)})"
+        )
+    return AnchoredEstimator(estimator)
 
 
 @dataclasses.dataclass(frozen=True)

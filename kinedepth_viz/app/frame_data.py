@@ -4,9 +4,11 @@ re-run reuses, and the ``FrameResult`` the app draws."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 
+from ..core.anchoring import AnchorFit
 from ..core.types import BetaEstimate, Observation
 
 
@@ -24,6 +26,12 @@ class FrameCache:
     """(K,) ground-truth depth at those pixels, if GT exists."""
     kp_base: np.ndarray | None = None
     """(M, 3) keypoints at their kinematic positions (FK), base frame; None: compute when needed."""
+    anchor_rel: np.ndarray | None = None
+    """(h, w) relative depth on the static-scene anchoring grid (``anchor.AnchorInputs.grid``)."""
+    q: np.ndarray | None = None
+    """(J,) the frame's joint angles (the robot's silhouette for the anchoring)."""
+    camera: Any = None
+    """The frame's ``PinholeCamera``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,3 +78,5 @@ class FrameResult:
     """Seconds spent computing this result."""
     plane_points: np.ndarray | None = None
     """(N, 3) float32 base-frame support-plane samples the estimator observed (keypoints+plane only)."""
+    anchor: AnchorFit | None = None
+    """This frame's alignment to the static reference (anchoring on), None otherwise."""

@@ -23,9 +23,10 @@ from ..eval.metrics import TaskRegion, sample_nearest
 from ..io.recording.meta import FALLBACK_FPS
 from ..observe.support_plane import concat_observations
 from . import views
+from .anchor import AnchorInputs, AnchorRun
 from .config import DisplayConfig, EstimatorConfig, build_estimator
 from .frame_data import FrameCache, FrameResult
-from .pixels import RayGrid, keypoint_error, region_samples, rel_above_floor
+from .pixels import RayGrid, keypoint_error, metric_maps, region_samples, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
 
@@ -74,6 +75,8 @@ class ReplaySession:
         self.reader = FrameReader(recording) if reader is None else reader
         self.plane_obs = None if plane is None else PlaneObservations(robot, plane)
         self.observation_choices = ("keypoints",) + (("keypoints+plane",) if plane is not None else ())
+        self.anchor_inputs = AnchorInputs(robot, capacity=len(recording))
+        self._anchor = self.anchor_inputs.run()  # the live estimator's (used when config.anchor)
         self.config = check_observations(config.clamped(), self.observation_choices)
         self.estimator = build_estimator(self.config)
         self.estimator.reset()
@@ -188,6 +191,9 @@ class ReplaySession:
             rel_sub=rel_sub.ravel(),
             gt_sub_m=gt_sub,
             kp_base=self.projector.keypoints_base(frame.q),
+            anchor_rel=self.anchor_inputs.grid(frame.depth_rel),
+            q=np.asarray(frame.q),
+            camera=frame.camera,
         )
         with self._cache_lock:
             self._cache[i] = c
@@ -204,19 +210,29 @@ class ReplaySession:
         self._baseline = build_estimator(EstimatorConfig(method="affine", regressor=config.regressor))
         self.reset()
 
-    def estimator_obs(self, i: int, source: str | None = None, frame: Frame | None = None) -> Observation:
-        """What the estimator observes at frame ``i`` for ``source`` (default: the config's)."""
-        keypoints = self.cached(i, frame).obs
-        if (source or self.config.observations) == "keypoints":
-            return keypoints
-        if self.plane_obs is None:
-            raise ValueError(NO_PLANE_MESSAGE)
-        plane = self.plane_obs.observe(i, lambda: frame if frame is not None else self.reader.frame_light(i))
-        return concat_observations(keypoints, plane)
+    def estimator_obs(
+        self, i: int, source: str | None = None, frame: Frame | None = None, *, anchor: AnchorRun | None = None
+    ) -> Observation:
+        """What the estimator observes at frame ``i`` for ``source`` (default: the config's); with
+        ``anchor``, the frame's fit by that run's anchor attached (steps it: once per frame and run)."""
+        cache = self.cached(i, frame)
+        obs = cache.obs
+        if (source or self.config.observations) != "keypoints":
+            if self.plane_obs is None:
+                raise ValueError(NO_PLANE_MESSAGE)
+            plane = self.plane_obs.observe(i, lambda: frame if frame is not None else self.reader.frame_light(i))
+            obs = concat_observations(obs, plane)
+        return obs if anchor is None else anchor.attach(i, obs, cache)
+
+    @property
+    def live_anchor(self) -> AnchorRun | None:
+        """The live estimator's anchor when the config anchors, else None."""
+        return self._anchor if self.config.anchor else None
 
     def reset(self) -> None:
         """Restart the live estimator from its prior (Algorithm 1, lines 1-6)."""
         self.estimator.reset()
+        self._anchor.reset()
         self._est_index = -1
         self._est_at_index = None
         self._last_estimate = None
@@ -232,9 +248,10 @@ class ReplaySession:
         if i < self._est_index:
             self.reset()
         for j in range(self._est_index + 1, i):  # catch up on skipped frames (cached observations)
-            self._last_estimate = self._safe_step(self.estimator_obs(j), j) or self._last_estimate
+            obs = self.estimator_obs(j, anchor=self.live_anchor)
+            self._last_estimate = self._safe_step(obs, j) or self._last_estimate
         self._est_index = i - 1
-        est = self._safe_step(self.estimator_obs(i, frame=frame), i)
+        est = self._safe_step(self.estimator_obs(i, frame=frame, anchor=self.live_anchor), i)
         self._est_index, self._est_at_index = i, est
         if est is not None:
             self._last_estimate = est
@@ -273,7 +290,7 @@ class ReplaySession:
         rel_full = np.asarray(frame.depth_rel, dtype=np.float32)
         stride = max(1, math.ceil(math.sqrt(rel_full.size / display.max_points)))
         rel = rel_full[::stride, ::stride]
-        depth_m, sigma_m = _metric(rel, use)
+        depth_m, sigma_m = metric_maps(rel, use)
         gt_full = frame.depth_gt_m
         gt = None if gt_full is None else np.asarray(gt_full, dtype=np.float32)[::stride, ::stride]
         rgb = frame.rgb[::stride, ::stride]
@@ -305,7 +322,7 @@ class ReplaySession:
         kp_est = np.full_like(kp_kin, np.nan)
         z_kp = np.full(m, np.nan)
         if obs.uv_px is not None:
-            z_kp = _metric(sample_nearest(rel_full, obs.uv_px).reshape(1, m), use)[0].reshape(m).astype(np.float64)
+            z_kp = metric_maps(sample_nearest(rel_full, obs.uv_px).reshape(1, m), use)[0].reshape(m).astype(np.float64)
             ok = obs.visible & np.isfinite(z_kp)
             if ok.any():
                 kp_est[ok] = self.camera.backproject(obs.uv_px[ok], z_kp[ok])
@@ -315,7 +332,7 @@ class ReplaySession:
         if cache.gt_at_kp_m is not None:
             kp_err = keypoint_error(z_kp, cache.gt_at_kp_m, obs.visible)
         if cache.gt_sub_m is not None:
-            zs = _metric(cache.rel_sub.reshape(1, -1), use)[0].ravel()  # metric_depth wants a 2D map
+            zs = metric_maps(cache.rel_sub.reshape(1, -1), use)[0].ravel()  # metric_depth wants a 2D map
             with np.errstate(invalid="ignore"):
                 e = np.abs(zs - cache.gt_sub_m)
             e = e[np.isfinite(e)]
@@ -345,6 +362,7 @@ class ReplaySession:
             scene_error_m=scene_err,
             compute_s=time.perf_counter() - t0,
             plane_points=PlaneObservations.points(plane_obs, self.camera),
+            anchor=self._anchor.fit_at(i) if self.config.anchor else None,
         )
 
     def _baseline_cloud(
@@ -353,7 +371,7 @@ class ReplaySession:
         """The naive per-frame affine alignment's cloud (estimator "affine"), for comparison."""
         try:
             self._baseline.reset()
-            d, _ = _metric(rel, self._baseline.step(obs))
+            d, _ = metric_maps(rel, self._baseline.step(obs))
         except Exception as e:
             log.warning("baseline failed: %s", one_line(e))
             return None
@@ -370,14 +388,3 @@ class ReplaySession:
             "sigma": views.colormap_image(res.sigma_m, *SIGMA_RANGE_M, width=width),
         }
         return out
-
-
-def _metric(rel: np.ndarray, estimate: BetaEstimate | None) -> tuple[np.ndarray, np.ndarray]:
-    """(depth_m, sigma_m) float32 maps of ``rel`` (NaN everywhere without an estimate)."""
-    from ..core.pipeline import metric_depth
-
-    if estimate is None:
-        nan = np.full(rel.shape, np.nan, np.float32)
-        return nan, nan.copy()
-    depth_m, sigma_m = metric_depth(rel, estimate)
-    return np.asarray(depth_m, dtype=np.float32), np.asarray(sigma_m, dtype=np.float32)

@@ -2,8 +2,9 @@
 
 A new request cancels the one running (checked between frames). Each run uses its own estimator
 instance and the session's cached observations (per source: ``ReplaySession.estimator_obs``), so
-playback goes on meanwhile. The result holds the
-curves the plots show: β with its std, keypoint and scene error, NIS.
+playback goes on meanwhile; with anchoring, each run has its own ``anchor.AnchorRun``, which sees the
+frames in order, once. The result holds the curves the plots show: β with its std, keypoint and
+scene error, NIS, and the anchoring's s_t, d_t and inlier fraction.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..core.anchoring import AnchorFit
+from .anchor import AnchorTrack
 from .config import EstimatorConfig, build_estimator
 from .pixels import keypoint_error
 from .session import ReplaySession
@@ -43,6 +46,8 @@ class TuningResult:
     """(T,) normalised innovation squared (NaN where none)."""
     seconds: float
     """Wall time of the run."""
+    anchor: AnchorTrack | None = None
+    """The run's per-frame static-scene anchoring (``config.anchor``), None without it."""
 
 
 class Tuner:
@@ -141,6 +146,8 @@ class Tuner:
         kp_err = np.full(n, np.nan) if s.has_gt else None
         scene_err = np.full(n, np.nan) if s.has_gt else None
         times = s.recording.timestamps() if hasattr(s.recording, "timestamps") else np.arange(n) / s.fps
+        anchor = s.anchor_inputs.run() if config.anchor else None
+        fits: list[AnchorFit | None] = [None] * n  # None where the frame's observation failed
         last = None
         report_every = max(1, n // 50)
         for i in range(n):
@@ -148,8 +155,9 @@ class Tuner:
                 return None
             c = s.cached(i)
             try:  # the config's source (keypoints+plane: the plane samples too); scored at the keypoints
-                src = config.observations
-                est = estimator.step(c.obs if src == "keypoints" else s.estimator_obs(i, src))
+                obs = s.estimator_obs(i, config.observations, anchor=anchor)
+                fits[i] = obs.anchor
+                est = estimator.step(obs)
                 if np.all(np.isfinite(est.mean)):
                     last = est
             except Exception as e:
@@ -179,4 +187,5 @@ class Tuner:
             scene_error_m=scene_err,
             nis=nis,
             seconds=time.perf_counter() - t0,
+            anchor=None if anchor is None else AnchorTrack.from_fits(fits),
         )

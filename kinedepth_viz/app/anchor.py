@@ -1,0 +1,170 @@
+"""Static-scene anchoring in the app: one ``StaticAnchor`` per estimator run, fed from the frame cache.
+
+What the anchor reads of a frame does not depend on the estimator, so it is computed once per
+session: the relative depth on the anchoring grid (``FrameCache.anchor_rel``) and the robot's FK
+silhouette on that grid (``AnchorInputs.exclude``, ``observe.robot_mask.RobotMask``). Each run of the
+estimator, the live one (``ReplaySession``) and every whole-recording re-run (``tuning.Tuner``), owns
+an ``AnchorRun``: a ``StaticAnchor`` that sees the frames of that run in order, each once, and is
+reset with the run, exactly as the benchmark's ``anchored`` source (``observe.sources``) does.
+``AnchorTrack`` is a run's per-frame (s_t, d_t, inlier fraction, status) for the plots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from typing import Any
+
+import numpy as np
+
+from ..core.anchoring import AnchorConfig, AnchorFit, StaticAnchor
+from ..core.types import Observation
+from .frame_data import FrameCache
+
+ANCHOR_CONFIG = AnchorConfig()
+"""The app's anchoring options: those of the ``*_anchored`` presets."""
+
+
+class AnchorInputs:
+    """Per session: the anchoring grid and, per frame, the robot's silhouette on it (computed once).
+
+    Args:
+        robot: the session's ``RobotModel`` (the mask uses its collision meshes' convex hulls).
+        capacity: masks of frames ``0 .. capacity - 1`` are kept (a recording's length; 0 for a live
+            source, whose frames are seen once).
+    """
+
+    def __init__(self, robot: Any, *, capacity: int, config: AnchorConfig = ANCHOR_CONFIG) -> None:
+        self.config = config
+        self._geometry = StaticAnchor(config)  # only its grid geometry is used, never updated
+        self._robot = robot
+        self._capacity = int(capacity)
+        self._robot_mask: Any = None  # built on first use: convex hulls of every link
+        self._excludes: dict[int, np.ndarray] = {}
+        self._lock = threading.Lock()
+
+    def grid(self, rel: np.ndarray) -> np.ndarray:
+        """(h, w) relative depth at the grid's pixels (``StaticAnchor.grid``), a copy in ``rel``'s dtype."""
+        return np.array(self._geometry.grid(rel))
+
+    def exclude(self, i: int, cache: FrameCache) -> np.ndarray:
+        """(h, w) bool: the grid pixels where the robot may be seen at frame ``i``."""
+        with self._lock:
+            mask = self._excludes.get(i)
+            if mask is None and self._robot_mask is None:
+                from ..observe.robot_mask import RobotMask
+
+                self._robot_mask = RobotMask(self._robot)
+        if mask is None:
+            cam = cache.camera
+            mask = self._robot_mask(cache.q, cam, stride=self._geometry.stride(cam.height, cam.width))
+            if 0 <= i < self._capacity:
+                with self._lock:
+                    self._excludes[i] = mask
+        return mask
+
+    def run(self) -> AnchorRun:
+        """A fresh anchor for one estimator run."""
+        return AnchorRun(self)
+
+
+class AnchorRun:
+    """One estimator run's static anchor: feed it the run's frames in order, each once; ``reset`` with the run."""
+
+    def __init__(self, inputs: AnchorInputs) -> None:
+        self._inputs = inputs
+        self.anchor = StaticAnchor(inputs.config)
+        self.last: tuple[int, AnchorFit] | None = None
+        """(frame index, fit) of the last frame seen."""
+
+    def reset(self) -> None:
+        """Forget the reference (the run starts again)."""
+        self.anchor.reset()
+        self.last = None
+
+    def fit(self, i: int, cache: FrameCache) -> AnchorFit:
+        """Align frame ``i`` (its cached grid samples) to the reference; updates the reference."""
+        grid = cache.anchor_rel
+        if grid is None or cache.q is None or cache.camera is None:
+            raise ValueError(f"frame {i}: no anchoring inputs in the frame cache")
+        # The grid of a grid is the grid itself (its short side lies between grid_short_side and twice
+        # that: stride 1), so the cached samples go in as the image and give the full image's fit.
+        assert self.anchor.stride(*grid.shape) == 1
+        fit = self.anchor.update(grid, self._inputs.exclude(i, cache))
+        self.last = (i, fit)
+        return fit
+
+    def attach(self, i: int, obs: Observation, cache: FrameCache) -> Observation:
+        """``obs`` with frame ``i``'s fit as its ``anchor`` (for ``AnchoredEstimator``)."""
+        return dataclasses.replace(obs, anchor=self.fit(i, cache))
+
+    def fit_at(self, i: int) -> AnchorFit | None:
+        """The fit of frame ``i`` if it is the last one seen, else None."""
+        return self.last[1] if self.last is not None and self.last[0] == i else None
+
+
+@dataclasses.dataclass(frozen=True)
+class AnchorTrack:
+    """A run's anchoring over T frames (``TuningResult.anchor``)."""
+
+    scale: np.ndarray
+    """(T,) s_t of r_t = s_t r_ref + d_t (NaN where unavailable or not reached)."""
+    shift: np.ndarray
+    """(T,) d_t, relative-depth units (NaN where unavailable or not reached)."""
+    inlier_frac: np.ndarray
+    """(T,) fraction of the usable grid pixels within the inlier bound (NaN where unavailable)."""
+    status: tuple[str, ...]
+    """(T,) ``core.anchoring.ANCHOR_STATUSES`` ("" where the frame was not reached)."""
+    reason: tuple[str, ...]
+    """(T,) why a frame was re-anchored or could not be anchored ("" otherwise)."""
+
+    @classmethod
+    def from_fits(cls, fits: list[AnchorFit | None]) -> AnchorTrack:
+        """The track of one fit per frame (None: the frame was not reached)."""
+        nan = float("nan")
+        return cls(
+            scale=np.array([nan if f is None else f.scale for f in fits], dtype=np.float64),
+            shift=np.array([nan if f is None else f.shift for f in fits], dtype=np.float64),
+            inlier_frac=np.array([nan if f is None or not f.usable else f.inlier_frac for f in fits], dtype=np.float64),
+            status=tuple("" if f is None else f.status for f in fits),
+            reason=tuple("" if f is None else f.reason for f in fits),
+        )
+
+    def frames(self, status: str) -> list[int]:
+        """Indices of the frames with ``status``."""
+        return [i for i, s in enumerate(self.status) if s == status]
+
+    def summary(self) -> str:
+        """One line: re-anchorings and unavailable frames of the run."""
+        parts = []
+        for status, what in (("reanchored", "re-anchored"), ("unavailable", "unavailable")):
+            idx = self.frames(status)
+            shown = ", ".join(map(str, idx[:8])) + (", ..." if len(idx) > 8 else "")
+            parts.append(f"{what} at {len(idx)} frame{'s' * (len(idx) != 1)}" + (f" ({shown})" if idx else ""))
+        return "; ".join(parts)
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain lists (NaN as None) for a JSON file."""
+
+        def floats(a: np.ndarray) -> list[float | None]:
+            return [float(x) if np.isfinite(x) else None for x in a]
+
+        return {
+            "scale": floats(self.scale),
+            "shift": floats(self.shift),
+            "inlier_frac": floats(self.inlier_frac),
+            "status": list(self.status),
+            "reason": list(self.reason),
+        }
+
+
+def status_line(fit: AnchorFit | None) -> str:
+    """One line on a frame's anchoring ("" without one), e.g. "re-anchored: alignment failed: 12 % inliers ..."."""
+    if fit is None:
+        return ""
+    if fit.status == "reference":
+        return f"reference (epoch {fit.epoch}): s = 1, d = 0"
+    if fit.status == "anchored":
+        return f"anchored: s = {fit.scale:.4g}, d = {fit.shift:.4g}, {100 * fit.inlier_frac:.0f} % inliers"
+    what = "re-anchored" if fit.status == "reanchored" else fit.status
+    return f"{what}: {fit.reason}" if fit.reason else what
