@@ -55,6 +55,13 @@ class Controls:
             self.numbers = gui.add_markdown("*starting...*")
             with gui.add_folder("Estimator"):
                 self.method = gui.add_dropdown("Method", METHODS, initial_value=cfg.method)
+                self.anchor = gui.add_checkbox(
+                    "Anchor to static scene",
+                    initial_value=cfg.anchor,
+                    hint="Align each frame's relative depth to a reference of the static scene (outside the "
+                    "robot's silhouette) and estimate β in its coordinates: the depth model's per-frame scale "
+                    "and shift drop out. Regressors poly2, linear, inverse_affine only",
+                )
                 self.regressor = gui.add_dropdown("Regressor", REGRESSOR_FAMILIES, initial_value=cfg.regressor)
                 choices = getattr(session, "observation_choices", ("keypoints",))
                 self.observations = gui.add_dropdown(
@@ -174,6 +181,7 @@ class Controls:
         self.speed.on_update(lambda _: st.set_speed(self.speed.value))
         self.loop.on_update(lambda _: st.set_loop(self.loop.value))
         self.method.on_update(lambda _: st.update_config(method=self.method.value))
+        self.anchor.on_update(lambda _: st.update_config(anchor=bool(self.anchor.value)))
         self.regressor.on_update(lambda _: st.update_config(regressor=self.regressor.value))
         self.observations.on_update(lambda _: st.update_config(observations=self.observations.value))
         for handle, key in (
@@ -200,6 +208,20 @@ class Controls:
             (self.show_frustum, "show_frustum"),
         ):
             handle.on_update(lambda _, h=handle, f=field: st.update_display(**{f: bool(h.value)}))
+
+    def show_config(self, cfg: EstimatorConfig) -> None:
+        """Put the choices of ``cfg`` back into their controls (after the session rejected a change).
+
+        The callbacks this fires write the same values back: no change, nothing re-runs.
+        """
+        for handle, value in (
+            (self.method, cfg.method),
+            (self.regressor, cfg.regressor),
+            (self.observations, cfg.observations),
+            (self.anchor, cfg.anchor),
+        ):
+            if handle.value != value:
+                handle.value = value
 
     def _set_log(self, key: str, log10_value: float) -> None:
         cfg = self._state.update_config(**{key: _pow10(log10_value)})

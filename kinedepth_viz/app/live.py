@@ -19,6 +19,7 @@ import numpy as np
 from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame
 from ..robot.urdf import PANDA
+from .anchor import status_line
 from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameCache, FrameResult
 from .session import ReplaySession, SessionError
@@ -121,13 +122,21 @@ class LiveSession(ReplaySession):
         frame = frame if frame is not None else self._current
         obs = self.projector.observe(frame.q, frame.camera, frame.depth_rel)
         rel = np.asarray(frame.depth_rel, dtype=np.float32)[::8, ::8].ravel()
-        c = FrameCache(obs=obs, gt_at_kp_m=None, rel_sub=rel, gt_sub_m=None)
+        c = FrameCache(
+            obs=obs,
+            gt_at_kp_m=None,
+            rel_sub=rel,
+            gt_sub_m=None,
+            anchor_rel=self.anchor_inputs.grid(frame.depth_rel),
+            q=np.asarray(frame.q),
+            camera=frame.camera,
+        )
         self._last_cache = (i, c)
         return c
 
     def _estimate_through(self, i: int, frame: Frame) -> BetaEstimate | None:
         # One step per pushed frame: past frames are gone, so there is nothing to catch up on.
-        est = self._safe_step(self.cached(i, frame).obs, i)
+        est = self._safe_step(self.estimator_obs(i, "keypoints", frame, anchor=self.live_anchor), i)
         self._est_index = i
         if est is not None:
             self._last_estimate = est
@@ -215,6 +224,7 @@ class LiveApp:
         rejected = apply_settings(self.session, self.state, snap)
         if rejected is not None:
             self.controls.rerun_info.content = f"**settings rejected:** {rejected}"
+            self.controls.show_config(self.state.config)
 
     def _show(self, frame: Frame, display: DisplayConfig) -> None:
         t0 = time.perf_counter()
@@ -236,7 +246,9 @@ class LiveApp:
         lines = [f"**live frame** {res.index}, t = {res.t:.2f} s  ", f"**frame time** {1e3 * dt:.1f} ms  "]
         if res.estimate is not None:
             b = ", ".join(f"{x:.4g}" for x in res.estimate.mean)
-            lines.append(f"**β** [{b}], keypoints used {res.estimate.num_used}")
+            lines.append(f"**β** [{b}], keypoints used {res.estimate.num_used}  ")
+        if res.anchor is not None:
+            lines.append(f"**anchor** {status_line(res.anchor)}")
         self.controls.numbers.content = "\n".join(lines)
 
     def stop(self) -> None:

@@ -1,4 +1,6 @@
-"""uPlot charts of a whole-recording re-run: β with ±2σ bands, keypoint/scene error, NIS.
+"""uPlot charts of a whole-recording re-run: β with ±2σ bands, keypoint/scene error, NIS, and with
+static-scene anchoring its per-frame scale s_t, shift d_t and inlier fraction (``anchor.AnchorTrack``)
+under a status line on the shown frame's anchoring.
 
 The curves come from ``tuning.TuningResult`` (the estimator re-run over every frame with the current
 settings), so moving a Σ slider redraws the whole history at once. uPlot has no append: each refresh
@@ -11,6 +13,8 @@ import numpy as np
 import viser
 import viser.uplot as up
 
+from ..core.anchoring import AnchorFit
+from .anchor import status_line
 from .tuning import TuningResult
 
 MAX_PARAMS = 3
@@ -69,6 +73,30 @@ class Plots:
                 title="NIS",
                 aspect=2.0,
             )
+            self.anchor_status = gui.add_markdown("", visible=False)
+            self.anchor_fit = gui.add_uplot(
+                data=(x0, y0, y0),
+                series=(
+                    up.Series(label="t [s]"),
+                    up.Series(label="scale s", stroke="#1f77b4", width=2, scale="s"),
+                    up.Series(label="shift d", stroke="#ff7f0e", width=2, scale="d"),
+                ),
+                scales={**_X, "s": up.Scale(auto=True), "d": up.Scale(auto=True)},
+                axes=(up.Axis(), up.Axis(scale="s", label="s"), up.Axis(scale="d", label="d", side=1)),
+                title="anchor: r_t = s_t r_ref + d_t",
+                aspect=2.0,
+                visible=False,
+            )
+            self.anchor_inliers = gui.add_uplot(
+                data=(x0, y0),
+                series=(up.Series(label="t [s]"), up.Series(label="inlier fraction", stroke="#2ca02c", width=2)),
+                scales={**_X, "y": up.Scale(auto=False, range=(0.0, 1.05))},
+                title="anchor: inlier fraction",
+                aspect=2.0,
+                visible=False,
+            )
+        self._anchor_summary = ""
+        self._anchor_frame: tuple[int, AnchorFit | None] | None = None
 
     def show(self, res: TuningResult) -> None:
         """Redraw every chart from one re-run."""
@@ -87,3 +115,22 @@ class Plots:
         if self.has_gt and res.kp_error_m is not None and res.scene_error_m is not None:
             self.error.data = (t, _nan_to_none_safe(res.kp_error_m), _nan_to_none_safe(res.scene_error_m))
         self.nis.data = (t, _nan_to_none_safe(res.nis))
+        track = res.anchor
+        for h in (self.anchor_status, self.anchor_fit, self.anchor_inliers):
+            h.visible = track is not None
+        self._anchor_summary = "" if track is None else f"whole recording: {track.summary()}"
+        if track is not None:
+            self.anchor_fit.data = (t, _nan_to_none_safe(track.scale), _nan_to_none_safe(track.shift))
+            self.anchor_inliers.data = (t, _nan_to_none_safe(track.inlier_frac))
+        if self._anchor_frame is not None:
+            self.show_anchor(*self._anchor_frame)
+
+    def show_anchor(self, i: int, fit: AnchorFit | None) -> None:
+        """The status line: frame ``i``'s anchoring (its reason when re-anchored or unavailable)."""
+        self._anchor_frame = (i, fit)
+        lines = [f"**anchor** frame {i}: {status_line(fit)}" if fit is not None else "**anchor** off"]
+        if self._anchor_summary:
+            lines.append(self._anchor_summary)
+        content = "  \n".join(lines)
+        if self.anchor_status.content != content:
+            self.anchor_status.content = content

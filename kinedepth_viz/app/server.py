@@ -22,6 +22,7 @@ import numpy as np
 import viser
 
 from ..core.errors import one_line
+from .anchor import status_line
 from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameResult
 from .gui import Controls
@@ -169,11 +170,13 @@ class App:
         if rejected is not None:
             log.error("estimator settings rejected: %s", rejected)
             self.controls.rerun_info.content = f"**settings rejected:** {rejected}"
+            self.controls.show_config(self.state.config)
             return
         self.controls.progress.value = 0.0
         self.controls.progress.visible = True
         self.controls.rerun_info.content = (
-            f"re-running `{snap.config.method}` on `{snap.config.observations}` over {len(self.session)} frames..."
+            f"re-running `{snap.config.method}` on `{snap.config.observations}`{_anchored(snap.config)} "
+            f"over {len(self.session)} frames..."
         )
         self._rerun_started = time.perf_counter()
         self.tuner.submit(snap.config)
@@ -193,7 +196,8 @@ class App:
         self.controls.progress.visible = False
         took = time.perf_counter() - getattr(self, "_rerun_started", time.perf_counter())
         self.controls.rerun_info.content = (
-            f"re-run `{res.config.method}`/`{res.config.regressor}` on `{res.config.observations}`: "
+            f"re-run `{res.config.method}`/`{res.config.regressor}` on `{res.config.observations}`"
+            f"{_anchored(res.config)}: "
             f"{res.seconds:.2f} s compute, "
             f"{took:.2f} s to plot"
         )
@@ -262,6 +266,11 @@ class App:
         self.controls.numbers.content = _numbers_markdown(
             res, res.compute_s, now - t_draw, self._fps, len(self.session)
         )
+        self.plots.show_anchor(i, res.anchor)
+
+
+def _anchored(config: EstimatorConfig) -> str:
+    return ", anchored to the static scene" if config.anchor else ""
 
 
 def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: float, n: int) -> str:
@@ -275,6 +284,8 @@ def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: fl
         lines.append(f"**β** [{b}], keypoints used {res.estimate.num_used}, NIS {nis}  ")
     else:
         lines.append("**β** estimator failed on this frame (previous β shown)  ")
+    if res.anchor is not None:
+        lines.append(f"**anchor** {status_line(res.anchor)}  ")
     if res.scene_error_m is not None:
         lines.append(f"**scene error** {100 * res.scene_error_m:.1f} cm  ")
     if res.kp_error_m is not None:
