@@ -7,6 +7,7 @@ never import each other; what two of them share lives here (functions) or in ``c
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -34,11 +35,20 @@ def plane_depth(cam: PinholeCamera) -> np.ndarray:
     return np.where(t > 0, t, np.inf).reshape(cam.height, cam.width).astype(np.float32)
 
 
-def make_recording(path: Path, *, frames: int = 8, width: int = 160, height: int = 120, gt: bool = True) -> Path:
+def make_recording(
+    path: Path,
+    *,
+    frames: int = 8,
+    width: int = 160,
+    height: int = 120,
+    gt: bool = True,
+    rel_of: Callable[[int, np.ndarray], np.ndarray] | None = None,
+) -> Path:
     """A small deterministic recording of the Panda moving its joints sinusoidally.
 
     Ground truth is the table plane z = 0 (:func:`plane_depth`, capped at 4 m); relative depth is exactly
-    1 / GT (disparity), so a regressor has something to fit. No scenario in the meta.
+    1 / GT (disparity), so a regressor has something to fit, or ``rel_of(i, 1 / GT)`` for frame ``i``
+    (e.g. a depth model's per-frame scale and shift). No scenario in the meta.
     """
     cam = PinholeCamera.look_at([1.6, 0.6, 0.9], [0.3, 0.0, 0.35], width=width, height=height, fx=0.9 * width)
     meta = RecordingMeta(
@@ -61,7 +71,15 @@ def make_recording(path: Path, *, frames: int = 8, width: int = 160, height: int
         for i in range(frames):
             q = PANDA_HOME_Q + 0.3 * np.sin(0.2 * i + np.arange(8)) * np.r_[np.ones(7), 0.0]
             w.append(
-                Frame(index=i, t=i / 30.0, rgb=rgb, q=q, camera=cam, depth_rel=rel, depth_gt_m=depth if gt else None)
+                Frame(
+                    index=i,
+                    t=i / 30.0,
+                    rgb=rgb,
+                    q=q,
+                    camera=cam,
+                    depth_rel=rel if rel_of is None else np.asarray(rel_of(i, rel), dtype=np.float32),
+                    depth_gt_m=depth if gt else None,
+                )
             )
     return path
 

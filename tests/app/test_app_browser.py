@@ -136,3 +136,33 @@ def test_method_change_takes_effect(app, page):
         timeout=30,
         what="the re-run of the new method",
     )
+
+
+def test_anchor_checkbox_shows_the_anchor_plots(app, page):
+    page.get_by_label("Anchor to static scene", exact=True).click()
+    wait_for(lambda: app.session.config.anchor, what="the anchoring to reach the live estimator")
+    assert type(app.session.estimator).__name__ == "AnchoredEstimator"
+    wait_for(
+        lambda: (
+            app.tuner.latest()[1] is not None
+            and app.tuner.latest()[1].anchor is not None
+            and app.plots.anchor_fit.visible
+        ),
+        timeout=30,
+        what="the anchored re-run in the plots",
+    )
+    n = len(app.session)
+    assert len(app.plots.anchor_fit.data[0]) == n and len(app.plots.anchor_inliers.data[1]) == n
+    page.get_by_role("tab", name="Plots").click()
+    title = page.get_by_text("anchor: r_t = s_t r_ref + d_t", exact=True)
+    title.wait_for(state="visible", timeout=15_000)
+    page.get_by_text("anchor: inlier fraction", exact=True).scroll_into_view_if_needed()
+    status = app.plots.anchor_status
+    wait_for(lambda: "**anchor** frame" in status.content and "whole recording:" in status.content, what="the status")
+    page.get_by_text(re.compile(r"^anchor frame \d+: ")).wait_for(state="visible", timeout=15_000)
+    time.sleep(1.0)  # let uPlot draw
+    page.screenshot(path="/tmp/app_anchor.png")
+    page.get_by_role("tab", name="Replay").click()
+    page.get_by_label("Anchor to static scene", exact=True).click()
+    wait_for(lambda: not app.session.config.anchor, what="anchoring off")
+    wait_for(lambda: not app.plots.anchor_fit.visible, timeout=30, what="the anchor plots to go")
