@@ -57,7 +57,9 @@ for _name, (_opts, _obs) in VARIANTS.items():  # registered at import, so that s
 
 def _task(args: tuple[int, int, dict[str, float], bool]) -> dict[str, list]:
     seed, frames, mde, only_preset = args
-    names = ["kf_disparity_gated", "kf_disparity_anchored", "affine"] + ([] if only_preset else [f"tune:{v}" for v in VARIANTS])
+    names = ["kf_disparity_gated", "kf_disparity_anchored", "affine"] + (
+        [] if only_preset else [f"tune:{v}" for v in VARIANTS]
+    )
     tr = run_trajectory(seed, names, frames=frames, mde_overrides=mde or None)
     return {
         m: [float(np.nanmean(t.scene_error_m)), float(np.nanmean(t.keypoint_error_m))]
@@ -78,7 +80,9 @@ def main() -> None:
         help="depth-model overrides of the calibrated profile (e.g. segment_scale_std=0), to see what limits",
     )
     parser.add_argument(
-        "--only-preset", action="store_true", help="run kf_disparity_gated, kf_disparity_anchored, affine and the oracles only"
+        "--only-preset",
+        action="store_true",
+        help="run kf_disparity_gated, kf_disparity_anchored, affine and the oracles only",
     )
     args = parser.parse_args()
     mde = {k: float(v) for k, v in (kv.split("=", 1) for kv in args.mde)}
