@@ -6,7 +6,7 @@ silhouette on that grid (``AnchorInputs.exclude``, ``observe.robot_mask.RobotMas
 estimator, the live one (``ReplaySession``) and every whole-recording re-run (``tuning.Tuner``), owns
 an ``AnchorRun``: a ``StaticAnchor`` that sees the frames of that run in order, each once, and is
 reset with the run, exactly as the benchmark's ``anchored`` source (``observe.sources``) does.
-``AnchorTrack`` is a run's per-frame (s_t, d_t, inlier fraction, status) for the plots.
+A run's per-frame (s_t, d_t, inlier fraction, status) for the plots is a ``core.anchoring.AnchorTrack``.
 """
 
 from __future__ import annotations
@@ -101,61 +101,6 @@ class AnchorRun:
     def fit_at(self, i: int) -> AnchorFit | None:
         """The fit of frame ``i`` if it is the last one seen, else None."""
         return self.last[1] if self.last is not None and self.last[0] == i else None
-
-
-@dataclasses.dataclass(frozen=True)
-class AnchorTrack:
-    """A run's anchoring over T frames (``TuningResult.anchor``)."""
-
-    scale: np.ndarray
-    """(T,) s_t of r_t = s_t r_ref + d_t (NaN where unavailable or not reached)."""
-    shift: np.ndarray
-    """(T,) d_t, relative-depth units (NaN where unavailable or not reached)."""
-    inlier_frac: np.ndarray
-    """(T,) fraction of the usable grid pixels within the inlier bound (NaN where unavailable)."""
-    status: tuple[str, ...]
-    """(T,) ``core.anchoring.ANCHOR_STATUSES`` ("" where the frame was not reached)."""
-    reason: tuple[str, ...]
-    """(T,) why a frame was re-anchored or could not be anchored ("" otherwise)."""
-
-    @classmethod
-    def from_fits(cls, fits: list[AnchorFit | None]) -> AnchorTrack:
-        """The track of one fit per frame (None: the frame was not reached)."""
-        nan = float("nan")
-        return cls(
-            scale=np.array([nan if f is None else f.scale for f in fits], dtype=np.float64),
-            shift=np.array([nan if f is None else f.shift for f in fits], dtype=np.float64),
-            inlier_frac=np.array([nan if f is None or not f.usable else f.inlier_frac for f in fits], dtype=np.float64),
-            status=tuple("" if f is None else f.status for f in fits),
-            reason=tuple("" if f is None else f.reason for f in fits),
-        )
-
-    def frames(self, status: str) -> list[int]:
-        """Indices of the frames with ``status``."""
-        return [i for i, s in enumerate(self.status) if s == status]
-
-    def summary(self) -> str:
-        """One line: re-anchorings and unavailable frames of the run."""
-        parts = []
-        for status, what in (("reanchored", "re-anchored"), ("unavailable", "unavailable")):
-            idx = self.frames(status)
-            shown = ", ".join(map(str, idx[:8])) + (", ..." if len(idx) > 8 else "")
-            parts.append(f"{what} at {len(idx)} frame{'s' * (len(idx) != 1)}" + (f" ({shown})" if idx else ""))
-        return "; ".join(parts)
-
-    def to_json(self) -> dict[str, Any]:
-        """Plain lists (NaN as None) for a JSON file."""
-
-        def floats(a: np.ndarray) -> list[float | None]:
-            return [float(x) if np.isfinite(x) else None for x in a]
-
-        return {
-            "scale": floats(self.scale),
-            "shift": floats(self.shift),
-            "inlier_frac": floats(self.inlier_frac),
-            "status": list(self.status),
-            "reason": list(self.reason),
-        }
 
 
 def status_line(fit: AnchorFit | None) -> str:

@@ -1,5 +1,5 @@
 """uPlot charts of a whole-recording re-run: β with ±2σ bands, keypoint/scene error, NIS, and with
-static-scene anchoring its per-frame scale s_t, shift d_t and inlier fraction (``anchor.AnchorTrack``)
+static-scene anchoring its per-frame scale s_t, shift d_t and inlier fraction (``core.anchoring.AnchorTrack``)
 under a status line on the shown frame's anchoring.
 
 The curves come from ``tuning.TuningResult`` (the estimator re-run over every frame with the current

@@ -17,8 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..core.anchoring import AnchorFit
-from .anchor import AnchorTrack
+from ..core.anchoring import AnchorFit, AnchorTrack
 from .config import EstimatorConfig, build_estimator
 from .pixels import keypoint_error
 from .session import ReplaySession

@@ -60,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
                     f"{100 * (nis.in_band_fraction or 0.0):.0f} % inside the central 95 % chi2_n band",
                     file=sys.stderr,
                 )
+    if res.anchoring is not None:
+        print(f"{'anchoring':>16}: {res.anchoring['summary']}", file=sys.stderr)
     return 0
 
 

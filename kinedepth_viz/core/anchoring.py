@@ -33,12 +33,12 @@ scales, so one bad frame does not raise the bar for itself.
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["ANCHOR_STATUSES", "AnchorConfig", "AnchorFit", "StaticAnchor", "grid_stride"]
+__all__ = ["ANCHOR_STATUSES", "AnchorConfig", "AnchorFit", "AnchorTrack", "StaticAnchor", "grid_stride"]
 
 AnchorStatus = Literal["reference", "anchored", "reanchored", "unavailable"]
 ANCHOR_STATUSES: tuple[str, ...] = ("reference", "anchored", "reanchored", "unavailable")
@@ -251,6 +251,61 @@ class StaticAnchor:
             float(s), float(d), cov, "anchored", self.epoch, inlier_frac=inlier_frac, residual=float(sigma),
             static_frac=static_frac,
         )  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class AnchorTrack:
+    """A run's anchoring over T frames: the app's plots (``app.tuning.TuningResult.anchor``), ``eval --json``."""
+
+    scale: np.ndarray
+    """(T,) s_t of r_t = s_t r_ref + d_t (NaN where unavailable or not reached)."""
+    shift: np.ndarray
+    """(T,) d_t, relative-depth units (NaN where unavailable or not reached)."""
+    inlier_frac: np.ndarray
+    """(T,) fraction of the usable grid pixels within the inlier bound (NaN where unavailable)."""
+    status: tuple[str, ...]
+    """(T,) ``core.anchoring.ANCHOR_STATUSES`` ("" where the frame was not reached)."""
+    reason: tuple[str, ...]
+    """(T,) why a frame was re-anchored or could not be anchored ("" otherwise)."""
+
+    @classmethod
+    def from_fits(cls, fits: list[AnchorFit | None]) -> AnchorTrack:
+        """The track of one fit per frame (None: the frame was not reached)."""
+        nan = float("nan")
+        return cls(
+            scale=np.array([nan if f is None else f.scale for f in fits], dtype=np.float64),
+            shift=np.array([nan if f is None else f.shift for f in fits], dtype=np.float64),
+            inlier_frac=np.array([nan if f is None or not f.usable else f.inlier_frac for f in fits], dtype=np.float64),
+            status=tuple("" if f is None else f.status for f in fits),
+            reason=tuple("" if f is None else f.reason for f in fits),
+        )
+
+    def frames(self, status: str) -> list[int]:
+        """Indices of the frames with ``status``."""
+        return [i for i, s in enumerate(self.status) if s == status]
+
+    def summary(self) -> str:
+        """One line: re-anchorings and unavailable frames of the run."""
+        parts = []
+        for status, what in (("reanchored", "re-anchored"), ("unavailable", "unavailable")):
+            idx = self.frames(status)
+            shown = ", ".join(map(str, idx[:8])) + (", ..." if len(idx) > 8 else "")
+            parts.append(f"{what} at {len(idx)} frame{'s' * (len(idx) != 1)}" + (f" ({shown})" if idx else ""))
+        return "; ".join(parts)
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain lists (NaN as None) for a JSON file."""
+
+        def floats(a: np.ndarray) -> list[float | None]:
+            return [float(x) if np.isfinite(x) else None for x in a]
+
+        return {
+            "scale": floats(self.scale),
+            "shift": floats(self.shift),
+            "inlier_frac": floats(self.inlier_frac),
+            "status": list(self.status),
+            "reason": list(self.reason),
+        }
 
 
 def _robust_line(x: np.ndarray, y: np.ndarray, k: float, iterations: int) -> tuple[float, float, np.ndarray, float]:

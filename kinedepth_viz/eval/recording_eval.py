@@ -144,8 +144,21 @@ def evaluate_recording(
                 ms_per_frame=1000.0 * t.seconds / max(1, t.predicted_frames),
                 breakdown=method_breakdown([t], [scores.region_pixels], std_over="frames"),
             )
+    anchoring = None
+    if observer.anchor is not None:
+        from ..core.anchoring import AnchorTrack
+
+        track = AnchorTrack.from_fits(observer.anchor_fits)
+        anchoring = {**track.to_json(), "summary": track.summary()}
     return RecordingEvaluation(
-        str(data), len(frames), scores.scored_frames, tuple(k.name for k in spec), region, out_methods, WORKSPACE
+        str(data),
+        len(frames),
+        scores.scored_frames,
+        tuple(k.name for k in spec),
+        region,
+        out_methods,
+        WORKSPACE,
+        anchoring,
     )
 
 

@@ -59,6 +59,10 @@ class RecordingEvaluation:
     """Method -> its errors: the estimators in the order asked for, then the oracles."""
     workspace: TaskRegion | None = None
     """The workspace box of the ``workspace`` region (None: a result from before it was scored)."""
+    anchoring: dict[str, Any] | None = None
+    """With an ``*_anchored`` method: the static-scene anchoring of every stepped frame
+    (``core.anchoring.AnchorTrack.to_json``: scale, shift, inlier_frac, status, reason, and a one-line
+    summary of the re-anchored and unavailable frames); None otherwise."""
 
     def to_json(self) -> dict[str, Any]:
         d = {
@@ -69,7 +73,11 @@ class RecordingEvaluation:
             "region": region_json(self.region),
             "methods": {m: v.to_json() for m, v in self.methods.items()},
         }
-        return d if self.workspace is None else {**d, "workspace": region_json(self.workspace)}
+        if self.workspace is not None:
+            d["workspace"] = region_json(self.workspace)
+        if self.anchoring is not None:
+            d["anchoring"] = self.anchoring
+        return d
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> RecordingEvaluation:
@@ -82,6 +90,7 @@ class RecordingEvaluation:
             region_from_json(d["region"]),
             {m: RecordingMethod.from_json(v) for m, v in d["methods"].items()},
             None if ws is None else region_from_json(ws),
+            d.get("anchoring"),
         )
 
 

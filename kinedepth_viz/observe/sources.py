@@ -129,8 +129,8 @@ class ObservationSources:
                 raise ValueError("a method observes the support plane, but none is declared")
             self.plane = plane.sampler(robot, rng=plane_rng)
         self.anchor = self.robot_mask = None
-        self.last_anchor = None
-        """The last frame's ``AnchorFit`` (``anchored`` source only)."""
+        self.anchor_fits: list[Any] = []
+        """Every frame's ``AnchorFit`` so far, in order (``anchored`` source only; ``core.anchoring.AnchorTrack``)."""
         if "anchored" in self.sources:
             from ..core.anchoring import StaticAnchor
             from .robot_mask import RobotMask
@@ -176,6 +176,7 @@ class ObservationSources:
                 out["keypoints+plane"] = concat_observations(out["keypoints"], plane)
         if self.anchor is not None:
             stride = self.anchor.stride(camera.height, camera.width)
-            self.last_anchor = self.anchor.update(depth_rel, self.robot_mask(q, camera, stride=stride))
-            out["anchored"] = dataclasses.replace(out["keypoints"], anchor=self.last_anchor)
+            fit = self.anchor.update(depth_rel, self.robot_mask(q, camera, stride=stride))
+            self.anchor_fits.append(fit)
+            out["anchored"] = dataclasses.replace(out["keypoints"], anchor=fit)
         return out

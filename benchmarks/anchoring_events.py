@@ -1,0 +1,141 @@
+"""Static-scene anchoring under scene events (issue 16): a moved object, a person walking in, a camera bump.
+
+For each seed the default scenario is run without an event and with each event of ``sim.events.EVENTS``
+(the same joint trajectory and depth-model streams), and every method scored as in Table I. Printed as
+one JSON object:
+
+- ``scene_cm``: per event and method, mean ± std over the seeds of each run's mean scene error, cm;
+- ``ratio_to_static``: per event and method, the mean over seeds of (event run / same seed without
+  the event), over the whole run; for ``camera_bump`` also over the frames from the bump + 30 on
+  (``after_bump_30``), the recovery the issue asks for (target <= 1.1 with a moving object, <= 1.1
+  30 frames after a bump, for the anchored preset);
+- ``anchor``: the anchoring stage's own account of each event run (``StaticAnchor`` + ``RobotMask`` on
+  the same frames, as the ``anchored`` source runs them): frames re-anchored, frames unavailable, the
+  median inlier fraction before, during and after the event.
+
+The camera bump leaves the calibration stale (docs/simulator.md, "Scene events"), so after it every
+method projects the keypoints with the old camera: part of any method's change is that, not anchoring.
+
+    .venv/bin/python benchmarks/anchoring_events.py [--seeds 0 1 ...] [--frames 90] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from kinedepth_viz.eval.benchmark import run_trajectory
+from kinedepth_viz.eval.parallel import map_tasks
+
+METHODS = ("kf_disparity_anchored", "kf_anchored", "kf_disparity_gated", "kf_disparity_slow", "affine")
+EVENTS = ("none", "object_moved", "person", "camera_bump")
+AFTER_BUMP = 30
+
+
+def _anchor_log(seed: int, frames: int, event: str) -> dict:
+    from kinedepth_viz.core.anchoring import StaticAnchor
+    from kinedepth_viz.observe.robot_mask import RobotMask
+    from kinedepth_viz.sim.events import apply_events
+    from kinedepth_viz.sim.generate import Simulation
+    from kinedepth_viz.sim.scenario import default_scenario, with_overrides
+
+    scenario = with_overrides(default_scenario(), frames=frames, seed=seed)
+    scenario = apply_events(scenario, () if event == "none" else (event,))
+    sim = Simulation(scenario)
+    anchor, mask_of = StaticAnchor(), RobotMask(sim.robot)
+    fits = []
+    for f in sim:
+        stride = anchor.stride(f.camera.height, f.camera.width)
+        fits.append(anchor.update(f.depth_rel, mask_of(f.q, f.camera, stride=stride)))
+    return {
+        "reanchored_frames": [i for i, a in enumerate(fits) if a.status == "reanchored"],
+        "unavailable_frames": [i for i, a in enumerate(fits) if a.status == "unavailable"],
+        "inlier_frac": [float(a.inlier_frac) for a in fits],
+    }
+
+
+def _task(args: tuple[int, int, str]) -> dict:
+    seed, frames, event = args
+    tr = run_trajectory(seed, METHODS, frames=frames, events=() if event == "none" else (event,))
+    return {
+        "seed": seed,
+        "event": event,
+        "scene_m": {m: t.scene_error_m.tolist() for m, t in tr.scores.methods.items()},
+        "anchor": _anchor_log(seed, frames, event),
+    }
+
+
+def _event_window(event: str, frames: int) -> tuple[int, int]:
+    """The frames during which the event happens (from the event's own scenario fields)."""
+    from kinedepth_viz.sim.events import apply_events
+    from kinedepth_viz.sim.scenario import default_scenario, with_overrides
+
+    sc = apply_events(with_overrides(default_scenario(), frames=frames), (event,))
+    if event == "camera_bump":
+        k = sc.camera.bump.frame
+        return k, k + 1
+    slides = [o.slide for o in sc.objects if getattr(o, "slide", None) is not None]
+    return min(s.frames[0] for s in slides), max(s.frames[1] for s in slides)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(range(8)))
+    parser.add_argument("--frames", type=int, default=90)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    tasks = [(s, args.frames, e) for e in EVENTS for s in args.seeds]
+    runs = {(r["event"], r["seed"]): r for r in map_tasks(_task, tasks, workers=args.workers, progress=True)}
+    names = list(runs[("none", args.seeds[0])]["scene_m"])
+    out: dict = {"scene_cm": {}, "ratio_to_static": {}, "anchor": {}}
+    for e in EVENTS:
+        per = {m: np.array([np.nanmean(runs[(e, s)]["scene_m"][m]) for s in args.seeds]) * 100 for m in names}
+        out["scene_cm"][e] = {m: [round(float(v.mean()), 2), round(float(v.std(ddof=1)), 2)] for m, v in per.items()}
+        if e == "none":
+            continue
+        base = {m: np.array([np.nanmean(runs[("none", s)]["scene_m"][m]) for s in args.seeds]) * 100 for m in names}
+        ratios = {m: {"whole_run": round(float(np.mean(per[m] / base[m])), 3)} for m in names}
+        lo, hi = _event_window(e, args.frames)
+        if e == "camera_bump":
+            after = slice(lo + AFTER_BUMP, None)
+            for m in names:
+                r = [
+                    np.nanmean(runs[(e, s)]["scene_m"][m][after]) / np.nanmean(runs[("none", s)]["scene_m"][m][after])
+                    for s in args.seeds
+                ]
+                ratios[m][f"after_bump_{AFTER_BUMP}"] = round(float(np.mean(r)), 3)
+        out["ratio_to_static"][e] = ratios
+        logs = [runs[(e, s)]["anchor"] for s in args.seeds]
+        inl = np.array([lg["inlier_frac"] for lg in logs])
+        out["anchor"][e] = {
+            "event_frames": [lo, hi],
+            "reanchored_frames_per_seed": [lg["reanchored_frames"] for lg in logs],
+            "unavailable_frames_total": int(sum(len(lg["unavailable_frames"]) for lg in logs)),
+            "median_inlier_frac_before_during_after": [
+                round(float(np.nanmedian(inl[:, 1:lo])), 3) if lo > 1 else None,
+                round(float(np.nanmedian(inl[:, lo:hi])), 3),
+                round(float(np.nanmedian(inl[:, hi:])), 3) if hi < args.frames else None,
+            ],
+        }
+    print(
+        json.dumps(
+            {
+                "benchmark": "anchoring_events",
+                "seeds": args.seeds,
+                "frames": args.frames,
+                "cpu_count": os.cpu_count(),
+                "wall_s": round(time.perf_counter() - t0, 1),
+                **out,
+            },
+            indent=1,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
