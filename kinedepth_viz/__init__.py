@@ -8,13 +8,24 @@ imports neither viser nor the simulator::
     b = est.step(kd.Observation(rel=r_at_keypoints, depth_m=o_at_keypoints))  # b.mean (3,), b.cov (3, 3)
     depth_m = kd.get_regressor("poly2").apply(rel_map, b.mean)
 
-Heavier pieces live in their modules: ``kinedepth_viz.robot.model`` (URDF + FK), ``.keypoints``,
-``.recording``, ``.mde`` (ONNX Depth Anything V2), ``.sim``, ``.control``, ``.evaluation``, ``.app``.
+Static-scene anchoring (docs/anchoring.md)::
+
+    anchor, est = kd.StaticAnchor(), kd.AnchoredEstimator(kd.make_estimator("kf_disparity", sigma_t=1e-5))
+    fit = anchor.update(rel_map, robot_mask)          # r_t = s_t r_ref + d_t on the static pixels
+    b = est.step(kd.Observation(rel=r_at_keypoints, depth_m=o_at_keypoints, anchor=fit))  # β in rel_map's own r
+
+Heavier pieces live in their rooms (docs/architecture.md): ``kinedepth_viz.robot`` (URDF + FK),
+``.observe`` (keypoints, ``robot_mask``), ``.io`` (recordings, ONNX Depth Anything V2), ``.sim``,
+``.eval``, ``.pickplace``, ``.app``.
 """
 
 from __future__ import annotations
 
+from .core.anchoring import AnchorConfig as AnchorConfig
+from .core.anchoring import AnchorFit as AnchorFit
+from .core.anchoring import StaticAnchor as StaticAnchor
 from .core.camera import PinholeCamera as PinholeCamera
+from .core.estimators.anchored import AnchoredEstimator as AnchoredEstimator
 from .core.estimators.base import Estimator as Estimator
 from .core.estimators.baselines import AffineConfig as AffineConfig
 from .core.estimators.baselines import AffineEstimator as AffineEstimator
