@@ -31,28 +31,37 @@ from kinedepth_viz.presets import METHODS, MethodSpec
 BASE = dict(METHODS["kf_disparity_gated"].options)
 
 
-def _variants() -> dict[str, tuple[dict, str]]:
-    """Variant name -> (kf_disparity options, observation source)."""
+def _variants() -> dict[str, tuple[dict, str, bool]]:
+    """Variant name -> (kf_disparity options, observation source, anchored)."""
     out = {}
     for st, rel, walk in itertools.product((1e-6, 1e-5, 1e-4), (5e-4, 1e-3, 2e-3), (0.0, 1e-4, 1e-3)):
-        out[f"st{st:g}_rel{rel:g}_walk{walk:g}"] = (
-            {**BASE, "sigma_t": st, "sigma_rel": rel, "scale_walk": walk},
-            "keypoints",
-        )
-    out["gated_no_gate"] = ({**BASE, "gate": None}, "keypoints")
-    out["gated_no_jump"] = ({**BASE, "jump_gate": None}, "keypoints")
-    out["gated_huber2"] = ({**BASE, "gate": None, "huber": 2.0}, "keypoints")
+        opts = {**BASE, "sigma_t": st, "sigma_rel": rel, "scale_walk": walk}
+        out[f"st{st:g}_rel{rel:g}_walk{walk:g}"] = (opts, "keypoints", False)
+    out["gated_no_gate"] = ({**BASE, "gate": None}, "keypoints", False)
+    out["gated_no_jump"] = ({**BASE, "jump_gate": None}, "keypoints", False)
+    out["gated_huber2"] = ({**BASE, "gate": None, "huber": 2.0}, "keypoints", False)
     # static-scene anchoring (core.anchoring): the keypoints of the whole history in one regression
     for st in (1e-7, 1e-6, 3e-6, 1e-5, 3e-5):
-        out[f"anchored_st{st:g}_depth"] = ({"sigma_t": st}, "anchored")
-        out[f"anchored_st{st:g}_rel1e-3"] = ({"sigma_t": st, "noise_model": "relative", "sigma_rel": 1e-3}, "anchored")
-    out["anchored_gated"] = (BASE, "anchored")
+        out[f"anchored_st{st:g}_depth"] = ({"sigma_t": st}, "keypoints", True)
+        out[f"anchored_st{st:g}_rel1e-3"] = (
+            {"sigma_t": st, "noise_model": "relative", "sigma_rel": 1e-3},
+            "keypoints",
+            True,
+        )
+    out["anchored_gated"] = (BASE, "keypoints", True)
+    # anchoring on the keypoints plus the support plane (assumes the known table plane, like *_plane)
+    plane = dict(METHODS["kf_disparity_kp_plane"].options)
+    out["kp_plane_anchored"] = (plane, "keypoints+plane", True)
+    for st in (1e-7, 1e-6):
+        out[f"kp_plane_anchored_st{st:g}"] = ({**plane, "sigma_t": st}, "keypoints+plane", True)
     return out
 
 
 VARIANTS = _variants()
-for _name, (_opts, _obs) in VARIANTS.items():  # registered at import, so that spawn workers see them too
-    METHODS[f"tune:{_name}"] = MethodSpec("kf_disparity", tuple(_opts.items()), observation=_obs, description=_name)
+for _name, (_opts, _obs, _anchored) in VARIANTS.items():  # registered at import, so spawn workers see them too
+    METHODS[f"tune:{_name}"] = MethodSpec(
+        "kf_disparity", tuple(_opts.items()), observation=_obs, anchored=_anchored, description=_name
+    )
 
 
 def _task(args: tuple[int, int, dict[str, float], bool]) -> dict[str, list]:
@@ -103,7 +112,9 @@ def main() -> None:
                 "keypoint_cm": round(float(kp[m].mean()), 3),
                 "ratio_to_oracle_poly2": round(float(scene[m].mean() / oracle.mean()), 3),
                 "options": dict(METHODS[m].options) if m in METHODS else None,
-                "observation": METHODS[m].observation if m in METHODS else "oracle",
+                "observation": (METHODS[m].observation + ("+anchored" if METHODS[m].anchored else ""))
+                if m in METHODS
+                else "oracle",
             }
             for m in names
         ),

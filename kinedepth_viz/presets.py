@@ -39,12 +39,15 @@ class MethodSpec:
     """Name for ``core.estimators.registry.make_estimator``."""
     options: tuple[tuple[str, Any], ...] = ()
     """Config overrides (field, value) on top of the estimator's paper defaults."""
-    observation: Literal["keypoints", "surface", "plane", "keypoints+plane", "anchored"] = "keypoints"
+    observation: Literal["keypoints", "surface", "plane", "keypoints+plane"] = "keypoints"
     """``keypoints``: the M keypoints (``KeypointProjector``); ``surface``: ``RobotSurfaceSampler``;
     ``plane``: support-plane pixels (``observe.support_plane.SupportPlaneSampler`` on the scenario's table top,
     assuming the robot stands on a visible plane z = ``table.top_z`` over the table's rectangle);
-    ``keypoints+plane``: both, keypoints first; ``anchored``: the keypoints in static-scene reference
-    coordinates (the estimator is wrapped in ``core.estimators.anchored.AnchoredEstimator``)."""
+    ``keypoints+plane``: both, keypoints first."""
+    anchored: bool = False
+    """Observe in static-scene reference coordinates: the observations carry the frame's anchor
+    (``observe.sources.ObservationSources(anchor=True)``) and the estimator is wrapped in
+    ``core.estimators.anchored.AnchoredEstimator``."""
     description: str = ""
     """One line for the report."""
 
@@ -118,15 +121,15 @@ METHODS: dict[str, MethodSpec] = {
     # in the coordinates of a static reference (no knowledge beyond the paper's: the depth model's own
     # output on the static scene and the FK silhouette)
     "kf_anchored": MethodSpec(
-        "kf", observation="anchored", description="paper KF (poly2, paper Σ) on keypoints anchored to the static scene"
+        "kf", anchored=True, description="paper KF (poly2, paper Σ) on keypoints anchored to the static scene"
     ),
     "hybrid_anchored": MethodSpec(
-        "hybrid", observation="anchored", description="paper hybrid on keypoints anchored to the static scene"
+        "hybrid", anchored=True, description="paper hybrid on keypoints anchored to the static scene"
     ),
     "kf_disparity_anchored": MethodSpec(
         "kf_disparity",
         (("sigma_t", 1e-5),),
-        observation="anchored",
+        anchored=True,
         description="kf_disparity_slow on keypoints anchored to the static scene (Σt chosen on seeds 100..105)",
     ),
 }
@@ -186,12 +189,17 @@ def make_method(name: str) -> tuple[Any, str]:
     if name in METHODS:
         spec = METHODS[name]
         est = make_estimator(spec.estimator, **dict(spec.options))
-        if spec.observation == "anchored":
+        if spec.anchored:
             from .core.estimators.anchored import AnchoredEstimator
 
             est = AnchoredEstimator(est)
         return est, spec.observation
     return make_estimator(name), "keypoints"
+
+
+def needs_anchor(names: Sequence[str]) -> bool:
+    """Whether any of these method names is an ``anchored`` preset (its observations need the anchor)."""
+    return any(n in METHODS and METHODS[n].anchored for n in names)
 
 
 def check_methods(methods: Sequence[str]) -> list[str]:

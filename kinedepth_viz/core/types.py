@@ -81,8 +81,9 @@ class Observation:
     """(M, 2) float64 raw kinematic projections γ^i of the keypoints, if known (``KeypointProjector``
     sets it); None: ``uv_px`` is γ^i, or the entries are no keypoints."""
     anchor: AnchorFit | None = None
-    """This frame's alignment to the static reference (``core.anchoring``), set by the ``anchored``
-    observation source for ``core.estimators.anchored.AnchoredEstimator``; None otherwise."""
+    """This frame's alignment to the static reference (``core.anchoring``), set by
+    ``observe.sources.ObservationSources(anchor=True)`` for ``core.estimators.anchored.AnchoredEstimator``;
+    None otherwise."""
 
     def __post_init__(self) -> None:
         rel = _vector(self.rel, "rel")

@@ -30,7 +30,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ..presets import METHODS, ORACLES, check_methods, default_methods, make_method
+from ..presets import METHODS, ORACLES, check_methods, default_methods, make_method, needs_anchor
 from ..robot.model import default_robot
 from .mde_variants import mde_params, scenario_with_mde
 from .metrics import TaskRegion
@@ -110,6 +110,7 @@ def run_trajectory(
         surface_rng=np.random.default_rng([seed, STREAMS["surface"]]),
         plane_rng=np.random.default_rng([seed, STREAMS["plane"]]),
         surface_samples=surface_samples,
+        anchor=needs_anchor(methods),
     )
     estimators = {m: make_method(m) for m in methods}
     T = len(sim)

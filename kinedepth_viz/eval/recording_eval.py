@@ -100,7 +100,7 @@ def evaluate_recording(
     from tqdm import tqdm
 
     from ..observe.sources import ObservationSources
-    from ..presets import make_method
+    from ..presets import make_method, needs_anchor
     from ..sim.scenario import recording_support_plane
 
     region = TaskRegion() if region is None else region
@@ -113,7 +113,7 @@ def evaluate_recording(
     observed = {obs_source for _, obs_source in made.values()}
     if support_plane is None and any("plane" in s for s in observed):
         support_plane = recording_support_plane(rec.meta.scenario_toml, source=str(data))
-    observer = ObservationSources(robot, spec, observed, plane=support_plane)
+    observer = ObservationSources(robot, spec, observed, plane=support_plane, anchor=needs_anchor(methods))
     frames = _frame_range(len(rec), skip_frames, max_frames)
     parts = seg_parts(rec.meta.seg_labels, robot.link_names) if rec.meta.has_seg else None
     scores = score_frames(

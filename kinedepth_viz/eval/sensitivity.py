@@ -65,7 +65,7 @@ def keypoint_candidates(exclude: Sequence[str] = ()) -> tuple[str, ...]:
     return tuple(
         m
         for m, s in METHODS.items()
-        if s.observation in ("keypoints", "anchored") and m not in EXTRA_ASSUMPTIONS and m not in exclude
+        if s.observation == "keypoints" and m not in EXTRA_ASSUMPTIONS and m not in exclude
     )
 
 

@@ -7,11 +7,13 @@ thing everywhere. A source is one of ``SOURCES``:
 - ``surface``: random robot-surface pixels (``observe.keypoints.RobotSurfaceSampler``);
 - ``plane``: pixels of the plane the robot stands on (``observe.support_plane.SupportPlaneSampler``); needs a
   declared ``SupportPlane``;
-- ``keypoints+plane``: both, keypoints first;
-- ``anchored``: the keypoints with the frame's alignment to the static scene attached
-  (``Observation.anchor``: ``core.anchoring.StaticAnchor`` on the relative depth outside the robot's
-  FK silhouette, ``observe.robot_mask.RobotMask``), for ``core.estimators.anchored.AnchoredEstimator``.
-  The anchor keeps its reference across frames: one ``ObservationSources`` per run, frames in order.
+- ``keypoints+plane``: both, keypoints first.
+
+With ``anchor=True`` every observation also carries the frame's alignment to the static scene
+(``Observation.anchor``: ``core.anchoring.StaticAnchor`` on the relative depth outside the robot's FK
+silhouette, ``observe.robot_mask.RobotMask``), for ``core.estimators.anchored.AnchoredEstimator``; one fit
+per frame, shared by every source. The anchor keeps its reference across frames: one
+``ObservationSources`` per run, frames in order.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from .keypoints import KeypointProjector
 
 __all__ = ["PLANE_SAMPLER_OPTIONS", "PLANE_STREAM", "SOURCES", "SURFACE_STREAM", "ObservationSources", "SupportPlane"]
 
-SOURCES: tuple[str, ...] = ("keypoints", "surface", "plane", "keypoints+plane", "anchored")
+SOURCES: tuple[str, ...] = ("keypoints", "surface", "plane", "keypoints+plane")
 
 PLANE_SAMPLER_OPTIONS: dict[str, Any] = {
     "num_samples": 64,
@@ -93,7 +95,8 @@ class ObservationSources:
         plane: the declared support plane; required for ``plane`` sources.
         surface_rng, plane_rng: the samplers' random generators (or seeds).
         surface_samples: robot-surface pixels per frame.
-        anchor_config: options of the ``anchored`` source's ``StaticAnchor`` (default ``AnchorConfig()``).
+        anchor: attach each frame's static-scene anchor to every observation.
+        anchor_config: options of that ``StaticAnchor`` (default ``AnchorConfig()``).
 
     Raises:
         ValueError: an unknown source, or a ``plane`` source without ``plane``.
@@ -109,6 +112,7 @@ class ObservationSources:
         surface_rng: Any = 0,
         plane_rng: Any = 0,
         surface_samples: int = 256,
+        anchor: bool = False,
         anchor_config: Any = None,
     ) -> None:
         from .keypoints import RobotSurfaceSampler
@@ -130,8 +134,8 @@ class ObservationSources:
             self.plane = plane.sampler(robot, rng=plane_rng)
         self.anchor = self.robot_mask = None
         self.anchor_fits: list[Any] = []
-        """Every frame's ``AnchorFit`` so far, in order (``anchored`` source only; ``core.anchoring.AnchorTrack``)."""
-        if "anchored" in self.sources:
+        """Every frame's ``AnchorFit`` so far, in order (with ``anchor`` only; ``core.anchoring.AnchorTrack``)."""
+        if anchor:
             from ..core.anchoring import StaticAnchor
             from .robot_mask import RobotMask
 
@@ -148,6 +152,7 @@ class ObservationSources:
         seed: int,
         plane: SupportPlane | None = None,
         surface_samples: int = 256,
+        anchor: bool = False,
     ) -> ObservationSources:
         """The sources of one seeded run (a benchmark trajectory, a pick-place trial): each sampler draws
         from its own stream of ``seed`` (``SURFACE_STREAM``, ``PLANE_STREAM``)."""
@@ -159,6 +164,7 @@ class ObservationSources:
             surface_rng=np.random.default_rng([seed, SURFACE_STREAM]),
             plane_rng=np.random.default_rng([seed, PLANE_STREAM]),
             surface_samples=surface_samples,
+            anchor=anchor,
         )
 
     def observe(self, q: npt.ArrayLike, camera: PinholeCamera, depth_rel: np.ndarray) -> dict[str, Observation]:
@@ -178,5 +184,5 @@ class ObservationSources:
             stride = self.anchor.stride(camera.height, camera.width)
             fit = self.anchor.update(depth_rel, self.robot_mask(q, camera, stride=stride))
             self.anchor_fits.append(fit)
-            out["anchored"] = dataclasses.replace(out["keypoints"], anchor=fit)
+            out = {k: dataclasses.replace(v, anchor=fit) for k, v in out.items()}
         return out

@@ -50,7 +50,7 @@ class Episode:
     def __init__(self, method: str, placement: Placement, mde_seed: int, cfg: TaskConfig) -> None:
         from ..core.regressors.registry import get_regressor
         from ..observe.sources import ObservationSources, SupportPlane
-        from ..presets import make_method
+        from ..presets import make_method, needs_anchor
         from ..sim.mde_sim import SimulatedMde
         from ..sim.render import Renderer
         from ..sim.scenario import default_scenario
@@ -74,12 +74,9 @@ class Episode:
         self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
         # what the preset observes (robot-surface and table-plane samplers seeded per trial)
         self.observer = ObservationSources.seeded(
-            robot,
-            load_keypoint_spec(DEFAULT_KEYPOINT_SPEC),
-            {self.obs_kind},
-            seed=mde_seed,
-            plane=SupportPlane.from_table(self.scenario.table),
-        )
+            robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC), {self.obs_kind}, seed=mde_seed,
+            plane=SupportPlane.from_table(self.scenario.table), anchor=needs_anchor([base]),
+        )  # fmt: skip
         self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
         self.marker, self.cup = self.scenario.object("marker"), self.scenario.object("cup")
         self.marker_id = self.scene.object_seg_ids["marker"]

@@ -99,7 +99,7 @@ def test_without_a_usable_anchor_it_runs_as_the_inner_estimator() -> None:
 
 def test_an_observation_without_anchor_is_a_clear_error() -> None:
     est = AnchoredEstimator(make_estimator("kf"))
-    with pytest.raises(ValueError, match="'anchored' source"):
+    with pytest.raises(ValueError, match=r"anchor=True"):
         est.step(Observation(rel=[1.0], depth_m=[1.0]))
 
 

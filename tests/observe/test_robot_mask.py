@@ -53,7 +53,7 @@ def test_bad_margin_is_refused(frames) -> None:
 
 
 def test_anchored_source_attaches_the_frame_alignment(frames) -> None:
-    """The ``anchored`` source: the keypoints' observation plus an anchor fitted outside the FK silhouette;
+    """``anchor=True``: the keypoints' observation carries an anchor fitted outside the FK silhouette;
     on the simulator's frames the fitted scale/shift match the depth model's hidden per-frame affine
     map relative to the first frame (the simulator's own record of it)."""
     from kinedepth_viz.observe.sources import ObservationSources
@@ -61,12 +61,11 @@ def test_anchored_source_attaches_the_frame_alignment(frames) -> None:
 
     sim, items, states = frames
     spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
-    src = ObservationSources(sim.robot, spec, {"anchored"})
+    src = ObservationSources(sim.robot, spec, {"keypoints"}, anchor=True)
     fits = []
     for f, _ in items:
         obs = src.observe(f.q, f.camera, f.depth_rel)
-        assert np.array_equal(obs["anchored"].rel, obs["keypoints"].rel, equal_nan=True)
-        fits.append(obs["anchored"].anchor)
+        fits.append(obs["keypoints"].anchor)
     assert [a.status for a in fits] == ["reference", "anchored", "anchored"]
     assert all(a.inlier_frac > 0.8 for a in fits[1:])
     # r_t = S_t D + T_t and r_0 = S_0 D + T_0 give r_t = (S_t / S_0) r_0 + T_t - (S_t / S_0) T_0

@@ -1,7 +1,7 @@
 """An estimator of β in static-scene reference coordinates (``core.anchoring``), usable around any estimator.
 
 ``AnchoredEstimator(inner)`` steps ``inner`` on the keypoints' relative depth mapped into the
-reference, r' = (r - d_t) / s_t (``Observation.anchor``, built by the ``anchored`` observation source),
+reference, r' = (r - d_t) / s_t (``Observation.anchor``, built by ``ObservationSources(anchor=True)``),
 so the inner estimator's β_ref describes one relation between r' and metric depth for the whole
 history, whatever the depth model's per-frame scale and shift did. Its output is converted back to
 the frame's own r, so every consumer (``pipeline.metric_depth``, the app, pick-and-place) uses it
@@ -82,7 +82,9 @@ class AnchoredEstimator:
         """Step the inner estimator on this frame's keypoints in reference coordinates."""
         fit = obs.anchor
         if fit is None:
-            raise ValueError("an anchored estimator needs observations with an anchor (the 'anchored' source)")
+            raise ValueError(
+                "an anchored estimator needs observations with an anchor (ObservationSources(anchor=True))"
+            )
         epoch: int | str = fit.epoch if fit.usable else "frame"
         if epoch != self._epoch:
             self._change_coordinates(widen=fit.status == "reanchored")
