@@ -8,10 +8,10 @@ same trajectories. The variants are registered as extra presets in this process 
 ``spawn`` workers, which import this file), never in the package.
 
     .venv/bin/python benchmarks/tune_disparity_kf.py [--seeds 100 101 ...] [--frames 90] [--workers 2]
-        [--mde segment_scale_std=0 detail_std=0] [--only-preset]
+        [--mde segment_scale_std=0 detail_std=0] [--only-preset | --variants REGEX]
 
 ``--mde`` changes the depth model (``eval.mde_variants``) to see which of its errors limits the
-keypoint filters; ``--only-preset`` skips the grid.
+keypoint filters; ``--only-preset`` skips the grid, ``--variants REGEX`` runs part of it.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import argparse
 import itertools
 import json
 import os
+import re
 import time
 
 import numpy as np
@@ -64,11 +65,10 @@ for _name, (_opts, _obs, _anchored) in VARIANTS.items():  # registered at import
     )
 
 
-def _task(args: tuple[int, int, dict[str, float], bool]) -> dict[str, list]:
-    seed, frames, mde, only_preset = args
-    names = ["kf_disparity_gated", "kf_disparity_anchored", "affine"] + (
-        [] if only_preset else [f"tune:{v}" for v in VARIANTS]
-    )
+def _task(args: tuple[int, int, dict[str, float], str | None]) -> dict[str, list]:
+    seed, frames, mde, pattern = args
+    names = ["kf_disparity_gated", "kf_disparity_anchored", "kf_disparity_kp_plane", "affine"]
+    names += [f"tune:{v}" for v in VARIANTS if pattern is not None and re.search(pattern, v)]
     tr = run_trajectory(seed, names, frames=frames, mde_overrides=mde or None)
     return {
         m: [float(np.nanmean(t.scene_error_m)), float(np.nanmean(t.keypoint_error_m))]
@@ -91,13 +91,17 @@ def main() -> None:
     parser.add_argument(
         "--only-preset",
         action="store_true",
-        help="run kf_disparity_gated, kf_disparity_anchored, affine and the oracles only",
+        help="run only the presets kf_disparity_gated, kf_disparity_anchored, kf_disparity_kp_plane, affine and the oracles",
     )
+    parser.add_argument("--variants", default="", metavar="REGEX", help="run only the grid variants matching REGEX")
     args = parser.parse_args()
     mde = {k: float(v) for k, v in (kv.split("=", 1) for kv in args.mde)}
     t0 = time.perf_counter()
     per_seed = map_tasks(
-        _task, [(s, args.frames, mde, args.only_preset) for s in args.seeds], workers=args.workers, progress=True
+        _task,
+        [(s, args.frames, mde, None if args.only_preset else args.variants) for s in args.seeds],
+        workers=args.workers,
+        progress=True,
     )
     names = list(per_seed[0])
     scene = {m: np.array([r[m][0] for r in per_seed]) * 100 for m in names}
