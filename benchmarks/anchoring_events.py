@@ -6,15 +6,17 @@ one JSON object:
 
 - ``scene_cm``: per event and method, mean ± std over the seeds of each run's mean scene error, cm;
 - ``ratio_to_static``: per event and method, the mean over seeds of (event run / same seed without
-  the event), over the whole run; for ``camera_bump`` also over the frames from the bump + 30 on
+  the event), over the whole run; for the camera bumps also over the frames from the bump + 30 on
   (``after_bump_30``), the recovery the issue asks for (target <= 1.1 with a moving object, <= 1.1
   30 frames after a bump, for the anchored preset);
 - ``anchor``: the anchoring stage's own account of each event run (``StaticAnchor`` + ``RobotMask`` on
   the same frames, as the ``anchored`` source runs them): frames re-anchored, frames unavailable, the
   median inlier fraction before, during and after the event.
 
-The camera bump leaves the calibration stale (docs/simulator.md, "Scene events"), so after it every
+``camera_bump`` leaves the calibration stale (docs/simulator.md, "Scene events"), so after it every
 method projects the keypoints with the old camera: part of any method's change is that, not anchoring.
+``camera_bump_recalibrated`` is the same bump with the new pose given to the software: what remains is the
+depth model's changed view, the anchoring's own recovery.
 
     .venv/bin/python benchmarks/anchoring_events.py [--seeds 0 1 ...] [--frames 90] [--workers 2]
 """
@@ -32,7 +34,7 @@ from kinedepth_viz.eval.benchmark import run_trajectory
 from kinedepth_viz.eval.parallel import map_tasks
 
 METHODS = ("kf_disparity_anchored", "kf_anchored", "kf_disparity_gated", "kf_disparity_slow", "affine")
-EVENTS = ("none", "object_moved", "person", "camera_bump")
+EVENTS = ("none", "object_moved", "person", "camera_bump", "camera_bump_recalibrated")
 AFTER_BUMP = 30
 
 
@@ -75,7 +77,7 @@ def _event_window(event: str, frames: int) -> tuple[int, int]:
     from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 
     sc = apply_events(with_overrides(default_scenario(), frames=frames), (event,))
-    if event == "camera_bump":
+    if event.startswith("camera_bump"):
         k = sc.camera.bump.frame
         return k, k + 1
     slides = [o.slide for o in sc.objects if getattr(o, "slide", None) is not None]
@@ -101,7 +103,7 @@ def main() -> None:
         base = {m: np.array([np.nanmean(runs[("none", s)]["scene_m"][m]) for s in args.seeds]) * 100 for m in names}
         ratios = {m: {"whole_run": round(float(np.mean(per[m] / base[m])), 3)} for m in names}
         lo, hi = _event_window(e, args.frames)
-        if e == "camera_bump":
+        if e.startswith("camera_bump"):
             after = slice(lo + AFTER_BUMP, None)
             for m in names:
                 r = [

@@ -131,7 +131,20 @@ def person(scenario: Scenario, frames: int) -> Scenario:
     return add_person(scenario, frames=(third, max(2 * third, third + 1)))
 
 
-EVENTS: dict[str, EventFn] = {"camera_bump": camera_bump, "object_moved": object_moved, "person": person}
+def camera_bump_recalibrated(scenario: Scenario, frames: int) -> Scenario:
+    """``camera_bump``, and the software is told the new pose (``CameraBump.recalibrated``): what remains
+    is the depth model's changed view, which isolates the anchoring's recovery from a stale calibration."""
+    bumped = camera_bump(scenario, frames)
+    bump = dataclasses.replace(bumped.camera.bump, recalibrated=True)
+    return dataclasses.replace(bumped, camera=dataclasses.replace(bumped.camera, bump=bump))
+
+
+EVENTS: dict[str, EventFn] = {
+    "camera_bump": camera_bump,
+    "camera_bump_recalibrated": camera_bump_recalibrated,
+    "object_moved": object_moved,
+    "person": person,
+}
 """Event name -> the function placing it in a run (``fn(scenario, frames)``)."""
 
 

@@ -31,7 +31,7 @@ from ..robot.model import RobotModel
 from ..robot.urdf import PANDA
 from .mde_sim import SimulatedMde
 from .render import Renderer
-from .scenario_spec import Scenario
+from .scenario_spec import Scenario, ScenarioError
 from .scene import SimScene
 from .trajectories import Trajectory, make_trajectory
 
@@ -47,7 +47,8 @@ class Simulation:
         robot: an already loaded robot model to reuse (must match ``scenario.robot``).
 
     Attributes:
-        camera: the calibration: the camera of every frame and of the metadata, also after a bump.
+        camera: the calibration: the camera of every frame and of the metadata, also after a bump
+            (unless the bump is ``recalibrated``: then the frames from the bump on carry ``bumped_camera``).
         bumped_camera: the physical camera from ``scenario.camera.bump.frame`` on (None: no bump).
     """
 
@@ -117,7 +118,7 @@ class Simulation:
             t=float(tr.t[i]),
             rgb=out.rgb,
             q=tr.q[i],
-            camera=self.camera,
+            camera=self.render_camera(i) if bump is not None and bump.recalibrated else self.camera,
             depth_rel=rel,
             depth_gt_m=out.depth_m,
             seg=out.seg,
@@ -155,12 +156,19 @@ def generate(
 
     Raises:
         FileExistsError: ``out`` exists and ``force`` is False (checked before any rendering).
+        ScenarioError: a ``recalibrated`` camera bump (a recording has one fixed camera).
     """
     from tqdm import tqdm
 
     out = Path(out)
     if out.exists() and not force:
         raise FileExistsError(f"{out}: exists (pass --force to replace it)")
+    bump = scenario.camera.bump
+    if bump is not None and bump.recalibrated:
+        raise ScenarioError(
+            f"{scenario.source_path or 'scenario'}: camera.bump.recalibrated: a recording has one fixed camera "
+            "(use the recalibrated bump in the benchmark, --event camera_bump_recalibrated)"
+        )
     sim = Simulation(scenario, robot=robot)
     # Frame i is encoded and written on a second thread while frame i + 1 renders (PNG encoding and
     # ray casting release the GIL); at most one frame waits, so memory stays bounded and order kept.

@@ -110,6 +110,7 @@ def _parse_bump(s: Section) -> CameraBump:
         frame=s.number("frame", None, ge=0, integer=True),
         translation_m=s.vector("translation_m", (0.0, 0.0, 0.0), 3),  # type: ignore[arg-type]
         rotation_deg=s.vector("rotation_deg", (0.0, 0.0, 0.0), 3),  # type: ignore[arg-type]
+        recalibrated=s.flag("recalibrated", False),
     )
     s.finish()
     return bump

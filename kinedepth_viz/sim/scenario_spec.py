@@ -108,6 +108,11 @@ class CameraBump:
     rotation_deg: Vec3 = (0.0, 0.0, 0.0)
     """Rotation vector (axis times angle) of the move in the old camera frame, degrees: for small
     angles [tilt about x, pan about y, roll about z]."""
+    recalibrated: bool = False
+    """The software is told the new pose from ``frame`` on (a re-calibration, or a camera tracked by a
+    marker): the frames carry the moved camera. What is left is the depth model's changed view, which
+    is what the static-scene anchoring must recover from. A recording has one fixed camera, so
+    ``generate`` refuses it; the benchmark runs it in memory."""
 
     def T_cam_moved(self) -> np.ndarray:
         """(4, 4) pose of the moved camera in the old camera's frame."""

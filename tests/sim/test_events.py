@@ -96,6 +96,25 @@ def test_bump_renders_from_the_moved_camera_from_its_frame_on(small, panda):
         assert np.mean(out.seg != b.seg) < 1e-3 and np.mean(out.rgb != b.rgb) < 1e-3
 
 
+def test_recalibrated_bump_gives_the_frames_the_moved_camera_and_generate_refuses_it(small, panda, tmp_path):
+    k = 3
+    told = bump_camera(small, frame=k, **BUMP)
+    told = dataclasses.replace(
+        told, camera=dataclasses.replace(told.camera, bump=dataclasses.replace(told.camera.bump, recalibrated=True))
+    )
+    stale, moved = _frames(bump_camera(small, frame=k, **BUMP), panda), _frames(told, panda)
+    bumped = Simulation(told, robot=panda).bumped_camera
+    for a, b in zip(stale, moved):
+        np.testing.assert_array_equal(a.depth_rel, b.depth_rel)  # the same images ...
+        want = bumped if a.index >= k else a.camera  # ... but the frames now carry the pose they were taken from
+        np.testing.assert_array_equal(b.camera.T_cam_base, want.T_cam_base)
+    from kinedepth_viz.sim.generate import generate
+
+    with pytest.raises(ScenarioError, match="camera.bump.recalibrated: a recording has one fixed camera"):
+        generate(tmp_path / "rec", told, robot=panda, progress=False)
+    assert not (tmp_path / "rec").exists()
+
+
 def test_bump_redraws_the_frozen_depth_errors_at_its_frame(small, panda):
     """A bump without motion renders the same frames; only the depth model's frozen errors change,
     from the bump frame on, and then stay: on static pixels far from the robot, the ratio of the
@@ -236,14 +255,18 @@ def test_person_crosses_the_view(small, panda):
 
 # ----------------------------------------------------------------------------- the registry and bad input
 def test_named_events_place_themselves_in_the_run(small):
-    out = apply_events(with_overrides(small, frames=90), list(EVENTS))
+    out = apply_events(with_overrides(small, frames=90), ["camera_bump", "object_moved", "person"])
     assert out.camera.bump == CameraBump(45, (0.01, 0.0, 0.0), (0.0, 0.5, 0.0))
+    told = apply_events(with_overrides(small, frames=90), ["camera_bump_recalibrated"]).camera.bump
+    assert told == CameraBump(45, (0.01, 0.0, 0.0), (0.0, 0.5, 0.0), recalibrated=True)
     box = out.object("box")
     assert box.slide.frames == (37, 52) and np.isclose(box.slide.to[1] - box.position[1], 0.20)
     assert out.object("person").slide.frames == (30, 60)
     assert apply_events(small, []) == small
     assert check_events(["person", "person", "camera_bump"]) == ("person", "camera_bump")
-    with pytest.raises(ValueError, match="unknown event 'bump'; valid: camera_bump, object_moved, person"):
+    with pytest.raises(
+        ValueError, match="unknown event 'bump'; valid: camera_bump, camera_bump_recalibrated, object_moved, person"
+    ):
         apply_events(small, ["bump"])
     for frames in (1, 2, 3):  # the shortest runs still fit
         apply_events(with_overrides(small, frames=frames), list(EVENTS))
