@@ -18,7 +18,7 @@ method projects the keypoints with the old camera: part of any method's change i
 ``camera_bump_recalibrated`` is the same bump with the new pose given to the software: what remains is the
 depth model's changed view, the anchoring's own recovery.
 
-    .venv/bin/python benchmarks/anchoring_events.py [--seeds 0 1 ...] [--frames 90] [--workers 2]
+    .venv/bin/python benchmarks/anchoring_events.py [--seeds 0 1 ...] [--frames 90] [--workers 2] [--events NAME ...]
 """
 
 from __future__ import annotations
@@ -89,13 +89,15 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(8)))
     parser.add_argument("--frames", type=int, default=90)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--events", nargs="+", default=list(EVENTS[1:]), choices=EVENTS[1:], help="events to run")
     args = parser.parse_args()
+    events = ("none", *args.events)
     t0 = time.perf_counter()
-    tasks = [(s, args.frames, e) for e in EVENTS for s in args.seeds]
+    tasks = [(s, args.frames, e) for e in events for s in args.seeds]
     runs = {(r["event"], r["seed"]): r for r in map_tasks(_task, tasks, workers=args.workers, progress=True)}
     names = list(runs[("none", args.seeds[0])]["scene_m"])
     out: dict = {"scene_cm": {}, "ratio_to_static": {}, "anchor": {}}
-    for e in EVENTS:
+    for e in events:
         per = {m: np.array([np.nanmean(runs[(e, s)]["scene_m"][m]) for s in args.seeds]) * 100 for m in names}
         out["scene_cm"][e] = {m: [round(float(v.mean()), 2), round(float(v.std(ddof=1)), 2)] for m, v in per.items()}
         if e == "none":
