@@ -8,10 +8,10 @@ same trajectories. The variants are registered as extra presets in this process 
 ``spawn`` workers, which import this file), never in the package.
 
     .venv/bin/python benchmarks/tune_disparity_kf.py [--seeds 100 101 ...] [--frames 90] [--workers 2]
-        [--mde segment_scale_std=0 detail_std=0] [--only-preset]
+        [--mde segment_scale_std=0 detail_std=0] [--only-preset | --variants REGEX]
 
 ``--mde`` changes the depth model (``eval.mde_variants``) to see which of its errors limits the
-keypoint filters; ``--only-preset`` skips the grid.
+keypoint filters; ``--only-preset`` skips the grid, ``--variants REGEX`` runs part of it.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import argparse
 import itertools
 import json
 import os
+import re
 import time
 
 import numpy as np
@@ -31,35 +32,43 @@ from kinedepth_viz.presets import METHODS, MethodSpec
 BASE = dict(METHODS["kf_disparity_gated"].options)
 
 
-def _variants() -> dict[str, tuple[dict, str]]:
-    """Variant name -> (kf_disparity options, observation source)."""
+def _variants() -> dict[str, tuple[dict, str, bool]]:
+    """Variant name -> (kf_disparity options, observation source, anchored)."""
     out = {}
     for st, rel, walk in itertools.product((1e-6, 1e-5, 1e-4), (5e-4, 1e-3, 2e-3), (0.0, 1e-4, 1e-3)):
-        out[f"st{st:g}_rel{rel:g}_walk{walk:g}"] = (
-            {**BASE, "sigma_t": st, "sigma_rel": rel, "scale_walk": walk},
-            "keypoints",
-        )
-    out["gated_no_gate"] = ({**BASE, "gate": None}, "keypoints")
-    out["gated_no_jump"] = ({**BASE, "jump_gate": None}, "keypoints")
-    out["gated_huber2"] = ({**BASE, "gate": None, "huber": 2.0}, "keypoints")
+        opts = {**BASE, "sigma_t": st, "sigma_rel": rel, "scale_walk": walk}
+        out[f"st{st:g}_rel{rel:g}_walk{walk:g}"] = (opts, "keypoints", False)
+    out["gated_no_gate"] = ({**BASE, "gate": None}, "keypoints", False)
+    out["gated_no_jump"] = ({**BASE, "jump_gate": None}, "keypoints", False)
+    out["gated_huber2"] = ({**BASE, "gate": None, "huber": 2.0}, "keypoints", False)
     # static-scene anchoring (core.anchoring): the keypoints of the whole history in one regression
     for st in (1e-7, 1e-6, 3e-6, 1e-5, 3e-5):
-        out[f"anchored_st{st:g}_depth"] = ({"sigma_t": st}, "anchored")
-        out[f"anchored_st{st:g}_rel1e-3"] = ({"sigma_t": st, "noise_model": "relative", "sigma_rel": 1e-3}, "anchored")
-    out["anchored_gated"] = (BASE, "anchored")
+        out[f"anchored_st{st:g}_depth"] = ({"sigma_t": st}, "keypoints", True)
+        out[f"anchored_st{st:g}_rel1e-3"] = (
+            {"sigma_t": st, "noise_model": "relative", "sigma_rel": 1e-3},
+            "keypoints",
+            True,
+        )
+    out["anchored_gated"] = (BASE, "keypoints", True)
+    # anchoring on the keypoints plus the support plane (assumes the known table plane, like *_plane)
+    plane = dict(METHODS["kf_disparity_kp_plane"].options)
+    out["kp_plane_anchored"] = (plane, "keypoints+plane", True)
+    for st in (1e-7, 1e-6):
+        out[f"kp_plane_anchored_st{st:g}"] = ({**plane, "sigma_t": st}, "keypoints+plane", True)
     return out
 
 
 VARIANTS = _variants()
-for _name, (_opts, _obs) in VARIANTS.items():  # registered at import, so that spawn workers see them too
-    METHODS[f"tune:{_name}"] = MethodSpec("kf_disparity", tuple(_opts.items()), observation=_obs, description=_name)
-
-
-def _task(args: tuple[int, int, dict[str, float], bool]) -> dict[str, list]:
-    seed, frames, mde, only_preset = args
-    names = ["kf_disparity_gated", "kf_disparity_anchored", "affine"] + (
-        [] if only_preset else [f"tune:{v}" for v in VARIANTS]
+for _name, (_opts, _obs, _anchored) in VARIANTS.items():  # registered at import, so spawn workers see them too
+    METHODS[f"tune:{_name}"] = MethodSpec(
+        "kf_disparity", tuple(_opts.items()), observation=_obs, anchored=_anchored, description=_name
     )
+
+
+def _task(args: tuple[int, int, dict[str, float], str | None]) -> dict[str, list]:
+    seed, frames, mde, pattern = args
+    names = ["kf_disparity_gated", "kf_disparity_anchored", "kf_disparity_kp_plane", "affine"]
+    names += [f"tune:{v}" for v in VARIANTS if pattern is not None and re.search(pattern, v)]
     tr = run_trajectory(seed, names, frames=frames, mde_overrides=mde or None)
     return {
         m: [float(np.nanmean(t.scene_error_m)), float(np.nanmean(t.keypoint_error_m))]
@@ -82,13 +91,17 @@ def main() -> None:
     parser.add_argument(
         "--only-preset",
         action="store_true",
-        help="run kf_disparity_gated, kf_disparity_anchored, affine and the oracles only",
+        help="run only the presets kf_disparity_gated, kf_disparity_anchored, kf_disparity_kp_plane, affine and the oracles",
     )
+    parser.add_argument("--variants", default="", metavar="REGEX", help="run only the grid variants matching REGEX")
     args = parser.parse_args()
     mde = {k: float(v) for k, v in (kv.split("=", 1) for kv in args.mde)}
     t0 = time.perf_counter()
     per_seed = map_tasks(
-        _task, [(s, args.frames, mde, args.only_preset) for s in args.seeds], workers=args.workers, progress=True
+        _task,
+        [(s, args.frames, mde, None if args.only_preset else args.variants) for s in args.seeds],
+        workers=args.workers,
+        progress=True,
     )
     names = list(per_seed[0])
     scene = {m: np.array([r[m][0] for r in per_seed]) * 100 for m in names}
@@ -103,7 +116,9 @@ def main() -> None:
                 "keypoint_cm": round(float(kp[m].mean()), 3),
                 "ratio_to_oracle_poly2": round(float(scene[m].mean() / oracle.mean()), 3),
                 "options": dict(METHODS[m].options) if m in METHODS else None,
-                "observation": METHODS[m].observation if m in METHODS else "oracle",
+                "observation": (METHODS[m].observation + ("+anchored" if METHODS[m].anchored else ""))
+                if m in METHODS
+                else "oracle",
             }
             for m in names
         ),
