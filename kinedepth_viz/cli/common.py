@@ -1,7 +1,7 @@
 """What every ``kinedepth-viz`` subcommand shares: the one-line error rule and the shared flags.
 
 Each flag that more than one subcommand takes (``--method``, ``--support-plane``, ``--region``,
-``--mde-onnx``, ``--host``/``--port``, ``--workers``, ``--no-progress``) is declared by one ``add_*``
+``--mde-onnx``, ``--host``/``--port``, ``--workers``, ``--no-progress``, ``--force``) is declared by one ``add_*``
 function here and checked by one piece of code: ``--method``, ``--support-plane``, ``--region`` and
 ``--port`` while parsing (their values arrive checked and converted), counts and ``--seed`` by
 ``check_counts``. A bad value ends as ``kinedepth-viz: error: --flag: reason`` with exit code 2.
@@ -312,3 +312,9 @@ def add_workers(p: argparse.ArgumentParser, *, help: str) -> None:
 def add_no_progress(p: argparse.ArgumentParser, *, help: str = "no progress bar") -> None:
     """``--no-progress``: no tqdm bar on stderr."""
     p.add_argument("--no-progress", action="store_true", help=help)
+
+
+def add_force(p: argparse.ArgumentParser, *, what: str) -> None:
+    """``--force``: replace ``what`` where it exists (without it an existing output is an error,
+    found before the work starts: ``io.outputs``)."""
+    p.add_argument("--force", action="store_true", help=f"replace {what} if it exists")

@@ -4,7 +4,7 @@ Adding a subcommand takes a module beside this one with ``add_args(parser)`` dec
 shared ones through ``common``'s ``add_*`` functions), ``run(args) -> int`` running it (heavy modules
 imported inside) and ``COMMAND = Subcommand(help, add_args, run)``, plus one entry in ``SUBCOMMANDS``.
 Every subcommand gets ``--help``; any bad input (a flag, a file, a value) ends with exit code 2
-(usage) or 1 (everything else) and exactly one line on stderr, ``kinedepth-viz: error: <reason>``.
+(usage: a flag, or an output path refused before the work starts, ``io.outputs``) or 1 (everything else) and exactly one line on stderr, ``kinedepth-viz: error: <reason>``.
 Set ``KINEDEPTH_VIZ_DEBUG=1`` to see tracebacks. See docs/architecture.md.
 """
 
@@ -16,6 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from ..core.errors import one_line
+from ..io.outputs import OutputError
 from . import benchmark, evaluate, export, fit_table, generate, import_rosbag, pick_place, results, serve, serve_live
 from .common import PROG, CliError, Parser, Subcommand
 
@@ -57,7 +58,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         return 0 if code is None else int(code)
     except SystemExit as exc:  # --help and --version exit through argparse
         return exc.code if isinstance(exc.code, int) else 0
-    except CliError as exc:
+    except (CliError, OutputError) as exc:  # a bad flag value, an output path refused before the work
         print(f"{PROG}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
