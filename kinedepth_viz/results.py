@@ -144,6 +144,7 @@ def write_results_page(
 ) -> Path:
     """Write the results page from the parts' results (any subset of ``PARTS``) and return its path."""
     from .eval.report import markdown_report
+    from .io.outputs import write_atomic
     from .pickplace.report import markdown_pickplace
 
     md = Path(markdown)
@@ -196,8 +197,7 @@ def write_results_page(
         body.append(markdown_sensitivity(parts["sensitivity"], figure_dir=rel, command=commands.get("sensitivity")))
     if "pickplace" in parts:
         body.append(markdown_pickplace(parts["pickplace"], command=commands.get("pickplace")))
-    md.parent.mkdir(parents=True, exist_ok=True)
-    md.write_text("\n".join(lines) + "\n\n" + "\n".join(body))
+    write_atomic(md, "\n".join(lines) + "\n\n" + "\n".join(body))
     return md
 
 
@@ -244,6 +244,22 @@ def _commands(parts: dict[str, Part], fig: Path) -> dict[str, str]:
             f"--json {fig / _JSON['pickplace']}"
         )
     return out
+
+
+def results_files(
+    markdown: str | Path, figure_dir: str | Path, *, parts: Collection[str] = PARTS, reuse: Collection[str] = ()
+) -> tuple[list[tuple[str, Path]], list[Path]]:
+    """What ``run_results`` writes and reads, to check before it runs (``io.outputs``): ([(its argument,
+    "markdown" or "figure_dir", file) written], [saved JSON of the reused parts, read])."""
+    from .eval.report import FIGURES
+    from .eval.sensitivity_report import FIGURE
+
+    fig = Path(figure_dir)
+    wanted = [p for p in PARTS if p in parts or p in reuse]
+    written = [("markdown", Path(markdown))] + [("figure_dir", fig / _JSON[p]) for p in wanted if p not in reuse]
+    written += [("figure_dir", fig / f) for f in FIGURES] if "benchmark" in wanted else []
+    written += [("figure_dir", fig / FIGURE)] if "sensitivity" in wanted else []
+    return written, [fig / _JSON[p] for p in wanted if p in reuse]
 
 
 def run_results(

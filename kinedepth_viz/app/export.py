@@ -14,11 +14,11 @@ To watch the file, serve viser's bundled client next to it and open it with ``?p
 from __future__ import annotations
 
 import logging
-import shutil
 from pathlib import Path
 
 import viser
 
+from ..io.outputs import check_outputs, write_atomic
 from .config import DisplayConfig, EstimatorConfig
 from .scene_view import SceneView
 from .session import ReplaySession
@@ -32,6 +32,15 @@ def client_build_dir() -> Path:
     return Path(viser.__file__).resolve().parent / "client" / "build"
 
 
+def export_outputs(
+    out: str | Path, client_dir: str | Path | None, *, flags: tuple[str | None, str | None] = (None, None)
+) -> list[tuple[str | None, Path]]:
+    """What ``export_static`` writes, as ``(flag, path)`` for ``io.outputs.check_outputs``: the ``.viser``
+    file and, with ``client_dir``, its ``index.html``; ``flags`` name ``out`` and ``client_dir`` in messages."""
+    files = [(flags[0], Path(out))]
+    return files + ([] if client_dir is None else [(flags[1], Path(client_dir) / "index.html")])
+
+
 def export_static(
     data: str | Path,
     out: str | Path,
@@ -41,6 +50,7 @@ def export_static(
     max_frames: int | None = None,
     robot_meshes: str = "collision",
     client_dir: str | Path | None = None,
+    force: bool = False,
 ) -> Path:
     """Write a ``.viser`` scene recording of a replay of ``data``.
 
@@ -52,16 +62,18 @@ def export_static(
         max_frames: export only the first frames (None: all).
         robot_meshes: robot meshes, "collision" (small file) or "visual" (~10 MB more).
         client_dir: if given, also copy viser's client (``index.html``) there to play the file offline.
+        force: replace existing files. Either way the outputs are checked before the replay
+            (``io.outputs.check_outputs``: never inside the recording, a writable folder) and written atomically.
 
     Returns:
         The path written.
 
     Raises:
-        SessionError: the recording cannot be replayed.
+        OutputError: an output that must not be written. SessionError: the recording cannot be replayed.
     """
+    check_outputs(export_outputs(out, client_dir), inputs={"recording": data}, force=force)
     session = ReplaySession.open(data, config=EstimatorConfig(method=method))
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     display = DisplayConfig(max_points=max_points).clamped(has_gt=session.has_gt)
     n = len(session) if max_frames is None else max(1, min(len(session), int(max_frames)))
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -77,12 +89,10 @@ def export_static(
                 continue
             view.update(res, display, frustum_image=frustum_thumbnail(res.rgb))
             serializer.insert_sleep(period)
-        out.write_bytes(serializer.serialize())
+        write_atomic(out, serializer.serialize())
     finally:
         server.stop()
         session.close()
     if client_dir is not None:
-        dest = Path(client_dir)
-        dest.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(client_build_dir() / "index.html", dest / "index.html")
+        write_atomic(Path(client_dir) / "index.html", (client_build_dir() / "index.html").read_bytes())
     return out

@@ -8,6 +8,7 @@ import sys
 from .common import (
     BENCHMARK_METHODS,
     Subcommand,
+    add_force,
     add_mde_profile,
     add_method,
     add_no_progress,
@@ -49,16 +50,23 @@ def add_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", required=True, help="folder for benchmark.json, benchmark.md and the PNG figures")
     p.add_argument("--markdown", default=None, help="write the markdown page here instead of OUT/benchmark.md")
+    add_force(p, what="the files of --out and --markdown")
     add_no_progress(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs ``benchmark``."""
     from ..eval.benchmark import run_benchmark
-    from ..eval.report import best_method, write_report
+    from ..eval.report import best_method, report_paths, write_report
+    from ..io.outputs import check_output, check_outputs
 
     check_counts(args, "trajectories", "frames", "width", "height", "workers")
     profile, overrides = mde_choice(args)
+    check_output(args.out, flag="--out", kind="folder")
+    files = report_paths(args.out, args.markdown).items()
+    check_outputs(
+        [("--markdown" if k == "markdown" and args.markdown else "--out", p) for k, p in files], force=args.force
+    )
     res = run_benchmark(
         args.method,
         trajectories=args.trajectories,

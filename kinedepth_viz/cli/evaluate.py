@@ -8,6 +8,7 @@ import sys
 from .common import (
     RECORDING_METHODS,
     Subcommand,
+    add_force,
     add_mde_onnx,
     add_method,
     add_no_progress,
@@ -27,6 +28,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     add_support_plane(p, use=", for the *_plane presets")
     add_region(p)
     p.add_argument("--json", required=True, help="output JSON file")
+    add_force(p, what="--json")
     add_no_progress(p)
     add_mde_onnx(p)
 
@@ -34,7 +36,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Runs ``eval``."""
     from ..eval.recording_eval import DEFAULT_METHODS, evaluate_recording, write_json
+    from ..io.outputs import check_output
 
+    check_output(args.json, flag="--json", inputs={"--data": args.data, "--mde-onnx": args.mde_onnx}, force=args.force)
     res = evaluate_recording(
         args.data,
         args.method or DEFAULT_METHODS,

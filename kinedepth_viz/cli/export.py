@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import APP_METHODS, Subcommand, add_method, check_counts
+from .common import APP_METHODS, Subcommand, add_force, add_method, check_counts
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -16,13 +16,20 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-points", type=int, default=20_000, help="metric cloud points per frame (file size)")
     p.add_argument("--frames", type=int, default=None, help="export only the first N frames")
     p.add_argument("--client-dir", type=str, default=None, help="also copy viser's client index.html here")
+    add_force(p, what="--out (and --client-dir's index.html)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs ``export``."""
     check_counts(args, "max_points", "frames")
-    from ..app.export import export_static
+    from ..app.export import export_outputs, export_static
+    from ..io.outputs import check_outputs
 
+    check_outputs(
+        export_outputs(args.out, args.client_dir, flags=("--out", "--client-dir")),
+        inputs={"--data": args.data},
+        force=args.force,
+    )
     out = export_static(
         args.data,
         args.out,
@@ -30,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
         max_points=args.max_points,
         max_frames=args.frames,
         client_dir=args.client_dir,
+        force=args.force,
     )
     print(
         f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB); play: python -m http.server -d DIR_WITH_index.html "

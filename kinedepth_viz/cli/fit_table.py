@@ -9,6 +9,7 @@ import sys
 from .common import (
     CliError,
     Subcommand,
+    add_force,
     add_mde_onnx,
     add_mde_profile,
     add_no_progress,
@@ -31,14 +32,17 @@ def add_args(p: argparse.ArgumentParser) -> None:
         "seed; nothing written) used instead of its stored relative depth",
     )
     p.add_argument("--json", required=True, help="output JSON file")
+    add_force(p, what="--json")
     add_no_progress(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs ``fit-table``."""
     from ..eval.recording_eval import fit_table, write_json
+    from ..io.outputs import check_output
 
     profile, overrides = mde_choice(args)
+    check_output(args.json, flag="--json", inputs={"--data": args.data, "--mde-onnx": args.mde_onnx}, force=args.force)
     resimulate = profile is not None or overrides is not None
     if resimulate and args.mde_onnx:
         raise CliError("--profile/--mde-set: not with --mde-onnx (a re-simulation has the simulated depth model)")

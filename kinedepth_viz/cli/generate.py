@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import CliError, Subcommand, add_no_progress, check_counts, command_line
+from .common import CliError, Subcommand, add_force, add_no_progress, check_counts, command_line
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -16,7 +16,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (overrides the scenario)")
     p.add_argument("--width", type=int, default=None, help="image width; intrinsics scale with it")
     p.add_argument("--height", type=int, default=None, help="image height; intrinsics scale with it")
-    p.add_argument("--force", action="store_true", help="replace an existing recording at --out")
+    add_force(p, what="the recording at --out")
     p.add_argument("--rgb-format", choices=("png", "jpeg"), default="png", help="RGB encoding (default png)")
     add_no_progress(p)
     p.add_argument("--dump-scenario", action="store_true", help="print the default scenario (commented TOML) and exit")
@@ -31,12 +31,16 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.out:
         raise CliError("generate: --out DIR is required (or --dump-scenario)")
+    from ..io.recording.writer import check_recording_target
     from ..sim.generate import generate
 
     check_counts(args, "width", "height")
     scenario = with_overrides(
         load_scenario(args.scenario), frames=args.frames, seed=args.seed, width=args.width, height=args.height
     )
+    files = scenario.input_files()
+    inputs = {"--scenario": args.scenario} | {f"{k} of --scenario": v for k, v in files.items() if k != "scenario"}
+    check_recording_target(args.out, flag="--out", inputs=inputs, force=args.force)
     out = generate(
         args.out,
         scenario,

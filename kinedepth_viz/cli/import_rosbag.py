@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import Subcommand, add_no_progress, command_line
+from .common import Subcommand, add_force, add_no_progress, command_line
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -38,14 +38,19 @@ def add_args(p: argparse.ArgumentParser) -> None:
         help="CameraInfo distortion: remap to an ideal pinhole (default) or keep the raw pixels",
     )
     p.add_argument("--rgb-format", choices=("png", "jpeg"), default="png", help="RGB encoding (default png)")
-    p.add_argument("--force", action="store_true", help="replace an existing recording at --out")
+    add_force(p, what="the recording at --out")
     add_no_progress(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs ``import-rosbag``."""
+    from ..io.recording.writer import check_recording_target
     from ..io.rosbag import import_rosbag, parse_assignments
+    from ..robot.urdf import PANDA
 
+    inputs = {"bag": args.bag, "--extrinsics": args.extrinsics, "--keypoints": args.keypoints}
+    inputs["--robot"] = None if args.robot == PANDA else args.robot
+    check_recording_target(args.out, flag="--out", inputs=inputs, force=args.force)
     rep = import_rosbag(
         args.bag,
         args.out,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import PICK_METHODS, Subcommand, add_method, add_no_progress, add_workers, check_counts
+from .common import PICK_METHODS, Subcommand, add_force, add_method, add_no_progress, add_workers, check_counts
 
 METHOD_HELP = (
     "estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lsq affine "
@@ -28,17 +28,19 @@ def add_args(p: argparse.ArgumentParser) -> None:
     add_method(p, PICK_METHODS, many=True, help=METHOD_HELP)
     add_workers(p, help="worker processes (spawn, 1 torch thread each)")
     p.add_argument("--json", required=True, help="output JSON file")
+    add_force(p, what="--json")
     add_no_progress(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs ``pick-place``."""
-    import json
-
+    from ..eval.recording_eval import write_json
+    from ..io.outputs import check_output
     from ..pickplace.config import DEFAULT_METHODS
     from ..pickplace.run import run_pick_place
 
     check_counts(args, "trials", "workers")
+    check_output(args.json, flag="--json", force=args.force)
     res = run_pick_place(
         trials=args.trials,
         seed=args.seed,
@@ -46,8 +48,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         progress=not args.no_progress,
     )
-    with open(args.json, "w", encoding="utf-8") as f:
-        json.dump(res.to_json(), f, indent=1)
+    write_json(res.to_json(), args.json)
     for name, m in res.methods.items():
         print(f"{name:>8}: success {m.success_rate:.0%} {m.by_config}", file=sys.stderr)
     return 0

@@ -10,6 +10,7 @@ from .common import (
     PICK_METHODS,
     CliError,
     Subcommand,
+    add_force,
     add_method,
     add_no_progress,
     add_workers,
@@ -89,7 +90,21 @@ def add_args(p: argparse.ArgumentParser) -> None:
         choices=PARTS,
         help="re-render these parts from their saved JSON instead of running them",
     )
+    add_force(p, what="the page, the figures and the parts' JSON")
     add_no_progress(p, help="no progress bars")
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Every file ``results`` writes, checked before any part runs (``io.outputs``)."""
+    from ..io.outputs import check_output, check_outputs
+    from ..results import results_files
+
+    written, reused = results_files(args.markdown, args.figures, parts=args.parts, reuse=args.reuse)
+    fits = any(p in ("fit", "fit_harsh") and p not in args.reuse for p in args.parts)
+    inputs = {"--fit-data": args.fit_data if fits else None} | {f"--reuse {p.stem}": p for p in reused}
+    check_output(args.figures, flag="--figures", inputs=inputs, kind="folder")
+    flags = {"markdown": "--markdown", "figure_dir": "--figures"}
+    check_outputs([(flags[arg], path) for arg, path in written], inputs=inputs, force=args.force)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -112,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
     for flag, values in (("--sens-bias", args.sens_bias), ("--sens-flicker", args.sens_flicker)):
         if any(not v >= 0 for v in values):
             raise CliError(f"{flag}: every value must be >= 0")
+    _check_outputs(args)
     sens = SensitivityConfig(
         trajectories=args.sens_trajectories,
         frames=args.sens_frames,

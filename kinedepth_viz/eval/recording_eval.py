@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..core.regressors.registry import get_regressor
+from ..io.outputs import write_atomic
 from ..presets import ORACLES
 from .metrics import TaskRegion, fit_percent, masked_samples
 from .parts import WORKSPACE, seg_parts
@@ -226,7 +227,6 @@ def fit_table(
 
 
 def write_json(obj: dict[str, Any], path: str | Path) -> None:
-    """Write a result's ``to_json()`` dict as JSON (strict: no NaN; indent 2; parent folders created)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    """Write a result's ``to_json()`` dict as JSON (strict: no NaN; indent 2; parent folders created),
+    atomically (``io.outputs.write_atomic``): a failure leaves an older file as it was."""
+    write_atomic(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..io.outputs import atomic_path, write_atomic
 from ..presets import PAPER_METHODS
 from .report_parts import breakdown_lines
 from .schema import BenchmarkResult
@@ -32,9 +33,11 @@ from .schema import BenchmarkResult
 __all__ = [
     "ABLATION",
     "EXTRA_ASSUMPTIONS",
+    "FIGURES",
     "best_method",
     "figure_methods",
     "markdown_report",
+    "report_paths",
     "write_figures",
     "write_report",
 ]
@@ -56,7 +59,8 @@ ABLATION: tuple[tuple[str, str], ...] = (
 )
 """(change, method) rows of the ablation table, each against the paper's KF."""
 
-_FIGURES = ("scene_error_over_time.png", "ee_depth.png", "rel_vs_depth.png", "scene_error_bars.png")
+FIGURES = ("scene_error_over_time.png", "ee_depth.png", "rel_vs_depth.png", "scene_error_bars.png")
+"""The figures ``write_figures`` writes, in its order."""
 
 
 def _cm(x: float | None, s: float | None = None) -> str:
@@ -220,7 +224,7 @@ def markdown_report(
         "keypoint filters for depth at the arm.",
     ]
     lines += ["", f"{h} Figures", ""]
-    for f in _FIGURES:
+    for f in FIGURES:
         lines += [f"![{f[:-4]}]({figure_dir.rstrip('/')}/{f})", ""]
     return "\n".join(lines) + "\n"
 
@@ -271,7 +275,7 @@ def write_figures(result: BenchmarkResult, out_dir: str | Path, *, methods: Sequ
         title=f"Scene error per frame, mean over {result.config.trajectories} trajectories",
     )
     ax.legend(fontsize=7, ncol=3)
-    paths.append(_save(fig, out / _FIGURES[0]))
+    paths.append(_save(fig, out / FIGURES[0]))
 
     kn = result.keypoint_names
     j = kn.index("hand") if "hand" in kn else len(kn) - 1
@@ -289,9 +293,9 @@ def write_figures(result: BenchmarkResult, out_dir: str | Path, *, methods: Sequ
     lo, hi = np.nanmin(gt) if np.isfinite(gt).any() else 0.5, np.nanmax(gt) if np.isfinite(gt).any() else 2.0
     ax.set_ylim(lo - 0.3, hi + 0.3)
     ax.legend(fontsize=7, ncol=3)
-    paths.append(_save(fig, out / _FIGURES[1]))
+    paths.append(_save(fig, out / FIGURES[1]))
 
-    paths.append(_correlation_figure(result, names, out / _FIGURES[2], plt))
+    paths.append(_correlation_figure(result, names, out / FIGURES[2], plt))
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     every = list(result.methods)
@@ -302,7 +306,7 @@ def write_figures(result: BenchmarkResult, out_dir: str | Path, *, methods: Sequ
     )
     ax.set_xticks(range(len(every)), every, rotation=40, ha="right", fontsize=8)
     ax.set(ylabel="scene error (cm)", yscale="log", title="Scene error, mean ± std across trajectories")
-    paths.append(_save(fig, out / _FIGURES[3]))
+    paths.append(_save(fig, out / FIGURES[3]))
     return paths
 
 
@@ -336,17 +340,28 @@ def _correlation_figure(result: BenchmarkResult, names: list[str], path: Path, p
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     import matplotlib.pyplot as plt
 
     plt.close(fig)
     return path
 
 
+def report_paths(out_dir: str | Path, markdown: str | Path | None = None) -> dict[str, Path]:
+    """What ``write_report`` writes: {"json", "markdown", <figure name>: path} (to check them beforehand)."""
+    out = Path(out_dir)
+    paths = {
+        "json": out / "benchmark.json",
+        "markdown": Path(markdown) if markdown is not None else out / "benchmark.md",
+    }
+    return paths | {f[:-4]: out / f for f in FIGURES}
+
+
 def write_report(
     result: BenchmarkResult, out_dir: str | Path, *, markdown: str | Path | None = None, command: str | None = None
 ) -> dict[str, Path]:
-    """Write ``benchmark.json``, the figures and the markdown page.
+    """Write ``benchmark.json``, the figures and the markdown page, each atomically (``io.outputs``).
 
     Args:
         result: ``run_benchmark``'s result.
@@ -355,18 +370,14 @@ def write_report(
         command: the command line, quoted in the page.
 
     Returns:
-        {"json", "markdown", <figure name>: path}.
+        ``report_paths(out_dir, markdown)``.
     """
     from .recording_eval import write_json
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    md = Path(markdown) if markdown is not None else out / "benchmark.md"
-    write_json(result.to_json(), out / "benchmark.json")
-    figs = write_figures(result, out)
+    paths = report_paths(out_dir, markdown)
+    out, md = Path(out_dir), paths["markdown"]
+    write_json(result.to_json(), paths["json"])
+    write_figures(result, out)
     rel = os.path.relpath(out.resolve(), md.resolve().parent)
-    md.parent.mkdir(parents=True, exist_ok=True)
-    md.write_text(markdown_report(result, figure_dir=rel, command=command))
-    paths = {"json": out / "benchmark.json", "markdown": md}
-    paths.update({p.stem: p for p in figs})
+    write_atomic(md, markdown_report(result, figure_dir=rel, command=command))
     return paths

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..io.outputs import atomic_path
 from .sensitivity import ORACLE, SensitivityResult, Sweep, SweepPoint, paired_margin
 
 __all__ = ["FIGURE", "markdown_sensitivity", "summary_lines", "winners", "write_sensitivity_figure"]
@@ -225,6 +226,7 @@ def write_sensitivity_figure(result: SensitivityResult, out_dir: str | Path) -> 
         ax.legend(fontsize=7)
     fig.tight_layout()
     path = out / FIGURE
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return path

@@ -129,7 +129,7 @@ def test_shared_flags_fail_alike_while_parsing(flag: str, values: list[str], com
 
 
 @pytest.mark.parametrize(
-    "flag", ["--support-plane", "--region", "--mde-onnx", "--host", "--port", "--workers", "--no-progress"]
+    "flag", ["--support-plane", "--region", "--mde-onnx", "--host", "--port", "--workers", "--no-progress", "--force"]
 )
 def test_shared_flags_are_declared_alike(flag: str) -> None:
     """One ``add_*`` function per shared flag: the same action class, type, nargs and metavar everywhere."""

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.core.types import Frame
+from kinedepth_viz.io.outputs import OutputError
 from kinedepth_viz.io.recording.codecs import decode_rel, encode_depth_gt, encode_rel
 from kinedepth_viz.io.recording.meta import (
     FORMAT_VERSION,
@@ -386,7 +387,7 @@ def test_writer_rejects_stream_not_in_meta_and_time_going_back(tmp_path):
 def test_existing_recording_not_overwritten_without_force(tmp_path):
     path = tmp_path / "rec"
     first = write(path, n=2, seed=0)
-    with pytest.raises(FileExistsError, match="force=True"):
+    with pytest.raises(OutputError, match="exists; pass force=True to replace it"):
         write(path, n=3, seed=1)
     rec = Recording.open(path)
     assert len(rec) == 2 and np.array_equal(rec[0].rgb, first[0].rgb)
@@ -413,7 +414,7 @@ def test_force_replaces_only_when_complete(tmp_path):
 def test_force_never_replaces_a_non_recording(tmp_path):
     (tmp_path / "rec").mkdir()
     (tmp_path / "rec" / "thesis.tex").write_text("precious")
-    with pytest.raises(FileExistsError, match="not a recording"):
+    with pytest.raises(OutputError, match="not a recording"):
         RecordingWriter(tmp_path / "rec", make_meta(), force=True)
     assert (tmp_path / "rec" / "thesis.tex").read_text() == "precious"
 

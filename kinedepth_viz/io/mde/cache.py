@@ -7,12 +7,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
+from ..outputs import atomic_path, write_atomic
 from .base import RelativeDepthModel
 
 _CACHE_FORMAT = 1
@@ -82,15 +82,9 @@ class DepthCache:
                 "sha256": getattr(self.model, "sha256", None),
                 "cache_key": self.model.cache_key,
             }
-            (self.root / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-        fd, tmp = tempfile.mkstemp(dir=self.root, prefix=".tmp-", suffix=".npz")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, depth_rel=depth_rel, rgb_digest=np.array(digest))
-            os.replace(tmp, self.path_for(index))
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+            write_atomic(self.root / "meta.json", json.dumps(meta, indent=2) + "\n")
+        with atomic_path(self.path_for(index)) as tmp:
+            np.savez(tmp, depth_rel=depth_rel, rgb_digest=np.array(digest))
 
     def get(self, index: int, rgb: np.ndarray) -> np.ndarray:
         """(H, W) float32 relative depth of frame ``index`` with image ``rgb``: from disk, else computed and stored."""

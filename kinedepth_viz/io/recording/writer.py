@@ -11,6 +11,7 @@ import json
 import math
 import os
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -18,6 +19,7 @@ import cv2
 import numpy as np
 
 from ...core.types import Frame
+from ..outputs import OutputError, check_output, output_label
 from .codecs import encode_depth_gt, encode_rel, encode_rgb, encode_seg, frame_name, stream_files
 from .meta import PARTIAL_SUFFIX, RecordingError, RecordingMeta, meta_error, meta_to_json
 
@@ -25,6 +27,26 @@ from .meta import PARTIAL_SUFFIX, RecordingError, RecordingMeta, meta_error, met
 def looks_like_recording(path: Path) -> bool:
     """An existing path that force=True may replace: a recording (has meta.json) or an empty folder."""
     return path.is_dir() and not path.is_symlink() and ((path / "meta.json").is_file() or not any(path.iterdir()))
+
+
+def check_recording_target(
+    path: str | os.PathLike[str],
+    *,
+    force: bool = False,
+    flag: str | None = None,
+    inputs: Mapping[str, str | os.PathLike[str] | None] | None = None,
+) -> Path:
+    """Where a new recording may go (``io.outputs.check_output`` with kind "tree"): not an input, not
+    inside or around one, a writable folder; an existing recording only with ``force``, and never
+    anything else (a file, a folder without meta.json). Call it before the work that fills the recording.
+
+    Raises:
+        OutputError: one line naming ``flag`` (or the path).
+    """
+    p = check_output(path, flag=flag, inputs=inputs, force=True, kind="tree")  # inputs, a writable folder
+    if os.path.lexists(p) and not looks_like_recording(p):
+        raise OutputError(f"{output_label(flag, path)}: exists and is not a recording; it is never replaced")
+    return check_output(p, flag=flag, force=force, kind="tree")  # then: exists, but no --force
 
 
 class RecordingWriter:
@@ -37,7 +59,8 @@ class RecordingWriter:
         path: the recording folder to create.
         meta: constant data; ``meta.num_frames`` and ``meta.format_version`` are ignored.
         force: replace an existing recording at ``path``, only once the new one is complete. Even with
-            force, a path that is not a recording (no meta.json, not empty) is never replaced.
+            force, a path that is not a recording (no meta.json, not empty) is never replaced
+            (``check_recording_target``, also called at close: the path may have appeared meanwhile).
         rgb_format: "png" (lossless, default: exact pixels for feature tracking) or "jpeg".
         jpeg_quality: 0..100, for ``rgb_format="jpeg"``.
         rel_precision: "float16" (relative error <= 2^-11, default) or "float32" (lossless).
@@ -93,11 +116,7 @@ class RecordingWriter:
         self._write_meta(None)
 
     def _check_target(self) -> None:
-        if self.path.exists() or self.path.is_symlink():
-            if not self.force:
-                raise FileExistsError(f"{self.path}: exists (pass force=True to replace it)")
-            if not looks_like_recording(self.path):
-                raise FileExistsError(f"{self.path}: exists and is not a recording; not replaced even with force")
+        check_recording_target(self.path, force=self.force)
 
     def _write_meta(self, num_frames: int | None) -> None:
         tmp = self._partial / "meta.json.tmp"
