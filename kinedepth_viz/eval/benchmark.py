@@ -89,7 +89,6 @@ def run_trajectory(
         ValueError: an unknown method or event name (``unknown event 'x'; valid: ...``).
     """
     from ..observe.sources import ObservationSources, SupportPlane
-    from ..robot.keypoint_spec import load_keypoint_spec
     from ..sim.events import apply_events, check_events
     from ..sim.generate import Simulation
     from ..sim.scenario import default_scenario, with_overrides
@@ -101,7 +100,7 @@ def run_trajectory(
     scenario = scenario_with_mde(scenario, mde_profile, mde_overrides)
     scenario = apply_events(scenario, events)
     sim = Simulation(scenario, robot=default_robot(scenario.robot.mesh_kind))
-    spec = load_keypoint_spec(sim.keypoints_path(), link_names=sim.robot.link_names)
+    spec = sim.keypoint_spec
     observer = ObservationSources(
         sim.robot,
         spec,

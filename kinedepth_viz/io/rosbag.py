@@ -44,7 +44,7 @@ from ..core.types import Frame
 from ..robot.urdf import PANDA
 from .calibration import CalibrationError, Extrinsics, load_extrinsics
 from .recording.meta import FALLBACK_FPS, RecordingMeta
-from .recording.writer import RecordingWriter
+from .recording.writer import RecordingWriter, check_recording_target
 from .ros_messages import RosbagImportError, decode_image, interpolate_joints, short_type, stamp_ns, undistorter
 
 
@@ -101,10 +101,22 @@ def _connections(reader: Any, topic: str, allowed: tuple[str, ...], what: str) -
     return conns
 
 
-def _robot_joint_names(robot: str) -> tuple[str, ...]:
+def _robot_model(robot: str):  # -> RobotModel
     from ..robot.model import RobotModel
 
-    return RobotModel.from_name(robot).actuated_joint_names
+    return RobotModel.from_name(robot)
+
+
+def _keypoints_text(keypoints: str | Path | None, model) -> str:
+    """The keypoint spec the recording embeds: only a file that parses (and fits the robot's links when
+    the robot was loaded), so no other file's text is ever copied into a recording."""
+    from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, read_keypoint_spec
+
+    try:
+        links = None if model is None else model.link_names
+        return read_keypoint_spec(keypoints or DEFAULT_KEYPOINT_SPEC, link_names=links)[0]
+    except (OSError, ValueError) as e:
+        raise RosbagImportError(f"keypoints: {e}") from None
 
 
 def _joint_series(
@@ -173,15 +185,20 @@ def import_rosbag(
         max_frames: write at most this many frames.
         distortion: "undistort" images with the CameraInfo's D (default), or "ignore" it.
         rgb_format: the recording's image files, "png" (lossless, default) or "jpeg" (quality 95).
-        force: replace an existing recording at ``out``.
+        force: replace an existing recording at ``out`` (checked before the bag is read, as is that
+            ``out`` is none of the inputs, nor inside one: ``check_recording_target``).
         progress: show a tqdm progress bar.
         source: free text stored as ``meta.source``.
 
     Raises:
-        RosbagImportError: anything about the bag, topics, messages or extrinsics that prevents the
-            import, in one line (e.g. a missing topic lists the bag's topics).
+        RosbagImportError: anything about the bag, topics, messages, extrinsics or keypoints that
+            prevents the import, in one line (e.g. a missing topic lists the bag's topics).
+        OutputError: ``out`` must not be written (``check_recording_target``).
     """
     bag, notes = Path(bag), []
+    ext_file = extrinsics if isinstance(extrinsics, (str, Path)) else None
+    inputs = {"bag": bag, "extrinsics": ext_file, "keypoints": keypoints, "robot": None if robot == PANDA else robot}
+    check_recording_target(out, force=force, inputs=inputs)  # before the bag is read
     if stride < 1 or (max_frames is not None and max_frames < 1):
         raise RosbagImportError("stride and max_frames must be >= 1")
     if distortion not in ("undistort", "ignore"):
@@ -194,11 +211,10 @@ def import_rosbag(
         raise RosbagImportError(str(e)) from None
     if keypoints is None and robot != PANDA:
         raise RosbagImportError("a URDF robot needs its keypoint spec (keypoints=FILE / --keypoints FILE)")
-    from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
-
-    keypoints_toml = Path(keypoints or DEFAULT_KEYPOINT_SPEC).read_text(encoding="utf-8")
     robot = robot if robot == PANDA else str(Path(robot).expanduser().resolve())  # replayable from any cwd
-    names = tuple(joint_names) if joint_names is not None else _robot_joint_names(robot)
+    model = None if joint_names is not None else _robot_model(robot)
+    names = tuple(joint_names) if model is None else model.actuated_joint_names
+    keypoints_toml = _keypoints_text(keypoints, model)
     joint_map, joint_defaults = dict(joint_map or {}), {k: float(v) for k, v in (joint_defaults or {}).items()}
     unknown = sorted((set(joint_map) | set(joint_defaults)) - set(names))
     if unknown:

@@ -40,12 +40,34 @@ def load_keypoint_spec(path: str | Path, *, link_names: tuple[str, ...] | None =
         link_names: if given, every keypoint's link must be one of these.
 
     Raises:
-        FileNotFoundError: no such file. ValueError: malformed file, naming the bad entry.
+        FileNotFoundError: no such file. ValueError: not a regular file, or a malformed one, naming the bad entry.
+    """
+    return read_keypoint_spec(path, link_names=link_names)[1]
+
+
+def read_keypoint_spec(
+    path: str | Path, *, link_names: tuple[str, ...] | None = None
+) -> tuple[str, tuple[KeypointSpec, ...]]:
+    """The text of a keypoint-spec file and its keypoints, parsed and checked: the only text a
+    recording may embed as its ``keypoints_toml`` (a file that does not parse is never copied).
+
+    Args:
+        path: the TOML file: a regular file (not a device or a pipe, which could be endless).
+        link_names: if given, every keypoint's link must be one of these.
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: not a regular file, not UTF-8, or malformed.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"keypoint spec {path} does not exist")
-    return parse_keypoint_spec(path.read_text(encoding="utf-8"), source=str(path), link_names=link_names)
+    if not path.is_file():
+        raise ValueError(f"keypoint spec {path}: not a regular file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"keypoint spec {path}: not UTF-8 text") from None
+    return text, parse_keypoint_spec(text, source=str(path), link_names=link_names)
 
 
 def parse_keypoint_spec(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import yourdfpy
@@ -39,26 +40,41 @@ def erd_share_dir() -> Path:
     raise FileNotFoundError("example-robot-data is installed but ships no panda_description/urdf/panda.urdf")
 
 
-def make_filename_handler(urdf_path: Path, share_dir: Path | None):
-    """Map URDF mesh filenames to files: ``package://PKG/rest`` -> ``share_dir/PKG/rest`` (or
-    ``PKG`` searched upwards from the URDF), ``file://`` and relative paths -> relative to the URDF."""
+def package_root(urdf_path: Path) -> Path:
+    """The folder a URDF's relative mesh paths may reach: the ROS package holding it (the nearest folder
+    above it with a ``package.xml``), else the URDF's own folder."""
+    for parent in urdf_path.parents:
+        if (parent / "package.xml").is_file():
+            return parent
+    return urdf_path.parent
 
-    def handler(fname: str) -> str:
+
+def mesh_resolver(urdf_path: Path, share_dir: Path | None) -> Callable[[str], tuple[Path, Path]]:
+    """URDF mesh filename -> (file, the folder it must stay inside).
+
+    ``package://PKG/rest`` -> ``share_dir/PKG/rest`` inside ``share_dir/PKG`` (or ``PKG`` searched upwards
+    from the URDF, inside that folder; else ``rest`` beside the URDF); ``file://`` and other paths,
+    relative to the URDF, inside ``package_root(urdf_path)``. The file is not looked at.
+    """
+    home = package_root(urdf_path)
+
+    def resolve(fname: str) -> tuple[Path, Path]:
         if fname.startswith("package://"):
             rest = fname[len("package://") :]
-            if share_dir is not None and (share_dir / rest).is_file():
-                return str(share_dir / rest)
             pkg, _, sub = rest.partition("/")
-            for parent in urdf_path.parents:  # a ROS-style package folder above the URDF
-                if parent.name == pkg and (parent / sub).is_file():
-                    return str(parent / sub)
-            return str(urdf_path.parent / sub)
+            if pkg not in ("", ".", ".."):
+                if share_dir is not None and (share_dir / rest).is_file():
+                    return share_dir / rest, share_dir / pkg
+                for parent in urdf_path.parents:  # a ROS-style package folder above the URDF
+                    if parent.name == pkg and (parent / sub).is_file():
+                        return parent / sub, parent
+            return urdf_path.parent / sub, home
         if fname.startswith("file://"):
             fname = fname[len("file://") :]
         p = Path(fname)
-        return str(p if p.is_absolute() else urdf_path.parent / p)
+        return (p if p.is_absolute() else urdf_path.parent / p), home
 
-    return handler
+    return resolve
 
 
 def load_urdf(urdf_path: str | Path | None = None) -> tuple[yourdfpy.URDF, Path]:
@@ -79,7 +95,11 @@ def load_urdf(urdf_path: str | Path | None = None) -> tuple[yourdfpy.URDF, Path]
         path = Path(urdf_path).expanduser().resolve()
     if not path.is_file():
         raise FileNotFoundError(f"URDF {path} does not exist")
-    handler = make_filename_handler(path, share)
+    resolve = mesh_resolver(path, share)
+
+    def handler(fname: str) -> str:  # yourdfpy's filename_handler
+        return str(resolve(fname)[0])
+
     try:  # strict first: yourdfpy silently "recovers" broken XML, which pytorch-kinematics then rejects
         from lxml import etree
 
@@ -94,11 +114,16 @@ def load_urdf(urdf_path: str | Path | None = None) -> tuple[yourdfpy.URDF, Path]
     for link in parsed.robot.links:
         for g in list(link.visuals) + list(link.collisions):
             if g.geometry is not None and g.geometry.mesh is not None:
-                resolved = handler(g.geometry.mesh.filename)
-                if not os.path.isfile(resolved):
-                    raise FileNotFoundError(
-                        f"{path}: link {link.name!r} mesh {g.geometry.mesh.filename!r} not found (looked at {resolved})"
+                fname = g.geometry.mesh.filename
+                mesh, root = resolve(fname)
+                # before looking at the file: a URDF must not probe (or read) files outside its package
+                if not mesh.resolve().is_relative_to(root.resolve()):
+                    raise ValueError(
+                        f"{path}: link {link.name!r} mesh {fname!r} leaves {root}; mesh paths stay inside "
+                        "the URDF's folder or its package"
                     )
+                if not mesh.is_file():
+                    raise FileNotFoundError(f"{path}: link {link.name!r} mesh {fname!r} not found (looked at {mesh})")
     urdf = yourdfpy.URDF(
         robot=parsed.robot,
         build_scene_graph=True,

@@ -23,15 +23,16 @@ from pathlib import Path
 import numpy as np
 
 from ..core.camera import PinholeCamera
+from ..core.errors import one_line
 from ..core.types import Frame
 from ..io.recording.meta import RecordingMeta
-from ..io.recording.writer import RecordingWriter
-from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
+from ..io.recording.writer import RecordingWriter, check_recording_target
+from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, KeypointSpec, read_keypoint_spec
 from ..robot.model import RobotModel
 from ..robot.urdf import PANDA
 from .mde_sim import SimulatedMde
 from .render import Renderer
-from .scenario_spec import Scenario
+from .scenario_spec import Scenario, ScenarioError
 from .scene import SimScene
 from .trajectories import Trajectory, make_trajectory
 
@@ -49,11 +50,19 @@ class Simulation:
     Attributes:
         camera: the calibration: the camera of every frame and of the metadata, also after a bump.
         bumped_camera: the physical camera from ``scenario.camera.bump.frame`` on (None: no bump).
+        keypoint_spec: the scenario's keypoints (``robot.keypoints``), checked against the robot's links.
+        keypoints_toml: their file's text, what the recording embeds: only a spec that parsed and fits
+            the robot, so a scenario naming some other file (``keypoints = "/etc/passwd"``) fails here,
+            before any frame is rendered, and its text is copied nowhere.
+
+    Raises:
+        ScenarioError: the robot (``robot.urdf``) or its keypoints (``robot.keypoints``) do not load.
     """
 
     def __init__(self, scenario: Scenario, *, robot: RobotModel | None = None) -> None:
         self.scenario = scenario
         self.scene = SimScene(scenario, robot)
+        self.keypoints_toml, self.keypoint_spec = self._read_keypoints()
         self.renderer = Renderer(self.scene)
         self.camera = self.scene.camera
         bump = scenario.camera.bump
@@ -77,6 +86,13 @@ class Simulation:
         kp = self.scenario.robot.keypoints
         return self.scenario.resolve(kp) if kp else DEFAULT_KEYPOINT_SPEC
 
+    def _read_keypoints(self) -> tuple[str, tuple[KeypointSpec, ...]]:
+        try:
+            return read_keypoint_spec(self.keypoints_path(), link_names=self.robot.link_names)
+        except (OSError, ValueError) as e:
+            key = "robot.keypoints" if self.scenario.robot.keypoints else "robot.keypoints (not set: the Panda's)"
+            raise ScenarioError(f"{self.scenario.label}: {key}: {one_line(e)}") from None
+
     def meta(self, *, source: str = "") -> RecordingMeta:
         """The recording metadata of this simulation."""
         urdf = self.scenario.robot.urdf
@@ -85,7 +101,7 @@ class Simulation:
             fps=self.scenario.fps,
             joint_names=self.robot.actuated_joint_names,
             robot=str(self.scenario.resolve(urdf)) if urdf else PANDA,
-            keypoints_toml=self.keypoints_path().read_text(encoding="utf-8"),
+            keypoints_toml=self.keypoints_toml,
             seg_labels=dict(self.scene.seg_labels),
             has_rel=True,
             has_gt=True,
@@ -154,13 +170,13 @@ def generate(
         The path of the written recording.
 
     Raises:
-        FileExistsError: ``out`` exists and ``force`` is False (checked before any rendering).
+        OutputError: ``out`` exists and ``force`` is False, is not a recording, or is (or is inside, or
+            holds) one of the scenario's files (``io.recording.writer.check_recording_target``).
+        ScenarioError: the robot or its keypoints do not load. Both before any frame is rendered.
     """
     from tqdm import tqdm
 
-    out = Path(out)
-    if out.exists() and not force:
-        raise FileExistsError(f"{out}: exists (pass --force to replace it)")
+    out = check_recording_target(out, force=force, inputs=scenario.input_files())
     sim = Simulation(scenario, robot=robot)
     # Frame i is encoded and written on a second thread while frame i + 1 renders (PNG encoding and
     # ray casting release the GIL); at most one frame waits, so memory stays bounded and order kept.

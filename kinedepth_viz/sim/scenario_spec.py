@@ -351,6 +351,16 @@ class Scenario:
             p = self.source_path.parent / p
         return p
 
+    @property
+    def label(self) -> str:
+        """How messages name the scenario: its file, or "scenario" for one built in code."""
+        return "scenario" if self.source_path is None else str(self.source_path)
+
+    def input_files(self) -> dict[str, Path]:
+        """What a simulation of it reads, by key: "scenario" (its file), "robot.urdf", "robot.keypoints"."""
+        files = {"scenario": self.source_path, "robot.urdf": self.robot.urdf, "robot.keypoints": self.robot.keypoints}
+        return {k: self.resolve(str(v)) for k, v in files.items() if v}
+
 
 def pose_matrix(position: Vec3, rpy: Vec3) -> np.ndarray:
     """(4, 4) transform from a position and roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll))."""

@@ -29,6 +29,7 @@ import numpy as np
 import trimesh
 
 from ..core.camera import PinholeCamera
+from ..core.errors import one_line
 from ..robot.model import RobotModel
 from ..robot.raycast import MeshScene, RayHits, add_robot, robot_seg_ids, update_robot
 from .room import room_parts
@@ -154,7 +155,10 @@ class SimScene:
         self.scenario = scenario
         if robot is None:
             urdf = scenario.resolve(scenario.robot.urdf) if scenario.robot.urdf else None
-            robot = RobotModel.load(urdf, mesh_kind=scenario.robot.mesh_kind)
+            try:
+                robot = RobotModel.load(urdf, mesh_kind=scenario.robot.mesh_kind)
+            except (OSError, ValueError) as e:
+                raise ScenarioError(f"{scenario.label}: robot.urdf: {one_line(e)}") from None
         self.robot = robot
         self.camera: PinholeCamera = scenario.camera.to_camera()
         check_camera_sees_robot(scenario, robot, self.camera)

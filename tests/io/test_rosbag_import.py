@@ -17,6 +17,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from kinedepth_viz.cli.main import run
 from kinedepth_viz.io.calibration import CalibrationError, load_extrinsics
+from kinedepth_viz.io.outputs import OutputError
 from kinedepth_viz.io.recording.reader import Recording
 from kinedepth_viz.io.ros_messages import RosbagImportError, interpolate_joints
 from kinedepth_viz.io.rosbag import import_rosbag
@@ -249,7 +250,7 @@ def test_stride_max_frames_and_bag_time_fallback(tmp_path: Path, ext_file: Path)
         np.testing.assert_array_equal(rec[i].rgb, image(k))
         assert rec[i].q[0] == pytest.approx(arm_q(IMG_T[k] - 3_000_000)[0], abs=1e-9)
     assert rec.meta.fps == pytest.approx(5.0)
-    with pytest.raises(FileExistsError):
+    with pytest.raises(OutputError, match="exists; pass force=True"):
         do_import(bag, tmp_path / "rec", ext_file)
     assert len(do_import(bag, tmp_path / "rec", ext_file, force=True)) == len(kept)
 

@@ -209,8 +209,8 @@ def test_generate_tiny_recording_end_to_end(tmp_path, capsys):
         assert stored.depth_rel[stored.seg > 0].min() > 0
 
     # existing output: refused without --force, replaced with it
-    assert run(argv) == 1
-    assert "--force" in capsys.readouterr().err
+    assert run(argv) == 2
+    assert "exists; pass --force to replace it" in capsys.readouterr().err
     assert run([*argv[:-1], "--frames", "2", "--force", "--no-progress"]) == 0
     assert len(Recording.open(out)) == 2
 

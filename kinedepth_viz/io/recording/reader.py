@@ -66,7 +66,8 @@ class Recording:
             raise meta_error(name, "path", f"not found{hint}")
         if not self.path.is_dir():
             raise meta_error(name, "path", "not a directory (a recording is a directory with meta.json)")
-        meta_path = self.path / "meta.json"
+        self._root = self.path.resolve()
+        meta_path = self._own("meta.json", "meta.json")
         if not meta_path.is_file():
             raise meta_error(name, "meta.json", "missing (not a recording)")
         try:
@@ -93,10 +94,22 @@ class Recording:
     def _partial(self) -> Path:
         return self.path.with_name(self.path.name + PARTIAL_SUFFIX)
 
+    def _own(self, rel: str, where: str, field: str | None = None) -> Path:
+        """``path / rel``, refused if it resolves outside the recording (a link out of it): a recording
+        is a closed world, and reading a file it points at elsewhere could leak that file's content."""
+        p = self.path / rel
+        if not p.resolve().is_relative_to(self._root):
+            what = f"{field}: {rel} is" if field else "is"
+            raise meta_error(
+                self._name, where, f"{what} a link that leaves the recording; a recording reads only its own files"
+            )
+        return p
+
     def _read_joints(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         n, names = self.meta.num_frames, self.meta.joint_names
+        joints = self._own("joints.npz", "joints.npz")
         try:
-            with np.load(self.path / "joints.npz", allow_pickle=False) as z:
+            with np.load(joints, allow_pickle=False) as z:
                 t, q = z["t"], z["q"]
         except FileNotFoundError:
             raise meta_error(name, "joints.npz", "missing") from None
@@ -131,7 +144,7 @@ class Recording:
         """Each stream folder holds exactly frames 0..T-1 (listing only; no frame file is read)."""
         n = self.meta.num_frames
         for stream, ext in self._streams.items():
-            folder = self.path / stream
+            folder = self._own(stream, stream)
             present = {f for f in os.listdir(folder) if not f.startswith(".")} if folder.is_dir() else set()
             expected = {frame_name(i, ext) for i in range(n)}
             missing, extra = sorted(expected - present), sorted(present - expected)
@@ -180,8 +193,9 @@ class Recording:
             if wanted is not None and stream not in wanted:
                 continue
             where = f"frame {i}"
+            path = self._own(f"{stream}/{frame_name(i, ext)}", where, stream)
             try:
-                data = (self.path / stream / frame_name(i, ext)).read_bytes()
+                data = path.read_bytes()
                 arr = decode_rel(data) if stream == "depth_rel" else decode_image(data, ext, stream)
             except OSError as e:
                 raise meta_error(self._name, where, f"{stream}: unreadable ({e.strerror or e})") from None
