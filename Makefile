@@ -43,4 +43,4 @@ clean-venv:
 # study (8 depth models x 8 trajectories x 60 frames: about 10 min, extrapolated from 2 x 30).
 .PHONY: results
 results: setup
-	$(BIN)/kinedepth-viz results --workers 2
+	$(BIN)/kinedepth-viz results --workers 2 --force
