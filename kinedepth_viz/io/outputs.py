@@ -63,7 +63,7 @@ def _probe(folder: Path, label: str) -> None:
     while not os.path.lexists(existing) and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        raise OutputError(f"{label}: {existing} is not a folder")
+        raise OutputError(f"{label}: {existing} exists and is not a folder")
     probe = existing / f".kinedepth-probe-{os.getpid()}-{secrets.token_hex(4)}"
     try:
         os.close(os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
