@@ -137,6 +137,7 @@ def test_sensitivity_study_json_round_trip_and_reuse(tmp_path) -> None:
                 "--figures",
                 str(fig),
                 "--no-progress",
+                "--force",  # the figure is re-rendered over the first run's
             ]
         )
         == 0
