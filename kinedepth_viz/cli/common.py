@@ -1,10 +1,10 @@
 """What every ``kinedepth-viz`` subcommand shares: the one-line error rule and the shared flags.
 
 Each flag that more than one subcommand takes (``--method``, ``--support-plane``, ``--region``,
-``--mde-onnx``, ``--host``/``--port``, ``--workers``, ``--no-progress``, ``--force``) is declared by one ``add_*``
-function here and checked by one piece of code: ``--method``, ``--support-plane``, ``--region`` and
-``--port`` while parsing (their values arrive checked and converted), counts and ``--seed`` by
-``check_counts``. A bad value ends as ``kinedepth-viz: error: --flag: reason`` with exit code 2.
+``--mde-onnx``, ``--host``/``--port``, ``--workers``, ``--no-progress``, ``--force``) is declared by
+one ``add_*`` function here and checked by one piece of code: ``--method``, ``--support-plane``,
+``--region`` and ``--port`` while parsing (their values arrive checked and converted), counts and
+``--seed`` by ``check_counts``, output paths by ``io.outputs``. A bad value ends as ``kinedepth-viz: error: --flag: reason`` with exit code 2.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ Adding a subcommand takes a module beside this one with ``add_args(parser)`` dec
 shared ones through ``common``'s ``add_*`` functions), ``run(args) -> int`` running it (heavy modules
 imported inside) and ``COMMAND = Subcommand(help, add_args, run)``, plus one entry in ``SUBCOMMANDS``.
 Every subcommand gets ``--help``; any bad input (a flag, a file, a value) ends with exit code 2
-(usage: a flag, or an output path refused before the work starts, ``io.outputs``) or 1 (everything else) and exactly one line on stderr, ``kinedepth-viz: error: <reason>``.
+(usage: a flag, or an output path refused before the work starts, ``io.outputs``) or 1 (everything
+else) and exactly one line on stderr, ``kinedepth-viz: error: <reason>``.
 Set ``KINEDEPTH_VIZ_DEBUG=1`` to see tracebacks. See docs/architecture.md.
 """
 

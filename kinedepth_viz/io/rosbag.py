@@ -101,13 +101,7 @@ def _connections(reader: Any, topic: str, allowed: tuple[str, ...], what: str) -
     return conns
 
 
-def _robot_model(robot: str):  # -> RobotModel
-    from ..robot.model import RobotModel
-
-    return RobotModel.from_name(robot)
-
-
-def _keypoints_text(keypoints: str | Path | None, model) -> str:
+def _keypoints_text(keypoints: str | Path | None, model: Any) -> str:  # model: RobotModel | None
     """The keypoint spec the recording embeds: only a file that parses (and fits the robot's links when
     the robot was loaded), so no other file's text is ever copied into a recording."""
     from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, read_keypoint_spec
@@ -212,7 +206,9 @@ def import_rosbag(
     if keypoints is None and robot != PANDA:
         raise RosbagImportError("a URDF robot needs its keypoint spec (keypoints=FILE / --keypoints FILE)")
     robot = robot if robot == PANDA else str(Path(robot).expanduser().resolve())  # replayable from any cwd
-    model = None if joint_names is not None else _robot_model(robot)
+    from ..robot.model import RobotModel
+
+    model = None if joint_names is not None else RobotModel.from_name(robot)
     names = tuple(joint_names) if model is None else model.actuated_joint_names
     keypoints_toml = _keypoints_text(keypoints, model)
     joint_map, joint_defaults = dict(joint_map or {}), {k: float(v) for k, v in (joint_defaults or {}).items()}

@@ -358,3 +358,13 @@ def test_library_writers_check_before_the_work(rec: Path, tmp_path: Path) -> Non
     assert _tree(rec) == before and sorted(p.name for p in tmp_path.iterdir()) == ["old.viser"]
     with pytest.raises(OutputError, match="empty path"):
         check_output("")
+
+
+def test_a_hard_link_to_an_input_is_replaced_not_written_through(rec: Path, tmp_path: Path, capsys) -> None:
+    """An output that is another name of an input's file: ``--force`` replaces the name, the input keeps its bytes."""
+    before = _tree(rec)
+    out = tmp_path / "fit.json"
+    out.hardlink_to(rec / "meta.json")
+    argv = ["fit-table", "--data", str(rec), "--frames", "1", "--no-progress", "--json", str(out), "--force"]
+    assert run(argv) == 0
+    assert _tree(rec) == before and json.loads(out.read_text())["frames"] == 1

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from ...core.types import Frame
-from ..outputs import OutputError, check_output, output_label
+from ..outputs import OutputError, check_output, output_label, write_atomic
 from .codecs import encode_depth_gt, encode_rel, encode_rgb, encode_seg, frame_name, stream_files
 from .meta import PARTIAL_SUFFIX, RecordingError, RecordingMeta, meta_error, meta_to_json
 
@@ -119,10 +119,8 @@ class RecordingWriter:
         check_recording_target(self.path, force=self.force)
 
     def _write_meta(self, num_frames: int | None) -> None:
-        tmp = self._partial / "meta.json.tmp"
         text = json.dumps(meta_to_json(self.meta, num_frames=num_frames, encoding=self._encoding), indent=1)
-        tmp.write_text(text + "\n", encoding="utf-8")
-        os.replace(tmp, self._partial / "meta.json")
+        write_atomic(self._partial / "meta.json", text + "\n")
 
     @property
     def num_frames(self) -> int:
