@@ -12,6 +12,8 @@ import dataclasses
 import numpy as np
 import numpy.typing as npt
 
+from .limits import check_image_size
+
 
 def _as_points(p: npt.ArrayLike, name: str) -> np.ndarray:
     arr = np.asarray(p, dtype=np.float64)
@@ -47,8 +49,7 @@ class PinholeCamera:
         R = T[:3, :3]
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
             raise ValueError("T_cam_base rotation is not a proper rotation matrix")
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise ValueError(f"image size must be positive, got {self.width}x{self.height}")
+        check_image_size(int(self.width), int(self.height), "camera")
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "T_cam_base", T)
         object.__setattr__(self, "width", int(self.width))

@@ -13,6 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .camera import PinholeCamera
+from .limits import check_keypoint_count
 
 if TYPE_CHECKING:
     from .anchoring import AnchorFit
@@ -85,6 +86,7 @@ class Observation:
     observation source for ``core.estimators.anchored.AnchoredEstimator``; None otherwise."""
 
     def __post_init__(self) -> None:
+        check_keypoint_count(np.size(self.rel))
         rel = _vector(self.rel, "rel")
         depth = _vector(self.depth_m, "depth_m")
         if rel.shape != depth.shape:

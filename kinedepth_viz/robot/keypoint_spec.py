@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.limits import check_keypoint_count
 from .urdf import config_dir
 
 DEFAULT_KEYPOINT_SPEC = config_dir() / "panda_keypoints.toml"
@@ -69,6 +70,7 @@ def parse_keypoint_spec(
     entries = data.get("keypoint")
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"{path}: needs at least one [[keypoint]] table")
+    check_keypoint_count(len(entries), str(path))
     specs: list[KeypointSpec] = []
     for i, e in enumerate(entries):
         label = f"{path}: keypoint #{i}" + (f" ({e['name']!r})" if isinstance(e, dict) and "name" in e else "")

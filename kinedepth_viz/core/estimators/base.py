@@ -13,6 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from ..limits import check_variance
 from ..types import BetaEstimate, Observation
 
 CovarianceLike = float | Sequence[float] | Sequence[Sequence[float]] | np.ndarray
@@ -43,7 +44,8 @@ def as_covariance(value: CovarianceLike, dim: int, name: str, *, allow_singular:
         allow_singular: accept positive semi-definite (e.g. Σt = 0: a constant β).
 
     Raises:
-        ValueError: wrong shape, non-finite, asymmetric, or not positive (semi-)definite.
+        ValueError: wrong shape, non-finite, an entry beyond ``limits.MAX_VARIANCE``, asymmetric, or not
+            positive (semi-)definite.
     """
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 0:
@@ -56,6 +58,7 @@ def as_covariance(value: CovarianceLike, dim: int, name: str, *, allow_singular:
         raise ValueError(f"{name} must be a scalar, ({dim},) diagonal or ({dim}, {dim}) matrix, got shape {arr.shape}")
     if not np.all(np.isfinite(mat)):
         raise ValueError(f"{name} must be finite, got {value!r}")
+    check_variance(mat, name)
     if not np.allclose(mat, mat.T, rtol=1e-9, atol=1e-12):
         raise ValueError(f"{name} must be symmetric")
     mat = 0.5 * (mat + mat.T)
@@ -76,20 +79,30 @@ def check_observation_noise(value: CovarianceLike, name: str = "sigma_o") -> np.
         raise ValueError(f"{name} must be a scalar, (M,) or (M, M), got shape {arr.shape}")
     if arr.ndim == 2:
         as_covariance(arr, arr.shape[0], name)
-    elif not (np.all(np.isfinite(arr)) and np.all(arr > 0)):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    else:
+        if not (np.all(np.isfinite(arr)) and np.all(arr > 0)):
+            raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        check_variance(arr, name)
     return arr
 
 
 def observation_noise(sigma_o: np.ndarray, index: np.ndarray, num_keypoints: int) -> np.ndarray:
-    """R (n, n) for the keypoints ``index`` (of M) from a validated Σo (scalar, (M,) or (M, M))."""
+    """R for the keypoints ``index`` (of M) from a validated Σo: the (n,) variances when Σo is a scalar
+    or an (M,) diagonal (R = diag of them; never an n x n matrix), the (n, n) block of a full Σo."""
     if sigma_o.ndim == 0:
-        return float(sigma_o) * np.eye(index.size)
+        return np.full(index.size, float(sigma_o))
     if sigma_o.shape[0] != num_keypoints:
         raise ValueError(f"sigma_o has {sigma_o.shape[0]} keypoints but the observation has {num_keypoints}")
     if sigma_o.ndim == 1:
-        return np.diag(sigma_o[index])
+        return sigma_o[index]
     return sigma_o[np.ix_(index, index)]
+
+
+def noise_solve(R: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """R⁻¹ A for R given as (n,) variances (a diagonal) or an (n, n) matrix; A is (n,) or (n, k)."""
+    if R.ndim == 1:
+        return A / (R if A.ndim == 1 else R[:, None])
+    return np.linalg.solve(R, A)
 
 
 def usable_keypoints(obs: Observation, design: npt.ArrayLike | None = None) -> np.ndarray:

@@ -22,7 +22,14 @@ import numpy as np
 
 from ..regressors.registry import get_regressor
 from ..types import BetaEstimate, Observation
-from .base import CovarianceLike, as_covariance, check_observation_noise, observation_noise, usable_keypoints
+from .base import (
+    CovarianceLike,
+    as_covariance,
+    check_observation_noise,
+    noise_solve,
+    observation_noise,
+    usable_keypoints,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,18 +98,17 @@ class LsqEstimator(_HoldingEstimator):
             return self._hold()
         r, o = obs.rel[idx], obs.depth_m[idx]
         try:
-            Rinv = np.linalg.inv(R)
             if reg.is_linear:
                 H = design[idx]
-                info = H.T @ Rinv @ H
+                info = H.T @ noise_solve(R, H)
                 if np.linalg.cond(info) > 1e12:
                     return self._hold()
                 cov = np.linalg.inv(info)
-                beta = cov @ (H.T @ Rinv @ o)
+                beta = cov @ (H.T @ noise_solve(R, o))
             else:
                 beta = reg.fit(r, o)
                 J = reg.jacobian(r, beta)
-                info = J.T @ Rinv @ J
+                info = J.T @ noise_solve(R, J)
                 if not np.all(np.isfinite(info)) or np.linalg.cond(info) > 1e12:
                     return self._hold()
                 cov = np.linalg.inv(info)
@@ -150,7 +156,7 @@ class AffineEstimator(_HoldingEstimator):
         b = (s_rr * s_d - s_r * s_rd) / det
         X = np.stack([r, np.ones_like(r)], axis=1)
         XtX_inv = np.array([[n, -s_r], [-s_r, s_rr]]) / det
-        var_d = np.diag(observation_noise(self._sigma_o, idx, obs.num_keypoints)) / o**4
+        var_d = observation_noise(self._sigma_o, idx, obs.num_keypoints) / o**4
         cov = XtX_inv @ (X.T @ (var_d[:, None] * X)) @ XtX_inv
         return self._commit(np.array([a, b]), cov, idx.size)
 

@@ -16,6 +16,8 @@ update is our own numpy code (``kalman_update``): filterpy's ``update`` inverts 
 not symmetrise P and deep-copies z each call; ours uses a Cholesky solve, the Joseph form and a
 symmetrisation, and gives the same numbers (tested against filterpy). The number of keypoints
 may change per frame: H and R are rebuilt for that frame's valid keypoints; none -> predict only.
+A scalar or diagonal Σo gives R as its (n,) variances, and the update then works in the P x P
+information form (Woodbury), never building the n x n innovation covariance S.
 """
 
 from __future__ import annotations
@@ -28,7 +30,14 @@ from filterpy.kalman import KalmanFilter
 
 from ..regressors.registry import get_regressor
 from ..types import BetaEstimate, Observation
-from .base import CovarianceLike, as_covariance, check_observation_noise, observation_noise, usable_keypoints
+from .base import (
+    CovarianceLike,
+    as_covariance,
+    check_observation_noise,
+    noise_solve,
+    observation_noise,
+    usable_keypoints,
+)
 
 
 def kalman_update(
@@ -38,10 +47,11 @@ def kalman_update(
 
     Args:
         x: (P,) prior mean. P: (P, P) prior covariance.
-        z: (n,) measurements. H: (n, P) observation rows. R: (n, n) measurement noise.
+        z: (n,) measurements. H: (n, P) observation rows.
+        R: measurement noise, (n, n), or (n,) variances of a diagonal R (no n x n matrix is built).
     """
-    with np.errstate(over="ignore", invalid="ignore"):
-        return _update(x, P, z, H, R)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _update(x, P, z, H, R) if R.ndim == 2 else _update_diagonal(x, P, z, H, R)
 
 
 def _update(
@@ -65,6 +75,35 @@ def _update(
     I_KH = np.eye(x.shape[0]) - K @ H
     P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
     P_new = 0.5 * (P_new + P_new.T)
+    if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new)) and np.isfinite(nis)):
+        return None
+    return x_new, P_new, nis
+
+
+def _update_diagonal(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """``_update`` for R = diag(r) with only P x P and n x P arrays (the same numbers to rounding).
+
+    The gain K = P Hᵀ S⁻¹ equals P⁺ Hᵀ R⁻¹ with P⁺ = (P⁻¹ + Hᵀ R⁻¹ H)⁻¹ = (I + P Hᵀ R⁻¹ H)⁻¹ P
+    (Woodbury), and S⁻¹ y = R⁻¹ (y - H K y), so the NIS is yᵀ R⁻¹ (y - H K y).
+    """
+    if not (np.all(np.isfinite(r)) and np.all(r > 0)):
+        return None
+    y = z - H @ x
+    Rinv_H = noise_solve(r, H)  # (n, P)
+    p = x.shape[0]
+    try:
+        P_post = np.linalg.solve(np.eye(p) + P @ (H.T @ Rinv_H), P)
+    except np.linalg.LinAlgError:
+        return None
+    K = P_post @ Rinv_H.T  # (P, n)
+    dx = K @ y
+    nis = float(noise_solve(r, y) @ (y - H @ dx))
+    I_KH = np.eye(p) - K @ H
+    P_new = I_KH @ P @ I_KH.T + (K * r) @ K.T  # Joseph form, K R Kᵀ with R diagonal
+    P_new = 0.5 * (P_new + P_new.T)
+    x_new = x + dx
     if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new)) and np.isfinite(nis)):
         return None
     return x_new, P_new, nis
@@ -146,7 +185,7 @@ class KalmanEstimator:
         self.kf.P = 0.5 * (P + P.T)
 
     def _measurement(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(z (n,), H (n, P), R (n, n)) for this frame's usable keypoints."""
+        """(z (n,), H (n, P), R (n,) variances or (n, n)) for this frame's usable keypoints."""
         with np.errstate(over="ignore", invalid="ignore"):
             design = self.regressor.design(obs.rel)
         idx = usable_keypoints(obs, design)
@@ -264,8 +303,8 @@ class DisparityKalmanEstimator(KalmanEstimator):
                 # r = s d + t with a relative error in d: δ(1/o) = a δr ≈ σ_rel · (1/o)
                 var = self.config.sigma_rel / o**2 + self.config.disparity_floor**2
             else:
-                var = np.diag(observation_noise(self._sigma_o, idx, obs.num_keypoints)) / o**4
-        return 1.0 / o, design[idx], np.diag(var)
+                var = observation_noise(self._sigma_o, idx, obs.num_keypoints) / o**4
+        return 1.0 / o, design[idx], var
 
     def predict(self) -> None:
         """β_t ~ N(β_{t-1}, Σt + q β βᵀ): Σt plus the common log-scale walk (``scale_walk``)."""
@@ -281,7 +320,7 @@ class DisparityKalmanEstimator(KalmanEstimator):
 
         def d2() -> np.ndarray:
             y = z - H @ self._x
-            s = np.einsum("ij,jk,ik->i", H, self.kf.P, H) + np.diag(R)
+            s = np.einsum("ij,jk,ik->i", H, self.kf.P, H) + R  # R: the (n,) variances
             return y * y / s
 
         e2 = d2()
@@ -293,11 +332,11 @@ class DisparityKalmanEstimator(KalmanEstimator):
             e2 = d2()
         if cfg.huber is not None:
             w = np.maximum(1.0, np.sqrt(e2) / cfg.huber)
-            return z, H, R * w[:, None] * w[None, :]
+            return z, H, R * w * w
         if cfg.gate is not None:
             keep = e2 <= cfg.gate
             self.num_rejected += int((~keep).sum())
-            return z[keep], H[keep], R[np.ix_(keep, keep)]
+            return z[keep], H[keep], R[keep]
         return z, H, R
 
     def step(self, obs: Observation) -> BetaEstimate:

@@ -40,7 +40,7 @@ from torch import nn
 
 from ..regressors.registry import get_regressor
 from ..types import BetaEstimate, Observation
-from .base import CovarianceLike, as_covariance, usable_keypoints
+from .base import CovarianceLike, as_covariance, check_observation_noise, usable_keypoints
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,8 +69,9 @@ class LstmConfig:
     """Offset of the β head (β at start); None: the regressor's default ([0, 1, 0])."""
     sigma0: CovarianceLike = 1.0
     """Σ0, the prior that keeps the reported covariance positive definite."""
-    sigma_o: float = 0.03
-    """Initial residual variance s² (m²) of the covariance estimate."""
+    sigma_o: CovarianceLike = 0.03
+    """Σo (m²), scalar, (M,) or (M, M): its mean variance is the initial residual variance s² of the
+    covariance estimate (the hybrid's Kalman update uses Σo itself)."""
     residual_ema: float = 0.1
     """Weight of the newest frame in the moving average of the residual variance."""
     min_residual_var: float = 1e-6
@@ -86,7 +87,8 @@ class LstmConfig:
         for name in ("history", "hidden_size", "mlp_hidden", "tau"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("lr", "huber_delta", "sigma_o", "min_residual_var"):
+        check_observation_noise(self.sigma_o)
+        for name in ("lr", "huber_delta", "min_residual_var"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
@@ -98,6 +100,12 @@ class LstmConfig:
             raise ValueError(f"residual_ema must be in (0, 1], got {self.residual_ema!r}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"num_threads must be >= 1 or None, got {self.num_threads!r}")
+
+
+def mean_variance(sigma_o: CovarianceLike) -> float:
+    """The mean variance of a scalar, (M,) or (M, M) Σo."""
+    arr = np.asarray(sigma_o, dtype=np.float64)
+    return float(np.mean(np.diagonal(arr) if arr.ndim == 2 else arr))
 
 
 @contextlib.contextmanager
@@ -186,7 +194,7 @@ class LstmEstimator:
         self._num_keypoints: int | None = None
         self._h = self._c = self._hist = None
         self._seen = np.zeros(0, dtype=bool)
-        self._resid_var = float(cfg.sigma_o)
+        self._resid_var = mean_variance(cfg.sigma_o)
         self._last = BetaEstimate(mean=self._beta0.copy(), cov=self._P0.copy(), family=self.family)
 
     def _init_keypoints(self, m: int) -> None:
