@@ -19,6 +19,7 @@ from pathlib import Path
 
 import viser
 
+from ..io.recording.meta import FrameError
 from .config import DisplayConfig, EstimatorConfig
 from .scene_view import SceneView
 from .session import ReplaySession
@@ -72,6 +73,8 @@ def export_static(
         for i in range(n):
             try:
                 res = session.result(i, display)
+            except FrameError:
+                continue  # an unreadable frame: logged once by the session
             except Exception:
                 log.exception("frame %d failed; skipped in the export", i)
                 continue

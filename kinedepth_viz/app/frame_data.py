@@ -1,5 +1,5 @@
 """What a replay session hands out per frame: the estimator-independent ``FrameCache`` a whole-recording
-re-run reuses, and the ``FrameResult`` the app draws."""
+re-run reuses (``frame_cache`` computes it), and the ``FrameResult`` the app draws."""
 
 from __future__ import annotations
 
@@ -9,7 +9,12 @@ from typing import Any
 import numpy as np
 
 from ..core.anchoring import AnchorFit
-from ..core.types import BetaEstimate, Observation
+from ..core.types import BetaEstimate, Frame, Observation
+from ..eval.metrics import TaskRegion, sample_nearest
+from .pixels import RayGrid, region_samples
+
+SCENE_STRIDE = 8
+"""Pixel stride of the cached (rel, GT) samples used for the scene error of whole-recording re-runs."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,3 +85,27 @@ class FrameResult:
     """(N, 3) float32 base-frame support-plane samples the estimator observed (keypoints+plane only)."""
     anchor: AnchorFit | None = None
     """This frame's alignment to the static reference (anchoring on), None otherwise."""
+
+
+def frame_cache(frame: Frame, projector: Any, grid: RayGrid, region: TaskRegion, anchor_inputs: Any) -> FrameCache:
+    """Frame ``frame``'s ``FrameCache``: its keypoint observation (``projector``), the GT at the keypoints
+    and the (rel, GT) samples of the task region every ``SCENE_STRIDE`` pixels, its anchoring grid."""
+    obs = projector.observe(frame.q, frame.camera, frame.depth_rel)
+    rel = np.asarray(frame.depth_rel, dtype=np.float32)
+    gt_kp = gt_sub = None
+    if frame.depth_gt_m is not None:
+        gt_kp = sample_nearest(frame.depth_gt_m, obs.uv_px) if obs.uv_px is not None else None
+        r, c = region_samples(grid, frame.depth_gt_m, SCENE_STRIDE, region)
+        rel_sub, gt_sub = rel[r, c], np.asarray(frame.depth_gt_m, dtype=np.float32)[r, c]
+    else:
+        rel_sub = rel[::SCENE_STRIDE, ::SCENE_STRIDE]
+    return FrameCache(
+        obs=obs,
+        gt_at_kp_m=gt_kp,
+        rel_sub=rel_sub.ravel(),
+        gt_sub_m=gt_sub,
+        kp_base=projector.keypoints_base(frame.q),
+        anchor_rel=anchor_inputs.grid(frame.depth_rel),
+        q=np.asarray(frame.q),
+        camera=frame.camera,
+    )

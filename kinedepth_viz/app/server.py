@@ -2,7 +2,9 @@
 
 ``App`` wires a ``ReplaySession`` (viser-free core) to one viser server: scene nodes, controls,
 plots and the background re-run. GUI callbacks only write ``AppState``. A frame that fails is logged
-and skipped; the loop keeps going.
+and skipped; the loop keeps going. A frame that cannot be read (``FrameError``) costs that frame only:
+the session logs it once, the loop counts it (``frames_skipped``) and the numbers panel shows how
+many of the recording's frames were skipped.
 
 Pipelining: every call into the session (estimator step, metric depth, cloud, 2D views) runs on
 one compute thread, in order; the loop thread only draws. While it sends frame i, the compute
@@ -22,6 +24,7 @@ import numpy as np
 import viser
 
 from ..core.errors import one_line
+from ..io.recording.meta import FrameError
 from .anchor import status_line
 from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameResult
@@ -101,6 +104,8 @@ class App:
         self._last_shown: float | None = None
         self.frames_shown = 0
         self.frames_failed = 0
+        self.frames_skipped = 0
+        """Frames the loop skipped because they cannot be read (each time it met one)."""
         self.last_result: FrameResult | None = None
 
     @property
@@ -126,7 +131,7 @@ class App:
     def _run(self, max_frames: int | None, stop_event: threading.Event | None) -> None:
         next_time = time.perf_counter()
         while not self._stop.is_set() and not (stop_event is not None and stop_event.is_set()):
-            if max_frames is not None and self.frames_shown + self.frames_failed >= max_frames:
+            if max_frames is not None and self.frames_shown + self.frames_failed + self.frames_skipped >= max_frames:
                 break
             snap = self.state.snapshot()
             self._apply_config(snap)
@@ -199,7 +204,7 @@ class App:
             f"re-run `{res.config.method}`/`{res.config.regressor}` on `{res.config.observations}`"
             f"{_anchored(res.config)}: "
             f"{res.seconds:.2f} s compute, "
-            f"{took:.2f} s to plot"
+            f"{took:.2f} s to plot" + (f"; {len(res.skipped)} unreadable frames skipped" if res.skipped else "")
         )
 
     def _predict_next(self, snap) -> tuple | None:
@@ -249,6 +254,9 @@ class App:
                 c.img_metric.image = imgs["metric"]
                 c.img_sigma.image = imgs["sigma"]
             c.frame.value = i  # server-side set: the callback ignores it (client is None)
+        except FrameError:
+            self.frames_skipped += 1  # logged once by the session's bad_frames
+            return
         except Exception:
             self.frames_failed += 1
             log.exception("frame %d failed; skipped", i)
@@ -264,7 +272,7 @@ class App:
         self.frames_shown += 1
         self.last_result = res
         self.controls.numbers.content = _numbers_markdown(
-            res, res.compute_s, now - t_draw, self._fps, len(self.session)
+            res, res.compute_s, now - t_draw, self._fps, len(self.session), len(self.session.bad_frames)
         )
         self.plots.show_anchor(i, res.anchor)
 
@@ -273,11 +281,13 @@ def _anchored(config: EstimatorConfig) -> str:
     return ", anchored to the static scene" if config.anchor else ""
 
 
-def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: float, n: int) -> str:
+def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: float, n: int, skipped: int) -> str:
     lines = [
         f"**frame** {res.index + 1}/{n}, t = {res.t:.2f} s  ",
         f"**compute** {1e3 * compute_s:.1f} ms, **draw** {1e3 * draw_s:.1f} ms, {fps:.0f} fps  ",
     ]
+    if skipped:
+        lines.append(f"**skipped** {skipped} unreadable frame{'s' if skipped > 1 else ''} (see the log)  ")
     if res.estimate is not None:
         b = ", ".join(f"{x:.4g}" for x in res.estimate.mean)
         nis = "-" if res.estimate.nis is None else f"{res.estimate.nis:.2f}"

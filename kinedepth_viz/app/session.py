@@ -4,6 +4,10 @@
 The server loop asks it for ``result(i)``; the viser layer only draws what comes back. Observations
 do not depend on the estimator (keypoint projection is kinematic), so ``ObservationCache`` computes
 each frame's once and shares it with the background re-run (``tuning.py``).
+
+A frame whose files cannot be read (``FrameError``) is skipped alone wherever it is met (the frame
+shown, the live estimator's catch-up, the re-run): ``bad_frames`` logs it once and counts it, and
+``result`` raises its ``FrameError`` for the loop to skip; no estimator steps on it.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,20 +25,19 @@ import numpy as np
 from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame, Observation
 from ..eval.metrics import TaskRegion, sample_nearest
-from ..io.recording.meta import FALLBACK_FPS
+from ..io.recording.bad_frames import BadFrames
+from ..io.recording.meta import FALLBACK_FPS, FrameError
 from ..observe.support_plane import concat_observations
 from . import views
 from .anchor import AnchorInputs, AnchorRun
 from .config import DisplayConfig, EstimatorConfig, build_estimator
-from .frame_data import FrameCache, FrameResult
-from .pixels import RayGrid, keypoint_error, metric_maps, region_samples, rel_above_floor
+from .frame_data import FrameCache, FrameResult, frame_cache
+from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
 
 log = logging.getLogger(__name__)
 
-SCENE_STRIDE = 8
-"""Pixel stride of the cached (rel, GT) samples used for the scene error of whole-recording re-runs."""
 SIGMA_RANGE_M = (0.0, 0.1)
 ERROR_RANGE_M = (0.0, 0.1)
 
@@ -73,6 +77,8 @@ class ReplaySession:
         self._cache: list[FrameCache | None] = [None] * len(recording)
         self._cache_lock = threading.Lock()
         self.reader = FrameReader(recording) if reader is None else reader
+        self.bad_frames = BadFrames(log)
+        """Frames found unreadable so far (each logged once, never stepped)."""
         self.plane_obs = None if plane is None else PlaneObservations(robot, plane)
         self.observation_choices = ("keypoints",) + (("keypoints+plane",) if plane is not None else ())
         self.anchor_inputs = AnchorInputs(robot, capacity=len(recording))
@@ -111,7 +117,7 @@ class ReplaySession:
         Raises:
             SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
         """
-        from ..io.recording.reader import Recording
+        from ..io.recording.reader import Recording, align_joint_order
         from ..observe.keypoints import KeypointProjector
         from ..robot.model import robot_with_keypoints
 
@@ -135,6 +141,10 @@ class ReplaySession:
         except Exception as e:
             raise SessionError(f"{path}: robot/keypoints: {one_line(e)}") from None
         try:
+            align_joint_order(rec, robot.actuated_joint_names, str(path))
+        except Exception as e:
+            raise SessionError(one_line(e)) from None
+        try:
             return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(), support_plane)
         except Exception as e:
             raise SessionError(f"{path}: {one_line(e)}") from None
@@ -148,25 +158,32 @@ class ReplaySession:
         return fps if math.isfinite(fps) and fps > 0 else FALLBACK_FPS
 
     def frame(self, i: int) -> Frame:
-        """Frame ``i`` of the recording (``FrameReader.frame``)."""
-        return self.reader.frame(i)
+        """Frame ``i`` of the recording (``FrameReader.frame``). Raises FrameError for a bad frame."""
+        return self._read(i, self.reader.frame)
+
+    def _read(self, i: int, read: Callable[[int], Frame]) -> Frame:
+        """``read(i)``, or frame ``i``'s FrameError (recorded in ``bad_frames`` the first time)."""
+        err = self.bad_frames.get(i)
+        if err is not None:
+            raise err
+        try:
+            return read(i)
+        except FrameError as e:
+            self.bad_frames.add(e)
+            raise
 
     def close(self) -> None:
         """Stop the read-ahead worker."""
         self.reader.close()
 
     def _ranges(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """Fixed colour ranges of the metric and relative depth views, from frame 0."""
-        f = self.frame(0)
-        depth = (0.0, max(1.0, 2.5 * float(np.linalg.norm(self.camera.position_base))))
-        if f.depth_gt_m is not None:
-            d = f.depth_gt_m[np.isfinite(f.depth_gt_m)]
-            if d.size:
-                depth = (0.0, float(np.percentile(d, 99)) * 1.05)
-        r = np.asarray(f.depth_rel, dtype=np.float64)
-        r = r[np.isfinite(r)]
-        lo, hi = (float(np.percentile(r, 1)), float(np.percentile(r, 99))) if r.size else (0.0, 1.0)
-        return depth, (lo, hi if hi > lo else lo + 1.0)
+        """Fixed colour ranges of the metric and relative depth views, from the first good frame."""
+        for i in range(max(1, len(self))):  # a live session (no length) has the frame just pushed
+            try:
+                return views.colour_ranges(self.frame(i), self.camera)
+            except FrameError:
+                continue
+        raise ValueError(f"none of its {len(self)} frames can be read")
 
     # ----------------------------------------------------------------- observations
     def cached(self, i: int, frame: Frame | None = None) -> FrameCache:
@@ -176,25 +193,7 @@ class ReplaySession:
             return c
         if frame is None or (self.has_gt and frame.depth_gt_m is None):
             frame = self.frame(i)  # the cache needs the GT samples
-        obs = self.projector.observe(frame.q, frame.camera, frame.depth_rel)
-        rel = np.asarray(frame.depth_rel, dtype=np.float32)
-        gt_kp = gt_sub = None
-        if frame.depth_gt_m is not None:
-            gt_kp = sample_nearest(frame.depth_gt_m, obs.uv_px) if obs.uv_px is not None else None
-            r, c = region_samples(self.grid, frame.depth_gt_m, SCENE_STRIDE, self.region)
-            rel_sub, gt_sub = rel[r, c], np.asarray(frame.depth_gt_m, dtype=np.float32)[r, c]
-        else:
-            rel_sub = rel[::SCENE_STRIDE, ::SCENE_STRIDE]
-        c = FrameCache(
-            obs=obs,
-            gt_at_kp_m=gt_kp,
-            rel_sub=rel_sub.ravel(),
-            gt_sub_m=gt_sub,
-            kp_base=self.projector.keypoints_base(frame.q),
-            anchor_rel=self.anchor_inputs.grid(frame.depth_rel),
-            q=np.asarray(frame.q),
-            camera=frame.camera,
-        )
+        c = frame_cache(frame, self.projector, self.grid, self.region, self.anchor_inputs)
         with self._cache_lock:
             self._cache[i] = c
         return c
@@ -220,7 +219,9 @@ class ReplaySession:
         if (source or self.config.observations) != "keypoints":
             if self.plane_obs is None:
                 raise ValueError(NO_PLANE_MESSAGE)
-            plane = self.plane_obs.observe(i, lambda: frame if frame is not None else self.reader.frame_light(i))
+            plane = self.plane_obs.observe(
+                i, lambda: frame if frame is not None else self._read(i, self.reader.frame_light)
+            )
             obs = concat_observations(obs, plane)
         return obs if anchor is None else anchor.attach(i, obs, cache)
 
@@ -248,7 +249,10 @@ class ReplaySession:
         if i < self._est_index:
             self.reset()
         for j in range(self._est_index + 1, i):  # catch up on skipped frames (cached observations)
-            obs = self.estimator_obs(j, anchor=self.live_anchor)
+            try:
+                obs = self.estimator_obs(j, anchor=self.live_anchor)
+            except FrameError:
+                continue  # a bad frame: nothing to step on (logged once by bad_frames)
             self._last_estimate = self._safe_step(obs, j) or self._last_estimate
         self._est_index = i - 1
         est = self._safe_step(self.estimator_obs(i, frame=frame, anchor=self.live_anchor), i)
@@ -272,6 +276,8 @@ class ReplaySession:
     def result(self, i: int, display: DisplayConfig | None = None) -> FrameResult:
         """Compute everything the app shows for frame ``i`` (steps the live estimator).
 
+        Raises FrameError for a frame that cannot be read (the live estimator does not step on it).
+
         Metric depth and σ are computed on the pixel grid the cloud uses (every ``stride``-th pixel,
         ``stride`` chosen so the cloud has at most ``max_points``): the display never needs more, and
         it keeps a 640x480 frame cheap. Keypoint depths use the full-resolution pixel nearest γ^i,
@@ -282,7 +288,7 @@ class ReplaySession:
         need_gt = self.has_gt and (display.show_gt_cloud or display.color_mode == "error")
         # A light read once the frame is cached (subclasses without a cache always read in full).
         light = not need_gt and i < len(self._cache) and self._cache[i] is not None
-        frame = self.reader.frame_ahead(i, full=not light)
+        frame = self._read(i, lambda j: self.reader.frame_ahead(j, full=not light))
         cache = self.cached(i, frame)
         obs = cache.obs
         est = self._estimate_through(i, frame)

@@ -4,7 +4,8 @@ A new request cancels the one running (checked between frames). Each run uses it
 instance and the session's cached observations (per source: ``ReplaySession.estimator_obs``), so
 playback goes on meanwhile; with anchoring, each run has its own ``anchor.AnchorRun``, which sees the
 frames in order, once. The result holds the curves the plots show: β with its std, keypoint and
-scene error, NIS, and the anchoring's s_t, d_t and inlier fraction.
+scene error, NIS, and the anchoring's s_t, d_t and inlier fraction. A frame that cannot be read is
+skipped (the session's ``bad_frames`` logs it once): no estimator steps on it and its row stays NaN.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..core.anchoring import AnchorFit, AnchorTrack
+from ..io.recording.meta import FrameError
 from .config import EstimatorConfig, build_estimator
 from .pixels import keypoint_error
 from .session import ReplaySession
@@ -33,7 +35,7 @@ class TuningResult:
     t: np.ndarray
     """(T,) timestamps, seconds."""
     beta: np.ndarray
-    """(T, P) β after each frame (NaN where the step failed)."""
+    """(T, P) β after each frame (NaN before the first good step, and at frames that cannot be read)."""
     beta_std: np.ndarray
     """(T, P) marginal std of β from its covariance P."""
     param_names: tuple[str, ...]
@@ -47,6 +49,8 @@ class TuningResult:
     """Wall time of the run."""
     anchor: AnchorTrack | None = None
     """The run's per-frame static-scene anchoring (``config.anchor``), None without it."""
+    skipped: tuple[int, ...] = ()
+    """Frames that could not be read, skipped (no step, nothing scored)."""
 
 
 class Tuner:
@@ -148,11 +152,16 @@ class Tuner:
         anchor = s.anchor_inputs.run() if config.anchor else None
         fits: list[AnchorFit | None] = [None] * n  # None where the frame's observation failed
         last = None
+        skipped: list[int] = []
         report_every = max(1, n // 50)
         for i in range(n):
             if self._cancelled(generation):
                 return None
-            c = s.cached(i)
+            try:
+                c = s.cached(i)
+            except FrameError:
+                skipped.append(i)
+                continue  # logged once by the session's bad_frames
             try:  # the config's source (keypoints+plane: the plane samples too); scored at the keypoints
                 obs = s.estimator_obs(i, config.observations, anchor=anchor)
                 fits[i] = obs.anchor
@@ -187,4 +196,5 @@ class Tuner:
             nis=nis,
             seconds=time.perf_counter() - t0,
             anchor=None if anchor is None else AnchorTrack.from_fits(fits),
+            skipped=tuple(skipped),
         )

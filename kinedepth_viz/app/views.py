@@ -1,10 +1,12 @@
 """Pixels for the app: point-cloud colours and the 2D views (RGB + keypoints, colour-mapped depth).
 
-Fixed colour ranges (chosen once per session) keep colours comparable from frame to frame.
+Fixed colour ranges (chosen once per session, ``colour_ranges``) keep colours comparable from frame to frame.
 No viser here; everything returns uint8 numpy arrays.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import cv2
 import numpy as np
@@ -90,3 +92,17 @@ def frustum_thumbnail(rgb: np.ndarray) -> np.ndarray:
     h, w = rgb.shape[:2]
     width = FRUSTUM_IMAGE_WIDTH
     return cv2.resize(rgb, (width, max(1, round(width * h / w))), interpolation=cv2.INTER_AREA)
+
+
+def colour_ranges(frame: Any, camera: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Fixed colour ranges (metric depth in metres, relative depth) of the views, from one frame: the
+    99th GT percentile (without GT: 2.5 x the camera's distance from the base) and r's 1st-99th."""
+    depth = (0.0, max(1.0, 2.5 * float(np.linalg.norm(camera.position_base))))
+    if frame.depth_gt_m is not None:
+        d = frame.depth_gt_m[np.isfinite(frame.depth_gt_m)]
+        if d.size:
+            depth = (0.0, float(np.percentile(d, 99)) * 1.05)
+    r = np.asarray(frame.depth_rel, dtype=np.float64)
+    r = r[np.isfinite(r)]
+    lo, hi = (float(np.percentile(r, 1)), float(np.percentile(r, 99))) if r.size else (0.0, 1.0)
+    return depth, (lo, hi if hi > lo else lo + 1.0)

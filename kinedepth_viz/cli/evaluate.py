@@ -60,6 +60,11 @@ def run(args: argparse.Namespace) -> int:
                     f"{100 * (nis.in_band_fraction or 0.0):.0f} % inside the central 95 % chi2_n band",
                     file=sys.stderr,
                 )
+    if res.skipped:
+        print(
+            f"{'skipped':>16}: {len(res.skipped)} unreadable frames (frames {', '.join(str(i) for i, _ in res.skipped)})",
+            file=sys.stderr,
+        )
     if res.anchoring is not None:
         print(f"{'anchoring':>16}: {res.anchoring['summary']}", file=sys.stderr)
     return 0

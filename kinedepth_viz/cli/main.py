@@ -11,11 +11,10 @@ Set ``KINEDEPTH_VIZ_DEBUG=1`` to see tracebacks. See docs/architecture.md.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
 
-from ..core.errors import one_line
+from ..core.errors import debug_enabled, one_line
 from . import benchmark, evaluate, export, fit_table, generate, import_rosbag, pick_place, results, serve, serve_live
 from .common import PROG, CliError, Parser, Subcommand
 
@@ -64,7 +63,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - the CLI contract: one line, no traceback
-        if os.environ.get("KINEDEPTH_VIZ_DEBUG"):
+        if debug_enabled():
             raise
         print(f"{PROG}: error: {one_line(exc)}", file=sys.stderr)
         return 1

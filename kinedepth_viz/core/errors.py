@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 
 def one_line(exc: BaseException) -> str:
     """``exc``'s message on one line (whitespace collapsed; a KeyError's quotes dropped; the type if empty)."""
@@ -9,3 +11,12 @@ def one_line(exc: BaseException) -> str:
     if isinstance(exc, KeyError) and text.startswith(("'", '"')):
         text = text[1:-1]
     return " ".join(text.split())
+
+
+DEBUG_ENV = "KINEDEPTH_VIZ_DEBUG"
+"""Set this environment variable (to anything but "" or "0") to see tracebacks behind one-line errors."""
+
+
+def debug_enabled() -> bool:
+    """Whether ``KINEDEPTH_VIZ_DEBUG`` asks for tracebacks."""
+    return os.environ.get(DEBUG_ENV, "") not in ("", "0")

@@ -10,6 +10,7 @@ results are ``schema_recording.RecordingEvaluation`` and ``schema_recording.FitT
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..core.regressors.registry import get_regressor
+from ..io.recording.bad_frames import BadFrames, good_frames
 from ..presets import ORACLES
 from .metrics import TaskRegion, fit_percent, masked_samples
 from .parts import WORKSPACE, seg_parts
@@ -27,6 +29,8 @@ from .scoring import score_frames
 from .summary import method_breakdown
 
 __all__ = ["DEFAULT_METHODS", "PAPER_FIT_FAMILIES", "evaluate_recording", "fit_table", "write_json"]
+
+log = logging.getLogger(__name__)
 
 PAPER_FIT_FAMILIES: tuple[str, ...] = ("gaussian", "log", "power", "rational", "linear", "poly2")
 """The six regressor families of the paper's curve-fit table, in its row order."""
@@ -38,7 +42,7 @@ DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine")
 
 
 def _open_for_eval(data: str | Path, *, need_gt: bool = True, source: Any | None = None):  # -> (Recording, robot, spec)
-    from ..io.recording.reader import Recording
+    from ..io.recording.reader import Recording, align_joint_order
     from ..robot.model import robot_with_keypoints
 
     rec = Recording.open(data) if source is None else source
@@ -49,13 +53,16 @@ def _open_for_eval(data: str | Path, *, need_gt: bool = True, source: Any | None
     robot, spec = robot_with_keypoints(
         rec.meta.robot, rec.meta.keypoints_toml, source=f"{data}: meta.json keypoints_toml"
     )
+    align_joint_order(rec, robot.actuated_joint_names, str(data))
     return rec, robot, spec
 
 
-def _frame_range(n: int, skip_frames: int, max_frames: int | None) -> range:
+def _frame_range(data: str | Path, n: int, skip_frames: int, max_frames: int | None) -> range:
     if skip_frames < 0 or (max_frames is not None and max_frames <= 0):
         raise ValueError(f"skip_frames must be >= 0 and max_frames > 0, got {skip_frames}, {max_frames}")
     stop = n if max_frames is None else min(n, max_frames)
+    if skip_frames and skip_frames >= stop:
+        raise ValueError(f"{data}: skipping {skip_frames} frames leaves none of its {stop} frames to score")
     return range(0, stop)
 
 
@@ -75,7 +82,9 @@ def evaluate_recording(
 
     Every estimator starts from ``reset()`` at frame 0 and steps through the frames in order; all
     methods share one pass over the frames (``scoring.score_frames``). Frames before ``skip_frames``
-    are stepped but not scored (the warm-up of the online estimators).
+    are stepped but not scored (the warm-up of the online estimators). A frame that cannot be read is
+    skipped alone (logged once: ``io.recording.bad_frames``): no method steps on it, it is not scored and
+    not counted among the ``skip_frames``; the result lists it in ``skipped``.
 
     Args:
         data: recording folder (needs relative and GT depth).
@@ -96,6 +105,9 @@ def evaluate_recording(
         keypoint was never visible; its ``breakdown``: medians, the scene error in parts (robot, table,
         objects, room by the recording's segmentation, when it has one; inside / outside the keypoints'
         depth span; the workspace box) and the NIS (``summary.method_breakdown``).
+
+    Raises:
+        ValueError: no frame left to score (``skip_frames`` too large, or every frame unreadable).
     """
     from tqdm import tqdm
 
@@ -114,10 +126,11 @@ def evaluate_recording(
     if support_plane is None and any("plane" in s for s in observed):
         support_plane = recording_support_plane(rec.meta.scenario_toml, source=str(data))
     observer = ObservationSources(robot, spec, observed, plane=support_plane)
-    frames = _frame_range(len(rec), skip_frames, max_frames)
+    frames = _frame_range(data, len(rec), skip_frames, max_frames)
     parts = seg_parts(rec.meta.seg_labels, robot.link_names) if rec.meta.has_seg else None
+    bad = BadFrames(log)
     scores = score_frames(
-        (rec[i] for i in tqdm(frames, desc="eval", unit="frame", disable=not progress)),
+        good_frames(rec, tqdm(frames, desc="eval", unit="frame", disable=not progress), bad),
         observer,
         made,
         num_keypoints=len(spec),
@@ -127,6 +140,12 @@ def evaluate_recording(
         seg_parts=parts,
         workspace=WORKSPACE,
     )
+    if scores.scored_frames == 0:
+        raise ValueError(
+            f"{data}: no frame scored ({len(bad)} of {len(frames)} frames could not be read"
+            + (f", {skip_frames} stepped but not scored" if skip_frames else "")
+            + ")"
+        )
     out_methods: dict[str, RecordingMethod] = {}
     for m, t in scores.methods.items():
         errs, s = t.keypoint_error_m, t.scene_error_m
@@ -152,13 +171,14 @@ def evaluate_recording(
         anchoring = {**track.to_json(), "summary": track.summary()}
     return RecordingEvaluation(
         str(data),
-        len(frames),
+        scores.frames,
         scores.scored_frames,
         tuple(k.name for k in spec),
         region,
         out_methods,
         WORKSPACE,
         anchoring,
+        tuple(bad.items()),
     )
 
 
@@ -198,9 +218,9 @@ def fit_table(
     rec, _, _ = _open_for_eval(data, source=source)
     rels, gts = [], []
     per_frame: dict[str, list[float]] = {f: [] for f in families}
-    frames = _frame_range(len(rec), 0, max_frames)
-    for i in tqdm(frames, desc="fit-table", unit="frame", disable=not progress):
-        frame = rec[i]
+    frames = _frame_range(data, len(rec), 0, max_frames)
+    bad = BadFrames(log)
+    for frame in good_frames(rec, tqdm(frames, desc="fit-table", unit="frame", disable=not progress), bad):
         mask = region.mask(frame.camera, frame.depth_gt_m)
         r, z = masked_samples(
             frame.depth_rel[::stride, ::stride], frame.depth_gt_m[::stride, ::stride], mask[::stride, ::stride]
@@ -209,6 +229,8 @@ def fit_table(
         gts.append(z)
         for f in families:
             per_frame[f].append(fit_percent(r, z, f)[0])
+    if not rels:
+        raise ValueError(f"{data}: none of its {len(frames)} frames could be read")
     r_all, z_all = np.concatenate(rels), np.concatenate(gts)
     if r_all.size > max_samples:
         keep = np.random.default_rng(seed).choice(r_all.size, size=max_samples, replace=False)
@@ -222,7 +244,7 @@ def fit_table(
         table[f] = FamilyFit(
             finite_or_none(pct), finite_or_none(pf), tuple(finite_or_none(b) for b in beta), f in PAPER_FIT_FAMILIES
         )
-    return FitTable(str(data), len(frames), int(r_all.size), stride, table)
+    return FitTable(str(data), len(rels), int(r_all.size), stride, table, skipped=tuple(bad.items()))
 
 
 def write_json(obj: dict[str, Any], path: str | Path) -> None:

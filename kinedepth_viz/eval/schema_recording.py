@@ -63,12 +63,16 @@ class RecordingEvaluation:
     """With an ``*_anchored`` method: the static-scene anchoring of every stepped frame
     (``core.anchoring.AnchorTrack.to_json``: scale, shift, inlier_frac, status, reason, and a one-line
     summary of the re-anchored and unavailable frames); None otherwise."""
+    skipped: tuple[tuple[int, str], ...] = ()
+    """(frame, "<field>: <reason>") of each frame that could not be read and was skipped (not stepped)."""
 
     def to_json(self) -> dict[str, Any]:
         d = {
             "data": self.data,
             "frames": self.frames,
             "scored_frames": self.scored_frames,
+            "skipped_frames": len(self.skipped),
+            "skipped": skipped_json(self.skipped),
             "keypoint_names": list(self.keypoint_names),
             "region": region_json(self.region),
             "methods": {m: v.to_json() for m, v in self.methods.items()},
@@ -91,6 +95,7 @@ class RecordingEvaluation:
             {m: RecordingMethod.from_json(v) for m, v in d["methods"].items()},
             None if ws is None else region_from_json(ws),
             d.get("anchoring"),
+            skipped_from_json(d.get("skipped", [])),
         )
 
 
@@ -143,6 +148,8 @@ class FitTable:
     mde_profile: str | None = None
     """Set when the recording was re-simulated with another depth model instead of read as stored
     (``fit-table --profile``): ``mde_variants.mde_label``, e.g. "harsh"; not written when None."""
+    skipped: tuple[tuple[int, str], ...] = ()
+    """(frame, "<field>: <reason>") of each frame that could not be read (not written when none)."""
 
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -158,6 +165,8 @@ class FitTable:
             d["produced_by"] = self.produced_by
         if self.mde_profile is not None:
             d["mde_profile"] = self.mde_profile
+        if self.skipped:
+            d.update(skipped_frames=len(self.skipped), skipped=skipped_json(self.skipped))
         return d
 
     @classmethod
@@ -172,4 +181,15 @@ class FitTable:
             d.get("max_frames"),
             d.get("produced_by"),
             d.get("mde_profile"),
+            skipped_from_json(d.get("skipped", [])),
         )
+
+
+def skipped_json(skipped: tuple[tuple[int, str], ...]) -> list[dict[str, Any]]:
+    """The skipped frames as JSON: [{"frame": N, "reason": "<field>: <reason>"}, ...]."""
+    return [{"frame": i, "reason": r} for i, r in skipped]
+
+
+def skipped_from_json(items: list[dict[str, Any]]) -> tuple[tuple[int, str], ...]:
+    """Inverse of ``skipped_json``."""
+    return tuple((int(x["frame"]), str(x["reason"])) for x in items)

@@ -111,6 +111,11 @@ class RelativeDepthSource:
     def camera(self) -> PinholeCamera:
         return self.meta.camera
 
+    def use_joint_order(self, names: tuple[str, ...]) -> None:
+        """The recording's ``use_joint_order`` (q by name in a robot's actuated order)."""
+        self.recording.use_joint_order(names)
+        self.meta = dataclasses.replace(self.meta, joint_names=tuple(names))
+
     def __getitem__(self, i: int) -> Frame:
         frame = self.recording[i]
         if frame.depth_rel is not None and not self.override:

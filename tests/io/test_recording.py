@@ -276,7 +276,7 @@ def _flip_middle(p: Path) -> None:
         ),
         (
             lambda r: cv2.imwrite(str(r / "rgb/000002.png"), np.zeros((12, 16, 3), np.uint8)),
-            "frame 2: rgb: size 16x12x3, expected 32x24x3",
+            "frame 2: rgb: size 16x12, expected 32x24",
         ),
         (
             lambda r: cv2.imwrite(str(r / "depth_gt/000002.png"), np.zeros((H, W), np.uint8)),

@@ -11,17 +11,26 @@ and validation of whole recordings; this module only turns one stream of one fra
 - seg: integer ids -> uint8 (or uint16 when an id exceeds 255) PNG (``encode_seg``)
 
 Encoders and decoders raise ValueError with a short reason; the caller adds path, frame and field.
+Decoders read the size a file declares (PNG IHDR, JPEG SOF, the .npy headers inside an npz) before
+decoding it and refuse a size other than the expected one or beyond ``core.limits``, so a damaged or
+hostile file never makes the decoder allocate for it.
 """
 
 from __future__ import annotations
 
 import io
+import struct
 
 import cv2
 import numpy as np
 
+from ...core.limits import check_image_size
+
 _F16_MAX = 65504.0
+_PNG_SIG = b"\x89PNG\r\n\x1a\n"
 _PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+# JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic); C4, C8 and CC are not SOFs.
+_JPEG_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF})
 
 
 def stream_files(has_rel: bool, has_gt: bool, has_seg: bool, rgb_ext: str) -> dict[str, str]:
@@ -65,9 +74,40 @@ def encode_rel(rel: np.ndarray, precision: str) -> bytes:
     return buf.getvalue()
 
 
-def decode_rel(data: bytes) -> np.ndarray:
+def npy_header(z: np.lib.npyio.NpzFile, name: str) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) an npz member declares in its .npy header, read without reading its data.
+
+    A damaged zip raises what ``zipfile`` raises (the reader reports it as corrupt)."""
+    with z.zip.open(name + ".npy") as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise ValueError(f"{name}: unsupported .npy version {version[0]}.{version[1]}")
+    return tuple(int(n) for n in shape), np.dtype(dtype)
+
+
+def _check_npy(z: np.lib.npyio.NpzFile, names: tuple[str, ...], shape: tuple[int, int] | None) -> None:
+    """Each member's declared shape is 2-D, within the image limits and ``shape`` (H, W) when given."""
+    for name in names:
+        got, _ = npy_header(z, name)
+        if len(got) != 2:
+            raise ValueError(f"{name}: expected a 2-D array, the file declares shape {got} (not decoded)")
+        if shape is not None and got != tuple(shape):
+            raise ValueError(
+                f"size {got[1]}x{got[0]}, expected {shape[1]}x{shape[0]} (declared by the file; not decoded)"
+            )
+        check_image_size(got[1], got[0], f"{name} (declared by the file; not decoded)")
+
+
+def decode_rel(data: bytes, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """npz bytes -> (H, W) float32 relative depth; ``shape`` (H, W): the size it must have, checked in
+    the .npy headers before any array is read."""
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         if "f16_zigzag_lo" in z.files and "f16_zigzag_hi" in z.files:
+            _check_npy(z, ("f16_zigzag_lo", "f16_zigzag_hi"), shape)
             lo, hi = z["f16_zigzag_lo"], z["f16_zigzag_hi"]
             if lo.dtype != np.uint8 or hi.dtype != np.uint8 or lo.ndim != 2 or lo.shape != hi.shape:
                 raise ValueError(
@@ -77,6 +117,7 @@ def decode_rel(data: bytes) -> np.ndarray:
             s = ((zz >> 1) ^ -(zz & 1)).astype(np.int16).view(np.uint16)
             return np.cumsum(s, axis=1, dtype=np.uint16).view(np.float16).astype(np.float32)
         if "f32" in z.files:
+            _check_npy(z, ("f32",), shape)
             a = z["f32"]
             if a.dtype != np.float32 or a.ndim != 2:
                 raise ValueError(f"f32: expected 2-D float32, got {a.ndim}-D {a.dtype}")
@@ -114,11 +155,48 @@ def encode_png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def decode_image(data: bytes, ext: str, field: str) -> np.ndarray:
-    """Decode PNG/JPEG bytes; truncation is caught by the end marker before the decoder runs."""
+def image_size(data: bytes, ext: str) -> tuple[int, int]:
+    """(width, height) a PNG (IHDR) or JPEG (start of frame) declares, read without decoding it."""
+    if ext == ".png":
+        if len(data) < 24 or not data.startswith(_PNG_SIG) or data[12:16] != b"IHDR":
+            raise ValueError("corrupt PNG (no PNG signature and IHDR header)")
+        return struct.unpack(">II", data[16:24])
+    if not data.startswith(b"\xff\xd8"):
+        raise ValueError("corrupt JPEG (no start-of-image marker)")
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            raise ValueError("corrupt JPEG (bad marker before the frame header)")
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:  # markers without a length
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                break
+            height, width = struct.unpack(">HH", data[i + 5 : i + 9])
+            return width, height
+        i += 2 + length
+    raise ValueError("corrupt JPEG (no frame header)")
+
+
+def decode_image(data: bytes, ext: str, field: str, size: tuple[int, int] | None = None) -> np.ndarray:
+    """Decode PNG/JPEG bytes; ``size`` (W, H): the size it must have.
+
+    Truncation is caught by the end marker, a wrong or oversized image by its header (``image_size``),
+    both before the decoder runs.
+    """
     kind = "PNG" if ext == ".png" else "JPEG"
     if (ext == ".png" and not data.endswith(_PNG_END)) or (ext == ".jpg" and not data.endswith(b"\xff\xd9")):
         raise ValueError(f"corrupt {kind} (truncated: no end marker)")
+    w, h = image_size(data, ext)
+    if size is not None and (w, h) != tuple(size):
+        raise ValueError(f"size {w}x{h}, expected {size[0]}x{size[1]} (declared by the file; not decoded)")
+    check_image_size(w, h, f"{kind} header (not decoded)")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"corrupt {kind}")

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ...core.camera import PinholeCamera
+from ...core.limits import DEPTH_UNIT_RANGE_M, FPS_RANGE_HZ, check_frame_count, check_range
 
 FORMAT_VERSION = 1
 """The ``format_version`` the writer writes and the only one the reader reads."""
@@ -27,6 +28,21 @@ FALLBACK_FPS = 30.0
 
 class RecordingError(ValueError):
     """A recording on disk, or a frame given to the writer, is not valid (one-line message)."""
+
+
+class FrameError(RecordingError):
+    """One frame of a recording cannot be used (a file missing, damaged, of another size, or no finite
+    relative depth); the other frames can. Readers skip it (``bad_frames``); the message is one line."""
+
+    def __init__(self, path: Path | str, index: int, field: str, reason: str) -> None:
+        self.path, self.index, self.field = str(path), int(index), field
+        self.reason = " ".join(str(reason).split())
+        super().__init__(f"{self.path}: {self.line}")
+
+    @property
+    def line(self) -> str:
+        """``frame N: <field>: <reason>``, without the recording's path."""
+        return f"frame {self.index}: {self.field}: {self.reason}"
 
 
 def meta_error(path: Path | str, where: str, reason: str) -> RecordingError:
@@ -69,9 +85,13 @@ class RecordingMeta:
             raise TypeError(f"camera must be a PinholeCamera, got {type(self.camera).__name__}")
         if not (math.isfinite(self.fps) and self.fps > 0):
             raise ValueError(f"fps must be finite and > 0, got {self.fps}")
+        check_range(self.fps, FPS_RANGE_HZ, "fps", " Hz")
         names = tuple(self.joint_names)
         if not all(isinstance(n, str) for n in names):
             raise ValueError("joint_names must be strings")
+        if len(set(names)) != len(names):
+            dupes = sorted({n for n in names if names.count(n) > 1})
+            raise ValueError(f"joint_names: {', '.join(map(repr, dupes))} given more than once")
         labels = {int(k): str(v) for k, v in dict(self.seg_labels).items()}
         if any(not 0 <= k <= 65535 for k in labels):
             raise ValueError("seg_labels ids must lie in 0..65535")
@@ -79,6 +99,22 @@ class RecordingMeta:
         object.__setattr__(self, "joint_names", names)
         object.__setattr__(self, "seg_labels", labels)
         object.__setattr__(self, "num_frames", int(self.num_frames))
+
+
+def joint_permutation(have: tuple[str, ...], want: tuple[str, ...], where: str) -> np.ndarray:
+    """Indices ``idx`` with ``q_want = q_have[idx]``: a recording's joints (``have``) by name in a robot's
+    actuated order (``want``). Raises RecordingError "<where>: unknown/missing joint ..." (one line)."""
+    have, want = tuple(have), tuple(want)
+    unknown = [n for n in have if n not in want]
+    missing = [n for n in want if n not in have]
+    problems = []
+    if unknown:
+        problems.append(f"{', '.join(map(repr, unknown))} not actuated joint(s) of the robot")
+    if missing:
+        problems.append(f"the robot's joint(s) {', '.join(map(repr, missing))} missing")
+    if problems:
+        raise RecordingError(f"{where}: {'; '.join(problems)} (the robot's actuated joints: {', '.join(want)})")
+    return np.array([have.index(n) for n in want], dtype=np.intp)
 
 
 # ----------------------------------------------------------------------------- JSON of the metadata
@@ -104,6 +140,13 @@ def camera_from_json(d: dict[str, Any]) -> PinholeCamera:
             raise ValueError(f"camera.{key}: not a numeric matrix") from None
         if arr.shape != shape:
             raise ValueError(f"camera.{key}: expected shape {shape}, got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(
+                f"camera.{key}: not finite ({', '.join(str(v) for v in arr.ravel() if not np.isfinite(v))})"
+            )
+    K = np.asarray(d["K"], dtype=np.float64)
+    if not (K[1, 0] == K[2, 0] == K[2, 1] == 0 and K[2, 2] == 1):
+        raise ValueError(f"camera.K: not a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
     for key in ("width", "height"):
         if not isinstance(d[key], int) or isinstance(d[key], bool):
             raise ValueError(f"camera.{key}: expected an integer, got {d[key]!r}")
@@ -163,9 +206,11 @@ def meta_from_json(d: Any) -> tuple[RecordingMeta, dict[str, Any]]:
         raise ValueError("num_frames: missing (the recording was never closed: an interrupted write?)")
     if num_frames < 0:
         raise ValueError(f"num_frames: negative ({num_frames})")
+    check_frame_count(num_frames, "num_frames")
     fps = float(get_field(d, "fps", (int, float)))
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: must be finite and > 0, got {fps}")
+    check_range(fps, FPS_RANGE_HZ, "fps", " Hz")
     camera = camera_from_json(get_field(d, "camera", dict))
     names = get_field(d, "joint_names", list)
     if not all(isinstance(n, str) for n in names):
@@ -181,6 +226,7 @@ def meta_from_json(d: Any) -> tuple[RecordingMeta, dict[str, Any]]:
     unit = encoding.get("depth_gt_unit_m")
     if not (isinstance(unit, (int, float)) and not isinstance(unit, bool) and unit > 0):
         raise ValueError(f"encoding.depth_gt_unit_m: expected a positive number, got {unit!r}")
+    check_range(unit, DEPTH_UNIT_RANGE_M, "encoding.depth_gt_unit_m", " m")
     meta = RecordingMeta(
         camera=camera,
         fps=fps,

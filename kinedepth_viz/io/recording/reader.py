@@ -23,9 +23,10 @@ is still importable from here.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +42,7 @@ from .codecs import decode_depth_gt, decode_image, decode_rel, frame_name, strea
 
 # RecordingMeta, its JSON and the shared format definitions live in recording_meta, the writer in
 # recording_writer; everything stays importable from here (the tests use some private names).
-from .meta import PARTIAL_SUFFIX, meta_error, meta_from_json
+from .meta import PARTIAL_SUFFIX, FrameError, RecordingError, joint_permutation, meta_error, meta_from_json
 
 
 # ----------------------------------------------------------------------------- reading
@@ -157,7 +158,11 @@ class Recording:
         return self.meta.camera
 
     def __getitem__(self, i: int) -> Frame:
-        """Load and validate frame ``i`` (negative counts from the end). Raises IndexError, RecordingError."""
+        """Load and validate frame ``i`` (negative counts from the end).
+
+        Raises:
+            IndexError: ``i`` out of range. FrameError: this frame's files cannot be used.
+        """
         return self.read(i)
 
     def read(self, i: int, *, streams: Iterable[str] | None = None) -> Frame:
@@ -179,18 +184,17 @@ class Recording:
         for stream, ext in self._streams.items():
             if wanted is not None and stream not in wanted:
                 continue
-            where = f"frame {i}"
             try:
                 data = (self.path / stream / frame_name(i, ext)).read_bytes()
-                arr = decode_rel(data) if stream == "depth_rel" else decode_image(data, ext, stream)
+                if stream == "depth_rel":
+                    arr = decode_rel(data, (h, w))
+                else:
+                    arr = decode_image(data, ext, stream, (w, h))
             except OSError as e:
-                raise meta_error(self._name, where, f"{stream}: unreadable ({e.strerror or e})") from None
+                raise FrameError(self._name, i, stream, f"unreadable ({e.strerror or e})") from None
             except Exception as e:  # npz/zlib/cv2 failures: a damaged file
-                raise meta_error(
-                    self._name,
-                    where,
-                    f"{stream}: {e}" if isinstance(e, ValueError) else f"{stream}: corrupt ({type(e).__name__}: {e})",
-                ) from None
+                reason = str(e) if isinstance(e, ValueError) else f"corrupt ({type(e).__name__}: {e})"
+                raise FrameError(self._name, i, stream, reason) from None
             want = (h, w, 3) if stream == "rgb" else (h, w)
             dtypes = {
                 "rgb": (np.uint8,),
@@ -201,10 +205,12 @@ class Recording:
             if arr.shape != want:
                 got = f"{arr.shape[1]}x{arr.shape[0]}" + (f"x{arr.shape[2]}" if arr.ndim == 3 else "")
                 exp = f"{w}x{h}" + ("x3" if stream == "rgb" else "")
-                raise meta_error(self._name, where, f"{stream}: size {got}, expected {exp}")
+                raise FrameError(self._name, i, stream, f"size {got}, expected {exp}")
             if arr.dtype not in dtypes:
                 exp = " or ".join(np.dtype(d).name for d in dtypes)
-                raise meta_error(self._name, where, f"{stream}: dtype {arr.dtype}, expected {exp}")
+                raise FrameError(self._name, i, stream, f"dtype {arr.dtype}, expected {exp}")
+            if stream == "depth_rel" and not np.isfinite(arr).any():
+                raise FrameError(self._name, i, stream, "no finite value (every pixel NaN or infinite)")
             arrays[stream] = arr
         gt = None
         if "depth_gt" in arrays:
@@ -225,6 +231,17 @@ class Recording:
         for i in range(len(self)):
             yield self[i]
 
+    def use_joint_order(self, names: Sequence[str]) -> None:
+        """From now on give ``q`` (frames, ``joint_trajectory``) in the order ``names``, a robot's actuated
+        joints, matched by name to ``meta.json`` ``joint_names`` (``meta.joint_names`` becomes ``names``).
+
+        Raises:
+            RecordingError: a name of the recording is not one of ``names`` or one of ``names`` is missing.
+        """
+        idx = joint_permutation(self.meta.joint_names, tuple(names), f"{self._name}: meta.json joint_names")
+        self._q = self._q[:, idx]
+        self.meta = dataclasses.replace(self.meta, joint_names=tuple(names))
+
     def joint_trajectory(self) -> np.ndarray:
         """(T, J) float64 joint angles of all frames, without reading any image."""
         return self._q.copy()
@@ -236,3 +253,19 @@ class Recording:
     def __repr__(self) -> str:
         c = self.meta.camera
         return f"Recording({str(self.path)!r}, {len(self)} frames, {c.width}x{c.height} @ {self.meta.fps:g} fps)"
+
+
+def align_joint_order(source: Any, names: Sequence[str], label: str) -> None:
+    """Make ``source`` (a FrameSource) give q in a robot's actuated order ``names``.
+
+    A source with ``use_joint_order`` (``Recording``, ``io.live.RelativeDepthSource``) reorders by name;
+    any other must already be in that order. Raises RecordingError naming ``label`` and the joints.
+    """
+    use = getattr(source, "use_joint_order", None)
+    if use is not None:
+        use(names)
+        return
+    have = tuple(source.meta.joint_names)
+    idx = joint_permutation(have, tuple(names), f"{label}: joint_names")
+    if not np.array_equal(idx, np.arange(len(idx))):
+        raise RecordingError(f"{label}: joint_names: in another order than the robot's, and this source cannot reorder")
