@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+import math
 import os
 from pathlib import Path
 
@@ -91,6 +92,7 @@ def load_urdf(urdf_path: str | Path | None = None) -> tuple[yourdfpy.URDF, Path]
     except Exception as e:  # lxml / yourdfpy raise many types; the user needs one clear line
         raise ValueError(f"{path}: not a valid URDF ({type(e).__name__}: {e})") from None
     validate_structure(parsed.robot, path)
+    validate_numbers(path)
     for link in parsed.robot.links:
         for g in list(link.visuals) + list(link.collisions):
             if g.geometry is not None and g.geometry.mesh is not None:
@@ -133,3 +135,72 @@ def validate_structure(robot: yourdfpy.Robot, path: Path) -> None:
     roots = known - children
     if len(roots) != 1:
         raise ValueError(f"{path}: URDF must have exactly one root link, found {sorted(roots)}")
+
+
+# ----------------------------------------------------------------------------- numbers
+def _numbers(el, attr: str, count: int | None, where: str) -> list[float] | None:
+    """The numbers of attribute ``attr`` of element ``el`` (None if absent); ValueError unless finite."""
+    text = el.get(attr)
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split()]
+    except ValueError:
+        raise ValueError(f"{where} {attr}: not numbers ({text!r})") from None
+    if count is not None and len(values) != count:
+        raise ValueError(f"{where} {attr}: expected {count} numbers, got {text!r}")
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{where} {attr}: not finite ({text!r})")
+    return values
+
+
+def validate_numbers(path: Path) -> None:
+    """Every number of the URDF is finite, every joint axis has a direction, no joint limit is inverted,
+    geometry sizes are positive: a NaN origin or a zero axis would make forward kinematics NaN.
+
+    Raises:
+        ValueError: "<urdf>: joint 'name': <element> <attribute>: <reason>" (or link), one line.
+    """
+    from lxml import etree
+
+    parser = etree.XMLParser(resolve_entities=False, no_network=True)
+    root = etree.parse(str(path), parser).getroot()
+    for joint in root.iter("joint"):
+        name, kind = joint.get("name"), joint.get("type")
+        where = f"{path}: joint {name!r}"
+        for el in joint.iterfind("origin"):
+            _numbers(el, "xyz", 3, f"{where}: origin")
+            _numbers(el, "rpy", 3, f"{where}: origin")
+        for el in joint.iterfind("axis"):
+            axis = _numbers(el, "xyz", 3, f"{where}: axis")
+            if axis is not None and kind != "fixed" and math.hypot(*axis) < 1e-9:
+                raise ValueError(f"{where}: axis xyz: zero vector ({el.get('xyz')!r}); a joint axis needs a direction")
+        for el in joint.iterfind("limit"):
+            lim = {a: _numbers(el, a, 1, f"{where}: limit") for a in ("lower", "upper", "effort", "velocity")}
+            lo, hi = lim["lower"], lim["upper"]
+            if kind in ("revolute", "prismatic") and lo is not None and hi is not None and lo[0] > hi[0]:
+                raise ValueError(f"{where}: limit: lower {lo[0]:g} > upper {hi[0]:g} (inverted limits)")
+        for el in joint.iterfind("mimic"):
+            _numbers(el, "multiplier", 1, f"{where}: mimic")
+            _numbers(el, "offset", 1, f"{where}: mimic")
+    for link in root.iter("link"):
+        where = f"{path}: link {link.get('name')!r}"
+        for part in ("visual", "collision", "inertial"):
+            for el in link.iterfind(f"{part}/origin"):
+                _numbers(el, "xyz", 3, f"{where}: {part} origin")
+                _numbers(el, "rpy", 3, f"{where}: {part} origin")
+        for el in link.iterfind("inertial/mass"):
+            mass = _numbers(el, "value", 1, f"{where}: inertial mass")
+            if mass is not None and mass[0] < 0:
+                raise ValueError(f"{where}: inertial mass value: negative ({mass[0]:g})")
+        for geom in link.iterfind("*/geometry/*"):
+            at = f"{where}: {geom.tag}"
+            sizes = {"box": [("size", 3)], "cylinder": [("radius", 1), ("length", 1)], "sphere": [("radius", 1)]}
+            for attr, count in sizes.get(geom.tag, []):
+                v = _numbers(geom, attr, count, at)
+                if v is not None and min(v) <= 0:
+                    raise ValueError(f"{at} {attr}: must be > 0, got {geom.get(attr)!r}")
+            if geom.tag == "mesh":
+                scale = _numbers(geom, "scale", None, at)
+                if scale is not None and (len(scale) not in (1, 3) or 0.0 in scale):
+                    raise ValueError(f"{at} scale: expected 1 or 3 non-zero numbers, got {geom.get('scale')!r}")
