@@ -204,10 +204,12 @@ def run_benchmark(
         )
     from ..sim.events import check_events
     from ..sim.mde_sim import MdeErrorParams
+    from ..sim.scenario import default_scenario, with_overrides
 
     overrides = {k: float(v) for k, v in (mde_overrides or {}).items()}
     mde_params(MdeErrorParams(), mde_profile, overrides)  # one-line error naming the key, before the pool
     events = check_events(events)
+    with_overrides(default_scenario(), frames=frames, width=width, height=height)  # the limits, before the pool
     kw = dict(
         frames=frames,
         width=width,

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from ..core.limits import MIN_SIM_IMAGE_SIDE_PX, LimitError, check_frame_count, check_image_size
 from ..observe.sources import SupportPlane
 from .mde_profiles import DEFAULT_PROFILE, PROFILE_NAMES, resolve_profile
 from .mde_sim import MdeErrorParams
@@ -146,6 +147,13 @@ def with_overrides(
             camera=dataclasses.replace(c, width=w, height=h, fx=c.fx * k, fy=c.fy * k, cx=cx, cy=cy),
             trajectory=dataclasses.replace(out.trajectory, margin_px=out.trajectory.margin_px * k),
         )
+    try:  # the limits, before anything is rendered or allocated
+        if frames is not None:
+            check_frame_count(frames, "--frames")
+        if width is not None or height is not None:
+            check_image_size(out.camera.width, out.camera.height, "--width/--height", min_side=MIN_SIM_IMAGE_SIDE_PX)
+    except LimitError as e:
+        raise ScenarioError(str(e)) from None
     return out
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.limits import MIN_SIM_IMAGE_SIDE_PX, LimitError, check_frame_count, check_image_size
 from .mde_profiles import DEFAULT_PROFILE, PROFILE_NAMES, resolve_profile
 from .mde_sim import MdeErrorParams, MdeParamError
 from .scenario_room import parse_light, parse_room
@@ -270,8 +271,24 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
         text=text,
     )
     root.finish()
+    check_scenario_size(scenario, source=source)
     check_scene_events(scenario, source=source)
     return scenario
+
+
+def check_scenario_size(scenario: Scenario, *, source: str = "scenario") -> None:
+    """The image size and frame count within ``core.limits`` (at least ``MIN_SIM_IMAGE_SIDE_PX`` a side):
+    checked before anything is rendered or allocated.
+
+    Raises:
+        ScenarioError: one line, ``"<source>: <key>: <reason>"``.
+    """
+    c = scenario.camera
+    try:
+        check_image_size(c.width, c.height, "camera.width x camera.height", min_side=MIN_SIM_IMAGE_SIDE_PX)
+        check_frame_count(scenario.frames, "frames")
+    except LimitError as e:
+        raise ScenarioError(f"{source}: {e}") from None
 
 
 def _finite(values: tuple[float, ...] | float | None) -> bool:
