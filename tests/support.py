@@ -7,6 +7,8 @@ never import each other; what two of them share lives here (functions) or in ``c
 
 from __future__ import annotations
 
+import json
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -82,6 +84,81 @@ def make_recording(
                 )
             )
     return path
+
+
+# ----------------------------------------------------------------------------- damaged recordings
+CORRUPTIONS: dict[str, tuple[str, str]] = {
+    "truncated_png": ("rgb", "corrupt PNG (truncated"),
+    "empty_file": ("rgb", "corrupt PNG (truncated"),
+    "wrong_size": ("rgb", "size 10x8, expected"),
+    "directory": ("rgb", "unreadable"),
+    "junk_depth_rel": ("depth_rel", "corrupt"),
+    "nan_depth_rel": ("depth_rel", "no finite value"),
+    "truncated_depth_gt": ("depth_gt", "corrupt PNG (truncated"),
+}
+"""Ways to damage one frame (``corrupt_frame``) -> (the field its error names, the start of the reason)."""
+
+
+def corrupt_frame(rec: Path, i: int, kind: str) -> None:
+    """Damage frame ``i`` of recording ``rec`` in place, one way of ``CORRUPTIONS``."""
+    import cv2
+
+    from kinedepth_viz.io.recording.codecs import encode_rel
+
+    rgb, rel, gt = rec / "rgb" / f"{i:06d}.png", rec / "depth_rel" / f"{i:06d}.npz", rec / "depth_gt" / f"{i:06d}.png"
+    if kind == "truncated_png":
+        rgb.write_bytes(rgb.read_bytes()[: len(rgb.read_bytes()) // 2])
+    elif kind == "empty_file":
+        rgb.write_bytes(b"")
+    elif kind == "wrong_size":
+        rgb.write_bytes(cv2.imencode(".png", np.zeros((8, 10, 3), np.uint8))[1].tobytes())
+    elif kind == "directory":
+        rgb.unlink()
+        rgb.mkdir()
+    elif kind == "junk_depth_rel":
+        rel.write_bytes(b"PK\x03\x04 not a zip")
+    elif kind == "nan_depth_rel":
+        shape = json.loads((rec / "meta.json").read_text())["camera"]
+        rel.write_bytes(encode_rel(np.full((shape["height"], shape["width"]), np.nan, np.float32), "float16"))
+    elif kind == "truncated_depth_gt":
+        gt.write_bytes(gt.read_bytes()[:40])
+    else:
+        raise ValueError(f"unknown corruption {kind!r}")
+
+
+def damaged_copy(src: Path, dst: Path, kind: str, frames: tuple[int, ...]) -> Path:
+    """A copy of recording ``src`` at ``dst`` with ``frames`` damaged by ``corrupt_frame(kind)``."""
+    shutil.copytree(src, dst)
+    for i in frames:
+        corrupt_frame(dst, i, kind)
+    return dst
+
+
+def assert_one_bad_frame_line(records: list, k: int, kind: str) -> None:
+    """Of the log ``records`` (pytest's ``caplog.records``), the package's warnings are exactly one line
+    for frame ``k`` damaged by ``kind``: ``frame k: <field>: <reason>``, without a traceback."""
+    import logging
+
+    field, reason = CORRUPTIONS[kind]
+    ours = [r for r in records if r.name.startswith("kinedepth_viz") and r.levelno >= logging.WARNING]
+    assert len(ours) == 1, [r.getMessage() for r in ours]
+    msg = ours[0].getMessage()
+    assert msg.startswith(f"frame {k}: {field}: {reason}") and "\n" not in msg, msg
+    assert ours[0].exc_info is None  # a traceback only with KINEDEPTH_VIZ_DEBUG
+
+
+def copy_recording(src: Path, dst: Path, *, drop: tuple[int, ...] = ()) -> Path:
+    """``src`` rewritten to ``dst`` without the frames ``drop`` (their neighbours keep their times)."""
+    from kinedepth_viz.io.recording.reader import Recording
+
+    rec = Recording.open(src)
+    if dst.exists():
+        shutil.rmtree(dst)
+    with RecordingWriter(dst, rec.meta) as w:
+        for i in range(len(rec)):
+            if i not in drop:
+                w.append(rec[i])
+    return dst
 
 
 # ----------------------------------------------------------------------------- a tiny ONNX depth model
