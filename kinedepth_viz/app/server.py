@@ -256,6 +256,8 @@ class App:
             c.frame.value = i  # server-side set: the callback ignores it (client is None)
         except FrameError:
             self.frames_skipped += 1  # logged once by the session's bad_frames
+            if next_key is not None and self._ahead is None:  # the next frame still computes ahead
+                self._ahead = (next_key, self._submit(next_key))
             return
         except Exception:
             self.frames_failed += 1
