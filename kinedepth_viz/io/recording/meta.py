@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ...core.camera import PinholeCamera
-from ...core.limits import DEPTH_UNIT_RANGE_M, FPS_RANGE_HZ, check_frame_count, check_range
+from ...core.limits import DEPTH_UNIT_RANGE_M, FPS_RANGE_HZ, check_frame_count, check_image_size, check_range
 
 FORMAT_VERSION = 1
 """The ``format_version`` the writer writes and the only one the reader reads."""
@@ -150,6 +150,7 @@ def camera_from_json(d: dict[str, Any]) -> PinholeCamera:
     for key in ("width", "height"):
         if not isinstance(d[key], int) or isinstance(d[key], bool):
             raise ValueError(f"camera.{key}: expected an integer, got {d[key]!r}")
+    check_image_size(d["width"], d["height"], "camera")
     try:
         return PinholeCamera(
             K=np.asarray(d["K"], float),
