@@ -55,8 +55,12 @@ class HybridEstimator:
         self.family = self.lstm.family
         p = self.regressor.num_params
         self._Q = as_covariance(self.config.sigma_t, p, "sigma_t", allow_singular=self.config.prior_cov == "propagate")
-        sigma_o = self.config.sigma_o if self.config.sigma_o_kf is None else self.config.sigma_o_kf
-        self._sigma_o = check_observation_noise(sigma_o)
+        kf_noise = self.config.sigma_o_kf
+        self._sigma_o = (
+            check_observation_noise(self.config.sigma_o)
+            if kf_noise is None
+            else check_observation_noise(kf_noise, "sigma_o_kf")
+        )
         self._P0 = as_covariance(self.config.sigma0, p, "sigma0")
         self.reset()
 
