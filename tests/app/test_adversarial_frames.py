@@ -117,3 +117,13 @@ def test_serve_refuses_a_recording_without_one_good_frame(intact, tmp_path, caps
     assert run(["serve", "--data", str(rec), "--port", "0"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"kinedepth-viz: error: {rec}: none of its {N} frames can be read"], err
+
+
+def test_export_skips_a_bad_frame_alone(intact, tmp_path, caplog):
+    from kinedepth_viz.app.export import export_static
+
+    caplog.set_level(logging.WARNING)
+    rec = damaged(intact, tmp_path, "wrong_size")
+    out = export_static(rec, tmp_path / "demo.viser", max_points=500)
+    assert out.stat().st_size > 1000
+    assert_one_bad_frame_line(caplog.records, K, "wrong_size")

@@ -71,3 +71,15 @@ def test_eval_with_nothing_to_score_is_an_error(case, args, message, intact, tmp
     assert code == 1 and d is None
     assert err[-1] == f"kinedepth-viz: error: {rec}: {message}", err
     assert not any("Traceback" in line for line in err)
+
+
+def test_fit_table_skips_a_bad_frame_alone(intact, without_k, tmp_path, caplog):
+    from kinedepth_viz.eval.recording_eval import fit_table
+
+    caplog.set_level(logging.WARNING)
+    got = fit_table(damaged_copy(intact, tmp_path / "rec", "directory", (K,)), families=("poly2", "inverse_affine"))
+    assert_one_bad_frame_line(caplog.records, K, "directory")
+    want = fit_table(without_k, families=("poly2", "inverse_affine"))
+    assert (got.frames, got.samples, got.skipped) == (N - 1, want.samples, ((K, got.skipped[0][1]),))
+    assert {f: v.to_json() for f, v in got.families.items()} == {f: v.to_json() for f, v in want.families.items()}
+    assert got.to_json()["skipped_frames"] == 1
