@@ -12,10 +12,10 @@ A recording is a directory (schema and measured sizes: ``demo_data/README.md``):
 Reading is lazy: ``Recording.open`` reads only ``meta.json`` and ``joints.npz`` and lists the stream
 folders; ``recording[i]`` decodes frame i alone, each file's declared size checked from its header
 first. Nothing is unpickled. Every problem found is a one-line ``RecordingError`` naming the path, the
-frame and the field; one frame's (``FrameError``) spoils that frame only (``bad_frames``). ``q`` follows
-the robot's joint order once ``use_joint_order`` (or ``align_joint_order``) matched it by name. Writing goes into
-``<path>.partial/`` and becomes ``<path>`` by a rename at close, so a half-written recording never
-looks complete.
+frame and the field; one frame's (``FrameError``) spoils that frame only (``bad_frames``). ``q``
+follows a robot's joint order once ``use_joint_order`` (or ``align_joint_order``) matched it by name.
+Writing goes into ``<path>.partial/`` and becomes ``<path>`` by a rename at close, so a half-written
+recording never looks complete.
 
 Layout of the code: this module holds the lazy reader ``Recording``; ``RecordingMeta``, its
 ``meta.json`` (de)serialisation, ``RecordingError`` and ``FORMAT_VERSION`` live in ``recording_meta``,
