@@ -25,8 +25,9 @@ MIN_SIM_IMAGE_SIDE_PX = 16
 """Smallest image width or height the simulator renders (smaller leaves no task region to score)."""
 MAX_FRAMES = 100_000
 """Most frames of one recording, scenario or benchmark trajectory (55 min at 30 fps)."""
-MAX_KEYPOINTS = 4096
-"""Most keypoints (observation entries) in one observation or keypoint spec."""
+MAX_KEYPOINTS = 16384
+"""Most entries (keypoints, support-plane samples) in one observation, or keypoints in a spec; with a
+scalar or diagonal Σo no estimator builds an M x M matrix, so memory grows linearly up to it."""
 MAX_VARIANCE = 1e6
 """Largest magnitude of an entry of Σ0, Σt, Σo (variances, in β's or m² units)."""
 DEPTH_UNIT_RANGE_M = (1e-6, 1.0)

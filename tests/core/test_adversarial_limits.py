@@ -62,7 +62,7 @@ def test_the_largest_allowed_covariance_still_gives_finite_estimates():
 # ----------------------------------------------------------------------------- keypoints, cameras
 def test_too_many_keypoints_are_refused_before_anything_is_built():
     observation(MAX_KEYPOINTS)
-    with pytest.raises(LimitError, match=f"observation: {MAX_KEYPOINTS + 1} keypoints beyond the limit of 4096"):
+    with pytest.raises(LimitError, match=f"observation: {MAX_KEYPOINTS + 1} keypoints beyond the limit of 16384"):
         Observation(rel=np.ones(MAX_KEYPOINTS + 1), depth_m=np.ones(MAX_KEYPOINTS + 1))
 
 
@@ -71,7 +71,7 @@ def test_keypoint_spec_with_too_many_keypoints_is_refused():
 
     entry = '[[keypoint]]\nname = "k{}"\nlink = "base_link"\noffset_m = [0, 0, 0]\n'
     text = "".join(entry.format(i) for i in range(MAX_KEYPOINTS + 1))
-    with pytest.raises(LimitError, match="spec.toml: 4097 keypoints beyond the limit of 4096"):
+    with pytest.raises(LimitError, match="spec.toml: 16385 keypoints beyond the limit of 16384"):
         parse_keypoint_spec(text, source="spec.toml")
 
 
@@ -109,8 +109,9 @@ def test_diagonal_update_equals_the_dense_update():
 @pytest.mark.parametrize("name", ["kf", "kf_disparity", "hybrid", "lsq", "affine"])
 def test_scalar_sigma_o_never_builds_an_m_by_m_matrix(name):
     """4096 keypoints: an M x M float64 matrix is 128 MiB; the whole step stays far below."""
+    m = 4096
     est = make_estimator(name, sigma_o=0.03)
-    obs = observation(MAX_KEYPOINTS)
+    obs = observation(m)
     est.step(obs)  # warm-up (torch's first allocations for the hybrid)
     tracemalloc.start()
     try:
@@ -118,7 +119,7 @@ def test_scalar_sigma_o_never_builds_an_m_by_m_matrix(name):
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert np.all(np.isfinite(b.mean)) and b.num_used == MAX_KEYPOINTS
+    assert np.all(np.isfinite(b.mean)) and b.num_used == m
     assert peak < 16 * 2**20, f"{name}: {peak / 2**20:.0f} MiB at the step's peak"
 
 
