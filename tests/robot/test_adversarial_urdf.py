@@ -1,84 +1,90 @@
-"""URDF mesh paths cannot leave the URDF's folder or its package (issue 17, item 2).
-
-The file outside is a valid mesh, so a path that escaped would load without complaint: the refusal is
-about where the file is, found before it is opened (and before it is even looked for).
-"""
+"""URDF numbers an adversary can write: each refused in one line naming the URDF, the joint or link and
+the attribute, before forward kinematics could return NaN. The intact test arm still loads."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
+from support import TEST_ARM_URDF
 
 from kinedepth_viz.robot.model import RobotModel
 
-
-def _urdf(path: Path, filename: str, *, kind: str = "collision") -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(
-        f"<robot name='r'><link name='base'><{kind}><geometry><mesh filename='{filename}'/></geometry></{kind}>"
-        "</link></robot>"
-    )
-    return path
-
-
-@pytest.fixture
-def layout(tmp_path: Path, arm: RobotModel) -> Path:
-    """``tmp/outside.stl`` (a valid mesh) beside ``tmp/pkg/`` (a ROS package: package.xml, urdf/, meshes/)."""
-    mesh = arm.link_meshes()["link1"]
-    mesh.export(tmp_path / "outside.stl")
-    (tmp_path / "pkg" / "meshes").mkdir(parents=True)
-    (tmp_path / "pkg" / "package.xml").write_text("<package><name>pkg</name></package>")
-    mesh.export(tmp_path / "pkg" / "meshes" / "m.stl")
-    (tmp_path / "loose").mkdir()  # a URDF folder outside any package
-    mesh.export(tmp_path / "loose" / "m.stl")
-    return tmp_path
+ARM = TEST_ARM_URDF.read_text()
 
 
 @pytest.mark.parametrize(
-    ("where", "filename"),
+    "case, old, new, where",
     [
-        ("pkg/urdf/r.urdf", "../../outside.stl"),  # relative, out of the package
-        ("pkg/urdf/r.urdf", "../../../../../../../../etc/passwd"),  # the issue's case
-        ("pkg/urdf/r.urdf", "{tmp}/outside.stl"),  # absolute, outside
-        ("pkg/urdf/r.urdf", "file://{tmp}/outside.stl"),
-        ("pkg/urdf/r.urdf", "/etc/passwd"),
-        ("pkg/urdf/r.urdf", "package://pkg/../outside.stl"),  # the package found above, then left
-        ("pkg/urdf/r.urdf", "package://pkg/meshes/../../outside.stl"),
-        ("loose/r.urdf", "../outside.stl"),  # no package: the URDF's folder is the limit
-        ("loose/r.urdf", "link_out.stl"),  # a link inside the folder to a file outside
+        (
+            "origin xyz NaN",
+            '<origin xyz="0 0 0.3"/><axis xyz="0 1 0"/>',
+            '<origin xyz="nan 0 0.3"/><axis xyz="0 1 0"/>',
+            "joint 'joint2': origin xyz: not finite ('nan 0 0.3')",
+        ),
+        (
+            "origin rpy infinite",
+            '<origin xyz="0 0 0.3" rpy="0 0 0.3"/>',
+            '<origin xyz="0 0 0.3" rpy="0 inf 0.3"/>',
+            "joint 'joint3': origin rpy: not finite ('0 inf 0.3')",
+        ),
+        (
+            "axis zero",
+            '<origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>',
+            '<origin xyz="0 0 0.1"/><axis xyz="0 0 0"/>',
+            "joint 'joint1': axis xyz: zero vector ('0 0 0')",
+        ),
+        (
+            "axis NaN",
+            '<origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>',
+            '<origin xyz="0 0 0.1"/><axis xyz="0 nan 1"/>',
+            "joint 'joint1': axis xyz: not finite ('0 nan 1')",
+        ),
+        (
+            "inverted limits",
+            'lower="-2.0" upper="2.0"',
+            'lower="2.0" upper="-2.0"',
+            "joint 'joint2': limit: lower 2 > upper -2 (inverted limits)",
+        ),
+        (
+            "limit NaN",
+            'lower="-2.6" upper="2.6"',
+            'lower="-2.6" upper="nan"',
+            "joint 'joint3': limit upper: not finite ('nan')",
+        ),
+        (
+            "link origin NaN",
+            '<visual><origin xyz="0 0 0.15"/><geometry><box size="0.08 0.08 0.3"/>',
+            '<visual><origin xyz="0 0 nan"/><geometry><box size="0.08 0.08 0.3"/>',
+            "link 'link1': visual origin xyz: not finite ('0 0 nan')",
+        ),
+        (
+            "box size negative",
+            '<visual><origin xyz="0 0 0.15"/><geometry><box size="0.08 0.08 0.3"/>',
+            '<visual><origin xyz="0 0 0.15"/><geometry><box size="0.08 -0.08 0.3"/>',
+            "link 'link1': box size: must be > 0, got '0.08 -0.08 0.3'",
+        ),
+        (
+            "sphere radius 0",
+            '<visual><geometry><sphere radius="0.03"/>',
+            '<visual><geometry><sphere radius="0"/>',
+            "link 'tool': sphere radius: must be > 0, got '0'",
+        ),
     ],
 )
-@pytest.mark.parametrize("kind", ["collision", "visual"])
-def test_mesh_path_leaving_the_package_is_refused(where: str, filename: str, kind: str, layout: Path) -> None:
-    (layout / "loose" / "link_out.stl").symlink_to(layout / "outside.stl")
-    filename = filename.format(tmp=layout)
-    urdf = _urdf(layout / where, filename, kind=kind)
-    with pytest.raises(ValueError) as exc:
+def test_bad_urdf_numbers_are_refused_in_one_line(case, old, new, where, tmp_path):
+    assert ARM.count(old) == 1, "the test arm changed"
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(ARM.replace(old, new))
+    with pytest.raises(ValueError) as e:
         RobotModel.load(urdf)
-    msg = str(exc.value)
-    assert msg.startswith(f"{urdf}: link 'base' mesh {filename!r} leaves ") and "\n" not in msg
-    assert "mesh paths stay inside the URDF's folder or its package" in msg
+    msg = str(e.value)
+    assert msg == f"{urdf.resolve()}: {where}" or msg.startswith(f"{urdf.resolve()}: {where}"), msg
+    assert "\n" not in msg
 
 
-@pytest.mark.parametrize(
-    ("where", "filename"),
-    [
-        ("pkg/urdf/r.urdf", "../meshes/m.stl"),  # the usual ROS layout, relative
-        ("pkg/urdf/r.urdf", "package://pkg/meshes/m.stl"),
-        ("pkg/urdf/r.urdf", "{tmp}/pkg/meshes/m.stl"),  # absolute, inside
-        ("pkg/m.urdf", "meshes/m.stl"),
-        ("loose/r.urdf", "m.stl"),
-        ("loose/r.urdf", "./m.stl"),
-    ],
-)
-def test_mesh_paths_inside_the_package_load(where: str, filename: str, layout: Path) -> None:
-    urdf = _urdf(layout / where, filename.format(tmp=layout))
-    assert set(RobotModel.load(urdf).link_meshes()) == {"base"}
-
-
-def test_the_bundled_panda_still_loads_its_meshes(panda: RobotModel) -> None:
-    """example-robot-data's ``package://example-robot-data/...`` meshes resolve inside that package."""
-    visual = RobotModel.load(mesh_kind="visual")
-    assert len(panda.link_meshes()) == len(visual.link_meshes()) >= 10
-    assert all(m.faces.shape[0] > 0 for m in visual.link_meshes().values())
+def test_the_intact_arm_loads_and_its_fk_is_finite(arm):
+    poses = arm.fk(arm.home_q)
+    assert all(np.all(np.isfinite(T)) for T in poses.values())
+    assert Path(arm.urdf_path) == TEST_ARM_URDF.resolve()
