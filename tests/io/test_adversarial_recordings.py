@@ -86,8 +86,8 @@ def test_links_inside_the_recording_still_read(rec: Path) -> None:
     assert len(Recording.open(linked)) == 3
 
 
-def test_eval_on_a_recording_with_a_link_out(rec: Path, tmp_path: Path, capsys) -> None:
-    """The CLI: no traceback, the bad frame and field named, the secret nowhere (stderr, the JSON)."""
+def test_eval_on_a_recording_with_a_link_out(rec: Path, tmp_path: Path, capsys, caplog) -> None:
+    """The CLI: no traceback, the frame skipped alone with its field named, the secret nowhere (stderr, log, JSON)."""
     secret = tmp_path / "secret.txt"
     secret.write_text(SECRET)
     (rec / "rgb" / "000001.png").unlink()
@@ -95,9 +95,10 @@ def test_eval_on_a_recording_with_a_link_out(rec: Path, tmp_path: Path, capsys) 
     out = tmp_path / "e.json"
     code = run(["eval", "--data", str(rec), "--method", "kf", "--no-oracles", "--no-progress", "--json", str(out)])
     err = capsys.readouterr().err
-    assert code in (0, 1) and "Traceback" not in err and "kinedepth-secret" not in err
-    assert f"{rec}: frame 1: rgb: rgb/000001.png is a link that leaves the recording" in err
-    assert not out.exists() or "kinedepth-secret" not in out.read_text()
+    assert code == 0 and "Traceback" not in err and "kinedepth-secret" not in err + caplog.text
+    assert "frame 1: rgb: rgb/000001.png is a link that leaves the recording" in caplog.text
+    text = out.read_text()
+    assert "kinedepth-secret" not in text and json.loads(text)["skipped_frames"] == 1
 
 
 # ----------------------------------------------------------------------------- keypoint specs
