@@ -225,7 +225,7 @@ def test_camera_bump_changes_a_trajectory_only_from_its_frame_on() -> None:
         np.testing.assert_array_equal(a.keypoint_pred_m[:k], b.keypoint_pred_m[:k])
         assert not np.array_equal(a.scene_error_m[k:], b.scene_error_m[k:]), m
     np.testing.assert_array_equal(plain.scores.keypoint_gt_m[:k], bumped.scores.keypoint_gt_m[:k])
-    with pytest.raises(ValueError, match="unknown event 'nope'; valid: camera_bump, object_moved, person"):
+    with pytest.raises(ValueError, match="unknown event 'nope'; valid: camera_bump, camera_bump_recalibrated, object_moved, person"):
         run_trajectory(3, ["kf"], events=("nope",), **kw)
     with pytest.raises(ValueError, match="unknown event 'nope'"):
         run_benchmark(["kf"], trajectories=1, frames=2, events=["nope"])
@@ -245,4 +245,4 @@ def test_events_through_the_cli_are_recorded(tmp_path, capsys, small_result: Ben
     cfg = small_result.to_json()["config"]
     assert "events" not in cfg and BenchmarkConfig.from_json(cfg).events == ()
     assert cli_run([*argv[:11], "--event", "rain", "--out", str(out), "--no-progress"]) == 2
-    assert "--event: unknown event 'rain'; valid: camera_bump, object_moved, person" in capsys.readouterr().err
+    assert "--event: unknown event 'rain'; valid: camera_bump, camera_bump_recalibrated, object_moved, person" in capsys.readouterr().err

@@ -178,8 +178,8 @@ def test_cli_pick_place_json(tmp_path) -> None:
     assert code == 0
     text = out.read_text()
     res = json.loads(text)
-    # the typed result reads the file back to the same bytes
-    assert json.dumps(PickPlaceResult.from_json(res).to_json(), indent=1) == text
+    # the typed result reads the file back to the same bytes (every JSON output is written by write_json)
+    assert json.dumps(PickPlaceResult.from_json(res).to_json(), indent=2, allow_nan=False) + "\n" == text
     m = res["methods"]["oracle"]
     assert m["trials"] == 2 and 0.0 <= m["success_rate"] <= 1.0
     assert set(m["by_config"]) == {"easy", "intermediate", "hard"}
