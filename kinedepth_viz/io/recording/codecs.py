@@ -29,6 +29,11 @@ from ...core.limits import check_image_size
 _F16_MAX = 65504.0
 _PNG_SIG = b"\x89PNG\r\n\x1a\n"
 _PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+PNG_LEVEL = 3
+"""zlib level of every PNG a recording writes. Measured on a 640x480 rendered frame of the default scene
+(``benchmarks/generate.py`` stages): level 6 took 18 ms (depth_gt, 67 KB) and 59 ms (rgb, 221 KB), level 3
+9 ms (83 KB) and 21 ms (240 KB), level 1 7 ms (105 KB) and 14 ms (262 KB). Level 3 keeps the files within
+25 % of level 6 at less than half its time (the 640x480 generate target, issue 11)."""
 # JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic); C4, C8 and CC are not SOFs.
 _JPEG_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF})
 
@@ -148,8 +153,7 @@ def encode_depth_gt(depth_m: np.ndarray, unit_m: float) -> bytes:
 
 
 def encode_png(img: np.ndarray) -> bytes:
-    # Level 6 halves OpenCV's default output on rendered frames at about the same speed (measured).
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
     if not ok:
         raise ValueError("PNG encoding failed")
     return buf.tobytes()

@@ -20,7 +20,7 @@ import numpy as np
 
 from ...core.types import Frame
 from ..outputs import OutputError, check_output, output_label, write_atomic
-from .codecs import encode_depth_gt, encode_rel, encode_rgb, encode_seg, frame_name, stream_files
+from .codecs import PNG_LEVEL, encode_depth_gt, encode_rel, encode_rgb, encode_seg, frame_name, stream_files
 from .meta import PARTIAL_SUFFIX, RecordingError, RecordingMeta, meta_error, meta_to_json
 
 
@@ -95,7 +95,9 @@ class RecordingWriter:
             shutil.rmtree(self._partial)  # left by an interrupted write: never a valid recording
         self._rgb_ext = ".png" if rgb_format == "png" else ".jpg"
         self._rgb_params = (
-            [cv2.IMWRITE_PNG_COMPRESSION, 6] if rgb_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
+            [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL]
+            if rgb_format == "png"
+            else [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
         )
         self._rel_precision = rel_precision
         self._unit = float(depth_gt_unit_m)
