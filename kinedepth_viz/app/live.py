@@ -165,6 +165,7 @@ class LiveApp:
     ) -> None:
         import viser
 
+        from .client_guard import ClientGuard
         from .gui import Controls
         from .scene_view import SceneView
         from .state import AppState
@@ -172,6 +173,7 @@ class LiveApp:
         self.session, self.source = session, source
         self.state = AppState(1, session.config, (display or DisplayConfig()).clamped(has_gt=False))
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.guard = ClientGuard(self.server)
         try:
             self.server.gui.configure_theme(show_share_button=False, control_width="large")
             self.server.gui.set_panel_label("KineDepth-Viz (live)")
@@ -184,6 +186,7 @@ class LiveApp:
             with c.plots_tab:
                 self.server.gui.add_markdown("Live source: the plots need a whole recording (replay one with `serve`).")
         except Exception:
+            self.guard.close()
             self.server.stop()
             raise
         self._image_width = image_width
@@ -258,6 +261,7 @@ class LiveApp:
             self.session.close()
         finally:
             self.server.stop()
+            self.guard.close()
 
 
 def serve_live(

@@ -23,6 +23,7 @@ import viser
 
 from ..core.errors import one_line
 from .anchor import status_line
+from .client_guard import ClientGuard
 from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameResult
 from .gui import Controls
@@ -71,6 +72,7 @@ class App:
         )
         session.set_config(self.state.config)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.guard = ClientGuard(self.server)
         try:
             self.server.gui.configure_theme(show_share_button=False, control_width="large")
             self.server.gui.set_panel_label("KineDepth-Viz")
@@ -79,6 +81,7 @@ class App:
             self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt)
             self.tuner = Tuner(session, on_progress=self._on_progress)
         except Exception:
+            self.guard.close()
             self.server.stop()
             raise
         self._image_width = image_width
@@ -158,6 +161,7 @@ class App:
             self.session.close()
         finally:
             self.server.stop()
+            self.guard.close()
 
     # ----------------------------------------------------------------- steps
     def _apply_config(self, snap) -> None:
