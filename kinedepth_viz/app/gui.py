@@ -33,6 +33,22 @@ def _from_user(event: viser.GuiEvent) -> bool:
     return event.client is not None
 
 
+def _in_range(handle: viser.GuiSliderHandle) -> float:
+    """The slider's value clamped to [min, max] (min if not a finite number), written back if it was outside.
+
+    viser checks no range on a value a client sends, and shares it with every other client before any
+    callback runs. It casts the value to the type of the slider's current one: every slider here holds a
+    float (``float(i)`` for a whole number), so a forged 1e308 stays a float that a message can carry,
+    where int(1e308) could not and dropped every client that connected after it.
+    """
+    v, lo, hi = handle.value, handle.min, handle.max
+    finite = isinstance(v, (int, float)) and math.isfinite(v)
+    clamped = float(min(max(v, lo), hi) if finite else lo)  # a float: see above
+    if not finite or clamped != v:
+        handle.value = clamped  # runs the callbacks again (client None) with a value in range
+    return clamped
+
+
 class Controls:
     """All GUI handles of the app, wired to an ``AppState``."""
 
@@ -48,7 +64,7 @@ class Controls:
         # ------------------------------------------------------------- playback
         with tabs.add_tab("Replay", viser.Icon.PLAYER_PLAY):
             self.play = gui.add_button("Play / pause", icon=viser.Icon.PLAYER_PAUSE)
-            self.frame = gui.add_slider("Frame", min=0, max=max(n - 1, 1), step=1, initial_value=0)
+            self.frame = gui.add_slider("Frame", min=0, max=max(n - 1, 1), step=1, initial_value=0.0)
             self.steps = gui.add_button_group("Step", options=("-10", "-1", "+1", "+10"))
             self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
             self.loop = gui.add_checkbox("Loop", initial_value=True)
@@ -92,7 +108,7 @@ class Controls:
                     min=TAU_RANGE[0],
                     max=TAU_RANGE[1],
                     step=1,
-                    initial_value=cfg.tau,
+                    initial_value=float(cfg.tau),
                     hint="LSTM optimisation steps per frame",
                 )
                 self.reset = gui.add_button("Reset estimator", icon=viser.Icon.REFRESH)
@@ -107,7 +123,7 @@ class Controls:
                 "Point size", min=0.001, max=0.03, step=0.001, initial_value=disp.point_size
             )
             self.max_points = gui.add_slider(
-                "Max points", min=1_000, max=100_000, step=1_000, initial_value=disp.max_points
+                "Max points", min=1_000, max=100_000, step=1_000, initial_value=float(disp.max_points)
             )
             self.max_depth = gui.add_slider(
                 "Max depth (m)",
@@ -143,7 +159,26 @@ class Controls:
         self.plots_tab = tabs.add_tab("Plots", viser.Icon.CHART_LINE)
         with tabs.add_tab("Help", viser.Icon.HELP):
             gui.add_markdown(HELP_PATH.read_text() if HELP_PATH.is_file() else "See the README.")
+        self._sliders = (
+            self.frame,
+            self.speed,
+            self.sigma0,
+            self.sigma_t,
+            self.sigma_o,
+            self.lstm_lr,
+            self.tau,
+            self.point_size,
+            self.max_points,
+            self.max_depth,
+        )
         self._wire()
+
+    def keep_in_range(self) -> None:
+        """Clamp every slider back into its range; the loop calls this each turn. The callbacks clamp too,
+        but viser runs none for a client it has not registered (no camera message yet), nor for a value
+        equal to the current one, so a forged value could otherwise stay."""
+        for handle in self._sliders:
+            _in_range(handle)
 
     @staticmethod
     def _log_slider(gui: viser.GuiApi, label: str, key: str, value: float, hint: str) -> viser.GuiSliderHandle:
@@ -167,9 +202,10 @@ class Controls:
 
         @self.frame.on_update
         def _(e: viser.GuiEvent) -> None:
+            frame = _in_range(self.frame)
             if _from_user(e):
                 st.set_playing(False)
-                st.seek(self.frame.value)
+                st.seek(frame)
 
         @self.steps.on_click
         def _(_: viser.GuiEvent) -> None:
@@ -178,7 +214,7 @@ class Controls:
             except ValueError:
                 pass
 
-        self.speed.on_update(lambda _: st.set_speed(self.speed.value))
+        self.speed.on_update(lambda _: st.set_speed(_in_range(self.speed)))
         self.loop.on_update(lambda _: st.set_loop(self.loop.value))
         self.method.on_update(lambda _: st.update_config(method=self.method.value))
         self.anchor.on_update(lambda _: st.update_config(anchor=bool(self.anchor.value)))
@@ -190,14 +226,14 @@ class Controls:
             (self.sigma_o, "sigma_o"),
             (self.lstm_lr, "lstm_lr"),
         ):
-            handle.on_update(lambda _, h=handle, k=key: self._set_log(k, h.value))
-        self.tau.on_update(lambda _: st.update_config(tau=int(self.tau.value)))
+            handle.on_update(lambda _, h=handle, k=key: self._set_log(k, _in_range(h)))
+        self.tau.on_update(lambda _: st.update_config(tau=int(_in_range(self.tau))))
         self.reset.on_click(lambda _: st.request_reset())
 
         self.color_mode.on_update(lambda _: st.update_display(color_mode=self.color_mode.value))
-        self.point_size.on_update(lambda _: st.update_display(point_size=self.point_size.value))
-        self.max_points.on_update(lambda _: st.update_display(max_points=int(self.max_points.value)))
-        self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(self.max_depth.value)))
+        self.point_size.on_update(lambda _: st.update_display(point_size=_in_range(self.point_size)))
+        self.max_points.on_update(lambda _: st.update_display(max_points=int(_in_range(self.max_points))))
+        self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(_in_range(self.max_depth))))
         for handle, field in (
             (self.hide_floor, "hide_rel_floor"),
             (self.show_cloud, "show_cloud"),

@@ -209,6 +209,7 @@ class LiveApp:
         while not self._stop.is_set() and not (stop_event is not None and stop_event.is_set()):
             if max_frames is not None and self.frames_shown + self.frames_failed >= max_frames:
                 break
+            self.controls.keep_in_range()
             snap = self.state.snapshot()
             self._apply_config(snap)
             if not snap.playing:

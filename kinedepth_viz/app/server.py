@@ -131,6 +131,7 @@ class App:
         while not self._stop.is_set() and not (stop_event is not None and stop_event.is_set()):
             if max_frames is not None and self.frames_shown + self.frames_failed >= max_frames:
                 break
+            self.controls.keep_in_range()
             snap = self.state.snapshot()
             self._apply_config(snap)
             key = (snap.frame, snap.display, snap.config_version)
@@ -252,7 +253,7 @@ class App:
                 c.img_rel.image = imgs["rel"]
                 c.img_metric.image = imgs["metric"]
                 c.img_sigma.image = imgs["sigma"]
-            c.frame.value = i  # server-side set: the callback ignores it (client is None)
+            c.frame.value = float(i)  # sliders hold floats (gui.Controls); the callback ignores it (client is None)
         except Exception:
             self.frames_failed += 1
             log.exception("frame %d failed; skipped", i)
