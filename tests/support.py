@@ -106,3 +106,15 @@ def build_mean_model(path: Path) -> Path:
     onnx.checker.check_model(model)
     onnx.save(model, str(path))
     return path
+
+
+# ----------------------------------------------------------------------------- viser's wire format
+def decode_viser_window(raw: bytes) -> list[dict]:
+    """The messages of one websocket frame from a viser server (two uint64 lengths, zstd msgpack, raw buffers)."""
+    import msgspec
+    import zstandard
+
+    inner_len = int.from_bytes(raw[:8], "little")
+    comp_len = int.from_bytes(raw[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + comp_len], max_output_size=inner_len)
+    return list(msgspec.msgpack.decode(inner)["messages"])

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import DEMO, make_recording, plane_depth
+from support import DEMO, decode_viser_window, make_recording, plane_depth
 
 from kinedepth_viz.io.recording.writer import RecordingWriter
 
@@ -259,17 +259,6 @@ def test_static_export_writes_a_viser_file(rec, tmp_path):
 
 
 # ----------------------------------------------------------------------------- clients
-def _decode_window(raw: bytes) -> list[dict]:
-    """The messages of one websocket frame (viser's wire format: two uint64 lengths, zstd msgpack)."""
-    import msgspec
-    import zstandard
-
-    inner_len = int.from_bytes(raw[:8], "little")
-    comp_len = int.from_bytes(raw[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + comp_len], max_output_size=inner_len)
-    return list(msgspec.msgpack.decode(inner)["messages"])
-
-
 def _client(port: int, seconds: float, out: list) -> None:
     """Connect like a browser, keep every decoded message for ``seconds``, then drop the connection."""
     import asyncio
@@ -285,7 +274,7 @@ def _client(port: int, seconds: float, out: list) -> None:
             end = loop.time() + seconds
             while (left := end - loop.time()) > 0:
                 try:
-                    out.extend(_decode_window(await asyncio.wait_for(ws.recv(), timeout=left)))
+                    out.extend(decode_viser_window(await asyncio.wait_for(ws.recv(), timeout=left)))
                 except TimeoutError:
                     break
 
