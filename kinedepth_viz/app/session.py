@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import one_line
+from ..core.errors import one_line, with_prefix
 from ..core.types import BetaEstimate, Frame, Observation
 from ..eval.metrics import TaskRegion, sample_nearest
 from ..io.recording.meta import FALLBACK_FPS
@@ -129,15 +129,15 @@ class ReplaySession:
             raise SessionError(f"{path}: recording has no relative depth (depth_rel); the app needs it")
         try:
             robot, spec = robot_with_keypoints(
-                meta.robot, meta.keypoints_toml, mesh_kind=mesh_kind, source="meta.json keypoints_toml"
+                meta.robot, meta.keypoints_toml, mesh_kind=mesh_kind, recording=str(path)
             )
             projector = KeypointProjector(robot, spec)
         except Exception as e:
-            raise SessionError(f"{path}: robot/keypoints: {one_line(e)}") from None
+            raise SessionError(with_prefix(path, e)) from None
         try:
             return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(), support_plane)
         except Exception as e:
-            raise SessionError(f"{path}: {one_line(e)}") from None
+            raise SessionError(with_prefix(path, e)) from None
 
     def __len__(self) -> int:
         return len(self.recording)

@@ -9,3 +9,10 @@ def one_line(exc: BaseException) -> str:
     if isinstance(exc, KeyError) and text.startswith(("'", '"')):
         text = text[1:-1]
     return " ".join(text.split())
+
+
+def with_prefix(where: object, exc: BaseException) -> str:
+    """``"<where>: <exc on one line>"``, or the message alone when it already starts with ``where``
+    (a reader error names its recording already: no ``REC: REC: frame 0 ...``)."""
+    text, prefix = one_line(exc), str(where)
+    return text if text == prefix or text.startswith(prefix + ":") else f"{prefix}: {text}"

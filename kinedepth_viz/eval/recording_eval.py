@@ -46,9 +46,7 @@ def _open_for_eval(data: str | Path, *, need_gt: bool = True, source: Any | None
         raise ValueError(f"{data}: recording has no relative depth (needed to evaluate)")
     if need_gt and not rec.meta.has_gt:
         raise ValueError(f"{data}: recording has no ground-truth depth (needed to evaluate)")
-    robot, spec = robot_with_keypoints(
-        rec.meta.robot, rec.meta.keypoints_toml, source=f"{data}: meta.json keypoints_toml"
-    )
+    robot, spec = robot_with_keypoints(rec.meta.robot, rec.meta.keypoints_toml, recording=str(data))
     return rec, robot, spec
 
 

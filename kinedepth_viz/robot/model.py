@@ -23,6 +23,7 @@ import numpy.typing as npt
 import trimesh
 import yourdfpy
 
+from ..core.errors import one_line
 from .keypoint_spec import KeypointSpec, parse_keypoint_spec
 from .urdf import PANDA, load_urdf
 
@@ -297,9 +298,17 @@ def robot_with_keypoints(
     keypoints_toml: str,
     *,
     mesh_kind: Literal["collision", "visual"] = "visual",
-    source: str = "keypoints_toml",
+    recording: str = "recording",
 ) -> tuple[RobotModel, tuple[KeypointSpec, ...]]:
     """The robot and keypoint spec a recording names: ``robot`` as for ``RobotModel.from_name`` and the
-    spec's TOML text (recordings carry it in their meta), checked against the robot's links."""
-    model = RobotModel.from_name(robot, mesh_kind=mesh_kind)
+    spec's TOML text (recordings carry it in their meta), checked against the robot's links.
+
+    Raises:
+        ValueError: one line naming ``recording`` and the ``meta.json`` field (``robot`` or ``keypoints_toml``).
+    """
+    try:
+        model = RobotModel.from_name(robot, mesh_kind=mesh_kind)
+    except Exception as e:  # a missing URDF, a broken mesh: the user's field is meta.json robot
+        raise ValueError(f"{recording}: meta.json robot: {one_line(e)}") from None
+    source = f"{recording}: meta.json keypoints_toml"
     return model, parse_keypoint_spec(keypoints_toml, source=source, link_names=tuple(model.link_names))
