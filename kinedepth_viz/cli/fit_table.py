@@ -13,6 +13,7 @@ from .common import (
     add_mde_profile,
     add_no_progress,
     add_region,
+    check_counts,
     mde_choice,
     mde_source,
 )
@@ -38,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``fit-table``."""
     from ..eval.recording_eval import fit_table, write_json
 
+    check_counts(args, "stride", "frames")
     profile, overrides = mde_choice(args)
     resimulate = profile is not None or overrides is not None
     if resimulate and args.mde_onnx:
@@ -60,8 +62,15 @@ def run(args: argparse.Namespace) -> int:
         res = dataclasses.replace(res, mde_profile=mde_label(profile, overrides))
     write_json(res.to_json(), args.json)
     for name, f in res.families.items():
-        print(f"{name:>16}: fit {f.fit_percent:.2f} % (per frame {f.fit_percent_per_frame:.2f} %)", file=sys.stderr)
+        print(
+            f"{name:>16}: fit {_percent(f.fit_percent)} (per frame {_percent(f.fit_percent_per_frame)})",
+            file=sys.stderr,
+        )
     return 0
+
+
+def _percent(x: float | None) -> str:
+    return "- (no samples)" if x is None else f"{x:.2f} %"
 
 
 COMMAND = Subcommand("fit percentage of each regressor family on a recording (paper curve-fit table)", add_args, run)

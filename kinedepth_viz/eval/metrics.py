@@ -28,6 +28,7 @@ re-exports every name defined here.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -226,7 +227,10 @@ def fit_percent(rel: npt.ArrayLike, depth_m: npt.ArrayLike, family: str) -> tupl
     r = np.asarray(rel, dtype=np.float64).ravel()
     z = np.asarray(depth_m, dtype=np.float64).ravel()
     try:
-        beta = reg.fit(r, z)
+        with warnings.catch_warnings():  # a poorly conditioned fit shows in its percentage
+            warnings.simplefilter("ignore", np.exceptions.RankWarning)
+            warnings.simplefilter("ignore", RuntimeWarning)
+            beta = reg.fit(r, z)
     except (ValueError, RuntimeError, np.linalg.LinAlgError):
         return float("nan"), np.full(reg.num_params, np.nan)
     with np.errstate(all="ignore"):

@@ -35,6 +35,8 @@ PAPER_FIT_FAMILIES: tuple[str, ...] = ("gaussian", "log", "power", "rational", "
 # ------------------------------------------------------------------------------- recordings
 DEFAULT_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid", "lsq", "affine")
 """Estimators ``evaluate_recording`` runs when none are named (the oracles are added to them)."""
+MIN_FIT_GRID = 4
+"""``fit_table`` samples at least this many pixel rows and columns per frame (``stride`` small enough)."""
 
 
 def _open_for_eval(data: str | Path, *, need_gt: bool = True, source: Any | None = None):  # -> (Recording, robot, spec)
@@ -194,6 +196,14 @@ def fit_table(
         get_regressor(f)  # ValueError names an unknown family before any work
     region = TaskRegion() if region is None else region
     rec, _, _ = _open_for_eval(data, source=source)
+    w, h = rec.meta.camera.width, rec.meta.camera.height
+    cols, rows = -(-w // stride), -(-h // stride)  # ceil: what [::stride, ::stride] keeps
+    if min(cols, rows) < MIN_FIT_GRID:  # checked before the work: one line, nothing written
+        most = max(1, min(w, h) // MIN_FIT_GRID)
+        raise ValueError(
+            f"{data}: stride {stride} leaves {cols}x{rows} pixels of its {w}x{h} images "
+            f"(at most stride {most} for {MIN_FIT_GRID}x{MIN_FIT_GRID})"
+        )
     rels, gts = [], []
     per_frame: dict[str, list[float]] = {f: [] for f in families}
     frames = _frame_range(len(rec), 0, max_frames)
@@ -219,6 +229,11 @@ def fit_table(
             pf = float(np.nanmean(per_frame[f])) if per_frame[f] else float("nan")
         table[f] = FamilyFit(
             finite_or_none(pct), finite_or_none(pf), tuple(finite_or_none(b) for b in beta), f in PAPER_FIT_FAMILIES
+        )
+    if all(t.fit_percent is None for t in table.values()):
+        raise ValueError(
+            f"{data}: {r_all.size} sampled pixels with ground truth inside the task region ({len(frames)} "
+            f"frames, stride {stride}): too few to fit any family; a smaller stride or another region"
         )
     return FitTable(str(data), len(frames), int(r_all.size), stride, table)
 
