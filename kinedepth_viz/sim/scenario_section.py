@@ -109,4 +109,4 @@ class Section:
     def finish(self) -> None:
         unknown = sorted(set(self.data) - self.used)
         if unknown:
-            self.fail(unknown[0], "unknown key")
+            self.fail(unknown[0] or '""', "unknown key")  # an empty key as TOML writes it: mde.""
