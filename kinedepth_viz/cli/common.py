@@ -241,14 +241,18 @@ def _profile_name(value: str) -> str:
     return value
 
 
+_MDE_KEYS_HINT = f"the [mde] keys of a scenario: {PROG} generate --dump-scenario"
+"""Where ``--mde-set``'s keys are listed, for its error messages."""
+
+
 def _mde_assignment(value: str) -> tuple[str, float]:
     key, eq, number = value.partition("=")
     try:
-        if not eq:
+        if not eq or not key.strip():
             raise ValueError
         return key.strip(), float(number)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected KEY=NUMBER (an MdeErrorParams field), got {value!r}") from None
+        raise argparse.ArgumentTypeError(f"expected KEY=NUMBER ({_MDE_KEYS_HINT}), got {value!r}") from None
 
 
 def add_mde_profile(p: argparse.ArgumentParser, *, what: str) -> None:
@@ -280,8 +284,27 @@ def mde_choice(args: argparse.Namespace) -> tuple[str | None, dict[str, float] |
     try:
         mde_params(MdeErrorParams(), args.profile, overrides)
     except MdeParamError as e:
+        if e.reason == "unknown key":
+            raise CliError(f"--mde-set: {e.key!r} is not a depth-model number ({_MDE_KEYS_HINT})") from None
         raise CliError(f"--mde-set: {e}") from None
     return args.profile, overrides
+
+
+# ----------------------------------------------------------------------------- --robot, --keypoints
+def check_robot_files(args: argparse.Namespace) -> None:
+    """``--robot`` ('panda' or a URDF file) and ``--keypoints`` (a file, required with a URDF), checked
+    before anything else opens."""
+    from pathlib import Path
+
+    from ..robot.urdf import PANDA
+
+    urdf = args.robot not in ("", PANDA)
+    if urdf and not Path(args.robot).expanduser().is_file():
+        raise CliError(f"--robot {args.robot}: no such file ('panda' or a URDF file)")
+    if args.keypoints is not None and not Path(args.keypoints).expanduser().is_file():
+        raise CliError(f"--keypoints {args.keypoints}: no such file")
+    if urdf and args.keypoints is None:
+        raise CliError(f"--robot {args.robot}: a URDF robot needs its keypoint spec: --keypoints FILE")
 
 
 # ----------------------------------------------------------------------------- --host/--port, --workers, --no-progress

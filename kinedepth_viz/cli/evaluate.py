@@ -7,12 +7,14 @@ import sys
 
 from .common import (
     RECORDING_METHODS,
+    CliError,
     Subcommand,
     add_mde_onnx,
     add_method,
     add_no_progress,
     add_region,
     add_support_plane,
+    check_counts,
     mde_source,
 )
 
@@ -35,6 +37,9 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``eval``."""
     from ..eval.recording_eval import DEFAULT_METHODS, evaluate_recording, write_json
 
+    check_counts(args, "frames")
+    if args.skip_frames < 0:
+        raise CliError("--skip-frames: must be >= 0")
     res = evaluate_recording(
         args.data,
         args.method or DEFAULT_METHODS,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import Subcommand, add_no_progress, command_line
+from .common import Subcommand, add_no_progress, check_counts, check_robot_files, command_line
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -45,6 +45,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Runs ``import-rosbag``."""
     from ..io.rosbag import import_rosbag, parse_assignments
+
+    check_counts(args, "stride", "max_frames")
+    check_robot_files(args)
 
     rep = import_rosbag(
         args.bag,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, check_counts
+from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, check_counts, check_robot_files
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -36,6 +36,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Runs ``serve-live`` until the source ends, ``--max-frames`` or Ctrl-C."""
     check_counts(args, "fps", "max_frames")
+    check_robot_files(args)
     from ..app.live import serve_live
     from ..io.calibration import load_calibration
     from ..io.live import JointTrajectory, LiveSource

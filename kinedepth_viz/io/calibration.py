@@ -66,7 +66,7 @@ def load_extrinsics(path: str | Path) -> Extrinsics:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
-        raise CalibrationError(f"{path}: cannot read extrinsics ({e.strerror or e})") from None
+        raise CalibrationError(f"{path}: cannot read ({e.strerror or e})") from None
     try:
         d = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
