@@ -26,6 +26,7 @@ import viser
 from ..core.errors import one_line
 from ..io.recording.meta import FrameError
 from .anchor import status_line
+from .client_guard import ClientGuard
 from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameResult
 from .gui import Controls
@@ -74,6 +75,7 @@ class App:
         )
         session.set_config(self.state.config)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.guard = ClientGuard(self.server)
         try:
             self.server.gui.configure_theme(show_share_button=False, control_width="large")
             self.server.gui.set_panel_label("KineDepth-Viz")
@@ -82,6 +84,7 @@ class App:
             self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt)
             self.tuner = Tuner(session, on_progress=self._on_progress)
         except Exception:
+            self.guard.close()
             self.server.stop()
             raise
         self._image_width = image_width
@@ -133,6 +136,7 @@ class App:
         while not self._stop.is_set() and not (stop_event is not None and stop_event.is_set()):
             if max_frames is not None and self.frames_shown + self.frames_failed + self.frames_skipped >= max_frames:
                 break
+            self.controls.keep_in_range()
             snap = self.state.snapshot()
             self._apply_config(snap)
             key = (snap.frame, snap.display, snap.config_version)
@@ -163,6 +167,7 @@ class App:
             self.session.close()
         finally:
             self.server.stop()
+            self.guard.close()
 
     # ----------------------------------------------------------------- steps
     def _apply_config(self, snap) -> None:
@@ -253,7 +258,7 @@ class App:
                 c.img_rel.image = imgs["rel"]
                 c.img_metric.image = imgs["metric"]
                 c.img_sigma.image = imgs["sigma"]
-            c.frame.value = i  # server-side set: the callback ignores it (client is None)
+            c.frame.value = float(i)  # sliders hold floats (gui.Controls); the callback ignores it (client is None)
         except FrameError:
             self.frames_skipped += 1  # logged once by the session's bad_frames
             if next_key is not None and self._ahead is None:  # the next frame still computes ahead

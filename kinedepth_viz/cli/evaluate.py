@@ -7,6 +7,7 @@ import sys
 
 from .common import (
     RECORDING_METHODS,
+    CliError,
     Subcommand,
     add_force,
     add_mde_onnx,
@@ -14,6 +15,7 @@ from .common import (
     add_no_progress,
     add_region,
     add_support_plane,
+    check_counts,
     mde_source,
 )
 
@@ -38,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
     from ..eval.recording_eval import DEFAULT_METHODS, evaluate_recording, write_json
     from ..io.outputs import check_output
 
+    check_counts(args, "frames")
+    if args.skip_frames < 0:
+        raise CliError("--skip-frames: must be >= 0")
     check_output(args.json, flag="--json", inputs={"--data": args.data, "--mde-onnx": args.mde_onnx}, force=args.force)
     res = evaluate_recording(
         args.data,

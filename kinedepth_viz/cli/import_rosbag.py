@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import Subcommand, add_force, add_no_progress, command_line
+from .common import Subcommand, add_force, add_no_progress, check_counts, check_robot_files, command_line
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -48,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
     from ..io.rosbag import import_rosbag, parse_assignments
     from ..robot.urdf import PANDA
 
+    check_counts(args, "stride", "max_frames")
+    check_robot_files(args)
     inputs = {"bag": args.bag, "--extrinsics": args.extrinsics, "--keypoints": args.keypoints}
     inputs["--robot"] = None if args.robot == PANDA else args.robot
     check_recording_target(args.out, flag="--out", inputs=inputs, force=args.force)

@@ -20,3 +20,10 @@ DEBUG_ENV = "KINEDEPTH_VIZ_DEBUG"
 def debug_enabled() -> bool:
     """Whether ``KINEDEPTH_VIZ_DEBUG`` asks for tracebacks."""
     return os.environ.get(DEBUG_ENV, "") not in ("", "0")
+
+
+def with_prefix(where: object, exc: BaseException) -> str:
+    """``"<where>: <exc on one line>"``, or the message alone when it already starts with ``where``
+    (a reader error names its recording already: no ``REC: REC: frame 0 ...``)."""
+    text, prefix = one_line(exc), str(where)
+    return text if text == prefix or text.startswith(prefix + ":") else f"{prefix}: {text}"
