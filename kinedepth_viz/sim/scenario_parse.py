@@ -276,7 +276,7 @@ def parse_scenario(text: str, *, source: str = "scenario.toml", path: Path | Non
     if path is not None:  # a scenario file: a robot file it names is missing under its key, not later
         for key in ("urdf", "keypoints"):
             name = getattr(robot, key)
-            if name and not scenario.resolve(name).is_file():
+            if name and not scenario.resolve(name).exists():
                 rs.fail(key, f"{scenario.resolve(name)} does not exist")
     check_scene_events(scenario, source=source)
     return scenario
