@@ -87,10 +87,7 @@ class AnchorRun:
         grid = cache.anchor_rel
         if grid is None or cache.q is None or cache.camera is None:
             raise ValueError(f"frame {i}: no anchoring inputs in the frame cache")
-        # The grid of a grid is the grid itself (its short side lies between grid_short_side and twice
-        # that: stride 1), so the cached samples go in as the image and give the full image's fit.
-        assert self.anchor.stride(*grid.shape) == 1
-        fit = self.anchor.update(grid, self._inputs.exclude(i, cache))
+        fit = self.anchor.update_grid(grid, self._inputs.exclude(i, cache))
         self.last = (i, fit)
         return fit
 

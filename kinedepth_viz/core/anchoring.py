@@ -141,7 +141,6 @@ class StaticAnchor:
         """Forget the reference: the next usable frame becomes it."""
         self._ref: np.ndarray | None = None  # grid of r_ref, NaN where unknown
         self._changed: np.ndarray | None = None  # consecutive-change counters per grid pixel
-        self._shape: tuple[int, int] | None = None
         self._typical: list[float] = []
         self.epoch = -1
 
@@ -162,8 +161,8 @@ class StaticAnchor:
         r = np.asarray(rel)
         if r.ndim != 2:
             raise ValueError(f"anchoring: relative depth must be 2-D, got shape {r.shape}")
-        y = self.grid(r).astype(np.float64)
-        usable = np.isfinite(y)
+        y = self.grid(r)
+        ex = None
         if exclude is not None:
             ex = np.asarray(exclude, dtype=bool)
             if ex.shape == r.shape:
@@ -172,9 +171,20 @@ class StaticAnchor:
                 raise ValueError(
                     f"anchoring: exclude mask {ex.shape} is neither the image {r.shape} nor the grid {y.shape}"
                 )
+        return self.update_grid(y, ex)
+
+    def update_grid(self, samples: npt.ArrayLike, exclude: npt.ArrayLike | None = None) -> AnchorFit:
+        """``update`` on a frame's grid samples (``grid``: e.g. cached once per frame by the app), with
+        ``exclude`` on the same grid. A grid of another shape than the reference's starts a new one."""
+        y = np.asarray(samples, dtype=np.float64)
+        usable = np.isfinite(y)
+        if exclude is not None:
+            ex = np.asarray(exclude, dtype=bool)
+            if ex.shape != y.shape:
+                raise ValueError(f"anchoring: exclude mask {ex.shape} != grid {y.shape}")
             usable &= ~ex
         static_frac = float(usable.mean()) if usable.size else 0.0
-        if self._shape is not None and self._shape != r.shape:
+        if self._ref is not None and self._ref.shape != y.shape:
             self.reset()
         if static_frac < self.config.min_static_frac:
             why = (
@@ -184,7 +194,7 @@ class StaticAnchor:
             )
             return self._unavailable(why, static_frac)
         if self._ref is None:
-            return self._new_reference(y, usable, r.shape, static_frac, "reference", "")
+            return self._new_reference(y, usable, static_frac, "reference", "")
         return self._align(y, usable, static_frac)
 
     # ------------------------------------------------------------------ internals
@@ -195,11 +205,10 @@ class StaticAnchor:
         )
 
     def _new_reference(
-        self, y: np.ndarray, usable: np.ndarray, shape: tuple[int, int], static_frac: float, status: str, reason: str
+        self, y: np.ndarray, usable: np.ndarray, static_frac: float, status: str, reason: str
     ) -> AnchorFit:
         self._ref = np.where(usable, y, np.nan)
         self._changed = np.zeros(y.shape, dtype=np.int32)
-        self._shape = shape
         self.epoch += 1
         return AnchorFit(
             1.0, 0.0, np.zeros((2, 2)), status, self.epoch, inlier_frac=1.0, residual=0.0,
@@ -216,7 +225,7 @@ class StaticAnchor:
         n_usable = int(both.sum())
         if n_usable < 3 or n_usable < cfg.min_static_frac * y.size:
             return self._new_reference(
-                y, usable, self._shape, static_frac, "reanchored", "too few static pixels shared with the reference"
+                y, usable, static_frac, "reanchored", "too few static pixels shared with the reference"
             )
         x, yy = ref[both], y[both]
         s, d, cov, sigma = _robust_line(x, yy, cfg.robust_k, cfg.iterations)
@@ -231,7 +240,7 @@ class StaticAnchor:
                 "the camera moved or the scene changed"
             )
             self._typical.clear()
-            return self._new_reference(y, usable, self._shape, static_frac, "reanchored", reason)
+            return self._new_reference(y, usable, static_frac, "reanchored", reason)
         self._typical.append(sigma)
         del self._typical[: -cfg.typical_window]
         bar = self._typical_residual()
