@@ -9,9 +9,9 @@ one JSON object:
   the event), over the whole run; for the camera bumps also over the frames from the bump + 30 on
   (``after_bump_30``), the recovery the issue asks for (target <= 1.1 with a moving object, <= 1.1
   30 frames after a bump, for the anchored preset);
-- ``anchor``: the anchoring stage's own account of each event run (``StaticAnchor`` + ``RobotMask`` on
-  the same frames, as the ``anchored`` source runs them): frames re-anchored, frames unavailable, the
-  median inlier fraction before, during and after the event.
+- ``anchor``: the anchoring stage's own account of each event run (``TrajectoryScores.anchoring``, the
+  fits the anchored presets stepped on): frames re-anchored, frames unavailable, the median inlier
+  fraction before, during and after the event.
 
 ``camera_bump`` leaves the calibration stale (docs/simulator.md, "Scene events"), so after it every
 method projects the keypoints with the old camera: part of any method's change is that, not anchoring.
@@ -38,28 +38,6 @@ EVENTS = ("none", "object_moved", "person", "camera_bump", "camera_bump_recalibr
 AFTER_BUMP = 30
 
 
-def _anchor_log(seed: int, frames: int, event: str) -> dict:
-    from kinedepth_viz.core.anchoring import StaticAnchor
-    from kinedepth_viz.observe.robot_mask import RobotMask
-    from kinedepth_viz.sim.events import apply_events
-    from kinedepth_viz.sim.generate import Simulation
-    from kinedepth_viz.sim.scenario import default_scenario, with_overrides
-
-    scenario = with_overrides(default_scenario(), frames=frames, seed=seed)
-    scenario = apply_events(scenario, () if event == "none" else (event,))
-    sim = Simulation(scenario)
-    anchor, mask_of = StaticAnchor(), RobotMask(sim.robot)
-    fits = []
-    for f in sim:
-        stride = anchor.stride(f.camera.height, f.camera.width)
-        fits.append(anchor.update(f.depth_rel, mask_of(f.q, f.camera, stride=stride)))
-    return {
-        "reanchored_frames": [i for i, a in enumerate(fits) if a.status == "reanchored"],
-        "unavailable_frames": [i for i, a in enumerate(fits) if a.status == "unavailable"],
-        "inlier_frac": [float(a.inlier_frac) for a in fits],
-    }
-
-
 def _task(args: tuple[int, int, str]) -> dict:
     seed, frames, event = args
     tr = run_trajectory(seed, METHODS, frames=frames, events=() if event == "none" else (event,))
@@ -67,7 +45,11 @@ def _task(args: tuple[int, int, str]) -> dict:
         "seed": seed,
         "event": event,
         "scene_m": {m: t.scene_error_m.tolist() for m, t in tr.scores.methods.items()},
-        "anchor": _anchor_log(seed, frames, event),
+        "anchor": {
+            "reanchored_frames": tr.anchoring.frames("reanchored"),
+            "unavailable_frames": tr.anchoring.frames("unavailable"),
+            "inlier_frac": tr.anchoring.inlier_frac.tolist(),
+        },
     }
 
 

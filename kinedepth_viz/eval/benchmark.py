@@ -30,6 +30,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from ..core.anchoring import AnchorTrack
 from ..presets import METHODS, ORACLES, check_methods, default_methods, make_method, needs_anchor
 from ..robot.model import default_robot
 from .mde_variants import mde_params, scenario_with_mde
@@ -60,6 +61,8 @@ class TrajectoryScores:
     """Per-frame scores of every method and oracle (every frame scored; no snapshot)."""
     correlation: Correlation | None
     """The correlation figure's samples of frame ``correlation_frame``."""
+    anchoring: AnchorTrack | None = None
+    """With an ``anchored`` method: every frame's anchoring (``core.anchoring.AnchorTrack``); else None."""
 
 
 def run_trajectory(
@@ -128,7 +131,12 @@ def run_trajectory(
     )
     corr = None if scores.snapshot is None else _correlation_sample(scores.snapshot, correlation_samples, seed)
     # the snapshot holds a whole frame: not worth sending back from a worker once sampled
-    return TrajectoryScores(int(seed), tuple(k.name for k in spec), dataclasses.replace(scores, snapshot=None), corr)
+    anchoring = None
+    if observer.anchor is not None:
+        anchoring = AnchorTrack.from_fits(observer.anchor_fits)
+    return TrajectoryScores(
+        int(seed), tuple(k.name for k in spec), dataclasses.replace(scores, snapshot=None), corr, anchoring
+    )
 
 
 def _correlation_sample(snap: FrameSnapshot, n: int, seed: int) -> Correlation:
