@@ -117,6 +117,16 @@ METHODS: dict[str, MethodSpec] = {
         observation="keypoints+plane",
         description="kf_disparity_plane plus the M keypoints in the same update (assumes a visible plane z = top_z)",
     ),
+    # --- the paper's variants read the other way the paper allows (issue 12): one LSTM h_t over all keypoints,
+    # and the hybrid whose prior carries P_{t-1} (the paper's reason for the hybrid: smoothing over time)
+    "lstm_joint": MethodSpec(
+        "lstm", (("input", "joint"),), description="paper LSTM, one h_t over all keypoints' stacked masked histories"
+    ),
+    "hybrid_memory": MethodSpec(
+        "hybrid",
+        (("prior_cov", "propagate"), ("sigma_t", 1e-5)),
+        description="paper hybrid whose prior propagates P_{t-1} + Σt, Σt=1e-5 I (kf_slow's, seeds 100..105)",
+    ),
     # --- static-scene anchoring (core.anchoring): the keypoints of the whole history in one regression,
     # in the coordinates of a static reference (no knowledge beyond the paper's: the depth model's own
     # output on the static scene and the FK silhouette)

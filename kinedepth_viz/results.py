@@ -28,6 +28,8 @@ if TYPE_CHECKING:  # the CLI imports this module to build its parser: the result
     Part = BenchmarkResult | FitTable | PickPlaceResult | SensitivityResult
     """The result of one part of the page."""
 
+from .pickplace.config import DEFAULT_METHODS as DEFAULT_PICK_METHODS
+
 __all__ = ["PARTS", "RESULTS_PICKPLACE_METHODS", "markdown_fit_table", "run_results", "write_results_page"]
 
 PARTS: tuple[str, ...] = ("benchmark", "fit", "pickplace", "benchmark_harsh", "fit_harsh", "sensitivity")
@@ -42,19 +44,9 @@ _JSON = {
     "sensitivity": "sensitivity.json",
 }
 
-_PICK_BASES: tuple[str, ...] = (
-    "kf",
-    "lstm",
-    "hybrid",
-    "lsq",
-    "affine",
-    "kf_disparity_slow",
-    "kf_disparity_kp_plane",
-    "oracle",
-)
-RESULTS_PICKPLACE_METHODS: tuple[str, ...] = _PICK_BASES + tuple(f"{m}+tablecup" for m in _PICK_BASES)
-"""Table II's rows: the paper's variants, the per-frame baselines, the best depth presets and the oracle,
-each in the paper's Cartesian loop and with image-space grasp and place (``+tablecup``)."""
+RESULTS_PICKPLACE_METHODS: tuple[str, ...] = DEFAULT_PICK_METHODS
+"""Table II's rows (``pickplace.config.DEFAULT_METHODS``), all in the paper's loop. The ``+table`` / ``+tablecup``
+ablations (they use the known table and cup model) are run by ``pick-place`` on request (docs/pickplace.md)."""
 
 
 def markdown_fit_table(result: FitTable, *, command: str | None = None, heading: str = "##") -> str:
@@ -85,7 +77,7 @@ def _duration(seconds: float) -> str:
 def _summary(parts: dict[str, Part]) -> list[str]:
     """Bullets computed from the results: who is best, against which bound and baseline."""
     from .eval.report import EXTRA_ASSUMPTIONS, best_method
-    from .pickplace.report import TARGET_SUCCESS, baseline_rates, best_by_variant
+    from .pickplace.report import target_lines
 
     out = []
     if "benchmark" in parts:
@@ -123,14 +115,7 @@ def _summary(parts: dict[str, Part]) -> list[str]:
 
         out += summary_lines(parts["sensitivity"])
     if "pickplace" in parts:
-        for variant, (name, rate) in best_by_variant(parts["pickplace"]).items():
-            label = "paper loop" if not variant else f"`+{variant}`"
-            base = [f"`{n}` {100 * r:.0f} %" for n, r in baseline_rates(parts["pickplace"], variant).items()]
-            out.append(
-                f"- Table II, {label}: best `{name}` {100 * rate:.0f} % "
-                f"({'meets' if rate >= TARGET_SUCCESS else 'below'} the {100 * TARGET_SUCCESS:.0f} % target)"
-                + (f"; per-frame baselines {', '.join(base)}." if base else ".")
-            )
+        out += [f"- Table II, {line[2:]}" for line in target_lines(parts["pickplace"])]
     return out
 
 
@@ -268,7 +253,7 @@ def run_results(
     *,
     trajectories: int = 25,
     frames: int = 90,
-    trials: int = 25,
+    trials: int = 100,
     seed: int = 0,
     workers: int = 1,
     fit_data: str | Path = "demo_data/panda_random",

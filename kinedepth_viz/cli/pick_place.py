@@ -8,8 +8,8 @@ import sys
 from .common import PICK_METHODS, Subcommand, add_force, add_method, add_no_progress, add_workers, check_counts
 
 METHOD_HELP = (
-    "estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lsq affine "
-    "kf_disparity_slow kf_disparity_surface oracle); a suffix picks the final approach: "
+    "estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lstm_joint hybrid_memory affine "
+    "kf_disparity_anchored oracle, in the paper's loop); a suffix makes an ablation that uses the known table: "
     "+table (grasp aligned in pixels, height from the known table), +tablecup (the same for "
     "placing over the cup), +image, +imagecup (depth difference from the regressor)"
 )

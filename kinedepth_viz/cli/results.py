@@ -29,7 +29,12 @@ def add_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--trajectories", type=int, default=25, help="Table I: random trajectories (default 25)")
     p.add_argument("--frames", type=int, default=90, help="Table I: frames per trajectory (default 90)")
-    p.add_argument("--trials", type=int, default=25, help="Table II: placements per method (default 25)")
+    p.add_argument(
+        "--trials",
+        type=int,
+        default=100,
+        help="Table II: placements per method (default 100: a 95 %% interval of about +-6..10 points)",
+    )
     p.add_argument("--seed", type=int, default=0, help="first trajectory seed and pick-place seed (default 0)")
     add_workers(p, help="worker processes for Table I and II (default 1)")
     p.add_argument(

@@ -15,13 +15,14 @@ DEFAULT_METHODS: tuple[str, ...] = (
     "kf",
     "lstm",
     "hybrid",
-    "lsq",
+    "lstm_joint",
+    "hybrid_memory",
     "affine",
-    "kf_disparity_slow",
-    "kf_disparity_surface",
+    "kf_disparity_anchored",
     "oracle",
 )
-"""Paper variants, per-frame baselines, the depth benchmark's best presets (``presets.METHODS``), oracle."""
+"""Table II's eight: the paper's three variants, their other readings (``lstm_joint``, ``hybrid_memory``), the
+per-frame baseline ``affine``, the best keypoints-only preset of Table I (beyond the paper), the GT oracle."""
 METHOD_VARIANTS: dict[str, str] = {
     "image": "image_diff",
     "table": "image_table",
@@ -102,6 +103,29 @@ class TaskConfig:
     table, a circle of the known cup radius is fitted), at the known rim height (table top + cup
     height, an object-model constant) + ``release_above_rim_m``; no depth is used after the grasp.
     Suffixes ``+tablecup`` / ``+imagecup`` = ``+table`` / ``+image`` plus this."""
+    goal_model: str = "relift"
+    """How the goals are formed each step. ``"relift"`` (the paper's eq. compute_goal): g_t = f(r_g, β_t) on the
+    goal pixel's ray with the *current* β_t, r_g the median relative depth over the object's pixels in the
+    last frame that showed it (while the hand hides the marker its last r_g is re-lifted with each new β_t,
+    in the anchored presets through the frame's alignment to the static reference, so r_g stays valid), so
+    goal and state come from one β_t in every step. ``"mean3d"`` (v2-v6): an exponential running mean
+    (``goal_alpha``) of the 3D goals of the frames that showed the object, frozen while it is hidden."""
+    ee_in_update: bool = True
+    """The end-effector keypoints γ^x (``EE_KEYPOINTS``) join the robot keypoints that update β (the paper's
+    claim that depth improves as the hand approaches the target needs the hand in the fit). False: only the
+    preset's own keypoints (v2-v6)."""
+    contact: str = "compliant"
+    """The table under the hand. ``"compliant"``: a joint step that would push the fingertips below the table
+    top is cut where they touch it (a Franka under impedance control stops on the surface) and the
+    commanded depth below the surface is recorded; the grasp fails only when that exceeds
+    ``max_penetration_m``. ``"none"`` (v2-v6): the hand moves through the table, and tips more than 5 mm
+    below its top fail the grasp."""
+    max_penetration_m: float = 0.02
+    """Largest commanded fingertip depth below the table top that still grasps (the issue's ~2 cm: the
+    impedance controller's contact force grows with it; not measured here)."""
+    camera_preset: str = "kinect_640x480"
+    """The camera of the task (``sim.scenario_spec.CAMERA_PRESETS``, same pose): 640x480, Kinect-like, puts
+    8-10 px across the 2 cm marker (320x240: 4-5 px)."""
     marker_yaw: str = "regressor"
     """The marker yaw the hand is turned to. ``"regressor"``: principal axis of the regressor-lifted marker
     pixels. ``"table"``: principal axis of the marker pixels' rays cast onto the known axis-height plane

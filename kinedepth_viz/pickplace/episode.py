@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -37,7 +38,27 @@ from .task import (
     place_check,
     placed_scenario,
     point_at_height,
+    with_camera_preset,
 )
+
+
+class StageClock:
+    """Seconds spent per stage of the loop: ``clock(stage)`` books the time since the last call to ``stage``
+    (``clock(None)`` restarts without booking)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def clock(self, stage: str | None) -> None:
+        now = time.perf_counter()
+        if stage is not None:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self._t
+        self._t = now
+
+    def rounded(self) -> dict[str, float]:
+        return {k: round(v, 3) for k, v in self.seconds.items()}
+
 
 MARKER_ABOVE_TABLE_TOL_M = 0.01
 """An ``image_diff`` goal whose axis point lies more than this above the known axis height (table top + marker
@@ -64,7 +85,7 @@ class Episode:
             if variant in TABLE_YAW_VARIANTS:
                 cfg = dataclasses.replace(cfg, marker_yaw="table")
         self.cfg, self.method = cfg, method
-        self.scenario = placed_scenario(default_scenario(), placement)
+        self.scenario = with_camera_preset(placed_scenario(default_scenario(), placement), cfg.camera_preset)
         robot = self.robot = default_robot(self.scenario.robot.mesh_kind)
         self.scene = SimScene(self.scenario, robot)
         self.renderer = Renderer(self.scene)
@@ -73,8 +94,9 @@ class Episode:
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
         self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
         # what the preset observes (robot-surface and table-plane samplers seeded per trial)
+        spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC) + (EE_KEYPOINTS if cfg.ee_in_update else ())
         self.observer = ObservationSources.seeded(
-            robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC), {self.obs_kind}, seed=mde_seed,
+            robot, spec, {self.obs_kind}, seed=mde_seed,
             plane=SupportPlane.from_table(self.scenario.table), anchor=needs_anchor([base]),
         )  # fmt: skip
         self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
@@ -103,12 +125,21 @@ class Episode:
         self.depth_diff: float | None = None  # running mean of f(marker) - f(γ^x) in the final approach
         self.marker_z: float | None = None  # running mean of the marker surface depth, FK(γ^x) + that difference
         self.final = False  # in the image-space final approach
+        self.obs: Any = None  # this frame's observation (its anchoring fit, if any)
+        self.marker_r: float | None = None  # r_g of the marker's last view, reference units when anchored
+        self.cup_r: float | None = None  # the same for the cup wall at its centroid pixel
+        self.cup_px: np.ndarray | None = None
+        self.timing = StageClock()
+        self.penetration_m = 0.0  # deepest commanded fingertip depth below the table top (compliant contact)
 
     # ------------------------------------------------------------------ perception
     def _frame(self) -> None:
         """Render, relative depth, β, detections and the state estimate of the current q."""
         poses = {"marker": self.T_marker}
+        clock = self.timing.clock
+        clock(None)
         out = self.renderer.render(self.q, poses)
+        clock("render")
         self.steps += 1
         rel = self.mde.predict(
             out.depth_m,
@@ -117,12 +148,17 @@ class Episode:
             behind_depth_m=out.behind_depth_m,
             rgb=out.rgb,
         )
+        clock("depth_model")
         self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
         if self.estimator is not None:
             obs = self.observer.observe(self.q, self.camera, rel)[self.obs_kind]
+            clock("keypoints")
             self.beta = self.estimator.step(obs).mean
+            self.obs = obs
+            clock("estimator")
         self._update_goals()
         self._update_state()
+        clock("goals_state")
 
     def _depth(self, uv: np.ndarray) -> np.ndarray:
         """Metric depth at pixels (N, 2): f(r(uv), β), or the ground truth for the oracle."""
@@ -133,6 +169,33 @@ class Episode:
     def _lift(self, uv: np.ndarray) -> np.ndarray:
         uv = np.asarray(uv, float).reshape(-1, 2)
         return self.camera.backproject(uv, self._depth(uv))
+
+    def _anchor(self) -> tuple[bool, Any]:
+        """(anchored, this frame's usable fit or None): the anchored presets attach a fit to every frame."""
+        fit = getattr(self.obs, "anchor", None) if self.estimator is not None else None
+        return fit is not None, fit if fit is not None and fit.usable else None
+
+    def _goal_r(self, uu: np.ndarray, vv: np.ndarray) -> float | None:
+        """r_g of an object seen at pixels (uu, vv): the median relative depth there (the oracle: GT depth),
+        in reference units when the frame is anchored; None when there is nothing to read (then the last
+        r_g is kept)."""
+        src = self.depth_gt if self.estimator is None else self.rel
+        vals = src[vv, uu]
+        vals = vals[np.isfinite(vals)]
+        anchored, fit = self._anchor()
+        if len(vals) == 0 or (anchored and fit is None):
+            return None
+        med = float(np.median(vals))
+        return float(fit.to_reference(med)) if fit is not None else med
+
+    def _relift_z(self, r_g: float) -> float:
+        """The metric depth of a stored r_g under the current β_t (paper eq. compute_goal; the oracle's r_g
+        is already its GT depth). An anchored frame maps r_g from reference units into its own first."""
+        if self.estimator is None:
+            return r_g
+        _, fit = self._anchor()
+        r = r_g * fit.scale + fit.shift if fit is not None else r_g
+        return float(self.regressor.apply(np.array([r]), self.beta)[0])
 
     def _visible(self, det: Any, seg_id: int) -> bool:
         if det is None:
@@ -155,6 +218,8 @@ class Episode:
                 if len(p) >= 3:
                     c = p.mean(axis=0)  # centroid of the visible surface
                     self.marker_px = self._blend(self.marker_px, det.uv_px)
+                    r_g = self._goal_r(u, v)
+                    self.marker_r = self.marker_r if r_g is None else r_g
                     self.marker_f = float(np.median(self.camera.project(p)[1]))
                     if self.cfg.marker_depth == "median":
                         # robust: median depth of the marker's pixels, on the centroid pixel's ray
@@ -163,8 +228,11 @@ class Episode:
                     axis = np.r_[V[:, -1], 0.0]  # the marker lies on the table
                     self.marker_axis = axis
                     # the area-weighted visible half of a cylinder is (pi/4) r in front of its axis
-                    g = axis_point_behind_surface(self.camera, det.uv_px, c, axis, math.pi / 4 * self.marker.size[0])
-                    self.goal_marker = self._blend(self.goal_marker, g)
+                    if self.cfg.goal_model == "mean3d":
+                        g = axis_point_behind_surface(
+                            self.camera, det.uv_px, c, axis, math.pi / 4 * self.marker.size[0]
+                        )
+                        self.goal_marker = self._blend(self.goal_marker, g)
                     yaw = math.atan2(axis[1], axis[0])
                     if self.cfg.marker_yaw == "table":
                         yaw_t = marker_yaw_on_table(
@@ -185,7 +253,10 @@ class Episode:
             vv, uu = vv[ok], uu[ok]
             sel = self.seg[vv, uu] == self.cup_id
             z = np.nanmedian(self._depth(np.stack([uu[sel], vv[sel]], axis=1).astype(np.float64)))
-            if np.isfinite(z) and z > 0:
+            self.cup_px = self._blend(self.cup_px, det.uv_px)
+            r_g = self._goal_r(uu[sel], vv[sel]) if sel.any() else None
+            self.cup_r = self.cup_r if r_g is None else r_g
+            if self.cfg.goal_model == "mean3d" and np.isfinite(z) and z > 0:
                 p = self.camera.backproject(det.uv_px[None], np.array([z]))[0]
                 g = axis_point_behind_surface(self.camera, det.uv_px, p, np.array([0.0, 0.0, 1.0]), self.cup.size[0])
                 self.goal_cup = self._blend(self.goal_cup, g)
@@ -196,6 +267,24 @@ class Episode:
                 )
                 if c_xy is not None:
                     self.cup_xy_img = self._blend(self.cup_xy_img, c_xy)
+        if self.cfg.goal_model == "relift":
+            self._relift_goals()
+
+    def _relift_goals(self) -> None:
+        """g_t = f(r_g, β_t) K^-1 g^p for marker and cup, every step, hidden or not (``TaskConfig.goal_model``)."""
+        cam = self.camera
+        if self.held is None and self.marker_r is not None and self.marker_axis is not None:
+            z = self._relift_z(self.marker_r)
+            if np.isfinite(z) and z > 0:
+                c = cam.backproject(self.marker_px[None], np.array([z]))[0]
+                r = math.pi / 4 * self.marker.size[0]  # the visible half's area-weighted depth behind the surface
+                self.goal_marker = axis_point_behind_surface(cam, self.marker_px, c, self.marker_axis, r)
+        if self.cup_r is not None:
+            z = self._relift_z(self.cup_r)
+            if np.isfinite(z) and z > 0:
+                p = cam.backproject(self.cup_px[None], np.array([z]))[0]
+                up = np.array([0.0, 0.0, 1.0])
+                self.goal_cup = axis_point_behind_surface(cam, self.cup_px, p, up, self.cup.size[0])
 
     def _update_state(self) -> None:
         ob = self.ee.observe(self.q, self.camera)
@@ -292,6 +381,8 @@ class Episode:
         u = self.lqr.action(self._tcp_fk() if self.final else self.x_hat, goal)
         q = self.dik.step(self.q, u)
         q = hold_orientation(self.robot, q, self.R_des, "panda_hand_tcp", self.arm)
+        if self.cfg.contact == "compliant":
+            q = self._stop_on_table(q)
         # Prediction of x_{t+1}: the displacement the joints actually made (FK of the measured q), not
         # the commanded u, which the first-order IK and the orientation term only approximate; the
         # first version (x + u) lagged 3-4 mm at the end of the descent. Only a difference of FK is
@@ -302,12 +393,39 @@ class Episode:
         if self.held is not None:
             self.T_marker = self.robot.fk(self.q)["panda_hand_tcp"] @ self.held
 
+    def _tip_z(self, q: np.ndarray) -> np.ndarray:
+        """Fingertip height (base z) of joint vectors (N, n) or (n,)."""
+        T = np.asarray(self.robot.fk(np.atleast_2d(q))["panda_hand_tcp"], dtype=np.float64).reshape(-1, 4, 4)
+        return T[:, 2, 3] + T[:, 2, 2] * TIP_BELOW_TCP_M
+
+    def _stop_on_table(self, q_cmd: np.ndarray) -> np.ndarray:
+        """Compliant contact (``TaskConfig.contact``): the step towards ``q_cmd`` ends where the fingertips touch
+        the table top; how far below the top the command reached is kept (``penetration_m``)."""
+        tip0, tip1 = self._tip_z(np.stack([self.q, q_cmd]))
+        if tip1 >= self.top_z:
+            return q_cmd
+        self.penetration_m = max(self.penetration_m, float(self.top_z - tip1))
+        if tip0 <= self.top_z:
+            return self.q.copy()
+        # cut the step where the tips reach the top: regula falsi on its fraction (nearly linear for a
+        # control step; a few FK evaluations, only in contact)
+        lo, hi, t_lo, t_hi = 0.0, 1.0, float(tip0), float(tip1)
+        for _ in range(8):
+            lam = lo + (hi - lo) * (t_lo - self.top_z) / (t_lo - t_hi)
+            t = float(self._tip_z(self.q + lam * (q_cmd - self.q))[0])
+            if abs(t - self.top_z) < 1e-4:
+                break
+            lo, t_lo, hi, t_hi = (lam, t, hi, t_hi) if t > self.top_z else (lo, t_lo, lam, t)
+        return self.q + lam * (q_cmd - self.q)
+
     def _servo(self, goal_fn: Any, tol: float, cap: int) -> None:
         for _ in range(cap):
             goal = goal_fn()
             if np.linalg.norm((self._tcp_fk() if self.final else self.x_hat) - goal) < tol:
                 return
+            self.timing.clock(None)
             self._act(goal)
+            self.timing.clock("control")
             self._frame()
 
     def run(self) -> dict[str, Any]:
@@ -315,7 +433,14 @@ class Episode:
         for _ in range(cfg.warmup_steps):
             self._frame()
         if self.goal_marker is None or self.goal_cup is None or self.x_hat is None:
-            return {"success": False, "grasp": False, "place": False, "reason": "not_detected", "steps": self.steps}
+            return {
+                "success": False,
+                "grasp": False,
+                "place": False,
+                "reason": "not_detected",
+                "steps": self.steps,
+                "stage_s": self.timing.rounded(),
+            }
         # rotate joint 7 so that the hand's x axis lies along the marker (the hand points down at home)
         q7 = joint7_for_yaw(robot, self.q, self.marker_yaw)
         for q7_t in np.linspace(self.q[6], q7, cfg.rotate_steps + 1)[1:]:
@@ -341,6 +466,8 @@ class Episode:
             radius=self.marker.size[0],
             length=self.marker.size[1],
             table_top_z=self.top_z,
+            commanded_penetration_m=self.penetration_m if self.cfg.contact == "compliant" else None,
+            max_penetration_m=self.cfg.max_penetration_m,
         )
         res: dict[str, Any] = {
             "grasp": grasp.success,
@@ -348,6 +475,7 @@ class Episode:
             "grasp_error_mm": [round(v, 2) for v in grasp.error_tcp_mm],
             "grasp_yaw_error_deg": round(grasp.yaw_error_deg, 2),
             "marker_goal_error_mm": round(float(np.linalg.norm(self.goal_marker - m_true)) * 1000, 2),
+            "penetration_mm": round(self.penetration_m * 1000, 2),
             "depth_diff_m": None if self.depth_diff is None else round(self.depth_diff, 4),
         }
         if grasp.success:
@@ -393,5 +521,6 @@ class Episode:
         res["success"] = bool(res["grasp"] and res["place"])
         res["reason"] = "ok" if res["success"] else (res["grasp_reason"] if not grasp.success else res["place_reason"])
         res["steps"] = self.steps
+        res["stage_s"] = self.timing.rounded()
         res["state_error_mm_median"] = round(float(np.median(self.state_err)) * 1000, 2) if self.state_err else None
         return res

@@ -17,7 +17,17 @@ import numpy as np
 
 from .schema import PickPlaceResult, TrialResult
 
-__all__ = ["BASELINES", "TARGET_SUCCESS", "VARIANTS", "baseline_rates", "best_by_variant", "markdown_pickplace"]
+__all__ = [
+    "BASELINES",
+    "TARGET_LOW",
+    "TARGET_MARGIN",
+    "TARGET_SUCCESS",
+    "VARIANTS",
+    "baseline_rates",
+    "best_by_variant",
+    "markdown_pickplace",
+    "target_lines",
+]
 
 VARIANTS: dict[str, str] = {
     "": "**paper loop (Cartesian)**: goal and end-effector state both lifted to 3D through the regressor "
@@ -33,11 +43,25 @@ VARIANTS: dict[str, str] = {
 """Method-name suffix ('' = none) -> what the controller does with it."""
 
 TARGET_SUCCESS = 0.9
-"""The issue's target: the best method succeeds in at least 90 % of the trials."""
+"""Issue 12's target: the best keypoints-only method of the paper loop succeeds in at least 90 % of the trials,"""
+TARGET_LOW = 0.8
+"""with the lower end of its Wilson 95 % interval at least this,"""
+TARGET_MARGIN = 0.2
+"""and at least this far above per-frame ``affine`` in the same loop (the depth is what makes it succeed)."""
 
 
 def _pct(x: float | None) -> str:
     return "–" if x is None else f"{100 * x:.0f} %"
+
+
+def _ci(ci: tuple[float, float] | None) -> str:
+    """A Wilson 95 % interval in percent, e.g. "(40–89)"."""
+    return "" if ci is None else f"({100 * ci[0]:.0f}–{100 * ci[1]:.0f})"
+
+
+def _pct_ci(rate: float | None, ci: tuple[float, float] | None) -> str:
+    """A rate with its Wilson 95 % interval, e.g. "70 % (40–89)"."""
+    return "–" if rate is None or ci is None else f"{_pct(rate)} {_ci(ci)}"
 
 
 def _mm(x: float | None) -> str:
@@ -93,7 +117,7 @@ def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, h
         f"{trials * len(meth)} trials. Success = grasp (the closed fingers enclose the marker: lateral, vertical, "
         "yaw and along-axis tolerances from its size) **and** place (released above the cup's opening, the marker "
         "inside the inner radius). One trial is worth "
-        f"{100 / trials:.0f} %. Criteria and controller: [pickplace.md](pickplace.md).",
+        f"{100 / trials:.0f} %; every rate has its Wilson 95 % interval in brackets. Criteria and controller: [pickplace.md](pickplace.md).",
         "",
     ]
     if command:
@@ -130,10 +154,8 @@ def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, h
             by = m.by_config
             row = [
                 f"`{n}`",
-                f"**{_pct(m.success_rate)}**",
-                _pct(by.get("easy")),
-                _pct(by.get("intermediate")),
-                _pct(by.get("hard")),
+                f"**{_pct(m.success_rate)}** {_ci(m.interval())}",
+                *(_pct_ci(by.get(c), m.interval(c)) for c in ("easy", "intermediate", "hard")),
                 _pct(m.grasp_rate),
                 _pct(m.place_rate_given_grasp),
                 _mm(m.median_grasp_lateral_error_mm),
@@ -144,11 +166,34 @@ def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, h
             ]
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
-    lines += [f"{heading}# Target (best method >= {100 * TARGET_SUCCESS:.0f} %)", ""]
-    for variant, (name, rate) in best_by_variant(result).items():
-        verdict = "met" if rate >= TARGET_SUCCESS else "not met"
-        label = "no suffix (paper loop)" if not variant else f"`+{variant}`"
-        baselines = [f"`{n}` {_pct(r)}" for n, r in baseline_rates(result, variant).items()]
-        extra = f"; per-frame baselines {', '.join(baselines)}" if baselines else ""
-        lines.append(f"- {label}: best `{name}` **{_pct(rate)}** -> {verdict}{extra}")
+    lines += [
+        f"{heading}# Target (paper loop: best method >= {100 * TARGET_SUCCESS:.0f} %, the lower end of its 95 % "
+        f"interval >= {100 * TARGET_LOW:.0f} %, >= {100 * TARGET_MARGIN:.0f} points above `affine`)",
+        "",
+    ]
+    lines += target_lines(result)
     return "\n".join(lines) + "\n"
+
+
+def target_lines(result: PickPlaceResult) -> list[str]:
+    """The verdict bullets: the paper loop against the target; the suffixed variants as ablations (they use
+    the known table or cup model, so they are never the headline)."""
+    out = []
+    for variant, (name, rate) in best_by_variant(result).items():
+        m = result.methods[name]
+        lo, hi = m.interval()
+        baselines = baseline_rates(result, variant)
+        cell = f"best `{name}` **{_pct(rate)}** (95 % interval {100 * lo:.0f}–{100 * hi:.0f} %)"
+        if variant:
+            extra = ", ".join(f"`{n}` {_pct(r)}" for n, r in baselines.items())
+            out.append(f"- ablation `+{variant}`: {cell}" + (f"; per-frame baselines {extra}" if extra else ""))
+            continue
+        affine = baselines.get("affine")
+        checks = [rate >= TARGET_SUCCESS, lo >= TARGET_LOW]
+        margin = ""
+        if affine is not None:
+            checks.append(rate - affine >= TARGET_MARGIN - 1e-9)
+            margin = f", {100 * (rate - affine):+.0f} points against `affine` ({_pct(affine)})"
+        verdict = "met" if all(checks) and affine is not None else "not met"
+        out.append(f"- paper loop: {cell}{margin} -> {verdict}")
+    return out

@@ -104,6 +104,10 @@ def placement_visible(placement: Placement, *, min_frac: float = 0.9) -> bool:
     )
 
 
+_MAX_DRAWS = 50
+"""Placement draws per trial before a run gives up (seed 0 needed at most 2)."""
+
+
 def trial_placements(trials: int, seed: int, *, check_visible: bool = True) -> list[tuple[Placement, int]]:
     """The placements (configs cycling easy, intermediate, hard) and MDE seeds of a run.
 
@@ -116,12 +120,17 @@ def trial_placements(trials: int, seed: int, *, check_visible: bool = True) -> l
     sc = default_scenario()
     out = []
     for k in range(trials):
-        for attempt in range(50):
+        for attempt in range(_MAX_DRAWS):
             ss = np.random.SeedSequence([seed, k] if attempt == 0 else [seed, k, attempt])
             place_ss, mde_ss = ss.spawn(2)
             placement = sample_placement(sc, CONFIGS[k % 3], np.random.default_rng(place_ss))
             if not check_visible or placement_visible(placement):
                 break
+        else:
+            raise ValueError(
+                f"trial {k} ({CONFIGS[k % 3]}): no placement with marker and cup in the camera's view in "
+                f"{_MAX_DRAWS} draws: check the scenario's camera and table"
+            )
         out.append((placement, int(mde_ss.generate_state(1)[0])))
     return out
 

@@ -33,13 +33,15 @@ _GRASP_KEYS = (
     "grasp_error_mm",
     "grasp_yaw_error_deg",
     "marker_goal_error_mm",
+    "penetration_mm",
     "depth_diff_m",
     "place",
     "place_reason",
     "release_error_mm",
 )
 _PLACE_KEYS = ("release_height_above_rim_mm", "cup_goal_error_mm", "cup_image_goal_error_mm")
-_END_KEYS = ("success", "reason", "steps", "state_error_mm_median")
+_END_KEYS = ("success", "reason", "steps", "state_error_mm_median", "stage_s")
+_DERIVED_METHOD_KEYS = ("success_ci95", "by_config_ci95", "grasp_ci95")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +74,9 @@ class TrialResult:
     """Angle between the marker axis and the hand's x axis at the grasp, degrees in [0, 90]."""
     marker_goal_error_mm: float | None = None
     """Distance of the estimated 3D grasp goal to the true marker at the grasp."""
+    penetration_mm: float | None = None
+    """Deepest commanded fingertip depth below the table top before the grasp (compliant contact; 0: the hand
+    never pressed on the table; None: not recorded, rigid contact or a result written before it existed)."""
     depth_diff_m: float | None = None
     """Running mean of the regressor's depth difference marker - γ^x in the image-space final approach, m
     (None: not measured)."""
@@ -87,6 +92,9 @@ class TrialResult:
     """Horizontal distance of the image-space cup goal (``+tablecup``) to the cup axis (None: no image-space cup goal)."""
     state_error_mm_median: float | None = None
     """Median distance of the regressor-based end-effector state x̂ to the true TCP over the trial (None: none)."""
+    stage_s: dict[str, float] | None = None
+    """Seconds per stage of the loop (render, depth_model, keypoints, estimator, goals_state, control; None:
+    a result written before it was recorded)."""
 
     @property
     def detected(self) -> bool:
@@ -95,10 +103,13 @@ class TrialResult:
 
     def to_json(self) -> dict[str, Any]:
         if not self.detected:
-            keys: tuple[str, ...] = ("success", "grasp", "place", "reason", "steps")
+            keys: tuple[str, ...] = ("success", "grasp", "place", "reason", "steps", "stage_s")
         else:
             keys = _GRASP_KEYS + (_PLACE_KEYS if self.grasp else ()) + _END_KEYS
         d = {k: getattr(self, k) for k in (*keys, "wall_s", "trial", "config")}
+        for k in ("penetration_mm", "stage_s"):  # results written before these existed keep their keys
+            if k in d and d[k] is None:
+                del d[k]
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
     @classmethod
@@ -130,12 +141,42 @@ class PickPlaceMethod:
     per_trial: tuple[TrialResult, ...]
     """Every trial, in trial order."""
 
+    def successes(self, config: str | None = None) -> tuple[int, int]:
+        """(successful trials, trials), of one configuration or of all."""
+        sel = [t.success for t in self.per_trial if config is None or t.config == config]
+        return sum(sel), len(sel)
+
+    def interval(self, config: str | None = None) -> tuple[float, float] | None:
+        """Wilson 95 % interval of the success rate (of one configuration), None without trials."""
+        from ..eval.intervals import wilson_interval
+
+        k, n = self.successes(config)
+        return wilson_interval(k, n) if n else None
+
+    def grasp_interval(self) -> tuple[float, float] | None:
+        """Wilson 95 % interval of the grasp rate."""
+        from ..eval.intervals import wilson_interval
+
+        n = len(self.per_trial)
+        return wilson_interval(sum(t.grasp for t in self.per_trial), n) if n else None
+
     def to_json(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        return {**d, "by_config": dict(self.by_config), "per_trial": [t.to_json() for t in self.per_trial]}
+
+        def ci(x: tuple[float, float] | None) -> list[float] | None:
+            return None if x is None else [round(x[0], 4), round(x[1], 4)]
+
+        derived = {  # derived from per_trial; written for readers of the JSON, dropped again by from_json
+            "success_ci95": ci(self.interval()),
+            "by_config_ci95": {c: ci(self.interval(c)) for c in self.by_config},
+            "grasp_ci95": ci(self.grasp_interval()),
+        }
+        per = [t.to_json() for t in self.per_trial]
+        return {**d, **derived, "by_config": dict(self.by_config), "per_trial": per}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> PickPlaceMethod:
+        d = {k: v for k, v in d.items() if k not in _DERIVED_METHOD_KEYS}
         return cls(
             **{
                 **d,

@@ -158,6 +158,17 @@ def sample_placement(
     raise ValueError(f"no {config} placement found in {max_tries} tries: check the camera and the table")
 
 
+def with_camera_preset(scenario: Scenario, preset: str) -> Scenario:
+    """The scenario seen through another ``CAMERA_PRESETS`` camera, at the same pose (the task's camera)."""
+    from ..sim.scenario_spec import CAMERA_PRESETS
+
+    if preset not in CAMERA_PRESETS:
+        raise ValueError(f"unknown camera preset {preset!r}; choose from {', '.join(CAMERA_PRESETS)}")
+    p = CAMERA_PRESETS[preset]
+    cam = dataclasses.replace(scenario.camera, width=p.width, height=p.height, fx=p.fx, fy=p.fx, cx=p.cx, cy=p.cy)
+    return dataclasses.replace(scenario, camera=cam)
+
+
 def placed_scenario(scenario: Scenario, placement: Placement, *, pick: str = "marker", place: str = "cup") -> Scenario:
     """The scenario with the marker lying on the table and the cup standing at the placement."""
     top = scenario.table.top_z
@@ -237,15 +248,26 @@ def grasp_check(
     radius: float,
     length: float,
     table_top_z: float = 0.0,
+    commanded_penetration_m: float | None = None,
+    max_penetration_m: float = 0.02,
 ) -> GraspResult:
-    """The grasp criterion of the module docstring (true poses, not estimates)."""
+    """The grasp criterion of the module docstring (true poses, not estimates).
+
+    ``commanded_penetration_m``: with compliant contact (the hand stopped on the table), the deepest commanded
+    fingertip depth below the table top; the grasp fails as ``table_collision`` beyond ``max_penetration_m``.
+    None: rigid hand, tips more than ``TABLE_PENETRATION_TOL_M`` below the top fail.
+    """
     R, p = T_base_tcp[:3, :3], T_base_tcp[:3, 3]
     e = R.T @ (np.asarray(marker_center, float) - p)
     a = np.asarray(marker_axis, float) / np.linalg.norm(marker_axis)
     yaw_err = math.degrees(math.acos(min(1.0, abs(float(a @ R[:, 0])))))
     tip_z = (p + R[:, 2] * TIP_BELOW_TCP_M)[2]
     max_yaw = math.degrees(math.asin(min(1.0, (2 * FINGER_HALF_GAP_M - 2 * radius) / length)))
-    if tip_z < table_top_z - TABLE_PENETRATION_TOL_M:
+    if commanded_penetration_m is not None:
+        collided = commanded_penetration_m > max_penetration_m or tip_z < table_top_z - TABLE_PENETRATION_TOL_M
+    else:
+        collided = tip_z < table_top_z - TABLE_PENETRATION_TOL_M
+    if collided:
         reason = "table_collision"
     elif abs(e[1]) >= FINGER_HALF_GAP_M - radius:
         reason = "lateral"

@@ -83,6 +83,12 @@ CAMERA_PRESETS: dict[str, CameraPreset] = {
     "kinect_320x240": CameraPreset(
         320, 240, 605.0 / 3, "Azure Kinect colour 720p at 1/3 scale, 4:3 centre crop (77 x 62 deg): the default, fast"
     ),
+    "kinect_640x480": CameraPreset(
+        640,
+        480,
+        605.0 * 2 / 3,
+        "Azure Kinect colour 720p at 2/3 scale, 4:3 centre crop (77 x 62 deg): the pick-place task",
+    ),
     "kinect_720p": CameraPreset(1280, 720, 605.0, "Azure Kinect colour camera, 1280x720 mode (93 x 62 deg)"),
     "kinect_nfov": CameraPreset(
         640, 576, 504.0, "Azure Kinect depth camera, NFOV unbinned 640x576 (65 x 60 deg as a distortion-free pinhole)"

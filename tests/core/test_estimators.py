@@ -329,6 +329,33 @@ def test_lstm_paper_defaults_over_30_frames() -> None:
     assert errs[-1] < 0.1 and np.mean(errs[-5:]) < np.mean(errs[:5])
 
 
+def test_joint_lstm_ignores_what_a_masked_keypoint_shows() -> None:
+    """One h over all keypoints (``lstm_joint``): an invisible keypoint's values never reach the network, so
+    two streams that differ only there give the same β, and a visible difference does change it."""
+    obs = list(poly2_stream(np.random.default_rng(19), 4))
+    vis = np.ones(7, bool)
+    vis[2] = False
+    masked = [dataclasses.replace(o, visible=vis) for o in obs]
+    other = [
+        dataclasses.replace(o, rel=np.where(vis, o.rel, 99.0), depth_m=np.where(vis, o.depth_m, -5.0)) for o in masked
+    ]
+    a, b = make_estimator("lstm", input="joint", **FAST_LSTM), make_estimator("lstm", input="joint", **FAST_LSTM)
+    ra = [a.step(o).mean for o in masked]
+    np.testing.assert_array_equal(ra, [b.step(o).mean for o in other])
+    c = make_estimator("lstm", input="joint", **FAST_LSTM)
+    assert not np.array_equal([c.step(o).mean for o in obs][-1], ra[-1])  # keypoint 2 seen: another β
+    with pytest.raises(ValueError, match="fixed set of keypoints"):
+        c.step(next(poly2_stream(np.random.default_rng(20), 1, m=5)))
+
+
+def test_joint_lstm_learns_the_relation_over_30_frames() -> None:
+    est = make_estimator("lstm", input="joint")
+    errs = [depth_error(est.step(o), BETA) for o in poly2_stream(np.random.default_rng(21), 30)]
+    assert errs[-1] < 0.15 and np.mean(errs[-5:]) < np.mean(errs[:5])
+    with pytest.raises(ValueError, match="input must be"):
+        make_estimator("lstm", input="pooled")
+
+
 def test_hybrid_prior_is_lstm_mean_with_sigma_t() -> None:
     """Hybrid posterior == one KF update of N(β_LSTM, Σt) with the frame's keypoints."""
     obs = list(poly2_stream(np.random.default_rng(18), 4))

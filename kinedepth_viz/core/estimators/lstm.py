@@ -23,6 +23,12 @@ exponential moving average of the mean squared residual of β_t on them (started
 positive definite by construction (Σ0 ≻ 0). The spread of the β^i heads is not used: each β^i is
 fitted to a single keypoint and is not identifiable, so its spread measures nothing about β.
 
+Joint input (``LstmConfig.input = "joint"``, preset ``lstm_joint``): the other reading of eq. lstm's single
+h_t. One ``LSTMCell`` (batch 1) reads the stacked histories of all M keypoints plus a visibility bit each,
+M (N + 1) features, with the entries of keypoints not usable this frame set to zero (masked); β_t =
+β0 + MLP(h_t). There is no per-keypoint h, so no β^i heads: the loss is Σ_i L_h(f(r^i, β_t), o^i) + α2 Σ_i
+L_h(m^i_t, o^i) with m^i_t = MLP_m([β_t, r^i_t]). M is fixed at the first frame (a keypoint observation).
+
 Determinism: weights are initialised from a ``torch.Generator`` seeded by ``seed``; CPU ops are
 deterministic. ``num_threads`` (None: the caller's torch setting) is set only during ``step``.
 """
@@ -78,6 +84,9 @@ class LstmConfig:
     """Floor of s² (m²), so an overfitted frame does not claim zero uncertainty."""
     seed: int = 0
     """Seed of the weight initialisation."""
+    input: str = "keypoint"
+    """How the keypoints enter the LSTM: ``"keypoint"`` (each keypoint one batch element with its own h^i, the
+    default) or ``"joint"`` (one h over all keypoints' stacked, masked histories; module docstring)."""
     num_threads: int | None = 1
     """torch intra-op threads during ``step`` (the caller's setting is restored after); None: use
     the caller's. Default 1: batches of a few keypoints gain nothing from threads, and on a busy
@@ -98,6 +107,8 @@ class LstmConfig:
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         if not 0.0 < self.residual_ema <= 1.0:
             raise ValueError(f"residual_ema must be in (0, 1], got {self.residual_ema!r}")
+        if self.input not in ("keypoint", "joint"):
+            raise ValueError(f"input must be 'keypoint' or 'joint', got {self.input!r}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"num_threads must be >= 1 or None, got {self.num_threads!r}")
 
@@ -159,6 +170,42 @@ class _BetaNet(nn.Module):
         return h1, c1, beta, beta_i, m
 
 
+class _JointBetaNet(nn.Module):
+    """One LSTMCell over all keypoints' stacked, masked histories; the β head and the metric-depth head."""
+
+    def __init__(
+        self, cfg: LstmConfig, num_keypoints: int, num_params: int, beta0: np.ndarray, generator: torch.Generator
+    ) -> None:
+        super().__init__()
+        self.cell = nn.LSTMCell(num_keypoints * (cfg.history + 1), cfg.hidden_size)
+        self.beta_head = nn.Sequential(
+            nn.Linear(cfg.hidden_size, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, num_params)
+        )
+        self.depth_head = nn.Sequential(
+            nn.Linear(num_params + 1, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, 1)
+        )
+        self.register_buffer("beta0", torch.as_tensor(beta0, dtype=torch.float32))
+        with torch.no_grad():
+            bound = 1.0 / math.sqrt(cfg.hidden_size)
+            for p in self.cell.parameters():
+                p.uniform_(-bound, bound, generator=generator)
+            for layer in (*self.beta_head, *self.depth_head):
+                if isinstance(layer, nn.Linear):
+                    b = 1.0 / math.sqrt(layer.in_features)
+                    layer.weight.uniform_(-b, b, generator=generator)
+                    layer.bias.uniform_(-b, b, generator=generator)
+            self.beta_head[-1].weight.zero_()  # β starts at β0
+            self.beta_head[-1].bias.zero_()
+
+    def forward(
+        self, x: torch.Tensor, r: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        h1, c1 = self.cell(x, (h, c))
+        beta = self.beta_head(h1)[0] + self.beta0
+        m = self.depth_head(torch.cat([beta.expand(r.shape[0], -1), r[:, None]], dim=1)).squeeze(1)
+        return h1, c1, beta, m
+
+
 class LstmEstimator:
     """The paper's online-trained LSTM estimator of β."""
 
@@ -185,23 +232,38 @@ class LstmEstimator:
     def reset(self) -> None:
         """Fresh weights (seeded), zero states, empty histories (Algorithm 1, lines 4-5)."""
         cfg = self.config
-        gen = torch.Generator().manual_seed(int(cfg.seed))
-        self.net = _BetaNet(cfg, self.regressor.num_params, self._beta0, gen)
-        try:  # one fused kernel per parameter: the optimiser step dominated the per-frame cost
-            self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr, fused=True)
-        except (RuntimeError, TypeError):
-            self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr, foreach=True)
+        self.net: nn.Module | None = None  # the joint net needs M: built at the first frame
+        if cfg.input == "keypoint":
+            self._build_net(_BetaNet(cfg, self.regressor.num_params, self._beta0, self._generator()))
         self._num_keypoints: int | None = None
         self._h = self._c = self._hist = None
         self._seen = np.zeros(0, dtype=bool)
         self._resid_var = mean_variance(cfg.sigma_o)
         self._last = BetaEstimate(mean=self._beta0.copy(), cov=self._P0.copy(), family=self.family)
 
+    def _generator(self) -> torch.Generator:
+        return torch.Generator().manual_seed(int(self.config.seed))
+
+    def _build_net(self, net: nn.Module) -> None:
+        self.net = net
+        try:  # one fused kernel per parameter: the optimiser step dominated the per-frame cost
+            self.optimizer = torch.optim.Adam(net.parameters(), lr=self.config.lr, fused=True)
+        except (RuntimeError, TypeError):
+            self.optimizer = torch.optim.Adam(net.parameters(), lr=self.config.lr, foreach=True)
+
     def _init_keypoints(self, m: int) -> None:
-        hs = self.config.hidden_size
+        cfg = self.config
+        hs = cfg.hidden_size
+        if cfg.input == "joint":
+            if self._num_keypoints is not None:
+                raise ValueError(
+                    f"the joint LSTM reads a fixed set of keypoints: got {m} after {self._num_keypoints} (reset it first)"
+                )
+            self._build_net(_JointBetaNet(cfg, m, self.regressor.num_params, self._beta0, self._generator()))
         self._num_keypoints = m
-        self._h = torch.zeros(m, hs)
-        self._c = torch.zeros(m, hs)
+        rows = 1 if cfg.input == "joint" else m
+        self._h = torch.zeros(rows, hs)
+        self._c = torch.zeros(rows, hs)
         self._hist = np.zeros((m, self.config.history), dtype=np.float64)
         self._seen = np.zeros(m, dtype=bool)
 
@@ -240,6 +302,14 @@ class LstmEstimator:
         seen_before = self._seen.copy()
         self._push_history(idx, obs.rel[idx])
         H_np, o_np = design[idx], obs.depth_m[idx]
+        if cfg.input == "joint":
+            beta_np = self._train_joint(idx, obs.rel[idx], H_np, o_np)
+            if beta_np is None:
+                self._hist, self._seen = hist_before, seen_before
+                return None
+            cov = self._covariance(H_np, H_np @ beta_np - o_np)
+            self._last = BetaEstimate(mean=beta_np, cov=cov, family=self.family, nis=None, num_used=int(idx.size))
+            return self._last, H_np, o_np
         x = torch.as_tensor(self._hist[idx], dtype=torch.float32)
         H = torch.as_tensor(H_np, dtype=torch.float32)
         o = torch.as_tensor(o_np, dtype=torch.float32)
@@ -270,6 +340,36 @@ class LstmEstimator:
         cov = self._covariance(H_np, H_np @ beta_np - o_np)
         self._last = BetaEstimate(mean=beta_np, cov=cov, family=self.family, nis=None, num_used=int(idx.size))
         return self._last, H_np, o_np
+
+    def _train_joint(self, idx: np.ndarray, r: np.ndarray, H_np: np.ndarray, o_np: np.ndarray) -> np.ndarray | None:
+        """τ steps of the joint net on this frame (module docstring); β_t, or None if not finite (h, c kept)."""
+        cfg = self.config
+        feats = np.zeros((self._num_keypoints, cfg.history + 1))
+        feats[idx, :-1] = self._hist[idx]
+        feats[idx, -1] = 1.0  # the visibility bit; masked keypoints are all zeros
+        x = torch.as_tensor(feats.reshape(1, -1), dtype=torch.float32)
+        r_t = torch.as_tensor(r, dtype=torch.float32)
+        H = torch.as_tensor(H_np, dtype=torch.float32)
+        o = torch.as_tensor(o_np, dtype=torch.float32)
+        huber = nn.functional.huber_loss
+        with torch_threads(cfg.num_threads):
+            for _ in range(cfg.tau):
+                _, _, beta, m = self.net(x, r_t, self._h, self._c)
+                loss = huber(H @ beta, o, reduction="sum", delta=cfg.huber_delta) + cfg.alpha2 * huber(
+                    m, o, reduction="sum", delta=cfg.huber_delta
+                )
+                if not torch.isfinite(loss):
+                    break
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                self.optimizer.step()
+            with torch.no_grad():
+                h1, c1, beta, _ = self.net(x, r_t, self._h, self._c)
+        beta_np = beta.double().numpy()
+        if not (np.all(np.isfinite(beta_np)) and torch.isfinite(h1).all() and torch.isfinite(c1).all()):
+            return None
+        self._h, self._c = h1, c1
+        return beta_np
 
     def step(self, obs: Observation) -> BetaEstimate:
         """Train τ steps on the frame, return β_t = MLP(h_t); with nothing usable, hold the last β."""
