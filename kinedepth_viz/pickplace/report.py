@@ -26,6 +26,7 @@ __all__ = [
     "baseline_rates",
     "best_by_variant",
     "markdown_pickplace",
+    "stage_lines",
     "target_lines",
 ]
 
@@ -166,6 +167,7 @@ def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, h
             ]
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
+    lines += stage_lines(result)
     lines += [
         f"{heading}# Target (paper loop: best method >= {100 * TARGET_SUCCESS:.0f} %, the lower end of its 95 % "
         f"interval >= {100 * TARGET_LOW:.0f} %, >= {100 * TARGET_MARGIN:.0f} points above `affine`)",
@@ -173,6 +175,27 @@ def markdown_pickplace(result: PickPlaceResult, *, command: str | None = None, h
     ]
     lines += target_lines(result)
     return "\n".join(lines) + "\n"
+
+
+STAGES: tuple[str, ...] = ("render", "depth_model", "keypoints", "estimator", "goals_state", "control")
+"""The loop's stages as ``episode.StageClock`` books them."""
+
+
+def stage_lines(result: PickPlaceResult) -> list[str]:
+    """Where a trial's time goes, per method: mean seconds per trial of each stage (trials that recorded it)."""
+    head = ["method", "s / trial", *STAGES]
+    rows = []
+    for name, m in result.methods.items():
+        rec = [t for t in m.per_trial if t.stage_s]
+        if not rec:
+            continue
+        mean = {k: float(np.mean([t.stage_s.get(k, 0.0) for t in rec])) for k in STAGES}
+        wall = float(np.mean([t.wall_s for t in rec]))
+        rows.append("| " + " | ".join([f"`{name}`", f"{wall:.1f}", *(f"{mean[k]:.2f}" for k in STAGES)]) + " |")
+    if not rows:
+        return []
+    intro = "Where a trial's time goes (mean seconds per trial; the rest of `s / trial` is setup and the checks):"
+    return [intro, "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head), *rows, ""]
 
 
 def target_lines(result: PickPlaceResult) -> list[str]:

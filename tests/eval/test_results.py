@@ -8,6 +8,7 @@ import json
 import pytest
 
 from kinedepth_viz.cli.main import run
+from kinedepth_viz.eval.intervals import wilson_interval
 from kinedepth_viz.eval.schema import BenchmarkResult
 from kinedepth_viz.eval.schema_recording import FitTable
 from kinedepth_viz.pickplace.config import TaskConfig
@@ -80,14 +81,22 @@ def test_pickplace_section_counts_and_target(pick_result: PickPlaceResult) -> No
     rows = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| `")}
     assert set(rows) == {"`kf`", "`oracle`", "`kf+tablecup`", "`affine+tablecup`", "`oracle+tablecup`"}
     cells = [c.strip() for c in rows["`affine+tablecup`"].split("|")[1:-1]]
-    assert cells[1:6] == ["**70 %**", "75 %", "33 %", "100 %", "80 %"]  # success, easy, interm., hard, grasp
+    # success, easy, intermediate, hard (each with its Wilson 95 % interval), grasp
+    ci = {
+        k: "({:.0f}–{:.0f})".format(*(100 * x for x in wilson_interval(*k))) for k in ((7, 10), (3, 4), (1, 3), (3, 3))
+    }
+    assert cells[1:6] == [f"**70 %** {ci[7, 10]}", f"75 % {ci[3, 4]}", f"33 % {ci[1, 3]}", f"100 % {ci[3, 3]}", "80 %"]
     assert cells[-1] == "lateral 2, outside_opening 1"
     assert "yaw 1" in rows["`kf+tablecup`"]
     assert "vertical 10" in rows["`kf`"]
     # the two variants are separate tables, the paper loop's first (its order in the result)
     assert text.index("paper loop (Cartesian)") < text.index("`kf`") < text.index("image-space grasp and place")
-    assert "- `+tablecup`: best `kf+tablecup` **90 %** -> met; per-frame baselines `affine+tablecup` 70 %" in text
-    assert "- no suffix (paper loop): best `kf` **0 %** -> not met" in text
+    lo, hi = (100 * x for x in wilson_interval(9, 10))
+    assert (
+        f"- ablation `+tablecup`: best `kf+tablecup` **90 %** (95 % interval {lo:.0f}–{hi:.0f} %); "
+        "per-frame baselines `affine+tablecup` 70 %"
+    ) in text  # an ablation is never judged against the target
+    assert "- paper loop: best `kf` **0 %** (95 % interval 0–28 %) -> not met" in text
     assert "One trial is worth 10 %" in text
 
 
@@ -123,7 +132,7 @@ def test_results_page_small_real_run(tmp_path) -> None:
     poly2 = saved["fit"]["families"]["poly2"]
     assert f"| `poly2` | yes | {poly2['fit_percent']:.1f} | {poly2['fit_percent_per_frame']:.1f} |" in text
     oracle = saved["pickplace"]["methods"]["oracle"]
-    assert f"| `oracle` | **{100 * oracle['success_rate']:.0f} %** |" in text
+    assert f"| `oracle` | **{100 * oracle['success_rate']:.0f} %** (" in text
     assert (fig / "scene_error_over_time.png").stat().st_size > 0
     # every part re-rendered from its JSON gives the same page, without running anything
     md2 = tmp_path / "again.md"
@@ -147,10 +156,8 @@ def test_results_reuse_errors_and_cli(tmp_path, pick_result: PickPlaceResult) ->
     page = write_results_page({"pickplace": pick_result}, tmp_path / "only.md", tmp_path)
     text = page.read_text()
     assert "## Table II" in text and "## Table I:" not in text
-    assert (
-        "Table II, `+tablecup`: best `kf+tablecup` 90 % (meets the 90 % target); per-frame baselines "
-        "`affine+tablecup` 70 %."
-    ) in text
+    assert "- Table II, paper loop: best `kf` **0 %** (95 % interval 0–28 %) -> not met" in text
+    assert "- Table II, ablation `+tablecup`: best `kf+tablecup` **90 %**" in text
 
 
 def test_figure_methods_and_targets_separate_extra_assumptions() -> None:

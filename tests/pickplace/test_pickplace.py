@@ -27,6 +27,8 @@ from kinedepth_viz.pickplace.task import (
 )
 
 R_M, L_M = 0.01, 0.13
+FAST = TaskConfig(camera_preset="kinect_320x240")
+"""The loop at the fast default camera, for the tests whose pixel geometry was written for it."""
 
 
 def _tcp_down(p: tuple[float, float, float], yaw: float = 0.0) -> np.ndarray:
@@ -155,6 +157,7 @@ def test_oracle_closed_loop_grasps_easy_placement() -> None:
         "grasp_error_mm",
         "grasp_yaw_error_deg",
         "marker_goal_error_mm",
+        "penetration_mm",
         "depth_diff_m",
         "place",
         "place_reason",
@@ -166,6 +169,7 @@ def test_oracle_closed_loop_grasps_easy_placement() -> None:
         "reason",
         "steps",
         "state_error_mm_median",
+        "stage_s",
         "wall_s",
         "trial",
         "config",
@@ -254,7 +258,7 @@ def test_placement_visibility_resamples_hidden_marker() -> None:
 
 def test_goal_below_floor_slides_along_its_pixel_ray() -> None:
     placement, mde_seed = trial_placements(1, 0)[0]
-    ep = Episode("oracle", placement, mde_seed, TaskConfig())
+    ep = Episode("oracle", placement, mde_seed, FAST)
     cam = ep.camera
     uv = np.array([[150.0, 160.0]])
     deep = cam.backproject(uv, np.array([3.0]))[0]  # far beyond the table: below the floor
@@ -272,7 +276,7 @@ def test_goal_below_floor_slides_along_its_pixel_ray() -> None:
 # ----------------------------------------------------------------------- image-space approach
 def _episode(method: str) -> Episode:
     placement, mde_seed = trial_placements(1, 0)[0]
-    return Episode(method, placement, mde_seed, TaskConfig())
+    return Episode(method, placement, mde_seed, FAST)
 
 
 def test_method_suffix_selects_final_approach() -> None:
