@@ -38,7 +38,8 @@ clean-venv:
 	rm -rf $(VENV)
 
 # docs/results.md, its figures and JSON: Table I (25 trajectories), the curve-fit table and Table II
-# (25 pick-and-place trials x 16 methods); about 45 min on 2 cores. Plus Table I and the curve-fit
+# (100 pick-and-place trials x 8 methods at 640x480: hours on 2 cores, see docs/pickplace.md for the
+# measured time per trial and where it goes). Plus Table I and the curve-fit
 # table with the harsh depth model (8 trajectories x 60 frames: a few minutes) and the sensitivity
 # study (8 depth models x 8 trajectories x 60 frames: about 10 min, extrapolated from 2 x 30).
 .PHONY: results
