@@ -18,6 +18,7 @@ import numpy as np
 
 from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame
+from ..io.recording.journal import RecordedSource, live_writer
 from ..robot.urdf import PANDA
 from .anchor import status_line
 from .config import DisplayConfig, EstimatorConfig
@@ -162,6 +163,7 @@ class LiveApp:
         display: DisplayConfig | None = None,
         image_width: int = 320,
         robot_meshes: str = "visual",
+        on_frame: Any = None,
     ) -> None:
         import viser
 
@@ -190,6 +192,7 @@ class LiveApp:
             self.server.stop()
             raise
         self._image_width = image_width
+        self._on_frame = on_frame
         self._stop = threading.Event()
         self._config_version = self.state.snapshot().config_version
         self._fps = 0.0
@@ -247,6 +250,8 @@ class LiveApp:
         self._fps = 0.9 * self._fps + 0.1 / max(dt, 1e-6) if self._fps else 1.0 / max(dt, 1e-6)
         self.frames_shown += 1
         self.last_result = res
+        if self._on_frame is not None:
+            self._on_frame(res)
         lines = [f"**live frame** {res.index}, t = {res.t:.2f} s  ", f"**frame time** {1e3 * dt:.1f} ms  "]
         if res.estimate is not None:
             b = ", ".join(f"{x:.4g}" for x in res.estimate.mean)
@@ -275,6 +280,10 @@ def serve_live(
     keypoints: str | Path | None = None,
     max_frames: int | None = None,
     on_start: Any = None,
+    on_frame: Any = None,
+    record: str | Path | None = None,
+    force: bool = False,
+    record_source: str = "",
 ) -> LiveApp:
     """Serve the app on a live source until Ctrl-C, the end of the source, or ``max_frames``.
 
@@ -285,6 +294,13 @@ def serve_live(
         robot, keypoints: the robot (``PANDA`` or a URDF path) and its keypoint spec TOML.
         max_frames: stop after this many frames (tests, benchmarks).
         on_start: called with the ``LiveApp`` once the server is up (e.g. to print or open the URL).
+        on_frame: called with each shown frame's ``FrameResult`` (its ``estimate`` is the β the app shows).
+        record: write every frame read (RGB, q, t, the model's ``depth_rel`` as float32, the camera) as a
+            recording there (``io.recording.journal.JournaledWriter``): into ``<record>.partial``, renamed to
+            ``record`` on a clean stop (Ctrl-C, ``stop()``, end of the source, ``max_frames``); after an
+            error the partial folder is kept for ``recover_partial`` (``serve --data <record>.partial --recover``).
+        force: replace an existing recording (or unfinished ``.partial``) at ``record``.
+        record_source: free text stored as the recording's ``meta.source`` (the command line).
 
     Returns:
         The stopped app (counters ``frames_shown``/``frames_failed``, ``last_result``).
@@ -303,21 +319,38 @@ def serve_live(
         session = LiveSession.create(
             source.meta, first, robot=robot, keypoints=keypoints, config=EstimatorConfig(method=method)
         )
-        app = LiveApp(session, _Prepend(first, source), host=host, port=port)
+        frames: Any = _Prepend(first, source)
+        writer = None
+        if record is not None:
+            writer = live_writer(
+                record, session.camera, session.fps, session.robot, robot, keypoints, force=force, source=record_source
+            )
+        if writer is not None:
+            frames = RecordedSource(frames, writer)
+        try:
+            app = LiveApp(session, frames, host=host, port=port, on_frame=on_frame)
+        except BaseException:
+            if writer is not None:
+                writer.abort()
+            raise
     except BaseException:
         if hasattr(source, "close"):
             source.close()
         raise
+    clean = False
     try:
         if on_start is not None:
             on_start(app)
         app.run(max_frames=max_frames)
+        clean = True
     except KeyboardInterrupt:
-        pass
+        clean = True
     finally:
         app.stop()
         if hasattr(source, "close"):
             source.close()
+        if writer is not None:
+            writer.finish(clean)
     return app
 
 

@@ -3,8 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
-from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, add_support_plane, mde_source
+from .common import (
+    APP_METHODS,
+    Subcommand,
+    add_force,
+    add_mde_onnx,
+    add_method,
+    add_server,
+    add_support_plane,
+    mde_source,
+)
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -16,6 +26,13 @@ def add_args(p: argparse.ArgumentParser) -> None:
     add_server(p)
     add_support_plane(p, use=": offers Observations keypoints+plane")
     add_mde_onnx(p)
+    p.add_argument(
+        "--recover",
+        action="store_true",
+        help="--data is DIR.partial, left by a serve-live --record session that did not stop cleanly: turn its "
+        "complete frames into the recording DIR (a frame written only in part is dropped, never the rest), then serve it",
+    )
+    add_force(p, what="the recording DIR that --recover writes")
 
 
 def _scenario_plane(data: str):  # -> SupportPlane | None
@@ -29,10 +46,26 @@ def _scenario_plane(data: str):  # -> SupportPlane | None
         return None
 
 
+def recover(data: str, *, force: bool) -> object:  # -> Path
+    """``--recover``: the recording made of ``data`` (``X.partial``); prints what was kept and dropped."""
+    from ..io.recording.journal import partial_and_target, recover_partial
+    from ..io.recording.writer import check_recording_target
+
+    partial, target = partial_and_target(data)
+    check_recording_target(target, flag="--recover", inputs={"--data": partial}, force=force)
+    rep = recover_partial(partial, force=force)
+    for line in rep.dropped:
+        print(f"note: dropped {line}", file=sys.stderr)
+    print(f"recovered {rep.num_frames} frames into {rep.path} ({len(rep.dropped)} dropped)", file=sys.stderr)
+    return rep.path
+
+
 def run(args: argparse.Namespace) -> int:
     """Runs ``serve`` until Ctrl-C."""
     from ..app.server import serve
 
+    if args.recover:
+        args.data = str(recover(args.data, force=args.force))
     plane = args.support_plane if args.support_plane is not None else _scenario_plane(args.data)
     serve(
         args.data,

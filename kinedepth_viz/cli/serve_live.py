@@ -5,7 +5,17 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, check_counts, check_robot_files
+from .common import (
+    APP_METHODS,
+    Subcommand,
+    add_force,
+    add_mde_onnx,
+    add_method,
+    add_server,
+    check_counts,
+    check_robot_files,
+    command_line,
+)
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -30,6 +40,15 @@ def add_args(p: argparse.ArgumentParser) -> None:
         "--resize", action="store_true", help="scale frames of another size (same aspect) to the calibration's"
     )
     p.add_argument("--max-frames", type=int, default=None, help="stop after N frames (default: end of the source)")
+    p.add_argument(
+        "--record",
+        metavar="DIR",
+        default=None,
+        help="also write the session as a recording (RGB, joints, the model's depth_rel bit for bit, calibration, "
+        "times) into DIR.partial, renamed to DIR on a clean stop (Ctrl-C, end of the source, --max-frames); after a "
+        "crash DIR.partial is kept: kinedepth-viz serve --data DIR.partial --recover",
+    )
+    add_force(p, what="the recording at --record (and an unfinished DIR.partial)")
     add_server(p)
 
 
@@ -37,10 +56,20 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``serve-live`` until the source ends, ``--max-frames`` or Ctrl-C."""
     check_counts(args, "fps", "max_frames")
     check_robot_files(args)
+    from pathlib import Path
+
     from ..app.live import serve_live
     from ..io.calibration import load_calibration
     from ..io.live import JointTrajectory, LiveSource
     from ..io.mde.onnx import OnnxDepthModel
+    from ..io.recording.journal import check_live_target
+    from ..robot.urdf import PANDA
+
+    if args.record is not None:  # before the camera opens: a refused output costs nothing
+        inputs = {"--calib": args.calib, "--joints-from": args.joints_from, "--mde-onnx": args.mde_onnx}
+        inputs |= {"--keypoints": args.keypoints, "--robot": None if args.robot == PANDA else args.robot}
+        inputs["capture"] = args.capture if Path(args.capture).exists() else None
+        check_live_target(args.record, flag="--record", inputs=inputs, force=args.force)
 
     source = LiveSource(
         args.capture,
@@ -63,12 +92,17 @@ def run(args: argparse.Namespace) -> int:
         keypoints=args.keypoints,
         max_frames=args.max_frames,
         on_start=started,
+        record=args.record,
+        force=args.force,
+        record_source=command_line(args),
     )
     print(
         f"showed {app.frames_shown} frames ({app.frames_failed} failed, {source.frames_skipped} skipped: "
         "joints not finite)",
         file=sys.stderr,
     )
+    if args.record is not None:
+        print(f"recorded {app.frames_shown + app.frames_failed} frames to {args.record}", file=sys.stderr)
     return 0
 
 

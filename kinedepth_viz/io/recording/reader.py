@@ -64,7 +64,8 @@ class Recording:
             raise meta_error(
                 name,
                 "path",
-                f"'*{PARTIAL_SUFFIX}' is a recording being written or left by an interrupted write; it is never opened",
+                f"'*{PARTIAL_SUFFIX}' is a recording being written or left by an interrupted write; it is never opened "
+                "(one left by serve-live --record: serve --data it --recover)",
             )
         if not self.path.exists():
             hint = " (an unfinished write exists next to it: *.partial)" if self._partial().exists() else ""
