@@ -212,7 +212,7 @@ def test_killed_session_recovers_its_complete_frames(files, session, tmp_path, c
     # The frame after the last journal line, cut short; and a damaged depth map in the middle.
     (partial / "rgb" / f"{n:06d}.png").write_bytes(b"\x89PNG\r\n\x1a\n half")
     with open(partial / JOURNAL, "a") as f:
-        f.write('{"k": %d, "t": 0.' % n)
+        f.write(f'{{"k": {n}, "t": 0.')
     (partial / "depth_rel" / "000003.npz").write_bytes(b"PK\x03\x04 damaged")
     with pytest.raises(RecordingError, match="partial"):
         Recording.open(partial)
