@@ -137,9 +137,23 @@ def test_mde_set_speaks_the_cli_s_words(tiny_plane_recording, tmp_path, capsys, 
 # ----------------------------------------------------------------------------- --robot, --keypoints
 LIVE = ["serve-live", "0", "--calib", "c.toml", "--mde-onnx", "m.onnx", "--joints-from", "j.csv"]
 ROSBAG = ["import-rosbag", "b.bag", "--image-topic", "i", "--joint-topic", "j", "--extrinsics", "e", "--out", "o"]
+LEROBOT = [
+    "import-lerobot",
+    "ds",
+    "--episode",
+    "0",
+    "--camera",
+    "k",
+    "--state-joints",
+    "j",
+    "--calib",
+    "c",
+    "--out",
+    "o",
+]
 
 
-@pytest.mark.parametrize("command", [LIVE, ROSBAG], ids=["serve-live", "import-rosbag"])
+@pytest.mark.parametrize("command", [LIVE, ROSBAG, LEROBOT], ids=["serve-live", "import-rosbag", "import-lerobot"])
 def test_robot_files_are_checked_first_and_named_by_their_flag(tmp_path, capsys, command):
     argv = [*command, "--robot", "/nonexistent.urdf"]
     line = _one_error(capsys, argv, 2)

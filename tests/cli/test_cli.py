@@ -21,6 +21,7 @@ REQUIRED: dict[str, list[str]] = {
     "benchmark": ["--out", "o"],
     "results": [],
     "import-rosbag": ["bag", "--image-topic", "a", "--joint-topic", "b", "--extrinsics", "e", "--out", "o"],
+    "import-lerobot": ["ds", "--episode", "0", "--camera", "k", "--state-joints", "j", "--calib", "c", "--out", "o"],
 }
 
 
