@@ -217,3 +217,18 @@ def test_bad_input_is_one_line_naming_the_file(data, tmp_path, capsys) -> None:
     assert not (tmp_path / "out").exists()
     with pytest.raises(LeRobotError, match="not joint"):
         import_lerobot(root, tmp_path / "o2", episode=0, camera_key=FRONT, state_joints=[*ARM, "nope"], calib=calib)
+
+
+def test_missing_extra_names_it(data, tmp_path, monkeypatch) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)  # import fails as if pyarrow were not installed
+    with pytest.raises(LeRobotError, match=r"needs the 'lerobot' extra: pip install 'kinedepth-viz\[lerobot\]'"):
+        import_lerobot(
+            data["root"], tmp_path / "r", episode=0, camera_key=FRONT, state_joints=JOINTS_ARG, calib=data["calib"]
+        )
+    monkeypatch.setitem(sys.modules, "av", None)
+    from kinedepth_viz.io.lerobot.video import frame_times
+
+    with pytest.raises(LeRobotError, match="needs the 'lerobot' extra"):
+        frame_times(data["root"] / "x.mp4", 0.0, 1.0)

@@ -241,3 +241,22 @@ def test_killed_session_recovers_its_complete_frames(files, session, tmp_path, c
     (partial / "meta.json").write_text((out / "meta.json").read_text())
     with pytest.raises(OutputError, match="force"):
         recover_partial(partial)  # the recording is there: only with force
+
+
+def test_clean_close_drops_a_frame_cut_short(tmp_path) -> None:
+    """Ctrl-C inside a frame's write: close keeps the frames written whole, the files of the cut one go."""
+    from kinedepth_viz.core.types import Frame
+    from kinedepth_viz.io.recording.journal import JournaledWriter
+    from kinedepth_viz.io.recording.meta import RecordingMeta
+
+    cam = camera()
+    meta = RecordingMeta(cam, FPS, tuple("abcdefgh"), "panda", "", {}, has_rel=True, has_gt=False, has_seg=False)
+    w = JournaledWriter(tmp_path / "r", meta)
+    rel = np.random.default_rng(0).random((H, W), dtype=np.float32)
+    for k in range(3):
+        w.append(Frame(index=k, t=k / FPS, rgb=synthetic_rgb(k), q=np.full(8, 0.1 * k), camera=cam, depth_rel=rel + k))
+    (w.partial_path / "rgb" / "000003.png").write_bytes(b"\x89PNG cut")  # frame 3: only part of it written
+    w.close()
+    rec = Recording.open(tmp_path / "r")
+    assert len(rec) == 3 and sorted(os.listdir(tmp_path / "r" / "rgb")) == [f"00000{k}.png" for k in range(3)]
+    assert rec[2].depth_rel.tobytes() == (rel + 2).tobytes() and rec[2].q.tolist() == [0.2] * 8

@@ -212,6 +212,8 @@ def import_lerobot(
             while k < len(match) and match[k] == p:  # rows in time order; a frame may serve two rows
                 writer.append(Frame(index=k, t=float(t_rec[k]), rgb=rgb, q=q[k], camera=camera))
                 k += 1
+        if k != len(match):
+            raise LeRobotError(f"{video}: frames came out of time order ({k} of {len(match)} rows written)")
     return LeRobotImport(
         path=Path(out), num_frames=len(match), video=video, fps=info.fps, camera=camera, max_time_offset_s=offset
     )
