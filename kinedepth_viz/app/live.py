@@ -325,8 +325,7 @@ def serve_live(
             writer = live_writer(
                 record, session.camera, session.fps, session.robot, robot, keypoints, force=force, source=record_source
             )
-        if writer is not None:
-            frames = RecordedSource(frames, writer)
+            frames = RecordedSource(frames, writer)  # each frame written as read, before the session uses it
         try:
             app = LiveApp(session, frames, host=host, port=port, on_frame=on_frame)
         except BaseException:
