@@ -1,7 +1,7 @@
 """What every ``kinedepth-viz`` subcommand shares: the one-line error rule and the shared flags.
 
 Each flag that more than one subcommand takes (``--method``, ``--support-plane``, ``--region``,
-``--mde-onnx``, ``--host``/``--port``, ``--workers``, ``--no-progress``, ``--force``) is declared by
+``--mde``/``--mde-onnx``, ``--host``/``--port``, ``--workers``, ``--no-progress``, ``--force``) is declared by
 one ``add_*`` function here and checked by one piece of code: ``--method``, ``--support-plane``,
 ``--region`` and ``--port`` while parsing (their values arrive checked and converted), counts and
 ``--seed`` by ``check_counts``, output paths by ``io.outputs``. A bad value ends as ``kinedepth-viz: error: --flag: reason`` with exit code 2.
@@ -199,22 +199,52 @@ def add_region(p: argparse.ArgumentParser) -> None:
     )
 
 
-# ----------------------------------------------------------------------------- --mde-onnx
-def add_mde_onnx(p: argparse.ArgumentParser, *, required: bool = False, help: str | None = None) -> None:
-    """``--mde-onnx MODEL``: an ONNX relative-depth model (default help: for a recording's frames)."""
-    p.add_argument(
-        "--mde-onnx",
-        metavar="MODEL",
+# ----------------------------------------------------------------------------- --mde (--mde-onnx)
+def _mde_spec(value: str) -> Any:  # -> io.mde.spec.ModelSpec
+    from ..io.mde.spec import parse_model_spec
+
+    try:
+        return parse_model_spec(value)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _mde_onnx_spec(value: str) -> Any:  # -> io.mde.spec.ModelSpec
+    from ..io.mde.spec import ModelSpec
+
+    if not value:
+        raise argparse.ArgumentTypeError("expected an ONNX file, got ''")
+    return ModelSpec("onnx", value)
+
+
+def add_mde(p: argparse.ArgumentParser, *, required: bool = False, help: str | None = None) -> None:
+    """``--mde hf:DIR | onnx:FILE`` (``--mde-onnx FILE``: the ONNX alias) -> ``args.mde``: a
+    ``io.mde.spec.ModelSpec`` or None. Only the syntax is checked while parsing; ``args.mde.load()`` opens it (its errors name the file)."""
+    what = help or (
+        "replaces the recording's depth_rel, cached in <recording>.mde-cache/ beside it (the recording is never written)"
+    )
+    group = p.add_mutually_exclusive_group(required=required)
+    group.add_argument(
+        "--mde",
+        type=_mde_spec,
         default=None,
-        required=required,
-        help=help
-        or "ONNX relative-depth model (Depth Anything V2 export); replaces the recording's "
-        "depth_rel, cached in <recording>.mde-cache/ beside it (the recording is never written)",
+        metavar="SPEC",
+        help="relative-depth model (Depth Anything V2): hf:DIR, a transformers checkpoint folder (the 'hf' "
+        "extra; local files only), or onnx:FILE, an ONNX export (kinedepth-viz export-mde); a plain path: a "
+        f"folder is hf, a file onnx; {what} (docs/depth_models.md)",
+    )
+    group.add_argument(
+        "--mde-onnx", dest="mde", type=_mde_onnx_spec, metavar="MODEL", help="the same as --mde onnx:MODEL"
     )
 
 
-def mde_source(data: str, mde_onnx: str | None) -> Any:  # -> io.live.RelativeDepthSource | None
-    """The recording with the model's relative depth, or None without --mde-onnx (checked to have its own)."""
+def mde_input(spec: Any) -> dict[str, str | None]:
+    """The ``inputs`` entry of ``io.outputs.check_output`` for ``--mde`` (its file or folder is never written)."""
+    return {"--mde": None if spec is None else spec.path}
+
+
+def mde_source(data: str, spec: Any) -> Any:  # -> io.live.RelativeDepthSource | None
+    """The recording with the model's relative depth, or None without --mde (checked to have its own)."""
     from ..io.recording.meta import RecordingError
     from ..io.recording.reader import Recording
 
@@ -222,14 +252,13 @@ def mde_source(data: str, mde_onnx: str | None) -> Any:  # -> io.live.RelativeDe
         rec = Recording.open(data)
     except RecordingError:
         return None  # the subcommand opens it again and reports the problem in its own words
-    if mde_onnx is None:
+    if spec is None:
         if not rec.meta.has_rel:
-            raise ValueError(f"{data}: recording has no relative depth: pass --mde-onnx MODEL")
+            raise ValueError(f"{data}: recording has no relative depth: pass --mde hf:DIR or --mde onnx:FILE")
         return None
     from ..io.live import RelativeDepthSource
-    from ..io.mde.onnx import OnnxDepthModel
 
-    return RelativeDepthSource(rec, OnnxDepthModel(mde_onnx))
+    return RelativeDepthSource(rec, spec.load())
 
 
 # ----------------------------------------------------------------------------- --profile, --mde-set

@@ -10,12 +10,13 @@ from .common import (
     CliError,
     Subcommand,
     add_force,
-    add_mde_onnx,
+    add_mde,
     add_method,
     add_no_progress,
     add_region,
     add_support_plane,
     check_counts,
+    mde_input,
     mde_source,
 )
 
@@ -32,7 +33,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", required=True, help="output JSON file")
     add_force(p, what="--json")
     add_no_progress(p)
-    add_mde_onnx(p)
+    add_mde(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     check_counts(args, "frames")
     if args.skip_frames < 0:
         raise CliError("--skip-frames: must be >= 0")
-    check_output(args.json, flag="--json", inputs={"--data": args.data, "--mde-onnx": args.mde_onnx}, force=args.force)
+    check_output(args.json, flag="--json", inputs={"--data": args.data, **mde_input(args.mde)}, force=args.force)
     res = evaluate_recording(
         args.data,
         args.method or DEFAULT_METHODS,
@@ -52,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         max_frames=args.frames,
         skip_frames=args.skip_frames,
         progress=not args.no_progress,
-        source=mde_source(args.data, args.mde_onnx),
+        source=mde_source(args.data, args.mde),
         support_plane=args.support_plane,
     )
     write_json(res.to_json(), args.json)

@@ -10,12 +10,13 @@ from .common import (
     CliError,
     Subcommand,
     add_force,
-    add_mde_onnx,
+    add_mde,
     add_mde_profile,
     add_no_progress,
     add_region,
     check_counts,
     mde_choice,
+    mde_input,
     mde_source,
 )
 
@@ -26,7 +27,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=4, help="use every N-th pixel row and column (default 4)")
     p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     add_region(p)
-    add_mde_onnx(p)
+    add_mde(p)
     add_mde_profile(
         p,
         what="a re-simulation of the recording's stored scenario (same scene, trajectory and "
@@ -44,16 +45,16 @@ def run(args: argparse.Namespace) -> int:
 
     check_counts(args, "stride", "frames")
     profile, overrides = mde_choice(args)
-    check_output(args.json, flag="--json", inputs={"--data": args.data, "--mde-onnx": args.mde_onnx}, force=args.force)
+    check_output(args.json, flag="--json", inputs={"--data": args.data, **mde_input(args.mde)}, force=args.force)
     resimulate = profile is not None or overrides is not None
-    if resimulate and args.mde_onnx:
-        raise CliError("--profile/--mde-set: not with --mde-onnx (a re-simulation has the simulated depth model)")
+    if resimulate and args.mde:
+        raise CliError("--profile/--mde-set: not with --mde (a re-simulation has the simulated depth model)")
     if resimulate:
         from ..eval.mde_variants import mde_label, resimulated_recording
 
         source = resimulated_recording(args.data, profile, overrides, max_frames=args.frames)
     else:
-        source = mde_source(args.data, args.mde_onnx)
+        source = mde_source(args.data, args.mde)
     res = fit_table(
         args.data,
         region=args.region,

@@ -17,7 +17,19 @@ from collections.abc import Sequence
 
 from ..core.errors import debug_enabled, one_line
 from ..io.outputs import OutputError
-from . import benchmark, evaluate, export, fit_table, generate, import_rosbag, pick_place, results, serve, serve_live
+from . import (
+    benchmark,
+    evaluate,
+    export,
+    export_mde,
+    fit_table,
+    generate,
+    import_rosbag,
+    pick_place,
+    results,
+    serve,
+    serve_live,
+)
 from .common import PROG, CliError, Parser, Subcommand
 
 SUBCOMMANDS: dict[str, Subcommand] = {
@@ -27,6 +39,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "serve": serve.COMMAND,
     "serve-live": serve_live.COMMAND,
     "export": export.COMMAND,
+    "export-mde": export_mde.COMMAND,
     "pick-place": pick_place.COMMAND,
     "benchmark": benchmark.COMMAND,
     "results": results.COMMAND,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, add_support_plane, mde_source
+from .common import APP_METHODS, Subcommand, add_mde, add_method, add_server, add_support_plane, mde_source
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -15,7 +15,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     add_method(p, APP_METHODS, default="kf", help=f"estimator: {', '.join(METHODS)}")
     add_server(p)
     add_support_plane(p, use=": offers Observations keypoints+plane")
-    add_mde_onnx(p)
+    add_mde(p)
 
 
 def _scenario_plane(data: str):  # -> SupportPlane | None
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         method=args.method,
         host=args.host,
         port=args.port,
-        source=mde_source(args.data, args.mde_onnx),
+        source=mde_source(args.data, args.mde),
         support_plane=plane,
     )
     return 0

@@ -1,18 +1,18 @@
-"""``kinedepth-viz serve-live``: the browser app on a camera, video or stream (joints from a file, depth from ONNX)."""
+"""``kinedepth-viz serve-live``: the browser app on a camera, video or stream (joints from a file, depth from a model)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, check_counts, check_robot_files
+from .common import APP_METHODS, Subcommand, add_mde, add_method, add_server, check_counts, check_robot_files
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
     """Declares the flags of ``serve-live``."""
     p.add_argument("capture", help="camera device index (0), video file, or stream URL (rtsp://..., http://...)")
     p.add_argument("--calib", required=True, help="camera TOML/JSON: K, width, height and T_cam_base (or T_base_cam)")
-    add_mde_onnx(p, required=True, help="ONNX relative-depth model (Depth Anything V2 export), run on every frame")
+    add_mde(p, required=True, help="run on every frame")
     p.add_argument(
         "--joints-from",
         required=True,
@@ -40,13 +40,12 @@ def run(args: argparse.Namespace) -> int:
     from ..app.live import serve_live
     from ..io.calibration import load_calibration
     from ..io.live import JointTrajectory, LiveSource
-    from ..io.mde.onnx import OnnxDepthModel
 
     source = LiveSource(
         args.capture,
         load_calibration(args.calib),
         JointTrajectory.load(args.joints_from),
-        model=OnnxDepthModel(args.mde_onnx),
+        model=args.mde.load(),
         fps=args.fps,
         resize=args.resize,
     )
@@ -73,5 +72,5 @@ def run(args: argparse.Namespace) -> int:
 
 
 COMMAND = Subcommand(
-    "the browser app on a camera, video or stream (joints from a file, depth from ONNX)", add_args, run
+    "the browser app on a camera, video or stream (joints from a file, depth from a model)", add_args, run
 )

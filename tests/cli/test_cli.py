@@ -17,6 +17,7 @@ REQUIRED: dict[str, list[str]] = {
     "serve": ["--data", "d"],
     "serve-live": ["cam", "--calib", "c", "--mde-onnx", "m", "--joints-from", "j"],
     "export": ["--data", "d", "--out", "o"],
+    "export-mde": ["--hf", "d", "--out", "o"],
     "pick-place": ["--json", "j"],
     "benchmark": ["--out", "o"],
     "results": [],
@@ -129,7 +130,8 @@ def test_shared_flags_fail_alike_while_parsing(flag: str, values: list[str], com
 
 
 @pytest.mark.parametrize(
-    "flag", ["--support-plane", "--region", "--mde-onnx", "--host", "--port", "--workers", "--no-progress", "--force"]
+    "flag",
+    ["--support-plane", "--region", "--mde", "--mde-onnx", "--host", "--port", "--workers", "--no-progress", "--force"],
 )
 def test_shared_flags_are_declared_alike(flag: str) -> None:
     """One ``add_*`` function per shared flag: the same action class, type, nargs and metavar everywhere."""

@@ -275,8 +275,9 @@ def test_default_providers_cpu(models: dict[str, Path]) -> None:
 
 def test_error_one_channel_input(tmp_path: Path) -> None:
     p = build_model(tmp_path / "gray.onnx", in_channels=1)
-    with pytest.raises(ValueError, match=r"^model input 'image' has 1 channel, expected 3$"):
+    with pytest.raises(ValueError) as info:
         OnnxDepthModel(p)
+    assert str(info.value) == f"{p}: model input 'image' has 1 channel, expected 3 (not a Depth Anything V2 export?)"
 
 
 def test_error_two_inputs(tmp_path: Path) -> None:

@@ -156,7 +156,7 @@ def test_missing_rel_error_one_line(setup, capsys) -> None:
         code = run(argv)
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 1 and len(err) == 1
-        assert err[0].endswith("recording has no relative depth: pass --mde-onnx MODEL")
+        assert err[0].endswith("recording has no relative depth: pass --mde hf:DIR or --mde onnx:FILE")
 
 
 def test_replay_session_takes_source(setup) -> None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+import cv2
 import numpy as np
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -67,6 +68,36 @@ def official_input_size(height: int, width: int, *, target: int = INPUT_SIZE, mu
         return y
 
     return constrain(scale * height), constrain(scale * width)
+
+
+def official_preprocess(rgb: np.ndarray, h_in: int, w_in: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB -> (1, 3, h_in, w_in) float32 network input, as the official ``image2tensor``.
+
+    Args:
+        rgb: the image.
+        h_in: network input height (``official_input_size``, or a fixed-size model's own).
+        w_in: network input width.
+
+    Returns:
+        The normalised input, C-contiguous.
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    # Cubic resize overshoots, so it runs on floats (as the official code, after /255). float64 as
+    # there: OpenCV's float32 cubic path differs by up to ~0.01 grey levels, for ~2 ms less at
+    # 640x480. Scaling and normalisation are affine per channel and commute with the resize (its
+    # weights sum to 1), so they are folded into one multiply-add after it.
+    img = rgb.astype(np.float64)
+    if (h_in, w_in) != rgb.shape[:2]:
+        img = cv2.resize(img, (w_in, h_in), interpolation=cv2.INTER_CUBIC)
+    std = np.asarray(IMAGENET_STD, dtype=np.float64)
+    gain = 1.0 / (255.0 * std)
+    offset = -np.asarray(IMAGENET_MEAN, dtype=np.float64) / std
+    chw = np.empty((1, 3, h_in, w_in), dtype=np.float32)
+    for c in range(3):
+        chw[0, c] = img[:, :, c] * gain[c] + offset[c]
+    return chw
 
 
 def resize_align_corners(d: np.ndarray, height: int, width: int) -> np.ndarray:

@@ -9,10 +9,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from .base import IMAGENET_MEAN, IMAGENET_STD, official_input_size, resize_align_corners
+from .base import official_input_size, official_preprocess, resize_align_corners
 
 _KNOWN_OUTPUT_NAMES = ("depth", "predicted_depth")
 
@@ -76,7 +75,10 @@ class OnnxDepthModel:
             raise ValueError(f"cannot load ONNX model {self.path}: {first}") from e
         self._sha256: str | None = None
         self.last_timings_ms: dict[str, float] = {}
-        self._validate_signature()
+        try:
+            self._validate_signature()
+        except ValueError as e:  # a file of another architecture: the message names the file
+            raise ValueError(f"{self.path}: {e} (not a Depth Anything V2 export?)") from None
 
     def _validate_signature(self) -> None:
         inputs = self._session.get_inputs()
@@ -154,21 +156,7 @@ class OnnxDepthModel:
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
-        h_in, w_in = self.input_size_for(rgb.shape[0], rgb.shape[1])
-        # Cubic resize overshoots, so it runs on floats (as the official code, after /255). float64 as
-        # there: OpenCV's float32 cubic path differs by up to ~0.01 grey levels, for ~2 ms less at
-        # 640x480. Scaling and normalisation are affine per channel and commute with the resize (its
-        # weights sum to 1), so they are folded into one multiply-add after it.
-        img = rgb.astype(np.float64)
-        if (h_in, w_in) != rgb.shape[:2]:
-            img = cv2.resize(img, (w_in, h_in), interpolation=cv2.INTER_CUBIC)
-        std = np.asarray(IMAGENET_STD, dtype=np.float64)
-        gain = 1.0 / (255.0 * std)
-        offset = -np.asarray(IMAGENET_MEAN, dtype=np.float64) / std
-        chw = np.empty((1, 3, h_in, w_in), dtype=np.float32)
-        for c in range(3):
-            chw[0, c] = img[:, :, c] * gain[c] + offset[c]
-        return chw
+        return official_preprocess(rgb, *self.input_size_for(rgb.shape[0], rgb.shape[1]))
 
     def postprocess(self, out: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """Network output (1, h, w) or (1, 1, h, w) -> (H, W) float32 at the image ``size`` = (H, W)."""
