@@ -1,11 +1,17 @@
-"""Time per frame of the ONNX relative-depth path, stage by stage, printed as JSON.
+"""Time per frame of the relative-depth paths, stage by stage, printed as JSON.
 
-The network is a tiny stand-in (3x3 conv 3->1 + ReLU, the test model's signature: no weights can be
-downloaded here), so ``inference`` is close to zero and the numbers show the overhead of everything
-else: preprocessing (resize to the 14-multiple input, normalisation), onnxruntime's call overhead,
-and the bilinear upsampling back to the image. Also times a cached frame (read from disk).
+Two networks, as no weights can be downloaded here:
 
-Run: ``.venv/bin/python benchmarks/mde.py [--runs 20] [--threads N]``
+- a 3x3-conv stand-in (3->1 + ReLU, the ONNX test model's signature): ``inference`` is close to zero,
+  so the numbers show the overhead of everything else (preprocessing to the 14-multiple input,
+  onnxruntime's call, the upsampling back to the image); also times a cached frame (read from disk);
+- the real Depth Anything V2 architecture at a tiny size (tests/io/test_mde_hf.py's: DINOv2 with 4
+  layers of width 32, DPT head; seeded random weights) through both backends at 640x480:
+  ``HFDepthModel`` (transformers) and ``OnnxDepthModel`` on its ``export-mde`` export. Its
+  ``inference`` is dominated by the DPT head's full-resolution convolutions, not by the ViT, so it
+  says little about ViT-S/B/L; pre- and postprocessing are the real ones.
+
+Run: ``.venv/bin/python benchmarks/mde.py [--runs 20] [--threads N] [--no-real-arch]``
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import onnx
@@ -26,6 +33,9 @@ from onnx import TensorProto, helper, numpy_helper
 
 from kinedepth_viz.io.mde.cache import DepthCache
 from kinedepth_viz.io.mde.onnx import OnnxDepthModel
+
+if TYPE_CHECKING:
+    from kinedepth_viz.io.mde.hf import HFDepthModel
 
 
 def build_tiny_model(path: Path, *, hw: tuple[int, int] | None = None) -> Path:
@@ -53,7 +63,85 @@ def build_tiny_model(path: Path, *, hw: tuple[int, int] | None = None) -> Path:
     return path
 
 
-def time_predict(model: OnnxDepthModel, rgb: np.ndarray, runs: int) -> dict[str, float]:
+def build_tiny_depth_anything(folder: Path, *, seed: int = 0) -> Path:
+    """tests/io/test_mde_hf.py's tiny Depth Anything V2 (relative), saved with ``save_pretrained``."""
+    import torch
+    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
+
+    backbone = Dinov2Config(
+        hidden_size=32,
+        num_hidden_layers=4,
+        num_attention_heads=2,
+        intermediate_size=64,
+        patch_size=14,
+        image_size=518,
+        out_features=["stage1", "stage2", "stage3", "stage4"],
+        reshape_hidden_states=False,
+    )
+    config = DepthAnythingConfig(
+        backbone_config=backbone,
+        reassemble_hidden_size=32,
+        neck_hidden_sizes=[16, 32, 32, 32],
+        fusion_hidden_size=32,
+        head_hidden_size=16,
+        depth_estimation_type="relative",
+    )
+    torch.manual_seed(seed)
+    model = DepthAnythingForDepthEstimation(config).eval()
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():  # O(1) maps, as in the tests (the default init gives ~1e-6, mostly clipped to 0)
+        for name, p in model.named_parameters():
+            if p.dim() > 1:
+                p.copy_(torch.randn(p.shape, generator=g) / p[0].numel() ** 0.5)
+            elif name.endswith("bias"):
+                p.zero_()
+        model.head.conv3.bias.fill_(1.0)
+    model.save_pretrained(folder)
+    preprocessor = {  # depth-anything/Depth-Anything-V2-Small-hf's
+        "do_normalize": True,
+        "do_rescale": True,
+        "do_resize": True,
+        "ensure_multiple_of": 14,
+        "image_mean": [0.485, 0.456, 0.406],
+        "image_processor_type": "DPTImageProcessor",
+        "image_std": [0.229, 0.224, 0.225],
+        "keep_aspect_ratio": True,
+        "resample": 3,
+        "rescale_factor": 1 / 255,
+        "size": {"height": 518, "width": 518},
+    }
+    (folder / "preprocessor_config.json").write_text(json.dumps(preprocessor, indent=2))
+    return folder
+
+
+def real_architecture_rows(d: Path, rgb: np.ndarray, runs: int, opts: object) -> list[dict]:
+    """Both backends on the tiny real-architecture model at ``rgb``'s size (the export's time included)."""
+    import torch
+
+    from kinedepth_viz.io.mde.export import export_onnx
+    from kinedepth_viz.io.mde.hf import HFDepthModel
+
+    folder = build_tiny_depth_anything(d / "tiny-da-v2")
+    t0 = time.perf_counter()
+    export_onnx(folder, d / "tiny-da-v2.onnx")
+    export_s = time.perf_counter() - t0
+    rows = []
+    for name, model in [
+        ("tiny DA-V2, transformers (HFDepthModel)", HFDepthModel(folder, device="cpu")),
+        ("tiny DA-V2, ONNX export (OnnxDepthModel)", OnnxDepthModel(d / "tiny-da-v2.onnx", session_options=opts)),
+    ]:
+        x = model.preprocess(rgb)
+        row = {"model": name, "image": f"{rgb.shape[1]}x{rgb.shape[0]}", "network_input": f"{x.shape[3]}x{x.shape[2]}"}
+        row.update(time_predict(model, rgb, runs))
+        if isinstance(model, OnnxDepthModel):
+            row["export_s"] = round(export_s, 1)
+        else:
+            row["torch_threads"] = torch.get_num_threads()
+        rows.append(row)
+    return rows
+
+
+def time_predict(model: OnnxDepthModel | HFDepthModel, rgb: np.ndarray, runs: int) -> dict[str, float]:
     """Median per-stage times (ms) over ``runs`` calls, after two warm-up calls."""
     for _ in range(2):
         model.predict(rgb)
@@ -81,6 +169,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="timed calls per case (median reported)")
     parser.add_argument("--threads", type=int, default=0, help="onnxruntime intra-op threads (0: its default)")
+    parser.add_argument(
+        "--no-real-arch", action="store_true", help="skip the tiny real-architecture model (needs the 'hf' extra)"
+    )
+    parser.add_argument("--real-arch-runs", type=int, default=5, help="timed calls of the real-architecture model")
     args = parser.parse_args()
     opts = onnxruntime.SessionOptions()
     opts.intra_op_num_threads = args.threads
@@ -103,6 +195,9 @@ def main() -> None:
             if (h, w) == (480, 640) and model is dynamic:
                 row["cache_hit_ms"] = time_cache_hit(model, rgb, d / "cache", args.runs)
             results.append(row)
+        if not args.no_real_arch:
+            rgb = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+            results += real_architecture_rows(d, rgb, args.real_arch_runs, opts)
     print(
         json.dumps(
             {
@@ -110,7 +205,8 @@ def main() -> None:
                 "runs": args.runs,
                 "ort_intra_op_threads": args.threads,
                 "statistic": "median",
-                "note": "tiny 3x3-conv stand-in network: times are the overhead around a real Depth Anything V2",
+                "note": "3x3-conv stand-in: the overhead around a real Depth Anything V2; tiny DA-V2: the real "
+                "architecture at 4 layers of width 32 (random weights), both backends",
                 "onnxruntime": onnxruntime.__version__,
                 "providers": dynamic._session.get_providers(),
                 "cpu": platform.processor() or platform.machine(),
