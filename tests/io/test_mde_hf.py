@@ -206,6 +206,17 @@ def test_export_file_is_one_file_with_metadata(tiny_onnx: Path) -> None:
     assert sorted(p.name for p in tiny_onnx.parent.iterdir()) == ["tiny.onnx"]  # no external data beside it
 
 
+def test_verify_export_rejects_another_model(tiny_onnx: Path, tmp_path: Path) -> None:
+    """The check every export passes before it is written fails for weights that are not the file's."""
+    from transformers import DepthAnythingForDepthEstimation
+
+    from kinedepth_viz.io.mde.export import verify_export
+
+    other = DepthAnythingForDepthEstimation.from_pretrained(build_tiny_depth_anything(tmp_path / "s1", seed=1)).eval()
+    with pytest.raises(ValueError, match=r"differs from PyTorch at 140x182 by .* \(relative; limit 0.0001\)"):
+        verify_export(tiny_onnx, other, [(140, 182)])
+
+
 def test_export_refuses_outputs_before_the_work(tiny_hf: Path, tiny_onnx: Path, capsys) -> None:
     assert run(["export-mde", "--hf", str(tiny_hf), "--out", str(tiny_onnx)]) == 2
     assert "--force" in capsys.readouterr().err

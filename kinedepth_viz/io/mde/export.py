@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..outputs import atomic_path
-from .hf import check_model_dir, import_hf, load_checkpoint, resolve_model_dir
+from .hf import check_model_dir, first_line, import_hf, load_checkpoint, resolve_model_dir
 
 TRACE_SIZE = (420, 560)
 """(h, w) of the trace input: non-square, and no image's usual network input (518 on the short side),
@@ -184,17 +184,20 @@ def export_onnx(
     model = load_checkpoint(source, torch)
     x = torch.zeros((1, 3, *trace_size), dtype=torch.float32)
     dims = {2: torch.export.Dim("height", min=28, max=8192), 3: torch.export.Dim("width", min=28, max=8192)}
-    with _swapped_head(torch, model):
-        program = torch.onnx.export(
-            _wrapper(torch, model),
-            (x,),
-            input_names=["pixel_values"],
-            output_names=["predicted_depth"],
-            dynamo=True,
-            dynamic_shapes={"pixel_values": dims},
-            opset_version=OPSET,
-            verbose=False,
-        )
+    try:
+        with _swapped_head(torch, model):
+            program = torch.onnx.export(
+                _wrapper(torch, model),
+                (x,),
+                input_names=["pixel_values"],
+                output_names=["predicted_depth"],
+                dynamo=True,
+                dynamic_shapes={"pixel_values": dims},
+                opset_version=OPSET,
+                verbose=False,
+            )
+    except Exception as e:  # torch.export's errors run over many lines: the first says what
+        raise ValueError(f"{source}: ONNX export failed: {first_line(e)}") from None
     proto = program.model_proto
     meta = {
         "kinedepth_viz.source": "transformers DepthAnythingForDepthEstimation",
@@ -207,5 +210,8 @@ def export_onnx(
     out = Path(out)
     with atomic_path(out) as tmp:
         onnx.save_model(proto, str(tmp))  # one file: the weights are inside (DA-V2 Large is ~1.3 GB < 2 GB)
-        checks = verify_export(tmp, model, check_sizes)
+        try:
+            checks = verify_export(tmp, model, check_sizes)
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}; nothing written") from None
     return ExportResult(out, source, checks)

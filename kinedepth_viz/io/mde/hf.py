@@ -142,7 +142,8 @@ def resolve_device(torch: Any, device: str) -> Any:
     return dev
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message (a library's error can run over many)."""
     return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
 
 
@@ -159,7 +160,7 @@ def load_checkpoint(model_dir: Path, torch: Any) -> Any:
             model_dir, local_files_only=True, use_safetensors=True, output_loading_info=True
         )
     except Exception as e:  # transformers raises OSError, ValueError, safetensors errors...
-        raise ValueError(f"cannot load {model_dir}: {_first_line(e)}") from None
+        raise ValueError(f"cannot load {model_dir}: {first_line(e)}") from None
     missing = list(info.get("missing_keys") or ()) + [str(m) for m in info.get("mismatched_keys") or ()]
     if missing:
         raise ValueError(
@@ -214,7 +215,7 @@ class HFDepthModel:
             try:
                 self._processor = AutoImageProcessor.from_pretrained(self.path, local_files_only=True, backend="pil")
             except Exception as e:
-                raise ValueError(f"{self.path / PREPROCESSOR_FILE}: cannot load ({_first_line(e)})") from None
+                raise ValueError(f"{self.path / PREPROCESSOR_FILE}: cannot load ({first_line(e)})") from None
         self._key: str | None = None
         self.last_timings_ms: dict[str, float] = {}
 
