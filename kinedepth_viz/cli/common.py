@@ -231,7 +231,7 @@ def add_mde(p: argparse.ArgumentParser, *, required: bool = False, help: str | N
         metavar="SPEC",
         help="relative-depth model (Depth Anything V2): hf:DIR, a transformers checkpoint folder (the 'hf' "
         "extra; local files only), or onnx:FILE, an ONNX export (kinedepth-viz export-mde); a plain path: a "
-        f"folder is hf, a file onnx; {what} (docs/depth_models.md)",
+        f"folder is hf, a file onnx (docs/depth_models.md); {what}",
     )
     group.add_argument(
         "--mde-onnx", dest="mde", type=_mde_onnx_spec, metavar="MODEL", help="the same as --mde onnx:MODEL"

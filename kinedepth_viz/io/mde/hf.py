@@ -1,8 +1,8 @@
 """Depth Anything V2 through Hugging Face ``transformers`` (the ``[hf]`` extra), from local files only
 (stage "RelativeDepthModel" of the data flow, beside ``onnx``).
 
-A checkpoint is a folder as ``save_pretrained`` writes it and ``hf download ... --local-dir``
-fetches it (``hf download NAME --local-dir DIR``): ``config.json`` (``model_type`` ``depth_anything``, ``depth_estimation_type`` ``relative``),
+A checkpoint is a folder as ``save_pretrained`` writes it and ``hf download NAME --local-dir DIR``
+fetches it: ``config.json`` (``model_type`` ``depth_anything``, ``depth_estimation_type`` ``relative``),
 ``model.safetensors`` (or sharded ``model.safetensors.index.json``) and, usually,
 ``preprocessor_config.json``. Nothing is ever downloaded: a folder is read as it is; a hub name
 (``depth-anything/Depth-Anything-V2-Small-hf``) is looked up in the local Hugging Face cache only
