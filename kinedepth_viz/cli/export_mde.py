@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io.mde.export import export_onnx
 
     res = export_onnx(args.hf, args.out)
-    checks = ", ".join(f"{h}x{w} (max rel. err {c.max_rel_err:.1g})" for c in res.checks for h, w in [c.input_hw])
+    checks = ", ".join(f"{w}x{h} (max rel. err {c.max_rel_err:.1g})" for c in res.checks for h, w in [c.input_hw])
     print(f"wrote {res.path}: dynamic height and width, checked against PyTorch at {checks}", file=sys.stderr)
     return 0
 

@@ -213,7 +213,7 @@ def test_verify_export_rejects_another_model(tiny_onnx: Path, tmp_path: Path) ->
     from kinedepth_viz.io.mde.export import verify_export
 
     other = DepthAnythingForDepthEstimation.from_pretrained(build_tiny_depth_anything(tmp_path / "s1", seed=1)).eval()
-    with pytest.raises(ValueError, match=r"differs from PyTorch at 140x182 by .* \(relative; limit 0.0001\)"):
+    with pytest.raises(ValueError, match=r"differs from PyTorch at 182x140 \(W x H\) by .* \(relative; limit 0.0001\)"):
         verify_export(tiny_onnx, other, [(140, 182)])
 
 

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import os
+import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -104,6 +106,21 @@ def _swapped_head(torch: Any, model: Any) -> Iterator[None]:
         model.head = original
 
 
+@contextlib.contextmanager
+def _quiet_exporter() -> Iterator[None]:
+    """Without the exporter's notes that do not concern this model ("torchvision is not installed.
+    Skipping torchvision::nms", a FutureWarning of torch's own pytree use)."""
+    logger = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            yield
+    finally:
+        logger.setLevel(level)
+
+
 def _wrapper(torch: Any, model: Any) -> Any:
     class _PixelsToDepth(torch.nn.Module):
         """``pixel_values`` (1, 3, H, W) -> ``predicted_depth`` (1, H, W): one tensor in, one out."""
@@ -144,12 +161,14 @@ def verify_export(
         want = _run_torch(torch, torch_model, x)
         if got.shape != want.shape:
             raise ValueError(
-                f"the export's output for a {h}x{w} input is {got.shape}, PyTorch's {want.shape}: "
+                f"the export's output for a {w}x{h} (W x H) input is {got.shape}, PyTorch's {want.shape}: "
                 "the height and width did not stay dynamic"
             )
         err = float(np.abs(got - want).max() / max(float(np.abs(want).max()), 1e-30))
         if not err <= REL_TOL:
-            raise ValueError(f"the export differs from PyTorch at {h}x{w} by {err:.3g} (relative; limit {REL_TOL})")
+            raise ValueError(
+                f"the export differs from PyTorch at {w}x{h} (W x H) by {err:.3g} (relative; limit {REL_TOL})"
+            )
         checks.append(ExportCheck((h, w), (int(got.shape[-2]), int(got.shape[-1])), err))
     return tuple(checks)
 
@@ -185,7 +204,7 @@ def export_onnx(
     x = torch.zeros((1, 3, *trace_size), dtype=torch.float32)
     dims = {2: torch.export.Dim("height", min=28, max=8192), 3: torch.export.Dim("width", min=28, max=8192)}
     try:
-        with _swapped_head(torch, model):
+        with _swapped_head(torch, model), _quiet_exporter():
             program = torch.onnx.export(
                 _wrapper(torch, model),
                 (x,),
