@@ -1,4 +1,4 @@
-"""``kinedepth-viz serve-live``: the browser app on a camera, video or stream (joints from a file, depth from ONNX)."""
+"""``kinedepth-viz serve-live``: the browser app on a camera, video or stream (joints from a file, depth from a model)."""
 
 from __future__ import annotations
 
@@ -9,12 +9,13 @@ from .common import (
     APP_METHODS,
     Subcommand,
     add_force,
-    add_mde_onnx,
+    add_mde,
     add_method,
     add_server,
     check_counts,
     check_robot_files,
     command_line,
+    mde_input,
 )
 
 
@@ -22,7 +23,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     """Declares the flags of ``serve-live``."""
     p.add_argument("capture", help="camera device index (0), video file, or stream URL (rtsp://..., http://...)")
     p.add_argument("--calib", required=True, help="camera TOML/JSON: K, width, height and T_cam_base (or T_base_cam)")
-    add_mde_onnx(p, required=True, help="ONNX relative-depth model (Depth Anything V2 export), run on every frame")
+    add_mde(p, required=True, help="run on every frame")
     p.add_argument(
         "--joints-from",
         required=True,
@@ -61,12 +62,11 @@ def run(args: argparse.Namespace) -> int:
     from ..app.live import serve_live
     from ..io.calibration import load_calibration
     from ..io.live import JointTrajectory, LiveSource
-    from ..io.mde.onnx import OnnxDepthModel
     from ..io.recording.journal import check_live_target
     from ..robot.urdf import PANDA
 
     if args.record is not None:  # before the camera opens: a refused output costs nothing
-        inputs = {"--calib": args.calib, "--joints-from": args.joints_from, "--mde-onnx": args.mde_onnx}
+        inputs = {"--calib": args.calib, "--joints-from": args.joints_from, **mde_input(args.mde)}
         inputs |= {"--keypoints": args.keypoints, "--robot": None if args.robot == PANDA else args.robot}
         inputs["capture"] = args.capture if Path(args.capture).exists() else None
         check_live_target(args.record, flag="--record", inputs=inputs, force=args.force)
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         args.capture,
         load_calibration(args.calib),
         JointTrajectory.load(args.joints_from),
-        model=OnnxDepthModel(args.mde_onnx),
+        model=args.mde.load(),
         fps=args.fps,
         resize=args.resize,
     )
@@ -107,5 +107,5 @@ def run(args: argparse.Namespace) -> int:
 
 
 COMMAND = Subcommand(
-    "the browser app on a camera, video or stream (joints from a file, depth from ONNX)", add_args, run
+    "the browser app on a camera, video or stream (joints from a file, depth from a model)", add_args, run
 )

@@ -124,7 +124,7 @@ def test_second_episode_of_a_shared_h264_file(data, tmp_path, capsys) -> None:
     check_import(Recording.open(rep.path), data["episodes"][0], WRIST)
     # no depth_rel: serving it asks for a model, as an imported ROS bag does
     assert run(["serve", "--data", str(out), "--port", "8349"]) == 1
-    assert "recording has no relative depth: pass --mde-onnx MODEL" in capsys.readouterr().err
+    assert "recording has no relative depth: pass --mde hf:DIR or --mde onnx:FILE" in capsys.readouterr().err
     # an existing --out, and one inside the dataset: refused before anything is read
     assert run([*argv, "--state-joints", *JOINTS_ARG, "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
