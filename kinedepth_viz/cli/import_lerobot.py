@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"wrote {rep.num_frames} frames ({rep.fps:.3g} fps) of episode {args.episode} from {rep.video} to {rep.path} "
         f"(frame/row times within {rep.max_time_offset_s * 1e3:.2f} ms); no depth_rel yet: serve or eval it "
-        "with --mde-onnx MODEL",
+        "with --mde hf:DIR or --mde onnx:FILE",
         file=sys.stderr,
     )
     return 0
