@@ -271,6 +271,7 @@ def run_results(
     trials: int = 25,
     seed: int = 0,
     workers: int = 1,
+    executor: Any = None,
     fit_data: str | Path = "demo_data/panda_random",
     fit_frames: int | None = 60,
     pickplace_methods: Sequence[str] = RESULTS_PICKPLACE_METHODS,
@@ -289,7 +290,9 @@ def run_results(
     ``benchmark_harsh`` is Table I with the ``harsh`` depth model (``harsh_trajectories`` x ``harsh_frames``,
     ``benchmark_methods``); ``fit_harsh`` the curve-fit table of ``fit_data`` re-simulated with it;
     ``sensitivity`` the study of ``eval.sensitivity`` (default ``SensitivityConfig(seed=seed,
-    workers=workers)``: 8 trajectories x 60 frames per point).
+    workers=workers)``: 8 trajectories x 60 frames per point). ``executor`` (``eval.parallel.Executor``:
+    process, dask or a scheduler address) runs Table I, Table II and the sensitivity; the results do not
+    depend on it.
 
     Returns:
         {"markdown": path, "figures": folder, "parts": {part: its ``BenchmarkResult``, ``FitTable``,
@@ -355,6 +358,7 @@ def run_results(
                 seed=seed,
                 frames=harsh_frames if harsh else frames,
                 workers=workers,
+                executor=executor,
                 progress=progress,
                 mde_profile="harsh" if harsh else None,
             )
@@ -371,11 +375,16 @@ def run_results(
                 mde_profile="harsh" if harsh else None,
             )
         elif part == "sensitivity":
-            res = run_sensitivity(sensitivity, progress=progress)
+            res = run_sensitivity(sensitivity, progress=progress, executor=executor)
             write_sensitivity_figure(res, fig)
         else:
             res = run_pick_place(
-                trials=trials, seed=seed, methods=pickplace_methods, workers=workers, progress=progress
+                trials=trials,
+                seed=seed,
+                methods=pickplace_methods,
+                workers=workers,
+                executor=executor,
+                progress=progress,
             )
             res = dataclasses.replace(res, workers=workers)
         if command:

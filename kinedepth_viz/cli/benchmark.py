@@ -16,6 +16,7 @@ from .common import (
     check_counts,
     command_line,
     mde_choice,
+    pool_workers,
 )
 
 
@@ -61,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io.outputs import check_output, check_outputs
 
     check_counts(args, "trajectories", "frames", "width", "height", "workers")
+    args.workers = pool_workers(args)
     profile, overrides = mde_choice(args)
     check_output(args.out, flag="--out", kind="folder")
     files = report_paths(args.out, args.markdown).items()
@@ -75,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         width=args.width,
         height=args.height,
         workers=args.workers,
+        executor=args.executor,
         progress=not args.no_progress,
         mde_profile=profile,
         mde_overrides=overrides,

@@ -1,7 +1,7 @@
 """What every ``kinedepth-viz`` subcommand shares: the one-line error rule and the shared flags.
 
 Each flag that more than one subcommand takes (``--method``, ``--support-plane``, ``--region``,
-``--mde-onnx``, ``--host``/``--port``, ``--workers``, ``--no-progress``, ``--force``) is declared by
+``--mde-onnx``, ``--host``/``--port``, ``--workers``/``--executor``, ``--config``, ``--no-progress``, ``--force``) is declared by
 one ``add_*`` function here and checked by one piece of code: ``--method``, ``--support-plane``,
 ``--region`` and ``--port`` while parsing (their values arrive checked and converted), counts and
 ``--seed`` by ``check_counts``, output paths by ``io.outputs``. A bad value ends as ``kinedepth-viz: error: --flag: reason`` with exit code 2.
@@ -328,8 +328,36 @@ def add_server(p: argparse.ArgumentParser) -> None:
 
 
 def add_workers(p: argparse.ArgumentParser, *, help: str) -> None:
-    """``--workers N`` (default 1; checked by ``check_counts(args, "workers")``)."""
-    p.add_argument("--workers", type=int, default=1, help=help)
+    """``--workers N`` and ``--executor``; ``pool_workers(args)`` gives the count (after ``check_counts``)."""
+    p.add_argument("--workers", type=int, default=None, help=f"{help}; with --executor dask: one per CPU core")
+    p.add_argument(
+        "--executor",
+        type=_executor,
+        default=None,
+        metavar="process|dask|tcp://HOST:PORT",
+        help="where the tasks run: process (default: this process or a spawn pool), dask (a local Dask "
+        "cluster of --workers processes; the 'dask' extra) or tcp://HOST:PORT (the workers of a running "
+        "Dask scheduler); the results are the same on each",
+    )
+
+
+def _executor(text: str) -> Any:  # -> eval.parallel.Executor
+    from ..eval.parallel import Executor
+
+    try:
+        return Executor.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def pool_workers(args: argparse.Namespace) -> int:
+    """``--workers``, or without it 1 (``--executor dask``: the machine's CPU cores)."""
+    import os
+
+    if args.workers is not None:
+        return args.workers
+    kind = getattr(args.executor, "kind", "process")
+    return (os.cpu_count() or 1) if kind == "dask" else 1
 
 
 def add_no_progress(p: argparse.ArgumentParser, *, help: str = "no progress bar") -> None:

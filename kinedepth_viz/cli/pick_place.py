@@ -5,7 +5,16 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import PICK_METHODS, Subcommand, add_force, add_method, add_no_progress, add_workers, check_counts
+from .common import (
+    PICK_METHODS,
+    Subcommand,
+    add_force,
+    add_method,
+    add_no_progress,
+    add_workers,
+    check_counts,
+    pool_workers,
+)
 
 METHOD_HELP = (
     "estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lsq affine "
@@ -40,12 +49,14 @@ def run(args: argparse.Namespace) -> int:
     from ..pickplace.run import run_pick_place
 
     check_counts(args, "trials", "workers")
+    args.workers = pool_workers(args)
     check_output(args.json, flag="--json", force=args.force)
     res = run_pick_place(
         trials=args.trials,
         seed=args.seed,
         methods=args.method or DEFAULT_METHODS,
         workers=args.workers,
+        executor=args.executor,
         progress=not args.no_progress,
     )
     write_json(res.to_json(), args.json)

@@ -16,6 +16,7 @@ from .common import (
     add_workers,
     check_counts,
     command_line,
+    pool_workers,
 )
 
 
@@ -124,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
         "sens_trajectories",
         "sens_frames",
     )
+    args.workers = pool_workers(args)
     for flag, values in (("--sens-bias", args.sens_bias), ("--sens-flicker", args.sens_flicker)):
         if any(not v >= 0 for v in values):
             raise CliError(f"{flag}: every value must be >= 0")
@@ -144,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         trials=args.trials,
         seed=args.seed,
         workers=args.workers,
+        executor=args.executor,
         fit_data=args.fit_data,
         fit_frames=args.fit_frames,
         pickplace_methods=args.pick_method or RESULTS_PICKPLACE_METHODS,

@@ -14,8 +14,9 @@ keypoints' depth span; the workspace box, ``parts``) and the NIS/n of the Kalman
 Methods are the named presets of ``presets.METHODS``. Errors are always scored at the M keypoints of
 ``KeypointProjector``, whatever a method observes.
 
-Parallelism: one trajectory per task on ``parallel.map_tasks`` (a ``spawn`` pool, one torch thread per
-worker). A trajectory's result depends only on its seed, so the output is the same for any ``workers``.
+Parallelism: one trajectory per task on ``parallel.map_tasks`` (a ``spawn`` pool or Dask, one torch thread
+per task). A trajectory's result depends only on its seed, so the output is the same for any ``workers``
+and executor.
 
 Random streams of trajectory ``seed``: ``[seed, 1]`` the robot-surface sampler, ``[seed, 2]`` the
 correlation figure's pixel subset, ``[seed, 3]`` the support-plane sampler (``STREAMS``).
@@ -35,7 +36,7 @@ from ..presets import METHODS, ORACLES, check_methods, default_methods, make_met
 from ..robot.model import default_robot
 from .mde_variants import mde_params, scenario_with_mde
 from .metrics import TaskRegion
-from .parallel import map_tasks
+from .parallel import Executor, map_tasks
 from .parts import WORKSPACE, seg_parts
 from .schema import BenchmarkConfig, BenchmarkMethod, BenchmarkResult, Machine, Traces
 from .schema_figures import Correlation, Curve
@@ -187,6 +188,7 @@ def run_benchmark(
     height: int = 240,
     surface_samples: int = 256,
     workers: int = 1,
+    executor: str | Executor | None = None,
     region: TaskRegion | None = None,
     progress: bool = False,
     mde_profile: str | None = None,
@@ -198,7 +200,8 @@ def run_benchmark(
     ``mde_profile`` (a name of ``sim.mde_profiles.PROFILES``; None: the default scenario's) and
     ``mde_overrides`` (``MdeErrorParams`` field -> value) replace the simulated depth model; ``events``
     (names of ``sim.events.EVENTS``) puts scene events in every trajectory (``run_trajectory``); all are
-    recorded in the result's config. A bad name, key or value raises ``MdeParamError`` (the depth
+    recorded in the result's config. ``executor`` (``parallel.Executor``: process, dask or a scheduler
+    address) runs the trajectories; the result does not depend on it. A bad name, key or value raises ``MdeParamError`` (the depth
     model) or ``ValueError`` (an event) before any work.
 
     Returns:
@@ -230,7 +233,9 @@ def run_benchmark(
     )
     tasks = [(seed + k, tuple(methods), kw) for k in range(trajectories)]
     t0 = time.perf_counter()
-    results = map_tasks(_trajectory_task, tasks, workers=workers, desc="benchmark", unit="traj", progress=progress)
+    results = map_tasks(
+        _trajectory_task, tasks, workers=workers, executor=executor, desc="benchmark", unit="traj", progress=progress
+    )
     wall = time.perf_counter() - t0
     config = BenchmarkConfig(
         trajectories,

@@ -289,8 +289,12 @@ def _best(scores: dict[str, PointScore], names: Sequence[str]) -> str | None:
     return min(cands)[1] if cands else None
 
 
-def run_sensitivity(config: SensitivityConfig = SensitivityConfig(), *, progress: bool = False) -> SensitivityResult:
+def run_sensitivity(
+    config: SensitivityConfig = SensitivityConfig(), *, progress: bool = False, executor: Any = None
+) -> SensitivityResult:
     """Run both sweeps: one ``run_benchmark`` per distinct depth model, the profile's point first.
+
+    ``executor`` (``parallel.Executor``) runs each benchmark's trajectories; the result does not depend on it.
 
     The profile's point (both parameters at the profile's values) is shared by the two sweeps and run
     once, with the candidates too; the best of them there joins the methods of every other point.
@@ -316,6 +320,7 @@ def run_sensitivity(config: SensitivityConfig = SensitivityConfig(), *, progress
         width=config.width,
         height=config.height,
         workers=config.workers,
+        executor=executor,
         progress=progress,
         mde_profile=config.profile,
     )

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -162,12 +163,14 @@ def run_pick_place(
     seed: int = 0,
     methods: Sequence[str] = DEFAULT_METHODS,
     workers: int = 1,
+    executor: Any = None,
     progress: bool = True,
 ) -> PickPlaceResult:
     """Run every method on the same ``trials`` placements (``kinedepth-viz pick-place``).
 
     Deterministic for a seed (each trial's randomness comes from ``SeedSequence([seed, k])``,
-    independent of the worker it runs on; ``eval.parallel.map_tasks`` runs the trials).
+    independent of the worker it runs on; ``eval.parallel.map_tasks`` runs the trials on ``executor``:
+    process, dask or a scheduler address, ``eval.parallel.Executor``).
     """
     from ..presets import check_method
 
@@ -178,7 +181,9 @@ def run_pick_place(
     t0 = time.perf_counter()
     plan = trial_placements(trials, seed)
     jobs = [(m, k, p, s) for m in methods for k, (p, s) in enumerate(plan)]
-    done = map_tasks(_trial_task, jobs, workers=workers, desc="pick-place", unit="trial", progress=progress)
+    done = map_tasks(
+        _trial_task, jobs, workers=workers, executor=executor, desc="pick-place", unit="trial", progress=progress
+    )
     rows = {m: _method_row(done[i * trials : (i + 1) * trials]) for i, m in enumerate(methods)}
     return PickPlaceResult(
         rows, trials, seed, tuple(p for p, _ in plan), TaskConfig(), round(time.perf_counter() - t0, 1)
