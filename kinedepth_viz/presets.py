@@ -24,7 +24,7 @@ the scenario's table). Their ms/frame excludes the sampler (a robot ray cast, li
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 ORACLES: dict[str, str] = {"oracle_poly2": "poly2", "oracle_affine": "inverse_affine"}
@@ -177,17 +177,22 @@ def check_method(
     raise error(f"{what}; valid: {', '.join(valid)}{suffixes}")
 
 
-def make_method(name: str) -> tuple[Any, str]:
-    """(estimator, observation source) of a preset of ``METHODS`` or any ``make_estimator`` name.
+def make_method(name: str, extra: Mapping[str, MethodSpec] | None = None) -> tuple[Any, str]:
+    """(estimator, observation source) of a preset of ``METHODS`` (or ``extra``) or any ``make_estimator`` name.
+
+    Args:
+        name: the method.
+        extra: further named presets (a ``--config`` file's method), looked up before ``METHODS``.
 
     Raises:
         ValueError: unknown name.
     """
     from .core.estimators.registry import make_estimator
 
-    check_method(name, method_names())
-    if name in METHODS:
-        spec = METHODS[name]
+    spec = method_spec(name, extra)
+    if spec is None:
+        check_method(name, method_names())
+    if spec is not None:
         est = make_estimator(spec.estimator, **dict(spec.options))
         if spec.anchored:
             from .core.estimators.anchored import AnchoredEstimator
@@ -197,14 +202,26 @@ def make_method(name: str) -> tuple[Any, str]:
     return make_estimator(name), "keypoints"
 
 
-def needs_anchor(names: Sequence[str]) -> bool:
+def method_spec(name: str, extra: Mapping[str, MethodSpec] | None = None) -> MethodSpec | None:
+    """The preset ``name`` of ``extra`` or ``METHODS`` (None: neither has it)."""
+    if extra and name in extra:
+        return extra[name]
+    return METHODS.get(name)
+
+
+def needs_anchor(names: Sequence[str], extra: Mapping[str, MethodSpec] | None = None) -> bool:
     """Whether any of these method names is an ``anchored`` preset (its observations need the anchor)."""
-    return any(n in METHODS and METHODS[n].anchored for n in names)
+    return any((s := method_spec(n, extra)) is not None and s.anchored for n in names)
 
 
-def check_methods(methods: Sequence[str]) -> list[str]:
-    """The preset names, de-duplicated in order. Raises ValueError: an oracle, an unknown name, none."""
-    out = [check_method(m, tuple(METHODS)) for m in dict.fromkeys(methods)]
+def check_methods(methods: Sequence[str], extra: Mapping[str, MethodSpec] | None = None) -> list[str]:
+    """The preset names (of ``METHODS`` or ``extra``), de-duplicated in order.
+
+    Raises:
+        ValueError: an oracle, an unknown name, none.
+    """
+    valid = (*METHODS, *(extra or {}))
+    out = [check_method(m, valid) for m in dict.fromkeys(methods)]
     if not out:
         raise ValueError("no method given")
     return out

@@ -24,7 +24,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "kinedepth_viz"
 
-LAYERS = ("core", "robot", "observe", "io", "sim", "presets", "eval", "pickplace", "app", "results", "cli")
+LAYERS = ("core", "robot", "observe", "io", "sim", "presets", "eval", "pickplace", "tune", "app", "results", "cli")
 """The rooms from the bottom up: a room may import only rooms to its left (and itself)."""
 
 

@@ -319,8 +319,11 @@ def serve(
     port: int = 8080,
     source: object | None = None,
     support_plane: object | None = None,
+    config: EstimatorConfig | None = None,
 ) -> None:
     """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C.
+
+    ``config``: the estimator's starting setting (``serve --config``; its method replaces ``method``).
 
     ``source``: frames to replay instead of the recording at ``data`` (see ``ReplaySession.open``).
     ``support_plane``: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered).
@@ -329,11 +332,10 @@ def serve(
     from .config import METHODS
     from .session import SessionError
 
-    check_method(method, METHODS, error=SessionError)
-    session = ReplaySession.open(
-        data, config=EstimatorConfig(method=method), source=source, support_plane=support_plane
-    )
-    app = App(session, host=host, port=port, config=EstimatorConfig(method=method))
+    config = EstimatorConfig(method=method) if config is None else config
+    check_method(config.method, METHODS, error=SessionError)
+    session = ReplaySession.open(data, config=config, source=source, support_plane=support_plane)
+    app = App(session, host=host, port=port, config=config)
     print(f"KineDepth-Viz: http://{host}:{app.port} ({len(session)} frames, {session.fps:g} fps)", flush=True)
     if session.plane_obs is not None:
         pl = session.plane_obs.plane

@@ -8,6 +8,7 @@ import sys
 from .common import (
     BENCHMARK_METHODS,
     Subcommand,
+    add_config,
     add_force,
     add_mde_profile,
     add_method,
@@ -15,6 +16,7 @@ from .common import (
     add_workers,
     check_counts,
     command_line,
+    config_method,
     mde_choice,
     pool_workers,
 )
@@ -37,7 +39,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="first seed S (default 0)")
     p.add_argument("--width", type=int, default=320, help="image width (default 320)")
     p.add_argument("--height", type=int, default=240, help="image height (default 240)")
-    add_method(p, BENCHMARK_METHODS, many=True, help="method presets (default: all; oracles always)")
+    add_method(
+        p, BENCHMARK_METHODS, many=True, help="method presets (default: all, none with --config; oracles always)"
+    )
+    add_config(p, use="run beside the --method ones (tune --best-config writes one)")
     add_workers(p, help="worker processes, one trajectory each (default 1)")
     add_mde_profile(p, what="every trajectory (default: the default scenario's, calibrated)")
     p.add_argument(
@@ -64,13 +69,17 @@ def run(args: argparse.Namespace) -> int:
     check_counts(args, "trajectories", "frames", "width", "height", "workers")
     args.workers = pool_workers(args)
     profile, overrides = mde_choice(args)
+    loaded = config_method(args)
+    methods = args.method
+    if loaded:
+        methods = [*(args.method or []), loaded[0]]
     check_output(args.out, flag="--out", kind="folder")
     files = report_paths(args.out, args.markdown).items()
     check_outputs(
         [("--markdown" if k == "markdown" and args.markdown else "--out", p) for k, p in files], force=args.force
     )
     res = run_benchmark(
-        args.method,
+        methods,
         trajectories=args.trajectories,
         seed=args.seed,
         frames=args.frames,
@@ -82,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         mde_profile=profile,
         mde_overrides=overrides,
         events=args.event,
+        extra_methods=dict([loaded]) if loaded else None,
     )
     paths = write_report(res, args.out, markdown=args.markdown, command=command_line(args))
     for name, m in res.methods.items():

@@ -369,3 +369,23 @@ def add_force(p: argparse.ArgumentParser, *, what: str) -> None:
     """``--force``: replace ``what`` where it exists (without it an existing output is an error,
     found before the work starts: ``io.outputs``)."""
     p.add_argument("--force", action="store_true", help=f"replace {what} if it exists")
+
+
+# ----------------------------------------------------------------------------- --config
+def add_config(p: argparse.ArgumentParser, *, use: str) -> None:
+    """``--config FILE.toml``: a method file (``tune --best-config`` writes one; ``tune.method_file``)."""
+    p.add_argument(
+        "--config", metavar="FILE.toml", default=None, help=f"a method and its options in one TOML file, {use}"
+    )
+
+
+def config_method(args: argparse.Namespace) -> tuple[str, Any] | None:
+    """(name, ``presets.MethodSpec``) of ``--config``, or None without it; a bad file is a one-line error."""
+    if args.config is None:
+        return None
+    from ..tune.method_file import load_method_file
+
+    try:
+        return load_method_file(args.config)
+    except ValueError as e:
+        raise CliError(str(e)) from None

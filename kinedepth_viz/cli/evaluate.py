@@ -9,6 +9,7 @@ from .common import (
     RECORDING_METHODS,
     CliError,
     Subcommand,
+    add_config,
     add_force,
     add_mde_onnx,
     add_method,
@@ -16,6 +17,7 @@ from .common import (
     add_region,
     add_support_plane,
     check_counts,
+    config_method,
     mde_source,
 )
 
@@ -23,7 +25,10 @@ from .common import (
 def add_args(p: argparse.ArgumentParser) -> None:
     """Declares the flags of ``eval``."""
     p.add_argument("--data", required=True, help="recording folder (needs relative and GT depth)")
-    add_method(p, RECORDING_METHODS, many=True, help="estimators (default: kf lstm hybrid lsq affine)")
+    add_method(
+        p, RECORDING_METHODS, many=True, help="estimators (default: kf lstm hybrid lsq affine; none with --config)"
+    )
+    add_config(p, use="run beside the --method ones (tune --best-config writes one)")
     p.add_argument("--no-oracles", action="store_true", help="skip oracle_poly2 and oracle_affine")
     p.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     p.add_argument("--skip-frames", type=int, default=0, help="step but do not score the first N frames")
@@ -43,10 +48,12 @@ def run(args: argparse.Namespace) -> int:
     check_counts(args, "frames")
     if args.skip_frames < 0:
         raise CliError("--skip-frames: must be >= 0")
+    loaded = config_method(args)
     check_output(args.json, flag="--json", inputs={"--data": args.data, "--mde-onnx": args.mde_onnx}, force=args.force)
+    methods = list(args.method or ([] if loaded else DEFAULT_METHODS)) + ([loaded[0]] if loaded else [])
     res = evaluate_recording(
         args.data,
-        args.method or DEFAULT_METHODS,
+        methods,
         oracles=not args.no_oracles,
         region=args.region,
         max_frames=args.frames,
@@ -54,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         source=mde_source(args.data, args.mde_onnx),
         support_plane=args.support_plane,
+        extra_methods=dict([loaded]) if loaded else None,
     )
     write_json(res.to_json(), args.json)
     from ..eval.report_parts import parts_line

@@ -17,7 +17,19 @@ from collections.abc import Sequence
 
 from ..core.errors import debug_enabled, one_line
 from ..io.outputs import OutputError
-from . import benchmark, evaluate, export, fit_table, generate, import_rosbag, pick_place, results, serve, serve_live
+from . import (
+    benchmark,
+    evaluate,
+    export,
+    fit_table,
+    generate,
+    import_rosbag,
+    pick_place,
+    results,
+    serve,
+    serve_live,
+    tune,
+)
 from .common import PROG, CliError, Parser, Subcommand
 
 SUBCOMMANDS: dict[str, Subcommand] = {
@@ -31,6 +43,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "benchmark": benchmark.COMMAND,
     "results": results.COMMAND,
     "import-rosbag": import_rosbag.COMMAND,
+    "tune": tune.COMMAND,
 }
 """Subcommand name -> its ``Subcommand`` (the order of ``kinedepth-viz --help``)."""
 

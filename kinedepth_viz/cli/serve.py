@@ -3,8 +3,23 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
-from .common import APP_METHODS, Subcommand, add_mde_onnx, add_method, add_server, add_support_plane, mde_source
+from .common import (
+    APP_METHODS,
+    CliError,
+    Subcommand,
+    add_config,
+    add_mde_onnx,
+    add_method,
+    add_server,
+    add_support_plane,
+    config_method,
+    mde_source,
+)
+
+APP_OPTIONS: tuple[str, ...] = ("sigma0", "sigma_t", "sigma_o", "regressor")
+"""Options of a ``--config`` method that the app's controls hold (``app.config.EstimatorConfig``)."""
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -13,6 +28,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--data", type=str, required=True, help="recording folder to replay")
     add_method(p, APP_METHODS, default="kf", help=f"estimator: {', '.join(METHODS)}")
+    add_config(p, use="the app's starting estimator and Σ (replaces --method; tune --best-config writes one)")
     add_server(p)
     add_support_plane(p, use=": offers Observations keypoints+plane")
     add_mde_onnx(p)
@@ -29,10 +45,28 @@ def _scenario_plane(data: str):  # -> SupportPlane | None
         return None
 
 
+def app_config(path: str, spec: Any) -> Any:  # (presets.MethodSpec) -> app.config.EstimatorConfig
+    """The app's ``EstimatorConfig`` of a ``--config`` method; options the app has no control for: CliError."""
+    from ..app.config import METHODS, OBSERVATIONS, EstimatorConfig
+
+    opts = dict(spec.options)
+    other = sorted(set(opts) - set(APP_OPTIONS))
+    if spec.estimator not in METHODS or spec.observation not in OBSERVATIONS or other:
+        why = f"option {other[0]!r}" if other else f"{spec.estimator} on {spec.observation}"
+        raise CliError(f"--config {path}: the app has no control for {why} (it sets {', '.join(APP_OPTIONS)})")
+    values = {k: float(v) if k != "regressor" else v for k, v in opts.items()}
+    config = EstimatorConfig(method=spec.estimator, observations=spec.observation, anchor=spec.anchored, **values)
+    if config.clamped() != config:
+        raise CliError(f"--config {path}: a value is outside the app's slider ranges (app/config.py LOG10_RANGES)")
+    return config
+
+
 def run(args: argparse.Namespace) -> int:
     """Runs ``serve`` until Ctrl-C."""
     from ..app.server import serve
 
+    loaded = config_method(args)
+    config = app_config(args.config, loaded[1]) if loaded else None
     plane = args.support_plane if args.support_plane is not None else _scenario_plane(args.data)
     serve(
         args.data,
@@ -41,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         port=args.port,
         source=mde_source(args.data, args.mde_onnx),
         support_plane=plane,
+        config=config,
     )
     return 0
 

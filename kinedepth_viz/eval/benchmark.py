@@ -32,7 +32,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..core.anchoring import AnchorTrack
-from ..presets import METHODS, ORACLES, check_methods, default_methods, make_method, needs_anchor
+from ..presets import ORACLES, MethodSpec, check_methods, default_methods, make_method, method_spec, needs_anchor
 from ..robot.model import default_robot
 from .mde_variants import mde_params, scenario_with_mde
 from .metrics import TaskRegion
@@ -80,6 +80,7 @@ def run_trajectory(
     mde_profile: str | None = None,
     mde_overrides: Mapping[str, float] | None = None,
     events: Sequence[str] = (),
+    extra_methods: Mapping[str, MethodSpec] | None = None,
 ) -> TrajectoryScores:
     """Simulate the default scenario with ``seed`` and score every method and oracle on each frame.
 
@@ -88,6 +89,7 @@ def run_trajectory(
     depth model (``mde_variants.scenario_with_mde``); the rendered frames stay the same. ``events``
     names scene events of ``sim.events.EVENTS`` (a camera bump, a moved object, a passing person),
     placed in the run after those overrides, in order; none: the plain default scenario.
+    ``extra_methods``: further named presets ``methods`` may name (a ``--config`` file's method).
 
     Raises:
         ValueError: an unknown method or event name (``unknown event 'x'; valid: ...``).
@@ -97,7 +99,7 @@ def run_trajectory(
     from ..sim.generate import Simulation
     from ..sim.scenario import default_scenario, with_overrides
 
-    methods = check_methods(methods)
+    methods = check_methods(methods, extra_methods)
     events = check_events(events)
     region = TaskRegion() if region is None else region
     scenario = with_overrides(default_scenario(), frames=frames, seed=seed, width=width, height=height)
@@ -108,14 +110,14 @@ def run_trajectory(
     observer = ObservationSources(
         sim.robot,
         spec,
-        {METHODS[m].observation for m in methods},
+        {method_spec(m, extra_methods).observation for m in methods},
         plane=SupportPlane.from_table(sim.scenario.table),
         surface_rng=np.random.default_rng([seed, STREAMS["surface"]]),
         plane_rng=np.random.default_rng([seed, STREAMS["plane"]]),
         surface_samples=surface_samples,
-        anchor=needs_anchor(methods),
+        anchor=needs_anchor(methods, extra_methods),
     )
-    estimators = {m: make_method(m) for m in methods}
+    estimators = {m: make_method(m, extra_methods) for m in methods}
     T = len(sim)
     corr_frame = T // 2 if correlation_frame is None else min(correlation_frame, T - 1)
     parts = seg_parts(sim.scene.seg_labels, sim.robot.link_names)
@@ -194,12 +196,14 @@ def run_benchmark(
     mde_profile: str | None = None,
     mde_overrides: Mapping[str, float] | None = None,
     events: Sequence[str] = (),
+    extra_methods: Mapping[str, MethodSpec] | None = None,
 ) -> BenchmarkResult:
     """Every method and both oracles on ``trajectories`` simulated trajectories (seeds seed, seed+1, ...).
 
     ``mde_profile`` (a name of ``sim.mde_profiles.PROFILES``; None: the default scenario's) and
     ``mde_overrides`` (``MdeErrorParams`` field -> value) replace the simulated depth model; ``events``
-    (names of ``sim.events.EVENTS``) puts scene events in every trajectory (``run_trajectory``); all are
+    (names of ``sim.events.EVENTS``) puts scene events in every trajectory (``run_trajectory``);
+    ``extra_methods`` names further presets (``--config``); all are
     recorded in the result's config. ``executor`` (``parallel.Executor``: process, dask or a scheduler
     address) runs the trajectories; the result does not depend on it. A bad name, key or value raises ``MdeParamError`` (the depth
     model) or ``ValueError`` (an event) before any work.
@@ -208,7 +212,7 @@ def run_benchmark(
         ``BenchmarkResult``: per method the mean ± std across trajectories of each trajectory's mean
         over frames, the per-frame traces of the figures and the correlation sample.
     """
-    methods = check_methods(default_methods() if methods is None else methods)
+    methods = check_methods(default_methods() if methods is None else methods, extra_methods)
     if trajectories < 1 or frames < 1 or workers < 1 or seed < 0:
         raise ValueError(
             f"need trajectories, frames, workers >= 1 and seed >= 0; got {trajectories}, {frames}, {workers}, {seed}"
@@ -230,6 +234,7 @@ def run_benchmark(
         mde_profile=mde_profile,
         mde_overrides=overrides,
         events=events,
+        extra_methods=dict(extra_methods) if extra_methods else None,
     )
     tasks = [(seed + k, tuple(methods), kw) for k in range(trajectories)]
     t0 = time.perf_counter()
@@ -251,11 +256,16 @@ def run_benchmark(
         overrides or None,
         events,
     )
-    return _aggregate(results, methods, wall_s=wall, config=config)
+    return _aggregate(results, methods, wall_s=wall, config=config, extra=extra_methods)
 
 
 def _aggregate(
-    results: list[TrajectoryScores], methods: list[str], *, wall_s: float, config: BenchmarkConfig
+    results: list[TrajectoryScores],
+    methods: list[str],
+    *,
+    wall_s: float,
+    config: BenchmarkConfig,
+    extra: Mapping[str, MethodSpec] | None = None,
 ) -> BenchmarkResult:
     names = methods + list(ORACLES)
     M = len(results[0].keypoint_names)
@@ -271,7 +281,9 @@ def _aggregate(
             mean, std = _mean_std(per_traj)
             kp_ms = [_mean_std(kp[:, j]) for j in range(M)]
             out_methods[m] = BenchmarkMethod(
-                description=METHODS[m].description if m in METHODS else f"{ORACLES[m]} fitted to the frame's GT",
+                description=spec.description
+                if (spec := method_spec(m, extra)) is not None
+                else f"{ORACLES[m]} fitted to the frame's GT",
                 oracle=m in ORACLES,
                 scene_error_m=mean,
                 scene_error_std_m=std,

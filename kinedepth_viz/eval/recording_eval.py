@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +78,7 @@ def evaluate_recording(
     progress: bool = False,
     source: Any | None = None,
     support_plane: Any | None = None,
+    extra_methods: Mapping[str, Any] | None = None,
 ) -> RecordingEvaluation:
     """Keypoint and scene errors of each method over a recording (paper Table traj_comparison).
 
@@ -100,6 +101,7 @@ def evaluate_recording(
             of the recording's scenario (a simulator recording; a real one must declare it).
         source: frames to use instead of ``Recording.open(data)`` (same ``len``/``[i]``/``meta``),
             e.g. ``live.RelativeDepthSource`` adding model relative depth; ``data`` is then only a label.
+        extra_methods: further named ``presets.MethodSpec`` that ``methods`` may name (``--config``).
 
     Returns:
         ``RecordingEvaluation``: per method the means (std) over the scored frames, None where a
@@ -121,12 +123,14 @@ def evaluate_recording(
     for m in methods:
         if m in ORACLES:
             raise ValueError(f"{m!r} is an oracle; it is included unless oracles=False")
-    made = {m: make_method(m) for m in methods}  # ValueError names an unknown method
+    made = {m: make_method(m, extra_methods) for m in methods}  # ValueError names an unknown method
     rec, robot, spec = _open_for_eval(data, source=source)
     observed = {obs_source for _, obs_source in made.values()}
     if support_plane is None and any("plane" in s for s in observed):
         support_plane = recording_support_plane(rec.meta.scenario_toml, source=str(data))
-    observer = ObservationSources(robot, spec, observed, plane=support_plane, anchor=needs_anchor(methods))
+    observer = ObservationSources(
+        robot, spec, observed, plane=support_plane, anchor=needs_anchor(methods, extra_methods)
+    )
     frames = _frame_range(data, len(rec), skip_frames, max_frames)
     parts = seg_parts(rec.meta.seg_labels, robot.link_names) if rec.meta.has_seg else None
     bad = BadFrames(log)
