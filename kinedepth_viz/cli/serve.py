@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from .common import (
@@ -47,7 +48,7 @@ def _scenario_plane(data: str):  # -> SupportPlane | None
 
 def app_config(path: str, spec: Any) -> Any:  # (presets.MethodSpec) -> app.config.EstimatorConfig
     """The app's ``EstimatorConfig`` of a ``--config`` method; options the app has no control for: CliError."""
-    from ..app.config import METHODS, OBSERVATIONS, EstimatorConfig
+    from ..app.config import LOG10_RANGES, METHODS, OBSERVATIONS, EstimatorConfig
 
     opts = dict(spec.options)
     other = sorted(set(opts) - set(APP_OPTIONS))
@@ -55,10 +56,11 @@ def app_config(path: str, spec: Any) -> Any:  # (presets.MethodSpec) -> app.conf
         why = f"option {other[0]!r}" if other else f"{spec.estimator} on {spec.observation}"
         raise CliError(f"--config {path}: the app has no control for {why} (it sets {', '.join(APP_OPTIONS)})")
     values = {k: float(v) if k != "regressor" else v for k, v in opts.items()}
-    config = EstimatorConfig(method=spec.estimator, observations=spec.observation, anchor=spec.anchored, **values)
-    if config.clamped() != config:
-        raise CliError(f"--config {path}: a value is outside the app's slider ranges (app/config.py LOG10_RANGES)")
-    return config
+    for k, v in values.items():
+        lo, hi = LOG10_RANGES.get(k, (-math.inf, math.inf))
+        if isinstance(v, float) and not (v > 0 and lo <= math.log10(v) <= hi):
+            raise CliError(f"--config {path}: {k} = {v:g} is outside the app's range 1e{lo:g}..1e{hi:g}")
+    return EstimatorConfig(method=spec.estimator, observations=spec.observation, anchor=spec.anchored, **values)
 
 
 def run(args: argparse.Namespace) -> int:
