@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from .autotune import AutoTunePanel
 from .config import (
     COLOR_MODES,
     LOG10_RANGES,
@@ -114,6 +115,7 @@ class Controls:
                 self.reset = gui.add_button("Reset estimator", icon=viser.Icon.REFRESH)
                 self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
                 self.rerun_info = gui.add_markdown("")
+            self.autotune = AutoTunePanel(server, session, state, self)
 
         # ------------------------------------------------------------- display
         with tabs.add_tab("Display", viser.Icon.EYE):

@@ -164,6 +164,7 @@ class App:
         try:
             self._compute.shutdown(wait=True, cancel_futures=True)
             self.tuner.stop()
+            self.controls.autotune.close()
             self.session.close()
         finally:
             self.server.stop()

@@ -107,6 +107,12 @@ def _pick_variants() -> Sequence[str]:
     return tuple(METHOD_VARIANTS)
 
 
+def _tune_methods() -> Sequence[str]:
+    from ..tune.objective import tunable_methods
+
+    return tunable_methods()
+
+
 APP_METHODS = MethodNames(_app_methods)
 """The app's estimators (``app.config.METHODS``): serve, serve-live, export."""
 RECORDING_METHODS = MethodNames(_recording_methods)
@@ -115,6 +121,8 @@ BENCHMARK_METHODS = MethodNames(_benchmark_methods)
 """The presets of ``presets.METHODS``: benchmark."""
 PICK_METHODS = MethodNames(_pick_methods, _pick_variants)
 """``pickplace.config.pick_method_names()`` with a ``+suffix``: pick-place, results --pick-method."""
+TUNE_METHODS = MethodNames(_tune_methods)
+"""The Kalman presets on the keypoints (``tune.objective.tunable_methods``): tune."""
 
 
 def add_method(

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from .common import (
-    CliError,
+    TUNE_METHODS,
     Subcommand,
     add_force,
     add_no_progress,
@@ -24,7 +24,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
     ranges = ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in RANGES.items())
     p.add_argument("--data", nargs="+", required=True, metavar="DIR", help="recording folders, scored in this order")
-    p.add_argument("--method", required=True, help=f"the preset tuned: {', '.join(tunable_methods())}")
+    p.add_argument(
+        "--method", type=TUNE_METHODS, required=True, help=f"the preset tuned: {', '.join(tunable_methods())}"
+    )
     p.add_argument(
         "--trials", type=int, required=True, help="finished trials wanted in the study, earlier runs included"
     )
@@ -63,15 +65,10 @@ def run(args: argparse.Namespace) -> int:
     from ..io.outputs import check_output, check_outputs, write_atomic
     from ..tune.data import load_recording
     from ..tune.method_file import method_file_text
-    from ..tune.objective import check_tunable
     from ..tune.study import optuna_module, run_study
 
     check_counts(args, "trials", "frames", "workers")
     args.workers = pool_workers(args)
-    try:
-        check_tunable(args.method)
-    except ValueError as e:
-        raise CliError(f"--method: {e}") from None
     optuna_module()  # the missing extra, before any recording is read
     inputs = {f"--data {d}": d for d in args.data}
     check_outputs([("--json", args.json), ("--best-config", args.best_config)], inputs=inputs, force=args.force)

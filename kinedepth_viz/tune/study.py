@@ -46,10 +46,13 @@ def optuna_module() -> Any:
     return optuna
 
 
-def open_storage(storage: str | Path) -> Any:
+def open_storage(storage: Any) -> Any:
     """An Optuna storage: a database URL (``sqlite:///f.db``, ``postgresql://...``) as Optuna opens it,
-    anything else a journal file (``optuna.storages.journal.JournalFileBackend``), created if new."""
+    another path a journal file (``optuna.storages.journal.JournalFileBackend``), created if new; an
+    object that is no path is taken to be an open storage."""
     optuna = optuna_module()
+    if not isinstance(storage, (str, Path)):
+        return storage  # an open Optuna storage (the app's in-memory one)
     text = str(storage)
     if "://" in text:
         return optuna.storages.RDBStorage(text)
@@ -124,7 +127,7 @@ def run_study(
     trials: int,
     objective: str = "heldout",
     seed: int = 0,
-    storage: str | Path,
+    storage: Any,
     pool: Any = None,
     extra: Mapping[str, MethodSpec] | None = None,
     progress: bool = False,
@@ -139,7 +142,7 @@ def run_study(
         trials: the total of finished (complete or pruned) trials wanted, counting earlier runs.
         objective: ``heldout``, ``nis`` or ``gt`` (``gt`` needs GT in every recording).
         seed: the sampler's seed.
-        storage: a journal file or a database URL (``open_storage``).
+        storage: a journal file, a database URL or an open storage (``open_storage``).
         pool: an open ``eval.parallel.open_pool`` pool (None: this process).
         extra: further presets ``method`` may name.
         progress: a tqdm bar on stderr.

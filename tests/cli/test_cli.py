@@ -21,6 +21,7 @@ REQUIRED: dict[str, list[str]] = {
     "benchmark": ["--out", "o"],
     "results": [],
     "import-rosbag": ["bag", "--image-topic", "a", "--joint-topic", "b", "--extrinsics", "e", "--out", "o"],
+    "tune": ["--data", "d", "--method", "kf", "--trials", "1", "--json", "j", "--best-config", "b"],
 }
 
 
@@ -129,7 +130,19 @@ def test_shared_flags_fail_alike_while_parsing(flag: str, values: list[str], com
 
 
 @pytest.mark.parametrize(
-    "flag", ["--support-plane", "--region", "--mde-onnx", "--host", "--port", "--workers", "--no-progress", "--force"]
+    "flag",
+    [
+        "--support-plane",
+        "--region",
+        "--mde-onnx",
+        "--host",
+        "--port",
+        "--workers",
+        "--executor",
+        "--config",
+        "--no-progress",
+        "--force",
+    ],
 )
 def test_shared_flags_are_declared_alike(flag: str) -> None:
     """One ``add_*`` function per shared flag: the same action class, type, nargs and metavar everywhere."""

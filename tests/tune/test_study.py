@@ -156,7 +156,9 @@ def test_cli_bad_input(recordings, tmp_path, capsys, monkeypatch) -> None:
     assert _tune(recordings, tmp_path, "--trials", "0") == 2
     assert _one_line(capsys) == "kinedepth-viz: error: --trials: must be > 0"
     assert _tune(recordings, tmp_path, "--trials", "1", "--method", "lstm") == 2
-    assert "cannot be tuned" in _one_line(capsys)
+    assert _one_line(capsys).startswith(
+        "kinedepth-viz: error: --method: unknown method 'lstm'; valid: kf, kf_disparity"
+    )
     assert _tune(recordings, tmp_path, "--trials", "1", "--storage", str(tmp_path / "s")) == 0
     capsys.readouterr()
     code = cli_run(
