@@ -12,6 +12,12 @@ recording). The sampler of each batch is seeded with ``seed + trials so far``, s
 at a batch boundary draws the same settings as one that ran through, and a study depends only on its
 seed, its recordings and the number of workers.
 
+The best setting is then calibrated (``calibrate_scale``): the Kalman filter's mean depends only on
+the ratios Σ0/Σo and Σt/Σo, so the held-out and GT objectives cannot see the common scale of the three;
+multiplying all three by c = mean(NIS/n) leaves every prediction as it was and makes mean(NIS/n) = 1,
+so the σ maps the app draws are as large as the errors. A preset whose update is not invariant to that
+scale (a gate on the normalised innovation, a relative noise model) keeps the trial's own setting.
+
 Optuna is the optional ``[tune]`` extra, imported here only (``optuna_module``).
 """
 
@@ -27,7 +33,7 @@ from ..presets import MethodSpec
 from .data import TuneRecording
 from .objective import OBJECTIVES, PARAMS, RecordingScore, check_tunable, make_tuned, score_recording
 
-__all__ = ["RANGES", "TUNE_EXTRA", "TuneResult", "open_storage", "optuna_module", "run_study"]
+__all__ = ["RANGES", "TUNE_EXTRA", "TuneResult", "calibrate_scale", "open_storage", "optuna_module", "run_study"]
 
 TUNE_EXTRA = "needs the 'tune' extra: pip install 'kinedepth-viz[tune]'"
 """The one line of a missing ``optuna``."""
@@ -225,7 +231,45 @@ def run_study(
                 bar.set_postfix_str(f"best {study.best_value:.4g}")
     finally:
         bar.close()
-    return _summary(study, method, objective, seed, names, label, time.perf_counter() - t0)
+    res = _summary(study, method, objective, seed, names, label, time.perf_counter() - t0)
+    if objective == "nis":
+        return res
+    params = {k: res.best[k] for k in PARAMS}
+    cal = calibrate_scale(recordings, spec, params, pool=pool)
+    if cal is None:
+        return dataclasses.replace(res, best={**res.best, "nis_scale": None})
+    scaled, c, scores = cal
+    best = {**res.best, **scaled, "nis_scale": c, "trial_params": params, "recordings": [s.to_json() for s in scores]}
+    return dataclasses.replace(res, best=best, wall_s=time.perf_counter() - t0)
+
+
+def calibrate_scale(
+    recordings: Sequence[TuneRecording], spec: MethodSpec, params: Mapping[str, float], *, pool: Any = None
+) -> tuple[dict[str, float], float, list[RecordingScore]] | None:
+    """``params`` times c = mean(NIS/n), if that leaves the held-out and GT errors as they were.
+
+    Returns:
+        (the scaled Σ0, Σt, Σo, c, the scores of each recording with them), or None: no NIS, a scaled
+        Σ beyond ``core.limits.MAX_VARIANCE``, or a preset whose predictions change with the scale.
+    """
+    from ..eval.parallel import InProcessPool
+
+    pool = InProcessPool() if pool is None else pool
+    before = pool.map(_score_task, [(r, make_tuned(spec, params)) for r in recordings])
+    nis = [s.nis_per_dof for s in before]
+    if any(v is None or not v > 0 for v in nis):
+        return None
+    c = float(sum(nis) / len(nis))
+    scaled = {k: float(v) * c for k, v in params.items()}
+    try:
+        after = pool.map(_score_task, [(r, make_tuned(spec, scaled)) for r in recordings])
+    except ValueError:  # beyond the variance limit
+        return None
+    for a, b in zip(after, before):
+        for x, y in ((a.heldout_m, b.heldout_m), (a.scene_error_m, b.scene_error_m)):
+            if (x is None) != (y is None) or (x is not None and abs(x - y) > 1e-9 * max(abs(y), 1e-12)):
+                return None  # the preset's update is not invariant to the scale
+    return scaled, c, after
 
 
 def _mean_value(scores: Sequence[RecordingScore], objective: str) -> float | None:

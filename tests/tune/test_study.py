@@ -50,7 +50,25 @@ def test_study_is_seeded_resumes_and_prunes(tmp_path) -> None:
     spec = make_tuned(METHODS["kf"], best["params"])
     mean = sum(score_recording(r, spec).heldout_m for r in RECS) / len(RECS)
     assert once.best["value"] == pytest.approx(mean, rel=1e-12)
-    assert {k: once.best[k] for k in best["params"]} == best["params"] and once.best["method"] == "kf"
+    assert once.best["trial_params"] == best["params"] and once.best["method"] == "kf"
+
+
+def test_best_setting_is_scaled_to_a_calibrated_nis(tmp_path) -> None:
+    res = run_study(RECS, "kf", trials=6, seed=3, storage=tmp_path / "s.journal")
+    b, raw = res.best, res.best["trial_params"]
+    c = b["nis_scale"]
+    assert c > 0 and all(b[k] == pytest.approx(c * raw[k], rel=1e-12) for k in raw)
+    scaled = [score_recording(r, make_tuned(METHODS["kf"], b)) for r in RECS]
+    trial = [score_recording(r, make_tuned(METHODS["kf"], raw)) for r in RECS]
+    # the same predictions (the KF mean depends on the ratios of the Σ only), NIS/n now 1 on average
+    for s, t in zip(scaled, trial):
+        assert s.heldout_m == pytest.approx(t.heldout_m, rel=1e-9)
+        assert s.nis_per_dof == pytest.approx(t.nis_per_dof / c, rel=1e-9)
+    assert sum(s.nis_per_dof for s in scaled) / len(scaled) == pytest.approx(1.0, rel=1e-9)
+    assert [s.to_json() for s in scaled] == b["recordings"]
+    # a relative noise model ignores Σo: no common scale to calibrate, the trial's own setting is kept
+    gated = run_study(RECS, "kf_disparity_gated", trials=3, seed=3, storage=tmp_path / "g.journal")
+    assert gated.best["nis_scale"] is None and "trial_params" not in gated.best
 
 
 def test_killed_study_resumes(tmp_path) -> None:
