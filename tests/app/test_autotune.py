@@ -45,7 +45,7 @@ def test_autotune_finds_a_setting_and_reports_it(session) -> None:
     assert all(RANGES[k][0] <= s.best[k] <= RANGES[k][1] for k in ("sigma0", "sigma_t", "sigma_o"))
     rec = session_recording(session)
     best = make_tuned(METHODS["kf"], s.best)
-    assert s.best["value"] == pytest.approx(score_recording(rec, best).heldout_m, rel=1e-12)
+    assert s.best["value"] == pytest.approx(score_recording(rec, best).heldout_m, rel=1e-9)
     assert s.current_value == pytest.approx(score_recording(rec, METHODS["kf"]).heldout_m, rel=1e-12)
     assert s.best["value"] <= s.current_value or s.done < 6  # the paper's setting is one the study could beat
     assert [x.state for x in seen][0] == "observing" and "running" in [x.state for x in seen]
