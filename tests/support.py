@@ -1,4 +1,5 @@
-"""Helpers the tests import as functions: repo paths, the test arm's files, tiny written recordings, a tiny ONNX model.
+"""Helpers the tests import as functions: repo paths, the test arm's files, tiny written recordings, a tiny ONNX
+model, synthetic keypoint recordings for the tuner.
 
 Importable as ``support`` from every test module: ``tests/conftest.py`` has no ``__init__.py`` beside it, so
 pytest (rootdir import mode "prepend") puts ``tests/`` on ``sys.path`` when it loads that conftest. Test modules
@@ -20,6 +21,7 @@ from kinedepth_viz.io.recording.meta import RecordingMeta
 from kinedepth_viz.io.recording.writer import RecordingWriter
 from kinedepth_viz.robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC
 from kinedepth_viz.robot.model import PANDA_HOME_Q
+from kinedepth_viz.tune.data import TuneRecording
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TEST_ARM_URDF = REPO_ROOT / "urdf" / "test_arm.urdf"
@@ -195,3 +197,16 @@ def decode_viser_window(raw: bytes) -> list[dict]:
     comp_len = int.from_bytes(raw[8:16], "little")
     inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + comp_len], max_output_size=inner_len)
     return list(msgspec.msgpack.decode(inner)["messages"])
+
+
+# ----------------------------------------------------------------------------- tuning
+def synthetic_tune_recording(
+    seed: int, *, frames: int = 12, keypoints: int = 6, noise_m: float = 0.01
+) -> TuneRecording:
+    """Keypoints whose depth is poly2(r; β_t) + noise, β_t drifting slowly; a few hidden."""
+    rng = np.random.default_rng(seed)
+    rel = rng.uniform(0.3, 1.2, size=(frames, keypoints))
+    beta = np.array([0.4, -1.6, 2.2]) + np.cumsum(rng.normal(0, 0.01, size=(frames, 3)), axis=0)
+    depth = (beta[:, :1] * rel**2 + beta[:, 1:2] * rel + beta[:, 2:]) + rng.normal(0, noise_m, size=rel.shape)
+    visible = rng.uniform(size=rel.shape) > 0.2
+    return TuneRecording(f"synthetic {seed}", rel, depth, visible)

@@ -66,7 +66,7 @@ def test_every_method_flag_uses_the_shared_check() -> None:
             if {"--method", "--pick-method"} & set(a.option_strings):
                 assert isinstance(a.type, MethodNames), (name, a.option_strings)
                 flags[name] = a.type
-    assert set(flags) == {"serve", "serve-live", "export", "eval", "benchmark", "pick-place", "results"}
+    assert set(flags) == {"serve", "serve-live", "export", "eval", "benchmark", "pick-place", "results", "tune"}
 
 
 @pytest.mark.parametrize(
@@ -78,6 +78,7 @@ def test_every_method_flag_uses_the_shared_check() -> None:
         ["eval", *REQUIRED["eval"], "--method", "kf", "nope"],
         ["benchmark", *REQUIRED["benchmark"], "--method", "nope"],
         ["pick-place", *REQUIRED["pick-place"], "--method", "nope"],
+        ["tune", *REQUIRED["tune"], "--method", "nope"],
         ["results", "--pick-method", "nope"],
     ],
 )

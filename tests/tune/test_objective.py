@@ -13,6 +13,7 @@ import dataclasses
 import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
+from support import synthetic_tune_recording as synthetic
 
 from kinedepth_viz.core.camera import PinholeCamera
 from kinedepth_viz.eval.recording_eval import evaluate_recording
@@ -21,16 +22,6 @@ from kinedepth_viz.presets import METHODS
 from kinedepth_viz.robot.model import robot_with_keypoints
 from kinedepth_viz.tune.data import TuneRecording, load_recording, observe_frames
 from kinedepth_viz.tune.objective import check_tunable, make_tuned, score_recording
-
-
-def synthetic(seed: int, *, frames: int = 12, keypoints: int = 6, noise_m: float = 0.01) -> TuneRecording:
-    """Keypoints whose depth is poly2(r; β_t) + noise, β_t drifting slowly; a few hidden."""
-    rng = np.random.default_rng(seed)
-    rel = rng.uniform(0.3, 1.2, size=(frames, keypoints))
-    beta = np.array([0.4, -1.6, 2.2]) + np.cumsum(rng.normal(0, 0.01, size=(frames, 3)), axis=0)
-    depth = (beta[:, :1] * rel**2 + beta[:, 1:2] * rel + beta[:, 2:]) + rng.normal(0, noise_m, size=rel.shape)
-    visible = rng.uniform(size=rel.shape) > 0.2
-    return TuneRecording(f"synthetic {seed}", rel, depth, visible)
 
 
 def _filterpy_scores(rec: TuneRecording, sigma0: float, sigma_t: float, sigma_o: float) -> tuple[float, float]:

@@ -12,7 +12,7 @@ import json
 import sys
 
 import pytest
-from test_objective import synthetic
+from support import synthetic_tune_recording as synthetic
 
 from kinedepth_viz.cli.main import run as cli_run
 from kinedepth_viz.cli.serve import app_config
