@@ -42,6 +42,10 @@ RANGES: dict[str, tuple[float, float]] = {"sigma0": (1e-4, 10.0), "sigma_t": (1e
 """Log-uniform search range of each Σ (scalar variances; the paper's 1, 0.5, 0.03 are inside)."""
 
 
+JOURNAL_LOCK_GRACE_S = 5
+"""A journal file's lock older than this (seconds) was left by a killed run and is released."""
+
+
 def optuna_module() -> Any:
     """``optuna``, or an ImportError naming the extra; its info logging is silenced (the bar says it)."""
     try:
@@ -62,10 +66,13 @@ def open_storage(storage: Any) -> Any:
     text = str(storage)
     if "://" in text:
         return optuna.storages.RDBStorage(text)
-    from optuna.storages.journal import JournalFileBackend, JournalStorage
+    from optuna.storages.journal import JournalFileBackend, JournalFileSymlinkLock, JournalStorage
 
-    Path(text).expanduser().parent.mkdir(parents=True, exist_ok=True)
-    return JournalStorage(JournalFileBackend(str(Path(text).expanduser())))
+    path = Path(text).expanduser()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # a kill can leave the lock behind; a write holds it for milliseconds, so after 5 s it is stale
+    lock = JournalFileSymlinkLock(str(path), grace_period=JOURNAL_LOCK_GRACE_S)
+    return JournalStorage(JournalFileBackend(str(path), lock_obj=lock))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,9 +191,12 @@ def run_study(
     )
     t0 = time.perf_counter()
     TS = optuna.trial.TrialState
-    for tr in study.get_trials(deepcopy=False, states=(TS.RUNNING, TS.WAITING)):
-        store.set_trial_state_values(tr._trial_id, TS.FAIL)  # left by a killed run
-    finished = lambda: len(study.get_trials(deepcopy=False, states=(TS.COMPLETE, TS.PRUNED)))  # noqa: E731
+    for tr in study.get_trials(deepcopy=False, states=(TS.RUNNING,)):
+        study.tell(tr.number, state=TS.FAIL)  # left by a killed run
+
+    def finished() -> int:
+        return len(study.get_trials(deepcopy=False, states=(TS.COMPLETE, TS.PRUNED)))
+
     bar = tqdm(total=trials, initial=min(finished(), trials), desc=f"tune {method}", unit="trial", disable=not progress)
     try:
         while finished() < trials and not (cancel and cancel()):
