@@ -82,15 +82,15 @@ def test_killed_study_resumes(tmp_path) -> None:
     assert states.count("fail") == 1 and len(states) - 1 == 6
 
 
-def test_study_on_a_dask_pool_equals_the_sequential_one(tmp_path) -> None:
-    seq = run_study(RECS, "kf", trials=6, seed=1, storage=tmp_path / "a", pool=None)
+def test_study_on_a_process_pool_is_deterministic_and_scores_alike(tmp_path) -> None:
     with open_pool("process", workers=2) as pool:
         par = run_study(RECS, "kf", trials=6, seed=1, storage=tmp_path / "b", pool=pool)
-    # batches of 2 change what the sampler has seen when it draws: same seed, another (fixed) study
-    with open_pool("process", workers=2) as pool:
         again = run_study(RECS, "kf", trials=6, seed=1, storage=tmp_path / "c", pool=pool)
+    # batches of 2 change what the sampler has seen when it draws: another study than workers=1, but a fixed one
     assert _params(par) == _params(again) and len(par.trials) == 6
-    assert seq.best["value"] > 0
+    for t in par.trials:  # what the workers computed is what this process computes
+        spec = make_tuned(METHODS["kf"], t["params"])
+        assert t["recordings"] == [score_recording(r, spec).to_json() for r in RECS[: len(t["recordings"])]]
 
 
 def test_study_bad_input(tmp_path) -> None:
