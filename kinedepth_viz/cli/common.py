@@ -1,7 +1,7 @@
 """What every ``kinedepth-viz`` subcommand shares: the one-line error rule and the shared flags.
 
 Each flag that more than one subcommand takes (``--method``, ``--support-plane``, ``--region``,
-``--mde``/``--mde-onnx``, ``--host``/``--port``, ``--workers``, ``--no-progress``, ``--force``) is declared by
+``--mde``/``--mde-onnx``, ``--host``/``--port``, ``--workers``/``--executor``, ``--config``, ``--no-progress``, ``--force``) is declared by
 one ``add_*`` function here and checked by one piece of code: ``--method``, ``--support-plane``,
 ``--region`` and ``--port`` while parsing (their values arrive checked and converted), counts and
 ``--seed`` by ``check_counts``, output paths by ``io.outputs``. A bad value ends as ``kinedepth-viz: error: --flag: reason`` with exit code 2.
@@ -107,6 +107,12 @@ def _pick_variants() -> Sequence[str]:
     return tuple(METHOD_VARIANTS)
 
 
+def _tune_methods() -> Sequence[str]:
+    from ..tune.objective import tunable_methods
+
+    return tunable_methods()
+
+
 APP_METHODS = MethodNames(_app_methods)
 """The app's estimators (``app.config.METHODS``): serve, serve-live, export."""
 RECORDING_METHODS = MethodNames(_recording_methods)
@@ -115,6 +121,8 @@ BENCHMARK_METHODS = MethodNames(_benchmark_methods)
 """The presets of ``presets.METHODS``: benchmark."""
 PICK_METHODS = MethodNames(_pick_methods, _pick_variants)
 """``pickplace.config.pick_method_names()`` with a ``+suffix``: pick-place, results --pick-method."""
+TUNE_METHODS = MethodNames(_tune_methods)
+"""The Kalman presets on the keypoints (``tune.objective.tunable_methods``): tune."""
 
 
 def add_method(
@@ -357,8 +365,36 @@ def add_server(p: argparse.ArgumentParser) -> None:
 
 
 def add_workers(p: argparse.ArgumentParser, *, help: str) -> None:
-    """``--workers N`` (default 1; checked by ``check_counts(args, "workers")``)."""
-    p.add_argument("--workers", type=int, default=1, help=help)
+    """``--workers N`` and ``--executor``; ``pool_workers(args)`` gives the count (after ``check_counts``)."""
+    p.add_argument("--workers", type=int, default=None, help=f"{help}; with --executor dask: one per CPU core")
+    p.add_argument(
+        "--executor",
+        type=_executor,
+        default=None,
+        metavar="process|dask|tcp://HOST:PORT",
+        help="where the tasks run: process (default: this process or a spawn pool), dask (a local Dask "
+        "cluster of --workers processes; the 'dask' extra) or tcp://HOST:PORT (the workers of a running "
+        "Dask scheduler); the results are the same on each",
+    )
+
+
+def _executor(text: str) -> Any:  # -> eval.parallel.Executor
+    from ..eval.parallel import Executor
+
+    try:
+        return Executor.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def pool_workers(args: argparse.Namespace) -> int:
+    """``--workers``, or without it 1 (``--executor dask``: the machine's CPU cores)."""
+    import os
+
+    if args.workers is not None:
+        return args.workers
+    kind = getattr(args.executor, "kind", "process")
+    return (os.cpu_count() or 1) if kind == "dask" else 1
 
 
 def add_no_progress(p: argparse.ArgumentParser, *, help: str = "no progress bar") -> None:
@@ -370,3 +406,23 @@ def add_force(p: argparse.ArgumentParser, *, what: str) -> None:
     """``--force``: replace ``what`` where it exists (without it an existing output is an error,
     found before the work starts: ``io.outputs``)."""
     p.add_argument("--force", action="store_true", help=f"replace {what} if it exists")
+
+
+# ----------------------------------------------------------------------------- --config
+def add_config(p: argparse.ArgumentParser, *, use: str) -> None:
+    """``--config FILE.toml``: a method file (``tune --best-config`` writes one; ``tune.method_file``)."""
+    p.add_argument(
+        "--config", metavar="FILE.toml", default=None, help=f"a method and its options in one TOML file, {use}"
+    )
+
+
+def config_method(args: argparse.Namespace) -> tuple[str, Any] | None:
+    """(name, ``presets.MethodSpec``) of ``--config``, or None without it; a bad file is a one-line error."""
+    if args.config is None:
+        return None
+    from ..tune.method_file import load_method_file
+
+    try:
+        return load_method_file(args.config)
+    except ValueError as e:
+        raise CliError(str(e)) from None

@@ -30,6 +30,7 @@ from . import (
     results,
     serve,
     serve_live,
+    tune,
 )
 from .common import PROG, CliError, Parser, Subcommand
 
@@ -46,6 +47,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "results": results.COMMAND,
     "import-rosbag": import_rosbag.COMMAND,
     "import-lerobot": import_lerobot.COMMAND,
+    "tune": tune.COMMAND,
 }
 """Subcommand name -> its ``Subcommand`` (the order of ``kinedepth-viz --help``)."""
 

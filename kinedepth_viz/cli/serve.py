@@ -3,9 +3,26 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+from typing import Any
 
-from .common import APP_METHODS, Subcommand, add_force, add_mde, add_method, add_server, add_support_plane, mde_source
+from .common import (
+    APP_METHODS,
+    CliError,
+    Subcommand,
+    add_config,
+    add_force,
+    add_mde,
+    add_method,
+    add_server,
+    add_support_plane,
+    config_method,
+    mde_source,
+)
+
+APP_OPTIONS: tuple[str, ...] = ("sigma0", "sigma_t", "sigma_o", "regressor")
+"""Options of a ``--config`` method that the app's controls hold (``app.config.EstimatorConfig``)."""
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -14,6 +31,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--data", type=str, required=True, help="recording folder to replay")
     add_method(p, APP_METHODS, default="kf", help=f"estimator: {', '.join(METHODS)}")
+    add_config(p, use="the app's starting estimator and Σ (replaces --method; tune --best-config writes one)")
     add_server(p)
     add_support_plane(p, use=": offers Observations keypoints+plane")
     add_mde(p)
@@ -51,10 +69,29 @@ def recover(data: str, *, force: bool) -> object:  # -> Path
     return rep.path
 
 
+def app_config(path: str, spec: Any) -> Any:  # (presets.MethodSpec) -> app.config.EstimatorConfig
+    """The app's ``EstimatorConfig`` of a ``--config`` method; options the app has no control for: CliError."""
+    from ..app.config import LOG10_RANGES, METHODS, OBSERVATIONS, EstimatorConfig
+
+    opts = dict(spec.options)
+    other = sorted(set(opts) - set(APP_OPTIONS))
+    if spec.estimator not in METHODS or spec.observation not in OBSERVATIONS or other:
+        why = f"option {other[0]!r}" if other else f"{spec.estimator} on {spec.observation}"
+        raise CliError(f"--config {path}: the app has no control for {why} (it sets {', '.join(APP_OPTIONS)})")
+    values = {k: float(v) if k != "regressor" else v for k, v in opts.items()}
+    for k, v in values.items():
+        lo, hi = LOG10_RANGES.get(k, (-math.inf, math.inf))
+        if isinstance(v, float) and not (v > 0 and lo <= math.log10(v) <= hi):
+            raise CliError(f"--config {path}: {k} = {v:g} is outside the app's range 1e{lo:g}..1e{hi:g}")
+    return EstimatorConfig(method=spec.estimator, observations=spec.observation, anchor=spec.anchored, **values)
+
+
 def run(args: argparse.Namespace) -> int:
     """Runs ``serve`` until Ctrl-C."""
     from ..app.server import serve
 
+    loaded = config_method(args)
+    config = app_config(args.config, loaded[1]) if loaded else None
     if args.recover:
         args.data = str(recover(args.data, force=args.force))
     plane = args.support_plane if args.support_plane is not None else _scenario_plane(args.data)
@@ -65,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
         port=args.port,
         source=mde_source(args.data, args.mde),
         support_plane=plane,
+        config=config,
     )
     return 0
 

@@ -23,6 +23,7 @@ REQUIRED: dict[str, list[str]] = {
     "results": [],
     "import-rosbag": ["bag", "--image-topic", "a", "--joint-topic", "b", "--extrinsics", "e", "--out", "o"],
     "import-lerobot": ["ds", "--episode", "0", "--camera", "k", "--state-joints", "j", "--calib", "c", "--out", "o"],
+    "tune": ["--data", "d", "--method", "kf", "--trials", "1", "--json", "j", "--best-config", "b"],
 }
 
 
@@ -67,7 +68,7 @@ def test_every_method_flag_uses_the_shared_check() -> None:
             if {"--method", "--pick-method"} & set(a.option_strings):
                 assert isinstance(a.type, MethodNames), (name, a.option_strings)
                 flags[name] = a.type
-    assert set(flags) == {"serve", "serve-live", "export", "eval", "benchmark", "pick-place", "results"}
+    assert set(flags) == {"serve", "serve-live", "export", "eval", "benchmark", "pick-place", "results", "tune"}
 
 
 @pytest.mark.parametrize(
@@ -79,6 +80,7 @@ def test_every_method_flag_uses_the_shared_check() -> None:
         ["eval", *REQUIRED["eval"], "--method", "kf", "nope"],
         ["benchmark", *REQUIRED["benchmark"], "--method", "nope"],
         ["pick-place", *REQUIRED["pick-place"], "--method", "nope"],
+        ["tune", *REQUIRED["tune"], "--method", "nope"],
         ["results", "--pick-method", "nope"],
     ],
 )
@@ -132,7 +134,19 @@ def test_shared_flags_fail_alike_while_parsing(flag: str, values: list[str], com
 
 @pytest.mark.parametrize(
     "flag",
-    ["--support-plane", "--region", "--mde", "--mde-onnx", "--host", "--port", "--workers", "--no-progress", "--force"],
+    [
+        "--support-plane",
+        "--region",
+        "--mde",
+        "--mde-onnx",
+        "--host",
+        "--port",
+        "--workers",
+        "--executor",
+        "--config",
+        "--no-progress",
+        "--force",
+    ],
 )
 def test_shared_flags_are_declared_alike(flag: str) -> None:
     """One ``add_*`` function per shared flag: the same action class, type, nargs and metavar everywhere."""
