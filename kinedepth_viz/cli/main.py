@@ -17,7 +17,21 @@ from collections.abc import Sequence
 
 from ..core.errors import debug_enabled, one_line
 from ..io.outputs import OutputError
-from . import benchmark, evaluate, export, fit_table, generate, import_rosbag, pick_place, results, serve, serve_live
+from . import (
+    benchmark,
+    evaluate,
+    export,
+    export_mde,
+    fit_table,
+    generate,
+    import_lerobot,
+    import_rosbag,
+    pick_place,
+    results,
+    serve,
+    serve_live,
+    tune,
+)
 from .common import PROG, CliError, Parser, Subcommand
 
 SUBCOMMANDS: dict[str, Subcommand] = {
@@ -27,10 +41,13 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "serve": serve.COMMAND,
     "serve-live": serve_live.COMMAND,
     "export": export.COMMAND,
+    "export-mde": export_mde.COMMAND,
     "pick-place": pick_place.COMMAND,
     "benchmark": benchmark.COMMAND,
     "results": results.COMMAND,
     "import-rosbag": import_rosbag.COMMAND,
+    "import-lerobot": import_lerobot.COMMAND,
+    "tune": tune.COMMAND,
 }
 """Subcommand name -> its ``Subcommand`` (the order of ``kinedepth-viz --help``)."""
 
