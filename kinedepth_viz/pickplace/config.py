@@ -110,6 +110,11 @@ class TaskConfig:
     in the anchored presets through the frame's alignment to the static reference, so r_g stays valid), so
     goal and state come from one β_t in every step. ``"mean3d"`` (v2-v6): an exponential running mean
     (``goal_alpha``) of the 3D goals of the frames that showed the object, frozen while it is hidden."""
+    goal_read_frac: float = 0.95
+    """``relift``: the goal pixel and r_g are re-read only while the object shows at least this fraction of its
+    first frame's pixels. The approaching hand covers part of the marker and moves the median and the centroid
+    (measured, seed 0 trial 2, oracle: r_g 7.7 mm nearer at 88 % visible, 17 mm at ~70 %; the goal then lay
+    11 mm above the axis and the grasp failed); below it the last reading is re-lifted."""
     ee_in_update: bool = True
     """The end-effector keypoints γ^x (``EE_KEYPOINTS``) join the robot keypoints that update β (the paper's
     claim that depth improves as the hand approaches the target needs the hand in the fit). False: only the

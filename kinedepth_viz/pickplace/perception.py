@@ -83,6 +83,13 @@ class Perception:
         u, v = np.round(det.uv_px).astype(int)
         return det.num_px >= self.cfg.occluded_frac * self.n_ref[seg_id] and self.seg[v, u] == seg_id
 
+    def _unoccluded(self, det: Any, seg_id: int) -> bool:
+        """Whether the object shows (nearly) all of its first frame's pixels: ``TaskConfig.goal_read_frac``.
+        The ``mean3d`` goals keep the looser ``_visible`` rule they were measured with."""
+        if self.cfg.goal_model != "relift":
+            return True
+        return det.num_px >= self.cfg.goal_read_frac * self.n_ref[seg_id]
+
     def _blend(self, old: np.ndarray | None, new: np.ndarray) -> np.ndarray:
         return new if old is None else old + self.cfg.goal_alpha * (new - old)
 
@@ -96,9 +103,10 @@ class Perception:
                 p = p[np.all(np.isfinite(p), axis=1)]
                 if len(p) >= 3:
                     c = p.mean(axis=0)  # centroid of the visible surface
-                    self.marker_px = self._blend(self.marker_px, det.uv_px)
-                    r_g = self._goal_r(u, v)
-                    self.marker_r = self.marker_r if r_g is None else r_g
+                    if self._unoccluded(det, self.marker_id):
+                        self.marker_px = self._blend(self.marker_px, det.uv_px)
+                        r_g = self._goal_r(u, v)
+                        self.marker_r = self.marker_r if r_g is None else r_g
                     self.marker_f = float(np.median(self.camera.project(p)[1]))
                     if self.cfg.marker_depth == "median":
                         # robust: median depth of the marker's pixels, on the centroid pixel's ray
@@ -132,9 +140,10 @@ class Perception:
             vv, uu = vv[ok], uu[ok]
             sel = self.seg[vv, uu] == self.cup_id
             z = np.nanmedian(self._depth(np.stack([uu[sel], vv[sel]], axis=1).astype(np.float64)))
-            self.cup_px = self._blend(self.cup_px, det.uv_px)
-            r_g = self._goal_r(uu[sel], vv[sel]) if sel.any() else None
-            self.cup_r = self.cup_r if r_g is None else r_g
+            if self._unoccluded(det, self.cup_id):
+                self.cup_px = self._blend(self.cup_px, det.uv_px)
+                r_g = self._goal_r(uu[sel], vv[sel]) if sel.any() else None
+                self.cup_r = self.cup_r if r_g is None else r_g
             if self.cfg.goal_model == "mean3d" and np.isfinite(z) and z > 0:
                 p = self.camera.backproject(det.uv_px[None], np.array([z]))[0]
                 g = axis_point_behind_surface(self.camera, det.uv_px, p, np.array([0.0, 0.0, 1.0]), self.cup.size[0])
