@@ -10,12 +10,19 @@ import dataclasses
 import math
 from typing import Any
 
-METHODS: tuple[str, ...] = ("kf", "hybrid", "lstm", "lsq", "affine", "kf_disparity")
-"""Estimator names offered in the GUI (``core.estimators.registry.make_estimator``)."""
+from ..presets import METHODS as PRESETS
+
+METHODS: tuple[str, ...] = tuple(PRESETS)
+"""Method names offered in the GUI: every preset of the registry (``presets.METHODS``): an estimator of
+``core.estimators.registry.make_estimator`` with fixed options, an observation source and anchoring."""
 REGRESSOR_FAMILIES: tuple[str, ...] = ("poly2", "linear", "power", "rational", "log", "gaussian", "inverse_affine")
 """Regressor families offered in the GUI (``core.regressors.registry.get_regressor``)."""
-OBSERVATIONS: tuple[str, ...] = ("keypoints", "keypoints+plane")
-"""What the estimator observes (``observe.sources.SOURCES``); ``keypoints+plane`` needs a known support plane."""
+OBSERVATIONS: tuple[str, ...] = ("keypoints", "keypoints+plane", "plane", "surface")
+"""What the estimator observes (``observe.sources.SOURCES``); ``keypoints+plane`` and ``plane`` need a known
+support plane. A preset whose source is not ``keypoints`` fixes it (``EstimatorConfig.clamped``)."""
+
+GUI_FIELDS: dict[str, str] = {"sigma0": "sigma0", "sigma_t": "sigma_t", "sigma_o": "sigma_o", "lr": "lstm_lr", "tau": "tau"}
+"""Estimator config field -> the ``EstimatorConfig`` field (and control) that sets it."""
 COLOR_MODES: tuple[str, ...] = ("rgb", "sigma", "error")
 """Point-cloud colouring: camera colour, predicted σ, |error| against ground truth."""
 
@@ -81,16 +88,22 @@ class EstimatorConfig:
     def clamped(self) -> EstimatorConfig:
         """The same config with every value forced into its valid range (unknown names -> default)."""
         d = EstimatorConfig()
+        method = self.method if isinstance(self.method, str) and self.method in METHODS else d.method
+        spec = PRESETS[method]
+        observations = self.observations if self.observations in OBSERVATIONS else d.observations
+        if spec.observation != "keypoints":
+            observations = spec.observation  # the preset's source, fixed
         return EstimatorConfig(
-            method=self.method if self.method in METHODS else d.method,
+            method=method,
             regressor=self.regressor if self.regressor in REGRESSOR_FAMILIES else d.regressor,
             sigma0=_clamp_log(self.sigma0, "sigma0", d.sigma0),
             sigma_t=_clamp_log(self.sigma_t, "sigma_t", d.sigma_t),
             sigma_o=_clamp_log(self.sigma_o, "sigma_o", d.sigma_o),
             lstm_lr=_clamp_log(self.lstm_lr, "lstm_lr", d.lstm_lr),
             tau=int(round(_clamp(self.tau, *TAU_RANGE, d.tau))),
-            observations=self.observations if self.observations in OBSERVATIONS else d.observations,
-            anchor=not isinstance(self.anchor, str) and self.anchor in (True, 1),  # a flag, never a truthy string
+            observations=observations,
+            # a flag, never a truthy string; an anchored preset always anchors
+            anchor=spec.anchored or (not isinstance(self.anchor, str) and self.anchor in (True, 1)),
         )
 
     def replace(self, **changes: Any) -> EstimatorConfig:
@@ -115,6 +128,7 @@ def build_estimator(config: EstimatorConfig) -> Any:
     from ..core.estimators.registry import ESTIMATORS, make_estimator
 
     config = config.clamped()
+    spec = PRESETS[config.method]
     values = {
         "regressor": config.regressor,
         "sigma0": config.sigma0,
@@ -123,9 +137,11 @@ def build_estimator(config: EstimatorConfig) -> Any:
         "lr": config.lstm_lr,
         "tau": int(round(config.tau)),
     }
-    _, config_cls = ESTIMATORS[config.method]
+    _, config_cls = ESTIMATORS[spec.estimator]
     fields = {f.name for f in dataclasses.fields(config_cls)}
-    estimator = make_estimator(config.method, **{k: v for k, v in values.items() if k in fields})
+    values = {k: v for k, v in values.items() if k in fields}
+    values.update(spec.options)  # the preset's fixed options win over the controls
+    estimator = make_estimator(spec.estimator, **values)
     if not config.anchor:
         return estimator
     family = getattr(estimator, "family", config.regressor)
@@ -135,6 +151,68 @@ def build_estimator(config: EstimatorConfig) -> Any:
             f"(needs {', '.join(ANCHORABLE_FAMILIES)})"
         )
     return AnchoredEstimator(estimator)
+
+
+def fixed_options(method: str) -> dict[str, Any]:
+    """The options preset ``method`` fixes (estimator config field -> value); the GUI disables their controls."""
+    return dict(PRESETS[method].options) if method in PRESETS else {}
+
+
+def fixed_controls(method: str) -> set[str]:
+    """The ``EstimatorConfig`` fields whose control has no effect under ``method``: fixed by the preset, or an
+    option the estimator does not have (lsq has no Σt, a Kalman filter no τ)."""
+    from ..core.estimators.registry import ESTIMATORS
+
+    spec = PRESETS[method]
+    fields = {f.name for f in dataclasses.fields(ESTIMATORS[spec.estimator][1])}
+    fixed = set(dict(spec.options))
+    return {ours for theirs, ours in GUI_FIELDS.items() if theirs in fixed or theirs not in fields}
+
+
+def preset_markdown(method: str) -> str:
+    """One line on a preset: its description and what it fixes (shown under the method list)."""
+    spec = PRESETS[method]
+    fixed = [f"{k} = {v}" for k, v in spec.options]
+    if spec.observation != "keypoints":
+        fixed.append(f"observations = {spec.observation}")
+    if spec.anchored:
+        fixed.append("anchored")
+    tail = f"; fixed: {', '.join(fixed)}" if fixed else ""
+    return f"*`{method}` ({spec.estimator}): {spec.description}{tail}*"
+
+
+_FAMILIES: dict[tuple[str, bool], tuple[str, ...]] = {}
+
+
+def supported_regressors(method: str, anchor: bool = False) -> tuple[str, ...]:
+    """The regressor families ``method`` runs with (tried: ``build_estimator`` accepts them), in
+    ``REGRESSOR_FAMILIES`` order; an estimator without a regressor option offers its own family only."""
+    from ..core.estimators.registry import ESTIMATORS
+
+    key = (method, bool(anchor or PRESETS[method].anchored))
+    if key not in _FAMILIES:
+        spec = PRESETS[method]
+        fields = {f.name for f in dataclasses.fields(ESTIMATORS[spec.estimator][1])}
+        if "regressor" not in fields or "regressor" in dict(spec.options):
+            est = build_estimator(EstimatorConfig(method=method))
+            fams: tuple[str, ...] = (getattr(est, "family", REGRESSOR_FAMILIES[0]),)
+        else:
+            ok = []
+            for fam in REGRESSOR_FAMILIES:
+                try:
+                    build_estimator(EstimatorConfig(method=method, regressor=fam, anchor=key[1]))
+                except ValueError:
+                    continue
+                ok.append(fam)
+            fams = tuple(ok)
+        _FAMILIES[key] = fams
+    return _FAMILIES[key]
+
+
+def fit_regressor(config: EstimatorConfig) -> EstimatorConfig:
+    """``config`` with its regressor replaced by the method's first supported family when it has none of them."""
+    fams = supported_regressors(config.method, config.anchor)
+    return config if config.regressor in fams or not fams else config.replace(regressor=fams[0])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,9 +18,11 @@ from .config import (
     LOG10_RANGES,
     MAX_DEPTH_RANGE_M,
     METHODS,
-    REGRESSOR_FAMILIES,
     TAU_RANGE,
     EstimatorConfig,
+    fixed_controls,
+    preset_markdown,
+    supported_regressors,
 )
 from .plane_obs import NO_PLANE_MESSAGE
 from .session import ReplaySession
@@ -70,7 +72,14 @@ class Controls:
             self.loop = gui.add_checkbox("Loop", initial_value=True)
             self.numbers = gui.add_markdown("*starting...*")
             with gui.add_folder("Estimator"):
-                self.method = gui.add_dropdown("Method", METHODS, initial_value=cfg.method)
+                self.method = gui.add_dropdown(
+                    "Method",
+                    METHODS,
+                    initial_value=cfg.method,
+                    hint="Every preset of the registry (presets.METHODS): an estimator with fixed options, "
+                    "an observation source and anchoring; controls a preset fixes are disabled",
+                )
+                self.preset_info = gui.add_markdown(preset_markdown(cfg.method))
                 self.anchor = gui.add_checkbox(
                     "Anchor to static scene",
                     initial_value=cfg.anchor,
@@ -78,7 +87,13 @@ class Controls:
                     "robot's silhouette) and estimate β in its coordinates: the depth model's per-frame scale "
                     "and shift drop out. Regressors poly2, linear, inverse_affine only",
                 )
-                self.regressor = gui.add_dropdown("Regressor", REGRESSOR_FAMILIES, initial_value=cfg.regressor)
+                fams = supported_regressors(cfg.method, cfg.anchor)
+                self.regressor = gui.add_dropdown(
+                    "Regressor",
+                    fams,
+                    initial_value=cfg.regressor if cfg.regressor in fams else fams[0],
+                    hint="Only the families the method runs with",
+                )
                 choices = getattr(session, "observation_choices", ("keypoints",))
                 self.observations = gui.add_dropdown(
                     "Observations",
@@ -172,6 +187,7 @@ class Controls:
             self.max_depth,
         )
         self._wire()
+        self.show_method(cfg)
 
     def keep_in_range(self) -> None:
         """Clamp every slider back into its range; the loop calls this each turn. The callbacks clamp too,
@@ -216,8 +232,8 @@ class Controls:
 
         self.speed.on_update(lambda _: st.set_speed(_in_range(self.speed)))
         self.loop.on_update(lambda _: st.set_loop(self.loop.value))
-        self.method.on_update(lambda _: st.update_config(method=self.method.value))
-        self.anchor.on_update(lambda _: st.update_config(anchor=bool(self.anchor.value)))
+        self.method.on_update(lambda _: self._set_method(self.method.value))
+        self.anchor.on_update(lambda _: self._set_method(self.method.value, anchor=bool(self.anchor.value)))
         self.regressor.on_update(lambda _: st.update_config(regressor=self.regressor.value))
         self.observations.on_update(lambda _: st.update_config(observations=self.observations.value))
         for handle, key in (
@@ -258,6 +274,42 @@ class Controls:
         ):
             if handle.value != value:
                 handle.value = value
+        self.show_method(cfg)
+
+    def _set_method(self, method: str, anchor: bool | None = None) -> None:
+        """A method (or anchoring) change: offer only its families, disable what the preset fixes, then apply."""
+        if method not in METHODS:
+            return
+        anchor = self._state.config.anchor if anchor is None else anchor
+        fams = supported_regressors(method, anchor)
+        reg = self.regressor.value if self.regressor.value in fams else fams[0]
+        cfg = self._state.update_config(method=method, anchor=anchor, regressor=reg)
+        self.show_method(cfg)
+
+    def show_method(self, cfg: EstimatorConfig) -> None:
+        """Show ``cfg``'s preset: its fixed options, its regressor families, fixed controls disabled."""
+        fams = supported_regressors(cfg.method, cfg.anchor)
+        if tuple(self.regressor.options) != fams:
+            self.regressor.options = fams
+        if self.regressor.value != cfg.regressor and cfg.regressor in fams:
+            self.regressor.value = cfg.regressor
+        self.preset_info.content = preset_markdown(cfg.method)
+        fixed = fixed_controls(cfg.method)
+        for handle, key in (
+            (self.sigma0, "sigma0"),
+            (self.sigma_t, "sigma_t"),
+            (self.sigma_o, "sigma_o"),
+            (self.lstm_lr, "lstm_lr"),
+            (self.tau, "tau"),
+        ):
+            handle.disabled = key in fixed
+        from ..presets import METHODS as PRESETS
+
+        spec = PRESETS[cfg.method]
+        self.anchor.disabled = spec.anchored
+        if self.anchor.value != cfg.anchor:
+            self.anchor.value = cfg.anchor
+        self.observations.disabled = spec.observation != "keypoints"
 
     def _set_log(self, key: str, log10_value: float) -> None:
         cfg = self._state.update_config(**{key: _pow10(log10_value)})

@@ -32,7 +32,7 @@ def check_observations(config: Any, choices: tuple[str, ...]) -> Any:
     if config.observations not in choices:
         raise ValueError(
             NO_PLANE_MESSAGE
-            if config.observations == "keypoints+plane"
+            if config.observations in ("keypoints+plane", "plane")
             else f"observations {config.observations!r} not available; valid: {', '.join(choices)}"
         )
     return config

@@ -35,6 +35,7 @@ from .frame_data import FrameCache, FrameResult, frame_cache
 from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
+from .surface_obs import SurfaceObservations
 
 log = logging.getLogger(__name__)
 
@@ -81,9 +82,13 @@ class ReplaySession:
         """Frames found unreadable so far (each logged once, never stepped)."""
         self.plane_obs = None if plane is None else PlaneObservations(robot, plane)
         self.observation_choices = ("keypoints",) + (("keypoints+plane",) if plane is not None else ())
+        """The sources a user picks from (the Observations control)."""
+        self.sources = (*self.observation_choices, "surface") + (("plane",) if plane is not None else ())
+        """Every source this session serves (a preset may fix one of these)."""
+        self._surface: SurfaceObservations | None = None  # built on first use (a ray caster of the robot)
         self.anchor_inputs = AnchorInputs(robot, capacity=len(recording))
         self._anchor = self.anchor_inputs.run()  # the live estimator's (used when config.anchor)
-        self.config = check_observations(config.clamped(), self.observation_choices)
+        self.config = check_observations(config.clamped(), self.sources)
         self.estimator = build_estimator(self.config)
         self.estimator.reset()
         self._baseline = build_estimator(EstimatorConfig(method="affine", regressor=self.config.regressor))
@@ -201,7 +206,7 @@ class ReplaySession:
     # ----------------------------------------------------------------- estimator
     def set_config(self, config: EstimatorConfig) -> None:
         """Switch estimator settings; the live estimator restarts and catches up on the next frame."""
-        config = check_observations(config.clamped(), self.observation_choices)
+        config = check_observations(config.clamped(), self.sources)
         if config == self.config:
             return
         estimator = build_estimator(config)  # may raise: keep the old one then
@@ -216,13 +221,21 @@ class ReplaySession:
         ``anchor``, the frame's fit by that run's anchor attached (steps it: once per frame and run)."""
         cache = self.cached(i, frame)
         obs = cache.obs
-        if (source or self.config.observations) != "keypoints":
+        src = source or self.config.observations
+
+        def load() -> Frame:
+            return frame if frame is not None else self._read(i, self.reader.frame_light)
+
+        if src == "surface":
+            with self._cache_lock:
+                if self._surface is None:
+                    self._surface = SurfaceObservations(self.robot)
+            obs = self._surface.observe(i, load)
+        elif src != "keypoints":
             if self.plane_obs is None:
                 raise ValueError(NO_PLANE_MESSAGE)
-            plane = self.plane_obs.observe(
-                i, lambda: frame if frame is not None else self._read(i, self.reader.frame_light)
-            )
-            obs = concat_observations(obs, plane)
+            plane = self.plane_obs.observe(i, load)
+            obs = plane if src == "plane" else concat_observations(obs, plane)
         return obs if anchor is None else anchor.attach(i, obs, cache)
 
     @property
@@ -343,7 +356,7 @@ class ReplaySession:
                 e = np.abs(zs - cache.gt_sub_m)
             e = e[np.isfinite(e)]
             scene_err = float(e.mean()) if e.size else float("nan")
-        plane_obs = None if self.config.observations == "keypoints" else self.plane_obs.get(i)
+        plane_obs = self.plane_obs.get(i) if "plane" in self.config.observations and self.plane_obs else None
 
         return FrameResult(
             index=i,
