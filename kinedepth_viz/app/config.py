@@ -21,10 +21,24 @@ OBSERVATIONS: tuple[str, ...] = ("keypoints", "keypoints+plane", "plane", "surfa
 """What the estimator observes (``observe.sources.SOURCES``); ``keypoints+plane`` and ``plane`` need a known
 support plane. A preset whose source is not ``keypoints`` fixes it (``EstimatorConfig.clamped``)."""
 
-GUI_FIELDS: dict[str, str] = {"sigma0": "sigma0", "sigma_t": "sigma_t", "sigma_o": "sigma_o", "lr": "lstm_lr", "tau": "tau"}
+GUI_FIELDS: dict[str, str] = {
+    "sigma0": "sigma0",
+    "sigma_t": "sigma_t",
+    "sigma_o": "sigma_o",
+    "lr": "lstm_lr",
+    "tau": "tau",
+}
 """Estimator config field -> the ``EstimatorConfig`` field (and control) that sets it."""
-COLOR_MODES: tuple[str, ...] = ("rgb", "sigma", "error")
-"""Point-cloud colouring: camera colour, predicted σ, |error| against ground truth."""
+COLOR_MODES: tuple[str, ...] = ("rgb", "depth", "sigma", "error")
+"""Point-cloud colouring: camera colour, metric depth (the depth view's colours), predicted σ, |error| against GT."""
+COLORMAPS: tuple[str, ...] = ("turbo", "viridis", "inferno", "grey")
+"""Colour maps of the depth views and the cloud (``views.colormap_lut``)."""
+PICK_MODES: tuple[str, ...] = ("readout", "ruler")
+"""What a click in the scene does: read one pixel's depth, or pick the two ends of a ruler."""
+CAMERA_IMAGES: tuple[str, ...] = ("rgb", "depth")
+"""What the camera frustum shows (and a click on it reads): the frame, or its metric depth in colour."""
+DEPTH_RANGE_PERCENTILES = (2.0, 98.0)
+"""Auto depth colour range: these percentiles of the frame's metric depth (the cloud's pixels)."""
 
 # log10 ranges of the covariance controls (variances, m² or β units²).
 LOG10_RANGES: dict[str, tuple[float, float]] = {
@@ -237,13 +251,36 @@ class DisplayConfig:
     show_baseline_cloud: bool = False
     show_robot: bool = True
     show_keypoints: bool = True
-    show_frustum: bool = True
+    show_frustum: bool = False
+    """The camera frustum with the frame in it (off by default: the first view is from the camera, where its
+    image would fill the view)."""
+    colormap: str = "turbo"
+    """One of ``COLORMAPS``: the depth, σ and error colours of the 2D views and the cloud."""
+    depth_auto: bool = True
+    """Depth colour range from the frame's percentiles (``DEPTH_RANGE_PERCENTILES``); False: depth_min_m..max."""
+    depth_min_m: float = 0.0
+    depth_max_m: float = 3.0
+    picks: tuple[tuple[int, int], ...] = ()
+    """Picked full-resolution pixels (u, v), at most 2: re-lifted every frame with that frame's β."""
+    pick_mode: str = "readout"
+    """One of ``PICK_MODES``."""
+    camera_image: str = "rgb"
+    """One of ``CAMERA_IMAGES``."""
 
     def clamped(self, *, has_gt: bool) -> DisplayConfig:
         """Valid ranges; error colouring and the GT cloud only with ground truth."""
         mode = self.color_mode if self.color_mode in COLOR_MODES else "rgb"
         if mode == "error" and not has_gt:
             mode = "rgb"
+        lo = _clamp(self.depth_min_m, 0.0, MAX_DEPTH_RANGE_M[1], 0.0)
+        hi = _clamp(self.depth_max_m, 0.0, MAX_DEPTH_RANGE_M[1], 3.0)
+        picks = []
+        for p in self.picks if isinstance(self.picks, (tuple, list)) else ():
+            try:
+                u, v = (int(round(float(x))) for x in p)
+            except (TypeError, ValueError, OverflowError):
+                continue
+            picks.append((u, v))
         return dataclasses.replace(
             self,
             color_mode=mode,
@@ -251,4 +288,11 @@ class DisplayConfig:
             max_points=int(_clamp(self.max_points, 1_000, 100_000, 100_000)),
             max_depth_m=_clamp(self.max_depth_m, *MAX_DEPTH_RANGE_M, 3.0),
             show_gt_cloud=bool(self.show_gt_cloud and has_gt),
+            colormap=self.colormap if self.colormap in COLORMAPS else "turbo",
+            depth_auto=bool(self.depth_auto),
+            depth_min_m=min(lo, hi),
+            depth_max_m=max(hi, lo + 1e-3),
+            picks=tuple(picks[-2:]),
+            pick_mode=self.pick_mode if self.pick_mode in PICK_MODES else "readout",
+            camera_image=self.camera_image if self.camera_image in CAMERA_IMAGES else "rgb",
         )

@@ -85,6 +85,14 @@ class FrameResult:
     """(N, 3) float32 base-frame support-plane samples the estimator observed (keypoints+plane only)."""
     anchor: AnchorFit | None = None
     """This frame's alignment to the static reference (anchoring on), None otherwise."""
+    cloud_index: np.ndarray | None = None
+    """(N,) flat indices of the cloud's points into the strided maps (a picked point -> its pixel)."""
+    depth_range_m: tuple[float, float] = (0.0, 3.0)
+    """The depth colour range this frame was drawn with (auto percentiles or the user's min/max)."""
+    readouts: tuple[Any, ...] = ()
+    """``readout.PixelReadout`` (None: no depth here) of each pick of the display, re-lifted with this frame's β."""
+    distance: Any = None
+    """``readout.Distance`` between the two picks (ruler mode, both with depth), else None."""
 
 
 def frame_cache(frame: Frame, projector: Any, grid: RayGrid, region: TaskRegion, anchor_inputs: Any) -> FrameCache:

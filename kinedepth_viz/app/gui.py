@@ -14,10 +14,13 @@ import numpy as np
 import viser
 
 from .config import (
+    CAMERA_IMAGES,
     COLOR_MODES,
+    COLORMAPS,
     LOG10_RANGES,
     MAX_DEPTH_RANGE_M,
     METHODS,
+    PICK_MODES,
     TAU_RANGE,
     EstimatorConfig,
     fixed_controls,
@@ -161,6 +164,46 @@ class Controls:
             self.show_robot = gui.add_checkbox("Robot", initial_value=disp.show_robot)
             self.show_keypoints = gui.add_checkbox("Keypoints", initial_value=disp.show_keypoints)
             self.show_frustum = gui.add_checkbox("Camera", initial_value=disp.show_frustum)
+            self.camera_image = gui.add_dropdown(
+                "Camera image",
+                CAMERA_IMAGES,
+                initial_value=disp.camera_image,
+                hint="What the camera frustum shows; a click on it reads that pixel",
+            )
+            self.view_camera = gui.add_button("View from camera", icon=viser.Icon.CAMERA)
+            with gui.add_folder("Depth colours"):
+                self.colormap = gui.add_dropdown(
+                    "Colormap",
+                    COLORMAPS,
+                    initial_value=disp.colormap,
+                    hint="Depth, σ and error colours: views and cloud",
+                )
+                self.depth_auto = gui.add_checkbox(
+                    "Auto range",
+                    initial_value=disp.depth_auto,
+                    hint="Depth colour range from the frame's 2nd-98th percentiles; off: the min/max sliders",
+                )
+                self.depth_min = gui.add_slider(
+                    "Depth min (m)", min=0.0, max=MAX_DEPTH_RANGE_M[1], step=0.05, initial_value=disp.depth_min_m
+                )
+                self.depth_max = gui.add_slider(
+                    "Depth max (m)", min=0.0, max=MAX_DEPTH_RANGE_M[1], step=0.05, initial_value=disp.depth_max_m
+                )
+                self.colour_bar = gui.add_image(np.full((44, 320, 3), 255, np.uint8), label="depth (m)", format="png")
+            self.save_settings = gui.add_button("Save settings", icon=viser.Icon.DEVICE_FLOPPY, visible=False)
+            self.settings_info = gui.add_markdown("")
+
+        # ------------------------------------------------------------- measure
+        with tabs.add_tab("Measure", viser.Icon.RULER):
+            self.pick_mode = gui.add_dropdown(
+                "Click",
+                PICK_MODES,
+                initial_value=disp.pick_mode,
+                hint="readout: a click on the cloud or the camera image reads that pixel's depth; ruler: two "
+                "clicks give the 3D distance (picks are pixels, re-lifted every frame with its β)",
+            )
+            self.readout = gui.add_markdown("*click the metric cloud or the camera image*")
+            self.clear_picks = gui.add_button("Clear picks", icon=viser.Icon.TRASH)
 
         # ------------------------------------------------------------- 2D views
         with tabs.add_tab("Images", viser.Icon.PHOTO):
@@ -185,6 +228,8 @@ class Controls:
             self.point_size,
             self.max_points,
             self.max_depth,
+            self.depth_min,
+            self.depth_max,
         )
         self._wire()
         self.show_method(cfg)
@@ -247,6 +292,13 @@ class Controls:
         self.reset.on_click(lambda _: st.request_reset())
 
         self.color_mode.on_update(lambda _: st.update_display(color_mode=self.color_mode.value))
+        self.colormap.on_update(lambda _: st.update_display(colormap=self.colormap.value))
+        self.camera_image.on_update(lambda _: st.update_display(camera_image=self.camera_image.value))
+        self.depth_auto.on_update(lambda _: st.update_display(depth_auto=bool(self.depth_auto.value)))
+        self.depth_min.on_update(lambda _: st.update_display(depth_min_m=float(_in_range(self.depth_min))))
+        self.depth_max.on_update(lambda _: st.update_display(depth_max_m=float(_in_range(self.depth_max))))
+        self.pick_mode.on_update(lambda _: st.update_display(pick_mode=self.pick_mode.value, picks=()))
+        self.clear_picks.on_click(lambda _: st.update_display(picks=()))
         self.point_size.on_update(lambda _: st.update_display(point_size=_in_range(self.point_size)))
         self.max_points.on_update(lambda _: st.update_display(max_points=int(_in_range(self.max_points))))
         self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(_in_range(self.max_depth))))

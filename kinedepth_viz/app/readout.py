@@ -142,10 +142,16 @@ def distance(a: PixelReadout, b: PixelReadout, camera: Any, estimate: BetaEstima
 
 
 def pick_cloud(
-    origin: npt.ArrayLike, direction: npt.ArrayLike, points: np.ndarray | None, *, max_angle: float = PICK_ANGLE_RAD
+    origin: npt.ArrayLike,
+    direction: npt.ArrayLike,
+    points: np.ndarray | None,
+    *,
+    radius_m: float = 0.0,
+    max_angle: float = PICK_ANGLE_RAD,
 ) -> int | None:
-    """Index of the cloud point a click ray hits: the nearest along the ray among those within ``max_angle``
-    of it (seen from ``origin``); None if none is (the void) or the cloud is empty."""
+    """Index of the cloud point a click ray hits: the front-most point whose splat (``radius_m``) the ray
+    passes through; failing that, the point nearest the ray within ``max_angle`` (seen from ``origin``) on the
+    front-most surface there; None if none is (the void) or the cloud is empty."""
     if points is None or len(points) == 0:
         return None
     o = np.asarray(origin, dtype=np.float64).reshape(3)
@@ -157,11 +163,18 @@ def pick_cloud(
     rel = np.asarray(points, dtype=np.float64) - o
     t = rel @ dvec
     perp = np.linalg.norm(rel - t[:, None] * dvec, axis=1)
-    ok = (t > 0) & (perp <= np.tan(max_angle) * t)
+    hit = np.flatnonzero((t > 0) & (perp <= radius_m))
+    if hit.size:
+        return int(hit[np.argmin(t[hit])])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ang = np.where(t > 0, perp / t, np.inf)
+    ok = ang <= math.tan(max_angle)
     if not ok.any():
         return None
+    # The front surface (within 2 cm + 3 % of the nearest candidate), then the point closest to the ray on it.
     idx = np.flatnonzero(ok)
-    return int(idx[np.argmin(t[idx])])
+    front = idx[t[idx] <= t[idx].min() * 1.03 + 0.02]
+    return int(front[np.argmin(ang[front])])
 
 
 def pick_image(origin: npt.ArrayLike, direction: npt.ArrayLike, camera: Any, plane_depth_m: float) -> tuple | None:

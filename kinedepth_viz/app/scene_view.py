@@ -24,6 +24,18 @@ KP_KINEMATIC_RGB = (40, 200, 60)
 KP_ESTIMATED_RGB = (230, 40, 40)
 BASELINE_RGB = (255, 170, 0)
 PLANE_RGB = (0, 200, 220)
+PICK_RGB = (255, 0, 255)
+SECOND_RGB = (0, 120, 255)
+"""The second method's cloud (side by side): one colour, so it is told apart from the first's."""
+FRUSTUM_SCALE = 0.15
+
+
+def frustum_image_depth(fov: float, aspect: float, scale: float) -> float:
+    """Camera z (m) of the plane where viser draws a frustum's image: its client normalises the frustum
+    (x, y, z) = (tan(fov/2) aspect, tan(fov/2), 1) to volume 1/3 by the cube root, then scales it
+    (``client/src/CameraFrustumVariants.tsx``), so a click on the image can be traced back to its pixel."""
+    y = math.tan(fov / 2.0)
+    return scale / math.cbrt(y * y * aspect / 3.0)
 
 
 class SceneView:
@@ -55,11 +67,14 @@ class SceneView:
         )
         self.grid = scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, 0.0))
         fov = 2.0 * math.atan(cam.height / (2.0 * cam.K[1, 1]))
+        self.fov = fov
+        self.image_depth_m = frustum_image_depth(fov, cam.width / cam.height, FRUSTUM_SCALE)
+        """Camera z of the frustum's image plane (``readout.pick_image``)."""
         self.frustum = scene.add_camera_frustum(
             "/camera",
             fov=fov,
             aspect=cam.width / cam.height,
-            scale=0.15,
+            scale=FRUSTUM_SCALE,
             thickness=0.004,
             color=(60, 60, 200),
             wxyz=wxyz,
@@ -101,13 +116,53 @@ class SceneView:
         self.kp_error = scene.add_line_segments(
             "/keypoints/error", np.zeros((m, 2, 3), dtype=np.float32), (230, 40, 40), thickness=0.004
         )
-        # Start the browser camera beside the real one (rotated 35° about +Z, a bit further and higher),
-        # looking at the robot, so the frustum and the cloud are both in view.
-        c, s_ = math.cos(math.radians(35)), math.sin(math.radians(35))
-        eye = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]]) @ cam.position_base * 1.4 + np.array([0, 0, 0.3])
-        server.initial_camera.position = tuple(float(x) for x in eye)
-        server.initial_camera.look_at = (0.2, 0.0, 0.3)
-        server.initial_camera.up = (0.0, 0.0, 1.0)
+        # Picks: a marker per picked pixel, the ruler's segment and its length.
+        self.picks = scene.add_point_cloud(
+            "/measure/picks",
+            _EMPTY,
+            PICK_RGB,
+            point_size=0.03,
+            precision="float32",
+            point_shape="circle",
+            visible=False,
+        )
+        self.ruler = scene.add_line_segments(
+            "/measure/ruler", np.zeros((1, 2, 3), np.float32), PICK_RGB, thickness=0.006, visible=False
+        )
+        self.ruler_label = scene.add_label("/measure/ruler_label", "", visible=False)
+        # The second method's cloud (side by side).
+        self.second_cloud = scene.add_point_cloud(
+            "/cloud/second", _EMPTY, SECOND_RGB, point_size=0.006, precision="float32", visible=False
+        )
+        # The first view is the recording's camera: the robot and table fill it as in the frames.
+        self.set_initial_view()
+
+    def camera_view(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float]:
+        """(position, look_at, up, vertical fov) of the recording's camera, for a browser's camera."""
+        cam = self._session.camera
+        T = cam.T_base_cam
+        pos = T[:3, 3]
+        look = pos + T[:3, 2] * 1.0  # along the optical axis (camera +z)
+        # Image up is camera -y; with no roll (the camera's x axis horizontal) the scene's +z gives the same
+        # view and keeps the orbit controls level.
+        up = np.array([0.0, 0.0, 1.0]) if abs(T[2, 0]) < 1e-3 else -T[:3, 1]
+        return tuple(map(float, pos)), tuple(map(float, look)), tuple(map(float, up)), float(self.fov)
+
+    def set_initial_view(self) -> None:
+        """Every new browser starts looking from the recording's camera."""
+        pos, look, up, fov = self.camera_view()
+        ic = self._server.initial_camera
+        ic.position, ic.look_at, ic.up = pos, look, up
+        ic.fov = fov
+
+    def view_from_camera(self, client: viser.ClientHandle) -> None:
+        """Move one browser's camera to the recording's camera."""
+        pos, look, up, fov = self.camera_view()
+        with client.atomic():
+            client.camera.up_direction = up
+            client.camera.position = pos
+            client.camera.look_at = look
+            client.camera.fov = fov
 
     def robot_poses(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]] | None:
         """(wxyz, position) of every URDF joint frame at ``q``: what ``ViserUrdf.update_cfg`` assigns.
@@ -136,11 +191,15 @@ class SceneView:
         *,
         frustum_image: np.ndarray | None = None,
         robot_poses: list[tuple[np.ndarray, np.ndarray]] | None = None,
+        second: np.ndarray | None = None,
+        second_visible: bool = True,
     ) -> None:
         """Show frame ``res``. Arrays are prepared first; the atomic block only assigns.
 
         Args:
             robot_poses: ``robot_poses(res.q)`` computed beforehand (None: computed here).
+            second: the second method's cloud (side by side), None: hidden.
+            second_visible: its toggle.
         """
         pts, cols = _nonempty(res.cloud_points, res.cloud_colors)
         kin = np.nan_to_num(res.kp_kinematic).astype(np.float32)
@@ -191,6 +250,26 @@ class SceneView:
             self.frustum.visible = display.show_frustum
             if frustum_image is not None:
                 self.frustum.image = frustum_image
+            self._show_picks(res)
+            if second is not None:
+                sp = _nonempty(second, None)[0]
+                self.second_cloud.points = sp
+                self.second_cloud.point_size = display.point_size
+            self.second_cloud.visible = second is not None and second_visible
+
+    def _show_picks(self, res: FrameResult) -> None:
+        """Markers at the picks that have depth; the ruler's segment and length label."""
+        pts = [r.point_base for r in res.readouts if r is not None]
+        self.picks.visible = bool(pts)
+        if pts:
+            self.picks.points = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
+        d = res.distance
+        self.ruler.visible = self.ruler_label.visible = d is not None
+        if d is not None:
+            a, b = res.readouts[0].point_base, res.readouts[1].point_base
+            self.ruler.points = np.asarray([[a, b]], dtype=np.float32)
+            self.ruler_label.text = f"{d.distance_m:.3f} ± {d.sigma_m:.3f} m"
+            self.ruler_label.position = tuple(float(x) for x in (a + b) / 2)
 
 
 def _nonempty(points: np.ndarray, colors: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:

@@ -31,11 +31,12 @@ from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameResult
 from .gui import Controls
 from .plots import Plots
+from .readout import NO_DEPTH, distance_markdown, pick_cloud, pick_image, readout_markdown
 from .scene_view import SceneView
 from .session import ReplaySession
 from .state import AppState, apply_settings
 from .tuning import Tuner
-from .views import frustum_thumbnail
+from .views import colormap_image, colour_bar, frustum_thumbnail
 
 log = logging.getLogger(__name__)
 
@@ -57,10 +58,12 @@ class App:
         image_width: int = 320,
         robot_meshes: str = "visual",
         torch_threads: int | None = 1,
+        settings_path: str | Path | None = None,
     ) -> None:
         """Start the server and build the scene and controls.
 
         Args:
+            settings_path: the settings file the "Save settings" button writes (``app.settings``; None: no button).
             torch_threads: torch intra-op threads (process-wide; None leaves torch's default). The
                 LSTM is small: one thread steps it faster than two on 2 cores (47 vs 55 ms per
                 hybrid step measured) and leaves the other core to drawing.
@@ -110,6 +113,10 @@ class App:
         self.frames_skipped = 0
         """Frames the loop skipped because they cannot be read (each time it met one)."""
         self.last_result: FrameResult | None = None
+        self._missed_click = False
+        self._bar_key: tuple | None = None
+        self.settings_path = None if settings_path is None else Path(settings_path)
+        self._wire_scene()
 
     @property
     def port(self) -> int:
@@ -118,6 +125,97 @@ class App:
     def error_views_visible(self) -> bool:
         """Whether any ground-truth error view is shown (False for a recording without GT)."""
         return bool(self.plots.error.visible or self.controls.show_gt.visible)
+
+    # ----------------------------------------------------------------- clicks
+    def _wire_scene(self) -> None:
+        @self.server.scene.on_click()
+        def _(event: viser.SceneClickEvent) -> None:
+            try:
+                self.click(event.ray_origin, event.ray_direction)
+            except Exception as e:  # a click never takes the app down
+                log.warning("click ignored: %s", one_line(e))
+                self._missed_click = True
+                self.controls.readout.content = f"**{NO_DEPTH}**"
+
+        if self.settings_path is not None:
+            self.controls.save_settings.visible = True
+
+            @self.controls.save_settings.on_click
+            def _(_: viser.GuiEvent) -> None:
+                self.save_settings()
+
+        @self.controls.view_camera.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                self.controls.show_frustum.value = False  # from the camera its image would fill the view
+                self.scene.view_from_camera(event.client)
+
+    def save_settings(self) -> Path | None:
+        """Write the current settings to ``settings_path`` (atomically); the panel says where, or why not."""
+        from ..io.outputs import write_atomic
+        from .settings import to_json
+
+        if self.settings_path is None:
+            return None
+        try:
+            write_atomic(self.settings_path, to_json(self.state.config, self.state.display))
+        except OSError as e:
+            self.controls.settings_info.content = f"**settings not saved:** {one_line(e)}"
+            return None
+        self.controls.settings_info.content = f"settings saved to `{self.settings_path}`"
+        return self.settings_path
+
+    def pixel_at(self, origin, direction) -> tuple[int, int] | None:
+        """The full-resolution pixel a click ray picks in the shown frame: the camera image (frustum shown) or
+        the metric cloud (shown), whichever is nearer along the ray; None: no depth here."""
+        res = self.last_result
+        if res is None:
+            return None
+        disp = self.state.display
+        cam = self.session.camera
+        o = np.asarray(origin, dtype=np.float64)
+        d = np.asarray(direction, dtype=np.float64)
+        d = d / max(float(np.linalg.norm(d)), 1e-12)
+        hits: list[tuple[float, tuple[int, int]]] = []
+        if disp.show_frustum:
+            px = pick_image(o, d, cam, self.scene.image_depth_m)
+            if px is not None:
+                p_hit = cam.backproject(np.array([px]), np.array([self.scene.image_depth_m]))[0]
+                hits.append((float((p_hit - o) @ d), (int(round(px[0])), int(round(px[1])))))
+        if disp.show_cloud and res.cloud_index is not None:
+            k = pick_cloud(o, d, res.cloud_points, radius_m=0.5 * disp.point_size)
+            if k is not None:
+                row, col = divmod(int(res.cloud_index[k]), res.depth_m.shape[1])
+                hits.append((float((res.cloud_points[k] - o) @ d), (col * res.stride, row * res.stride)))
+        return min(hits)[1] if hits else None
+
+    def click(self, origin, direction) -> tuple[int, int] | None:
+        """A click in the scene: read the picked pixel (readout) or add a ruler end; the loop re-lifts picks."""
+        uv = self.pixel_at(origin, direction)
+        self._missed_click = uv is None
+        disp = self.state.display
+        if uv is None:
+            if disp.pick_mode == "readout":
+                self.state.update_display(picks=())
+            self.controls.readout.content = self._measure_markdown(self.last_result, disp)
+            return None
+        picks = (uv,) if disp.pick_mode == "readout" or len(disp.picks) >= 2 else (*disp.picks, uv)
+        self.state.update_display(picks=picks)
+        return uv
+
+    def _measure_markdown(self, res: FrameResult | None, disp: DisplayConfig) -> str:
+        lines = [f"**{NO_DEPTH}** (last click)"] if self._missed_click else []
+        reads = res.readouts if res is not None and res.readouts and disp.picks else ()
+        frame = None if res is None else res.index
+        if disp.pick_mode == "ruler":
+            for k, r in enumerate(reads):
+                lines.append(f"**{'AB'[k]}** " + readout_markdown(r, frame=frame))
+            lines.append(distance_markdown(None if res is None else res.distance, len(reads)))
+        elif reads:
+            lines.append(readout_markdown(reads[-1], frame=frame))
+        if not lines:
+            lines.append("*click the metric cloud or the camera image (Display: Camera)*")
+        return "\n\n".join(lines)
 
     # ----------------------------------------------------------------- loop
     def run(self, *, max_frames: int | None = None, stop_event: threading.Event | None = None) -> None:
@@ -227,8 +325,11 @@ class App:
         poses = self.scene.robot_poses(res.q)
         imgs = frustum = None
         if with_images:
-            imgs = self.session.images(res, width=self._image_width)
-            frustum = frustum_thumbnail(res.rgb)
+            imgs = self.session.images(res, width=self._image_width, colormap=display.colormap)
+            if display.camera_image == "depth":
+                frustum = colormap_image(res.depth_m, *res.depth_range_m, colormap=display.colormap, width=160)
+            else:
+                frustum = frustum_thumbnail(res.rgb)
         return res, imgs, frustum, poses
 
     def _submit(self, key: tuple) -> Future:
@@ -259,6 +360,14 @@ class App:
                 c.img_metric.image = imgs["metric"]
                 c.img_sigma.image = imgs["sigma"]
             c.frame.value = float(i)  # sliders hold floats (gui.Controls); the callback ignores it (client is None)
+            if disp.picks or self._missed_click:
+                md = self._measure_markdown(res, disp)
+                if c.readout.content != md:
+                    c.readout.content = md
+            bar = (disp.colormap, round(res.depth_range_m[0], 2), round(res.depth_range_m[1], 2))
+            if bar != self._bar_key:
+                self._bar_key = bar
+                c.colour_bar.image = colour_bar(*res.depth_range_m, disp.colormap)
         except FrameError:
             self.frames_skipped += 1  # logged once by the session's bad_frames
             if next_key is not None and self._ahead is None:  # the next frame still computes ahead
@@ -319,21 +428,31 @@ def serve(
     port: int = 8080,
     source: object | None = None,
     support_plane: object | None = None,
+    settings: str | Path | None = None,
 ) -> None:
     """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C.
 
     ``source``: frames to replay instead of the recording at ``data`` (see ``ReplaySession.open``).
     ``support_plane``: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered).
+    ``settings``: a settings file (``app.settings``) to start from if it exists (its method wins over
+    ``method``), and that "Save settings" writes.
     """
+    from ..io.outputs import check_output
     from ..presets import check_method
-    from .config import METHODS
+    from .config import METHODS, fit_regressor
     from .session import SessionError
+    from .settings import load
 
     check_method(method, METHODS, error=SessionError)
-    session = ReplaySession.open(
-        data, config=EstimatorConfig(method=method), source=source, support_plane=support_plane
-    )
-    app = App(session, host=host, port=port, config=EstimatorConfig(method=method))
+    config, display = fit_regressor(EstimatorConfig(method=method)), None
+    if settings is not None:
+        check_output(settings, flag="--settings", inputs={"--data": data}, force=True)
+        if Path(settings).exists():
+            config, display = load(settings, has_gt=True)
+    session = ReplaySession.open(data, config=config, source=source, support_plane=support_plane)
+    if display is not None:
+        display = display.clamped(has_gt=session.has_gt)
+    app = App(session, host=host, port=port, config=session.config, display=display, settings_path=settings)
     print(f"KineDepth-Viz: http://{host}:{app.port} ({len(session)} frames, {session.fps:g} fps)", flush=True)
     if session.plane_obs is not None:
         pl = session.plane_obs.plane

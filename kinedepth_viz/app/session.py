@@ -30,11 +30,12 @@ from ..io.recording.meta import FALLBACK_FPS, FrameError
 from ..observe.support_plane import concat_observations
 from . import views
 from .anchor import AnchorInputs, AnchorRun
-from .config import DisplayConfig, EstimatorConfig, build_estimator
+from .config import DEPTH_RANGE_PERCENTILES, DisplayConfig, EstimatorConfig, build_estimator
 from .frame_data import FrameCache, FrameResult, frame_cache
 from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
+from .readout import Distance, PixelReadout, distance, read_pixel
 from .surface_obs import SurfaceObservations
 
 log = logging.getLogger(__name__)
@@ -298,7 +299,7 @@ class ReplaySession:
         """
         t0 = time.perf_counter()
         display = (display or DisplayConfig()).clamped(has_gt=self.has_gt)
-        need_gt = self.has_gt and (display.show_gt_cloud or display.color_mode == "error")
+        need_gt = self.has_gt and (display.show_gt_cloud or display.color_mode == "error" or bool(display.picks))
         # A light read once the frame is cached (subclasses without a cache always read in full).
         light = not need_gt and i < len(self._cache) and self._cache[i] is not None
         frame = self._read(i, lambda j: self.reader.frame_ahead(j, full=not light))
@@ -319,11 +320,18 @@ class ReplaySession:
         surface = rel_above_floor(rel) if display.hide_rel_floor else None
         pts, idx = self.grid.points_flat(depth_m, stride, max_depth_m=max_d, valid=surface)
         rgb_flat = rgb.reshape(-1, 3)
-        if display.color_mode == "sigma":
-            colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M)
+        cmap = display.colormap
+        if display.depth_auto:
+            drange = views.depth_range(depth_m, DEPTH_RANGE_PERCENTILES)
+        else:
+            drange = (display.depth_min_m, display.depth_max_m)
+        if display.color_mode == "depth":
+            colors = views.map_colors(np.take(depth_m.reshape(-1), idx), *drange, cmap)
+        elif display.color_mode == "sigma":
+            colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M, cmap)
         elif display.color_mode == "error" and gt is not None:
             colors = views.map_colors(
-                np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)), *ERROR_RANGE_M
+                np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)), *ERROR_RANGE_M, cmap
             )
         else:
             colors = np.take(rgb_flat, idx, axis=0)
@@ -356,6 +364,7 @@ class ReplaySession:
                 e = np.abs(zs - cache.gt_sub_m)
             e = e[np.isfinite(e)]
             scene_err = float(e.mean()) if e.size else float("nan")
+        readouts, dist = self._readouts(display, rel_full, gt_full, use)
         plane_obs = self.plane_obs.get(i) if "plane" in self.config.observations and self.plane_obs else None
 
         return FrameResult(
@@ -382,7 +391,23 @@ class ReplaySession:
             compute_s=time.perf_counter() - t0,
             plane_points=PlaneObservations.points(plane_obs, self.camera),
             anchor=self._anchor.fit_at(i) if self.config.anchor else None,
+            cloud_index=idx,
+            depth_range_m=drange,
+            readouts=readouts,
+            distance=dist,
         )
+
+    def _readouts(
+        self, display: DisplayConfig, rel: np.ndarray, gt: np.ndarray | None, estimate: BetaEstimate | None
+    ) -> tuple[tuple[PixelReadout | None, ...], Distance | None]:
+        """The display's picks read with this frame's β (``readout``), and the ruler's distance."""
+        if not display.picks:
+            return (), None
+        reads = tuple(read_pixel(uv, rel, estimate, self.camera, gt) for uv in display.picks)
+        dist = None
+        if display.pick_mode == "ruler" and len(reads) == 2 and all(r is not None for r in reads):
+            dist = distance(reads[0], reads[1], self.camera, estimate)
+        return reads, dist
 
     def _baseline_cloud(
         self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float, valid: np.ndarray | None
@@ -398,12 +423,16 @@ class ReplaySession:
         return p
 
     # ----------------------------------------------------------------- 2D views
-    def images(self, res: FrameResult, *, width: int = 320) -> dict[str, np.ndarray]:
-        """The 2D views (uint8 RGB, at most ``width`` wide) with fixed colour ranges."""
+    def images(
+        self, res: FrameResult, *, width: int = 320, colormap: str = "turbo", depth_range_m: tuple | None = None
+    ) -> dict[str, np.ndarray]:
+        """The 2D views (uint8 RGB, at most ``width`` wide): relative depth and σ with fixed ranges, metric depth
+        over ``depth_range_m`` (default: the frame's, ``res.depth_range_m``), all in ``colormap``."""
+        lo_hi = res.depth_range_m if depth_range_m is None else depth_range_m
         out = {
             "rgb": views.rgb_with_keypoints(res.rgb, res.obs.uv_px, res.obs.visible, width=width),
-            "rel": views.colormap_image(res.depth_rel, *self.rel_range, width=width),
-            "metric": views.colormap_image(res.depth_m, *self.depth_range_m, width=width),
-            "sigma": views.colormap_image(res.sigma_m, *SIGMA_RANGE_M, width=width),
+            "rel": views.colormap_image(res.depth_rel, *self.rel_range, colormap=colormap, width=width),
+            "metric": views.colormap_image(res.depth_m, *lo_hi, colormap=colormap, width=width),
+            "sigma": views.colormap_image(res.sigma_m, *SIGMA_RANGE_M, colormap=colormap, width=width),
         }
         return out

@@ -11,14 +11,20 @@ from typing import Any
 import cv2
 import numpy as np
 
-_LUT_CACHE: dict[int, np.ndarray] = {}
+_LUT_CACHE: dict[int | str, np.ndarray] = {}
+COLORMAP_IDS = {"turbo": cv2.COLORMAP_TURBO, "viridis": cv2.COLORMAP_VIRIDIS, "inferno": cv2.COLORMAP_INFERNO}
+"""Colour-map names of ``config.COLORMAPS`` -> OpenCV ids ("grey" is the identity ramp)."""
 
 
-def colormap_lut(colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
-    """(256, 3) uint8 RGB colours of an OpenCV colour map."""
+def colormap_lut(colormap: int | str = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """(256, 3) uint8 RGB colours of an OpenCV colour map (its id, or a name of ``config.COLORMAPS``)."""
     if colormap not in _LUT_CACHE:
-        bgr = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], colormap)[:, 0]
-        _LUT_CACHE[colormap] = np.ascontiguousarray(bgr[:, ::-1])
+        if colormap == "grey":
+            lut = np.repeat(np.arange(256, dtype=np.uint8)[:, None], 3, axis=1)
+        else:
+            cid = COLORMAP_IDS[colormap] if isinstance(colormap, str) else colormap
+            lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cid)[:, 0][:, ::-1]
+        _LUT_CACHE[colormap] = np.ascontiguousarray(lut)
     return _LUT_CACHE[colormap]
 
 
@@ -31,13 +37,13 @@ def _to_index(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return v.astype(np.uint8)
 
 
-def map_colors(values: np.ndarray, lo: float, hi: float, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+def map_colors(values: np.ndarray, lo: float, hi: float, colormap: int | str = cv2.COLORMAP_TURBO) -> np.ndarray:
     """(N,) values -> (N, 3) uint8 RGB through a colour map over the fixed range [lo, hi]."""
     return np.take(colormap_lut(colormap), _to_index(values, lo, hi), axis=0)
 
 
 def colormap_image(
-    values: np.ndarray, lo: float, hi: float, *, colormap: int = cv2.COLORMAP_TURBO, width: int | None = None
+    values: np.ndarray, lo: float, hi: float, *, colormap: int | str = cv2.COLORMAP_TURBO, width: int | None = None
 ) -> np.ndarray:
     """(H, W) values -> (H', W', 3) uint8 RGB, non-finite pixels black, resized to ``width``."""
     values = np.asarray(values, dtype=np.float32)
@@ -80,6 +86,32 @@ def rgb_with_keypoints(
         cv2.putText(
             img, str(i), (c[0] + radius + 1, c[1] - radius), cv2.FONT_HERSHEY_SIMPLEX, 0.35, color, 1, cv2.LINE_AA
         )
+    return img
+
+
+def depth_range(depth_m: np.ndarray, percentiles: tuple[float, float]) -> tuple[float, float]:
+    """(lo, hi) percentiles of the finite positive depths of a map ((0, 1) if none; hi > lo)."""
+    d = np.asarray(depth_m, dtype=np.float32)
+    d = d[np.isfinite(d) & (d > 0)]
+    if not d.size:
+        return 0.0, 1.0
+    lo, hi = (float(x) for x in np.percentile(d, percentiles))
+    return lo, max(hi, lo + 1e-3)
+
+
+def colour_bar(lo: float, hi: float, colormap: int | str, *, width: int = 320, height: int = 44) -> np.ndarray:
+    """(height, width, 3) uint8: the colour ramp over [lo, hi] metres with five labelled ticks."""
+    bar_h = height // 2
+    ramp = np.take(colormap_lut(colormap), np.linspace(0, 255, width).astype(np.uint8), axis=0)
+    img = np.full((height, width, 3), 255, np.uint8)
+    img[:bar_h] = ramp[None]
+    for k in range(5):
+        x = int(round(k * (width - 1) / 4))
+        cv2.line(img, (x, bar_h), (x, bar_h + 4), (0, 0, 0), 1)
+        text = f"{lo + k * (hi - lo) / 4:.2f}" + (" m" if k == 4 else "")
+        size = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.35, 1)[0][0]
+        tx = min(max(x - size // 2, 0), width - size)
+        cv2.putText(img, text, (tx, height - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
     return img
 
 

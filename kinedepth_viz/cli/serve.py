@@ -16,6 +16,13 @@ def add_args(p: argparse.ArgumentParser) -> None:
     add_server(p)
     add_support_plane(p, use=": offers Observations keypoints+plane")
     add_mde_onnx(p)
+    p.add_argument(
+        "--settings",
+        type=str,
+        default=None,
+        metavar="FILE",
+        help="settings JSON to start from if it exists (method, Σ, colours, ...); the app's Save settings writes it",
+    )
 
 
 def _scenario_plane(data: str):  # -> SupportPlane | None
@@ -41,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
         port=args.port,
         source=mde_source(args.data, args.mde_onnx),
         support_plane=plane,
+        settings=args.settings,
     )
     return 0
 
