@@ -266,6 +266,10 @@ class DisplayConfig:
     """One of ``PICK_MODES``."""
     camera_image: str = "rgb"
     """One of ``CAMERA_IMAGES``."""
+    second_method: str = "none"
+    """Side by side: a preset of ``METHODS`` run alongside on the same frames ("none": off)."""
+    show_second_cloud: bool = True
+    """The second method's cloud (in its own colour)."""
 
     def clamped(self, *, has_gt: bool) -> DisplayConfig:
         """Valid ranges; error colouring and the GT cloud only with ground truth."""
@@ -295,4 +299,6 @@ class DisplayConfig:
             picks=tuple(picks[-2:]),
             pick_mode=self.pick_mode if self.pick_mode in PICK_MODES else "readout",
             camera_image=self.camera_image if self.camera_image in CAMERA_IMAGES else "rgb",
+            second_method=self.second_method if self.second_method in METHODS else "none",
+            show_second_cloud=bool(self.show_second_cloud),
         )

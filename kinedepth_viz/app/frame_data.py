@@ -93,6 +93,16 @@ class FrameResult:
     """``readout.PixelReadout`` (None: no depth here) of each pick of the display, re-lifted with this frame's β."""
     distance: Any = None
     """``readout.Distance`` between the two picks (ruler mode, both with depth), else None."""
+    second_method: str | None = None
+    """Side by side: the second method's name (None: off, or it cannot run; see ``second_error``)."""
+    second_estimate: Any = None
+    """Its β (``BetaEstimate``) after this frame, None before its first good step."""
+    second_points: np.ndarray | None = None
+    """(N, 3) float32 its metric cloud (same pixels and cuts as the first's)."""
+    second_kp_error_m: np.ndarray | None = None
+    second_scene_error_m: float | None = None
+    second_error: str | None = None
+    """Why the second method does not run (one line), else None."""
 
 
 def frame_cache(frame: Frame, projector: Any, grid: RayGrid, region: TaskRegion, anchor_inputs: Any) -> FrameCache:

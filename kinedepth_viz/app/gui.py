@@ -130,6 +130,16 @@ class Controls:
                     hint="LSTM optimisation steps per frame",
                 )
                 self.reset = gui.add_button("Reset estimator", icon=viser.Icon.REFRESH)
+            with gui.add_folder("Side by side"):
+                self.second_method = gui.add_dropdown(
+                    "Second method",
+                    ("none", *METHODS),
+                    initial_value=disp.second_method,
+                    hint="Run a second preset (its defaults) on the same frames: its cloud in blue, its numbers "
+                    "below the first's, its error and β curves in the Plots tab",
+                )
+                self.show_second = gui.add_checkbox("Second cloud", initial_value=disp.show_second_cloud)
+                self.second_info = gui.add_markdown("")
                 self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
                 self.rerun_info = gui.add_markdown("")
 
@@ -299,6 +309,8 @@ class Controls:
         self.depth_max.on_update(lambda _: st.update_display(depth_max_m=float(_in_range(self.depth_max))))
         self.pick_mode.on_update(lambda _: st.update_display(pick_mode=self.pick_mode.value, picks=()))
         self.clear_picks.on_click(lambda _: st.update_display(picks=()))
+        self.second_method.on_update(lambda _: st.update_display(second_method=self.second_method.value))
+        self.show_second.on_update(lambda _: st.update_display(show_second_cloud=bool(self.show_second.value)))
         self.point_size.on_update(lambda _: st.update_display(point_size=_in_range(self.point_size)))
         self.max_points.on_update(lambda _: st.update_display(max_points=int(_in_range(self.max_points))))
         self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(_in_range(self.max_depth))))

@@ -40,6 +40,8 @@ from .views import colormap_image, colour_bar, frustum_thumbnail
 
 log = logging.getLogger(__name__)
 
+CURSOR_PERIOD_S = 0.25
+"""While playing, the plots' cursor moves at most this often."""
 IMAGE_EVERY = 2
 """While playing, the 2D views and the frustum image are refreshed every this many frames."""
 
@@ -86,6 +88,7 @@ class App:
             self.controls = Controls(self.server, session, self.state)
             self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt)
             self.tuner = Tuner(session, on_progress=self._on_progress)
+            self.tuner2 = Tuner(session)  # the second method's curves (side by side)
         except Exception:
             self.guard.close()
             self.server.stop()
@@ -104,6 +107,8 @@ class App:
         self._rerun_started = time.perf_counter()
         self.tuner.submit(self.state.config)
         self._plot_generation = -1
+        self._second_submitted = "none"
+        self._second_generation = -1
         self._shown: tuple | None = None
         self._fps = 0.0
         self._dt_avg = 0.0
@@ -114,6 +119,7 @@ class App:
         """Frames the loop skipped because they cannot be read (each time it met one)."""
         self.last_result: FrameResult | None = None
         self._missed_click = False
+        self._cursor_at = 0.0
         self._bar_key: tuple | None = None
         self.settings_path = None if settings_path is None else Path(settings_path)
         self._wire_scene()
@@ -243,6 +249,7 @@ class App:
                 self._show_frame(snap.frame, snap.display, key=key, next_key=nxt)
                 self._shown = key
             self._refresh_plots()
+            self._refresh_second(snap.display.second_method)
             period = 1.0 / (self.session.fps * snap.speed)
             if snap.playing:
                 self.state.advance(snap.frame)
@@ -262,6 +269,7 @@ class App:
         try:
             self._compute.shutdown(wait=True, cancel_futures=True)
             self.tuner.stop()
+            self.tuner2.stop()
             self.session.close()
         finally:
             self.server.stop()
@@ -291,6 +299,28 @@ class App:
 
     def _on_progress(self, fraction: float) -> None:
         self.controls.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
+
+    def _refresh_second(self, method: str) -> None:
+        """Side by side: re-run the second method over the recording when it changes, plot it when done."""
+        from .config import fit_regressor
+
+        if method != self._second_submitted:
+            self._second_submitted = method
+            if method == "none":
+                self._second_generation = -2  # a run still going is ignored
+                self.plots.show_second(None)
+            else:
+                self._second_generation = self.tuner2.submit(fit_regressor(EstimatorConfig(method=method)))
+            return
+        if method == "none":
+            return
+        generation, res = self.tuner2.latest()
+        if res is not None and generation == self._second_generation and res.config.method == method:
+            self._second_generation = -2  # shown
+            try:
+                self.plots.show_second(res)
+            except Exception as e:
+                log.warning("second plot failed: %s", one_line(e))
 
     def _refresh_plots(self) -> None:
         generation, res = self.tuner.latest()
@@ -352,7 +382,14 @@ class App:
                 self._ahead = (next_key, self._submit(next_key))
             t_draw = time.perf_counter()
             disp = display.clamped(has_gt=self.session.has_gt)
-            self.scene.update(res, disp, frustum_image=frustum, robot_poses=poses)
+            self.scene.update(
+                res,
+                disp,
+                frustum_image=frustum,
+                robot_poses=poses,
+                second=res.second_points,
+                second_visible=disp.show_second_cloud,
+            )
             c = self.controls
             if imgs is not None:
                 c.img_rgb.image = imgs["rgb"]
@@ -391,6 +428,13 @@ class App:
             res, res.compute_s, now - t_draw, self._fps, len(self.session), len(self.session.bad_frames)
         )
         self.plots.show_anchor(i, res.anchor)
+        # The plots' cursor: every frame when paused, ~4 times a second while playing (each move resends the curves).
+        if not self.state.playing or now - self._cursor_at >= CURSOR_PERIOD_S:
+            self._cursor_at = now
+            try:
+                self.plots.show_cursor(i)
+            except Exception as e:
+                log.warning("plot cursor failed: %s", one_line(e))
 
 
 def _anchored(config: EstimatorConfig) -> str:
@@ -416,8 +460,27 @@ def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: fl
         lines.append(f"**scene error** {100 * res.scene_error_m:.1f} cm  ")
     if res.kp_error_m is not None:
         cells = " ".join("-" if not np.isfinite(e) else f"{100 * e:.1f}" for e in res.kp_error_m)
-        lines.append(f"**keypoint error (cm)** {cells}")
+        lines.append(f"**keypoint error (cm)** {cells}  ")
+    lines.extend(_second_lines(res))
     return "\n".join(lines)
+
+
+def _second_lines(res: FrameResult) -> list[str]:
+    """The second method's numbers (side by side), beside the first's."""
+    if res.second_error is not None:
+        return [f"**second method** cannot run: {res.second_error}"]
+    if res.second_method is None:
+        return []
+    est = res.second_estimate
+    if est is None:
+        return [f"**second** `{res.second_method}`: no estimate yet"]
+    b = ", ".join(f"{x:.4g}" for x in est.mean)
+    lines = [f"**second** `{res.second_method}` β [{b}]  "]
+    if res.second_scene_error_m is not None:
+        lines.append(f"**second scene error** {100 * res.second_scene_error_m:.1f} cm  ")
+    if res.second_kp_error_m is not None and np.isfinite(res.second_kp_error_m).any():
+        lines.append(f"**second keypoint error (mean)** {100 * np.nanmean(res.second_kp_error_m):.1f} cm")
+    return lines
 
 
 def serve(

@@ -36,6 +36,7 @@ from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
 from .readout import Distance, PixelReadout, distance, read_pixel
+from .second import NONE, SecondMethod
 from .surface_obs import SurfaceObservations
 
 log = logging.getLogger(__name__)
@@ -97,6 +98,8 @@ class ReplaySession:
         self._est_at_index: BetaEstimate | None = None  # its estimate (None: the step failed)
         self._last_estimate: BetaEstimate | None = None
         self.depth_range_m, self.rel_range = self._ranges()
+        self.second: SecondMethod | None = None
+        self._second_error: tuple[str, str] | None = None  # (method, why it cannot run)
 
     # ----------------------------------------------------------------- construction
     @staticmethod
@@ -248,6 +251,8 @@ class ReplaySession:
         """Restart the live estimator from its prior (Algorithm 1, lines 1-6)."""
         self.estimator.reset()
         self._anchor.reset()
+        if getattr(self, "second", None) is not None:
+            self.second.reset()
         self._est_index = -1
         self._est_at_index = None
         self._last_estimate = None
@@ -365,6 +370,7 @@ class ReplaySession:
             e = e[np.isfinite(e)]
             scene_err = float(e.mean()) if e.size else float("nan")
         readouts, dist = self._readouts(display, rel_full, gt_full, use)
+        second = self._second_result(i, frame, display, rel_full, rel, stride, max_d, surface, obs, cache)
         plane_obs = self.plane_obs.get(i) if "plane" in self.config.observations and self.plane_obs else None
 
         return FrameResult(
@@ -395,7 +401,49 @@ class ReplaySession:
             depth_range_m=drange,
             readouts=readouts,
             distance=dist,
+            **second,
         )
+
+    def set_second(self, method: str) -> str | None:
+        """Run ``method`` side by side from now on ("none": stop). Returns None, or why it cannot run (one line)."""
+        if method == NONE:
+            self.second = self._second_error = None
+            return None
+        if self.second is not None and self.second.method == method:
+            return None
+        if self._second_error is not None and self._second_error[0] == method:
+            return self._second_error[1]
+        try:
+            self.second = SecondMethod(self, method)
+            self._second_error = None
+        except ValueError as e:
+            self.second, self._second_error = None, (method, one_line(e))
+            return self._second_error[1]
+        return None
+
+    def _second_result(self, i, frame, display, rel_full, rel, stride, max_d, surface, obs, cache) -> dict[str, Any]:
+        """The FrameResult fields of the second method (side by side) for frame ``i``."""
+        why = self.set_second(display.second_method)
+        if self.second is None:
+            return {"second_error": why}
+        est2 = self.second.estimate_through(i, frame)
+        out: dict[str, Any] = {"second_method": self.second.method, "second_estimate": est2}
+        if est2 is None:
+            return out
+        d2, _ = metric_maps(rel, est2)
+        if display.show_second_cloud:
+            out["second_points"] = self.grid.points_flat(d2, stride, max_depth_m=max_d, valid=surface)[0]
+        if cache.gt_at_kp_m is not None and obs.uv_px is not None:
+            m = len(obs.uv_px)
+            z = metric_maps(sample_nearest(rel_full, obs.uv_px).reshape(1, m), est2)[0].reshape(m)
+            out["second_kp_error_m"] = keypoint_error(z, cache.gt_at_kp_m, obs.visible)
+        if cache.gt_sub_m is not None:
+            zs = metric_maps(cache.rel_sub.reshape(1, -1), est2)[0].ravel()
+            with np.errstate(invalid="ignore"):
+                e = np.abs(zs - cache.gt_sub_m)
+            e = e[np.isfinite(e)]
+            out["second_scene_error_m"] = float(e.mean()) if e.size else float("nan")
+        return out
 
     def _readouts(
         self, display: DisplayConfig, rel: np.ndarray, gt: np.ndarray | None, estimate: BetaEstimate | None
