@@ -33,12 +33,38 @@ def client_build_dir() -> Path:
     return Path(viser.__file__).resolve().parent / "client" / "build"
 
 
+def embed_html(scene: bytes, *, dark_mode: bool = False) -> str:
+    """viser's client with a serialized scene embedded: what ``StateSerializer.as_html`` builds (viser 1.1.1:
+    the scene base64 in ``window.__VISER_EMBED_DATA__``, read by the client's App.tsx), from bytes already
+    serialized, since a serializer serializes once and the ``.viser`` file needs the same bytes."""
+    import base64
+
+    client = (client_build_dir() / "index.html").read_text(encoding="utf-8")
+    b64 = base64.b64encode(scene).decode("ascii")
+    inject = (
+        f'<script>window.__VISER_EMBED_DATA__="{b64}";'
+        f"window.__VISER_EMBED_CONFIG__={{darkMode:{'true' if dark_mode else 'false'}}};</script>"
+    )
+    head_end = client.index("</head>")
+    return client[:head_end] + inject + client[head_end:]
+
+
+def html_path(out: str | Path) -> Path:
+    """The self-contained HTML replay written beside the ``.viser`` file ``out`` (same name, ``.html``)."""
+    return Path(out).with_suffix(".html")
+
+
 def export_outputs(
-    out: str | Path, client_dir: str | Path | None, *, flags: tuple[str | None, str | None] = (None, None)
+    out: str | Path,
+    client_dir: str | Path | None,
+    *,
+    flags: tuple[str | None, str | None] = (None, None),
+    html: bool = False,
 ) -> list[tuple[str | None, Path]]:
     """What ``export_static`` writes, as ``(flag, path)`` for ``io.outputs.check_outputs``: the ``.viser``
-    file and, with ``client_dir``, its ``index.html``; ``flags`` name ``out`` and ``client_dir`` in messages."""
-    files = [(flags[0], Path(out))]
+    file, with ``html`` the HTML beside it, with ``client_dir`` its ``index.html``; ``flags`` name ``out`` and
+    ``client_dir`` in messages."""
+    files = [(flags[0], Path(out))] + ([("--html", html_path(out))] if html else [])
     return files + ([] if client_dir is None else [(flags[1], Path(client_dir) / "index.html")])
 
 
@@ -52,6 +78,7 @@ def export_static(
     robot_meshes: str = "collision",
     client_dir: str | Path | None = None,
     force: bool = False,
+    html: bool = False,
 ) -> Path:
     """Write a ``.viser`` scene recording of a replay of ``data``.
 
@@ -63,6 +90,8 @@ def export_static(
         max_frames: export only the first frames (None: all).
         robot_meshes: robot meshes, "collision" (small file) or "visual" (~10 MB more).
         client_dir: if given, also copy viser's client (``index.html``) there to play the file offline.
+        html: also write a self-contained HTML replay beside ``out`` (``html_path``: viser's ``as_html``, the
+            client and the scene in one file, opened straight from disk, no server).
         force: replace existing files. Either way the outputs are checked before the replay
             (``io.outputs.check_outputs``: never inside the recording, a writable folder) and written atomically.
 
@@ -72,7 +101,7 @@ def export_static(
     Raises:
         OutputError: an output that must not be written. SessionError: the recording cannot be replayed.
     """
-    check_outputs(export_outputs(out, client_dir), inputs={"recording": data}, force=force)
+    check_outputs(export_outputs(out, client_dir, html=html), inputs={"recording": data}, force=force)
     session = ReplaySession.open(data, config=EstimatorConfig(method=method))
     out = Path(out)
     display = DisplayConfig(max_points=max_points).clamped(has_gt=session.has_gt)
@@ -92,7 +121,10 @@ def export_static(
                 continue
             view.update(res, display, frustum_image=frustum_thumbnail(res.rgb))
             serializer.insert_sleep(period)
-        write_atomic(out, serializer.serialize())
+        scene = serializer.serialize()  # viser allows one call per serializer
+        write_atomic(out, scene)
+        if html:
+            write_atomic(html_path(out), embed_html(scene))
     finally:
         server.stop()
         session.close()

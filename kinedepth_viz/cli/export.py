@@ -16,6 +16,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-points", type=int, default=20_000, help="metric cloud points per frame (file size)")
     p.add_argument("--frames", type=int, default=None, help="export only the first N frames")
     p.add_argument("--client-dir", type=str, default=None, help="also copy viser's client index.html here")
+    p.add_argument(
+        "--html",
+        action="store_true",
+        help="also write a self-contained HTML replay beside --out (same name, .html; opens from disk, no server)",
+    )
     add_force(p, what="--out (and --client-dir's index.html)")
 
 
@@ -26,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io.outputs import check_outputs
 
     check_outputs(
-        export_outputs(args.out, args.client_dir, flags=("--out", "--client-dir")),
+        export_outputs(args.out, args.client_dir, flags=("--out", "--client-dir"), html=args.html),
         inputs={"--data": args.data},
         force=args.force,
     )
@@ -38,7 +43,12 @@ def run(args: argparse.Namespace) -> int:
         max_frames=args.frames,
         client_dir=args.client_dir,
         force=args.force,
+        html=args.html,
     )
+    if args.html:
+        from ..app.export import html_path
+
+        print(f"wrote {html_path(out)} (self-contained: open it in a browser)", file=sys.stderr)
     print(
         f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB); play: python -m http.server -d DIR_WITH_index.html "
         f"then open http://127.0.0.1:8000/?playbackPath={out.name}",
