@@ -90,7 +90,7 @@ class Controls:
                     "robot's silhouette) and estimate β in its coordinates: the depth model's per-frame scale "
                     "and shift drop out. Regressors poly2, linear, inverse_affine only",
                 )
-                fams = supported_regressors(cfg.method, cfg.anchor)
+                fams = supported_regressors(cfg.method)
                 self.regressor = gui.add_dropdown(
                     "Regressor",
                     fams,
@@ -288,7 +288,7 @@ class Controls:
         self.speed.on_update(lambda _: st.set_speed(_in_range(self.speed)))
         self.loop.on_update(lambda _: st.set_loop(self.loop.value))
         self.method.on_update(lambda _: self._set_method(self.method.value))
-        self.anchor.on_update(lambda _: self._set_method(self.method.value, anchor=bool(self.anchor.value)))
+        self.anchor.on_update(lambda _: st.update_config(anchor=bool(self.anchor.value)))
         self.regressor.on_update(lambda _: st.update_config(regressor=self.regressor.value))
         self.observations.on_update(lambda _: st.update_config(observations=self.observations.value))
         for handle, key in (
@@ -340,19 +340,27 @@ class Controls:
                 handle.value = value
         self.show_method(cfg)
 
-    def _set_method(self, method: str, anchor: bool | None = None) -> None:
-        """A method (or anchoring) change: offer only its families, disable what the preset fixes, then apply."""
+    def _set_method(self, method: str) -> None:
+        """A method change: offer only its families, disable what the preset fixes, then apply.
+
+        The families are the method's own (anchored only if the preset anchors): ticking "Anchor" on a family
+        that cannot be anchored is refused in one line, as before, rather than changing the family unasked.
+        """
+        from ..presets import METHODS as PRESETS
+
         if method not in METHODS:
             return
-        anchor = self._state.config.anchor if anchor is None else anchor
-        fams = supported_regressors(method, anchor)
+        old = self._state.config
+        fams = supported_regressors(method)
         reg = self.regressor.value if self.regressor.value in fams else fams[0]
+        # leaving an anchored preset for one that does not anchor: anchoring off (the preset had forced it)
+        anchor = False if PRESETS[old.method].anchored and not PRESETS[method].anchored else old.anchor
         cfg = self._state.update_config(method=method, anchor=anchor, regressor=reg)
         self.show_method(cfg)
 
     def show_method(self, cfg: EstimatorConfig) -> None:
         """Show ``cfg``'s preset: its fixed options, its regressor families, fixed controls disabled."""
-        fams = supported_regressors(cfg.method, cfg.anchor)
+        fams = supported_regressors(cfg.method)
         if tuple(self.regressor.options) != fams:
             self.regressor.options = fams
         if self.regressor.value != cfg.regressor and cfg.regressor in fams:

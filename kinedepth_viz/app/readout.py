@@ -141,6 +141,23 @@ def distance(a: PixelReadout, b: PixelReadout, camera: Any, estimate: BetaEstima
     return Distance(D, sigma, gt)
 
 
+def read_picks(
+    picks: tuple[tuple[int, int], ...],
+    mode: str,
+    rel_map: np.ndarray,
+    gt_map: np.ndarray | None,
+    estimate: BetaEstimate | None,
+    camera: Any,
+) -> tuple[tuple[PixelReadout | None, ...], Distance | None]:
+    """Every pick read with this frame's β (``read_pixel``), and in ``"ruler"`` mode the distance of two picks
+    that both have depth (else None)."""
+    reads = tuple(read_pixel(uv, rel_map, estimate, camera, gt_map) for uv in picks)
+    dist = None
+    if mode == "ruler" and len(reads) == 2 and reads[0] is not None and reads[1] is not None:
+        dist = distance(reads[0], reads[1], camera, estimate)
+    return reads, dist
+
+
 def pick_cloud(
     origin: npt.ArrayLike,
     direction: npt.ArrayLike,

@@ -25,13 +25,13 @@ import viser
 
 from ..core.errors import one_line
 from ..io.recording.meta import FrameError
-from .anchor import status_line
 from .client_guard import ClientGuard
 from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameResult
 from .gui import Controls
+from .measure import MeasureMixin
+from .numbers import anchored_note, numbers_markdown
 from .plots import Plots
-from .readout import NO_DEPTH, distance_markdown, pick_cloud, pick_image, readout_markdown
 from .scene_view import SceneView
 from .session import ReplaySession
 from .state import AppState, apply_settings
@@ -46,7 +46,7 @@ IMAGE_EVERY = 2
 """While playing, the 2D views and the frustum image are refreshed every this many frames."""
 
 
-class App:
+class App(MeasureMixin):
     """One running app: a viser server showing a replay session."""
 
     def __init__(
@@ -132,97 +132,6 @@ class App:
         """Whether any ground-truth error view is shown (False for a recording without GT)."""
         return bool(self.plots.error.visible or self.controls.show_gt.visible)
 
-    # ----------------------------------------------------------------- clicks
-    def _wire_scene(self) -> None:
-        @self.server.scene.on_click()
-        def _(event: viser.SceneClickEvent) -> None:
-            try:
-                self.click(event.ray_origin, event.ray_direction)
-            except Exception as e:  # a click never takes the app down
-                log.warning("click ignored: %s", one_line(e))
-                self._missed_click = True
-                self.controls.readout.content = f"**{NO_DEPTH}**"
-
-        if self.settings_path is not None:
-            self.controls.save_settings.visible = True
-
-            @self.controls.save_settings.on_click
-            def _(_: viser.GuiEvent) -> None:
-                self.save_settings()
-
-        @self.controls.view_camera.on_click
-        def _(event: viser.GuiEvent) -> None:
-            if event.client is not None:
-                self.controls.show_frustum.value = False  # from the camera its image would fill the view
-                self.scene.view_from_camera(event.client)
-
-    def save_settings(self) -> Path | None:
-        """Write the current settings to ``settings_path`` (atomically); the panel says where, or why not."""
-        from ..io.outputs import write_atomic
-        from .settings import to_json
-
-        if self.settings_path is None:
-            return None
-        try:
-            write_atomic(self.settings_path, to_json(self.state.config, self.state.display))
-        except OSError as e:
-            self.controls.settings_info.content = f"**settings not saved:** {one_line(e)}"
-            return None
-        self.controls.settings_info.content = f"settings saved to `{self.settings_path}`"
-        return self.settings_path
-
-    def pixel_at(self, origin, direction) -> tuple[int, int] | None:
-        """The full-resolution pixel a click ray picks in the shown frame: the camera image (frustum shown) or
-        the metric cloud (shown), whichever is nearer along the ray; None: no depth here."""
-        res = self.last_result
-        if res is None:
-            return None
-        disp = self.state.display
-        cam = self.session.camera
-        o = np.asarray(origin, dtype=np.float64)
-        d = np.asarray(direction, dtype=np.float64)
-        d = d / max(float(np.linalg.norm(d)), 1e-12)
-        hits: list[tuple[float, tuple[int, int]]] = []
-        if disp.show_frustum:
-            px = pick_image(o, d, cam, self.scene.image_depth_m)
-            if px is not None:
-                p_hit = cam.backproject(np.array([px]), np.array([self.scene.image_depth_m]))[0]
-                hits.append((float((p_hit - o) @ d), (int(round(px[0])), int(round(px[1])))))
-        if disp.show_cloud and res.cloud_index is not None:
-            k = pick_cloud(o, d, res.cloud_points, radius_m=0.5 * disp.point_size)
-            if k is not None:
-                row, col = divmod(int(res.cloud_index[k]), res.depth_m.shape[1])
-                hits.append((float((res.cloud_points[k] - o) @ d), (col * res.stride, row * res.stride)))
-        return min(hits)[1] if hits else None
-
-    def click(self, origin, direction) -> tuple[int, int] | None:
-        """A click in the scene: read the picked pixel (readout) or add a ruler end; the loop re-lifts picks."""
-        uv = self.pixel_at(origin, direction)
-        self._missed_click = uv is None
-        disp = self.state.display
-        if uv is None:
-            if disp.pick_mode == "readout":
-                self.state.update_display(picks=())
-            self.controls.readout.content = self._measure_markdown(self.last_result, disp)
-            return None
-        picks = (uv,) if disp.pick_mode == "readout" or len(disp.picks) >= 2 else (*disp.picks, uv)
-        self.state.update_display(picks=picks)
-        return uv
-
-    def _measure_markdown(self, res: FrameResult | None, disp: DisplayConfig) -> str:
-        lines = [f"**{NO_DEPTH}** (last click)"] if self._missed_click else []
-        reads = res.readouts if res is not None and res.readouts and disp.picks else ()
-        frame = None if res is None else res.index
-        if disp.pick_mode == "ruler":
-            for k, r in enumerate(reads):
-                lines.append(f"**{'AB'[k]}** " + readout_markdown(r, frame=frame))
-            lines.append(distance_markdown(None if res is None else res.distance, len(reads)))
-        elif reads:
-            lines.append(readout_markdown(reads[-1], frame=frame))
-        if not lines:
-            lines.append("*click the metric cloud or the camera image (Display: Camera)*")
-        return "\n\n".join(lines)
-
     # ----------------------------------------------------------------- loop
     def run(self, *, max_frames: int | None = None, stop_event: threading.Event | None = None) -> None:
         """Run the loop until ``stop()``, ``stop_event`` or ``max_frames`` frames shown."""
@@ -291,7 +200,7 @@ class App:
         self.controls.progress.value = 0.0
         self.controls.progress.visible = True
         self.controls.rerun_info.content = (
-            f"re-running `{snap.config.method}` on `{snap.config.observations}`{_anchored(snap.config)} "
+            f"re-running `{snap.config.method}` on `{snap.config.observations}`{anchored_note(snap.config)} "
             f"over {len(self.session)} frames..."
         )
         self._rerun_started = time.perf_counter()
@@ -335,7 +244,7 @@ class App:
         took = time.perf_counter() - getattr(self, "_rerun_started", time.perf_counter())
         self.controls.rerun_info.content = (
             f"re-run `{res.config.method}`/`{res.config.regressor}` on `{res.config.observations}`"
-            f"{_anchored(res.config)}: "
+            f"{anchored_note(res.config)}: "
             f"{res.seconds:.2f} s compute, "
             f"{took:.2f} s to plot" + (f"; {len(res.skipped)} unreadable frames skipped" if res.skipped else "")
         )
@@ -424,7 +333,7 @@ class App:
         self._fps = 1.0 / max(self._dt_avg, 1e-6)
         self.frames_shown += 1
         self.last_result = res
-        self.controls.numbers.content = _numbers_markdown(
+        self.controls.numbers.content = numbers_markdown(
             res, res.compute_s, now - t_draw, self._fps, len(self.session), len(self.session.bad_frames)
         )
         self.plots.show_anchor(i, res.anchor)
@@ -435,52 +344,6 @@ class App:
                 self.plots.show_cursor(i)
             except Exception as e:
                 log.warning("plot cursor failed: %s", one_line(e))
-
-
-def _anchored(config: EstimatorConfig) -> str:
-    return ", anchored to the static scene" if config.anchor else ""
-
-
-def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: float, n: int, skipped: int) -> str:
-    lines = [
-        f"**frame** {res.index + 1}/{n}, t = {res.t:.2f} s  ",
-        f"**compute** {1e3 * compute_s:.1f} ms, **draw** {1e3 * draw_s:.1f} ms, {fps:.0f} fps  ",
-    ]
-    if skipped:
-        lines.append(f"**skipped** {skipped} unreadable frame{'s' if skipped > 1 else ''} (see the log)  ")
-    if res.estimate is not None:
-        b = ", ".join(f"{x:.4g}" for x in res.estimate.mean)
-        nis = "-" if res.estimate.nis is None else f"{res.estimate.nis:.2f}"
-        lines.append(f"**β** [{b}], keypoints used {res.estimate.num_used}, NIS {nis}  ")
-    else:
-        lines.append("**β** estimator failed on this frame (previous β shown)  ")
-    if res.anchor is not None:
-        lines.append(f"**anchor** {status_line(res.anchor)}  ")
-    if res.scene_error_m is not None:
-        lines.append(f"**scene error** {100 * res.scene_error_m:.1f} cm  ")
-    if res.kp_error_m is not None:
-        cells = " ".join("-" if not np.isfinite(e) else f"{100 * e:.1f}" for e in res.kp_error_m)
-        lines.append(f"**keypoint error (cm)** {cells}  ")
-    lines.extend(_second_lines(res))
-    return "\n".join(lines)
-
-
-def _second_lines(res: FrameResult) -> list[str]:
-    """The second method's numbers (side by side), beside the first's."""
-    if res.second_error is not None:
-        return [f"**second method** cannot run: {res.second_error}"]
-    if res.second_method is None:
-        return []
-    est = res.second_estimate
-    if est is None:
-        return [f"**second** `{res.second_method}`: no estimate yet"]
-    b = ", ".join(f"{x:.4g}" for x in est.mean)
-    lines = [f"**second** `{res.second_method}` β [{b}]  "]
-    if res.second_scene_error_m is not None:
-        lines.append(f"**second scene error** {100 * res.second_scene_error_m:.1f} cm  ")
-    if res.second_kp_error_m is not None and np.isfinite(res.second_kp_error_m).any():
-        lines.append(f"**second keypoint error (mean)** {100 * np.nanmean(res.second_kp_error_m):.1f} cm")
-    return lines
 
 
 def serve(

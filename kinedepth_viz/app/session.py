@@ -17,12 +17,11 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..core.errors import one_line, with_prefix
+from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame, Observation
 from ..eval.metrics import TaskRegion, sample_nearest
 from ..io.recording.bad_frames import BadFrames
@@ -32,21 +31,18 @@ from . import views
 from .anchor import AnchorInputs, AnchorRun
 from .config import DEPTH_RANGE_PERCENTILES, DisplayConfig, EstimatorConfig, build_estimator
 from .frame_data import FrameCache, FrameResult, frame_cache
+from .opening import open_session
 from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
-from .readout import Distance, PixelReadout, distance, read_pixel
-from .second import NONE, SecondMethod
+from .readout import read_picks
+from .second import SecondMethod, switch_second
 from .surface_obs import SurfaceObservations
 
 log = logging.getLogger(__name__)
 
 SIGMA_RANGE_M = (0.0, 0.1)
 ERROR_RANGE_M = (0.0, 0.1)
-
-
-class SessionError(ValueError):
-    """A recording the app cannot replay (one-line reason)."""
 
 
 class ReplaySession:
@@ -102,61 +98,8 @@ class ReplaySession:
         self._second_error: tuple[str, str] | None = None  # (method, why it cannot run)
 
     # ----------------------------------------------------------------- construction
-    @staticmethod
-    def open(
-        path: str | Path,
-        *,
-        config: EstimatorConfig | None = None,
-        mesh_kind: str = "visual",
-        source: Any | None = None,
-        support_plane: Any | None = None,
-    ) -> ReplaySession:
-        """Open and validate a recording and everything needed to replay it.
-
-        Args:
-            path: the recording folder.
-            config: estimator settings (default: the paper's).
-            mesh_kind: robot geometry of the keypoint ray casts ("visual", the default, is what a camera
-                sees; "collision" is ~50x fewer triangles; the browser always shows the visual meshes).
-            source: frames to replay instead of ``Recording.open(path)`` (``len``/``[i]``/``meta``), e.g.
-                ``live.RelativeDepthSource`` adding model relative depth; ``path`` then only names it.
-            support_plane: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered;
-                the CLI passes a simulator recording's table, ``sim.scenario.recording_support_plane``).
-
-        Raises:
-            SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
-        """
-        from ..io.recording.reader import Recording, align_joint_order
-        from ..observe.keypoints import KeypointProjector
-        from ..robot.model import robot_with_keypoints
-
-        path = Path(path)
-        if source is None and not path.exists():
-            raise SessionError(f"{path}: no such recording")
-        try:
-            rec = Recording.open(path) if source is None else source
-        except Exception as e:  # RecordingError or any read failure: one line for the user
-            raise SessionError(one_line(e)) from None
-        meta = rec.meta
-        if len(rec) == 0:
-            raise SessionError(f"{path}: recording has no frames")
-        if not meta.has_rel:
-            raise SessionError(f"{path}: recording has no relative depth (depth_rel); the app needs it")
-        try:
-            robot, spec = robot_with_keypoints(
-                meta.robot, meta.keypoints_toml, mesh_kind=mesh_kind, recording=str(path)
-            )
-            projector = KeypointProjector(robot, spec)
-        except Exception as e:
-            raise SessionError(with_prefix(path, e)) from None
-        try:
-            align_joint_order(rec, robot.actuated_joint_names, str(path))
-        except Exception as e:
-            raise SessionError(one_line(e)) from None
-        try:
-            return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(), support_plane)
-        except Exception as e:
-            raise SessionError(with_prefix(path, e)) from None
+    open = staticmethod(open_session)
+    """``opening.open_session``: open and validate a recording (``SessionError`` in one line before any server)."""
 
     def __len__(self) -> int:
         return len(self.recording)
@@ -369,8 +312,15 @@ class ReplaySession:
                 e = np.abs(zs - cache.gt_sub_m)
             e = e[np.isfinite(e)]
             scene_err = float(e.mean()) if e.size else float("nan")
-        readouts, dist = self._readouts(display, rel_full, gt_full, use)
-        second = self._second_result(i, frame, display, rel_full, rel, stride, max_d, surface, obs, cache)
+        readouts, dist = read_picks(display.picks, display.pick_mode, rel_full, gt_full, use, self.camera)
+        why = self.set_second(display.second_method)
+        second = (
+            {"second_error": why}
+            if self.second is None
+            else self.second.frame_fields(
+                i, frame, display.show_second_cloud, rel_full, rel, stride, max_d, surface, obs, cache
+            )
+        )
         plane_obs = self.plane_obs.get(i) if "plane" in self.config.observations and self.plane_obs else None
 
         return FrameResult(
@@ -406,56 +356,8 @@ class ReplaySession:
 
     def set_second(self, method: str) -> str | None:
         """Run ``method`` side by side from now on ("none": stop). Returns None, or why it cannot run (one line)."""
-        if method == NONE:
-            self.second = self._second_error = None
-            return None
-        if self.second is not None and self.second.method == method:
-            return None
-        if self._second_error is not None and self._second_error[0] == method:
-            return self._second_error[1]
-        try:
-            self.second = SecondMethod(self, method)
-            self._second_error = None
-        except ValueError as e:
-            self.second, self._second_error = None, (method, one_line(e))
-            return self._second_error[1]
-        return None
-
-    def _second_result(self, i, frame, display, rel_full, rel, stride, max_d, surface, obs, cache) -> dict[str, Any]:
-        """The FrameResult fields of the second method (side by side) for frame ``i``."""
-        why = self.set_second(display.second_method)
-        if self.second is None:
-            return {"second_error": why}
-        est2 = self.second.estimate_through(i, frame)
-        out: dict[str, Any] = {"second_method": self.second.method, "second_estimate": est2}
-        if est2 is None:
-            return out
-        d2, _ = metric_maps(rel, est2)
-        if display.show_second_cloud:
-            out["second_points"] = self.grid.points_flat(d2, stride, max_depth_m=max_d, valid=surface)[0]
-        if cache.gt_at_kp_m is not None and obs.uv_px is not None:
-            m = len(obs.uv_px)
-            z = metric_maps(sample_nearest(rel_full, obs.uv_px).reshape(1, m), est2)[0].reshape(m)
-            out["second_kp_error_m"] = keypoint_error(z, cache.gt_at_kp_m, obs.visible)
-        if cache.gt_sub_m is not None:
-            zs = metric_maps(cache.rel_sub.reshape(1, -1), est2)[0].ravel()
-            with np.errstate(invalid="ignore"):
-                e = np.abs(zs - cache.gt_sub_m)
-            e = e[np.isfinite(e)]
-            out["second_scene_error_m"] = float(e.mean()) if e.size else float("nan")
-        return out
-
-    def _readouts(
-        self, display: DisplayConfig, rel: np.ndarray, gt: np.ndarray | None, estimate: BetaEstimate | None
-    ) -> tuple[tuple[PixelReadout | None, ...], Distance | None]:
-        """The display's picks read with this frame's β (``readout``), and the ruler's distance."""
-        if not display.picks:
-            return (), None
-        reads = tuple(read_pixel(uv, rel, estimate, self.camera, gt) for uv in display.picks)
-        dist = None
-        if display.pick_mode == "ruler" and len(reads) == 2 and all(r is not None for r in reads):
-            dist = distance(reads[0], reads[1], self.camera, estimate)
-        return reads, dist
+        self.second, self._second_error, why = switch_second(self, self.second, self._second_error, method)
+        return why
 
     def _baseline_cloud(
         self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float, valid: np.ndarray | None

@@ -237,7 +237,11 @@ def test_a_forged_out_of_range_slider_value_is_clamped_for_every_client(served):
     assert sum(m.get("type") == "SceneNodeUpdateMessage" for m in msgs) >= 2
     tau = _uuid_of(scene, "τ")
     values = [m["value"] for m in msgs if m.get("type") == "GuiSliderMessage" and m["uuid"] == tau]
-    values += [m["updates"]["value"] for m in msgs if m.get("type") == "GuiUpdateMessage" and m["uuid"] == tau]
+    values += [
+        m["updates"]["value"]
+        for m in msgs
+        if m.get("type") == "GuiUpdateMessage" and m["uuid"] == tau and "value" in m["updates"]  # not "disabled"
+    ]
     assert values and values[-1] == TAU_RANGE[1], values  # clamped to the slider's range
     assert served.proc.poll() is None
 
