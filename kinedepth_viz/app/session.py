@@ -31,6 +31,7 @@ from . import views
 from .anchor import AnchorInputs, AnchorRun
 from .config import DEPTH_RANGE_PERCENTILES, DisplayConfig, EstimatorConfig, build_estimator
 from .frame_data import FrameCache, FrameResult, frame_cache
+from .opening import SessionError as SessionError  # re-exported: callers catch session.SessionError
 from .opening import open_session
 from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
