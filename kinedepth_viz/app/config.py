@@ -266,6 +266,8 @@ class DisplayConfig:
     """One of ``PICK_MODES``."""
     camera_image: str = "rgb"
     """One of ``CAMERA_IMAGES``."""
+    live_images: bool = False
+    """Encode and send the 2D views (Images tab) every frame (off: a third of a 640x480 frame's cost saved)."""
     second_method: str = "none"
     """Side by side: a preset of ``METHODS`` run alongside on the same frames ("none": off)."""
     show_second_cloud: bool = True
@@ -301,4 +303,5 @@ class DisplayConfig:
             camera_image=self.camera_image if self.camera_image in CAMERA_IMAGES else "rgb",
             second_method=self.second_method if self.second_method in METHODS else "none",
             show_second_cloud=bool(self.show_second_cloud),
+            live_images=bool(self.live_images),
         )

@@ -29,6 +29,7 @@ from .config import (
 )
 from .plane_obs import NO_PLANE_MESSAGE
 from .session import ReplaySession
+from .sliders import in_range, pow10, variances_markdown
 from .state import AppState
 
 HELP_PATH = Path(__file__).resolve().parents[2] / "static" / "help.md"
@@ -36,22 +37,6 @@ HELP_PATH = Path(__file__).resolve().parents[2] / "static" / "help.md"
 
 def _from_user(event: viser.GuiEvent) -> bool:
     return event.client is not None
-
-
-def _in_range(handle: viser.GuiSliderHandle) -> float:
-    """The slider's value clamped to [min, max] (min if not a finite number), written back if it was outside.
-
-    viser checks no range on a value a client sends, and shares it with every other client before any
-    callback runs. It casts the value to the type of the slider's current one: every slider here holds a
-    float (``float(i)`` for a whole number), so a forged 1e308 stays a float that a message can carry,
-    where int(1e308) could not and dropped every client that connected after it.
-    """
-    v, lo, hi = handle.value, handle.min, handle.max
-    finite = isinstance(v, (int, float)) and math.isfinite(v)
-    clamped = float(min(max(v, lo), hi) if finite else lo)  # a float: see above
-    if not finite or clamped != v:
-        handle.value = clamped  # runs the callbacks again (client None) with a value in range
-    return clamped
 
 
 class Controls:
@@ -217,6 +202,12 @@ class Controls:
 
         # ------------------------------------------------------------- 2D views
         with tabs.add_tab("Images", viser.Icon.PHOTO):
+            self.live_images = gui.add_checkbox(
+                "Update views",
+                initial_value=disp.live_images,
+                hint="Encode and send these views every frame; off they cost nothing (the browser does not tell "
+                "the server which tab is open)",
+            )
             blank = np.zeros((24, 32, 3), dtype=np.uint8)
             self.img_rgb = gui.add_image(blank, label="RGB + keypoints", format="jpeg")
             self.img_rel = gui.add_image(blank, label="relative depth", format="jpeg")
@@ -249,7 +240,7 @@ class Controls:
         but viser runs none for a client it has not registered (no camera message yet), nor for a value
         equal to the current one, so a forged value could otherwise stay."""
         for handle in self._sliders:
-            _in_range(handle)
+            in_range(handle)
 
     @staticmethod
     def _log_slider(gui: viser.GuiApi, label: str, key: str, value: float, hint: str) -> viser.GuiSliderHandle:
@@ -273,7 +264,7 @@ class Controls:
 
         @self.frame.on_update
         def _(e: viser.GuiEvent) -> None:
-            frame = _in_range(self.frame)
+            frame = in_range(self.frame)
             if _from_user(e):
                 st.set_playing(False)
                 st.seek(frame)
@@ -285,7 +276,7 @@ class Controls:
             except ValueError:
                 pass
 
-        self.speed.on_update(lambda _: st.set_speed(_in_range(self.speed)))
+        self.speed.on_update(lambda _: st.set_speed(in_range(self.speed)))
         self.loop.on_update(lambda _: st.set_loop(self.loop.value))
         self.method.on_update(lambda _: self._set_method(self.method.value))
         self.anchor.on_update(lambda _: st.update_config(anchor=bool(self.anchor.value)))
@@ -297,23 +288,24 @@ class Controls:
             (self.sigma_o, "sigma_o"),
             (self.lstm_lr, "lstm_lr"),
         ):
-            handle.on_update(lambda _, h=handle, k=key: self._set_log(k, _in_range(h)))
-        self.tau.on_update(lambda _: st.update_config(tau=int(_in_range(self.tau))))
+            handle.on_update(lambda _, h=handle, k=key: self._set_log(k, in_range(h)))
+        self.tau.on_update(lambda _: st.update_config(tau=int(in_range(self.tau))))
         self.reset.on_click(lambda _: st.request_reset())
 
         self.color_mode.on_update(lambda _: st.update_display(color_mode=self.color_mode.value))
         self.colormap.on_update(lambda _: st.update_display(colormap=self.colormap.value))
         self.camera_image.on_update(lambda _: st.update_display(camera_image=self.camera_image.value))
         self.depth_auto.on_update(lambda _: st.update_display(depth_auto=bool(self.depth_auto.value)))
-        self.depth_min.on_update(lambda _: st.update_display(depth_min_m=float(_in_range(self.depth_min))))
-        self.depth_max.on_update(lambda _: st.update_display(depth_max_m=float(_in_range(self.depth_max))))
+        self.depth_min.on_update(lambda _: st.update_display(depth_min_m=float(in_range(self.depth_min))))
+        self.depth_max.on_update(lambda _: st.update_display(depth_max_m=float(in_range(self.depth_max))))
         self.pick_mode.on_update(lambda _: st.update_display(pick_mode=self.pick_mode.value, picks=()))
         self.clear_picks.on_click(lambda _: st.update_display(picks=()))
+        self.live_images.on_update(lambda _: st.update_display(live_images=bool(self.live_images.value)))
         self.second_method.on_update(lambda _: st.update_display(second_method=self.second_method.value))
         self.show_second.on_update(lambda _: st.update_display(show_second_cloud=bool(self.show_second.value)))
-        self.point_size.on_update(lambda _: st.update_display(point_size=_in_range(self.point_size)))
-        self.max_points.on_update(lambda _: st.update_display(max_points=int(_in_range(self.max_points))))
-        self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(_in_range(self.max_depth))))
+        self.point_size.on_update(lambda _: st.update_display(point_size=in_range(self.point_size)))
+        self.max_points.on_update(lambda _: st.update_display(max_points=int(in_range(self.max_points))))
+        self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(in_range(self.max_depth))))
         for handle, field in (
             (self.hide_floor, "hide_rel_floor"),
             (self.show_cloud, "show_cloud"),
@@ -384,20 +376,5 @@ class Controls:
         self.observations.disabled = spec.observation != "keypoints"
 
     def _set_log(self, key: str, log10_value: float) -> None:
-        cfg = self._state.update_config(**{key: _pow10(log10_value)})
+        cfg = self._state.update_config(**{key: pow10(log10_value)})
         self.variances.content = variances_markdown(cfg)
-
-
-def variances_markdown(cfg: EstimatorConfig) -> str:
-    """The actual variances behind the log10 sliders (one line)."""
-    return (
-        f"variances: Σ0 = {cfg.sigma0:.3g}, Σt = {cfg.sigma_t:.3g}, Σo = {cfg.sigma_o:.3g} m², "
-        f"LSTM lr = {cfg.lstm_lr:.3g}"
-    )
-
-
-def _pow10(x: float) -> float:
-    try:
-        return 10.0 ** float(x)
-    except (TypeError, ValueError, OverflowError):
-        return float("nan")  # clamped to the default by EstimatorConfig.clamped

@@ -8,6 +8,7 @@ Arrays handed to viser are numpy (float32 positions, uint8 colours): never torch
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import viser
@@ -28,6 +29,34 @@ PICK_RGB = (255, 0, 255)
 SECOND_RGB = (0, 120, 255)
 """The second method's cloud (side by side): one colour, so it is told apart from the first's."""
 FRUSTUM_SCALE = 0.15
+F16_MAX_EXTENT_M = 2.0
+"""Clouds go out as float16 when every point lies within this of the cloud node's origin (per coordinate).
+
+float16 has 10 fraction bits: a coordinate |x| < 2 m (exponent <= 0) is rounded to a multiple of 2^-10 m, an
+error of at most 2^-11 m = 0.49 mm, so a point moves at most √3 · 2^-11 m = 0.85 mm < 1 mm. Each cloud node is
+placed at the centre of its points' bounding box (snapped to ``F16_ORIGIN_GRID_M`` so it rarely moves) and the
+points are sent relative to it; a cloud wider than 2 × 2 m goes out as float32 (exact as before)."""
+F16_ORIGIN_GRID_M = 0.25
+
+
+def cloud_payload(points: np.ndarray) -> tuple[np.ndarray, tuple[float, float, float], str]:
+    """(points relative to the node origin, the origin, "float16" or "float32") for a point-cloud node."""
+    p = np.asarray(points, dtype=np.float32)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    origin = np.round((lo + hi) / 2 / F16_ORIGIN_GRID_M) * F16_ORIGIN_GRID_M
+    rel = p - origin.astype(np.float32)
+    extent = float(np.abs(rel).max()) if len(rel) else 0.0
+    precision = "float16" if extent < F16_MAX_EXTENT_M else "float32"
+    return rel, tuple(float(x) for x in origin), precision
+
+
+def _assign_cloud(handle: Any, points: np.ndarray) -> None:
+    """Assign a cloud's points as ``cloud_payload`` says (precision first: viser casts points to it)."""
+    rel, origin, precision = cloud_payload(points)
+    if handle.precision != precision:
+        handle.precision = precision
+    handle.position = origin
+    handle.points = rel
 
 
 def frustum_image_depth(fov: float, aspect: float, scale: float) -> float:
@@ -227,16 +256,17 @@ class SceneView:
                 self.urdf.show_collision = display.show_robot
             else:
                 self.urdf.show_visual = display.show_robot
-            self.cloud.points = pts
+            _assign_cloud(self.cloud, pts)
             self.cloud.colors = cols
             self.cloud.point_size = display.point_size
             self.cloud.visible = display.show_cloud
             if gt is not None:
-                self.gt_cloud.points, self.gt_cloud.colors = gt, gt_c
+                _assign_cloud(self.gt_cloud, gt)
+                self.gt_cloud.colors = gt_c
                 self.gt_cloud.point_size = display.point_size
             self.gt_cloud.visible = gt is not None and display.show_gt_cloud
             if base is not None:
-                self.baseline_cloud.points = base
+                _assign_cloud(self.baseline_cloud, base)
                 self.baseline_cloud.point_size = display.point_size
             self.baseline_cloud.visible = base is not None and display.show_baseline_cloud
             self.kp_kinematic.points = kin
@@ -253,7 +283,7 @@ class SceneView:
             self._show_picks(res)
             if second is not None:
                 sp = _nonempty(second, None)[0]
-                self.second_cloud.points = sp
+                _assign_cloud(self.second_cloud, sp)
                 self.second_cloud.point_size = display.point_size
             self.second_cloud.visible = second is not None and second_visible
 

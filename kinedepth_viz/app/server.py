@@ -263,8 +263,11 @@ class App(MeasureMixin):
         res = self.session.result(i, display)
         poses = self.scene.robot_poses(res.q)
         imgs = frustum = None
-        if with_images:
+        # Only what is on screen is encoded: the 2D views while "Update views" is ticked (viser tells the server
+        # nothing about which tab is open), the frustum's image while the camera is shown.
+        if with_images and display.live_images:
             imgs = self.session.images(res, width=self._image_width, colormap=display.colormap)
+        if with_images and display.show_frustum:
             if display.camera_image == "depth":
                 frustum = colormap_image(res.depth_m, *res.depth_range_m, colormap=display.colormap, width=160)
             else:
