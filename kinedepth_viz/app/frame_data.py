@@ -39,6 +39,12 @@ class FrameCache:
     """The frame's ``PinholeCamera``."""
 
 
+STAGES: tuple[str, ...] = ("read", "observe", "estimate", "depth", "cloud", "rest")
+"""Stages of ``ReplaySession.result``: frame read, observations, estimator step, metric depth and σ, the cloud
+(points, colours, GT/baseline clouds), the rest (keypoints, errors, picks, the second method). The app adds
+"images" (2D views, compute thread) and "send" (assigning to viser, loop thread)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class FrameResult:
     """Everything the app shows for one frame."""
@@ -103,6 +109,8 @@ class FrameResult:
     second_scene_error_m: float | None = None
     second_error: str | None = None
     """Why the second method does not run (one line), else None."""
+    stages: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Seconds per stage of ``STAGES`` spent computing this result."""
 
 
 def frame_cache(frame: Frame, projector: Any, grid: RayGrid, region: TaskRegion, anchor_inputs: Any) -> FrameCache:

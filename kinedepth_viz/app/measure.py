@@ -18,6 +18,7 @@ from ..core.errors import one_line
 from .config import DisplayConfig
 from .frame_data import FrameResult
 from .readout import NO_DEPTH, distance_markdown, pick_cloud, pick_image, readout_markdown
+from .views import colour_bar
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +27,19 @@ class MeasureMixin:
     """Clicks, picks and settings of ``server.App``."""
 
     _missed_click: bool = False
+    _bar_key: tuple | None = None
+
+    def _show_measure(self, res: FrameResult, disp: DisplayConfig) -> None:
+        """The readout panel (while there are picks or a missed click) and the colour bar (when its range moves)."""
+        c = self.controls
+        if disp.picks or self._missed_click:
+            md = self._measure_markdown(res, disp)
+            if c.readout.content != md:
+                c.readout.content = md
+        bar = (disp.colormap, round(res.depth_range_m[0], 2), round(res.depth_range_m[1], 2))
+        if bar != self._bar_key:
+            self._bar_key = bar
+            c.colour_bar.image = colour_bar(*res.depth_range_m, disp.colormap)
 
     def _wire_scene(self) -> None:
         @self.server.scene.on_click()

@@ -53,3 +53,20 @@ def second_lines(res: FrameResult) -> list[str]:
     if res.second_kp_error_m is not None and np.isfinite(res.second_kp_error_m).any():
         lines.append(f"**second keypoint error (mean)** {100 * np.nanmean(res.second_kp_error_m):.1f} cm")
     return lines
+
+
+class StageStats:
+    """Sums of per-stage seconds over the frames shown (``FrameResult.stages`` plus the app's "images", "send")."""
+
+    def __init__(self) -> None:
+        self._sum: dict[str, float] = {}
+        self.frames = 0
+
+    def add(self, stages: dict[str, float], **more: float) -> None:
+        self.frames += 1
+        for k, v in {**stages, **more}.items():
+            self._sum[k] = self._sum.get(k, 0.0) + float(v)
+
+    def ms(self) -> dict[str, float]:
+        """Mean milliseconds per frame of each stage."""
+        return {k: 1e3 * v / max(self.frames, 1) for k, v in self._sum.items()}

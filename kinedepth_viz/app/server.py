@@ -30,13 +30,13 @@ from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameResult
 from .gui import Controls
 from .measure import MeasureMixin
-from .numbers import anchored_note, numbers_markdown
+from .numbers import StageStats, anchored_note, numbers_markdown
 from .plots import Plots
 from .scene_view import SceneView
 from .session import ReplaySession
 from .state import AppState, apply_settings
 from .tuning import Tuner
-from .views import colormap_image, colour_bar, frustum_thumbnail
+from .views import colormap_image, frustum_thumbnail
 
 log = logging.getLogger(__name__)
 
@@ -114,6 +114,8 @@ class App(MeasureMixin):
         self._dt_avg = 0.0
         self._last_shown: float | None = None
         self.frames_shown = 0
+        self.stages = StageStats()
+        """Per-stage compute and send times of the frames shown (``stages.ms()``: means in ms)."""
         self.frames_failed = 0
         self.frames_skipped = 0
         """Frames the loop skipped because they cannot be read (each time it met one)."""
@@ -262,6 +264,7 @@ class App(MeasureMixin):
         """Compute thread: everything frame ``i`` needs, ready to assign."""
         res = self.session.result(i, display)
         poses = self.scene.robot_poses(res.q)
+        t_img = time.perf_counter()
         imgs = frustum = None
         # Only what is on screen is encoded: the 2D views while "Update views" is ticked (viser tells the server
         # nothing about which tab is open), the frustum's image while the camera is shown.
@@ -272,7 +275,7 @@ class App(MeasureMixin):
                 frustum = colormap_image(res.depth_m, *res.depth_range_m, colormap=display.colormap, width=160)
             else:
                 frustum = frustum_thumbnail(res.rgb)
-        return res, imgs, frustum, poses
+        return res, imgs, frustum, poses, time.perf_counter() - t_img
 
     def _submit(self, key: tuple) -> Future:
         i, display, _ = key
@@ -289,7 +292,7 @@ class App(MeasureMixin):
         ahead, self._ahead = self._ahead, None
         try:
             fut = ahead[1] if ahead is not None and ahead[0] == key else self._submit(key)
-            res, imgs, frustum, poses = fut.result()
+            res, imgs, frustum, poses, images_s = fut.result()
             if next_key is not None:  # start the next frame before drawing this one
                 self._ahead = (next_key, self._submit(next_key))
             t_draw = time.perf_counter()
@@ -309,14 +312,7 @@ class App(MeasureMixin):
                 c.img_metric.image = imgs["metric"]
                 c.img_sigma.image = imgs["sigma"]
             c.frame.value = float(i)  # sliders hold floats (gui.Controls); the callback ignores it (client is None)
-            if disp.picks or self._missed_click:
-                md = self._measure_markdown(res, disp)
-                if c.readout.content != md:
-                    c.readout.content = md
-            bar = (disp.colormap, round(res.depth_range_m[0], 2), round(res.depth_range_m[1], 2))
-            if bar != self._bar_key:
-                self._bar_key = bar
-                c.colour_bar.image = colour_bar(*res.depth_range_m, disp.colormap)
+            self._show_measure(res, disp)
         except FrameError:
             self.frames_skipped += 1  # logged once by the session's bad_frames
             if next_key is not None and self._ahead is None:  # the next frame still computes ahead
@@ -335,6 +331,7 @@ class App(MeasureMixin):
         self._dt_avg = 0.9 * self._dt_avg + 0.1 * dt if self._dt_avg else dt
         self._fps = 1.0 / max(self._dt_avg, 1e-6)
         self.frames_shown += 1
+        self.stages.add(res.stages, images=images_s, send=now - t_draw)
         self.last_result = res
         self.controls.numbers.content = numbers_markdown(
             res, res.compute_s, now - t_draw, self._fps, len(self.session), len(self.session.bad_frames)

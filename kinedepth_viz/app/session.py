@@ -30,7 +30,7 @@ from ..observe.support_plane import concat_observations
 from . import views
 from .anchor import AnchorInputs, AnchorRun
 from .config import DEPTH_RANGE_PERCENTILES, DisplayConfig, EstimatorConfig, build_estimator
-from .frame_data import FrameCache, FrameResult, frame_cache
+from .frame_data import STAGES, FrameCache, FrameResult, frame_cache
 from .opening import SessionError as SessionError  # re-exported: callers catch session.SessionError
 from .opening import open_session
 from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
@@ -252,9 +252,12 @@ class ReplaySession:
         # A light read once the frame is cached (subclasses without a cache always read in full).
         light = not need_gt and i < len(self._cache) and self._cache[i] is not None
         frame = self._read(i, lambda j: self.reader.frame_ahead(j, full=not light))
+        marks = [t0, time.perf_counter()]  # the ends of the STAGES (per-stage timings for the benchmark)
         cache = self.cached(i, frame)
         obs = cache.obs
+        marks.append(time.perf_counter())
         est = self._estimate_through(i, frame)
+        marks.append(time.perf_counter())
         use = est if est is not None else self._last_estimate
         rel_full = np.asarray(frame.depth_rel, dtype=np.float32)
         stride = max(1, math.ceil(math.sqrt(rel_full.size / display.max_points)))
@@ -263,6 +266,7 @@ class ReplaySession:
         gt_full = frame.depth_gt_m
         gt = None if gt_full is None else np.asarray(gt_full, dtype=np.float32)[::stride, ::stride]
         rgb = frame.rgb[::stride, ::stride]
+        marks.append(time.perf_counter())
 
         # Metric cloud, coloured by the chosen mode (indices into the strided maps).
         max_d = display.max_depth_m
@@ -291,6 +295,7 @@ class ReplaySession:
             gt_cols = np.take(rgb_flat, gidx, axis=0)
 
         base_pts = self._baseline_cloud(obs, rel, stride, max_d, surface) if display.show_baseline_cloud else None
+        marks.append(time.perf_counter())
 
         # Keypoints: kinematic (FK) vs back-projected from the estimated depth at γ^i.
         kp_kin = cache.kp_base if cache.kp_base is not None else self.projector.keypoints_base(frame.q)
@@ -323,6 +328,7 @@ class ReplaySession:
             )
         )
         plane_obs = self.plane_obs.get(i) if "plane" in self.config.observations and self.plane_obs else None
+        marks.append(time.perf_counter())
 
         return FrameResult(
             index=i,
@@ -352,6 +358,7 @@ class ReplaySession:
             depth_range_m=drange,
             readouts=readouts,
             distance=dist,
+            stages=dict(zip(STAGES, np.diff(marks).tolist())),
             **second,
         )
 
