@@ -119,7 +119,7 @@ def export_static(
             except Exception:
                 log.exception("frame %d failed; skipped in the export", i)
                 continue
-            view.update(res, display, frustum_image=frustum_thumbnail(res.rgb))
+            view.update(res, display, frustum_image=frustum_thumbnail(res.rgb) if display.show_frustum else None)
             serializer.insert_sleep(period)
         scene = serializer.serialize()  # viser allows one call per serializer
         write_atomic(out, scene)
