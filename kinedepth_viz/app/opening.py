@@ -9,10 +9,6 @@ from ..core.errors import one_line, with_prefix
 from .config import EstimatorConfig
 
 
-class SessionError(ValueError):
-    """A recording the app cannot replay (one-line reason)."""
-
-
 def open_session(
     path: str | Path,
     *,
@@ -34,12 +30,12 @@ def open_session(
             the CLI passes a simulator recording's table, ``sim.scenario.recording_support_plane``).
 
     Raises:
-        SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
+        session.SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
     """
     from ..io.recording.reader import Recording, align_joint_order
     from ..observe.keypoints import KeypointProjector
     from ..robot.model import robot_with_keypoints
-    from .session import ReplaySession  # a cycle at import time otherwise (session.open is this function)
+    from .session import ReplaySession, SessionError  # a cycle at import time otherwise (session.open is this)
 
     path = Path(path)
     if source is None and not path.exists():

@@ -31,7 +31,6 @@ from . import views
 from .anchor import AnchorInputs, AnchorRun
 from .config import DEPTH_RANGE_PERCENTILES, DisplayConfig, EstimatorConfig, build_estimator
 from .frame_data import STAGES, FrameCache, FrameResult, frame_cache
-from .opening import SessionError as SessionError  # re-exported: callers catch session.SessionError
 from .opening import open_session
 from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
@@ -41,6 +40,11 @@ from .second import SecondMethod, switch_second
 from .surface_obs import SurfaceObservations
 
 log = logging.getLogger(__name__)
+
+
+class SessionError(ValueError):
+    """A recording the app cannot replay (one-line reason)."""
+
 
 SIGMA_RANGE_M = (0.0, 0.1)
 ERROR_RANGE_M = (0.0, 0.1)
