@@ -36,7 +36,7 @@ class MeasureMixin:
             md = self._measure_markdown(res, disp)
             if c.readout.content != md:
                 c.readout.content = md
-        bar = (disp.colormap, round(res.depth_range_m[0], 2), round(res.depth_range_m[1], 2))
+        bar = (disp.colormap, *np.round(np.asarray(res.depth_range_m) / 0.05))  # 5 cm steps: redrawn seldom
         if bar != self._bar_key:
             self._bar_key = bar
             c.colour_bar.image = colour_bar(*res.depth_range_m, disp.colormap)

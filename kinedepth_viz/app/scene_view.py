@@ -39,23 +39,35 @@ points are sent relative to it; a cloud wider than 2 × 2 m goes out as float32 
 F16_ORIGIN_GRID_M = 0.25
 
 
-def cloud_payload(points: np.ndarray) -> tuple[np.ndarray, tuple[float, float, float], str]:
-    """(points relative to the node origin, the origin, "float16" or "float32") for a point-cloud node."""
+def cloud_payload(
+    points: np.ndarray, origin: tuple[float, float, float] | None = None
+) -> tuple[np.ndarray, tuple[float, float, float], str]:
+    """(points relative to the node origin, the origin, "float16" or "float32") for a point-cloud node.
+
+    ``origin``: the node's current origin, kept while the points fit around it in float16 (a flat max, cheap);
+    otherwise a new one from the points' bounding box (snapped to ``F16_ORIGIN_GRID_M``).
+    """
     p = np.asarray(points, dtype=np.float32)
-    lo, hi = p.min(axis=0), p.max(axis=0)
-    origin = np.round((lo + hi) / 2 / F16_ORIGIN_GRID_M) * F16_ORIGIN_GRID_M
-    rel = p - origin.astype(np.float32)
+    if origin is not None:
+        rel = p - np.asarray(origin, dtype=np.float32)
+        if len(rel) == 0 or float(np.abs(rel).max()) < F16_MAX_EXTENT_M:
+            return rel, origin, "float16"
+    lo, hi = (p.min(axis=0), p.max(axis=0)) if len(p) else (np.zeros(3), np.zeros(3))
+    new = tuple(float(x) for x in np.round((lo + hi) / 2 / F16_ORIGIN_GRID_M) * F16_ORIGIN_GRID_M)
+    rel = p - np.asarray(new, dtype=np.float32)
     extent = float(np.abs(rel).max()) if len(rel) else 0.0
-    precision = "float16" if extent < F16_MAX_EXTENT_M else "float32"
-    return rel, tuple(float(x) for x in origin), precision
+    return rel, new, "float16" if extent < F16_MAX_EXTENT_M else "float32"
 
 
-def _assign_cloud(handle: Any, points: np.ndarray) -> None:
-    """Assign a cloud's points as ``cloud_payload`` says (precision first: viser casts points to it)."""
-    rel, origin, precision = cloud_payload(points)
+def _assign_cloud(handle: Any, points: np.ndarray, payload: tuple | None = None) -> None:
+    """Assign a cloud's points as ``cloud_payload`` says (precision first: viser casts points to it);
+    ``payload``: ``cloud_payload`` already computed (on the compute thread) for these points."""
+    old = tuple(float(x) for x in handle.position)
+    rel, origin, precision = payload or cloud_payload(points, old if handle.precision == "float16" else None)
     if handle.precision != precision:
         handle.precision = precision
-    handle.position = origin
+    if origin != old:
+        handle.position = origin
     handle.points = rel
 
 
@@ -193,6 +205,11 @@ class SceneView:
             client.camera.look_at = look
             client.camera.fov = fov
 
+    def cloud_payload(self, points: np.ndarray) -> tuple:
+        """``cloud_payload`` of the metric cloud around its node's current origin (for ``update(cloud=...)``)."""
+        h = self.cloud
+        return cloud_payload(points, tuple(float(x) for x in h.position) if h.precision == "float16" else None)
+
     def robot_poses(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]] | None:
         """(wxyz, position) of every URDF joint frame at ``q``: what ``ViserUrdf.update_cfg`` assigns.
 
@@ -222,6 +239,7 @@ class SceneView:
         robot_poses: list[tuple[np.ndarray, np.ndarray]] | None = None,
         second: np.ndarray | None = None,
         second_visible: bool = True,
+        cloud: tuple | None = None,
     ) -> None:
         """Show frame ``res``. Arrays are prepared first; the atomic block only assigns.
 
@@ -229,6 +247,7 @@ class SceneView:
             robot_poses: ``robot_poses(res.q)`` computed beforehand (None: computed here).
             second: the second method's cloud (side by side), None: hidden.
             second_visible: its toggle.
+            cloud: ``cloud_payload(res.cloud_points, ...)`` computed beforehand (None: computed here).
         """
         pts, cols = _nonempty(res.cloud_points, res.cloud_colors)
         kin = np.nan_to_num(res.kp_kinematic).astype(np.float32)
@@ -256,7 +275,7 @@ class SceneView:
                 self.urdf.show_collision = display.show_robot
             else:
                 self.urdf.show_visual = display.show_robot
-            _assign_cloud(self.cloud, pts)
+            _assign_cloud(self.cloud, pts, cloud if len(res.cloud_points) else None)
             self.cloud.colors = cols
             self.cloud.point_size = display.point_size
             self.cloud.visible = display.show_cloud

@@ -263,7 +263,7 @@ class App(MeasureMixin):
     def _work(self, i: int, display: DisplayConfig, with_images: bool) -> tuple:
         """Compute thread: everything frame ``i`` needs, ready to assign."""
         res = self.session.result(i, display)
-        poses = self.scene.robot_poses(res.q)
+        poses = (self.scene.robot_poses(res.q), self.scene.cloud_payload(res.cloud_points))
         t_img = time.perf_counter()
         imgs = frustum = None
         # Only what is on screen is encoded: the 2D views while "Update views" is ticked (viser tells the server
@@ -301,7 +301,8 @@ class App(MeasureMixin):
                 res,
                 disp,
                 frustum_image=frustum,
-                robot_poses=poses,
+                robot_poses=poses[0],
+                cloud=poses[1],
                 second=res.second_points,
                 second_visible=disp.show_second_cloud,
             )

@@ -30,3 +30,16 @@ def test_a_wider_cloud_stays_float32():
     pts = np.array([[0.0, 0.0, 0.0], [2 * F16_MAX_EXTENT_M + 1.0, 0.0, 0.0]])
     err, precision = _f16_error(pts)
     assert precision == "float32" and err < 1e-6
+
+
+def test_the_origin_is_kept_while_the_points_fit():
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-1.0, 1.0, (1000, 3)) + [0.5, 0.2, 0.3]
+    rel, origin, precision = cloud_payload(pts)
+    moved = pts + 0.3  # the next frame, a little shifted: still within 2 m of the same origin
+    rel2, origin2, precision2 = cloud_payload(moved, origin)
+    assert origin2 == origin and precision2 == "float16"
+    np.testing.assert_allclose(rel2 + np.asarray(origin), moved, atol=1e-6)
+    far = pts + 10.0  # far away: a new origin
+    _, origin3, precision3 = cloud_payload(far, origin)
+    assert origin3 != origin and precision3 == "float16"
