@@ -194,3 +194,25 @@ def test_colormap_changes_pixels_and_survives_a_reload(app, page):
     page.get_by_role("tab", name="Display").click(force=True)
     assert page.get_by_label("Colormap", exact=True).input_value() == "grey"
     assert app.state.display.colormap == "grey" and app.state.display.color_mode == "depth"
+
+
+def test_second_method_cloud_appears_and_disappears_with_its_toggle(app, page):
+    view_from_camera(page, app)
+    app.state.update_display(show_cloud=False, picks=())  # only the second cloud can change pixels
+    page.get_by_role("tab", name="Replay").click()
+    page.get_by_label("Second method", exact=True).click()
+    page.get_by_role("option", name="kf_disparity_slow", exact=True).click()
+    wait_for(lambda: app.state.display.second_method == "kf_disparity_slow", what="the second method")
+    wait_for(lambda: app.scene.second_cloud.visible, 30, "the second cloud")
+    page.get_by_text(re.compile(r"second kf_disparity_slow β \[")).first.wait_for(state="visible", timeout=15_000)
+    shown = render(app)
+    page.screenshot(path="/tmp/app_instrument_second.png")
+    page.get_by_label("Second cloud", exact=True).click()
+    wait_for(lambda: not app.scene.second_cloud.visible, what="the toggle to hide it")
+    hidden = render(app)
+    assert changed(shown, hidden) > 0.05, "hiding the second cloud changed no pixels"
+    blue = np.mean((shown[..., 2] > shown[..., 0] + 60) & (shown[..., 2] > shown[..., 1] + 30))
+    assert blue > 0.05, f"the second cloud is not drawn in its colour ({blue:.3f} of the pixels blue)"
+    page.get_by_label("Second cloud", exact=True).click()
+    wait_for(lambda: app.scene.second_cloud.visible, what="the toggle to show it again")
+    app.state.update_display(show_cloud=True)
