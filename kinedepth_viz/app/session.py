@@ -17,12 +17,11 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..core.errors import one_line, with_prefix
+from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame, Observation
 from ..eval.metrics import TaskRegion, sample_nearest
 from ..io.recording.bad_frames import BadFrames
@@ -30,20 +29,25 @@ from ..io.recording.meta import FALLBACK_FPS, FrameError
 from ..observe.support_plane import concat_observations
 from . import views
 from .anchor import AnchorInputs, AnchorRun
-from .config import DisplayConfig, EstimatorConfig, build_estimator
-from .frame_data import FrameCache, FrameResult, frame_cache
+from .config import DEPTH_RANGE_PERCENTILES, DisplayConfig, EstimatorConfig, build_estimator
+from .frame_data import STAGES, FrameCache, FrameResult, frame_cache
+from .opening import open_session
 from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
+from .readout import read_picks
+from .second import SecondMethod, switch_second
+from .surface_obs import SurfaceObservations
 
 log = logging.getLogger(__name__)
-
-SIGMA_RANGE_M = (0.0, 0.1)
-ERROR_RANGE_M = (0.0, 0.1)
 
 
 class SessionError(ValueError):
     """A recording the app cannot replay (one-line reason)."""
+
+
+SIGMA_RANGE_M = (0.0, 0.1)
+ERROR_RANGE_M = (0.0, 0.1)
 
 
 class ReplaySession:
@@ -81,9 +85,13 @@ class ReplaySession:
         """Frames found unreadable so far (each logged once, never stepped)."""
         self.plane_obs = None if plane is None else PlaneObservations(robot, plane)
         self.observation_choices = ("keypoints",) + (("keypoints+plane",) if plane is not None else ())
+        """The sources a user picks from (the Observations control)."""
+        self.sources = (*self.observation_choices, "surface") + (("plane",) if plane is not None else ())
+        """Every source this session serves (a preset may fix one of these)."""
+        self._surface: SurfaceObservations | None = None  # built on first use (a ray caster of the robot)
         self.anchor_inputs = AnchorInputs(robot, capacity=len(recording))
         self._anchor = self.anchor_inputs.run()  # the live estimator's (used when config.anchor)
-        self.config = check_observations(config.clamped(), self.observation_choices)
+        self.config = check_observations(config.clamped(), self.sources)
         self.estimator = build_estimator(self.config)
         self.estimator.reset()
         self._baseline = build_estimator(EstimatorConfig(method="affine", regressor=self.config.regressor))
@@ -91,63 +99,12 @@ class ReplaySession:
         self._est_at_index: BetaEstimate | None = None  # its estimate (None: the step failed)
         self._last_estimate: BetaEstimate | None = None
         self.depth_range_m, self.rel_range = self._ranges()
+        self.second: SecondMethod | None = None
+        self._second_error: tuple[str, str] | None = None  # (method, why it cannot run)
 
     # ----------------------------------------------------------------- construction
-    @staticmethod
-    def open(
-        path: str | Path,
-        *,
-        config: EstimatorConfig | None = None,
-        mesh_kind: str = "visual",
-        source: Any | None = None,
-        support_plane: Any | None = None,
-    ) -> ReplaySession:
-        """Open and validate a recording and everything needed to replay it.
-
-        Args:
-            path: the recording folder.
-            config: estimator settings (default: the paper's).
-            mesh_kind: robot geometry of the keypoint ray casts ("visual", the default, is what a camera
-                sees; "collision" is ~50x fewer triangles; the browser always shows the visual meshes).
-            source: frames to replay instead of ``Recording.open(path)`` (``len``/``[i]``/``meta``), e.g.
-                ``live.RelativeDepthSource`` adding model relative depth; ``path`` then only names it.
-            support_plane: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered;
-                the CLI passes a simulator recording's table, ``sim.scenario.recording_support_plane``).
-
-        Raises:
-            SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
-        """
-        from ..io.recording.reader import Recording, align_joint_order
-        from ..observe.keypoints import KeypointProjector
-        from ..robot.model import robot_with_keypoints
-
-        path = Path(path)
-        if source is None and not path.exists():
-            raise SessionError(f"{path}: no such recording")
-        try:
-            rec = Recording.open(path) if source is None else source
-        except Exception as e:  # RecordingError or any read failure: one line for the user
-            raise SessionError(one_line(e)) from None
-        meta = rec.meta
-        if len(rec) == 0:
-            raise SessionError(f"{path}: recording has no frames")
-        if not meta.has_rel:
-            raise SessionError(f"{path}: recording has no relative depth (depth_rel); the app needs it")
-        try:
-            robot, spec = robot_with_keypoints(
-                meta.robot, meta.keypoints_toml, mesh_kind=mesh_kind, recording=str(path)
-            )
-            projector = KeypointProjector(robot, spec)
-        except Exception as e:
-            raise SessionError(with_prefix(path, e)) from None
-        try:
-            align_joint_order(rec, robot.actuated_joint_names, str(path))
-        except Exception as e:
-            raise SessionError(one_line(e)) from None
-        try:
-            return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(), support_plane)
-        except Exception as e:
-            raise SessionError(with_prefix(path, e)) from None
+    open = staticmethod(open_session)
+    """``opening.open_session``: open and validate a recording (``SessionError`` in one line before any server)."""
 
     def __len__(self) -> int:
         return len(self.recording)
@@ -201,7 +158,7 @@ class ReplaySession:
     # ----------------------------------------------------------------- estimator
     def set_config(self, config: EstimatorConfig) -> None:
         """Switch estimator settings; the live estimator restarts and catches up on the next frame."""
-        config = check_observations(config.clamped(), self.observation_choices)
+        config = check_observations(config.clamped(), self.sources)
         if config == self.config:
             return
         estimator = build_estimator(config)  # may raise: keep the old one then
@@ -216,13 +173,21 @@ class ReplaySession:
         ``anchor``, the frame's fit by that run's anchor attached (steps it: once per frame and run)."""
         cache = self.cached(i, frame)
         obs = cache.obs
-        if (source or self.config.observations) != "keypoints":
+        src = source or self.config.observations
+
+        def load() -> Frame:
+            return frame if frame is not None else self._read(i, self.reader.frame_light)
+
+        if src == "surface":
+            with self._cache_lock:
+                if self._surface is None:
+                    self._surface = SurfaceObservations(self.robot)
+            obs = self._surface.observe(i, load)
+        elif src != "keypoints":
             if self.plane_obs is None:
                 raise ValueError(NO_PLANE_MESSAGE)
-            plane = self.plane_obs.observe(
-                i, lambda: frame if frame is not None else self._read(i, self.reader.frame_light)
-            )
-            obs = concat_observations(obs, plane)
+            plane = self.plane_obs.observe(i, load)
+            obs = plane if src == "plane" else concat_observations(obs, plane)
         return obs if anchor is None else anchor.attach(i, obs, cache)
 
     @property
@@ -234,6 +199,8 @@ class ReplaySession:
         """Restart the live estimator from its prior (Algorithm 1, lines 1-6)."""
         self.estimator.reset()
         self._anchor.reset()
+        if getattr(self, "second", None) is not None:
+            self.second.reset()
         self._est_index = -1
         self._est_at_index = None
         self._last_estimate = None
@@ -285,13 +252,16 @@ class ReplaySession:
         """
         t0 = time.perf_counter()
         display = (display or DisplayConfig()).clamped(has_gt=self.has_gt)
-        need_gt = self.has_gt and (display.show_gt_cloud or display.color_mode == "error")
+        need_gt = self.has_gt and (display.show_gt_cloud or display.color_mode == "error" or bool(display.picks))
         # A light read once the frame is cached (subclasses without a cache always read in full).
         light = not need_gt and i < len(self._cache) and self._cache[i] is not None
         frame = self._read(i, lambda j: self.reader.frame_ahead(j, full=not light))
+        marks = [t0, time.perf_counter()]  # the ends of the STAGES (per-stage timings for the benchmark)
         cache = self.cached(i, frame)
         obs = cache.obs
+        marks.append(time.perf_counter())
         est = self._estimate_through(i, frame)
+        marks.append(time.perf_counter())
         use = est if est is not None else self._last_estimate
         rel_full = np.asarray(frame.depth_rel, dtype=np.float32)
         stride = max(1, math.ceil(math.sqrt(rel_full.size / display.max_points)))
@@ -300,17 +270,25 @@ class ReplaySession:
         gt_full = frame.depth_gt_m
         gt = None if gt_full is None else np.asarray(gt_full, dtype=np.float32)[::stride, ::stride]
         rgb = frame.rgb[::stride, ::stride]
+        marks.append(time.perf_counter())
 
         # Metric cloud, coloured by the chosen mode (indices into the strided maps).
         max_d = display.max_depth_m
         surface = rel_above_floor(rel) if display.hide_rel_floor else None
         pts, idx = self.grid.points_flat(depth_m, stride, max_depth_m=max_d, valid=surface)
         rgb_flat = rgb.reshape(-1, 3)
-        if display.color_mode == "sigma":
-            colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M)
+        cmap = display.colormap
+        if display.depth_auto:
+            drange = views.depth_range(depth_m, DEPTH_RANGE_PERCENTILES)
+        else:
+            drange = (display.depth_min_m, display.depth_max_m)
+        if display.color_mode == "depth":
+            colors = views.map_colors(np.take(depth_m.reshape(-1), idx), *drange, cmap)
+        elif display.color_mode == "sigma":
+            colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M, cmap)
         elif display.color_mode == "error" and gt is not None:
             colors = views.map_colors(
-                np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)), *ERROR_RANGE_M
+                np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)), *ERROR_RANGE_M, cmap
             )
         else:
             colors = np.take(rgb_flat, idx, axis=0)
@@ -321,6 +299,7 @@ class ReplaySession:
             gt_cols = np.take(rgb_flat, gidx, axis=0)
 
         base_pts = self._baseline_cloud(obs, rel, stride, max_d, surface) if display.show_baseline_cloud else None
+        marks.append(time.perf_counter())
 
         # Keypoints: kinematic (FK) vs back-projected from the estimated depth at γ^i.
         kp_kin = cache.kp_base if cache.kp_base is not None else self.projector.keypoints_base(frame.q)
@@ -343,7 +322,17 @@ class ReplaySession:
                 e = np.abs(zs - cache.gt_sub_m)
             e = e[np.isfinite(e)]
             scene_err = float(e.mean()) if e.size else float("nan")
-        plane_obs = None if self.config.observations == "keypoints" else self.plane_obs.get(i)
+        readouts, dist = read_picks(display.picks, display.pick_mode, rel_full, gt_full, use, self.camera)
+        why = self.set_second(display.second_method)
+        second = (
+            {"second_error": why}
+            if self.second is None
+            else self.second.frame_fields(
+                i, frame, display.show_second_cloud, rel_full, rel, stride, max_d, surface, obs, cache
+            )
+        )
+        plane_obs = self.plane_obs.get(i) if "plane" in self.config.observations and self.plane_obs else None
+        marks.append(time.perf_counter())
 
         return FrameResult(
             index=i,
@@ -369,7 +358,18 @@ class ReplaySession:
             compute_s=time.perf_counter() - t0,
             plane_points=PlaneObservations.points(plane_obs, self.camera),
             anchor=self._anchor.fit_at(i) if self.config.anchor else None,
+            cloud_index=idx,
+            depth_range_m=drange,
+            readouts=readouts,
+            distance=dist,
+            stages=dict(zip(STAGES, np.diff(marks).tolist())),
+            **second,
         )
+
+    def set_second(self, method: str) -> str | None:
+        """Run ``method`` side by side from now on ("none": stop). Returns None, or why it cannot run (one line)."""
+        self.second, self._second_error, why = switch_second(self, self.second, self._second_error, method)
+        return why
 
     def _baseline_cloud(
         self, obs: Observation, rel: np.ndarray, stride: int, max_depth_m: float, valid: np.ndarray | None
@@ -385,12 +385,16 @@ class ReplaySession:
         return p
 
     # ----------------------------------------------------------------- 2D views
-    def images(self, res: FrameResult, *, width: int = 320) -> dict[str, np.ndarray]:
-        """The 2D views (uint8 RGB, at most ``width`` wide) with fixed colour ranges."""
+    def images(
+        self, res: FrameResult, *, width: int = 320, colormap: str = "turbo", depth_range_m: tuple | None = None
+    ) -> dict[str, np.ndarray]:
+        """The 2D views (uint8 RGB, at most ``width`` wide): relative depth and σ with fixed ranges, metric depth
+        over ``depth_range_m`` (default: the frame's, ``res.depth_range_m``), all in ``colormap``."""
+        lo_hi = res.depth_range_m if depth_range_m is None else depth_range_m
         out = {
             "rgb": views.rgb_with_keypoints(res.rgb, res.obs.uv_px, res.obs.visible, width=width),
-            "rel": views.colormap_image(res.depth_rel, *self.rel_range, width=width),
-            "metric": views.colormap_image(res.depth_m, *self.depth_range_m, width=width),
-            "sigma": views.colormap_image(res.sigma_m, *SIGMA_RANGE_M, width=width),
+            "rel": views.colormap_image(res.depth_rel, *self.rel_range, colormap=colormap, width=width),
+            "metric": views.colormap_image(res.depth_m, *lo_hi, colormap=colormap, width=width),
+            "sigma": views.colormap_image(res.sigma_m, *SIGMA_RANGE_M, colormap=colormap, width=width),
         }
         return out

@@ -10,16 +10,15 @@ from .common import (
     Subcommand,
     add_config,
     add_force,
-    add_mde_profile,
     add_method,
     add_no_progress,
     add_workers,
     check_counts,
     command_line,
     config_method,
-    mde_choice,
     pool_workers,
 )
+from .mde_flags import add_mde_profile, mde_choice
 
 
 def _event_name(value: str) -> str:

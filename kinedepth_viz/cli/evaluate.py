@@ -11,16 +11,14 @@ from .common import (
     Subcommand,
     add_config,
     add_force,
-    add_mde,
     add_method,
     add_no_progress,
     add_region,
     add_support_plane,
     check_counts,
     config_method,
-    mde_input,
-    mde_source,
 )
+from .mde_flags import add_mde, mde_input, mde_source
 
 
 def add_args(p: argparse.ArgumentParser) -> None:

@@ -205,8 +205,8 @@ def test_count_checks(capsys) -> None:
 
 def test_repeated_mde_set_flags_add_up() -> None:
     """``--mde-set a=1 --mde-set b=2 c=3`` sets all three (a repeated flag must not drop the earlier ones)."""
-    from kinedepth_viz.cli.common import mde_choice
     from kinedepth_viz.cli.main import build_parser
+    from kinedepth_viz.cli.mde_flags import mde_choice
 
     argv = ["benchmark", "--out", "x", "--mde-set", "noise_std=0.01", "--mde-set", "jump_prob=0.02", "gamma=1.05"]
     _, overrides = mde_choice(build_parser().parse_args(argv))
