@@ -62,10 +62,14 @@ def test_side_by_side_in_the_app_and_the_plot_cursor(tiny_plane_recording):
         app.state.set_playing(False)
         t.start()
         app.controls.second_method.value = "kf_slow"  # as the browser would
+
+        def second_ready() -> bool:  # the second method's frame result, then its error curve from its re-run
+            shown = app.last_result is not None and app.last_result.second_method == "kf_slow"
+            err = app.plots.error.data
+            return shown and app.plots.second_beta.visible and len(err) > 4 and bool(np.isfinite(err[4]).any())
+
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (
-            app.last_result is not None and app.last_result.second_method == "kf_slow" and app.plots.second_beta.visible
-        ):
+        while time.monotonic() < deadline and not second_ready():
             time.sleep(0.05)
         assert app.scene.second_cloud.visible and app.plots.second_beta.visible
         assert "**second** `kf_slow`" in app.controls.numbers.content
