@@ -14,7 +14,8 @@ The output is affine-invariant disparity (larger = nearer), named ``depth_rel``.
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+import time
+from typing import Any, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -125,3 +126,20 @@ def resize_align_corners(d: np.ndarray, height: int, width: int) -> np.ndarray:
     d = d.astype(np.float32, copy=False)
     rows = d[y0] * (1.0 - wy)[:, None] + d[y1] * wy[:, None]
     return rows[:, x0] * (1.0 - wx) + rows[:, x1] * wx
+
+
+def timed_stages(model: Any, rgb: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
+    """Run a backend's ``preprocess`` -> ``infer`` -> ``postprocess`` on one image and time each stage.
+
+    Returns:
+        (relative depth at the image size, {"preprocess", "inference", "postprocess", "total"} in ms).
+    """
+    t0 = time.perf_counter()
+    x = model.preprocess(rgb)
+    t1 = time.perf_counter()
+    out = model.infer(x)
+    t2 = time.perf_counter()
+    depth_rel = model.postprocess(out, rgb.shape[:2])
+    t3 = time.perf_counter()
+    ms = {"preprocess": t1 - t0, "inference": t2 - t1, "postprocess": t3 - t2, "total": t3 - t0}
+    return depth_rel, {k: v * 1e3 for k, v in ms.items()}

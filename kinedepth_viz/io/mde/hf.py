@@ -28,13 +28,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .base import official_input_size, official_preprocess, resize_align_corners
+from .base import official_input_size, official_preprocess, resize_align_corners, timed_stages
 
 HF_EXTRA = "needs the 'hf' extra: pip install 'kinedepth-viz[hf]'"
 """The one-line hint when torch / transformers are missing."""
@@ -272,19 +271,7 @@ class HFDepthModel:
 
         Per-stage times are left in ``last_timings_ms`` (``inference`` includes the copies to and from the device).
         """
-        t0 = time.perf_counter()
-        x = self.preprocess(rgb)
-        t1 = time.perf_counter()
-        out = self.infer(x)
-        t2 = time.perf_counter()
-        depth_rel = self.postprocess(out, rgb.shape[:2])
-        t3 = time.perf_counter()
-        self.last_timings_ms = {
-            "preprocess": (t1 - t0) * 1e3,
-            "inference": (t2 - t1) * 1e3,
-            "postprocess": (t3 - t2) * 1e3,
-            "total": (t3 - t0) * 1e3,
-        }
+        depth_rel, self.last_timings_ms = timed_stages(self, rgb)
         return depth_rel
 
     def __repr__(self) -> str:
