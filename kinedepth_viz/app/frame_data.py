@@ -39,6 +39,12 @@ class FrameCache:
     """The frame's ``PinholeCamera``."""
 
 
+STAGES: tuple[str, ...] = ("read", "observe", "estimate", "depth", "cloud", "rest")
+"""Stages of ``ReplaySession.result``: frame read, observations, estimator step, metric depth and σ, the cloud
+(points, colours, GT/baseline clouds), the rest (keypoints, errors, picks, the second method). The app adds
+"images" (2D views, compute thread) and "send" (assigning to viser, loop thread)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class FrameResult:
     """Everything the app shows for one frame."""
@@ -85,6 +91,26 @@ class FrameResult:
     """(N, 3) float32 base-frame support-plane samples the estimator observed (keypoints+plane only)."""
     anchor: AnchorFit | None = None
     """This frame's alignment to the static reference (anchoring on), None otherwise."""
+    cloud_index: np.ndarray | None = None
+    """(N,) flat indices of the cloud's points into the strided maps (a picked point -> its pixel)."""
+    depth_range_m: tuple[float, float] = (0.0, 3.0)
+    """The depth colour range this frame was drawn with (auto percentiles or the user's min/max)."""
+    readouts: tuple[Any, ...] = ()
+    """``readout.PixelReadout`` (None: no depth here) of each pick of the display, re-lifted with this frame's β."""
+    distance: Any = None
+    """``readout.Distance`` between the two picks (ruler mode, both with depth), else None."""
+    second_method: str | None = None
+    """Side by side: the second method's name (None: off, or it cannot run; see ``second_error``)."""
+    second_estimate: Any = None
+    """Its β (``BetaEstimate``) after this frame, None before its first good step."""
+    second_points: np.ndarray | None = None
+    """(N, 3) float32 its metric cloud (same pixels and cuts as the first's)."""
+    second_kp_error_m: np.ndarray | None = None
+    second_scene_error_m: float | None = None
+    second_error: str | None = None
+    """Why the second method does not run (one line), else None."""
+    stages: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Seconds per stage of ``STAGES`` spent computing this result."""
 
 
 def frame_cache(frame: Frame, projector: Any, grid: RayGrid, region: TaskRegion, anchor_inputs: Any) -> FrameCache:

@@ -15,16 +15,22 @@ import viser
 
 from .autotune import AutoTunePanel
 from .config import (
+    CAMERA_IMAGES,
     COLOR_MODES,
+    COLORMAPS,
     LOG10_RANGES,
     MAX_DEPTH_RANGE_M,
     METHODS,
-    REGRESSOR_FAMILIES,
+    PICK_MODES,
     TAU_RANGE,
     EstimatorConfig,
+    fixed_controls,
+    preset_markdown,
+    supported_regressors,
 )
 from .plane_obs import NO_PLANE_MESSAGE
 from .session import ReplaySession
+from .sliders import in_range, pow10, variances_markdown
 from .state import AppState
 
 HELP_PATH = Path(__file__).resolve().parents[2] / "static" / "help.md"
@@ -32,22 +38,6 @@ HELP_PATH = Path(__file__).resolve().parents[2] / "static" / "help.md"
 
 def _from_user(event: viser.GuiEvent) -> bool:
     return event.client is not None
-
-
-def _in_range(handle: viser.GuiSliderHandle) -> float:
-    """The slider's value clamped to [min, max] (min if not a finite number), written back if it was outside.
-
-    viser checks no range on a value a client sends, and shares it with every other client before any
-    callback runs. It casts the value to the type of the slider's current one: every slider here holds a
-    float (``float(i)`` for a whole number), so a forged 1e308 stays a float that a message can carry,
-    where int(1e308) could not and dropped every client that connected after it.
-    """
-    v, lo, hi = handle.value, handle.min, handle.max
-    finite = isinstance(v, (int, float)) and math.isfinite(v)
-    clamped = float(min(max(v, lo), hi) if finite else lo)  # a float: see above
-    if not finite or clamped != v:
-        handle.value = clamped  # runs the callbacks again (client None) with a value in range
-    return clamped
 
 
 class Controls:
@@ -71,7 +61,14 @@ class Controls:
             self.loop = gui.add_checkbox("Loop", initial_value=True)
             self.numbers = gui.add_markdown("*starting...*")
             with gui.add_folder("Estimator"):
-                self.method = gui.add_dropdown("Method", METHODS, initial_value=cfg.method)
+                self.method = gui.add_dropdown(
+                    "Method",
+                    METHODS,
+                    initial_value=cfg.method,
+                    hint="Every preset of the registry (presets.METHODS): an estimator with fixed options, "
+                    "an observation source and anchoring; controls a preset fixes are disabled",
+                )
+                self.preset_info = gui.add_markdown(preset_markdown(cfg.method))
                 self.anchor = gui.add_checkbox(
                     "Anchor to static scene",
                     initial_value=cfg.anchor,
@@ -79,7 +76,13 @@ class Controls:
                     "robot's silhouette) and estimate β in its coordinates: the depth model's per-frame scale "
                     "and shift drop out. Regressors poly2, linear, inverse_affine only",
                 )
-                self.regressor = gui.add_dropdown("Regressor", REGRESSOR_FAMILIES, initial_value=cfg.regressor)
+                fams = supported_regressors(cfg.method)
+                self.regressor = gui.add_dropdown(
+                    "Regressor",
+                    fams,
+                    initial_value=cfg.regressor if cfg.regressor in fams else fams[0],
+                    hint="Only the families the method runs with",
+                )
                 choices = getattr(session, "observation_choices", ("keypoints",))
                 self.observations = gui.add_dropdown(
                     "Observations",
@@ -113,6 +116,16 @@ class Controls:
                     hint="LSTM optimisation steps per frame",
                 )
                 self.reset = gui.add_button("Reset estimator", icon=viser.Icon.REFRESH)
+            with gui.add_folder("Side by side"):
+                self.second_method = gui.add_dropdown(
+                    "Second method",
+                    ("none", *METHODS),
+                    initial_value=disp.second_method,
+                    hint="Run a second preset (its defaults) on the same frames: its cloud in blue, its numbers "
+                    "below the first's, its error and β curves in the Plots tab",
+                )
+                self.show_second = gui.add_checkbox("Second cloud", initial_value=disp.show_second_cloud)
+                self.second_info = gui.add_markdown("")
                 self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
                 self.rerun_info = gui.add_markdown("")
             self.autotune = AutoTunePanel(server, session, state, self)
@@ -148,9 +161,55 @@ class Controls:
             self.show_robot = gui.add_checkbox("Robot", initial_value=disp.show_robot)
             self.show_keypoints = gui.add_checkbox("Keypoints", initial_value=disp.show_keypoints)
             self.show_frustum = gui.add_checkbox("Camera", initial_value=disp.show_frustum)
+            self.camera_image = gui.add_dropdown(
+                "Camera image",
+                CAMERA_IMAGES,
+                initial_value=disp.camera_image,
+                hint="What the camera frustum shows; a click on it reads that pixel",
+            )
+            self.view_camera = gui.add_button("View from camera", icon=viser.Icon.CAMERA)
+            with gui.add_folder("Depth colours"):
+                self.colormap = gui.add_dropdown(
+                    "Colormap",
+                    COLORMAPS,
+                    initial_value=disp.colormap,
+                    hint="Depth, σ and error colours: views and cloud",
+                )
+                self.depth_auto = gui.add_checkbox(
+                    "Auto range",
+                    initial_value=disp.depth_auto,
+                    hint="Depth colour range from the frame's 2nd-98th percentiles; off: the min/max sliders",
+                )
+                self.depth_min = gui.add_slider(
+                    "Depth min (m)", min=0.0, max=MAX_DEPTH_RANGE_M[1], step=0.05, initial_value=disp.depth_min_m
+                )
+                self.depth_max = gui.add_slider(
+                    "Depth max (m)", min=0.0, max=MAX_DEPTH_RANGE_M[1], step=0.05, initial_value=disp.depth_max_m
+                )
+                self.colour_bar = gui.add_image(np.full((44, 320, 3), 255, np.uint8), label="depth (m)", format="png")
+            self.save_settings = gui.add_button("Save settings", icon=viser.Icon.DEVICE_FLOPPY, visible=False)
+            self.settings_info = gui.add_markdown("")
+
+        # ------------------------------------------------------------- measure
+        with tabs.add_tab("Measure", viser.Icon.RULER):
+            self.pick_mode = gui.add_dropdown(
+                "Click",
+                PICK_MODES,
+                initial_value=disp.pick_mode,
+                hint="readout: a click on the cloud or the camera image reads that pixel's depth; ruler: two "
+                "clicks give the 3D distance (picks are pixels, re-lifted every frame with its β)",
+            )
+            self.readout = gui.add_markdown("*click the metric cloud or the camera image*")
+            self.clear_picks = gui.add_button("Clear picks", icon=viser.Icon.TRASH)
 
         # ------------------------------------------------------------- 2D views
         with tabs.add_tab("Images", viser.Icon.PHOTO):
+            self.live_images = gui.add_checkbox(
+                "Update views",
+                initial_value=disp.live_images,
+                hint="Encode and send these views every frame; off they cost nothing (the browser does not tell "
+                "the server which tab is open)",
+            )
             blank = np.zeros((24, 32, 3), dtype=np.uint8)
             self.img_rgb = gui.add_image(blank, label="RGB + keypoints", format="jpeg")
             self.img_rel = gui.add_image(blank, label="relative depth", format="jpeg")
@@ -172,15 +231,18 @@ class Controls:
             self.point_size,
             self.max_points,
             self.max_depth,
+            self.depth_min,
+            self.depth_max,
         )
         self._wire()
+        self.show_method(cfg)
 
     def keep_in_range(self) -> None:
         """Clamp every slider back into its range; the loop calls this each turn. The callbacks clamp too,
         but viser runs none for a client it has not registered (no camera message yet), nor for a value
         equal to the current one, so a forged value could otherwise stay."""
         for handle in self._sliders:
-            _in_range(handle)
+            in_range(handle)
 
     @staticmethod
     def _log_slider(gui: viser.GuiApi, label: str, key: str, value: float, hint: str) -> viser.GuiSliderHandle:
@@ -204,7 +266,7 @@ class Controls:
 
         @self.frame.on_update
         def _(e: viser.GuiEvent) -> None:
-            frame = _in_range(self.frame)
+            frame = in_range(self.frame)
             if _from_user(e):
                 st.set_playing(False)
                 st.seek(frame)
@@ -216,9 +278,9 @@ class Controls:
             except ValueError:
                 pass
 
-        self.speed.on_update(lambda _: st.set_speed(_in_range(self.speed)))
+        self.speed.on_update(lambda _: st.set_speed(in_range(self.speed)))
         self.loop.on_update(lambda _: st.set_loop(self.loop.value))
-        self.method.on_update(lambda _: st.update_config(method=self.method.value))
+        self.method.on_update(lambda _: self._set_method(self.method.value))
         self.anchor.on_update(lambda _: st.update_config(anchor=bool(self.anchor.value)))
         self.regressor.on_update(lambda _: st.update_config(regressor=self.regressor.value))
         self.observations.on_update(lambda _: st.update_config(observations=self.observations.value))
@@ -228,14 +290,24 @@ class Controls:
             (self.sigma_o, "sigma_o"),
             (self.lstm_lr, "lstm_lr"),
         ):
-            handle.on_update(lambda _, h=handle, k=key: self._set_log(k, _in_range(h)))
-        self.tau.on_update(lambda _: st.update_config(tau=int(_in_range(self.tau))))
+            handle.on_update(lambda _, h=handle, k=key: self._set_log(k, in_range(h)))
+        self.tau.on_update(lambda _: st.update_config(tau=int(in_range(self.tau))))
         self.reset.on_click(lambda _: st.request_reset())
 
         self.color_mode.on_update(lambda _: st.update_display(color_mode=self.color_mode.value))
-        self.point_size.on_update(lambda _: st.update_display(point_size=_in_range(self.point_size)))
-        self.max_points.on_update(lambda _: st.update_display(max_points=int(_in_range(self.max_points))))
-        self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(_in_range(self.max_depth))))
+        self.colormap.on_update(lambda _: st.update_display(colormap=self.colormap.value))
+        self.camera_image.on_update(lambda _: st.update_display(camera_image=self.camera_image.value))
+        self.depth_auto.on_update(lambda _: st.update_display(depth_auto=bool(self.depth_auto.value)))
+        self.depth_min.on_update(lambda _: st.update_display(depth_min_m=float(in_range(self.depth_min))))
+        self.depth_max.on_update(lambda _: st.update_display(depth_max_m=float(in_range(self.depth_max))))
+        self.pick_mode.on_update(lambda _: st.update_display(pick_mode=self.pick_mode.value, picks=()))
+        self.clear_picks.on_click(lambda _: st.update_display(picks=()))
+        self.live_images.on_update(lambda _: st.update_display(live_images=bool(self.live_images.value)))
+        self.second_method.on_update(lambda _: st.update_display(second_method=self.second_method.value))
+        self.show_second.on_update(lambda _: st.update_display(show_second_cloud=bool(self.show_second.value)))
+        self.point_size.on_update(lambda _: st.update_display(point_size=in_range(self.point_size)))
+        self.max_points.on_update(lambda _: st.update_display(max_points=int(in_range(self.max_points))))
+        self.max_depth.on_update(lambda _: st.update_display(max_depth_m=float(in_range(self.max_depth))))
         for handle, field in (
             (self.hide_floor, "hide_rel_floor"),
             (self.show_cloud, "show_cloud"),
@@ -260,22 +332,51 @@ class Controls:
         ):
             if handle.value != value:
                 handle.value = value
+        self.show_method(cfg)
+
+    def _set_method(self, method: str) -> None:
+        """A method change: offer only its families, disable what the preset fixes, then apply.
+
+        The families are the method's own (anchored only if the preset anchors): ticking "Anchor" on a family
+        that cannot be anchored is refused in one line, as before, rather than changing the family unasked.
+        """
+        from ..presets import METHODS as PRESETS
+
+        if method not in METHODS:
+            return
+        old = self._state.config
+        fams = supported_regressors(method)
+        reg = self.regressor.value if self.regressor.value in fams else fams[0]
+        # leaving an anchored preset for one that does not anchor: anchoring off (the preset had forced it)
+        anchor = False if PRESETS[old.method].anchored and not PRESETS[method].anchored else old.anchor
+        cfg = self._state.update_config(method=method, anchor=anchor, regressor=reg)
+        self.show_method(cfg)
+
+    def show_method(self, cfg: EstimatorConfig) -> None:
+        """Show ``cfg``'s preset: its fixed options, its regressor families, fixed controls disabled."""
+        fams = supported_regressors(cfg.method)
+        if tuple(self.regressor.options) != fams:
+            self.regressor.options = fams
+        if self.regressor.value != cfg.regressor and cfg.regressor in fams:
+            self.regressor.value = cfg.regressor
+        self.preset_info.content = preset_markdown(cfg.method)
+        fixed = fixed_controls(cfg.method)
+        for handle, key in (
+            (self.sigma0, "sigma0"),
+            (self.sigma_t, "sigma_t"),
+            (self.sigma_o, "sigma_o"),
+            (self.lstm_lr, "lstm_lr"),
+            (self.tau, "tau"),
+        ):
+            handle.disabled = key in fixed
+        from ..presets import METHODS as PRESETS
+
+        spec = PRESETS[cfg.method]
+        self.anchor.disabled = spec.anchored
+        if self.anchor.value != cfg.anchor:
+            self.anchor.value = cfg.anchor
+        self.observations.disabled = spec.observation != "keypoints"
 
     def _set_log(self, key: str, log10_value: float) -> None:
-        cfg = self._state.update_config(**{key: _pow10(log10_value)})
+        cfg = self._state.update_config(**{key: pow10(log10_value)})
         self.variances.content = variances_markdown(cfg)
-
-
-def variances_markdown(cfg: EstimatorConfig) -> str:
-    """The actual variances behind the log10 sliders (one line)."""
-    return (
-        f"variances: Σ0 = {cfg.sigma0:.3g}, Σt = {cfg.sigma_t:.3g}, Σo = {cfg.sigma_o:.3g} m², "
-        f"LSTM lr = {cfg.lstm_lr:.3g}"
-    )
-
-
-def _pow10(x: float) -> float:
-    try:
-        return 10.0 ** float(x)
-    except (TypeError, ValueError, OverflowError):
-        return float("nan")  # clamped to the default by EstimatorConfig.clamped

@@ -25,25 +25,28 @@ import viser
 
 from ..core.errors import one_line
 from ..io.recording.meta import FrameError
-from .anchor import status_line
 from .client_guard import ClientGuard
 from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameResult
 from .gui import Controls
+from .measure import MeasureMixin
+from .numbers import StageStats, anchored_note, numbers_markdown
 from .plots import Plots
 from .scene_view import SceneView
 from .session import ReplaySession
 from .state import AppState, apply_settings
 from .tuning import Tuner
-from .views import frustum_thumbnail
+from .views import colormap_image, frustum_thumbnail
 
 log = logging.getLogger(__name__)
 
+CURSOR_PERIOD_S = 0.25
+"""While playing, the plots' cursor moves at most this often."""
 IMAGE_EVERY = 2
 """While playing, the 2D views and the frustum image are refreshed every this many frames."""
 
 
-class App:
+class App(MeasureMixin):
     """One running app: a viser server showing a replay session."""
 
     def __init__(
@@ -57,10 +60,12 @@ class App:
         image_width: int = 320,
         robot_meshes: str = "visual",
         torch_threads: int | None = 1,
+        settings_path: str | Path | None = None,
     ) -> None:
         """Start the server and build the scene and controls.
 
         Args:
+            settings_path: the settings file the "Save settings" button writes (``app.settings``; None: no button).
             torch_threads: torch intra-op threads (process-wide; None leaves torch's default). The
                 LSTM is small: one thread steps it faster than two on 2 cores (47 vs 55 ms per
                 hybrid step measured) and leaves the other core to drawing.
@@ -83,6 +88,7 @@ class App:
             self.controls = Controls(self.server, session, self.state)
             self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt)
             self.tuner = Tuner(session, on_progress=self._on_progress)
+            self.tuner2 = Tuner(session)  # the second method's curves (side by side)
         except Exception:
             self.guard.close()
             self.server.stop()
@@ -101,15 +107,24 @@ class App:
         self._rerun_started = time.perf_counter()
         self.tuner.submit(self.state.config)
         self._plot_generation = -1
+        self._second_submitted = "none"
+        self._second_generation = -1
         self._shown: tuple | None = None
         self._fps = 0.0
         self._dt_avg = 0.0
         self._last_shown: float | None = None
         self.frames_shown = 0
+        self.stages = StageStats()
+        """Per-stage compute and send times of the frames shown (``stages.ms()``: means in ms)."""
         self.frames_failed = 0
         self.frames_skipped = 0
         """Frames the loop skipped because they cannot be read (each time it met one)."""
         self.last_result: FrameResult | None = None
+        self._missed_click = False
+        self._cursor_at = 0.0
+        self._bar_key: tuple | None = None
+        self.settings_path = None if settings_path is None else Path(settings_path)
+        self._wire_scene()
 
     @property
     def port(self) -> int:
@@ -145,6 +160,7 @@ class App:
                 self._show_frame(snap.frame, snap.display, key=key, next_key=nxt)
                 self._shown = key
             self._refresh_plots()
+            self._refresh_second(snap.display.second_method)
             period = 1.0 / (self.session.fps * snap.speed)
             if snap.playing:
                 self.state.advance(snap.frame)
@@ -165,6 +181,7 @@ class App:
             self._compute.shutdown(wait=True, cancel_futures=True)
             self.tuner.stop()
             self.controls.autotune.close()
+            self.tuner2.stop()
             self.session.close()
         finally:
             self.server.stop()
@@ -186,7 +203,7 @@ class App:
         self.controls.progress.value = 0.0
         self.controls.progress.visible = True
         self.controls.rerun_info.content = (
-            f"re-running `{snap.config.method}` on `{snap.config.observations}`{_anchored(snap.config)} "
+            f"re-running `{snap.config.method}` on `{snap.config.observations}`{anchored_note(snap.config)} "
             f"over {len(self.session)} frames..."
         )
         self._rerun_started = time.perf_counter()
@@ -194,6 +211,28 @@ class App:
 
     def _on_progress(self, fraction: float) -> None:
         self.controls.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
+
+    def _refresh_second(self, method: str) -> None:
+        """Side by side: re-run the second method over the recording when it changes, plot it when done."""
+        from .config import fit_regressor
+
+        if method != self._second_submitted:
+            self._second_submitted = method
+            if method == "none":
+                self._second_generation = -2  # a run still going is ignored
+                self.plots.show_second(None)
+            else:
+                self._second_generation = self.tuner2.submit(fit_regressor(EstimatorConfig(method=method)))
+            return
+        if method == "none":
+            return
+        generation, res = self.tuner2.latest()
+        if res is not None and generation == self._second_generation and res.config.method == method:
+            self._second_generation = -2  # shown
+            try:
+                self.plots.show_second(res)
+            except Exception as e:
+                log.warning("second plot failed: %s", one_line(e))
 
     def _refresh_plots(self) -> None:
         generation, res = self.tuner.latest()
@@ -208,7 +247,7 @@ class App:
         took = time.perf_counter() - getattr(self, "_rerun_started", time.perf_counter())
         self.controls.rerun_info.content = (
             f"re-run `{res.config.method}`/`{res.config.regressor}` on `{res.config.observations}`"
-            f"{_anchored(res.config)}: "
+            f"{anchored_note(res.config)}: "
             f"{res.seconds:.2f} s compute, "
             f"{took:.2f} s to plot" + (f"; {len(res.skipped)} unreadable frames skipped" if res.skipped else "")
         )
@@ -225,12 +264,19 @@ class App:
     def _work(self, i: int, display: DisplayConfig, with_images: bool) -> tuple:
         """Compute thread: everything frame ``i`` needs, ready to assign."""
         res = self.session.result(i, display)
-        poses = self.scene.robot_poses(res.q)
+        poses = (self.scene.robot_poses(res.q), self.scene.cloud_payload(res.cloud_points))
+        t_img = time.perf_counter()
         imgs = frustum = None
-        if with_images:
-            imgs = self.session.images(res, width=self._image_width)
-            frustum = frustum_thumbnail(res.rgb)
-        return res, imgs, frustum, poses
+        # Only what is on screen is encoded: the 2D views while "Update views" is ticked (viser tells the server
+        # nothing about which tab is open), the frustum's image while the camera is shown.
+        if with_images and display.live_images:
+            imgs = self.session.images(res, width=self._image_width, colormap=display.colormap)
+        if with_images and display.show_frustum:
+            if display.camera_image == "depth":
+                frustum = colormap_image(res.depth_m, *res.depth_range_m, colormap=display.colormap, width=160)
+            else:
+                frustum = frustum_thumbnail(res.rgb)
+        return res, imgs, frustum, poses, time.perf_counter() - t_img
 
     def _submit(self, key: tuple) -> Future:
         i, display, _ = key
@@ -247,12 +293,20 @@ class App:
         ahead, self._ahead = self._ahead, None
         try:
             fut = ahead[1] if ahead is not None and ahead[0] == key else self._submit(key)
-            res, imgs, frustum, poses = fut.result()
+            res, imgs, frustum, poses, images_s = fut.result()
             if next_key is not None:  # start the next frame before drawing this one
                 self._ahead = (next_key, self._submit(next_key))
             t_draw = time.perf_counter()
             disp = display.clamped(has_gt=self.session.has_gt)
-            self.scene.update(res, disp, frustum_image=frustum, robot_poses=poses)
+            self.scene.update(
+                res,
+                disp,
+                frustum_image=frustum,
+                robot_poses=poses[0],
+                cloud=poses[1],
+                second=res.second_points,
+                second_visible=disp.show_second_cloud,
+            )
             c = self.controls
             if imgs is not None:
                 c.img_rgb.image = imgs["rgb"]
@@ -260,6 +314,7 @@ class App:
                 c.img_metric.image = imgs["metric"]
                 c.img_sigma.image = imgs["sigma"]
             c.frame.value = float(i)  # sliders hold floats (gui.Controls); the callback ignores it (client is None)
+            self._show_measure(res, disp)
         except FrameError:
             self.frames_skipped += 1  # logged once by the session's bad_frames
             if next_key is not None and self._ahead is None:  # the next frame still computes ahead
@@ -278,38 +333,19 @@ class App:
         self._dt_avg = 0.9 * self._dt_avg + 0.1 * dt if self._dt_avg else dt
         self._fps = 1.0 / max(self._dt_avg, 1e-6)
         self.frames_shown += 1
+        self.stages.add(res.stages, images=images_s, send=now - t_draw)
         self.last_result = res
-        self.controls.numbers.content = _numbers_markdown(
+        self.controls.numbers.content = numbers_markdown(
             res, res.compute_s, now - t_draw, self._fps, len(self.session), len(self.session.bad_frames)
         )
         self.plots.show_anchor(i, res.anchor)
-
-
-def _anchored(config: EstimatorConfig) -> str:
-    return ", anchored to the static scene" if config.anchor else ""
-
-
-def _numbers_markdown(res: FrameResult, compute_s: float, draw_s: float, fps: float, n: int, skipped: int) -> str:
-    lines = [
-        f"**frame** {res.index + 1}/{n}, t = {res.t:.2f} s  ",
-        f"**compute** {1e3 * compute_s:.1f} ms, **draw** {1e3 * draw_s:.1f} ms, {fps:.0f} fps  ",
-    ]
-    if skipped:
-        lines.append(f"**skipped** {skipped} unreadable frame{'s' if skipped > 1 else ''} (see the log)  ")
-    if res.estimate is not None:
-        b = ", ".join(f"{x:.4g}" for x in res.estimate.mean)
-        nis = "-" if res.estimate.nis is None else f"{res.estimate.nis:.2f}"
-        lines.append(f"**β** [{b}], keypoints used {res.estimate.num_used}, NIS {nis}  ")
-    else:
-        lines.append("**β** estimator failed on this frame (previous β shown)  ")
-    if res.anchor is not None:
-        lines.append(f"**anchor** {status_line(res.anchor)}  ")
-    if res.scene_error_m is not None:
-        lines.append(f"**scene error** {100 * res.scene_error_m:.1f} cm  ")
-    if res.kp_error_m is not None:
-        cells = " ".join("-" if not np.isfinite(e) else f"{100 * e:.1f}" for e in res.kp_error_m)
-        lines.append(f"**keypoint error (cm)** {cells}")
-    return "\n".join(lines)
+        # The plots' cursor: every frame when paused, ~4 times a second while playing (each move resends the curves).
+        if not self.state.playing or now - self._cursor_at >= CURSOR_PERIOD_S:
+            self._cursor_at = now
+            try:
+                self.plots.show_cursor(i)
+            except Exception as e:
+                log.warning("plot cursor failed: %s", one_line(e))
 
 
 def serve(
@@ -321,6 +357,7 @@ def serve(
     source: object | None = None,
     support_plane: object | None = None,
     config: EstimatorConfig | None = None,
+    settings: str | Path | None = None,
 ) -> None:
     """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C.
 
@@ -328,15 +365,26 @@ def serve(
 
     ``source``: frames to replay instead of the recording at ``data`` (see ``ReplaySession.open``).
     ``support_plane``: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered).
+    ``settings``: a settings file (``app.settings``) to start from if it exists (its method wins over
+    ``method``), and that "Save settings" writes.
     """
+    from ..io.outputs import check_output
     from ..presets import check_method
-    from .config import METHODS
+    from .config import METHODS, fit_regressor
     from .session import SessionError
+    from .settings import load
 
-    config = EstimatorConfig(method=method) if config is None else config
+    config = fit_regressor(EstimatorConfig(method=method) if config is None else config)
     check_method(config.method, METHODS, error=SessionError)
+    display = None
+    if settings is not None:
+        check_output(settings, flag="--settings", inputs={"--data": data}, force=True)
+        if Path(settings).exists():
+            config, display = load(settings, has_gt=True)
     session = ReplaySession.open(data, config=config, source=source, support_plane=support_plane)
-    app = App(session, host=host, port=port, config=config)
+    if display is not None:
+        display = display.clamped(has_gt=session.has_gt)
+    app = App(session, host=host, port=port, config=session.config, display=display, settings_path=settings)
     print(f"KineDepth-Viz: http://{host}:{app.port} ({len(session)} frames, {session.fps:g} fps)", flush=True)
     if session.plane_obs is not None:
         pl = session.plane_obs.plane

@@ -6,19 +6,8 @@ import argparse
 import dataclasses
 import sys
 
-from .common import (
-    CliError,
-    Subcommand,
-    add_force,
-    add_mde,
-    add_mde_profile,
-    add_no_progress,
-    add_region,
-    check_counts,
-    mde_choice,
-    mde_input,
-    mde_source,
-)
+from .common import CliError, Subcommand, add_force, add_no_progress, add_region, check_counts
+from .mde_flags import add_mde, add_mde_profile, mde_choice, mde_input, mde_source
 
 
 def add_args(p: argparse.ArgumentParser) -> None:

@@ -13,13 +13,12 @@ from .common import (
     Subcommand,
     add_config,
     add_force,
-    add_mde,
     add_method,
     add_server,
     add_support_plane,
     config_method,
-    mde_source,
 )
+from .mde_flags import add_mde, mde_source
 
 APP_OPTIONS: tuple[str, ...] = ("sigma0", "sigma_t", "sigma_o", "regressor")
 """Options of a ``--config`` method that the app's controls hold (``app.config.EstimatorConfig``)."""
@@ -42,6 +41,13 @@ def add_args(p: argparse.ArgumentParser) -> None:
         "complete frames into the recording DIR (a frame written only in part is dropped, never the rest), then serve it",
     )
     add_force(p, what="the recording DIR that --recover writes")
+    p.add_argument(
+        "--settings",
+        type=str,
+        default=None,
+        metavar="FILE",
+        help="settings JSON to start from if it exists (method, Σ, colours, ...); the app's Save settings writes it",
+    )
 
 
 def _scenario_plane(data: str):  # -> SupportPlane | None
@@ -103,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         source=mde_source(args.data, args.mde),
         support_plane=plane,
         config=config,
+        settings=args.settings,
     )
     return 0
 

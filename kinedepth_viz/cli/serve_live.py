@@ -9,14 +9,13 @@ from .common import (
     APP_METHODS,
     Subcommand,
     add_force,
-    add_mde,
     add_method,
     add_server,
     check_counts,
     check_robot_files,
     command_line,
-    mde_input,
 )
+from .mde_flags import add_mde, mde_input
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
