@@ -20,23 +20,21 @@ from typing import Any
 import numpy as np
 
 from ..observe.keypoints import KeypointProjector
-from ..observe.rel_sampling import sample_bilinear
 from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 from ..robot.model import default_robot
 from .config import EE_KEYPOINTS, METHOD_VARIANTS, PLACE_IMAGE_VARIANTS, TABLE_YAW_VARIANTS, TaskConfig
 from .control import DifferentialIK, LQRController
 from .motion import hand_down_orientation, hold_orientation, joint7_for_yaw
+from .perception import Perception, StageClock
 from .task import (
     TIP_BELOW_TCP_M,
     Placement,
     axis_point_behind_surface,
-    cup_axis_on_table,
-    detect,
     grasp_check,
-    marker_yaw_on_table,
     place_check,
     placed_scenario,
     point_at_height,
+    with_camera_preset,
 )
 
 MARKER_ABOVE_TABLE_TOL_M = 0.01
@@ -44,8 +42,9 @@ MARKER_ABOVE_TABLE_TOL_M = 0.01
 radius) contradicts the known table; the table goal is used instead. About the grasp's vertical window, not tuned."""
 
 
-class Episode:
-    """One trial of one method: the simulator, the estimator and the controller."""
+class Episode(Perception):
+    """One trial of one method: the simulator, the estimator and the controller (its perception of goals and
+    state from each frame: ``perception.Perception``)."""
 
     def __init__(self, method: str, placement: Placement, mde_seed: int, cfg: TaskConfig) -> None:
         from ..core.regressors.registry import get_regressor
@@ -64,7 +63,7 @@ class Episode:
             if variant in TABLE_YAW_VARIANTS:
                 cfg = dataclasses.replace(cfg, marker_yaw="table")
         self.cfg, self.method = cfg, method
-        self.scenario = placed_scenario(default_scenario(), placement)
+        self.scenario = with_camera_preset(placed_scenario(default_scenario(), placement), cfg.camera_preset)
         robot = self.robot = default_robot(self.scenario.robot.mesh_kind)
         self.scene = SimScene(self.scenario, robot)
         self.renderer = Renderer(self.scene)
@@ -73,8 +72,9 @@ class Episode:
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
         self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
         # what the preset observes (robot-surface and table-plane samplers seeded per trial)
+        spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC) + (EE_KEYPOINTS if cfg.ee_in_update else ())
         self.observer = ObservationSources.seeded(
-            robot, load_keypoint_spec(DEFAULT_KEYPOINT_SPEC), {self.obs_kind}, seed=mde_seed,
+            robot, spec, {self.obs_kind}, seed=mde_seed,
             plane=SupportPlane.from_table(self.scenario.table), anchor=needs_anchor([base]),
         )  # fmt: skip
         self.regressor = None if self.estimator is None else get_regressor(self.estimator.family)
@@ -103,12 +103,21 @@ class Episode:
         self.depth_diff: float | None = None  # running mean of f(marker) - f(γ^x) in the final approach
         self.marker_z: float | None = None  # running mean of the marker surface depth, FK(γ^x) + that difference
         self.final = False  # in the image-space final approach
+        self.obs: Any = None  # this frame's observation (its anchoring fit, if any)
+        self.marker_r: float | None = None  # r_g of the marker's last view, reference units when anchored
+        self.cup_r: float | None = None  # the same for the cup wall at its centroid pixel
+        self.cup_px: np.ndarray | None = None
+        self.timing = StageClock()
+        self.penetration_m = 0.0  # deepest commanded fingertip depth below the table top (compliant contact)
 
     # ------------------------------------------------------------------ perception
     def _frame(self) -> None:
         """Render, relative depth, β, detections and the state estimate of the current q."""
         poses = {"marker": self.T_marker}
+        clock = self.timing.clock
+        clock(None)
         out = self.renderer.render(self.q, poses)
+        clock("render")
         self.steps += 1
         rel = self.mde.predict(
             out.depth_m,
@@ -117,128 +126,17 @@ class Episode:
             behind_depth_m=out.behind_depth_m,
             rgb=out.rgb,
         )
+        clock("depth_model")
         self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
         if self.estimator is not None:
             obs = self.observer.observe(self.q, self.camera, rel)[self.obs_kind]
+            clock("keypoints")
             self.beta = self.estimator.step(obs).mean
+            self.obs = obs
+            clock("estimator")
         self._update_goals()
         self._update_state()
-
-    def _depth(self, uv: np.ndarray) -> np.ndarray:
-        """Metric depth at pixels (N, 2): f(r(uv), β), or the ground truth for the oracle."""
-        if self.estimator is None:
-            return sample_bilinear(self.depth_gt, uv)
-        return np.asarray(self.regressor.apply(sample_bilinear(self.rel, uv), self.beta), dtype=np.float64)
-
-    def _lift(self, uv: np.ndarray) -> np.ndarray:
-        uv = np.asarray(uv, float).reshape(-1, 2)
-        return self.camera.backproject(uv, self._depth(uv))
-
-    def _visible(self, det: Any, seg_id: int) -> bool:
-        if det is None:
-            return False
-        self.n_ref.setdefault(seg_id, det.num_px)
-        u, v = np.round(det.uv_px).astype(int)
-        return det.num_px >= self.cfg.occluded_frac * self.n_ref[seg_id] and self.seg[v, u] == seg_id
-
-    def _blend(self, old: np.ndarray | None, new: np.ndarray) -> np.ndarray:
-        return new if old is None else old + self.cfg.goal_alpha * (new - old)
-
-    def _update_goals(self) -> None:
-        self.marker_f = None
-        if self.held is None:
-            det = detect(self.seg, self.marker_id)
-            if self._visible(det, self.marker_id):
-                v, u = np.nonzero(self.seg == self.marker_id)
-                p = self._lift(np.stack([u, v], axis=1).astype(np.float64))
-                p = p[np.all(np.isfinite(p), axis=1)]
-                if len(p) >= 3:
-                    c = p.mean(axis=0)  # centroid of the visible surface
-                    self.marker_px = self._blend(self.marker_px, det.uv_px)
-                    self.marker_f = float(np.median(self.camera.project(p)[1]))
-                    if self.cfg.marker_depth == "median":
-                        # robust: median depth of the marker's pixels, on the centroid pixel's ray
-                        c = self.camera.backproject(det.uv_px[None], np.array([self.marker_f]))[0]
-                    w, V = np.linalg.eigh(np.cov((p[:, :2] - c[:2]).T))
-                    axis = np.r_[V[:, -1], 0.0]  # the marker lies on the table
-                    self.marker_axis = axis
-                    # the area-weighted visible half of a cylinder is (pi/4) r in front of its axis
-                    g = axis_point_behind_surface(self.camera, det.uv_px, c, axis, math.pi / 4 * self.marker.size[0])
-                    self.goal_marker = self._blend(self.goal_marker, g)
-                    yaw = math.atan2(axis[1], axis[0])
-                    if self.cfg.marker_yaw == "table":
-                        yaw_t = marker_yaw_on_table(
-                            self.camera, self.seg, self.marker_id, plane_z=self.top_z + self.marker.size[0]
-                        )
-                        yaw = yaw if yaw_t is None else yaw_t
-                    if self.marker_yaw is not None:  # axis sign is arbitrary: keep the nearer one
-                        yaw = self.marker_yaw + ((yaw - self.marker_yaw + math.pi / 2) % math.pi - math.pi / 2)
-                    self.marker_yaw = (
-                        yaw if self.marker_yaw is None else self._blend(np.array(self.marker_yaw), np.array(yaw)).item()
-                    )
-        det = detect(self.seg, self.cup_id)
-        if self._visible(det, self.cup_id):
-            # median depth of the cup pixels in a 5x5 window: the wall the centroid ray hits
-            u0, v0 = np.round(det.uv_px).astype(int)
-            vv, uu = np.mgrid[v0 - 2 : v0 + 3, u0 - 2 : u0 + 3]
-            ok = (vv >= 0) & (uu >= 0) & (vv < self.seg.shape[0]) & (uu < self.seg.shape[1])
-            vv, uu = vv[ok], uu[ok]
-            sel = self.seg[vv, uu] == self.cup_id
-            z = np.nanmedian(self._depth(np.stack([uu[sel], vv[sel]], axis=1).astype(np.float64)))
-            if np.isfinite(z) and z > 0:
-                p = self.camera.backproject(det.uv_px[None], np.array([z]))[0]
-                g = axis_point_behind_surface(self.camera, det.uv_px, p, np.array([0.0, 0.0, 1.0]), self.cup.size[0])
-                self.goal_cup = self._blend(self.goal_cup, g)
-            if self.cfg.place_approach == "image_table" and self.held is None:
-                # frozen once the marker is held: the arm may then cover the cup's bottom contour
-                c_xy = cup_axis_on_table(
-                    self.camera, self.seg, self.cup_id, table_z=self.top_z, radius=self.cup.size[0]
-                )
-                if c_xy is not None:
-                    self.cup_xy_img = self._blend(self.cup_xy_img, c_xy)
-
-    def _update_state(self) -> None:
-        ob = self.ee.observe(self.q, self.camera)
-        p_tcp = self.robot.fk(self.q)["panda_hand_tcp"][:3, 3]
-        p_x = self.ee.keypoints_base(self.q)
-        vis = ob.visible & np.isfinite(ob.depth_m)
-        if vis.any():
-            _, z_kp = self.camera.project(p_x[vis])
-            delta = z_kp - ob.depth_m[vis]  # keypoints behind the surface their pixels show (robot mesh)
-            f_kp = self._depth(ob.uv_px[vis])
-            z = f_kp + delta
-            ok_f = np.isfinite(f_kp)
-            self.ee_f = (f_kp[ok_f], ob.depth_m[vis][ok_f]) if ok_f.any() else None
-            ok = np.isfinite(z) & (z > 0)
-            if ok.any():
-                if self.cfg.state_model == "ray":
-                    uv_tcp, z_tcp = self.camera.project(p_tcp[None])
-                    z_t = float(np.mean(z[ok] + (z_tcp[0] - z_kp[ok])))  # TCP depth, FK camera-z offsets
-                    meas = self.camera.backproject(uv_tcp, np.array([z_t]))[0]
-                else:
-                    # z is each keypoint's own camera z, so it lies on the ray through γ^i (uv_proj_px),
-                    # not through the pixel r and o^i were read at
-                    uv_kp = ob.uv_px if ob.uv_proj_px is None else ob.uv_proj_px
-                    meas = (self.camera.backproject(uv_kp[vis][ok], z[ok]) + (p_tcp - p_x[vis][ok])).mean(axis=0)
-                a = self.cfg.state_alpha
-                self.x_hat = meas if self.x_hat is None else self.x_hat + a * (meas - self.x_hat)
-        else:
-            self.ee_f = None
-        # else keep the model prediction x_t + u_t made by the last action
-        if self.final and self.marker_f is not None and self.ee_f is not None:
-            # the depth difference marker - hand, both through the same regressor in the same frame
-            d = self.marker_f - float(np.mean(self.ee_f[0]))
-            self.depth_diff = (
-                d if self.depth_diff is None else self.depth_diff + self.cfg.goal_alpha * (d - self.depth_diff)
-            )
-            # the marker's surface depth: the hand surface's kinematic depth *of this frame* plus the difference.
-            # Fused as an absolute depth: the first version added the running difference to the hand's
-            # current FK depth, so while the marker was hidden (under the hand) the goal moved with the hand
-            # and a difference above the floor made the descent chase it (seed 0, kf+image trials 3, 13, 19, 23)
-            z = float(np.mean(self.ee_f[1])) + d
-            self.marker_z = z if self.marker_z is None else self.marker_z + self.cfg.goal_alpha * (z - self.marker_z)
-        if self.x_hat is not None:
-            self.state_err.append(float(np.linalg.norm(self.x_hat - p_tcp)))
+        clock("goals_state")
 
     # ------------------------------------------------------------------ control
     def _goal_tcp_marker(self, above: float) -> np.ndarray:
@@ -292,6 +190,8 @@ class Episode:
         u = self.lqr.action(self._tcp_fk() if self.final else self.x_hat, goal)
         q = self.dik.step(self.q, u)
         q = hold_orientation(self.robot, q, self.R_des, "panda_hand_tcp", self.arm)
+        if self.cfg.contact == "compliant":
+            q = self._stop_on_table(q)
         # Prediction of x_{t+1}: the displacement the joints actually made (FK of the measured q), not
         # the commanded u, which the first-order IK and the orientation term only approximate; the
         # first version (x + u) lagged 3-4 mm at the end of the descent. Only a difference of FK is
@@ -302,12 +202,39 @@ class Episode:
         if self.held is not None:
             self.T_marker = self.robot.fk(self.q)["panda_hand_tcp"] @ self.held
 
+    def _tip_z(self, q: np.ndarray) -> np.ndarray:
+        """Fingertip height (base z) of joint vectors (N, n) or (n,)."""
+        T = np.asarray(self.robot.fk(np.atleast_2d(q))["panda_hand_tcp"], dtype=np.float64).reshape(-1, 4, 4)
+        return T[:, 2, 3] + T[:, 2, 2] * TIP_BELOW_TCP_M
+
+    def _stop_on_table(self, q_cmd: np.ndarray) -> np.ndarray:
+        """Compliant contact (``TaskConfig.contact``): the step towards ``q_cmd`` ends where the fingertips touch
+        the table top; how far below the top the command reached is kept (``penetration_m``)."""
+        tip0, tip1 = self._tip_z(np.stack([self.q, q_cmd]))
+        if tip1 >= self.top_z:
+            return q_cmd
+        self.penetration_m = max(self.penetration_m, float(self.top_z - tip1))
+        if tip0 <= self.top_z:
+            return self.q.copy()
+        # cut the step where the tips reach the top: regula falsi on its fraction (nearly linear for a
+        # control step; a few FK evaluations, only in contact)
+        lo, hi, t_lo, t_hi = 0.0, 1.0, float(tip0), float(tip1)
+        for _ in range(8):
+            lam = lo + (hi - lo) * (t_lo - self.top_z) / (t_lo - t_hi)
+            t = float(self._tip_z(self.q + lam * (q_cmd - self.q))[0])
+            if abs(t - self.top_z) < 1e-4:
+                break
+            lo, t_lo, hi, t_hi = (lam, t, hi, t_hi) if t > self.top_z else (lo, t_lo, lam, t)
+        return self.q + lam * (q_cmd - self.q)
+
     def _servo(self, goal_fn: Any, tol: float, cap: int) -> None:
         for _ in range(cap):
             goal = goal_fn()
             if np.linalg.norm((self._tcp_fk() if self.final else self.x_hat) - goal) < tol:
                 return
+            self.timing.clock(None)
             self._act(goal)
+            self.timing.clock("control")
             self._frame()
 
     def run(self) -> dict[str, Any]:
@@ -315,7 +242,14 @@ class Episode:
         for _ in range(cfg.warmup_steps):
             self._frame()
         if self.goal_marker is None or self.goal_cup is None or self.x_hat is None:
-            return {"success": False, "grasp": False, "place": False, "reason": "not_detected", "steps": self.steps}
+            return {
+                "success": False,
+                "grasp": False,
+                "place": False,
+                "reason": "not_detected",
+                "steps": self.steps,
+                "stage_s": self.timing.rounded(),
+            }
         # rotate joint 7 so that the hand's x axis lies along the marker (the hand points down at home)
         q7 = joint7_for_yaw(robot, self.q, self.marker_yaw)
         for q7_t in np.linspace(self.q[6], q7, cfg.rotate_steps + 1)[1:]:
@@ -341,6 +275,8 @@ class Episode:
             radius=self.marker.size[0],
             length=self.marker.size[1],
             table_top_z=self.top_z,
+            commanded_penetration_m=self.penetration_m if self.cfg.contact == "compliant" else None,
+            max_penetration_m=self.cfg.max_penetration_m,
         )
         res: dict[str, Any] = {
             "grasp": grasp.success,
@@ -348,6 +284,7 @@ class Episode:
             "grasp_error_mm": [round(v, 2) for v in grasp.error_tcp_mm],
             "grasp_yaw_error_deg": round(grasp.yaw_error_deg, 2),
             "marker_goal_error_mm": round(float(np.linalg.norm(self.goal_marker - m_true)) * 1000, 2),
+            "penetration_mm": round(self.penetration_m * 1000, 2),
             "depth_diff_m": None if self.depth_diff is None else round(self.depth_diff, 4),
         }
         if grasp.success:
@@ -393,5 +330,6 @@ class Episode:
         res["success"] = bool(res["grasp"] and res["place"])
         res["reason"] = "ok" if res["success"] else (res["grasp_reason"] if not grasp.success else res["place_reason"])
         res["steps"] = self.steps
+        res["stage_s"] = self.timing.rounded()
         res["state_error_mm_median"] = round(float(np.median(self.state_err)) * 1000, 2) if self.state_err else None
         return res
