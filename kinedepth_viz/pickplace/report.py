@@ -84,20 +84,21 @@ def _failures(per_trial: tuple[TrialResult, ...]) -> str:
     return ", ".join(f"{reason} {n}" for reason, n in sorted(counts.items()))
 
 
+BASELINES: tuple[str, ...] = ("lsq", "affine")
+"""The per-frame baselines, reported beside the best method of each variant."""
+
+
 def best_by_variant(result: PickPlaceResult) -> dict[str, tuple[str, float]]:
-    """Suffix -> (method, success rate) of the best non-oracle method run with that suffix."""
+    """Suffix -> (method, success rate) of the best estimator run with that suffix: neither the oracle nor a
+    per-frame baseline of ``BASELINES`` (those are what it is compared with)."""
     best: dict[str, tuple[str, float]] = {}
     for name, m in result.methods.items():
         base, variant = _split(name)
-        if base == "oracle":
+        if base == "oracle" or base in BASELINES:
             continue
         if variant not in best or m.success_rate > best[variant][1]:
             best[variant] = (name, m.success_rate)
     return best
-
-
-BASELINES: tuple[str, ...] = ("lsq", "affine")
-"""The per-frame baselines, reported beside the best method of each variant."""
 
 
 def baseline_rates(result: PickPlaceResult, variant: str) -> dict[str, float]:
