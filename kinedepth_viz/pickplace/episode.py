@@ -42,6 +42,11 @@ MARKER_ABOVE_TABLE_TOL_M = 0.01
 radius) contradicts the known table; the table goal is used instead. About the grasp's vertical window, not tuned."""
 
 
+def _tip_height(T_tcp: np.ndarray) -> np.ndarray:
+    """Fingertip height (base z) of TCP poses (..., 4, 4): ``TIP_BELOW_TCP_M`` down the hand's z axis."""
+    return T_tcp[..., 2, 3] + T_tcp[..., 2, 2] * TIP_BELOW_TCP_M
+
+
 class Episode(Perception):
     """One trial of one method: the simulator, the estimator and the controller (its perception of goals and
     state from each frame: ``perception.Perception``)."""
@@ -190,22 +195,26 @@ class Episode(Perception):
         u = self.lqr.action(self._tcp_fk() if self.final else self.x_hat, goal)
         q = self.dik.step(self.q, u)
         q = hold_orientation(self.robot, q, self.R_des, "panda_hand_tcp", self.arm)
-        if self.cfg.contact == "compliant":
+        T = self._tcp_poses(np.stack([self.q, q]))  # one FK for the contact test, the prediction and the held marker
+        if self.cfg.contact == "compliant" and _tip_height(T[1]) < self.top_z:
             q = self._stop_on_table(q)
+            T = self._tcp_poses(np.stack([self.q, q]))
         # Prediction of x_{t+1}: the displacement the joints actually made (FK of the measured q), not
         # the commanded u, which the first-order IK and the orientation term only approximate; the
         # first version (x + u) lagged 3-4 mm at the end of the descent. Only a difference of FK is
         # used, the absolute state stays the regressor's (paper: biases of goal and state cancel).
-        fk0, fk1 = np.asarray(self.robot.fk(np.stack([self.q, q]))["panda_hand_tcp"], dtype=np.float64)[:, :3, 3]
         self.q = q
-        self.x_hat = self.x_hat + (fk1 - fk0)
+        self.x_hat = self.x_hat + (T[1, :3, 3] - T[0, :3, 3])
         if self.held is not None:
-            self.T_marker = self.robot.fk(self.q)["panda_hand_tcp"] @ self.held
+            self.T_marker = T[1] @ self.held
+
+    def _tcp_poses(self, q: np.ndarray) -> np.ndarray:
+        """(N, 4, 4) base-frame TCP poses of joint vectors (N, n) or (n,)."""
+        return np.asarray(self.robot.fk(np.atleast_2d(q))["panda_hand_tcp"], dtype=np.float64).reshape(-1, 4, 4)
 
     def _tip_z(self, q: np.ndarray) -> np.ndarray:
         """Fingertip height (base z) of joint vectors (N, n) or (n,)."""
-        T = np.asarray(self.robot.fk(np.atleast_2d(q))["panda_hand_tcp"], dtype=np.float64).reshape(-1, 4, 4)
-        return T[:, 2, 3] + T[:, 2, 2] * TIP_BELOW_TCP_M
+        return _tip_height(self._tcp_poses(q))
 
     def _stop_on_table(self, q_cmd: np.ndarray) -> np.ndarray:
         """Compliant contact (``TaskConfig.contact``): the step towards ``q_cmd`` ends where the fingertips touch

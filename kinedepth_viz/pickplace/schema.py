@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from ..eval.intervals import wilson_interval
 from .config import TaskConfig
 from .task import Placement
 
@@ -148,15 +149,11 @@ class PickPlaceMethod:
 
     def interval(self, config: str | None = None) -> tuple[float, float] | None:
         """Wilson 95 % interval of the success rate (of one configuration), None without trials."""
-        from ..eval.intervals import wilson_interval
-
         k, n = self.successes(config)
         return wilson_interval(k, n) if n else None
 
     def grasp_interval(self) -> tuple[float, float] | None:
         """Wilson 95 % interval of the grasp rate."""
-        from ..eval.intervals import wilson_interval
-
         n = len(self.per_trial)
         return wilson_interval(sum(t.grasp for t in self.per_trial), n) if n else None
 

@@ -133,12 +133,14 @@ def torch_threads(num_threads: int | None) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
-class _BetaNet(nn.Module):
-    """LSTMCell over per-keypoint histories, the β head and the metric-depth head."""
+class _LstmNet(nn.Module):
+    """An LSTMCell of ``input_size`` features, the β head and the metric-depth head, initialised from ``generator``."""
 
-    def __init__(self, cfg: LstmConfig, num_params: int, beta0: np.ndarray, generator: torch.Generator) -> None:
+    def __init__(
+        self, cfg: LstmConfig, input_size: int, num_params: int, beta0: np.ndarray, generator: torch.Generator
+    ) -> None:
         super().__init__()
-        self.cell = nn.LSTMCell(cfg.history, cfg.hidden_size)
+        self.cell = nn.LSTMCell(input_size, cfg.hidden_size)
         self.beta_head = nn.Sequential(
             nn.Linear(cfg.hidden_size, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, num_params)
         )
@@ -159,6 +161,13 @@ class _BetaNet(nn.Module):
             self.beta_head[-1].weight.zero_()  # β starts at β0
             self.beta_head[-1].bias.zero_()
 
+
+class _BetaNet(_LstmNet):
+    """Per-keypoint histories as a batch: each keypoint its own h^i; β from the mean of the h^i."""
+
+    def __init__(self, cfg: LstmConfig, num_params: int, beta0: np.ndarray, generator: torch.Generator) -> None:
+        super().__init__(cfg, cfg.history, num_params, beta0, generator)
+
     def forward(
         self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -170,32 +179,13 @@ class _BetaNet(nn.Module):
         return h1, c1, beta, beta_i, m
 
 
-class _JointBetaNet(nn.Module):
-    """One LSTMCell over all keypoints' stacked, masked histories; the β head and the metric-depth head."""
+class _JointBetaNet(_LstmNet):
+    """One h over all keypoints' stacked, masked histories (N values and a visibility bit each)."""
 
     def __init__(
         self, cfg: LstmConfig, num_keypoints: int, num_params: int, beta0: np.ndarray, generator: torch.Generator
     ) -> None:
-        super().__init__()
-        self.cell = nn.LSTMCell(num_keypoints * (cfg.history + 1), cfg.hidden_size)
-        self.beta_head = nn.Sequential(
-            nn.Linear(cfg.hidden_size, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, num_params)
-        )
-        self.depth_head = nn.Sequential(
-            nn.Linear(num_params + 1, cfg.mlp_hidden), nn.Tanh(), nn.Linear(cfg.mlp_hidden, 1)
-        )
-        self.register_buffer("beta0", torch.as_tensor(beta0, dtype=torch.float32))
-        with torch.no_grad():
-            bound = 1.0 / math.sqrt(cfg.hidden_size)
-            for p in self.cell.parameters():
-                p.uniform_(-bound, bound, generator=generator)
-            for layer in (*self.beta_head, *self.depth_head):
-                if isinstance(layer, nn.Linear):
-                    b = 1.0 / math.sqrt(layer.in_features)
-                    layer.weight.uniform_(-b, b, generator=generator)
-                    layer.bias.uniform_(-b, b, generator=generator)
-            self.beta_head[-1].weight.zero_()  # β starts at β0
-            self.beta_head[-1].bias.zero_()
+        super().__init__(cfg, num_keypoints * (cfg.history + 1), num_params, beta0, generator)
 
     def forward(
         self, x: torch.Tensor, r: torch.Tensor, h: torch.Tensor, c: torch.Tensor
