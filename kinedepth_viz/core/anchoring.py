@@ -65,6 +65,9 @@ class AnchorConfig:
     """Fewest inliers (fraction of the usable grid pixels) for a frame to count as aligned."""
     min_static_frac: float = 0.1
     """Fewest usable grid pixels (finite, outside the exclusion mask), as a fraction of the grid."""
+    bridge_tol: float = 0.01
+    """Re-anchoring: the quantile bridge (``AnchorFit.bridge``) is kept when its quantiles' median
+    distance from a line is within this fraction of their 5-95 % range."""
     change_k: float = 4.0
     """Per-pixel change test: |residual| above this times the typical residual ..."""
     change_frames: int = 5
@@ -82,6 +85,7 @@ class AnchorConfig:
             "inlier_k": np.isfinite(self.inlier_k) and self.inlier_k > 0,
             "min_inlier_frac": 0 <= self.min_inlier_frac <= 1,
             "min_static_frac": 0 < self.min_static_frac <= 1,
+            "bridge_tol": np.isfinite(self.bridge_tol) and self.bridge_tol >= 0,
             "change_k": np.isfinite(self.change_k) and self.change_k > 0,
             "change_frames": self.change_frames >= 1,
             "refresh_rate": 0 <= self.refresh_rate < 1,
@@ -114,6 +118,11 @@ class AnchorFit:
     """Usable grid pixels (finite, not excluded), as a fraction of the grid."""
     reason: str = ""
     """Why the frame was re-anchored or could not be anchored (empty otherwise)."""
+    bridge: tuple[float, float] | None = None
+    """On a re-anchoring: (s, d) with this frame ≈ s · old reference + d *in distribution*, from the
+    5..95 % quantiles of both on the shared static grid pixels (a bumped camera sees the same scene a few pixels
+    away, so pixels no longer correspond but the histogram of the static scene's depth stays); None
+    where the quantiles do not match a line (the scene changed) or on any other status."""
 
     @property
     def usable(self) -> bool:
@@ -205,14 +214,15 @@ class StaticAnchor:
         )
 
     def _new_reference(
-        self, y: np.ndarray, usable: np.ndarray, static_frac: float, status: str, reason: str
-    ) -> AnchorFit:
+        self, y: np.ndarray, usable: np.ndarray, static_frac: float, status: str, reason: str,
+        bridge: tuple[float, float] | None = None,
+    ) -> AnchorFit:  # fmt: skip
         self._ref = np.where(usable, y, np.nan)
         self._changed = np.zeros(y.shape, dtype=np.int32)
         self.epoch += 1
         return AnchorFit(
             1.0, 0.0, np.zeros((2, 2)), status, self.epoch, inlier_frac=1.0, residual=0.0,
-            static_frac=static_frac, reason=reason,
+            static_frac=static_frac, reason=reason, bridge=bridge,
         )  # fmt: skip
 
     def _typical_residual(self) -> float | None:
@@ -240,7 +250,8 @@ class StaticAnchor:
                 "the camera moved or the scene changed"
             )
             self._typical.clear()
-            return self._new_reference(y, usable, static_frac, "reanchored", reason)
+            bridge = _quantile_bridge(x, yy, cfg.bridge_tol)
+            return self._new_reference(y, usable, static_frac, "reanchored", reason, bridge)
         self._typical.append(sigma)
         del self._typical[: -cfg.typical_window]
         bar = self._typical_residual()
@@ -357,3 +368,24 @@ def _robust_line(x: np.ndarray, y: np.ndarray, k: float, iterations: int) -> tup
     det = sw * swxx - swx * swx
     cov = (sigma**2 / det) * np.array([[sw, -swx], [-swx, swxx]]) if det > 0 else np.full((2, 2), np.nan)
     return s, d, cov, sigma
+
+
+def _quantile_bridge(x: np.ndarray, y: np.ndarray, tol: float) -> tuple[float, float] | None:
+    """(s, d) of the line through the 5..95 % quantiles of y against those of x, or None when they do
+    not follow one (not the same scene): the median distance of a quantile from the line above ``tol``
+    times the 5-95 % range of y. A few quantiles may sit off the line (a depth edge of the scene moved by
+    a few pixels shifts the quantiles around it): the line is refitted without those more than 3 median
+    distances off."""
+    q = np.linspace(5.0, 95.0, 19)
+    qx, qy = np.percentile(x, q), np.percentile(y, q)
+    span = qy[-1] - qy[0]
+    if not (qx[-1] > qx[0] and span > 0):
+        return None
+    keep = np.ones(q.shape, dtype=bool)
+    for _ in range(2):
+        s, d = np.polyfit(qx[keep], qy[keep], 1)
+        dev = np.abs(qy - (s * qx + d))
+        keep = dev <= 3 * np.median(dev) + 1e-12 * span
+    if not (np.isfinite(s) and s > 0) or np.median(dev) > tol * span:
+        return None
+    return float(s), float(d)

@@ -32,8 +32,10 @@ def test_unsupported_family_is_refused_up_front() -> None:
         reparametrize("log", 1.0, 0.0)
 
 
-def fit(s: float, d: float, epoch: int = 0, status: str = "anchored") -> AnchorFit:
-    return AnchorFit(s, d, np.zeros((2, 2)), status, epoch, inlier_frac=1.0, residual=0.0, static_frac=1.0)
+def fit(s: float, d: float, epoch: int = 0, status: str = "anchored", bridge=None) -> AnchorFit:
+    return AnchorFit(
+        s, d, np.zeros((2, 2)), status, epoch, inlier_frac=1.0, residual=0.0, static_frac=1.0, bridge=bridge
+    )
 
 
 def scene(T: int, seed: int = 0):
@@ -82,6 +84,44 @@ def test_reanchoring_starts_the_inner_state_from_the_last_output_widened() -> No
     reg = get_regressor("inverse_affine")
     for out in (w_out, k_out):
         assert np.abs(reg.apply(r[20], out.mean) - z[20]).max() < 0.3
+
+
+def test_a_bridged_reanchoring_follows_a_jump_of_beta_the_last_output_does_not() -> None:
+    """At frame 40 the camera is bumped and the depth model jumps, r -> 1.3 r - 0.1 on the whole image, so
+    β in the frame's own r jumps by 30 %. The anchor re-anchors and bridges the old reference to the new
+    one (``AnchorFit.bridge``); the analytic β of every frame is known from the construction."""
+    rng = np.random.default_rng(4)
+    T, T0, S, D, alpha, c = 80, 40, 1.3, -0.1, 2.5, 0.3
+    z = rng.uniform(0.8, 1.6, (T, 6))
+    o = z * (1 + 0.01 * rng.standard_normal(z.shape))  # 1 % depth noise: a slow filter needs many frames
+    s = np.exp(0.05 * rng.standard_normal(T))
+    d = 0.05 * rng.standard_normal(T)
+    s[T0], d[T0] = 1.0, 0.0  # frame 40 is the new reference
+    ref = alpha / z + c  # the reference's r: 1/z = (r_ref - c) / alpha
+    ref[T0:] = S * ref[T0:] + D  # the new reference, seen after the jump
+    r = s[:, None] * ref + d[:, None]
+    jump = np.where(np.arange(T) >= T0, S, 1.0)
+    shift = np.where(np.arange(T) >= T0, D, 0.0)
+    # analytic β of frame t in its own r: r = s_t (j (alpha/z + c) + D_t) + d_t, solved for 1/z
+    a_true = 1.0 / (s * jump * alpha)
+    b_true = -(d + s * shift + s * jump * c) * a_true
+    rel_err = {}
+    for bridged in (True, False):
+        est = AnchoredEstimator(make_estimator("kf_disparity", sigma_t=1e-6), use_bridge=bridged)
+        err = []
+        for t in range(T):
+            f = fit(s[t], d[t], epoch=int(t >= T0))
+            if t == T0:
+                f = fit(1.0, 0.0, epoch=1, status="reanchored", bridge=(S, D))
+            beta = est.step(Observation(rel=r[t], depth_m=o[t], anchor=f)).mean
+            err.append(max(abs(beta[0] / a_true[t] - 1), abs(beta[1] - b_true[t]) / a_true[t]))
+        rel_err[bridged] = np.array(err)
+    new, old = rel_err[True], rel_err[False]
+    assert new[T0 - 5 : T0].max() < 0.02 and old[T0 - 5 : T0].max() < 0.02  # the same up to the bump
+    N = 3
+    assert new[T0 : T0 + N].max() < 0.02  # the bridged state is right from the bump frame on
+    assert old[T0 : T0 + N].min() > 0.05  # the last output is one jump away ...
+    assert old[-10:].min() > 0.015 and new[-10:].max() < 0.015  # ... and still off 40 frames later
 
 
 def test_without_a_usable_anchor_it_runs_as_the_inner_estimator() -> None:

@@ -2,7 +2,7 @@
 
 Frames are built as r_t = s_t · r0 + d_t (+ noise) from a known reference field r0, so the true (s_t, d_t)
 are known exactly; the tests check recovery, robustness to what moves, re-anchoring after a camera
-bump, per-pixel replacement after a scene change, no drift over a long static run, and the
+bump and its quantile bridge to the old reference, per-pixel replacement after a scene change, no drift over a long static run, and the
 "cannot anchor" reasons.
 """
 
@@ -69,9 +69,36 @@ def test_a_camera_bump_reanchors_and_the_new_reference_then_holds() -> None:
     fit = anchor.update(frame(bumped, 1.0, 0.0, rng))
     assert fit.status == "reanchored" and fit.epoch == 1 and "camera moved" in fit.reason
     assert (fit.scale, fit.shift) == (1.0, 0.0)
+    assert fit.bridge is not None and fit.bridge[0] == pytest.approx(1.0, rel=0.01)  # no jump: (1, 0)
     fit = anchor.update(frame(bumped, 0.9, 0.03, rng))
     assert fit.status == "anchored" and fit.epoch == 1
     assert fit.scale == pytest.approx(0.9, rel=3e-3)
+
+
+def test_a_bump_with_a_depth_model_jump_bridges_the_old_reference_by_quantiles() -> None:
+    """The moved view's pixels no longer correspond, but the static scene's histogram does: the bridge
+    recovers the depth model's jump (s, d) at the bump frame from the quantiles."""
+    rng = np.random.default_rng(8)
+    r0 = field()
+    anchor = StaticAnchor()
+    for _ in range(5):
+        anchor.update(frame(r0, 1.0, 0.0, rng))
+    bumped = np.roll(field(seed=7), 4, axis=1)
+    fit = anchor.update(frame(bumped, 1.3, -0.1, rng))
+    assert fit.status == "reanchored" and fit.bridge is not None
+    s, d = fit.bridge
+    assert s == pytest.approx(1.3, rel=0.01) and d == pytest.approx(-0.1, abs=0.015)
+    # an anchored frame has no bridge
+    assert anchor.update(frame(bumped, 1.3, -0.1, rng)).bridge is None
+
+
+def test_a_scene_with_another_depth_distribution_has_no_bridge() -> None:
+    rng = np.random.default_rng(9)
+    anchor = StaticAnchor()
+    anchor.update(frame(field(), 1.0, 0.0, rng))
+    v = np.linspace(0.0, 1.0, H)[:, None] * np.ones((1, W))
+    fit = anchor.update(frame(0.6 + 0.8 * (1 - v) ** 4, 1.0, 0.0, rng))  # not an affine map of the old histogram
+    assert fit.status == "reanchored" and fit.bridge is None
 
 
 def test_a_moved_object_is_replaced_in_the_reference_after_change_frames() -> None:

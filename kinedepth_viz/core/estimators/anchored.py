@@ -14,12 +14,22 @@ like any estimate:
 The covariance is A P Aᵀ plus the anchor's own uncertainty of (s, d) propagated through A.
 
 When the reference changes (``AnchorFit.epoch``: a re-anchoring after a camera bump, or the first
-reference after frames without one), the new reference is the current frame, so the last output
-β (in the previous frame's own r, which differs from this frame's only by one frame's flicker)
-becomes the inner state in the new coordinates; on a re-anchoring its covariance is widened by
-(``reanchor_frac`` · β)² so the keypoints re-acquire β. Inner estimators without ``set_state``
-(the LSTM, the hybrid) are reset instead. A frame without a usable anchor is stepped in the frame's
-own r (the estimator runs as without anchoring) and the next reference starts from there.
+reference after frames without one), the inner state is carried into the new coordinates:
+
+- on a re-anchoring with a **bridge** (``AnchorFit.bridge``: the old reference mapped to the new one
+  by the static scene's quantiles, r_new ≈ s_b r_old + d_b), exactly: β_new = A(s_b, d_b) β_old and
+  P_new = A P Aᵀ, the whole history's state, whatever the depth model's scale and shift did at the
+  bump frame (a jump there is a jump of β in the frame's own r);
+- otherwise (no bridge: the scene changed; or the first reference after frames without an anchor)
+  the last output β, in the previous frame's own r, which differs from the new reference by that
+  frame's flicker (and by a whole jump if the depth model jumped at the bump frame).
+
+On a re-anchoring the covariance is then widened by (``reanchor_frac`` · β)²: a camera that moved
+gives the depth model a new input, whose frozen errors are not the old ones (docs/simulator.md), so
+the keypoints must be able to move β. Inner estimators without ``set_state`` (the LSTM, the hybrid)
+are reset instead: their state is a network's weights and hidden state trained online on inputs in the
+old coordinates, which no affine map of β carries over. A frame without a usable anchor is stepped in
+the frame's own r (the estimator runs as without anchoring) and the next reference starts from there.
 """
 
 from __future__ import annotations
@@ -57,15 +67,23 @@ def reparametrize(family: str, scale: float, shift: float) -> np.ndarray:
 
 
 class AnchoredEstimator:
-    """Wraps an estimator so that it works in the static reference's coordinates (module doc)."""
+    """Wraps an estimator so that it works in the static reference's coordinates (module doc).
 
-    def __init__(self, inner: Estimator, *, reanchor_frac: float = 0.1) -> None:
+    Args:
+        inner: the estimator stepped in reference coordinates (a family of ``ANCHORABLE_FAMILIES``).
+        reanchor_frac: on a re-anchoring, P += diag((reanchor_frac · β)²) (0: no widening).
+        use_bridge: carry the inner state through ``AnchorFit.bridge`` where the anchor gives one
+            (False: always the last output β, the behaviour before the bridge).
+    """
+
+    def __init__(self, inner: Estimator, *, reanchor_frac: float = 0.1, use_bridge: bool = True) -> None:
         self.inner = inner
         self.family = inner.family
         reparametrize(self.family, 1.0, 0.0)  # an unsupported family fails here, not on the first frame
         if not (np.isfinite(reanchor_frac) and reanchor_frac >= 0):
             raise ValueError(f"anchored: reanchor_frac must be >= 0, got {reanchor_frac!r}")
         self.reanchor_frac = float(reanchor_frac)
+        self.use_bridge = bool(use_bridge)
         self.reset()
 
     def reset(self) -> None:
@@ -87,7 +105,7 @@ class AnchoredEstimator:
             )
         epoch: int | str = fit.epoch if fit.usable else "frame"
         if epoch != self._epoch:
-            self._change_coordinates(widen=fit.status == "reanchored")
+            self._change_coordinates(fit)
             self._epoch = epoch
         if not fit.usable:
             self.num_unanchored += 1
@@ -113,8 +131,9 @@ class AnchoredEstimator:
             cov = cov + J @ fit.cov @ J.T
         return BetaEstimate(mean=mean, cov=0.5 * (cov + cov.T), family=est.family, nis=est.nis, num_used=est.num_used)
 
-    def _change_coordinates(self, *, widen: bool) -> None:
-        """The new coordinates are (up to one frame's flicker) the last frame's own r: start from its β."""
+    def _change_coordinates(self, fit: AnchorFit) -> None:
+        """Carry the inner state into the new coordinates (module doc)."""
+        widen = fit.status == "reanchored"
         if widen:
             self.num_reanchored += 1
         last = self._last
@@ -124,5 +143,12 @@ class AnchoredEstimator:
         if set_state is None:
             self.inner.reset()
             return
-        cov = last.cov + (np.diag((self.reanchor_frac * last.mean) ** 2) if widen else 0.0)
-        set_state(last.mean, cov)
+        if widen and self.use_bridge and fit.bridge is not None and isinstance(self._epoch, int):
+            # the inner state is in the old reference's coordinates; the bridge maps them to the new one
+            A = reparametrize(self.family, *fit.bridge)
+            mean, cov = A @ self.inner.beta, A @ self.inner.beta_cov @ A.T
+        else:  # the last output, in the previous frame's own r: one flicker away from the new reference
+            mean, cov = last.mean, last.cov
+        if widen:
+            cov = cov + np.diag((self.reanchor_frac * mean) ** 2)
+        set_state(mean, cov)
