@@ -18,7 +18,12 @@ method projects the keypoints with the old camera: part of any method's change i
 ``camera_bump_recalibrated`` is the same bump with the new pose given to the software: what remains is the
 depth model's changed view, the anchoring's own recovery.
 
+``--keep-frozen`` is a diagnostic: the simulated depth model keeps its frozen errors at a bump
+(``SimulatedMde.redraw_frozen`` is made a no-op in this process and its workers), so what remains is
+the camera's motion alone; the simulator itself always redraws them (docs/simulator.md).
+
     .venv/bin/python benchmarks/anchoring_events.py [--seeds 0 1 ...] [--frames 90] [--workers 2] [--events NAME ...]
+        [--keep-frozen]
 """
 
 from __future__ import annotations
@@ -38,9 +43,17 @@ EVENTS = ("none", "object_moved", "person", "camera_bump", "camera_bump_recalibr
 AFTER_BUMP = 30
 
 
-def _task(args: tuple[int, int, str]) -> dict:
-    seed, frames, event = args
-    tr = run_trajectory(seed, METHODS, frames=frames, events=() if event == "none" else (event,))
+def _task(args: tuple[int, int, str, bool]) -> dict:
+    seed, frames, event, keep_frozen = args
+    from kinedepth_viz.sim.mde_sim import SimulatedMde
+
+    redraw = SimulatedMde.redraw_frozen
+    if keep_frozen:  # diagnostic only (module doc), undone below
+        SimulatedMde.redraw_frozen = lambda self: None
+    try:
+        tr = run_trajectory(seed, METHODS, frames=frames, events=() if event == "none" else (event,))
+    finally:
+        SimulatedMde.redraw_frozen = redraw
     return {
         "seed": seed,
         "event": event,
@@ -72,10 +85,13 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=90)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--events", nargs="+", default=list(EVENTS[1:]), choices=EVENTS[1:], help="events to run")
+    parser.add_argument(
+        "--keep-frozen", action="store_true", help="diagnostic: no redraw of the depth model's frozen errors at a bump"
+    )
     args = parser.parse_args()
     events = ("none", *args.events)
     t0 = time.perf_counter()
-    tasks = [(s, args.frames, e) for e in events for s in args.seeds]
+    tasks = [(s, args.frames, e, args.keep_frozen) for e in events for s in args.seeds]
     runs = {(r["event"], r["seed"]): r for r in map_tasks(_task, tasks, workers=args.workers, progress=True)}
     names = list(runs[("none", args.seeds[0])]["scene_m"])
     out: dict = {"scene_cm": {}, "ratio_to_static": {}, "anchor": {}}
@@ -114,6 +130,7 @@ def main() -> None:
                 "benchmark": "anchoring_events",
                 "seeds": args.seeds,
                 "frames": args.frames,
+                "keep_frozen": args.keep_frozen,
                 "cpu_count": os.cpu_count(),
                 "wall_s": round(time.perf_counter() - t0, 1),
                 **out,
