@@ -96,13 +96,21 @@ def uptime() -> str:
         return ""
 
 
-def measure(data: Path, method: str, frames: int, *, full_cloud: bool = False, second: str | None = None) -> dict:
+def measure(
+    data: Path,
+    method: str,
+    frames: int,
+    *,
+    full_cloud: bool = False,
+    second: str | None = None,
+    cache_mb: float | None = None,
+) -> dict:
     from kinedepth_viz.app.config import DisplayConfig, EstimatorConfig
     from kinedepth_viz.app.scene_view import cloud_payload
     from kinedepth_viz.app.server import App
     from kinedepth_viz.app.session import ReplaySession
 
-    session = ReplaySession.open(data, config=EstimatorConfig(method=method))
+    session = ReplaySession.open(data, config=EstimatorConfig(method=method), frame_cache_mb=cache_mb)
     # full_cloud: keep the no-surface pixels too (every strided pixel is a point, ~77k), the worst case.
     display = DisplayConfig(hide_rel_floor=False, max_depth_m=20.0) if full_cloud else DisplayConfig()
     if second:
@@ -122,9 +130,12 @@ def measure(data: Path, method: str, frames: int, *, full_cloud: bool = False, s
         app.state.set_speed(8.0)
         app.state.set_playing(True)
         b0 = counter["bytes"]
+        cache = session.reader.cache
+        h0, m0 = cache.hits, cache.misses
         t0, c0 = time.perf_counter(), time.process_time()
         app.run(max_frames=frames)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        hits, misses = cache.hits - h0, cache.misses - m0
         # A second re-run on the warm cache: what a slider change costs.
         t1 = time.perf_counter()
         gen = app.tuner.submit(EstimatorConfig(method=method, sigma_o=0.01))
@@ -159,6 +170,12 @@ def measure(data: Path, method: str, frames: int, *, full_cloud: bool = False, s
             "cloud_points": int(len(app.last_result.cloud_points)) if app.last_result else 0,
             "mbytes_per_frame": (counter["bytes"] - b0) / 1e6 / max(app.frames_shown, 1),
             "recording_frames": len(session),
+            # Decoded-frame cache (app.reader.FrameCache) during the timed frames: 0 MB decodes every frame,
+            # as on the first pass over a recording longer than the cache.
+            "frame_cache_mb": cache.max_bytes / 2**20,
+            "frame_cache_hits": hits,
+            "frame_cache_misses": misses,
+            "frame_cache_used_mb": round(cache.nbytes / 2**20, 1),
             "first_rerun_s": rerun_s,
             "warm_rerun_s": warm_s if warm is not None else None,
         }
@@ -202,6 +219,14 @@ def main() -> None:
     )
     ap.add_argument("--frames", type=int, default=60, help="frames to time per run")
     ap.add_argument("--second", default=None, help="a second method side by side (e.g. kf_disparity_slow)")
+    ap.add_argument(
+        "--frame-cache-mb",
+        nargs="*",
+        type=float,
+        default=[0.0, None],
+        help="decoded-frame budgets to run each case with (default: 0, i.e. decode every frame, then the app's "
+        "default; the startup re-run fills the cache, so the default measures playback of cached frames)",
+    )
     ap.add_argument("--sim-frames", type=int, default=60, help="frames of the simulated recordings")
     args = ap.parse_args()
     data = args.data
@@ -211,9 +236,10 @@ def main() -> None:
     load0, up0 = os.getloadavg()[0], uptime()
     with contextlib.redirect_stdout(sys.stderr):  # viser's banners: stdout carries only the JSON
         results = [
-            measure(d, m, args.frames, full_cloud=args.full_cloud, second=args.second)
+            measure(d, m, args.frames, full_cloud=args.full_cloud, second=args.second, cache_mb=c)
             for d in data
             for m in args.methods
+            for c in args.frame_cache_mb
         ]
     print(
         json.dumps(

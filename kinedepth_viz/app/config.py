@@ -257,7 +257,8 @@ class DisplayConfig:
     colormap: str = "turbo"
     """One of ``COLORMAPS``: the depth, σ and error colours of the 2D views and the cloud."""
     depth_auto: bool = True
-    """Depth colour range from the frame's percentiles (``DEPTH_RANGE_PERCENTILES``); False: depth_min_m..max."""
+    """Depth colour range from the percentiles (``DEPTH_RANGE_PERCENTILES``), kept while they settle
+    (``views.settled_range``); False: depth_min_m..max."""
     depth_min_m: float = 0.0
     depth_max_m: float = 3.0
     picks: tuple[tuple[int, int], ...] = ()

@@ -16,6 +16,7 @@ def open_session(
     mesh_kind: str = "visual",
     source: Any | None = None,
     support_plane: Any | None = None,
+    frame_cache_mb: float | None = None,
 ) -> Any:  # -> session.ReplaySession
     """Open and validate a recording and everything needed to replay it.
 
@@ -28,6 +29,7 @@ def open_session(
             ``live.RelativeDepthSource`` adding model relative depth; ``path`` then only names it.
         support_plane: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered;
             the CLI passes a simulator recording's table, ``sim.scenario.recording_support_plane``).
+        frame_cache_mb: memory for decoded frames (``reader.FrameReader``; None: its default, 0: none).
 
     Raises:
         session.SessionError: missing/invalid recording, robot or keypoint spec; the message is one line.
@@ -35,6 +37,7 @@ def open_session(
     from ..io.recording.reader import Recording, align_joint_order
     from ..observe.keypoints import KeypointProjector
     from ..robot.model import robot_with_keypoints
+    from .reader import DEFAULT_CACHE_MB, FrameReader
     from .session import ReplaySession, SessionError  # a cycle at import time otherwise (session.open is this)
 
     path = Path(path)
@@ -59,6 +62,7 @@ def open_session(
     except Exception as e:
         raise SessionError(one_line(e)) from None
     try:
-        return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(), support_plane)
+        reader = FrameReader(rec, cache_mb=DEFAULT_CACHE_MB if frame_cache_mb is None else frame_cache_mb)
+        return ReplaySession(rec, robot, spec, projector, config or EstimatorConfig(), support_plane, reader=reader)
     except Exception as e:
         raise SessionError(with_prefix(path, e)) from None

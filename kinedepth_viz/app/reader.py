@@ -1,23 +1,119 @@
-"""Thread-safe reads of a recording's frames with a one-frame read-ahead.
+"""Thread-safe reads of a recording's frames with a one-frame read-ahead and a decoded-frame cache.
 
 Image decoding releases the GIL, so frame i + 1 loads on the second core while frame i is computed
 and sent. The recording reader itself is not thread-safe: every read goes through one lock.
+
+Decoding is most of a replay's CPU: a 1280x720 frame's RGB PNG and compressed relative depth take
+~30 ms on one core, more than the rest of the app's frame together (``benchmarks/app_loop.py``).
+Playback loops and users seek back, so decoded frames are kept, least recently used first out,
+within a byte budget (``FrameCache``); a cached frame's arrays are read-only, so no consumer can
+change what the next one sees.
 """
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
+import numpy as np
+
 from ..core.types import Frame
+
+DEFAULT_CACHE_MB = 1024.0
+"""Default decoded-frame budget: ~160 light 1280x720 frames, every frame of the 320x240 demo."""
+
+_ARRAYS = ("rgb", "depth_rel", "depth_gt_m", "seg")
+
+
+def frame_nbytes(frame: Frame) -> int:
+    """Bytes of a frame's image arrays (what the cache holds)."""
+    return sum(int(np.asarray(a).nbytes) for a in (getattr(frame, n) for n in _ARRAYS) if a is not None)
+
+
+def _frozen(frame: Frame) -> Frame:
+    """The frame with read-only views of its arrays (a write raises instead of changing the cached frame)."""
+    arrays = {}
+    for name in _ARRAYS:
+        a = getattr(frame, name)
+        if a is not None:
+            v = np.asarray(a).view()
+            v.flags.writeable = False
+            arrays[name] = v
+    return dataclasses.replace(frame, **arrays)
+
+
+class FrameCache:
+    """Decoded frames by (index, full), least recently used evicted first, within ``max_bytes``.
+
+    A full frame (GT and seg decoded) also answers a light request for the same index.
+    Thread-safe.
+    """
+
+    def __init__(self, max_bytes: float) -> None:
+        self.max_bytes = max(0, int(max_bytes))
+        self._frames: collections.OrderedDict[tuple[int, bool], Frame] = collections.OrderedDict()
+        self._sizes: dict[tuple[int, bool], int] = {}
+        self.nbytes = 0
+        self.hits = 0
+        self.misses = 0
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def __contains__(self, key: tuple[int, bool]) -> bool:
+        i, full = key
+        with self._lock:
+            return (i, True) in self._frames or (not full and (i, False) in self._frames)
+
+    def get(self, i: int, full: bool) -> Frame | None:
+        with self._lock:
+            for key in ((i, True),) if full else ((i, False), (i, True)):
+                frame = self._frames.get(key)
+                if frame is not None:
+                    self._frames.move_to_end(key)
+                    self.hits += 1
+                    return frame
+            self.misses += 1
+            return None
+
+    def put(self, i: int, full: bool, frame: Frame) -> Frame:
+        """Keep ``frame`` (if it fits the budget); returns the read-only frame to hand out."""
+        frame = _frozen(frame)
+        size = frame_nbytes(frame)
+        if size > self.max_bytes:
+            return frame
+        with self._lock:
+            key = (i, full)
+            if key in self._frames:
+                self.nbytes -= self._sizes[key]
+            self._frames[key] = frame
+            self._sizes[key] = size
+            self.nbytes += size
+            if full:  # the full frame answers light requests: drop a light copy
+                light = self._frames.pop((i, False), None)
+                if light is not None:
+                    self.nbytes -= self._sizes.pop((i, False))
+            while self.nbytes > self.max_bytes:
+                old, _ = self._frames.popitem(last=False)
+                self.nbytes -= self._sizes.pop(old)
+        return frame
 
 
 class FrameReader:
-    """Frames of a recording (or any FrameSource with ``__getitem__``/``__len__``), read one at a time."""
+    """Frames of a recording (or any FrameSource with ``__getitem__``/``__len__``), read one at a time.
 
-    def __init__(self, recording: Any) -> None:
+    Args:
+        recording: the frame source.
+        cache_mb: decoded-frame budget in MiB (0: no cache; each read decodes).
+    """
+
+    def __init__(self, recording: Any, *, cache_mb: float = DEFAULT_CACHE_MB) -> None:
         self.recording = recording
+        self.cache = FrameCache(float(cache_mb) * 2**20)
         self._read_lock = threading.Lock()
         self._prefetch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-prefetch")
         self._prefetch: tuple[tuple[int, bool], Future] | None = None
@@ -27,8 +123,12 @@ class FrameReader:
 
     def frame(self, i: int) -> Frame:
         """Frame ``i`` of the recording (reads are serialised: the reader is not thread-safe)."""
-        with self._read_lock:
-            return self.recording[int(i)]
+        i = int(i)
+        frame = self.cache.get(i, True)
+        if frame is None:
+            with self._read_lock:
+                frame = self.cache.put(i, True, self.recording[i])
+        return frame
 
     def frame_light(self, i: int) -> Frame:
         """Frame ``i`` with only the RGB image and the relative depth decoded (no GT, no seg).
@@ -41,11 +141,15 @@ class FrameReader:
         read = getattr(self.recording, "read", None)  # a plain FrameSource (e.g. RelativeDepthSource) has none
         if read is None:
             return self.frame(i)
-        with self._read_lock:
-            return read(int(i) % len(self), streams=("depth_rel",))
+        i = int(i) % len(self)
+        frame = self.cache.get(i, False)
+        if frame is None:
+            with self._read_lock:
+                frame = self.cache.put(i, False, read(i, streams=("depth_rel",)))
+        return frame
 
     def frame_ahead(self, i: int, *, full: bool = True) -> Frame:
-        """Frame ``i`` (from the read-ahead if it guessed right), then start reading ``i + 1``.
+        """Frame ``i`` (from the cache or the read-ahead), then start reading ``i + 1`` unless cached.
 
         ``full=False`` reads only what ``frame_light`` reads (the read-ahead guesses the same).
         """
@@ -60,6 +164,8 @@ class FrameReader:
         if frame is None:
             frame = read(i)
         nxt = (i + 1) % len(self)
+        if (nxt, full) in self.cache:
+            return frame
         try:
             self._prefetch = ((nxt, full), self._prefetch_pool.submit(read, nxt))
         except RuntimeError:  # pool shut down (session closed)

@@ -358,6 +358,7 @@ def serve(
     support_plane: object | None = None,
     config: EstimatorConfig | None = None,
     settings: str | Path | None = None,
+    frame_cache_mb: float | None = None,
 ) -> None:
     """Open ``data`` (fails before any server starts) and serve the app until Ctrl-C.
 
@@ -367,6 +368,7 @@ def serve(
     ``support_plane``: the ``observe.sources.SupportPlane`` offered as keypoints+plane (None: not offered).
     ``settings``: a settings file (``app.settings``) to start from if it exists (its method wins over
     ``method``), and that "Save settings" writes.
+    ``frame_cache_mb``: the decoded-frame budget (``app.reader.FrameReader``; None: its default).
     """
     from ..io.outputs import check_output
     from ..presets import check_method
@@ -381,7 +383,9 @@ def serve(
         check_output(settings, flag="--settings", inputs={"--data": data}, force=True)
         if Path(settings).exists():
             config, display = load(settings, has_gt=True)
-    session = ReplaySession.open(data, config=config, source=source, support_plane=support_plane)
+    session = ReplaySession.open(
+        data, config=config, source=source, support_plane=support_plane, frame_cache_mb=frame_cache_mb
+    )
     if display is not None:
         display = display.clamped(has_gt=session.has_gt)
     app = App(session, host=host, port=port, config=session.config, display=display, settings_path=settings)

@@ -99,6 +99,7 @@ class ReplaySession:
         self._est_at_index: BetaEstimate | None = None  # its estimate (None: the step failed)
         self._last_estimate: BetaEstimate | None = None
         self.depth_range_m, self.rel_range = self._ranges()
+        self._auto_range: tuple[float, float] | None = None  # the depth colours' auto range (views.settled_range)
         self.second: SecondMethod | None = None
         self._second_error: tuple[str, str] | None = None  # (method, why it cannot run)
 
@@ -279,7 +280,9 @@ class ReplaySession:
         rgb_flat = rgb.reshape(-1, 3)
         cmap = display.colormap
         if display.depth_auto:
-            drange = views.depth_range(depth_m, DEPTH_RANGE_PERCENTILES)
+            drange = self._auto_range = views.settled_range(
+                self._auto_range, views.depth_range(depth_m, DEPTH_RANGE_PERCENTILES)
+            )
         else:
             drange = (display.depth_min_m, display.depth_max_m)
         if display.color_mode == "depth":

@@ -89,14 +89,40 @@ def rgb_with_keypoints(
     return img
 
 
+PERCENTILE_SAMPLES = 20_000
+"""Depths the auto range's percentiles are taken over (an even subsample beyond it): a 2 % quantile of
+20k samples is within ~0.2 % (binomial std sqrt(0.02 * 0.98 / 20k)) of the full map's, at a fraction of the sort."""
+
+RANGE_SETTLE = 0.1
+"""The auto range is kept until one of its ends moves by more than this fraction of its span."""
+
+
 def depth_range(depth_m: np.ndarray, percentiles: tuple[float, float]) -> tuple[float, float]:
     """(lo, hi) percentiles of the finite positive depths of a map ((0, 1) if none; hi > lo)."""
-    d = np.asarray(depth_m, dtype=np.float32)
+    d = np.asarray(depth_m, dtype=np.float32).reshape(-1)
     d = d[np.isfinite(d) & (d > 0)]
     if not d.size:
         return 0.0, 1.0
+    if d.size > PERCENTILE_SAMPLES:
+        d = d[:: d.size // PERCENTILE_SAMPLES]
     lo, hi = (float(x) for x in np.percentile(d, percentiles))
     return lo, max(hi, lo + 1e-3)
+
+
+def settled_range(
+    previous: tuple[float, float] | None, new: tuple[float, float], *, settle: float = RANGE_SETTLE
+) -> tuple[float, float]:
+    """``previous`` while ``new`` is within ``settle`` of its span at both ends, else ``new``.
+
+    Frame-to-frame percentile jitter would otherwise recolour the whole cloud and redraw the colour
+    bar every frame; a real change (the arm reaching far, another scene) moves the range at once.
+    """
+    if previous is None:
+        return new
+    tol = settle * (previous[1] - previous[0])
+    if abs(new[0] - previous[0]) > tol or abs(new[1] - previous[1]) > tol:
+        return new
+    return previous
 
 
 def colour_bar(lo: float, hi: float, colormap: int | str, *, width: int = 320, height: int = 44) -> np.ndarray:

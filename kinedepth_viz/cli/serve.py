@@ -27,6 +27,7 @@ APP_OPTIONS: tuple[str, ...] = ("sigma0", "sigma_t", "sigma_o", "regressor")
 def add_args(p: argparse.ArgumentParser) -> None:
     """Declares the flags of ``serve``."""
     from ..app.config import METHODS
+    from ..app.reader import DEFAULT_CACHE_MB
 
     p.add_argument("--data", type=str, required=True, help="recording folder to replay")
     add_method(p, APP_METHODS, default="kf", help=f"estimator: {', '.join(METHODS)}")
@@ -48,6 +49,25 @@ def add_args(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="settings JSON to start from if it exists (method, Σ, colours, ...); the app's Save settings writes it",
     )
+    p.add_argument(
+        "--frame-cache-mb",
+        type=_cache_mb,
+        default=DEFAULT_CACHE_MB,
+        metavar="MB",
+        help=f"memory for decoded frames (default {DEFAULT_CACHE_MB:g} MiB; 0: decode every frame): decoding a "
+        "recording's PNGs is most of a replay's CPU, so a looped or re-seeked frame is kept decoded",
+    )
+
+
+def _cache_mb(text: str) -> float:
+    """``--frame-cache-mb``: a finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
 
 
 def _scenario_plane(data: str):  # -> SupportPlane | None
@@ -110,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
         support_plane=plane,
         config=config,
         settings=args.settings,
+        frame_cache_mb=args.frame_cache_mb,
     )
     return 0
 
