@@ -5,7 +5,7 @@ Two networks, as no weights can be downloaded here:
 - a 3x3-conv stand-in (3->1 + ReLU, the ONNX test model's signature): ``inference`` is close to zero,
   so the numbers show the overhead of everything else (preprocessing to the 14-multiple input,
   onnxruntime's call, the upsampling back to the image); also times a cached frame (read from disk);
-- the real Depth Anything V2 architecture at a tiny size (tests/io/test_mde_hf.py's: DINOv2 with 4
+- the real Depth Anything V2 architecture at a tiny size (``kinedepth_viz.io.mde.tiny``: DINOv2 with 4
   layers of width 32, DPT head; seeded random weights) through both backends at 640x480:
   ``HFDepthModel`` (transformers) and ``OnnxDepthModel`` on its ``export-mde`` export. Its
   ``inference`` is dominated by the DPT head's full-resolution convolutions, not by the ViT, so it
@@ -33,6 +33,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from kinedepth_viz.io.mde.cache import DepthCache
 from kinedepth_viz.io.mde.onnx import OnnxDepthModel
+from kinedepth_viz.io.mde.tiny import build_tiny_depth_anything
 
 if TYPE_CHECKING:
     from kinedepth_viz.io.mde.hf import HFDepthModel
@@ -61,57 +62,6 @@ def build_tiny_model(path: Path, *, hw: tuple[int, int] | None = None) -> Path:
     )
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8), str(path))
     return path
-
-
-def build_tiny_depth_anything(folder: Path, *, seed: int = 0) -> Path:
-    """tests/io/test_mde_hf.py's tiny Depth Anything V2 (relative), saved with ``save_pretrained``."""
-    import torch
-    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
-
-    backbone = Dinov2Config(
-        hidden_size=32,
-        num_hidden_layers=4,
-        num_attention_heads=2,
-        intermediate_size=64,
-        patch_size=14,
-        image_size=518,
-        out_features=["stage1", "stage2", "stage3", "stage4"],
-        reshape_hidden_states=False,
-    )
-    config = DepthAnythingConfig(
-        backbone_config=backbone,
-        reassemble_hidden_size=32,
-        neck_hidden_sizes=[16, 32, 32, 32],
-        fusion_hidden_size=32,
-        head_hidden_size=16,
-        depth_estimation_type="relative",
-    )
-    torch.manual_seed(seed)
-    model = DepthAnythingForDepthEstimation(config).eval()
-    g = torch.Generator().manual_seed(seed)
-    with torch.no_grad():  # O(1) maps, as in the tests (the default init gives ~1e-6, mostly clipped to 0)
-        for name, p in model.named_parameters():
-            if p.dim() > 1:
-                p.copy_(torch.randn(p.shape, generator=g) / p[0].numel() ** 0.5)
-            elif name.endswith("bias"):
-                p.zero_()
-        model.head.conv3.bias.fill_(1.0)
-    model.save_pretrained(folder)
-    preprocessor = {  # depth-anything/Depth-Anything-V2-Small-hf's
-        "do_normalize": True,
-        "do_rescale": True,
-        "do_resize": True,
-        "ensure_multiple_of": 14,
-        "image_mean": [0.485, 0.456, 0.406],
-        "image_processor_type": "DPTImageProcessor",
-        "image_std": [0.229, 0.224, 0.225],
-        "keep_aspect_ratio": True,
-        "resample": 3,
-        "rescale_factor": 1 / 255,
-        "size": {"height": 518, "width": 518},
-    }
-    (folder / "preprocessor_config.json").write_text(json.dumps(preprocessor, indent=2))
-    return folder
 
 
 def real_architecture_rows(d: Path, rgb: np.ndarray, runs: int, opts: object) -> list[dict]:

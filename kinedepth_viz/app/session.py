@@ -285,16 +285,8 @@ class ReplaySession:
             )
         else:
             drange = (display.depth_min_m, display.depth_max_m)
-        if display.color_mode == "depth":
-            colors = views.map_colors(np.take(depth_m.reshape(-1), idx), *drange, cmap)
-        elif display.color_mode == "sigma":
-            colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M, cmap)
-        elif display.color_mode == "error" and gt is not None:
-            colors = views.map_colors(
-                np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)), *ERROR_RANGE_M, cmap
-            )
-        else:
-            colors = np.take(rgb_flat, idx, axis=0)
+        ranges = {"depth": drange, "sigma": SIGMA_RANGE_M, "error": ERROR_RANGE_M}
+        colors = views.cloud_colors(display.color_mode, idx, depth_m, sigma_m, gt, rgb_flat, ranges, cmap)
 
         gt_pts = gt_cols = None
         if display.show_gt_cloud and gt is not None:

@@ -42,6 +42,31 @@ def map_colors(values: np.ndarray, lo: float, hi: float, colormap: int | str = c
     return np.take(colormap_lut(colormap), _to_index(values, lo, hi), axis=0)
 
 
+def cloud_colors(
+    mode: str,
+    idx: np.ndarray,
+    depth_m: np.ndarray,
+    sigma_m: np.ndarray,
+    gt_m: np.ndarray | None,
+    rgb_flat: np.ndarray,
+    ranges: dict[str, tuple[float, float]],
+    colormap: int | str,
+) -> np.ndarray:
+    """(N, 3) uint8 colours of the cloud's points (``idx`` into the flattened maps) for a colour ``mode``.
+
+    "depth", "sigma" and "error" (|depth - GT|; the image's colour when there is no GT) go through the
+    colour map over ``ranges[mode]``; anything else is the image's colour.
+    """
+    if mode == "depth":
+        return map_colors(np.take(depth_m.reshape(-1), idx), *ranges["depth"], colormap)
+    if mode == "sigma":
+        return map_colors(np.take(sigma_m.reshape(-1), idx), *ranges["sigma"], colormap)
+    if mode == "error" and gt_m is not None:
+        err = np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt_m.reshape(-1), idx))
+        return map_colors(err, *ranges["error"], colormap)
+    return np.take(rgb_flat, idx, axis=0)
+
+
 def colormap_image(
     values: np.ndarray, lo: float, hi: float, *, colormap: int | str = cv2.COLORMAP_TURBO, width: int | None = None
 ) -> np.ndarray:

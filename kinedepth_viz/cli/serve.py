@@ -114,7 +114,7 @@ def app_config(path: str, spec: Any) -> Any:  # (presets.MethodSpec) -> app.conf
 
 def run(args: argparse.Namespace) -> int:
     """Runs ``serve`` until Ctrl-C."""
-    from ..app.server import serve
+    from ..app.serve import serve
 
     loaded = config_method(args)
     config = app_config(args.config, loaded[1]) if loaded else None

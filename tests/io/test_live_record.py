@@ -220,7 +220,7 @@ def test_killed_session_recovers_its_complete_frames(files, session, tmp_path, c
     from kinedepth_viz.cli.main import run
 
     served = []
-    monkeypatch.setattr("kinedepth_viz.app.server.serve", lambda data, **kw: served.append(data))
+    monkeypatch.setattr("kinedepth_viz.app.serve.serve", lambda data, **kw: served.append(data))
     assert run(["serve", "--data", str(partial), "--recover", "--port", str(next(PORTS))]) == 0
     err = capsys.readouterr().err
     assert f"recovered {n - 1} frames into {out} (2 dropped)" in err, err
