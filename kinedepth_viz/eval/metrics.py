@@ -103,14 +103,14 @@ def sample_nearest(img: npt.ArrayLike, uv_px: npt.ArrayLike) -> np.ndarray:
 
     Pixel (0, 0) is the centre of the top-left pixel, so the nearest pixel is ``round(u), round(v)``.
     """
-    a = np.asarray(img, dtype=np.float64)
+    a = np.asarray(img)  # sampled first, converted after: a float64 copy of a 640x480 map costs ~0.5 ms
     uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
     out = np.full(uv.shape[0], np.nan)
     with np.errstate(invalid="ignore"):
         col = np.floor(uv[:, 0] + 0.5)
         row = np.floor(uv[:, 1] + 0.5)
         ok = np.isfinite(uv).all(axis=1) & (col >= 0) & (col < a.shape[1]) & (row >= 0) & (row < a.shape[0])
-    out[ok] = a[row[ok].astype(np.int64), col[ok].astype(np.int64)]
+    out[ok] = a[row[ok].astype(np.int64), col[ok].astype(np.int64)].astype(np.float64)
     return out
 
 
