@@ -15,6 +15,7 @@ from .common import (
     check_counts,
     pool_workers,
 )
+from .mde_flags import add_mde_profile, mde_choice
 
 METHOD_HELP = (
     "estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lstm_joint hybrid_memory affine "
@@ -36,6 +37,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the placements and the simulated MDE (default 0)")
     add_method(p, PICK_METHODS, many=True, help=METHOD_HELP)
     add_workers(p, help="worker processes (spawn, 1 torch thread each)")
+    add_mde_profile(p, what="the task's simulated camera (default: the calibrated profile)")
     p.add_argument("--json", required=True, help="output JSON file")
     add_force(p, what="--json")
     add_no_progress(p)
@@ -51,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     check_counts(args, "trials", "workers")
     args.workers = pool_workers(args)
     check_output(args.json, flag="--json", force=args.force)
+    profile, overrides = mde_choice(args)
     res = run_pick_place(
         trials=args.trials,
         seed=args.seed,
@@ -58,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         executor=args.executor,
         progress=not args.no_progress,
+        mde_profile=profile,
+        mde_overrides=overrides,
     )
     write_json(res.to_json(), args.json)
     for name, m in res.methods.items():

@@ -131,6 +131,11 @@ class TaskConfig:
     camera_preset: str = "kinect_640x480"
     """The camera of the task (``sim.scenario_spec.CAMERA_PRESETS``, same pose): 640x480, Kinect-like, puts
     8-10 px across the 2 cm marker (320x240: 4-5 px)."""
+    mde_profile: str | None = None
+    """The simulated depth model's profile (``sim.mde_profiles``; None: the scenario's own, ``calibrated``)."""
+    mde_overrides: tuple[tuple[str, float], ...] = ()
+    """Depth-model numbers replacing the profile's (``pick-place --mde-set``): what a sensitivity of Table II
+    to one error of the depth model varies."""
     marker_yaw: str = "regressor"
     """The marker yaw the hand is turned to. ``"regressor"``: principal axis of the regressor-lifted marker
     pixels. ``"table"``: principal axis of the marker pixels' rays cast onto the known axis-height plane

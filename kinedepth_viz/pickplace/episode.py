@@ -53,6 +53,7 @@ class Episode(Perception):
 
     def __init__(self, method: str, placement: Placement, mde_seed: int, cfg: TaskConfig) -> None:
         from ..core.regressors.registry import get_regressor
+        from ..eval.mde_variants import mde_params
         from ..observe.sources import ObservationSources, SupportPlane
         from ..presets import make_method, needs_anchor
         from ..sim.mde_sim import SimulatedMde
@@ -73,7 +74,8 @@ class Episode(Perception):
         self.scene = SimScene(self.scenario, robot)
         self.renderer = Renderer(self.scene)
         self.camera = self.scene.camera
-        self.mde = SimulatedMde(self.scenario.mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
+        mde = mde_params(self.scenario.mde, cfg.mde_profile, dict(cfg.mde_overrides))
+        self.mde = SimulatedMde(mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
         self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
         # what the preset observes (robot-surface and table-plane samplers seeded per trial)

@@ -27,7 +27,7 @@ approach above the marker -> descend -> close (grasp check, marker attached on s
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -136,9 +136,9 @@ def trial_placements(trials: int, seed: int, *, check_visible: bool = True) -> l
     return out
 
 
-def _trial_task(args: tuple[str, int, Placement, int]) -> TrialResult:
-    method, k, placement, mde_seed = args
-    return run_trial(method, placement, mde_seed, trial=k)
+def _trial_task(args: tuple[str, int, Placement, int, TaskConfig]) -> TrialResult:
+    method, k, placement, mde_seed, cfg = args
+    return run_trial(method, placement, mde_seed, cfg, trial=k)
 
 
 def _rate(x: list[bool]) -> float:
@@ -174,26 +174,33 @@ def run_pick_place(
     workers: int = 1,
     executor: Any = None,
     progress: bool = True,
+    mde_profile: str | None = None,
+    mde_overrides: Mapping[str, float] | None = None,
 ) -> PickPlaceResult:
     """Run every method on the same ``trials`` placements (``kinedepth-viz pick-place``).
 
     Deterministic for a seed (each trial's randomness comes from ``SeedSequence([seed, k])``,
     independent of the worker it runs on; ``eval.parallel.map_tasks`` runs the trials on ``executor``:
-    process, dask or a scheduler address, ``eval.parallel.Executor``).
+    process, dask or a scheduler address, ``eval.parallel.Executor``). ``mde_profile`` / ``mde_overrides``:
+    the simulated depth model's profile and numbers (``TaskConfig.mde_profile``; checked before any trial).
     """
+    from ..eval.mde_variants import mde_params
     from ..presets import check_method
+    from ..sim.scenario import default_scenario
 
     valid = pick_method_names()
     methods = [check_method(m, valid, variants=tuple(METHOD_VARIANTS)) for m in dict.fromkeys(methods)]
     if trials < 1 or workers < 1:
         raise ValueError("trials and workers must be >= 1")
+    cfg = TaskConfig(mde_profile=mde_profile, mde_overrides=tuple(sorted((mde_overrides or {}).items())))
+    mde_params(
+        default_scenario().mde, cfg.mde_profile, dict(cfg.mde_overrides)
+    )  # a bad key fails here, not in a worker
     t0 = time.perf_counter()
     plan = trial_placements(trials, seed)
-    jobs = [(m, k, p, s) for m in methods for k, (p, s) in enumerate(plan)]
+    jobs = [(m, k, p, s, cfg) for m in methods for k, (p, s) in enumerate(plan)]
     done = map_tasks(
         _trial_task, jobs, workers=workers, executor=executor, desc="pick-place", unit="trial", progress=progress
     )
     rows = {m: _method_row(done[i * trials : (i + 1) * trials]) for i, m in enumerate(methods)}
-    return PickPlaceResult(
-        rows, trials, seed, tuple(p for p, _ in plan), TaskConfig(), round(time.perf_counter() - t0, 1)
-    )
+    return PickPlaceResult(rows, trials, seed, tuple(p for p, _ in plan), cfg, round(time.perf_counter() - t0, 1))

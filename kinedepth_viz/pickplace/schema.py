@@ -23,8 +23,13 @@ def _plain(obj: Any) -> dict[str, Any]:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(obj).items()}
 
 
+def _tuple(v: Any) -> Any:
+    return tuple(_tuple(x) for x in v) if isinstance(v, list) else v
+
+
 def _tuples(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+    """Inverse of ``_plain``: lists (nested ones too, e.g. ``TaskConfig.mde_overrides``) back to tuples."""
+    return {k: _tuple(v) for k, v in d.items()}
 
 
 # The keys of a trial after its grasp check, in the order written; the place details only after a grasp.

@@ -145,3 +145,24 @@ def test_target_needs_the_rate_its_interval_and_the_margin_over_affine() -> None
     js = far.methods["kf"].to_json()
     assert js["success_ci95"] == [round(x, 4) for x in wilson_interval(95, 100)]
     assert PickPlaceMethod.from_json(js) == far.methods["kf"]
+
+
+def test_mde_overrides_reach_the_episode_and_survive_the_json(tmp_path) -> None:
+    """``pick-place --mde-set``: the trial's simulated depth model has the numbers, the JSON records them."""
+    from kinedepth_viz.cli.main import run
+    from kinedepth_viz.pickplace.schema import _plain, _tuples
+
+    placement, seed = trial_placements(1, 0)[0]
+    cfg = dataclasses.replace(FAST, mde_overrides=(("detail_std", 0.0), ("segment_scale_std", 0.0)))
+    ep = Episode("kf", placement, seed, cfg)
+    default = Episode("kf", placement, seed, FAST)
+    assert default.mde.params.detail_std > 0 and default.mde.params.segment_scale_std > 0  # the calibrated profile
+    assert ep.mde.params.detail_std == 0.0 and ep.mde.params.segment_scale_std == 0.0
+    assert dataclasses.replace(ep.mde.params, detail_std=0, segment_scale_std=0) == dataclasses.replace(
+        default.mde.params, detail_std=0, segment_scale_std=0
+    )  # nothing else changed
+    assert TaskConfig(**_tuples(_plain(cfg))) == cfg
+    # A bad key is refused before any trial runs, and no JSON is left behind.
+    out = tmp_path / "pp.json"
+    assert run(["pick-place", "--trials", "1", "--json", str(out), "--mde-set", "no_such_key=1"]) == 2
+    assert not out.exists()
