@@ -99,6 +99,7 @@ class ReplaySession:
         self._est_at_index: BetaEstimate | None = None  # its estimate (None: the step failed)
         self._last_estimate: BetaEstimate | None = None
         self.depth_range_m, self.rel_range = self._ranges()
+        self._auto_range: tuple[float, float] | None = None  # the depth colours' auto range (views.settled_range)
         self.second: SecondMethod | None = None
         self._second_error: tuple[str, str] | None = None  # (method, why it cannot run)
 
@@ -279,19 +280,13 @@ class ReplaySession:
         rgb_flat = rgb.reshape(-1, 3)
         cmap = display.colormap
         if display.depth_auto:
-            drange = views.depth_range(depth_m, DEPTH_RANGE_PERCENTILES)
-        else:
-            drange = (display.depth_min_m, display.depth_max_m)
-        if display.color_mode == "depth":
-            colors = views.map_colors(np.take(depth_m.reshape(-1), idx), *drange, cmap)
-        elif display.color_mode == "sigma":
-            colors = views.map_colors(np.take(sigma_m.reshape(-1), idx), *SIGMA_RANGE_M, cmap)
-        elif display.color_mode == "error" and gt is not None:
-            colors = views.map_colors(
-                np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt.reshape(-1), idx)), *ERROR_RANGE_M, cmap
+            drange = self._auto_range = views.settled_range(
+                self._auto_range, views.depth_range(depth_m, DEPTH_RANGE_PERCENTILES)
             )
         else:
-            colors = np.take(rgb_flat, idx, axis=0)
+            drange = (display.depth_min_m, display.depth_max_m)
+        ranges = {"depth": drange, "sigma": SIGMA_RANGE_M, "error": ERROR_RANGE_M}
+        colors = views.cloud_colors(display.color_mode, idx, depth_m, sigma_m, gt, rgb_flat, ranges, cmap)
 
         gt_pts = gt_cols = None
         if display.show_gt_cloud and gt is not None:

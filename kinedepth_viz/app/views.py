@@ -42,6 +42,31 @@ def map_colors(values: np.ndarray, lo: float, hi: float, colormap: int | str = c
     return np.take(colormap_lut(colormap), _to_index(values, lo, hi), axis=0)
 
 
+def cloud_colors(
+    mode: str,
+    idx: np.ndarray,
+    depth_m: np.ndarray,
+    sigma_m: np.ndarray,
+    gt_m: np.ndarray | None,
+    rgb_flat: np.ndarray,
+    ranges: dict[str, tuple[float, float]],
+    colormap: int | str,
+) -> np.ndarray:
+    """(N, 3) uint8 colours of the cloud's points (``idx`` into the flattened maps) for a colour ``mode``.
+
+    "depth", "sigma" and "error" (|depth - GT|; the image's colour when there is no GT) go through the
+    colour map over ``ranges[mode]``; anything else is the image's colour.
+    """
+    if mode == "depth":
+        return map_colors(np.take(depth_m.reshape(-1), idx), *ranges["depth"], colormap)
+    if mode == "sigma":
+        return map_colors(np.take(sigma_m.reshape(-1), idx), *ranges["sigma"], colormap)
+    if mode == "error" and gt_m is not None:
+        err = np.abs(np.take(depth_m.reshape(-1), idx) - np.take(gt_m.reshape(-1), idx))
+        return map_colors(err, *ranges["error"], colormap)
+    return np.take(rgb_flat, idx, axis=0)
+
+
 def colormap_image(
     values: np.ndarray, lo: float, hi: float, *, colormap: int | str = cv2.COLORMAP_TURBO, width: int | None = None
 ) -> np.ndarray:
@@ -89,14 +114,40 @@ def rgb_with_keypoints(
     return img
 
 
+PERCENTILE_SAMPLES = 20_000
+"""Depths the auto range's percentiles are taken over (an even subsample beyond it): a 2 % quantile of
+20k samples is within ~0.2 % (binomial std sqrt(0.02 * 0.98 / 20k)) of the full map's, at a fraction of the sort."""
+
+RANGE_SETTLE = 0.1
+"""The auto range is kept until one of its ends moves by more than this fraction of its span."""
+
+
 def depth_range(depth_m: np.ndarray, percentiles: tuple[float, float]) -> tuple[float, float]:
     """(lo, hi) percentiles of the finite positive depths of a map ((0, 1) if none; hi > lo)."""
-    d = np.asarray(depth_m, dtype=np.float32)
+    d = np.asarray(depth_m, dtype=np.float32).reshape(-1)
     d = d[np.isfinite(d) & (d > 0)]
     if not d.size:
         return 0.0, 1.0
+    if d.size > PERCENTILE_SAMPLES:
+        d = d[:: d.size // PERCENTILE_SAMPLES]
     lo, hi = (float(x) for x in np.percentile(d, percentiles))
     return lo, max(hi, lo + 1e-3)
+
+
+def settled_range(
+    previous: tuple[float, float] | None, new: tuple[float, float], *, settle: float = RANGE_SETTLE
+) -> tuple[float, float]:
+    """``previous`` while ``new`` is within ``settle`` of its span at both ends, else ``new``.
+
+    Frame-to-frame percentile jitter would otherwise recolour the whole cloud and redraw the colour
+    bar every frame; a real change (the arm reaching far, another scene) moves the range at once.
+    """
+    if previous is None:
+        return new
+    tol = settle * (previous[1] - previous[0])
+    if abs(new[0] - previous[0]) > tol or abs(new[1] - previous[1]) > tol:
+        return new
+    return previous
 
 
 def colour_bar(lo: float, hi: float, colormap: int | str, *, width: int = 320, height: int = 44) -> np.ndarray:
