@@ -126,6 +126,23 @@ def image_rect(
     return float(u.min()) - m, float(u.max()) + m, float(v.min()) - m, float(v.max()) + m
 
 
+def group_rays(
+    camera: PinholeCamera, rays: PixelRays, groups: list[tuple[BvhGroup, np.ndarray | None]]
+) -> list[np.ndarray | None]:
+    """Indices of the rays each group is cast against: those in its posed box's image rectangle (None: all)."""
+    return [rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T)) for g, T in groups]
+
+
+def union_rays(n: int, ray_sets: list[np.ndarray | None]) -> np.ndarray:
+    """(K,) sorted indices of the rays in any of ``ray_sets`` (of ``n`` rays; None stands for all)."""
+    if any(s is None for s in ray_sets):
+        return np.arange(n)
+    mask = np.zeros(n, dtype=bool)
+    for s in ray_sets:
+        mask[s] = True
+    return np.flatnonzero(mask)
+
+
 def nearest_hits(
     camera: PinholeCamera,
     rays: PixelRays,
@@ -133,6 +150,8 @@ def nearest_hits(
     part_index: dict[str, int],
     *,
     start: NearestHits | None = None,
+    only: np.ndarray | None = None,
+    ray_sets: list[np.ndarray | None] | None = None,
 ) -> NearestHits:
     """The nearest hit of each ray over all groups.
 
@@ -143,8 +162,14 @@ def nearest_hits(
             the base frame) per BVH.
         part_index: part name -> the index reported in ``NearestHits.part``.
         start: hits of the same rays on other groups (not changed); the result is the nearer.
+            With ``only``: the hits of the rays ``only`` (K rows).
+        only: (K,) sorted ray indices holding every ray a group is cast against (``group_rays``);
+            the result has K rows, row k for ray ``only[k]``. Each group sees the same rays, in
+            the same order, as without ``only``, so the rows equal those of the full result.
+        ray_sets: each group's rays, as :func:`group_rays` gives them (None: computed here).
     """
-    n = len(rays.d_base)
+    n = len(rays.d_base) if only is None else len(only)
+    sets = group_rays(camera, rays, groups) if ray_sets is None else ray_sets
     if start is None:
         best_t = np.full(n, np.inf)
         part = np.full(n, -1, dtype=np.int32)
@@ -153,11 +178,15 @@ def nearest_hits(
     else:
         best_t, part, color, normal = start.t.copy(), start.part.copy(), start.color.copy(), start.normal_base.copy()
     c = camera.position_base
-    for g, T in groups:
-        idx = rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T))
+    for (g, T), idx in zip(groups, sets, strict=True):
         if idx is not None and len(idx) == 0:
             continue
         sel = slice(None) if idx is None else idx
+        if only is None:
+            out = idx  # result rows of the group's rays (None: all)
+        else:
+            out = np.searchsorted(only, np.arange(len(rays.d_base)) if idx is None else idx)
+        osel = slice(None) if out is None else out
         d = rays.d_base[sel]
         if T is None:
             origin, A_inv, u32, length = c, None, rays.unit32[sel], rays.length[sel]
@@ -168,10 +197,10 @@ def nearest_hits(
             u32 = (d / length[:, None]).astype(np.float32)
         # embree's bound: best_t along the unit ray, widened to cover its float32 rounding, so
         # that no hit nearer than best_t is cut off
-        bound = (best_t[sel] * length * (1.0 + 1e-5) + 1e-6).astype(np.float32)
+        bound = (best_t[osel] * length * (1.0 + 1e-5) + 1e-6).astype(np.float32)
         first = g.bvh.first_faces(origin, u32, bound)
         rows = np.flatnonzero(first >= 0)
-        ray = rows if idx is None else idx[rows]
+        ray = rows if out is None else out[rows]
         face = first[rows].astype(np.int64)
         t, nrm = g.bvh.plane_hits(face, origin, d[rows])  # float64, exact
         better = np.isfinite(t) & (t > 0) & (t < best_t[ray])

@@ -27,34 +27,13 @@ import trimesh
 
 from ..core.camera import PinholeCamera
 from .bvh import TriangleBvh
-from .nearest import BvhGroup, NearestHits, PixelRays, nearest_hits
+from .hits import PartialHits, RayHits
+from .nearest import BvhGroup, NearestHits, PixelRays, group_rays, nearest_hits, union_rays
 
 if TYPE_CHECKING:
     from .model import RobotModel
 
 _DEFAULT_COLOR = np.array([180, 180, 180], dtype=np.uint8)
-
-
-@dataclasses.dataclass(frozen=True)
-class RayHits:
-    """What each pixel ray of one render sees (H', W' = image size divided by ``stride``)."""
-
-    depth_m: np.ndarray
-    """(H', W') float32 camera-frame z of the first hit, metres; inf where the ray hits nothing."""
-    seg: np.ndarray
-    """(H', W') int32 segmentation id of the part hit; 0 = background."""
-    normal_base: np.ndarray
-    """(H', W', 3) float32 unit face normal at the hit in the base frame, facing the camera; 0 where no hit."""
-    point_base: np.ndarray
-    """(H', W', 3) float32 hit point in the base frame, metres; NaN where no hit."""
-    part_index: np.ndarray
-    """(H', W') int32 index into ``part_names`` of the part hit; -1 where no hit."""
-    part_names: tuple[str, ...]
-    """Names of the scene's parts at the time of the render, indexed by ``part_index``."""
-    color: np.ndarray
-    """(H', W', 3) uint8 unshaded colour of the face hit (part colour or mesh face colour); 0 where no hit."""
-    uv_px: np.ndarray
-    """(H', W', 2) float64 pixel coordinates (u, v) of each ray (full-resolution pixel grid)."""
 
 
 @dataclasses.dataclass
@@ -116,7 +95,7 @@ class MeshScene:
         self._rest: BvhGroup | None = None  # the resting parts' shared base-frame BVH
         self._rest_dirty = True
         self._rest_version = 0  # counts the rebuilds of _rest
-        self._rest_hits: tuple | None = None  # (key, NearestHits) of _rest for the cached grid rays
+        self._rest_hits: tuple | None = None  # (key, NearestHits, flat RayHits) of _rest for the grid rays
         self._own: dict[str, BvhGroup] = {}  # moving part -> its part-frame group
         self._ray_cache: tuple | None = None
 
@@ -256,39 +235,56 @@ class MeshScene:
             self._ray_cache = (key, PixelRays.grid(camera, stride))
         return self._ray_cache[1]
 
-    def _nearest(self, camera: PinholeCamera, rays: PixelRays, *, rays_key: tuple | None = None) -> NearestHits:
-        """Nearest hits over all BVHs. With ``rays_key`` (the grid rays of a camera), the resting
-        parts' hits are kept for the next cast with the same rays: neither they nor the camera
-        moved, so only the moving parts are cast again, starting from those hits."""
+    def _nearest(self, camera: PinholeCamera, rays: PixelRays) -> NearestHits:
+        """Nearest hits of any rays over all BVHs."""
         rest, own = self._rest_group(), self._own_groups()
         index = {name: i for i, name in enumerate(self._parts)}
-        if rest is None or rays_key is None:
-            return nearest_hits(camera, rays, own + ([(rest, None)] if rest is not None else []), index)
-        key = (rays_key, self._rest_version, self.names)
-        if self._rest_hits is None or self._rest_hits[0] != key:
-            self._rest_hits = (key, nearest_hits(camera, rays, [(rest, None)], index))
-        return nearest_hits(camera, rays, own, index, start=self._rest_hits[1])
+        return nearest_hits(camera, rays, own + ([(rest, None)] if rest is not None else []), index)
 
-    def render(self, camera: PinholeCamera, *, stride: int = 1) -> RayHits:
-        """Cast one ray per ``stride``-th pixel (through pixel centres) and return what each sees."""
+    def _hits(self, camera: PinholeCamera, rays: PixelRays, near: NearestHits, rows: np.ndarray | None) -> RayHits:
+        """Flat :class:`RayHits` of ``near``, the hits of the grid rays ``rows`` (None: all of them)."""
+        hit = near.part >= 0
+        d = rays.d_base if rows is None else rays.d_base[rows]
+        point = np.full((len(near.t), 3), np.nan, dtype=np.float32)
+        point[hit] = camera.position_base + near.t[hit, None] * d[hit]
+        return RayHits(
+            depth_m=near.t.astype(np.float32),
+            seg=self._seg_of(near.part),
+            normal_base=near.normal_base.astype(np.float32),
+            point_base=point,
+            part_index=near.part,
+            part_names=self.names,
+            color=near.color,
+            uv_px=rays.uv if rows is None else rays.uv[rows],
+        )
+
+    def render_partial(self, camera: PinholeCamera, *, stride: int = 1) -> PartialHits:
+        """:meth:`render` as the resting parts' frame and the pixels the moving parts may cover.
+
+        The resting parts' hits (``PartialHits.base``) are cast once and kept while neither they nor
+        the camera change (a part joining or leaving them, or a new camera, casts them again); each
+        call casts only the moving parts, against the rays in their posed boxes' image rectangles,
+        starting from those hits. ``PartialHits.full()`` equals a cast of everything, pixel by pixel.
+        """
         if int(stride) < 1:
             raise ValueError(f"stride must be >= 1, got {stride}")
         rays = self._grid_rays(camera, int(stride))
-        h, w = rays.shape
-        near = self._nearest(camera, rays, rays_key=self._ray_cache[0])
-        hit = near.part >= 0
-        point = np.full((h * w, 3), np.nan, dtype=np.float32)
-        point[hit] = camera.position_base + near.t[hit, None] * rays.d_base[hit]
-        return RayHits(
-            depth_m=near.t.astype(np.float32).reshape(h, w),
-            seg=self._seg_of(near.part).reshape(h, w),
-            normal_base=near.normal_base.astype(np.float32).reshape(h, w, 3),
-            point_base=point.reshape(h, w, 3),
-            part_index=near.part.reshape(h, w),
-            part_names=self.names,
-            color=near.color.reshape(h, w, 3),
-            uv_px=rays.uv.reshape(h, w, 2),
-        )
+        rest, own = self._rest_group(), self._own_groups()
+        index = {name: i for i, name in enumerate(self._parts)}
+        key = (self._ray_cache[0], self._rest_version, self.names)
+        if self._rest_hits is None or self._rest_hits[0] != key:
+            near = nearest_hits(camera, rays, [(rest, None)] if rest is not None else [], index)
+            self._rest_hits = (key, near, self._hits(camera, rays, near, None).read_only())
+        _, rest_near, base = self._rest_hits
+        sets = group_rays(camera, rays, own)
+        only = union_rays(len(rays.d_base), sets)
+        start = NearestHits(rest_near.t[only], rest_near.part[only], rest_near.color[only], rest_near.normal_base[only])
+        near = nearest_hits(camera, rays, own, index, start=start, only=only, ray_sets=sets)
+        return PartialHits(base=base, shape=rays.shape, pixels=only, hits=self._hits(camera, rays, near, only))
+
+    def render(self, camera: PinholeCamera, *, stride: int = 1) -> RayHits:
+        """Cast one ray per ``stride``-th pixel (through pixel centres) and return what each sees."""
+        return self.render_partial(camera, stride=stride).full()
 
     def _cast_uv(self, camera: PinholeCamera, uv_px: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(depth (N,) inf: no hit, part index (N,) -1: no hit, base-frame ray directions (N, 3))."""

@@ -16,12 +16,18 @@ import dataclasses
 
 import numpy as np
 
+from ..robot.hits import PartialHits, RayHits
 from .room import surface_albedo
 from .scene import SimScene
 
 _BACKGROUND_TOP = np.array([0.55, 0.60, 0.68])
 _BACKGROUND_BOTTOM = np.array([0.78, 0.79, 0.80])
 _SRGB_TO_LINEAR = ((np.arange(256) / 255.0) ** 2.2).astype(np.float32)  # uint8 sRGB -> linear
+
+
+def _to_srgb(linear: np.ndarray) -> np.ndarray:
+    """uint8 sRGB of linear colours (..., 3) (gamma 2.2)."""
+    return np.clip(np.power(np.clip(linear, 0, 1), 1 / 2.2) * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +90,7 @@ class Renderer:
         env = scene.scenario.room.wall_color if scene.room_seg_ids else _BACKGROUND_TOP
         self._env_up = np.asarray(env, dtype=np.float32) ** 2.2  # what mirrors show above the horizon
         self._static: tuple | None = None  # (camera key, seg, albedo, shaded colour)
+        self._kept: tuple | None = None  # (kept hits, their sRGB, their see-through pixels)
 
     def _albedo_at(self, seg: np.ndarray, point: np.ndarray, albedo: np.ndarray) -> np.ndarray:
         """Replace the colours (N, 3) of textured parts by their procedural albedo at ``point`` (N, 3)."""
@@ -138,34 +145,74 @@ class Renderer:
         """Pose the scene at ``q`` (and objects) and render RGB, depth and segmentation."""
         scene = self.scene
         scene.set_state(q, object_poses)
-        hits = scene.render_hits()
-        seg, depth = hits.seg, hits.depth_m
-        hit = seg > 0
-        pixel = np.flatnonzero(hit)
-        seg_hit = seg.ravel()[pixel]
+        part = scene.render_partial()
+        kept_rgb, kept_see_through = self._kept_frame(part)
+        # shaded again: the pixels the moving parts may cover, and the see-through ones (what shows
+        # through them can move); every other pixel shows the kept frame's surface, shaded the same
+        pixel = part.pixels
+        if len(kept_see_through):
+            mask = np.zeros(len(part.base.seg), dtype=bool)
+            mask[pixel], mask[kept_see_through] = True, True
+            pixel = np.flatnonzero(mask)
+        depth, seg = part.image("depth_m"), part.image("seg")
+        color, see_flag, behind_full = self._colors(part.rows(pixel), pixel, depth, see_through=True)
+        rgb = kept_rgb.copy()
+        rgb[pixel] = _to_srgb(color)
+        see_through = np.zeros(seg.size, dtype=bool)
+        see_through[pixel] = see_flag
+        return RenderedFrame(
+            rgb=rgb.reshape(*seg.shape, 3),
+            depth_m=depth,
+            seg=seg,
+            see_through_mask=see_through.reshape(seg.shape),
+            behind_depth_m=behind_full,
+        )
+
+    def _kept_frame(self, part: PartialHits) -> tuple[np.ndarray, np.ndarray]:
+        """sRGB (P, 3) of the kept frame's pixels (``part.base``, shaded once while it stays) and its
+        see-through pixels (S,), which are shaded every frame."""
+        if self._kept is None or self._kept[0] is not part.base:
+            base = part.base
+            mat = self._material_of_seg[base.seg]
+            keep = np.flatnonzero(mat == 0)
+            rgb = np.zeros((len(base.seg), 3), dtype=np.uint8)
+            rgb[keep] = _to_srgb(self._colors(base.rows(keep), keep, None, see_through=False)[0])
+            self._kept = (base, rgb, np.flatnonzero(mat > 0))
+        return self._kept[1], self._kept[2]
+
+    def _colors(
+        self, hits: RayHits, pixel: np.ndarray, depth: np.ndarray | None, *, see_through: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Linear colour of the pixels ``pixel`` (K,) (flat indices) showing ``hits`` (K rows).
+
+        Args:
+            depth: (H, W) depth of the frame (for the depth behind see-through pixels).
+            see_through: shade see-through objects with what lies behind them (else as diffuse).
+
+        Returns:
+            (K, 3) float32 linear colour, (K,) bool see-through flag, and the (H, W) depth behind
+            see-through objects (None: none among the pixels).
+        """
+        row = np.flatnonzero(hits.seg > 0)
+        pix, seg_hit = pixel[row], hits.seg[row]
         s_seg, _, s_col = self._static_image()
-        static = self._is_textured[seg_hit] & (s_seg[pixel] == seg_hit)  # shaded once, in s_col
-        pixel_s, pixel_d = pixel[static], pixel[~static]
-        seg_d = seg_hit[~static]
-        point = hits.point_base.reshape(-1, 3)[pixel_d]
-        normal = hits.normal_base.reshape(-1, 3)[pixel_d]
-        albedo = _SRGB_TO_LINEAR[hits.color.reshape(-1, 3)[pixel_d]]  # face colours
+        static = self._is_textured[seg_hit] & (s_seg[pix] == seg_hit)  # shaded once, in s_col
+        row_d, pixel_d, seg_d = row[~static], pix[~static], seg_hit[~static]
+        point = hits.point_base[row_d]
+        normal = hits.normal_base[row_d]
+        albedo = _SRGB_TO_LINEAR[hits.color[row_d]]  # face colours
         albedo = self._albedo(pixel_d, seg_d, point, albedo)
         to_cam = self._to_cam(point)
         color = albedo * self._shade(normal, to_cam, point)[:, None]
-
         mat = self._material_of_seg[seg_d]
-        behind_full = None
-        see_through = np.zeros(seg.shape, dtype=bool)
-        if scene.behind_scene is not None and (mat > 0).any():
-            see_through.ravel()[pixel_d] = mat > 0
+        flag, behind_full = np.zeros(len(pixel), dtype=bool), None
+        if see_through and self.scene.behind_scene is not None and (mat > 0).any():
+            flag[row_d] = mat > 0
             color, behind_full = self._see_through(pixel_d, mat, normal, to_cam, point, albedo, color, depth)
-        image = self._background.copy()
-        flat = image.reshape(-1, 3)
-        flat[pixel_s] = s_col[pixel_s]
-        flat[pixel_d] = color
-        rgb = np.clip(np.power(np.clip(image, 0, 1), 1 / 2.2) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        return RenderedFrame(rgb=rgb, depth_m=depth, seg=seg, see_through_mask=see_through, behind_depth_m=behind_full)
+        out = self._background.reshape(-1, 3)[pixel]
+        out[row[static]] = s_col[pix[static]]
+        out[row_d] = color
+        return out, flag, behind_full
 
     def _to_light(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unit directions (N, 3) from points to the lamp and its irradiance (N,), 1 at the table centre."""

@@ -30,8 +30,9 @@ import trimesh
 
 from ..core.camera import PinholeCamera
 from ..core.errors import one_line
+from ..robot.hits import PartialHits, RayHits
 from ..robot.model import RobotModel
-from ..robot.raycast import MeshScene, RayHits, add_robot, robot_seg_ids, update_robot
+from ..robot.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
 from .room import room_parts
 from .scenario_spec import ObjectSpec, Scenario, ScenarioError
 
@@ -197,6 +198,7 @@ class SimScene:
             self.materials[part.name] = "diffuse"
             self.room_seg_ids[part.name] = next_id
         self._static_hits: tuple[tuple, RayHits] | None = None  # (camera key, hits)
+        self._base: tuple | None = None  # (moving scene's kept hits, static hits, their merge)
         self.object_seg_ids: dict[str, int] = {}
         for obj in scenario.objects:
             next_id += 1
@@ -235,21 +237,21 @@ class SimScene:
         A pixel takes the static surface (:meth:`static_hits`) where it is nearer than the moving
         scene's (or the moving scene has none there): the first hit of one scene holding both.
         """
-        hits = self.mesh_scene.render(self.camera)
+        return self.render_partial().full()
+
+    def render_partial(self) -> PartialHits:
+        """:meth:`render_hits` as a kept frame and the pixels the moving parts may cover (``robot.hits``).
+
+        The kept frame is the moving scene's resting parts (``MeshScene.render_partial``) merged with the
+        static hits, once while both stay; each call merges only the pixels of the moving parts.
+        """
+        mesh = self.mesh_scene.render_partial(self.camera)
         room = self.static_hits()
-        nearer = room.depth_m < hits.depth_m
-        pick = nearer[..., None]
-        offset = len(hits.part_names)
-        return RayHits(
-            depth_m=np.where(nearer, room.depth_m, hits.depth_m),
-            seg=np.where(nearer, room.seg, hits.seg),
-            normal_base=np.where(pick, room.normal_base, hits.normal_base),
-            point_base=np.where(pick, room.point_base, hits.point_base),
-            part_index=np.where(nearer, room.part_index + offset, hits.part_index),
-            part_names=hits.part_names + room.part_names,
-            color=np.where(pick, room.color, hits.color),
-            uv_px=hits.uv_px,
-        )
+        offset = len(mesh.base.part_names)
+        if self._base is None or self._base[0] is not mesh.base or self._base[1] is not room:
+            self._base = (mesh.base, room, _nearer(mesh.base, room.flat(), offset).read_only())
+        hits = _nearer(mesh.hits, room.flat().rows(mesh.pixels), offset)
+        return PartialHits(base=self._base[2], shape=mesh.shape, pixels=mesh.pixels, hits=hits)
 
     def _build_behind_scene(self) -> None:
         robot = self.robot
@@ -297,3 +299,20 @@ class SimScene:
         nearer = d_static < depth
         depth, seg = np.where(nearer, d_static, depth), np.where(nearer, s_static, seg)
         return depth, seg, np.where(nearer[:, None], p_static, point)
+
+
+def _nearer(hits: RayHits, room: RayHits, offset: int) -> RayHits:
+    """Per ray the nearer of the moving scene's hit and the static one (flat hits of the same rays; a tie
+    keeps the moving scene's). ``offset``: the moving scene's part count (the static parts' indices follow)."""
+    nearer = room.depth_m < hits.depth_m
+    pick = nearer[..., None]
+    return RayHits(
+        depth_m=np.where(nearer, room.depth_m, hits.depth_m),
+        seg=np.where(nearer, room.seg, hits.seg),
+        normal_base=np.where(pick, room.normal_base, hits.normal_base),
+        point_base=np.where(pick, room.point_base, hits.point_base),
+        part_index=np.where(nearer, room.part_index + offset, hits.part_index),
+        part_names=hits.part_names + room.part_names,
+        color=np.where(pick, room.color, hits.color),
+        uv_px=hits.uv_px,
+    )
