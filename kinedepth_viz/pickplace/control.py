@@ -13,6 +13,7 @@ model (A = B = I) and a diagonal/isotropic Q, R are rotation invariant.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import numpy as np
@@ -104,10 +105,13 @@ class LQRController:
     """Largest Cartesian step per control step in metres (None: unclamped)."""
     dim: int = 3
 
-    @property
+    @functools.cached_property
     def K(self) -> np.ndarray:
-        """(dim, dim) gain; constant for A = B = I, so 're-solving' each step gives the same K."""
-        return solve_lqr(self.Q, self.R, dim=self.dim)
+        """(dim, dim) gain; constant for A = B = I, so 're-solving' each step gives the same K: solved once
+        per controller (read-only)."""
+        K = solve_lqr(self.Q, self.R, dim=self.dim)
+        K.setflags(write=False)
+        return K
 
     def action(self, x: npt.ArrayLike, goal: npt.ArrayLike) -> np.ndarray:
         """(dim,) action u_t towards ``goal`` from ``x``."""

@@ -14,8 +14,10 @@ small.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -25,6 +27,9 @@ from embreex.mesh_construction import TriangleMesh
 _WORKERS = max(1, min(8, os.cpu_count() or 1))
 _SPLIT_RAYS = 4096  # below this, one embree call beats the thread hand-off
 _POOL: ThreadPoolExecutor | None = None
+_SHARED: dict[bytes, TriangleBvh] = {}  # TriangleBvh.shared: digest of the triangles -> BVH
+_SHARED_LOCK = threading.Lock()
+_SHARED_SIZE = 128
 
 
 def _pool() -> ThreadPoolExecutor:
@@ -64,6 +69,27 @@ class TriangleBvh:
         self._shift = 0.5 * (self.lo + self.hi)
         self._scene = rtcore_scene.EmbreeScene()
         TriangleMesh(self._scene, (v - self._shift).astype(np.float32), f.astype(np.int32))
+
+    @classmethod
+    def shared(cls, vertices: np.ndarray, faces: np.ndarray) -> TriangleBvh:
+        """A BVH of these triangles, built once per process for equal vertices and faces (a BVH never
+        changes, so scenes holding the same rigid part, e.g. one robot link in every trial, share it)."""
+        v = np.ascontiguousarray(vertices, dtype=np.float64)
+        f = np.ascontiguousarray(faces, dtype=np.int64)
+        h = hashlib.blake2b(digest_size=16)
+        for a in (v, f):
+            h.update(repr(a.shape).encode())
+            h.update(a.tobytes())
+        key = h.digest()
+        with _SHARED_LOCK:
+            bvh = _SHARED.pop(key, None)
+        if bvh is None:
+            bvh = cls(v, f)
+        with _SHARED_LOCK:
+            _SHARED[key] = bvh  # most recent last
+            while len(_SHARED) > _SHARED_SIZE:
+                _SHARED.pop(next(iter(_SHARED)))
+        return bvh
 
     def __len__(self) -> int:
         return len(self.tri)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import threading
 from pathlib import Path
 from typing import Literal
 
@@ -26,6 +27,9 @@ import yourdfpy
 from ..core.errors import one_line
 from .keypoint_spec import KeypointSpec, parse_keypoint_spec
 from .urdf import PANDA, load_urdf
+
+_FK_CACHE_SIZE = 8
+"""Single configurations whose FK is kept (``RobotModel.fk``)."""
 
 PANDA_HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04])
 """A neutral Panda configuration (7 arm joints in rad + finger opening in m), inside the limits."""
@@ -65,6 +69,8 @@ class RobotModel:
         self._limits = np.array(lim, dtype=np.float64).reshape(-1, 2)
         # pytorch-kinematics prints "Unknown attribute" lines for tags it skips; keep the console clean.
         self._chain = None  # a robot without joints is a single rigid body: FK is the identity
+        self._fk_cache: dict[bytes, dict[str, np.ndarray]] = {}  # the last few single configurations
+        self._fk_lock = threading.Lock()
         try:
             if urdf.robot.joints:
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
@@ -205,14 +211,30 @@ class RobotModel:
             link name -> (4, 4) float64 ``T_base_link`` for 1-D q, else (B, 4, 4).
         """
         arr = self.check_q(q)
-        batch = np.atleast_2d(arr)
+        if arr.ndim == 1:
+            # one configuration is often asked several times per control step (renderer, keypoints,
+            # state, contact test): the last few are kept, and a call gets copies of the same numbers
+            key = arr.tobytes()
+            with self._fk_lock:
+                kept = self._fk_cache.get(key)
+            if kept is None:
+                kept = {k: v[0] for k, v in self._fk_batch(arr[None]).items()}
+                with self._fk_lock:
+                    while len(self._fk_cache) >= _FK_CACHE_SIZE:
+                        self._fk_cache.pop(next(iter(self._fk_cache)))
+                    self._fk_cache[key] = kept
+            return {k: v.copy() for k, v in kept.items()}
+        return self._fk_batch(arr)
+
+    def _fk_batch(self, batch: np.ndarray) -> dict[str, np.ndarray]:
+        """FK of (B, J) checked joint values: link name -> (B, 4, 4) float64."""
         if self._chain is None:
             res = {name: np.tile(np.eye(4), (len(batch), 1, 1)) for name in self._links}
         else:
             th = batch[:, self._src] * self._mult + self._off
             out = self._chain.forward_kinematics(self._torch.from_numpy(np.ascontiguousarray(th)))
             res = {name: tf.get_matrix().detach().numpy().astype(np.float64, copy=False) for name, tf in out.items()}
-        return {k: v[0] for k, v in res.items()} if arr.ndim == 1 else res
+        return res
 
     def keypoint_positions(self, q: npt.ArrayLike, spec: tuple[KeypointSpec, ...]) -> np.ndarray:
         """Keypoints in the base frame: ``T_base_link(q) p^i`` (paper eq. observation, before T_c^b).

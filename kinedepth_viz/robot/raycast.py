@@ -218,7 +218,10 @@ class MeshScene:
             if self._has_own_bvh(p):
                 if name not in self._own:
                     self._own[name] = BvhGroup(
-                        TriangleBvh(p.vertices, p.faces), (name,), np.zeros(len(p.faces), np.int32), p.face_colors
+                        TriangleBvh.shared(p.vertices, p.faces),
+                        (name,),
+                        np.zeros(len(p.faces), np.int32),
+                        p.face_colors,
                     )
                 out.append((self._own[name], p.T_base_part))
         return out

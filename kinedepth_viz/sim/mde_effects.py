@@ -139,11 +139,17 @@ def textureless_weight(rgb: np.ndarray, *, window_px: int, contrast: float) -> n
     img = np.asarray(rgb)
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"rgb must be (H, W, 3), got shape {img.shape}")
-    lum = img.astype(np.float32).mean(axis=2) / 255.0
+    # the channel mean: r + g + b is an integer <= 765, exact in float32 however it is summed, so this is
+    # img.astype(np.float32).mean(axis=2) to the bit, at a tenth of its cost
+    lum = (img[..., 0].astype(np.float32) + img[..., 1] + img[..., 2]) / 3 / 255.0
     k = (max(int(window_px), 1),) * 2
     mean = cv2.blur(lum, k)
     var = np.maximum(cv2.blur(lum * lum, k) - mean * mean, 0.0)
     return np.clip(1.0 - np.sqrt(var) / contrast, 0.0, 1.0).astype(np.float32)
+
+
+_DENSE_IDS = 1 << 16
+"""Segment ids below this are looked up in a dense table (:func:`segment_gains`)."""
 
 
 def segment_gains(seg: np.ndarray, seed: int, cache: dict[int, float], *, redraw: int = 0) -> np.ndarray:
@@ -154,12 +160,20 @@ def segment_gains(seg: np.ndarray, seed: int, cache: dict[int, float], *, redraw
     which segments a frame shows or in what order, so an object keeps its error for the whole
     recording. ``cache`` keeps the drawn numbers between frames.
     """
-    ids = np.unique(seg)
+    seg = np.asarray(seg)
+    # small non-negative ids (every renderer's): a dense table indexed by id; else sorted ids and a search
+    dense = seg.size > 0 and seg.dtype.kind in "iu" and int(seg.min()) >= 0 and int(seg.max()) < _DENSE_IDS
+    ids = np.flatnonzero(np.bincount(seg.ravel())) if dense else np.unique(seg)
     for k in ids:
         k = int(k)
         if k not in cache:
             key = [seed, 2, k] if redraw == 0 else [seed, 2, k, redraw]
             cache[k] = 0.0 if k == 0 else float(np.random.default_rng(key).standard_normal())
+    if dense:
+        lut = np.zeros(int(ids[-1]) + 1, dtype=np.float32)
+        for k in ids:
+            lut[k] = cache[int(k)]
+        return lut[seg]
     lut_ids = np.fromiter(cache.keys(), dtype=np.int64)
     lut_vals = np.fromiter(cache.values(), dtype=np.float32)
     order = np.argsort(lut_ids)
