@@ -101,6 +101,21 @@ class NearestHits:
     """(N, 3) float64 unit normal of the face hit, base frame, facing the camera; 0: no hit."""
 
 
+def _corners_cam(camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray, T_base_box: np.ndarray | None) -> np.ndarray:
+    """(8, 3) camera-frame corners of the box [lo, hi] posed by ``T_base_box``."""
+    corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
+    if T_base_box is not None:
+        corners = corners @ T_base_box[:3, :3].T + T_base_box[:3, 3]
+    return camera.to_camera(corners)
+
+
+def _pixels(camera: PinholeCamera, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) pixel coordinates of camera-frame points in front of the camera."""
+    K = camera.K
+    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+    return K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]
+
+
 def image_rect(
     camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray, T_base_box: np.ndarray | None
 ) -> tuple[float, float, float, float] | None:
@@ -110,27 +125,97 @@ def image_rect(
     corners' images. None when the box straddles the camera plane (no bound); an empty rectangle
     when it lies wholly behind it (a ray has camera z = t > 0).
     """
-    corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
-    if T_base_box is not None:
-        corners = corners @ T_base_box[:3, :3].T + T_base_box[:3, 3]
-    p = camera.to_camera(corners)
+    p = _corners_cam(camera, lo, hi, T_base_box)
     if np.all(p[:, 2] <= 0):
         return math.inf, -math.inf, math.inf, -math.inf
     if not np.all(p[:, 2] > 1e-9):
         return None
-    K = camera.K
-    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
-    u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
-    v = K[1, 1] * y + K[1, 2]
+    u, v = _pixels(camera, p)
     m = _RECT_MARGIN_PX
     return float(u.min()) - m, float(u.max()) + m, float(v.min()) - m, float(v.max()) + m
+
+
+def _hull(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Convex hull of a few 2D points, counter-clockwise (Andrew's monotone chain)."""
+    pts = sorted(set(points))
+    if len(pts) < 3:
+        return pts
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list = []
+    upper: list = []
+    for pt in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], pt) <= 0:
+            lower.pop()
+        lower.append(pt)
+    for pt in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], pt) <= 0:
+            upper.pop()
+        upper.append(pt)
+    return lower[:-1] + upper[:-1]
+
+
+def image_hull(
+    camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray, T_base_box: np.ndarray | None
+) -> np.ndarray | None:
+    """(E, 2) pixel corners (u, v), counter-clockwise, of the image of the box [lo, hi] posed by ``T_base_box``.
+
+    Exact: that image is the convex hull of the corners' images, the box wholly in front of the camera. None
+    where no bound applies (the box straddles the camera plane, or the hull is degenerate).
+    """
+    p = _corners_cam(camera, lo, hi, T_base_box)
+    if not np.all(p[:, 2] > 1e-9):
+        return None
+    u, v = _pixels(camera, p)
+    hull = np.array(_hull(list(zip(u.tolist(), v.tolist()))))
+    return hull if len(hull) >= 3 else None
+
+
+def _rows_in_hull(rays: PixelRays, idx: np.ndarray, hull: np.ndarray) -> np.ndarray:
+    """The grid rays of ``idx`` (a rectangle of whole rows, row-major) whose pixels lie within
+    ``_RECT_MARGIN_PX`` of the convex polygon ``hull`` (E, 2): per row, the interval of u the polygon's
+    half-planes leave (a convex polygon cuts a row in one interval)."""
+    (_, w), s, m = rays.shape, rays.stride, _RECT_MARGIN_PX
+    a, e = hull, np.roll(hull, -1, axis=0) - hull  # edges a -> a + e, counter-clockwise in (u, v)
+    length = np.hypot(e[:, 0], e[:, 1])
+    i0, i1 = idx[0] // w, idx[-1] // w
+    j0, j1 = idx[0] % w, idx[-1] % w
+    rows = np.arange(i0, i1 + 1)
+    v = (s * rows)[:, None].astype(np.float64)
+    # inside edge k (within m): e0 (v - a1) - e1 (u - a0) >= -m |e|, a bound on u where e1 != 0
+    c = m * length + e[:, 0] * (v - a[:, 1])  # (R, E)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = a[:, 0] + c / e[:, 1]
+    u_lo = np.max(np.where(e[:, 1] < 0, bound, -np.inf), axis=1)
+    u_hi = np.min(np.where(e[:, 1] > 0, bound, np.inf), axis=1)
+    flat_ok = np.all((e[:, 1] != 0) | (c >= 0), axis=1)
+    # one more pixel on each side: the interval is a superset of the per-pixel test whatever the rounding
+    lo = np.maximum(j0, np.ceil(u_lo / s) - 1).astype(np.int64)
+    hi = np.minimum(j1, np.floor(u_hi / s) + 1).astype(np.int64)
+    keep = flat_ok & (lo <= hi)
+    rows, lo, hi = rows[keep], lo[keep], hi[keep]
+    n = hi - lo + 1
+    start = np.repeat(rows * w + lo - np.concatenate([[0], np.cumsum(n)[:-1]]), n)
+    return start + np.arange(int(n.sum()))
 
 
 def group_rays(
     camera: PinholeCamera, rays: PixelRays, groups: list[tuple[BvhGroup, np.ndarray | None]]
 ) -> list[np.ndarray | None]:
-    """Indices of the rays each group is cast against: those in its posed box's image rectangle (None: all)."""
-    return [rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T)) for g, T in groups]
+    """Indices of the rays each group is cast against (None: all): those in the image rectangle of its posed
+    box (:func:`image_rect`); for a pixel grid, only the rows' stretches inside the box's image
+    (:func:`image_hull`)."""
+    out: list[np.ndarray | None] = []
+    for g, T in groups:
+        idx = rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T))
+        if rays.shape is not None and idx is not None and len(idx):
+            hull = image_hull(camera, g.bvh.lo, g.bvh.hi, T)
+            if hull is not None:
+                idx = _rows_in_hull(rays, idx, hull)
+        out.append(idx)
+    return out
 
 
 def union_rays(n: int, ray_sets: list[np.ndarray | None]) -> np.ndarray:
