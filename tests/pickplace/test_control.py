@@ -3,6 +3,8 @@ against forward kinematics, and the paper's closed loop to a pixel goal with ora
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -198,3 +200,14 @@ def test_closed_loop_reaches_goal_despite_monotone_regressor_bias(panda, ik) -> 
     goal = np.array([0.5, -0.2, 0.2])
     q = _run_loop(panda, ik, cam, goal, beta=[0.1, 1.2, -0.05])
     assert np.linalg.norm(ik.position(q) - goal) < 3e-3
+
+
+def test_lqr_gain_is_solved_once_and_read_only() -> None:
+    from kinedepth_viz.pickplace.control import LQRController, solve_lqr
+
+    c = LQRController(Q=2.0, R=0.5)
+    assert c.K is c.K
+    np.testing.assert_array_equal(c.K, solve_lqr(2.0, 0.5))
+    with pytest.raises(ValueError):
+        c.K[0, 0] = 1.0
+    assert dataclasses.replace(c, Q=1.0).K[0, 0] != c.K[0, 0]
