@@ -11,6 +11,7 @@ from trimesh.ray.ray_pyembree import RayMeshIntersector as EmbreeIntersector
 from trimesh.ray.ray_triangle import RayMeshIntersector as NumpyIntersector
 
 from kinedepth_viz.core.camera import PinholeCamera
+from kinedepth_viz.robot import bvh as bvh_module
 from kinedepth_viz.robot import raycast as raycast_module
 from kinedepth_viz.robot.bvh import TriangleBvh
 from kinedepth_viz.robot.model import RobotModel
@@ -375,6 +376,7 @@ def test_new_poses_build_no_bvh(monkeypatch: pytest.MonkeyPatch) -> None:
             super().__init__(vertices, faces)
 
     monkeypatch.setattr(raycast_module, "TriangleBvh", CountingBvh)
+    monkeypatch.setattr(bvh_module, "_SHARED", {})  # none shared from earlier tests (TriangleBvh.shared)
     robot = RobotModel.load()
     qs = robot.random_configuration(np.random.default_rng(6), 4)
     scene = _workspace(robot, qs[0])
