@@ -24,7 +24,20 @@ import numpy as np
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
-_WORKERS = max(1, min(8, os.cpu_count() or 1))
+
+def _threads() -> int:
+    """Threads for the embree queries: the cores (at most 8), or fewer where ``OMP_NUM_THREADS`` says so (each
+    process of a local worker pool gets 1: its siblings hold the other cores, and handing rays to a second
+    thread then only costs). A ray's hit does not depend on how the rays are split."""
+    n = max(1, min(8, os.cpu_count() or 1))
+    try:
+        omp = int(os.environ.get("OMP_NUM_THREADS", ""))
+    except ValueError:
+        omp = 0
+    return min(n, omp) if omp > 0 else n
+
+
+_WORKERS = _threads()
 _SPLIT_RAYS = 4096  # below this, one embree call beats the thread hand-off
 _POOL: ThreadPoolExecutor | None = None
 _SHARED: dict[bytes, TriangleBvh] = {}  # TriangleBvh.shared: digest of the triangles -> BVH

@@ -91,3 +91,20 @@ def test_shared_bvh_is_one_per_triangle_set() -> None:
     other = TriangleBvh.shared(box.vertices * 2, box.faces)
     assert other is not a
     np.testing.assert_array_equal(other.hi, 2 * a.hi)
+
+
+def test_first_faces_do_not_depend_on_the_thread_split(monkeypatch) -> None:
+    from kinedepth_viz.robot import bvh as bvh_module
+
+    sphere = trimesh.creation.icosphere(3, 0.3)
+    bvh = TriangleBvh(sphere.vertices, sphere.faces)
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(20000, 3)) + np.array([0.0, 0.0, 4.0])
+    unit = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    origin = np.array([0.0, 0.0, -2.0])
+    monkeypatch.setattr(bvh_module, "_WORKERS", 1)
+    one = bvh.first_faces(origin, unit)
+    monkeypatch.setattr(bvh_module, "_WORKERS", 3)
+    three = bvh.first_faces(origin, unit)
+    assert (one >= 0).sum() > 1000
+    np.testing.assert_array_equal(one, three)
