@@ -5,8 +5,10 @@ Each BVH (:class:`BvhGroup`) is static in its own frame and posed by ``T_base_gr
 keeps the ray parameter t, so hits in different frames compare directly), keeps each ray's
 nearest hit, and maps the winning faces back to parts, colours and base-frame normals. Two
 exact savings: a group is only cast against the rays whose pixels fall inside the image
-rectangle of its posed bounding box (:func:`image_rect`), and each ray ignores surfaces beyond
-the nearest hit found so far.
+rectangle of its posed bounding box (:func:`image_rect`), for a pixel grid only those inside the
+box's image itself (:func:`image_hull`, :func:`group_rays`), and each ray ignores surfaces beyond
+the nearest hit found so far. With ``only`` the result holds just the rays some group is cast
+against (:func:`union_rays`), for a render that keeps the rest (``raycast.MeshScene.render_partial``).
 """
 
 from __future__ import annotations

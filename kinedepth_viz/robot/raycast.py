@@ -11,9 +11,11 @@ frame by the inverse of its pose (the ray parameter t is unchanged by an affine 
 other parts (table, objects at rest) share one BVH in the base frame; one of them that is moved
 leaves it for a BVH of its own, so that BVH is rebuilt once, not at every pose. A cast
 (``nearest.nearest_hits``) visits the BVHs one by one, only with the rays whose pixels fall in
-the image rectangle of the BVH's posed bounding box, and keeps each ray's nearest hit. The
-result equals one cast against all triangles posed in the base frame (``MeshScene(bvh="merged")``;
-``tests/test_raycast.py`` compares the two pixel by pixel).
+the image of the BVH's posed bounding box, and keeps each ray's nearest hit. A render keeps the
+shared BVH's hits while it and the camera stay and casts only the moving parts' rays
+(:meth:`MeshScene.render_partial`, ``hits.PartialHits``). The result equals one cast against all
+triangles posed in the base frame (``MeshScene(bvh="merged")``; ``tests/robot/test_raycast.py`` and
+``tests/robot/test_partial_hits.py`` compare them pixel by pixel).
 """
 
 from __future__ import annotations

@@ -8,6 +8,10 @@ table, floor, walls and ceiling get procedural textures computed from the hit po
 (``room.surface_albedo``), so optical flow has features to track. No shadows. Reflective objects
 add a sharp Blinn-Phong highlight and a tinted environment reflection; transparent ones are
 blended with what lies behind them (``SimScene.cast_behind``).
+
+Per frame only the pixels the moving parts may cover, and the see-through ones, are cast and shaded
+(``SimScene.render_partial``); every other pixel shows the kept frame of the resting parts, shaded once
+while they and the camera stay, so each frame equals one rendered from scratch (``tests/sim/test_render_cache.py``).
 """
 
 from __future__ import annotations
