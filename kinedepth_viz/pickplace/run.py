@@ -203,4 +203,6 @@ def run_pick_place(
         _trial_task, jobs, workers=workers, executor=executor, desc="pick-place", unit="trial", progress=progress
     )
     rows = {m: _method_row(done[i * trials : (i + 1) * trials]) for i, m in enumerate(methods)}
-    return PickPlaceResult(rows, trials, seed, tuple(p for p, _ in plan), cfg, round(time.perf_counter() - t0, 1))
+    return PickPlaceResult(
+        rows, trials, seed, tuple(p for p, _ in plan), cfg, round(time.perf_counter() - t0, 1), workers=workers
+    )

@@ -205,7 +205,7 @@ class PickPlaceResult:
     wall_s: float
     """Wall-clock time of the whole run, seconds."""
     workers: int | None = None
-    """Worker processes (recorded by ``results.run_results``; not written when None)."""
+    """Worker processes (recorded by ``run_pick_place``; None in files written before it recorded them)."""
     produced_by: str | None = None
     """The command that produced it (set by ``results.run_results``; not written when None)."""
 
