@@ -54,8 +54,7 @@ class FrameCache:
 
     def __init__(self, max_bytes: float) -> None:
         self.max_bytes = max(0, int(max_bytes))
-        self._frames: collections.OrderedDict[tuple[int, bool], Frame] = collections.OrderedDict()
-        self._sizes: dict[tuple[int, bool], int] = {}
+        self._frames: collections.OrderedDict[tuple[int, bool], tuple[Frame, int]] = collections.OrderedDict()
         self.nbytes = 0
         self.hits = 0
         self.misses = 0
@@ -72,11 +71,11 @@ class FrameCache:
     def get(self, i: int, full: bool) -> Frame | None:
         with self._lock:
             for key in ((i, True),) if full else ((i, False), (i, True)):
-                frame = self._frames.get(key)
-                if frame is not None:
+                kept = self._frames.get(key)
+                if kept is not None:
                     self._frames.move_to_end(key)
                     self.hits += 1
-                    return frame
+                    return kept[0]
             self.misses += 1
             return None
 
@@ -87,20 +86,19 @@ class FrameCache:
         if size > self.max_bytes:
             return frame
         with self._lock:
-            key = (i, full)
-            if key in self._frames:
-                self.nbytes -= self._sizes[key]
-            self._frames[key] = frame
-            self._sizes[key] = size
+            self._drop((i, full))
+            if full:  # the full frame answers light requests: no light copy is needed
+                self._drop((i, False))
+            self._frames[(i, full)] = (frame, size)
             self.nbytes += size
-            if full:  # the full frame answers light requests: drop a light copy
-                light = self._frames.pop((i, False), None)
-                if light is not None:
-                    self.nbytes -= self._sizes.pop((i, False))
             while self.nbytes > self.max_bytes:
-                old, _ = self._frames.popitem(last=False)
-                self.nbytes -= self._sizes.pop(old)
+                self.nbytes -= self._frames.popitem(last=False)[1][1]
         return frame
+
+    def _drop(self, key: tuple[int, bool]) -> None:
+        kept = self._frames.pop(key, None)
+        if kept is not None:
+            self.nbytes -= kept[1]
 
 
 class FrameReader:

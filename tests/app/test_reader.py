@@ -100,8 +100,10 @@ def test_cache_evicts_least_recently_used_within_its_budget(tiny_sim_recording: 
     assert cache.get(1, False) is None
     assert cache.get(0, True) is None  # a light frame never answers a full request
     # A frame larger than the whole budget is handed out, not kept.
-    assert FrameCache(size / 2).put(3, False, frames[3]) is not None
-    assert len(FrameCache(size / 2)) == 0
+    small = FrameCache(size / 2)
+    handed = small.put(3, False, frames[3])
+    np.testing.assert_array_equal(handed.depth_rel, frames[3].depth_rel)
+    assert len(small) == 0 and small.nbytes == 0 and (3, False) not in small
 
 
 def test_auto_range_settles_and_follows_real_changes() -> None:
