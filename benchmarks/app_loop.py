@@ -130,12 +130,13 @@ def measure(
         app.state.set_speed(8.0)
         app.state.set_playing(True)
         b0 = counter["bytes"]
-        cache = session.reader.cache
-        h0, m0 = cache.hits, cache.misses
+        cache, shown = session.reader.cache, session.reader.display
+        h0, m0, dh0, dm0 = cache.hits, cache.misses, shown.hits, shown.misses
         t0, c0 = time.perf_counter(), time.process_time()
         app.run(max_frames=frames)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         hits, misses = cache.hits - h0, cache.misses - m0
+        display_hits, display_misses = shown.hits - dh0, shown.misses - dm0
         # A second re-run on the warm cache: what a slider change costs.
         t1 = time.perf_counter()
         gen = app.tuner.submit(EstimatorConfig(method=method, sigma_o=0.01))
@@ -170,8 +171,12 @@ def measure(
             "cloud_points": int(len(app.last_result.cloud_points)) if app.last_result else 0,
             "mbytes_per_frame": (counter["bytes"] - b0) / 1e6 / max(app.frames_shown, 1),
             "recording_frames": len(session),
-            # Decoded-frame cache (app.reader.FrameCache) during the timed frames: 0 MB decodes every frame,
-            # as on the first pass over a recording longer than the cache.
+            # The reader's caches during the timed frames (app.reader): display frames first, decoded frames in
+            # what they leave of the budget; 0 MB decodes every frame, as on a first pass over a recording.
+            "cache_budget_mb": session.reader.budget / 2**20,
+            "display_cache_hits": display_hits,
+            "display_cache_misses": display_misses,
+            "display_cache_used_mb": round(shown.nbytes / 2**20, 1),
             "frame_cache_mb": cache.max_bytes / 2**20,
             "frame_cache_hits": hits,
             "frame_cache_misses": misses,

@@ -274,6 +274,10 @@ class DisplayConfig:
     show_second_cloud: bool = True
     """The second method's cloud (in its own colour)."""
 
+    def stride(self, camera: Any) -> int:
+        """The cloud's pixel stride for ``camera``'s image: the smallest that gives at most ``max_points`` points."""
+        return max(1, math.ceil(math.sqrt(camera.width * camera.height / self.max_points)))
+
     def clamped(self, *, has_gt: bool) -> DisplayConfig:
         """Valid ranges; error colouring and the GT cloud only with ground truth."""
         mode = self.color_mode if self.color_mode in COLOR_MODES else "rgb"

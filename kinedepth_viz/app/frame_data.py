@@ -11,7 +11,7 @@ import numpy as np
 from ..core.anchoring import AnchorFit
 from ..core.types import BetaEstimate, Frame, Observation
 from ..eval.metrics import TaskRegion, sample_nearest
-from .pixels import RayGrid, region_samples
+from .pixels import RayGrid, keypoint_error, metric_maps, region_samples
 
 SCENE_STRIDE = 8
 """Pixel stride of the cached (rel, GT) samples used for the scene error of whole-recording re-runs."""
@@ -25,6 +25,8 @@ class FrameCache:
     """The frame's keypoint observation."""
     gt_at_kp_m: np.ndarray | None
     """(M,) ground-truth depth at the keypoint pixels (NaN outside / not visible), if GT exists."""
+    rel_at_kp: np.ndarray | None
+    """(M,) float32 relative depth at the pixel nearest each γ^i (``sample_nearest``); None: no pixels."""
     rel_sub: np.ndarray
     """(K,) relative depth at a strided pixel subset with finite GT (or all, without GT)."""
     gt_sub_m: np.ndarray | None
@@ -54,7 +56,9 @@ class FrameResult:
     q: np.ndarray
     """(J,) joint angles, actuated order."""
     rgb: np.ndarray
-    """(H, W, 3) uint8 camera image."""
+    """(h, w, 3) uint8 camera image for the 2D panel, at most ``reader.PANEL_WIDTH`` wide."""
+    rgb_scale: float
+    """Pixels of ``rgb`` per image pixel (a keypoint at image pixel u is drawn at about u * rgb_scale)."""
     obs: Observation
     estimate: BetaEstimate | None
     """None when the estimator failed on this frame."""
@@ -128,6 +132,7 @@ def frame_cache(frame: Frame, projector: Any, grid: RayGrid, region: TaskRegion,
     return FrameCache(
         obs=obs,
         gt_at_kp_m=gt_kp,
+        rel_at_kp=None if obs.uv_px is None else sample_nearest(rel, obs.uv_px),
         rel_sub=rel_sub.ravel(),
         gt_sub_m=gt_sub,
         kp_base=projector.keypoints_base(frame.q),
@@ -135,3 +140,27 @@ def frame_cache(frame: Frame, projector: Any, grid: RayGrid, region: TaskRegion,
         q=np.asarray(frame.q),
         camera=frame.camera,
     )
+
+
+def keypoint_depths(cache: FrameCache, estimate: BetaEstimate | None) -> np.ndarray:
+    """(M,) float64 metric depth at the pixel nearest each γ^i with ``estimate`` (NaN where unknown)."""
+    r = cache.rel_at_kp
+    m = len(cache.obs.visible) if r is None else len(r)
+    if r is None:
+        return np.full(m, np.nan)
+    return metric_maps(r.reshape(1, m), estimate)[0].reshape(m).astype(np.float64)
+
+
+def cached_errors(cache: FrameCache, z_kp: np.ndarray, estimate: BetaEstimate | None) -> tuple[Any, Any]:
+    """(keypoint errors (M,), scene error) of ``estimate`` on the frame's cached GT samples (None without GT):
+    the same pixels as the re-run's plots, no GT decode."""
+    kp_err = scene_err = None
+    if cache.gt_at_kp_m is not None:
+        kp_err = keypoint_error(z_kp, cache.gt_at_kp_m, cache.obs.visible)
+    if cache.gt_sub_m is not None:
+        zs = metric_maps(cache.rel_sub.reshape(1, -1), estimate)[0].ravel()  # metric_depth wants a 2D map
+        with np.errstate(invalid="ignore"):
+            e = np.abs(zs - cache.gt_sub_m)
+        e = e[np.isfinite(e)]
+        scene_err = float(e.mean()) if e.size else float("nan")
+    return kp_err, scene_err

@@ -18,11 +18,13 @@ import numpy as np
 
 from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame
+from ..eval.metrics import sample_nearest
 from ..io.recording.journal import RecordedSource, live_writer
 from ..robot.urdf import PANDA
 from .anchor import status_line
 from .config import DisplayConfig, EstimatorConfig
 from .frame_data import FrameCache, FrameResult
+from .reader import DisplayFrame
 from .session import ReplaySession, SessionError
 from .state import apply_settings
 from .views import frustum_thumbnail
@@ -56,6 +58,12 @@ class _PushedFrameReader:
 
     def frame_ahead(self, i: int, *, full: bool = True) -> Frame:
         return self._session._current
+
+    def shown(self, i: int, stride: int) -> None:
+        return None  # each frame is seen once: nothing to keep
+
+    def keep_shown(self, i: int, frame: Frame, stride: int) -> DisplayFrame:
+        return DisplayFrame.of(frame, stride)
 
     def close(self) -> None:
         pass
@@ -122,11 +130,12 @@ class LiveSession(ReplaySession):
             return self._last_cache[1]
         frame = frame if frame is not None else self._current
         obs = self.projector.observe(frame.q, frame.camera, frame.depth_rel)
-        rel = np.asarray(frame.depth_rel, dtype=np.float32)[::8, ::8].ravel()
+        rel = np.asarray(frame.depth_rel, dtype=np.float32)
         c = FrameCache(
             obs=obs,
             gt_at_kp_m=None,
-            rel_sub=rel,
+            rel_at_kp=None if obs.uv_px is None else sample_nearest(rel, obs.uv_px),
+            rel_sub=rel[::8, ::8].ravel(),
             gt_sub_m=None,
             anchor_rel=self.anchor_inputs.grid(frame.depth_rel),
             q=np.asarray(frame.q),

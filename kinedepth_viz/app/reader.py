@@ -1,4 +1,4 @@
-"""Thread-safe reads of a recording's frames with a one-frame read-ahead and a decoded-frame cache.
+"""Thread-safe reads of a recording's frames: a one-frame read-ahead, a decoded-frame cache, display frames.
 
 Image decoding releases the GIL, so frame i + 1 loads on the second core while frame i is computed
 and sent. The recording reader itself is not thread-safe: every read goes through one lock.
@@ -8,6 +8,12 @@ Decoding is most of a replay's CPU: a 1280x720 frame's RGB PNG and compressed re
 Playback loops and users seek back, so decoded frames are kept, least recently used first out,
 within a byte budget (``FrameCache``); a cached frame's arrays are read-only, so no consumer can
 change what the next one sees.
+
+A decoded 1280x720 frame is ~14 MB (RGB, relative depth, GT, seg), so a budget of 1 GiB holds ~75 of them:
+a minute-long recording would play at the decode rate. Playback draws much less: the relative depth
+and RGB at the cloud's pixel stride and the RGB panel (``DisplayFrame``, ~0.6 MB at 720p). Those are
+kept too, in the same budget and first: the decoded frames get what the display frames leave
+(``FrameReader``). The startup re-run reads every frame once, so it fills both.
 """
 
 from __future__ import annotations
@@ -23,7 +29,10 @@ import numpy as np
 from ..core.types import Frame
 
 DEFAULT_CACHE_MB = 1024.0
-"""Default decoded-frame budget: ~160 light 1280x720 frames, every frame of the 320x240 demo."""
+"""Default budget of both caches: ~1800 display frames at 1280x720 (stride 4, 0.58 MB each), the rest for decoded frames."""
+
+PANEL_WIDTH = 320
+"""Width of the RGB panel a display frame keeps (the app's 2D views are drawn at most this wide)."""
 
 _ARRAYS = ("rgb", "depth_rel", "depth_gt_m", "seg")
 
@@ -43,6 +52,48 @@ def _frozen(frame: Frame) -> Frame:
             v.flags.writeable = False
             arrays[name] = v
     return dataclasses.replace(frame, **arrays)
+
+
+@dataclasses.dataclass(frozen=True)
+class DisplayFrame:
+    """What playback draws of one frame, at the cloud's pixel stride (read-only arrays).
+
+    Every array is computed from the decoded frame exactly as ``ReplaySession.result`` would compute it
+    from the frame, so a result drawn from a display frame equals one drawn from the frame.
+    """
+
+    t: float
+    q: np.ndarray
+    """(J,) joint angles."""
+    stride: int
+    rel: np.ndarray
+    """(H', W') float32 relative depth, every ``stride``-th pixel."""
+    rgb: np.ndarray
+    """(H', W', 3) uint8 camera image at the same pixels (the cloud's colours)."""
+    panel_rgb: np.ndarray
+    """(h, w, 3) uint8 camera image at most ``PANEL_WIDTH`` wide (area-averaged)."""
+    panel_scale: float
+    """Panel pixels per image pixel."""
+
+    @classmethod
+    def of(cls, frame: Frame, stride: int) -> DisplayFrame:
+        import cv2
+
+        rel = np.ascontiguousarray(np.asarray(frame.depth_rel, dtype=np.float32)[::stride, ::stride])
+        rgb = np.ascontiguousarray(frame.rgb[::stride, ::stride])
+        h, w = frame.rgb.shape[:2]
+        if w > PANEL_WIDTH:
+            size = (PANEL_WIDTH, max(1, round(h * PANEL_WIDTH / w)))
+            panel = cv2.resize(np.ascontiguousarray(frame.rgb), size, interpolation=cv2.INTER_AREA)
+        else:
+            panel = np.array(frame.rgb)
+        for a in (rel, rgb, panel):
+            a.flags.writeable = False
+        return cls(float(frame.t), np.asarray(frame.q), int(stride), rel, rgb, panel, panel.shape[1] / w)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.rel.nbytes + self.rgb.nbytes + self.panel_rgb.nbytes)
 
 
 class FrameCache:
@@ -91,9 +142,18 @@ class FrameCache:
                 self._drop((i, False))
             self._frames[(i, full)] = (frame, size)
             self.nbytes += size
-            while self.nbytes > self.max_bytes:
-                self.nbytes -= self._frames.popitem(last=False)[1][1]
+            self._evict()
         return frame
+
+    def resize(self, max_bytes: int) -> None:
+        """Set the budget, evicting least recently used frames until the cache fits it."""
+        with self._lock:
+            self.max_bytes = max(0, int(max_bytes))
+            self._evict()
+
+    def _evict(self) -> None:
+        while self.nbytes > self.max_bytes:
+            self.nbytes -= self._frames.popitem(last=False)[1][1]
 
     def _drop(self, key: tuple[int, bool]) -> None:
         kept = self._frames.pop(key, None)
@@ -101,17 +161,55 @@ class FrameCache:
             self.nbytes -= kept[1]
 
 
+class DisplayCache:
+    """Display frames by (index, stride), least recently used evicted first, within ``max_bytes``. Thread-safe."""
+
+    def __init__(self, max_bytes: float) -> None:
+        self.max_bytes = max(0, int(max_bytes))
+        self._frames: collections.OrderedDict[tuple[int, int], DisplayFrame] = collections.OrderedDict()
+        self.nbytes = 0
+        self.hits = 0
+        self.misses = 0
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def get(self, i: int, stride: int) -> DisplayFrame | None:
+        with self._lock:
+            shown = self._frames.get((i, stride))
+            if shown is None:
+                self.misses += 1
+                return None
+            self._frames.move_to_end((i, stride))
+            self.hits += 1
+            return shown
+
+    def put(self, i: int, shown: DisplayFrame) -> None:
+        if shown.nbytes > self.max_bytes:
+            return
+        with self._lock:
+            old = self._frames.pop((i, shown.stride), None)
+            self.nbytes += shown.nbytes - (0 if old is None else old.nbytes)
+            self._frames[(i, shown.stride)] = shown
+            while self.nbytes > self.max_bytes:
+                self.nbytes -= self._frames.popitem(last=False)[1].nbytes
+
+
 class FrameReader:
     """Frames of a recording (or any FrameSource with ``__getitem__``/``__len__``), read one at a time.
 
     Args:
         recording: the frame source.
-        cache_mb: decoded-frame budget in MiB (0: no cache; each read decodes).
+        cache_mb: budget in MiB of the display frames and the decoded frames together, display frames
+            first (0: no cache; each read decodes).
     """
 
     def __init__(self, recording: Any, *, cache_mb: float = DEFAULT_CACHE_MB) -> None:
         self.recording = recording
-        self.cache = FrameCache(float(cache_mb) * 2**20)
+        self.budget = max(0, int(float(cache_mb) * 2**20))
+        self.display = DisplayCache(self.budget)
+        self.cache = FrameCache(self.budget)
         self._read_lock = threading.Lock()
         self._prefetch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinedepth-prefetch")
         self._prefetch: tuple[tuple[int, bool], Future] | None = None
@@ -127,6 +225,17 @@ class FrameReader:
             with self._read_lock:
                 frame = self.cache.put(i, True, self.recording[i])
         return frame
+
+    def shown(self, i: int, stride: int) -> DisplayFrame | None:
+        """Frame ``i``'s display frame at ``stride`` if kept (None: read the frame and ``keep_shown`` it)."""
+        return self.display.get(int(i) % len(self), stride)
+
+    def keep_shown(self, i: int, frame: Frame, stride: int) -> DisplayFrame:
+        """Frame ``i``'s display frame at ``stride``, kept; the decoded frames get the budget it leaves."""
+        shown = DisplayFrame.of(frame, stride)
+        self.display.put(int(i) % len(self), shown)
+        self.cache.resize(self.budget - self.display.nbytes)
+        return shown
 
     def frame_light(self, i: int) -> Frame:
         """Frame ``i`` with only the RGB image and the relative depth decoded (no GT, no seg).

@@ -15,10 +15,10 @@ import numpy as np
 
 from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame
-from ..eval.metrics import sample_nearest
 from ..io.recording.meta import FrameError
 from .config import EstimatorConfig, build_estimator, fit_regressor
-from .pixels import keypoint_error, metric_maps
+from .frame_data import cached_errors, keypoint_depths
+from .pixels import metric_maps
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +57,7 @@ class SecondMethod:
             return None
         return est if np.all(np.isfinite(est.mean)) and np.all(np.isfinite(est.cov)) else None
 
-    def estimate_through(self, i: int, frame: Frame) -> BetaEstimate | None:
+    def estimate_through(self, i: int, frame: Frame | None) -> BetaEstimate | None:
         """The estimate after frame ``i`` (the last good one if this frame's step failed)."""
         if i == self._index:
             return self._at_index or self.last
@@ -76,9 +76,8 @@ class SecondMethod:
     def frame_fields(
         self,
         i: int,
-        frame: Frame,
+        frame: Frame | None,
         with_cloud: bool,
-        rel_full: np.ndarray,
         rel: np.ndarray,
         stride: int,
         max_depth_m: float,
@@ -96,16 +95,8 @@ class SecondMethod:
         if with_cloud:
             d2, _ = metric_maps(rel, est)
             out["second_points"] = s.grid.points_flat(d2, stride, max_depth_m=max_depth_m, valid=valid)[0]
-        if cache.gt_at_kp_m is not None and obs.uv_px is not None:
-            m = len(obs.uv_px)
-            z = metric_maps(sample_nearest(rel_full, obs.uv_px).reshape(1, m), est)[0].reshape(m)
-            out["second_kp_error_m"] = keypoint_error(z, cache.gt_at_kp_m, obs.visible)
-        if cache.gt_sub_m is not None:
-            zs = metric_maps(cache.rel_sub.reshape(1, -1), est)[0].ravel()
-            with np.errstate(invalid="ignore"):
-                e = np.abs(zs - cache.gt_sub_m)
-            e = e[np.isfinite(e)]
-            out["second_scene_error_m"] = float(e.mean()) if e.size else float("nan")
+        z_kp = keypoint_depths(cache, est)
+        out["second_kp_error_m"], out["second_scene_error_m"] = cached_errors(cache, z_kp, est)
         return out
 
 

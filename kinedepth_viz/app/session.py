@@ -23,16 +23,16 @@ import numpy as np
 
 from ..core.errors import one_line
 from ..core.types import BetaEstimate, Frame, Observation
-from ..eval.metrics import TaskRegion, sample_nearest
+from ..eval.metrics import TaskRegion
 from ..io.recording.bad_frames import BadFrames
 from ..io.recording.meta import FALLBACK_FPS, FrameError
 from ..observe.support_plane import concat_observations
 from . import views
 from .anchor import AnchorInputs, AnchorRun
 from .config import DEPTH_RANGE_PERCENTILES, DisplayConfig, EstimatorConfig, build_estimator
-from .frame_data import STAGES, FrameCache, FrameResult, frame_cache
+from .frame_data import STAGES, FrameCache, FrameResult, cached_errors, frame_cache, keypoint_depths
 from .opening import open_session
-from .pixels import RayGrid, keypoint_error, metric_maps, rel_above_floor
+from .pixels import RayGrid, metric_maps, rel_above_floor
 from .plane_obs import NO_PLANE_MESSAGE, PlaneObservations, check_observations
 from .reader import FrameReader
 from .readout import read_picks
@@ -99,6 +99,7 @@ class ReplaySession:
         self._est_at_index: BetaEstimate | None = None  # its estimate (None: the step failed)
         self._last_estimate: BetaEstimate | None = None
         self.depth_range_m, self.rel_range = self._ranges()
+        self._display_stride = DisplayConfig().stride(self.camera)  # the re-run keeps display frames at this stride
         self._auto_range: tuple[float, float] | None = None  # the depth colours' auto range (views.settled_range)
         self.second: SecondMethod | None = None
         self._second_error: tuple[str, str] | None = None  # (method, why it cannot run)
@@ -151,6 +152,7 @@ class ReplaySession:
             return c
         if frame is None or (self.has_gt and frame.depth_gt_m is None):
             frame = self.frame(i)  # the cache needs the GT samples
+            self.reader.keep_shown(i, frame, self._display_stride)  # what playback will draw (the re-run reads all)
         c = frame_cache(frame, self.projector, self.grid, self.region, self.anchor_inputs)
         with self._cache_lock:
             self._cache[i] = c
@@ -254,9 +256,16 @@ class ReplaySession:
         t0 = time.perf_counter()
         display = (display or DisplayConfig()).clamped(has_gt=self.has_gt)
         need_gt = self.has_gt and (display.show_gt_cloud or display.color_mode == "error" or bool(display.picks))
-        # A light read once the frame is cached (subclasses without a cache always read in full).
+        cam = self.camera
+        stride = self._display_stride = display.stride(cam)
+        # Once the frame's observations are cached, playback needs only its display frame (reader.DisplayFrame);
+        # GT views and picks (a pick reads the full-resolution map) need the frame.
         light = not need_gt and i < len(self._cache) and self._cache[i] is not None
-        frame = self._read(i, lambda j: self.reader.frame_ahead(j, full=not light))
+        shown = self.reader.shown(i, stride) if light and not display.picks else None
+        frame = None
+        if shown is None:
+            frame = self._read(i, lambda j: self.reader.frame_ahead(j, full=not light))
+            shown = self.reader.keep_shown(i, frame, stride)
         marks = [t0, time.perf_counter()]  # the ends of the STAGES (per-stage timings for the benchmark)
         cache = self.cached(i, frame)
         obs = cache.obs
@@ -264,13 +273,11 @@ class ReplaySession:
         est = self._estimate_through(i, frame)
         marks.append(time.perf_counter())
         use = est if est is not None else self._last_estimate
-        rel_full = np.asarray(frame.depth_rel, dtype=np.float32)
-        stride = max(1, math.ceil(math.sqrt(rel_full.size / display.max_points)))
-        rel = rel_full[::stride, ::stride]
+        rel = shown.rel
         depth_m, sigma_m = metric_maps(rel, use)
-        gt_full = frame.depth_gt_m
+        gt_full = None if frame is None else frame.depth_gt_m
         gt = None if gt_full is None else np.asarray(gt_full, dtype=np.float32)[::stride, ::stride]
-        rgb = frame.rgb[::stride, ::stride]
+        rgb = shown.rgb
         marks.append(time.perf_counter())
 
         # Metric cloud, coloured by the chosen mode (indices into the strided maps).
@@ -297,43 +304,32 @@ class ReplaySession:
         marks.append(time.perf_counter())
 
         # Keypoints: kinematic (FK) vs back-projected from the estimated depth at γ^i.
-        kp_kin = cache.kp_base if cache.kp_base is not None else self.projector.keypoints_base(frame.q)
-        m = len(kp_kin)
+        kp_kin = cache.kp_base if cache.kp_base is not None else self.projector.keypoints_base(shown.q)
+        z_kp = keypoint_depths(cache, use)
         kp_est = np.full_like(kp_kin, np.nan)
-        z_kp = np.full(m, np.nan)
-        if obs.uv_px is not None:
-            z_kp = metric_maps(sample_nearest(rel_full, obs.uv_px).reshape(1, m), use)[0].reshape(m).astype(np.float64)
-            ok = obs.visible & np.isfinite(z_kp)
-            if ok.any():
-                kp_est[ok] = self.camera.backproject(obs.uv_px[ok], z_kp[ok])
-
-        # Errors from the cached GT samples (the same pixels as the re-run's plots, no GT decode).
-        kp_err = scene_err = None
-        if cache.gt_at_kp_m is not None:
-            kp_err = keypoint_error(z_kp, cache.gt_at_kp_m, obs.visible)
-        if cache.gt_sub_m is not None:
-            zs = metric_maps(cache.rel_sub.reshape(1, -1), use)[0].ravel()  # metric_depth wants a 2D map
-            with np.errstate(invalid="ignore"):
-                e = np.abs(zs - cache.gt_sub_m)
-            e = e[np.isfinite(e)]
-            scene_err = float(e.mean()) if e.size else float("nan")
-        readouts, dist = read_picks(display.picks, display.pick_mode, rel_full, gt_full, use, self.camera)
+        ok = obs.visible & np.isfinite(z_kp)
+        if obs.uv_px is not None and ok.any():
+            kp_est[ok] = self.camera.backproject(obs.uv_px[ok], z_kp[ok])
+        kp_err, scene_err = cached_errors(cache, z_kp, use)
+        readouts, dist = ((), None)
+        if display.picks:  # frame is not None: picks are read at full resolution
+            rel_full = np.asarray(frame.depth_rel, dtype=np.float32)
+            readouts, dist = read_picks(display.picks, display.pick_mode, rel_full, gt_full, use, cam)
         why = self.set_second(display.second_method)
         second = (
             {"second_error": why}
             if self.second is None
-            else self.second.frame_fields(
-                i, frame, display.show_second_cloud, rel_full, rel, stride, max_d, surface, obs, cache
-            )
+            else self.second.frame_fields(i, frame, display.show_second_cloud, rel, stride, max_d, surface, obs, cache)
         )
         plane_obs = self.plane_obs.get(i) if "plane" in self.config.observations and self.plane_obs else None
         marks.append(time.perf_counter())
 
         return FrameResult(
             index=i,
-            t=float(frame.t),
-            q=frame.q,
-            rgb=frame.rgb,
+            t=shown.t,
+            q=shown.q,
+            rgb=shown.panel_rgb,
+            rgb_scale=shown.panel_scale,
             obs=obs,
             estimate=est,
             stride=stride,
@@ -387,7 +383,9 @@ class ReplaySession:
         over ``depth_range_m`` (default: the frame's, ``res.depth_range_m``), all in ``colormap``."""
         lo_hi = res.depth_range_m if depth_range_m is None else depth_range_m
         out = {
-            "rgb": views.rgb_with_keypoints(res.rgb, res.obs.uv_px, res.obs.visible, width=width),
+            "rgb": views.rgb_with_keypoints(
+                res.rgb, res.obs.uv_px, res.obs.visible, width=width, rgb_scale=res.rgb_scale
+            ),
             "rel": views.colormap_image(res.depth_rel, *self.rel_range, colormap=colormap, width=width),
             "metric": views.colormap_image(res.depth_m, *lo_hi, colormap=colormap, width=width),
             "sigma": views.colormap_image(res.sigma_m, *SIGMA_RANGE_M, colormap=colormap, width=width),

@@ -81,20 +81,26 @@ def colormap_image(
 
 
 def rgb_with_keypoints(
-    rgb: np.ndarray, uv_px: np.ndarray | None, visible: np.ndarray | None, *, width: int | None = None
+    rgb: np.ndarray,
+    uv_px: np.ndarray | None,
+    visible: np.ndarray | None,
+    *,
+    width: int | None = None,
+    rgb_scale: float = 1.0,
 ) -> np.ndarray:
     """The camera image with each keypoint drawn: green = used, grey = not visible.
 
     Args:
         rgb: (H, W, 3) uint8.
-        uv_px: (M, 2) keypoint pixels or None.
+        uv_px: (M, 2) keypoint pixels of the full image, or None.
         visible: (M,) bool or None.
         width: resize so the image is at most this wide.
+        rgb_scale: pixels of ``rgb`` per full-image pixel (``rgb`` may be a reduced copy).
     """
     img = np.ascontiguousarray(rgb)
-    s = 1.0
+    s = float(rgb_scale)
     if width is not None and img.shape[1] > width:
-        s = width / img.shape[1]
+        s *= width / img.shape[1]
         img = cv2.resize(img, (width, max(1, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA)
     else:
         img = img.copy()

@@ -54,8 +54,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
         type=_cache_mb,
         default=DEFAULT_CACHE_MB,
         metavar="MB",
-        help=f"memory for decoded frames (default {DEFAULT_CACHE_MB:g} MiB; 0: decode every frame): decoding a "
-        "recording's PNGs is most of a replay's CPU, so a looped or re-seeked frame is kept decoded",
+        help=f"memory for frames kept between passes (default {DEFAULT_CACHE_MB:g} MiB; 0: decode every frame): "
+        "decoding a recording's PNGs is most of a replay's CPU, so what playback draws of each frame (its "
+        "display frame, ~0.6 MB at 1280x720) is kept first and decoded frames in what is left",
     )
 
 

@@ -122,3 +122,93 @@ def test_depth_range_of_a_subsample_matches_the_full_percentiles() -> None:
     # Quantile levels of the subsample's range in the full map: binomial std at 20k samples is 0.1 %.
     assert np.mean(full < lo) == pytest.approx(0.02, abs=0.004)
     assert np.mean(full < hi) == pytest.approx(0.98, abs=0.004)
+
+
+def _results_equal(a, b) -> None:
+    for name in ("cloud_points", "cloud_colors", "depth_rel", "depth_m", "sigma_m", "kp_estimated", "rgb", "q"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.t, a.rgb_scale, a.stride, a.scene_error_m) == (b.t, b.rgb_scale, b.stride, b.scene_error_m)
+    np.testing.assert_array_equal(a.kp_error_m, b.kp_error_m)
+
+
+@pytest.mark.parametrize("max_points", [100_000, 1_000])  # stride 1 and 5 on the 160x120 recording
+def test_playback_from_display_frames_decodes_nothing_and_draws_what_decoding_draws(
+    tiny_sim_recording: Path, max_points: int
+) -> None:
+    from kinedepth_viz.app.config import DisplayConfig
+    from kinedepth_viz.app.session import ReplaySession
+
+    display = DisplayConfig(max_points=max_points)
+    kept = ReplaySession.open(tiny_sim_recording)  # default budget: display frames kept
+    decoding = ReplaySession.open(tiny_sim_recording, frame_cache_mb=0)  # decodes every frame it draws
+    try:
+        n = len(kept)
+        for i in range(n):  # what the startup re-run does: every frame's observations (and display frame)
+            kept.cached(i)
+            decoding.cached(i)
+        counted = CountingRecording(tiny_sim_recording)
+        kept.reader.recording = counted
+        for _ in range(2):  # a looping playback, passes 2 and 3
+            for i in range(n):
+                a, b = kept.result(i, display), decoding.result(i, display)
+                _results_equal(a, b)
+                imgs_a, imgs_b = kept.images(a), decoding.images(b)
+                for k in imgs_a:
+                    np.testing.assert_array_equal(imgs_a[k], imgs_b[k], err_msg=k)
+        # The re-run kept display frames at the default stride; another stride's come from the decoded frames.
+        assert counted.full_reads == [] and counted.light_reads == []
+        assert len(kept.reader.display) == (n if max_points == 100_000 else 2 * n)
+        assert kept.reader.display.hits >= n
+        assert len(decoding.reader.display) == 0 and len(decoding.reader.cache) == 0
+    finally:
+        kept.close()
+        decoding.close()
+
+
+def test_display_frames_come_first_in_the_budget(tiny_sim_recording: Path) -> None:
+    from kinedepth_viz.app.reader import DisplayFrame
+
+    rec = Recording.open(tiny_sim_recording)
+    frame = rec[0]
+    shown = DisplayFrame.of(frame, 2)
+    assert shown.nbytes < frame_nbytes(frame) / 2
+    reader = FrameReader(rec, cache_mb=2.5 * shown.nbytes / 2**20)  # room for two display frames
+    try:
+        for i in range(3):
+            reader.keep_shown(i, reader.frame(i), 2)  # the third display frame evicts the first
+        assert len(reader.display) == 2 and reader.shown(0, 2) is None and reader.shown(2, 2) is not None
+        # The decoded frames get what the display frames leave: less than one frame here.
+        assert reader.cache.max_bytes == reader.budget - reader.display.nbytes < frame_nbytes(frame)
+        assert len(reader.cache) == 0 and reader.cache.nbytes == 0
+        assert reader.shown(2, 1) is None  # another stride is another display frame
+        with pytest.raises(ValueError, match="read-only"):
+            reader.shown(2, 2).rel[0, 0] = 0.0
+    finally:
+        reader.close()
+
+
+def test_a_reduced_panel_draws_keypoints_where_the_full_image_does() -> None:
+    from kinedepth_viz.app.reader import PANEL_WIDTH, DisplayFrame
+    from kinedepth_viz.core.camera import PinholeCamera
+    from kinedepth_viz.core.types import Frame
+
+    rng = np.random.default_rng(1)
+    w, h = 1280, 720
+    cam = PinholeCamera.look_at((1.5, 0.0, 0.7), (0.0, 0.0, 0.3), width=w, height=h, fx=900.0)
+    frame = Frame(
+        index=0,
+        t=0.0,
+        rgb=rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
+        q=np.zeros(7),
+        camera=cam,
+        depth_rel=rng.random((h, w), dtype=np.float32),
+    )
+    shown = DisplayFrame.of(frame, 4)
+    assert shown.panel_rgb.shape == (180, PANEL_WIDTH, 3) and shown.panel_scale == PANEL_WIDTH / w
+    np.testing.assert_array_equal(shown.rel, frame.depth_rel[::4, ::4])
+    np.testing.assert_array_equal(shown.rgb, frame.rgb[::4, ::4])
+    uv = np.array([[10.0, 20.0], [640.2, 359.7], [1279.0, 719.0], [np.nan, 3.0]])
+    vis = np.array([True, False, True, True])
+    whole = views.rgb_with_keypoints(frame.rgb, uv, vis, width=PANEL_WIDTH)
+    reduced = views.rgb_with_keypoints(shown.panel_rgb, uv, vis, width=PANEL_WIDTH, rgb_scale=shown.panel_scale)
+    np.testing.assert_array_equal(whole, reduced)
