@@ -14,6 +14,8 @@ one JSON object:
   the pooled ratio (sum over seeds of the event runs' error / the same without the event) with a bootstrap
   interval (``intervals`` in the output says exactly how; ``eval.intervals``);
 - ``scene_cm_per_seed``: each seed's mean scene error per event and method, cm;
+- ``pooled_by_frames``: for the bumps, the pooled ratio over frame windows before, at and after the bump
+  (frames a..b inclusive): whether an excess decays (a slow recovery) or grows;
 - ``anchor``: the anchoring stage's own account of each event run (``TrajectoryScores.anchoring``, the
   fits the anchored presets stepped on): frames re-anchored, frames unavailable, the median inlier
   fraction before, during and after the event.
@@ -38,6 +40,7 @@ computed; ``runs_computed`` / ``runs_reused`` in the output), e.g. the runs with
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import os
 import time
@@ -97,7 +100,8 @@ INTERVALS = (
     "replacement, 10000 resamples, numpy default_rng(0)); pooled: sum over seeds of the event run's window "
     "mean / the same sum without the event (each seed's frames weigh alike; less dominated by one seed whose "
     "undisturbed error is small), pooled_ci95_bootstrap: its percentile bootstrap interval (seed pairs "
-    "resampled, same generator)."
+    "resampled, same generator). seeds_at_most_1_10: how many seeds' ratio is <= 1.10 (the issue's bump "
+    "target, per seed)."
 )
 
 
@@ -114,6 +118,7 @@ def _ratio_stats(ev: np.ndarray, base: np.ndarray) -> dict:
         "median": rnd(np.median(r)),
         "pooled": rnd(pooled),
         "pooled_ci95_bootstrap": [rnd(v) for v in pooled_ci],
+        "seeds_at_most_1_10": int(np.sum(r <= 1.10)),
     }
 
 
@@ -121,7 +126,7 @@ def _load_runs(paths: list[str], frames: int, keep_frozen: bool) -> dict:
     """The runs saved by ``--runs-out`` that this invocation may reuse, keyed by (event, seed)."""
     runs: dict = {}
     for p in paths:
-        with open(p) as f:
+        with (gzip.open if p.endswith(".gz") else open)(p, "rt") as f:
             saved = json.load(f)
         if saved["frames"] != frames:
             raise SystemExit(f"{p}: saved with --frames {saved['frames']}, not {frames}")
@@ -140,7 +145,10 @@ def main() -> None:
     parser.add_argument(
         "--keep-frozen", action="store_true", help="diagnostic: no redraw of the depth model's frozen errors at a bump"
     )
-    parser.add_argument("--runs-out", help="also save every run's per-frame scores here (JSON), for --runs-in")
+    parser.add_argument(
+        "--runs-out",
+        help="also save every run's per-frame scores here (JSON; gzipped if it ends in .gz), for --runs-in",
+    )
     parser.add_argument(
         "--runs-in",
         nargs="+",
@@ -155,7 +163,7 @@ def main() -> None:
     tasks = [(s, args.frames, e, args.keep_frozen) for e in events for s in args.seeds if (e, s) not in runs]
     runs.update({(r["event"], r["seed"]): r for r in map_tasks(_task, tasks, workers=args.workers, progress=True)})
     if args.runs_out:
-        with open(args.runs_out, "w") as f:
+        with (gzip.open if args.runs_out.endswith(".gz") else open)(args.runs_out, "wt") as f:
             json.dump({"frames": args.frames, "runs": list(runs.values())}, f)
     names = list(runs[("none", args.seeds[0])]["scene_m"])
     out: dict = {"scene_cm": {}, "ratio_to_static": {}, "ratio_stats": {}, "scene_cm_per_seed": {}, "anchor": {}}
@@ -179,6 +187,24 @@ def main() -> None:
         }
         out["ratio_stats"][e] = stats
         out["ratio_to_static"][e] = {m: {w: st["mean"] for w, st in stats[m].items()} for m in names}
+        if e.startswith("camera_bump"):  # how the pooled ratio evolves after the bump: recovery, or growth
+            edges = [
+                (0, lo),
+                (lo, lo + 1),
+                (lo + 1, lo + 15),
+                (lo + 15, lo + AFTER_BUMP),
+                (lo + AFTER_BUMP, args.frames),
+            ]
+            out.setdefault("pooled_by_frames", {})[e] = {
+                m: {
+                    f"{a}..{b - 1}": round(
+                        float(window_means(e, m, slice(a, b)).sum() / window_means("none", m, slice(a, b)).sum()), 3
+                    )
+                    for a, b in edges
+                    if a < b <= args.frames
+                }
+                for m in names
+            }
         logs = [runs[(e, s)]["anchor"] for s in args.seeds]
         inl = np.array([lg["inlier_frac"] for lg in logs])
         out["anchor"][e] = {
