@@ -2,12 +2,17 @@
 static-scene anchoring its per-frame scale s_t, shift d_t and inlier fraction (``core.anchoring.AnchorTrack``)
 under a status line on the shown frame's anchoring.
 
+viser 1.1.1's plot handles have no click events, so a plot cannot seek where it is clicked; the "Seek to"
+buttons above the plots jump to where a curve peaks (``worst_frame``), the frame one would click.
+
 The curves come from ``tuning.TuningResult`` (the estimator re-run over every frame with the current
 settings), so moving a Σ slider redraws the whole history at once. uPlot has no append: each refresh
 reassigns ``data``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import viser
@@ -20,6 +25,25 @@ from .tuning import TuningResult
 MAX_PARAMS = 3
 _X = {"x": up.Scale(time=False, auto=True)}
 _COLORS = ("#1f77b4", "#d62728", "#2ca02c")
+
+
+SEEK_TARGETS: dict[str, str] = {
+    "max scene error": "scene_error_m",
+    "max keypoint error": "kp_error_m",
+    "max NIS": "nis",
+}
+"""The "Seek to" buttons: label -> the ``TuningResult`` curve whose largest value is sought."""
+
+
+def worst_frame(res: TuningResult | None, target: str) -> int | None:
+    """The frame where the re-run's curve ``target`` (a ``SEEK_TARGETS`` label) is largest; None: no such curve
+    or no finite value on it."""
+    curve = None if res is None or target not in SEEK_TARGETS else getattr(res, SEEK_TARGETS[target])
+    if curve is None:
+        return None
+    a = np.asarray(curve, dtype=np.float64)
+    ok = np.isfinite(a)
+    return int(np.argmax(np.where(ok, a, -np.inf))) if ok.any() else None
 
 
 def _now_series() -> up.Series:
@@ -44,12 +68,28 @@ def _nan_to_none_safe(a: np.ndarray) -> np.ndarray:
 class Plots:
     """The chart handles, created once inside the "Plots" tab."""
 
-    def __init__(self, server: viser.ViserServer, tab: viser.GuiTabHandle, *, has_gt: bool) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        tab: viser.GuiTabHandle,
+        *,
+        has_gt: bool,
+        on_seek: Callable[[int], None] | None = None,
+    ) -> None:
         gui = server.gui
         x0 = np.array([0.0, 1.0])
         y0 = np.array([np.nan, np.nan])
         self.has_gt = has_gt
         with tab:
+            targets = tuple(k for k in SEEK_TARGETS if has_gt or k == "max NIS")
+            self.seek_to = gui.add_button_group("Seek to", options=targets)
+
+            @self.seek_to.on_click
+            def _(event: viser.GuiEvent) -> None:
+                i = worst_frame(self._res, self.seek_to.value)
+                if i is not None and on_seek is not None:
+                    on_seek(i)
+
             self.beta: list[viser.GuiUplotHandle] = []
             for k in range(MAX_PARAMS):
                 self.beta.append(

@@ -216,3 +216,17 @@ def test_second_method_cloud_appears_and_disappears_with_its_toggle(app, page):
     page.get_by_label("Second cloud", exact=True).click()
     wait_for(lambda: app.scene.second_cloud.visible, what="the toggle to show it again")
     app.state.update_display(show_cloud=True)
+
+
+def test_seek_buttons_jump_to_where_a_curve_peaks(app, page):
+    wait_for(lambda: app.plots._res is not None, 60, "the re-run's curves")
+    res = app.plots._res
+    worst = {"max scene error": int(np.nanargmax(res.scene_error_m)), "max NIS": int(np.nanargmax(res.nis))}
+    page.get_by_role("tab", name="Plots").click()
+    for label, frame in worst.items():
+        app.state.seek((frame + 1) % len(res.t))  # start elsewhere, playing
+        app.state.set_playing(True)
+        page.get_by_role("button", name=label, exact=True).click()
+        wait_for(lambda: app.state.snapshot().frame == frame and not app.state.playing, 15, f"the seek to {label}")
+    page.screenshot(path="/tmp/app_instrument_seek.png")
+    app.state.seek(FRAME)
