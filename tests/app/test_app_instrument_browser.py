@@ -227,6 +227,6 @@ def test_seek_buttons_jump_to_where_a_curve_peaks(app, page):
         app.state.seek((frame + 1) % len(res.t))  # start elsewhere, playing
         app.state.set_playing(True)
         page.get_by_role("button", name=label, exact=True).click()
-        wait_for(lambda: app.state.snapshot().frame == frame and not app.state.playing, 15, f"the seek to {label}")
+        wait_for(lambda f=frame: app.state.snapshot().frame == f and not app.state.playing, 15, f"the seek to {label}")
     page.screenshot(path="/tmp/app_instrument_seek.png")
     app.state.seek(FRAME)
