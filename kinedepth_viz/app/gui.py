@@ -8,6 +8,7 @@ estimator. Values the loop pushes back into a control (the frame slider during p
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ from .config import (
     supported_regressors,
 )
 from .plane_obs import NO_PLANE_MESSAGE
+from .plots import SEEK_TARGETS
 from .session import ReplaySession
 from .sliders import in_range, pow10, variances_markdown
 from .state import AppState
@@ -57,6 +59,12 @@ class Controls:
             self.play = gui.add_button("Play / pause", icon=viser.Icon.PLAYER_PAUSE)
             self.frame = gui.add_slider("Frame", min=0, max=max(n - 1, 1), step=1, initial_value=0.0)
             self.steps = gui.add_button_group("Step", options=("-10", "-1", "+1", "+10"))
+            # viser's plots take no clicks: these pause where a curve of the Plots tab peaks (plots.worst_frame).
+            self.seek_to = gui.add_button_group(
+                "Seek to", options=tuple(k for k in SEEK_TARGETS if session.has_gt or k == "max NIS")
+            )
+            self.on_seek_to: Callable[[str], None] = lambda label: None
+            """Set by the app: what a "Seek to" button does."""
             self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
             self.loop = gui.add_checkbox("Loop", initial_value=True)
             self.numbers = gui.add_markdown("*starting...*")
@@ -270,6 +278,8 @@ class Controls:
             if _from_user(e):
                 st.set_playing(False)
                 st.seek(frame)
+
+        self.seek_to.on_click(lambda _: self.on_seek_to(self.seek_to.value))
 
         @self.steps.on_click
         def _(_: viser.GuiEvent) -> None:

@@ -3,7 +3,7 @@ static-scene anchoring its per-frame scale s_t, shift d_t and inlier fraction (`
 under a status line on the shown frame's anchoring.
 
 viser 1.1.1's plot handles have no click events, so a plot cannot seek where it is clicked; the "Seek to"
-buttons above the plots jump to where a curve peaks (``worst_frame``), the frame one would click.
+buttons (Replay tab) jump to where a curve peaks (``worst_frame``), the frame one would click.
 
 The curves come from ``tuning.TuningResult`` (the estimator re-run over every frame with the current
 settings), so moving a Σ slider redraws the whole history at once. uPlot has no append: each refresh
@@ -11,8 +11,6 @@ reassigns ``data``.
 """
 
 from __future__ import annotations
-
-from collections.abc import Callable
 
 import numpy as np
 import viser
@@ -68,28 +66,12 @@ def _nan_to_none_safe(a: np.ndarray) -> np.ndarray:
 class Plots:
     """The chart handles, created once inside the "Plots" tab."""
 
-    def __init__(
-        self,
-        server: viser.ViserServer,
-        tab: viser.GuiTabHandle,
-        *,
-        has_gt: bool,
-        on_seek: Callable[[int], None] | None = None,
-    ) -> None:
+    def __init__(self, server: viser.ViserServer, tab: viser.GuiTabHandle, *, has_gt: bool) -> None:
         gui = server.gui
         x0 = np.array([0.0, 1.0])
         y0 = np.array([np.nan, np.nan])
         self.has_gt = has_gt
         with tab:
-            targets = tuple(k for k in SEEK_TARGETS if has_gt or k == "max NIS")
-            self.seek_to = gui.add_button_group("Seek to", options=targets)
-
-            @self.seek_to.on_click
-            def _(event: viser.GuiEvent) -> None:
-                i = worst_frame(self._res, self.seek_to.value)
-                if i is not None and on_seek is not None:
-                    on_seek(i)
-
             self.beta: list[viser.GuiUplotHandle] = []
             for k in range(MAX_PARAMS):
                 self.beta.append(
@@ -169,6 +151,10 @@ class Plots:
         self._second: TuningResult | None = None
         self.cursor: int | None = None
         """The frame the cursor marks (None: none yet)."""
+
+    def worst_frame(self, target: str) -> int | None:
+        """``worst_frame`` of the curves shown."""
+        return worst_frame(self._res, target)
 
     def show_cursor(self, i: int) -> None:
         """Move the cursor (a marker on the β, error and NIS curves) to frame ``i``."""

@@ -86,7 +86,8 @@ class App(MeasureMixin):
             self.server.gui.set_panel_label("KineDepth-Viz")
             self.scene = SceneView(self.server, session, robot_meshes=robot_meshes)
             self.controls = Controls(self.server, session, self.state)
-            self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt, on_seek=self._seek_paused)
+            self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt)
+            self.controls.on_seek_to = self._seek_to
             self.tuner = Tuner(session, on_progress=self._on_progress)
             self.tuner2 = Tuner(session)  # the second method's curves (side by side)
         except Exception:
@@ -213,10 +214,12 @@ class App(MeasureMixin):
         self._rerun_started = time.perf_counter()
         self.tuner.submit(snap.config)
 
-    def _seek_paused(self, i: int) -> None:
-        """Pause at frame ``i`` (the plots' "Seek to" buttons)."""
-        self.state.set_playing(False)
-        self.state.seek(i)
+    def _seek_to(self, target: str) -> None:
+        """Pause at the frame where the plotted curve ``target`` peaks (the "Seek to" buttons; none: nothing)."""
+        i = self.plots.worst_frame(target)
+        if i is not None:
+            self.state.set_playing(False)
+            self.state.seek(i)
 
     def _on_progress(self, fraction: float) -> None:
         self.controls.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
