@@ -73,6 +73,8 @@ EXTRA_ASSUMPTIONS: dict[str, str] = {
     "kf_disparity_prior": "its shift prior is fitted to the simulated depth model",
     "kf_disparity_plane": "assumes the known table plane",
     "kf_disparity_kp_plane": "assumes the known table plane",
+    "kf_disparity_plane_anchored": "assumes the known table plane",
+    "kf_disparity_kp_plane_anchored": "assumes the known table plane",
 }
 """Presets that know more than the paper's method (robot keypoints, kinematics, calibrated camera): why."""
 
