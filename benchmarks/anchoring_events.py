@@ -30,7 +30,7 @@ depth model's changed view, the anchoring's own recovery.
 the camera's motion alone; the simulator itself always redraws them (docs/simulator.md).
 
     .venv/bin/python benchmarks/anchoring_events.py [--seeds 0 1 ...] [--frames 90] [--workers 2] [--events NAME ...]
-        [--keep-frozen] [--runs-out RUNS.json] [--runs-in RUNS.json ...]
+        [--keep-frozen] [--methods NAME ...] [--runs-out RUNS.json] [--runs-in RUNS.json ...]
 
 ``--runs-out`` saves every run's per-frame scores; ``--runs-in`` reuses them (only missing runs are
 computed; ``runs_computed`` / ``runs_reused`` in the output), e.g. the runs without an event for a
@@ -56,15 +56,15 @@ EVENTS = ("none", "object_moved", "person", "camera_bump", "camera_bump_recalibr
 AFTER_BUMP = 30
 
 
-def _task(args: tuple[int, int, str, bool]) -> dict:
-    seed, frames, event, keep_frozen = args
+def _task(args: tuple[int, int, str, bool, tuple[str, ...]]) -> dict:
+    seed, frames, event, keep_frozen, methods = args
     from kinedepth_viz.sim.mde_sim import SimulatedMde
 
     redraw = SimulatedMde.redraw_frozen
     if keep_frozen:  # diagnostic only (module doc), undone below
         SimulatedMde.redraw_frozen = lambda self: None
     try:
-        tr = run_trajectory(seed, METHODS, frames=frames, events=() if event == "none" else (event,))
+        tr = run_trajectory(seed, methods, frames=frames, events=() if event == "none" else (event,))
     finally:
         SimulatedMde.redraw_frozen = redraw
     return {
@@ -143,6 +143,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--events", nargs="+", default=list(EVENTS[1:]), choices=EVENTS[1:], help="events to run")
     parser.add_argument(
+        "--methods", nargs="+", default=list(METHODS), help="presets run (default: %(default)s); not with --runs-in"
+    )
+    parser.add_argument(
         "--keep-frozen", action="store_true", help="diagnostic: no redraw of the depth model's frozen errors at a bump"
     )
     parser.add_argument(
@@ -160,7 +163,14 @@ def main() -> None:
     events = ("none", *args.events)
     t0 = time.perf_counter()
     runs = _load_runs(args.runs_in, args.frames, args.keep_frozen)
-    tasks = [(s, args.frames, e, args.keep_frozen) for e in events for s in args.seeds if (e, s) not in runs]
+    if args.runs_in and tuple(args.methods) != METHODS:
+        raise SystemExit("--runs-in holds the runs of the default --methods only")
+    tasks = [
+        (s, args.frames, e, args.keep_frozen, tuple(args.methods))
+        for e in events
+        for s in args.seeds
+        if (e, s) not in runs
+    ]
     runs.update({(r["event"], r["seed"]): r for r in map_tasks(_task, tasks, workers=args.workers, progress=True)})
     if args.runs_out:
         with (gzip.open if args.runs_out.endswith(".gz") else open)(args.runs_out, "wt") as f:
@@ -224,6 +234,7 @@ def main() -> None:
                 "seeds": args.seeds,
                 "frames": args.frames,
                 "keep_frozen": args.keep_frozen,
+                "methods": list(args.methods),
                 "cpu_count": os.cpu_count(),
                 "wall_s": round(time.perf_counter() - t0, 1),
                 "runs_computed": len(tasks),

@@ -19,6 +19,10 @@ robot stands on a visible plane z = ``table.top_z`` (base frame) over the table'
 observe table pixels whose metric depth is the camera ray's intersection with that plane
 (``observe.support_plane.SupportPlaneSampler``, options ``observe.sources.PLANE_SAMPLER_OPTIONS``; the plane and rectangle are
 the scenario's table). Their ms/frame excludes the sampler (a robot ray cast, like ``*_surface``).
+``kf_disparity_plane_anchored`` / ``kf_disparity_kp_plane_anchored`` are those two presets, options unchanged,
+anchored: every observed r of the frame, keypoints and plane pixels alike, is mapped into the static
+reference, r' = (r - d_t) / s_t. Beyond the paper and assuming the known table plane, like their un-anchored
+versions (docs/anchoring.md, "Anchoring with the known table plane").
 """
 
 from __future__ import annotations
