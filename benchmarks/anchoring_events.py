@@ -122,8 +122,9 @@ def _ratio_stats(ev: np.ndarray, base: np.ndarray) -> dict:
     }
 
 
-def _load_runs(paths: list[str], frames: int, keep_frozen: bool) -> dict:
-    """The runs saved by ``--runs-out`` that this invocation may reuse, keyed by (event, seed)."""
+def _load_runs(paths: list[str], frames: int, keep_frozen: bool, methods: tuple[str, ...]) -> dict:
+    """The runs saved by ``--runs-out`` that this invocation may reuse (those that scored every one of
+    ``methods``), keyed by (event, seed)."""
     runs: dict = {}
     for p in paths:
         with (gzip.open if p.endswith(".gz") else open)(p, "rt") as f:
@@ -131,7 +132,7 @@ def _load_runs(paths: list[str], frames: int, keep_frozen: bool) -> dict:
         if saved["frames"] != frames:
             raise SystemExit(f"{p}: saved with --frames {saved['frames']}, not {frames}")
         for r in saved["runs"]:
-            if r["event"] == "none" or r["keep_frozen"] == keep_frozen:
+            if (r["event"] == "none" or r["keep_frozen"] == keep_frozen) and set(methods) <= set(r["scene_m"]):
                 runs[(r["event"], r["seed"])] = r
     return runs
 
@@ -142,9 +143,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=90)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--events", nargs="+", default=list(EVENTS[1:]), choices=EVENTS[1:], help="events to run")
-    parser.add_argument(
-        "--methods", nargs="+", default=list(METHODS), help="presets run (default: %(default)s); not with --runs-in"
-    )
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), help="presets run (default: %(default)s)")
     parser.add_argument(
         "--keep-frozen", action="store_true", help="diagnostic: no redraw of the depth model's frozen errors at a bump"
     )
@@ -157,14 +156,12 @@ def main() -> None:
         nargs="+",
         default=[],
         help="reuse the runs saved by --runs-out (same frames; a bump run only with the same --keep-frozen; "
-        "a run without an event is the same either way): only the missing runs are computed",
+        "a run without an event is the same either way; a run that scored every --methods): only the missing runs are computed",
     )
     args = parser.parse_args()
     events = ("none", *args.events)
     t0 = time.perf_counter()
-    runs = _load_runs(args.runs_in, args.frames, args.keep_frozen)
-    if args.runs_in and tuple(args.methods) != METHODS:
-        raise SystemExit("--runs-in holds the runs of the default --methods only")
+    runs = _load_runs(args.runs_in, args.frames, args.keep_frozen, tuple(args.methods))
     tasks = [
         (s, args.frames, e, args.keep_frozen, tuple(args.methods))
         for e in events
