@@ -19,6 +19,10 @@ robot stands on a visible plane z = ``table.top_z`` (base frame) over the table'
 observe table pixels whose metric depth is the camera ray's intersection with that plane
 (``observe.support_plane.SupportPlaneSampler``, options ``observe.sources.PLANE_SAMPLER_OPTIONS``; the plane and rectangle are
 the scenario's table). Their ms/frame excludes the sampler (a robot ray cast, like ``*_surface``).
+``kf_disparity_plane_anchored`` / ``kf_disparity_kp_plane_anchored`` are those two presets, options unchanged,
+anchored: every observed r of the frame, keypoints and plane pixels alike, is mapped into the static
+reference, r' = (r - d_t) / s_t. Beyond the paper and assuming the known table plane, like their un-anchored
+versions (docs/anchoring.md, "Anchoring with the known table plane").
 """
 
 from __future__ import annotations
@@ -141,6 +145,24 @@ METHODS: dict[str, MethodSpec] = {
         (("sigma_t", 1e-5),),
         anchored=True,
         description="kf_disparity_slow on keypoints anchored to the static scene (Σt chosen on seeds 100..105)",
+    ),
+    # --- anchoring + the known table plane (beyond the paper: ASSUMES a visible plane z = table.top_z);
+    # the options of kf_disparity_plane / kf_disparity_kp_plane unchanged, nothing tuned for these
+    "kf_disparity_plane_anchored": MethodSpec(
+        "kf_disparity",
+        (("sigma_t", 1e-5), ("noise_model", "relative"), ("sigma_rel", 1e-3), ("huber", 2.0)),
+        observation="plane",
+        anchored=True,
+        description="kf_disparity_plane anchored to the static scene (beyond the paper; assumes a visible "
+        "plane z = top_z)",
+    ),
+    "kf_disparity_kp_plane_anchored": MethodSpec(
+        "kf_disparity",
+        (("sigma_t", 1e-5), ("noise_model", "relative"), ("sigma_rel", 1e-3), ("huber", 2.0)),
+        observation="keypoints+plane",
+        anchored=True,
+        description="kf_disparity_kp_plane anchored to the static scene: keypoints and table-plane pixels "
+        "in reference coordinates (beyond the paper; assumes a visible plane z = top_z)",
     ),
 }
 """Preset name -> MethodSpec. The first six are the product's estimators with their defaults."""
