@@ -85,6 +85,11 @@ class Observation:
     """This frame's alignment to the static reference (``core.anchoring``), set by
     ``observe.sources.ObservationSources(anchor=True)`` for ``core.estimators.anchored.AnchoredEstimator``;
     None otherwise."""
+    weight: np.ndarray | None = None
+    """(M,) positive weight of each entry in the fit: its observation noise is Σo_i / w_i (a full Σo:
+    D^-1/2 Σo D^-1/2, D = diag(w)). Honoured by the Kalman updates (``kf``, ``kf_disparity``, ``hybrid``,
+    and these wrapped by ``anchored``); the LSTM and the per-frame baselines ignore it. None: all 1 (the
+    paper's equal weights; every estimator then runs exactly as without the field)."""
 
     def __post_init__(self) -> None:
         check_keypoint_count(np.size(self.rel))
@@ -109,6 +114,11 @@ class Observation:
             if uv.shape != (m, 2):
                 raise ValueError(f"uv_proj_px must have shape ({m}, 2), got {uv.shape}")
             object.__setattr__(self, "uv_proj_px", uv)
+        if self.weight is not None:
+            w = np.asarray(self.weight, dtype=np.float64)
+            if w.shape != (m,) or not (np.all(np.isfinite(w)) and np.all(w > 0)):
+                raise ValueError(f"weight must be ({m},) finite and > 0, got shape {w.shape}")
+            object.__setattr__(self, "weight", w)
 
     @property
     def num_keypoints(self) -> int:

@@ -41,12 +41,19 @@ EE_KEYPOINTS = tuple(
 """End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
 
 
+GOAL_WEIGHTED: dict[str, str] = {"kf_disparity_anchored_goal": "kf_disparity_anchored", "kf_goal": "kf"}
+"""Beyond the paper: goal-weighted method -> its base preset. Each keypoint's observation noise in the β update
+is Σo / w_i with w_i = exp(-min(d_i, 3ℓ)² / 2ℓ²), d_i its FK distance from the current goal pixel's ray
+(``perception.goal_weights``, ℓ = ``TaskConfig.goal_weight_length_m``), so the keypoints near the goal dominate
+β as the hand approaches it (the paper's claim made explicit). Pick-and-place only: elsewhere there is no goal."""
+
+
 def pick_method_names() -> tuple[str, ...]:
     """The names ``run_pick_place`` accepts before an optional ``+suffix`` of ``METHOD_VARIANTS``: every
-    ``presets.method_names()`` and "oracle" (the ground-truth depth)."""
+    ``presets.method_names()``, the goal-weighted ``GOAL_WEIGHTED`` and "oracle" (the ground-truth depth)."""
     from ..presets import method_names
 
-    return (*method_names(), "oracle")
+    return (*method_names(), *GOAL_WEIGHTED, "oracle")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,6 +122,11 @@ class TaskConfig:
     first frame's pixels. The approaching hand covers part of the marker and moves the median and the centroid
     (measured, seed 0 trial 2, oracle: r_g 7.7 mm nearer at 88 % visible, 17 mm at ~70 %; the goal then lay
     11 mm above the axis and the grasp failed); below it the last reading is re-lifted."""
+    goal_weight_length_m: float = 0.10
+    """ℓ of the goal-weighted methods (``GOAL_WEIGHTED``): the approach height ``approach_height_m``, i.e. the
+    hand's distance above the marker where the descent starts (geometry, not tuned). Within ℓ of the goal's ray
+    a keypoint keeps >= 61 % of its weight; the weight stops falling at 3ℓ (1.1 %), so the far arm and base
+    still count a little and keep β determined where the hand's keypoints alone would not."""
     ee_in_update: bool = True
     """The end-effector keypoints γ^x (``EE_KEYPOINTS``) join the robot keypoints that update β (the paper's
     claim that depth improves as the hand approaches the target needs the hand in the fit). False: only the

@@ -22,7 +22,7 @@ import numpy as np
 from ..observe.keypoints import KeypointProjector
 from ..robot.keypoint_spec import DEFAULT_KEYPOINT_SPEC, load_keypoint_spec
 from ..robot.model import default_robot
-from .config import EE_KEYPOINTS, METHOD_VARIANTS, PLACE_IMAGE_VARIANTS, TABLE_YAW_VARIANTS, TaskConfig
+from .config import EE_KEYPOINTS, GOAL_WEIGHTED, METHOD_VARIANTS, PLACE_IMAGE_VARIANTS, TABLE_YAW_VARIANTS, TaskConfig
 from .control import DifferentialIK, LQRController
 from .motion import hand_down_orientation, hold_orientation, joint7_for_yaw
 from .perception import Perception, StageClock
@@ -77,7 +77,11 @@ class Episode(Perception):
         mde = mde_params(self.scenario.mde, cfg.mde_profile, dict(cfg.mde_overrides))
         self.mde = SimulatedMde(mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
+        self.goal_weighted = base in GOAL_WEIGHTED  # beyond the paper: keypoints weighted by closeness to the goal
+        base = GOAL_WEIGHTED.get(base, base)
         self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
+        if self.goal_weighted and self.obs_kind != "keypoints":
+            raise ValueError(f"goal weights need a keypoints preset, {base!r} observes {self.obs_kind!r}")
         # what the preset observes (robot-surface and table-plane samplers seeded per trial)
         spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC) + (EE_KEYPOINTS if cfg.ee_in_update else ())
         self.observer = ObservationSources.seeded(
@@ -137,6 +141,7 @@ class Episode(Perception):
         self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
         if self.estimator is not None:
             obs = self.observer.observe(self.q, self.camera, rel)[self.obs_kind]
+            obs = self._weigh_by_goal(obs) if self.goal_weighted else obs
             clock("keypoints")
             self.beta = self.estimator.step(obs).mean
             self.obs = obs

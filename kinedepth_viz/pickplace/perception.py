@@ -4,10 +4,12 @@ cup, from the detector's pixels and the regressor, paper eq. compute_goal) and t
 ``Perception`` is the half of ``Episode`` that reads a frame; ``Episode.__init__`` sets the attributes it uses
 (camera, scenario objects, estimator and regressor, the task settings) and ``Episode._frame`` the frame's
 (``rel``, ``depth_gt``, ``seg``, ``beta``, ``obs``). ``StageClock`` books the loop's time per stage.
+``goal_weights``: the keypoint weights of the goal-weighted methods (``config.GOAL_WEIGHTED``, beyond the paper).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any
@@ -16,6 +18,21 @@ import numpy as np
 
 from ..observe.rel_sampling import sample_bilinear
 from .task import axis_point_behind_surface, cup_axis_on_table, detect, marker_yaw_on_table
+
+
+def goal_weights(points_base: np.ndarray, camera: Any, goal_px: np.ndarray, length_m: float) -> np.ndarray:
+    """(M,) weights w_i = exp(-min(d_i, 3ℓ)² / 2ℓ²) of keypoints at ``points_base`` (M, 3), d_i the distance of
+    keypoint i (forward kinematics) from the goal pixel's ray (calibrated camera): no depth estimate enters, so
+    the weights cannot follow an error of β. One length scale ℓ; at 3ℓ and beyond the weight stays at
+    exp(-4.5) = 1.1 %, so far keypoints still count a little."""
+    if not (np.isfinite(length_m) and length_m > 0):
+        raise ValueError(f"goal weight length must be > 0, got {length_m!r}")
+    c = camera.position_base
+    ray = camera.backproject(np.asarray(goal_px, float).reshape(1, 2), np.ones(1))[0] - c
+    ray = ray / np.linalg.norm(ray)
+    v = np.asarray(points_base, float) - c
+    d = np.linalg.norm(v - (v @ ray)[:, None] * ray, axis=1)
+    return np.exp(-0.5 * (np.minimum(d, 3.0 * length_m) / length_m) ** 2)
 
 
 class StageClock:
@@ -48,6 +65,24 @@ class Perception:
     def _lift(self, uv: np.ndarray) -> np.ndarray:
         uv = np.asarray(uv, float).reshape(-1, 2)
         return self.camera.backproject(uv, self._depth(uv))
+
+    def _goal_px(self) -> np.ndarray | None:
+        """The current goal's pixel: the marker's until it is held (this frame's detection before the first
+        running mean), then the cup's; None if not seen yet."""
+        if self.held is not None:
+            return self.cup_px
+        if self.marker_px is not None:
+            return self.marker_px
+        det = detect(self.seg, self.marker_id)
+        return None if det is None else det.uv_px
+
+    def _weigh_by_goal(self, obs: Any) -> Any:
+        """``obs`` with ``Observation.weight`` = ``goal_weights`` of its keypoints (``config.GOAL_WEIGHTED``)."""
+        px = self._goal_px()
+        if px is None:
+            return obs
+        p = self.observer.projector.keypoints_base(self.q)
+        return dataclasses.replace(obs, weight=goal_weights(p, self.camera, px, self.cfg.goal_weight_length_m))
 
     def _anchor(self) -> tuple[bool, Any]:
         """(anchored, this frame's usable fit or None): the anchored presets attach a fit to every frame."""

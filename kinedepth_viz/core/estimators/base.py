@@ -98,6 +98,18 @@ def observation_noise(sigma_o: np.ndarray, index: np.ndarray, num_keypoints: int
     return sigma_o[np.ix_(index, index)]
 
 
+def weighted_noise(R: np.ndarray, obs: Observation, index: np.ndarray) -> np.ndarray:
+    """R of the keypoints ``index`` divided by their ``Observation.weight``: (n,) variances R_i / w_i, or
+    D^-1/2 R D^-1/2 for an (n, n) R. Without weights R itself is returned (the same object, bit for bit)."""
+    if obs.weight is None:
+        return R
+    w = obs.weight[index]
+    if R.ndim == 1:
+        return R / w
+    s = 1.0 / np.sqrt(w)
+    return R * s[:, None] * s[None, :]
+
+
 def noise_solve(R: np.ndarray, A: np.ndarray) -> np.ndarray:
     """R⁻¹ A for R given as (n,) variances (a diagonal) or an (n, n) matrix; A is (n,) or (n, k)."""
     if R.ndim == 1:

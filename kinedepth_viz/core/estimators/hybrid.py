@@ -25,7 +25,14 @@ from typing import Literal
 import numpy as np
 
 from ..types import BetaEstimate, Observation
-from .base import CovarianceLike, as_covariance, check_observation_noise, observation_noise, usable_keypoints
+from .base import (
+    CovarianceLike,
+    as_covariance,
+    check_observation_noise,
+    observation_noise,
+    usable_keypoints,
+    weighted_noise,
+)
 from .kalman import kalman_update
 from .lstm import LstmConfig, LstmEstimator
 
@@ -76,6 +83,7 @@ class HybridEstimator:
             design = self.regressor.design(obs.rel)
         idx = usable_keypoints(obs, design)
         R = observation_noise(self._sigma_o, idx, obs.num_keypoints)  # raises on a bad Σo before any change
+        R = weighted_noise(R, obs, idx)
         out = self.lstm.train_step(obs) if idx.size else None
         if out is None:
             self._P = self._P + self._Q

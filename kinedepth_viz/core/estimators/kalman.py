@@ -37,6 +37,7 @@ from .base import (
     noise_solve,
     observation_noise,
     usable_keypoints,
+    weighted_noise,
 )
 
 
@@ -189,7 +190,8 @@ class KalmanEstimator:
         with np.errstate(over="ignore", invalid="ignore"):
             design = self.regressor.design(obs.rel)
         idx = usable_keypoints(obs, design)
-        return obs.depth_m[idx], design[idx], observation_noise(self._sigma_o, idx, obs.num_keypoints)
+        R = weighted_noise(observation_noise(self._sigma_o, idx, obs.num_keypoints), obs, idx)
+        return obs.depth_m[idx], design[idx], R
 
     def predict(self) -> None:
         """β_t ~ N(β_{t-1}, Σt) (filterpy's predict with F = I, Q = Σt)."""
@@ -304,7 +306,7 @@ class DisparityKalmanEstimator(KalmanEstimator):
                 var = self.config.sigma_rel / o**2 + self.config.disparity_floor**2
             else:
                 var = observation_noise(self._sigma_o, idx, obs.num_keypoints) / o**4
-        return 1.0 / o, design[idx], var
+        return 1.0 / o, design[idx], weighted_noise(var, obs, idx)
 
     def predict(self) -> None:
         """β_t ~ N(β_{t-1}, Σt + q β βᵀ): Σt plus the common log-scale walk (``scale_walk``)."""
