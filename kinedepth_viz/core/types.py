@@ -86,8 +86,8 @@ class Observation:
     ``observe.sources.ObservationSources(anchor=True)`` for ``core.estimators.anchored.AnchoredEstimator``;
     None otherwise."""
     weight: np.ndarray | None = None
-    """(M,) positive weight of each entry in the fit: its observation noise is Σo_i / w_i (a full Σo:
-    D^-1/2 Σo D^-1/2, D = diag(w)). Honoured by the Kalman updates (``kf``, ``kf_disparity``, ``hybrid``,
+    """(M,) positive weight of each entry in the fit: its observation noise is Σo_i / w_i (a full Σo: the
+    same diagonal, the added part independent; ``estimators.base.weighted_noise``). Honoured by the Kalman updates (``kf``, ``kf_disparity``, ``hybrid``,
     and these wrapped by ``anchored``); the LSTM and the per-frame baselines ignore it. None: all 1 (the
     paper's equal weights; every estimator then runs exactly as without the field)."""
 

@@ -99,15 +99,16 @@ def observation_noise(sigma_o: np.ndarray, index: np.ndarray, num_keypoints: int
 
 
 def weighted_noise(R: np.ndarray, obs: Observation, index: np.ndarray) -> np.ndarray:
-    """R of the keypoints ``index`` divided by their ``Observation.weight``: (n,) variances R_i / w_i, or
-    D^-1/2 R D^-1/2 for an (n, n) R. Without weights R itself is returned (the same object, bit for bit)."""
+    """R of the keypoints ``index`` with their ``Observation.weight``: (n,) variances R_i / w_i; for an (n, n) R
+    the same diagonal, R + diag(R_ii (1/w_i - 1)), the added noise independent, so a weight near 0 removes the
+    keypoint (scaling rows and columns instead would keep its correlations, and what it tells about the other
+    keypoints' correlated errors). Without weights R itself is returned (the same object, bit for bit)."""
     if obs.weight is None:
         return R
     w = obs.weight[index]
     if R.ndim == 1:
         return R / w
-    s = 1.0 / np.sqrt(w)
-    return R * s[:, None] * s[None, :]
+    return R + np.diag(np.diag(R) * (1.0 / w - 1.0))
 
 
 def noise_solve(R: np.ndarray, A: np.ndarray) -> np.ndarray:
