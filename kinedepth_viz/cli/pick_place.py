@@ -19,7 +19,9 @@ from .mde_flags import add_mde_profile, mde_choice
 
 METHOD_HELP = (
     "estimators, benchmark presets and/or 'oracle' (default: kf lstm hybrid lstm_joint hybrid_memory affine "
-    "kf_disparity_anchored oracle, in the paper's loop); a suffix makes an ablation that uses the known table: "
+    "kf_disparity_anchored oracle, in the paper's loop); kf_disparity_anchored_goal, kf_disparity_anchored_goal_rel "
+    "and kf_goal_rel (beyond the paper) weight each keypoint in the β update by its closeness to the goal pixel's "
+    "ray; a suffix makes an ablation that uses the known table: "
     "+table (grasp aligned in pixels, height from the known table), +tablecup (the same for "
     "placing over the cup), +image, +imagecup (depth difference from the regressor)"
 )

@@ -41,11 +41,19 @@ EE_KEYPOINTS = tuple(
 """End-effector keypoints γ^x: the hand housing's centre and two points 5 cm to either side."""
 
 
-GOAL_WEIGHTED: dict[str, str] = {"kf_disparity_anchored_goal": "kf_disparity_anchored", "kf_goal": "kf"}
-"""Beyond the paper: goal-weighted method -> its base preset. Each keypoint's observation noise in the β update
-is Σo / w_i with w_i = exp(-min(d_i, 3ℓ)² / 2ℓ²), d_i its FK distance from the current goal pixel's ray
-(``perception.goal_weights``, ℓ = ``TaskConfig.goal_weight_length_m``), so the keypoints near the goal dominate
-β as the hand approaches it (the paper's claim made explicit). Pick-and-place only: elsewhere there is no goal."""
+GOAL_WEIGHTED: dict[str, tuple[str, bool]] = {
+    "kf_disparity_anchored_goal": ("kf_disparity_anchored", False),
+    "kf_disparity_anchored_goal_rel": ("kf_disparity_anchored", True),
+    "kf_goal_rel": ("kf", True),
+}
+"""Beyond the paper: goal-weighted method -> (its base preset, relative). Each keypoint's observation noise in
+the β update is Σo / w_i with w_i = exp(-min(d_i, 3ℓ)² / 2ℓ²), d_i its FK distance from the current goal pixel's
+ray (``perception.goal_weights``, ℓ = ``TaskConfig.goal_weight_length_m``), so the keypoints near the goal
+dominate β as the hand approaches it (the paper's claim made explicit). Relative (``_rel``): divided by the
+largest w of the frame's usable keypoints, so the nearest one keeps the full Σo and a frame with every keypoint
+far (the warm-up at home) is the base's update exactly; absolute, that frame's keypoints all have Σo / 0.011 and
+β starts weak (docs/pickplace.md: the yaw of the grasp, set after the warm-up, got worse). Pick-and-place only:
+elsewhere there is no goal."""
 
 
 def pick_method_names() -> tuple[str, ...]:

@@ -77,10 +77,11 @@ class Episode(Perception):
         mde = mde_params(self.scenario.mde, cfg.mde_profile, dict(cfg.mde_overrides))
         self.mde = SimulatedMde(mde, seed=mde_seed, image_size=(self.camera.height, self.camera.width))
         self.ee = KeypointProjector(robot, EE_KEYPOINTS)
-        self.goal_weighted = base in GOAL_WEIGHTED  # beyond the paper: keypoints weighted by closeness to the goal
-        base = GOAL_WEIGHTED.get(base, base)
+        # beyond the paper: keypoints weighted by closeness to the goal (None: not goal-weighted; else relative)
+        self.goal_weighted: bool | None = GOAL_WEIGHTED[base][1] if base in GOAL_WEIGHTED else None
+        base = GOAL_WEIGHTED[base][0] if base in GOAL_WEIGHTED else base
         self.estimator, self.obs_kind = (None, "keypoints") if base == "oracle" else make_method(base)
-        if self.goal_weighted and self.obs_kind != "keypoints":
+        if self.goal_weighted is not None and self.obs_kind != "keypoints":
             raise ValueError(f"goal weights need a keypoints preset, {base!r} observes {self.obs_kind!r}")
         # what the preset observes (robot-surface and table-plane samplers seeded per trial)
         spec = load_keypoint_spec(DEFAULT_KEYPOINT_SPEC) + (EE_KEYPOINTS if cfg.ee_in_update else ())
@@ -141,7 +142,7 @@ class Episode(Perception):
         self.rel, self.depth_gt, self.seg = rel, out.depth_m, out.seg
         if self.estimator is not None:
             obs = self.observer.observe(self.q, self.camera, rel)[self.obs_kind]
-            obs = self._weigh_by_goal(obs) if self.goal_weighted else obs
+            obs = obs if self.goal_weighted is None else self._weigh_by_goal(obs, relative=self.goal_weighted)
             clock("keypoints")
             self.beta = self.estimator.step(obs).mean
             self.obs = obs

@@ -76,13 +76,16 @@ class Perception:
         det = detect(self.seg, self.marker_id)
         return None if det is None else det.uv_px
 
-    def _weigh_by_goal(self, obs: Any) -> Any:
-        """``obs`` with ``Observation.weight`` = ``goal_weights`` of its keypoints (``config.GOAL_WEIGHTED``)."""
+    def _weigh_by_goal(self, obs: Any, *, relative: bool) -> Any:
+        """``obs`` with ``Observation.weight`` = ``goal_weights`` of its keypoints (``config.GOAL_WEIGHTED``);
+        ``relative``: divided by the largest weight among its usable keypoints (the nearest gets 1)."""
         px = self._goal_px()
         if px is None:
             return obs
-        p = self.observer.projector.keypoints_base(self.q)
-        return dataclasses.replace(obs, weight=goal_weights(p, self.camera, px, self.cfg.goal_weight_length_m))
+        w = goal_weights(self.observer.projector.keypoints_base(self.q), self.camera, px, self.cfg.goal_weight_length_m)
+        if relative and obs.valid.any():
+            w = np.minimum(w / w[obs.valid].max(), 1.0)
+        return dataclasses.replace(obs, weight=w)
 
     def _anchor(self) -> tuple[bool, Any]:
         """(anchored, this frame's usable fit or None): the anchored presets attach a fit to every frame."""

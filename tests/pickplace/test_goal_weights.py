@@ -79,4 +79,20 @@ def test_the_base_method_gets_no_weights() -> None:
     placement, seed = trial_placements(1, 0)[0]
     ep = Episode("kf_disparity_anchored", placement, seed, FAST)
     ep._frame()
-    assert ep.obs.weight is None and not ep.goal_weighted
+    assert ep.obs.weight is None and ep.goal_weighted is None
+
+
+def test_relative_weights_with_every_keypoint_far_are_the_base_update_bit_for_bit() -> None:
+    """``_rel``: the warm-up at home has every keypoint beyond 3ℓ of the marker's ray, so all weights are 1 and
+    β is the base preset's exactly (the absolute weights give Σo / 0.011 there)."""
+    placement, seed = trial_placements(1, 0)[0]
+    base = Episode("kf_disparity_anchored", placement, seed, FAST)
+    rel = Episode("kf_disparity_anchored_goal_rel", placement, seed, FAST)
+    absolute = Episode("kf_disparity_anchored_goal", placement, seed, FAST)
+    for _ in range(3):
+        for ep in (base, rel, absolute):
+            ep._frame()
+        assert np.array_equal(rel.obs.weight, np.ones(len(rel.obs.weight)))
+        assert np.array_equal(rel.beta, base.beta)
+        np.testing.assert_allclose(absolute.obs.weight, np.exp(-4.5))
+    assert not np.allclose(absolute.beta, base.beta, rtol=1e-3)
