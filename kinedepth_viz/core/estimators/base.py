@@ -98,6 +98,19 @@ def observation_noise(sigma_o: np.ndarray, index: np.ndarray, num_keypoints: int
     return sigma_o[np.ix_(index, index)]
 
 
+def weighted_noise(R: np.ndarray, obs: Observation, index: np.ndarray) -> np.ndarray:
+    """R of the keypoints ``index`` with their ``Observation.weight``: (n,) variances R_i / w_i; for an (n, n) R
+    the same diagonal, R + diag(R_ii (1/w_i - 1)), the added noise independent, so a weight near 0 removes the
+    keypoint (scaling rows and columns instead would keep its correlations, and what it tells about the other
+    keypoints' correlated errors). Without weights R itself is returned (the same object, bit for bit)."""
+    if obs.weight is None:
+        return R
+    w = obs.weight[index]
+    if R.ndim == 1:
+        return R / w
+    return R + np.diag(np.diag(R) * (1.0 / w - 1.0))
+
+
 def noise_solve(R: np.ndarray, A: np.ndarray) -> np.ndarray:
     """R⁻¹ A for R given as (n,) variances (a diagonal) or an (n, n) matrix; A is (n,) or (n, k)."""
     if R.ndim == 1:
