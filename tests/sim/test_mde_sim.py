@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -398,9 +398,12 @@ NEW_EFFECTS_OFF = dict(
     detail_std=0.0,
     void_depth_m=0.0,
 )
-# sha256 of the float32 output of the model before the calibration (3 frames, seed 123, 128x96
-# tabletop with seg, glass mask and behind-depth), recorded on this project's environment.
-PREVIOUS_OUTPUT_SHA256 = "637666bbf682ffabf4c7bd9ddce0e58788f5a4914ffa811f68b47e130b4ac926"
+# The float32 output of the model before the calibration (3 frames, seed 123, 128x96 tabletop with seg, glass
+# mask and behind-depth). It was a sha256 of the bytes until 2026-12-23, when the same code (b05ca3a, whose
+# CI had passed) gave another hash on another machine (AMD EPYC; numpy, opencv 5.0 / 5.1 all tried): float
+# results differ in the last bits between CPUs. The array is that machine's output, equal to the bit for
+# b05ca3a and for this code; a change of the model moves values by far more than the tolerance below.
+PREVIOUS_OUTPUT = Path(__file__).parent / "data" / "harsh_previous_output.npz"
 
 
 def test_harsh_is_the_previous_model():
@@ -420,7 +423,8 @@ def test_harsh_is_the_previous_model():
         ]
     )
     assert out.dtype == np.float32
-    assert hashlib.sha256(out.tobytes()).hexdigest() == PREVIOUS_OUTPUT_SHA256
+    with np.load(PREVIOUS_OUTPUT, allow_pickle=False) as f:
+        np.testing.assert_allclose(out, f["output"], rtol=1e-5, atol=1e-6)
 
 
 def test_calibrated_is_the_default_and_keys_override_the_profile():
