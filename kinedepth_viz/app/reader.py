@@ -96,16 +96,12 @@ class DisplayFrame:
         return int(self.rel.nbytes + self.rgb.nbytes + self.panel_rgb.nbytes)
 
 
-class FrameCache:
-    """Decoded frames by (index, full), least recently used evicted first, within ``max_bytes``.
-
-    A full frame (GT and seg decoded) also answers a light request for the same index.
-    Thread-safe.
-    """
+class _ByteLru:
+    """(value, size) entries by key, least recently used evicted first, within ``max_bytes``. Thread-safe."""
 
     def __init__(self, max_bytes: float) -> None:
         self.max_bytes = max(0, int(max_bytes))
-        self._frames: collections.OrderedDict[tuple[int, bool], tuple[Frame, int]] = collections.OrderedDict()
+        self._frames: collections.OrderedDict[Any, tuple[Any, int]] = collections.OrderedDict()
         self.nbytes = 0
         self.hits = 0
         self.misses = 0
@@ -113,6 +109,29 @@ class FrameCache:
 
     def __len__(self) -> int:
         return len(self._frames)
+
+    def resize(self, max_bytes: int) -> None:
+        """Set the budget, evicting least recently used entries until the cache fits it."""
+        with self._lock:
+            self.max_bytes = max(0, int(max_bytes))
+            self._evict()
+
+    def _evict(self) -> None:
+        while self.nbytes > self.max_bytes:
+            self.nbytes -= self._frames.popitem(last=False)[1][1]
+
+    def _drop(self, key: Any) -> None:
+        kept = self._frames.pop(key, None)
+        if kept is not None:
+            self.nbytes -= kept[1]
+
+
+class FrameCache(_ByteLru):
+    """Decoded frames by (index, full), least recently used evicted first, within ``max_bytes``.
+
+    A full frame (GT and seg decoded) also answers a light request for the same index.
+    Thread-safe.
+    """
 
     def __contains__(self, key: tuple[int, bool]) -> bool:
         i, full = key
@@ -145,55 +164,29 @@ class FrameCache:
             self._evict()
         return frame
 
-    def resize(self, max_bytes: int) -> None:
-        """Set the budget, evicting least recently used frames until the cache fits it."""
-        with self._lock:
-            self.max_bytes = max(0, int(max_bytes))
-            self._evict()
 
-    def _evict(self) -> None:
-        while self.nbytes > self.max_bytes:
-            self.nbytes -= self._frames.popitem(last=False)[1][1]
-
-    def _drop(self, key: tuple[int, bool]) -> None:
-        kept = self._frames.pop(key, None)
-        if kept is not None:
-            self.nbytes -= kept[1]
-
-
-class DisplayCache:
+class DisplayCache(_ByteLru):
     """Display frames by (index, stride), least recently used evicted first, within ``max_bytes``. Thread-safe."""
-
-    def __init__(self, max_bytes: float) -> None:
-        self.max_bytes = max(0, int(max_bytes))
-        self._frames: collections.OrderedDict[tuple[int, int], DisplayFrame] = collections.OrderedDict()
-        self.nbytes = 0
-        self.hits = 0
-        self.misses = 0
-        self._lock = threading.Lock()
-
-    def __len__(self) -> int:
-        return len(self._frames)
 
     def get(self, i: int, stride: int) -> DisplayFrame | None:
         with self._lock:
-            shown = self._frames.get((i, stride))
-            if shown is None:
+            kept = self._frames.get((i, stride))
+            if kept is None:
                 self.misses += 1
                 return None
             self._frames.move_to_end((i, stride))
             self.hits += 1
-            return shown
+            return kept[0]
 
     def put(self, i: int, shown: DisplayFrame) -> None:
-        if shown.nbytes > self.max_bytes:
+        size = shown.nbytes
+        if size > self.max_bytes:
             return
         with self._lock:
-            old = self._frames.pop((i, shown.stride), None)
-            self.nbytes += shown.nbytes - (0 if old is None else old.nbytes)
-            self._frames[(i, shown.stride)] = shown
-            while self.nbytes > self.max_bytes:
-                self.nbytes -= self._frames.popitem(last=False)[1].nbytes
+            self._drop((i, shown.stride))
+            self._frames[(i, shown.stride)] = (shown, size)
+            self.nbytes += size
+            self._evict()
 
 
 class FrameReader:
