@@ -146,26 +146,22 @@ METHODS: dict[str, MethodSpec] = {
         anchored=True,
         description="kf_disparity_slow on keypoints anchored to the static scene (Σt chosen on seeds 100..105)",
     ),
-    # --- anchoring + the known table plane (beyond the paper: ASSUMES a visible plane z = table.top_z);
-    # the options of kf_disparity_plane / kf_disparity_kp_plane unchanged, nothing tuned for these
-    "kf_disparity_plane_anchored": MethodSpec(
-        "kf_disparity",
-        (("sigma_t", 1e-5), ("noise_model", "relative"), ("sigma_rel", 1e-3), ("huber", 2.0)),
-        observation="plane",
-        anchored=True,
-        description="kf_disparity_plane anchored to the static scene (beyond the paper; assumes a visible "
-        "plane z = top_z)",
-    ),
-    "kf_disparity_kp_plane_anchored": MethodSpec(
-        "kf_disparity",
-        (("sigma_t", 1e-5), ("noise_model", "relative"), ("sigma_rel", 1e-3), ("huber", 2.0)),
-        observation="keypoints+plane",
-        anchored=True,
-        description="kf_disparity_kp_plane anchored to the static scene: keypoints and table-plane pixels "
-        "in reference coordinates (beyond the paper; assumes a visible plane z = top_z)",
-    ),
 }
 """Preset name -> MethodSpec. The first six are the product's estimators with their defaults."""
+
+# --- anchoring + the known table plane (beyond the paper: ASSUMES a visible plane z = table.top_z): the plane
+# presets themselves, options unchanged (derived, so they cannot drift apart), nothing tuned for these
+METHODS["kf_disparity_plane_anchored"] = dataclasses.replace(
+    METHODS["kf_disparity_plane"],
+    anchored=True,
+    description="kf_disparity_plane anchored to the static scene (beyond the paper; assumes a visible plane z = top_z)",
+)
+METHODS["kf_disparity_kp_plane_anchored"] = dataclasses.replace(
+    METHODS["kf_disparity_kp_plane"],
+    anchored=True,
+    description="kf_disparity_kp_plane anchored to the static scene: keypoints and table-plane pixels "
+    "in reference coordinates (beyond the paper; assumes a visible plane z = top_z)",
+)
 
 PAPER_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid")
 """The paper's three variants (paper defaults)."""

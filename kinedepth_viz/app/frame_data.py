@@ -145,10 +145,9 @@ def frame_cache(frame: Frame, projector: Any, grid: RayGrid, region: TaskRegion,
 def keypoint_depths(cache: FrameCache, estimate: BetaEstimate | None) -> np.ndarray:
     """(M,) float64 metric depth at the pixel nearest each γ^i with ``estimate`` (NaN where unknown)."""
     r = cache.rel_at_kp
-    m = len(cache.obs.visible) if r is None else len(r)
     if r is None:
-        return np.full(m, np.nan)
-    return metric_maps(r.reshape(1, m), estimate)[0].reshape(m).astype(np.float64)
+        return np.full(len(cache.obs.visible), np.nan)
+    return metric_maps(r.reshape(1, -1), estimate)[0].ravel().astype(np.float64)
 
 
 def cached_errors(cache: FrameCache, z_kp: np.ndarray, estimate: BetaEstimate | None) -> tuple[Any, Any]:

@@ -45,8 +45,17 @@ def _from_user(event: viser.GuiEvent) -> bool:
 class Controls:
     """All GUI handles of the app, wired to an ``AppState``."""
 
-    def __init__(self, server: viser.ViserServer, session: ReplaySession, state: AppState) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        session: ReplaySession,
+        state: AppState,
+        *,
+        on_seek_to: Callable[[str], None] = lambda target: None,
+    ) -> None:
+        """``on_seek_to(target)``: what a "Seek to" button does (target: a ``plots.SEEK_TARGETS`` label)."""
         gui = server.gui
+        self._on_seek_to = on_seek_to
         self._state = state
         self._session = session
         cfg = state.config
@@ -63,8 +72,6 @@ class Controls:
             self.seek_to = gui.add_button_group(
                 "Seek to", options=tuple(k for k in SEEK_TARGETS if session.has_gt or k == "max NIS")
             )
-            self.on_seek_to: Callable[[str], None] = lambda label: None
-            """Set by the app: what a "Seek to" button does."""
             self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
             self.loop = gui.add_checkbox("Loop", initial_value=True)
             self.numbers = gui.add_markdown("*starting...*")
@@ -279,7 +286,7 @@ class Controls:
                 st.set_playing(False)
                 st.seek(frame)
 
-        self.seek_to.on_click(lambda _: self.on_seek_to(self.seek_to.value))
+        self.seek_to.on_click(lambda _: self._on_seek_to(self.seek_to.value))
 
         @self.steps.on_click
         def _(_: viser.GuiEvent) -> None:

@@ -85,15 +85,16 @@ class DisplayFrame:
         if w > PANEL_WIDTH:
             size = (PANEL_WIDTH, max(1, round(h * PANEL_WIDTH / w)))
             panel = cv2.resize(np.ascontiguousarray(frame.rgb), size, interpolation=cv2.INTER_AREA)
-        else:
-            panel = np.array(frame.rgb)
+        else:  # the cloud's colours at stride 1 are the panel itself: one array, not two
+            panel = rgb if stride == 1 else np.ascontiguousarray(frame.rgb)
         for a in (rel, rgb, panel):
             a.flags.writeable = False
         return cls(float(frame.t), np.asarray(frame.q), int(stride), rel, rgb, panel, panel.shape[1] / w)
 
     @property
     def nbytes(self) -> int:
-        return int(self.rel.nbytes + self.rgb.nbytes + self.panel_rgb.nbytes)
+        panel = 0 if self.panel_rgb is self.rgb else self.panel_rgb.nbytes
+        return int(self.rel.nbytes + self.rgb.nbytes + panel)
 
 
 class _ByteLru:

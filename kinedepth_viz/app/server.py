@@ -85,9 +85,8 @@ class App(MeasureMixin):
             self.server.gui.configure_theme(show_share_button=False, control_width="large")
             self.server.gui.set_panel_label("KineDepth-Viz")
             self.scene = SceneView(self.server, session, robot_meshes=robot_meshes)
-            self.controls = Controls(self.server, session, self.state)
+            self.controls = Controls(self.server, session, self.state, on_seek_to=self._seek_to)
             self.plots = Plots(self.server, self.controls.plots_tab, has_gt=session.has_gt)
-            self.controls.on_seek_to = self._seek_to
             self.tuner = Tuner(session, on_progress=self._on_progress)
             self.tuner2 = Tuner(session)  # the second method's curves (side by side)
         except Exception:
