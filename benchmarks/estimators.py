@@ -4,7 +4,9 @@
 - ms of the regressor + σ map (``pipeline.metric_depth``) on a 640x480 relative depth map;
 - ms of the static-scene anchoring stage per 640x480 frame (``observe.robot_mask.RobotMask`` at the
   grid's resolution + ``core.anchoring.StaticAnchor.update``; the ``anchored`` source's per-frame work),
-  on simulated frames of the default scenario (issue 16 target: <= 3 ms on 2 cores).
+  on simulated frames of the default scenario (issue 16 target: <= 3 ms on 2 cores); beside it the
+  temporal fusion of the static pixels (``core.fusion.StaticFusion.update``, the ``*_fused`` option),
+  ``fusion_update_ms`` and ``total_with_fusion_median_ms`` (``--anchoring-only``: only these).
 
 Usage: ``.venv/bin/python benchmarks/estimators.py [--steps N] [--repeat K]``. The machine load
 (1-minute load average) is printed too: other processes change these numbers a lot.
@@ -71,28 +73,34 @@ def bench_map(repeat: int) -> dict[str, float]:
 
 def bench_anchoring(repeat: int, frames: int = 6) -> dict[str, float]:
     from kinedepth_viz.core.anchoring import StaticAnchor
+    from kinedepth_viz.core.fusion import StaticFusion
     from kinedepth_viz.observe.robot_mask import RobotMask
     from kinedepth_viz.sim.generate import Simulation
     from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 
     sim = Simulation(with_overrides(default_scenario(), frames=frames, width=640, height=480))
     shots = list(sim)
-    mask_of, anchor = RobotMask(sim.robot), StaticAnchor()
+    mask_of, anchor, fusion = RobotMask(sim.robot), StaticAnchor(), StaticFusion()
     stride = anchor.stride(480, 640)
-    t_mask, t_fit = [], []
+    t_mask, t_fit, t_fuse = [], [], []
     for i in range(repeat):
         f = shots[i % len(shots)]
         t0 = time.perf_counter()
         mask = mask_of(f.q, f.camera, stride=stride)
         t1 = time.perf_counter()
-        anchor.update(f.depth_rel, mask)
+        fit = anchor.update(f.depth_rel, mask)
         t2 = time.perf_counter()
+        fusion.update(f.depth_rel, fit, stride)  # the option of the fused presets (core.fusion)
+        t3 = time.perf_counter()
         t_mask.append(t1 - t0)
         t_fit.append(t2 - t1)
+        t_fuse.append(t3 - t2)
     total = np.add(t_mask, t_fit)
     return {
         "robot_mask_ms": float(np.median(t_mask) * 1e3),
         "anchor_update_ms": float(np.median(t_fit) * 1e3),
+        "fusion_update_ms": float(np.median(t_fuse) * 1e3),
+        "total_with_fusion_median_ms": float(np.median(total + np.asarray(t_fuse)) * 1e3),
         "total_median_ms": float(np.median(total) * 1e3),
         "total_p90_ms": float(np.percentile(total, 90) * 1e3),
         "grid_stride_px": stride,
@@ -104,7 +112,13 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200, help="timed steps per cheap estimator")
     parser.add_argument("--lstm-steps", type=int, default=40, help="timed steps for lstm / hybrid")
     parser.add_argument("--repeat", type=int, default=30, help="repeats of the 640x480 map")
+    parser.add_argument("--anchoring-only", action="store_true", help="time only the anchoring stage (and fusion)")
     args = parser.parse_args()
+    if args.anchoring_only:
+        load0 = os.getloadavg()[0]
+        anch = bench_anchoring(args.repeat * 4)
+        print(json.dumps({"loadavg_1min": [load0, os.getloadavg()[0]], "anchoring_640x480_ms": anch}, indent=2))
+        return
     result: dict[str, object] = {
         "machine": {
             "cpus": os.cpu_count(),

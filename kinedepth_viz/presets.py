@@ -52,8 +52,16 @@ class MethodSpec:
     """Observe in static-scene reference coordinates: the observations carry the frame's anchor
     (``observe.sources.ObservationSources(anchor=True)``) and the estimator is wrapped in
     ``core.estimators.anchored.AnchoredEstimator``."""
+    fusion: tuple[tuple[str, Any], ...] | None = None
+    """With ``anchored``: the metric-depth map of the static pixels from their temporal average in
+    reference coordinates (``core.fusion``; ``AnchoredEstimator(fusion=FusionConfig(**dict(fusion)))``, so
+    ``()`` is the default fusion); None: off."""
     description: str = ""
     """One line for the report."""
+
+    def __post_init__(self) -> None:
+        if self.fusion is not None and not self.anchored:
+            raise ValueError("a fused preset must be anchored")
 
 
 METHODS: dict[str, MethodSpec] = {
@@ -163,6 +171,17 @@ METHODS["kf_disparity_kp_plane_anchored"] = dataclasses.replace(
     "in reference coordinates (beyond the paper; assumes a visible plane z = top_z)",
 )
 
+# --- temporal fusion (core.fusion): the metric-depth map of the static pixels from their r' averaged over the
+# frames they stayed static (docs/anchoring.md, "Temporal fusion"); the anchored presets, options unchanged.
+# FusionConfig() chosen on seeds 100..105 (docs/checks/fusion_tuning.json)
+for _base in ("kf_disparity_anchored", "kf_disparity_plane_anchored", "kf_disparity_kp_plane_anchored"):
+    METHODS[_base + "_fused"] = dataclasses.replace(
+        METHODS[_base],
+        fusion=(),
+        description=f"{_base} with the static pixels' r' averaged over the frames they stayed static (core.fusion)",
+    )
+del _base
+
 PAPER_METHODS: tuple[str, ...] = ("kf", "lstm", "hybrid")
 """The paper's three variants (paper defaults)."""
 
@@ -225,7 +244,12 @@ def make_method(name: str, extra: Mapping[str, MethodSpec] | None = None) -> tup
         if spec.anchored:
             from .core.estimators.anchored import AnchoredEstimator
 
-            est = AnchoredEstimator(est)
+            fusion = None
+            if spec.fusion is not None:
+                from .core.fusion import FusionConfig
+
+                fusion = FusionConfig(**dict(spec.fusion))
+            est = AnchoredEstimator(est, fusion=fusion)
         return est, spec.observation
     return make_estimator(name), "keypoints"
 

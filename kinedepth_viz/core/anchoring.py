@@ -123,6 +123,10 @@ class AnchorFit:
     5..95 % quantiles of both on the shared static grid pixels (a bumped camera sees the same scene a few pixels
     away, so pixels no longer correspond but the histogram of the static scene's depth stays); None
     where the quantiles do not match a line (the scene changed) or on any other status."""
+    static: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
+    """(grid) bool: the grid pixels static on this frame (usable, with a reference value, within the
+    inlier bound, not replaced or filled; on a new reference: the usable ones), for ``core.fusion``;
+    None when unavailable."""
 
     @property
     def usable(self) -> bool:
@@ -222,7 +226,7 @@ class StaticAnchor:
         self.epoch += 1
         return AnchorFit(
             1.0, 0.0, np.zeros((2, 2)), status, self.epoch, inlier_frac=1.0, residual=0.0,
-            static_frac=static_frac, reason=reason, bridge=bridge,
+            static_frac=static_frac, reason=reason, bridge=bridge, static=usable,
         )  # fmt: skip
 
     def _typical_residual(self) -> float | None:
@@ -263,13 +267,13 @@ class StaticAnchor:
         fill = usable & ~np.isfinite(ref)
         ref = np.where(replace | fill, aligned, ref)
         self._changed[replace] = 0
+        calm = usable & np.isfinite(ref) & (np.abs(res_all) <= cfg.inlier_k * bar) & ~replace & ~fill
         if cfg.refresh_rate > 0:
-            calm = usable & np.isfinite(ref) & (np.abs(res_all) <= cfg.inlier_k * bar) & ~replace & ~fill
             ref = np.where(calm, ref + cfg.refresh_rate * (aligned - ref), ref)
         self._ref = ref
         return AnchorFit(
             float(s), float(d), cov, "anchored", self.epoch, inlier_frac=inlier_frac, residual=float(sigma),
-            static_frac=static_frac,
+            static_frac=static_frac, static=calm,
         )  # fmt: skip
 
 

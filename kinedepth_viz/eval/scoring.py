@@ -150,7 +150,8 @@ def score_frames(
         for m, (est, source) in estimators.items():
             t0 = time.perf_counter()
             estimate = est.step(sources[source])
-            preds[m], _ = metric_depth(frame.depth_rel, estimate)
+            map_rel = getattr(est, "map_rel", None)  # an anchored estimator's fused map (core.fusion)
+            preds[m], _ = metric_depth(frame.depth_rel if map_rel is None else map_rel(frame.depth_rel), estimate)
             seconds[m] += time.perf_counter() - t0
             predicted[m] += 1
             betas[m] = (estimate.family, [float(b) for b in estimate.mean])

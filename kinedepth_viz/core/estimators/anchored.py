@@ -30,6 +30,10 @@ the keypoints must be able to move β. Inner estimators without ``set_state`` (t
 are reset instead: their state is a network's weights and hidden state trained online on inputs in the
 old coordinates, which no affine map of β carries over. A frame without a usable anchor is stepped in
 the frame's own r (the estimator runs as without anchoring) and the next reference starts from there.
+
+With ``fusion`` (``core.fusion.FusionConfig``; off by default), ``map_rel`` gives the metric-depth step
+the frame's relative depth map with its static pixels replaced by their temporal average in reference
+coordinates (``core.fusion.StaticFusion``); without it ``map_rel`` returns the frame's own map.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from math import comb
 import numpy as np
 
 from ..anchoring import AnchorFit
+from ..fusion import FusionConfig, StaticFusion
 from ..types import BetaEstimate, Observation
 from .base import Estimator
 
@@ -74,9 +79,17 @@ class AnchoredEstimator:
         reanchor_frac: on a re-anchoring, P += diag((reanchor_frac · β)²) (0: no widening).
         use_bridge: carry the inner state through ``AnchorFit.bridge`` where the anchor gives one
             (False: always the last output β, the behaviour before the bridge).
+        fusion: fuse the static pixels' r' over time for the map (``map_rel``); None: off.
     """
 
-    def __init__(self, inner: Estimator, *, reanchor_frac: float = 0.1, use_bridge: bool = True) -> None:
+    def __init__(
+        self,
+        inner: Estimator,
+        *,
+        reanchor_frac: float = 0.1,
+        use_bridge: bool = True,
+        fusion: FusionConfig | None = None,
+    ) -> None:
         self.inner = inner
         self.family = inner.family
         reparametrize(self.family, 1.0, 0.0)  # an unsupported family fails here, not on the first frame
@@ -84,6 +97,7 @@ class AnchoredEstimator:
             raise ValueError(f"anchored: reanchor_frac must be >= 0, got {reanchor_frac!r}")
         self.reanchor_frac = float(reanchor_frac)
         self.use_bridge = bool(use_bridge)
+        self.fusion = None if fusion is None else StaticFusion(fusion)
         self.reset()
 
     def reset(self) -> None:
@@ -91,6 +105,9 @@ class AnchoredEstimator:
         self.inner.reset()
         self._epoch: int | str | None = None
         self._last: BetaEstimate | None = None
+        self._fit: AnchorFit | None = None
+        if self.fusion is not None:
+            self.fusion.reset()
         self.num_reanchored = 0
         """Re-anchorings seen (camera moved or scene changed)."""
         self.num_unanchored = 0
@@ -103,6 +120,7 @@ class AnchoredEstimator:
             raise ValueError(
                 "an anchored estimator needs observations with an anchor (ObservationSources(anchor=True))"
             )
+        self._fit = fit
         epoch: int | str = fit.epoch if fit.usable else "frame"
         if epoch != self._epoch:
             self._change_coordinates(fit)
@@ -116,6 +134,17 @@ class AnchoredEstimator:
         out = self._to_frame(est, fit)
         self._last = out
         return out
+
+    def map_rel(self, depth_rel: np.ndarray) -> np.ndarray:
+        """The relative depth map the metric-depth step uses for the frame last stepped: with ``fusion``,
+        its static pixels fused over time (``core.fusion``); without it, ``depth_rel`` itself."""
+        if self.fusion is None:
+            return depth_rel
+        fit = self._fit
+        stride = 1
+        if fit is not None and fit.static is not None:
+            stride = max(1, int(round(depth_rel.shape[0] / fit.static.shape[0])))  # the anchoring grid's
+        return self.fusion.update(depth_rel, fit, stride)
 
     def _to_frame(self, est: BetaEstimate, fit: AnchorFit) -> BetaEstimate:
         A = reparametrize(self.family, fit.scale, fit.shift)
