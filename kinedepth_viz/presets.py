@@ -23,6 +23,11 @@ the scenario's table). Their ms/frame excludes the sampler (a robot ray cast, li
 anchored: every observed r of the frame, keypoints and plane pixels alike, is mapped into the static
 reference, r' = (r - d_t) / s_t. Beyond the paper and assuming the known table plane, like their un-anchored
 versions (docs/anchoring.md, "Anchoring with the known table plane").
+
+``*_fused`` are ``kf_disparity_anchored`` and the two anchored plane presets with ``MethodSpec.fusion``: the
+metric-depth map of the static pixels from their r' averaged over the frames they stayed static
+(``core.fusion``), in the scoring loop of the benchmark and ``eval`` (``AnchoredEstimator.map_rel``); the app
+and pick-and-place map the frame's own r (docs/anchoring.md, "Temporal fusion of the static pixels").
 """
 
 from __future__ import annotations

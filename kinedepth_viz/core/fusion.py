@@ -105,37 +105,55 @@ class StaticFusion:
             self._epoch = fit.epoch
         assert self._n is not None
         s, d = np.float32(fit.scale), np.float32(fit.shift)
-        rp = (r - d) / s
-        static = _upsample(fit.static, stride, r.shape, self.config.erode_cells) & np.isfinite(rp)
+        rp = r - d
+        rp /= s
+        static = _upsample(fit.static, stride, r.shape, self.config.erode_cells)
+        static &= np.isfinite(rp)
         mean, n = self._mean, self._n
-        old = static & (n > 0)
-        # relative innovation of the pixels that have a mean; its robust scale on a subsample
-        innov = np.zeros(r.shape, dtype=np.float32)
-        np.subtract(rp, mean, out=innov, where=old)
-        np.divide(innov, np.maximum(np.abs(mean), np.float32(1e-6)), out=innov, where=old)
-        sub = innov[::2, ::2][old[::2, ::2]]
+        old = n > 0
+        old &= static
+        # relative innovation |r' - mean| / |mean| of the pixels with a mean: its robust scale on a subsample,
+        # then the test written without the division, |r' - mean| > k sigma max(|mean|, 1e-6)
+        innov = rp - mean
+        np.copyto(innov, 0, where=~static)  # NaN r' outside the static pixels: never used
+        sub_old = old[::2, ::2]
+        sub = innov[::2, ::2][sub_old] / np.maximum(np.abs(mean[::2, ::2][sub_old]), np.float32(1e-6))
+        restart = None
         if sub.size >= 10:
             sigma = _MAD_TO_STD * float(np.median(np.abs(sub)))
-            restart = old & (np.abs(innov) > self.config.change_k * sigma) if sigma > 0 else np.zeros_like(old)
-        else:
-            restart = np.zeros_like(old)
-        n = np.where(static, np.where(restart, np.float32(1), n + 1), np.float32(0)).astype(np.float32)
-        n = np.minimum(n, np.float32(self.config.frames), out=n)
-        w = np.float32(1) / np.maximum(n, np.float32(1))  # 1 / min(n, frames): rp itself where n = 1
-        self._mean = np.where(static, mean + w * (rp - mean), mean).astype(np.float32)
-        self._n = n
-        use = static & (n >= 2)
-        self.fused_frac = float(use.mean())
-        return np.where(use, s * self._mean + d, r).astype(np.float32)
+            if sigma > 0:
+                bound = np.abs(mean)
+                np.maximum(bound, np.float32(1e-6), out=bound)
+                bound *= np.float32(self.config.change_k * sigma)
+                restart = np.abs(innov) > bound
+                restart &= old
+        n += 1
+        n *= static  # not static: 0 (restarts when static again)
+        if restart is not None:
+            np.putmask(n, restart, np.float32(1))
+        np.minimum(n, np.float32(self.config.frames), out=n)
+        w = np.maximum(n, np.float32(1))
+        np.reciprocal(w, out=w)  # 1 / min(n, frames): r' itself where n = 1 (restart or first frame)
+        innov *= w
+        mean += innov  # innov = 0 off the static pixels: their mean is kept (and unused: n = 0)
+        use = n >= 2
+        use &= static
+        self.fused_frac = float(np.count_nonzero(use)) / use.size
+        out = mean * s
+        out += d
+        np.copyto(out, r, where=~use)
+        return out
 
 
 def _upsample(grid: np.ndarray, stride: int, shape: tuple[int, ...], erode: int) -> np.ndarray:
     """(H, W) bool of a grid mask: each pixel takes its cell (pixel // stride, clipped), after eroding
     the grid by ``erode`` cells."""
-    g = np.asarray(grid, dtype=np.uint8)
+    g = np.asarray(grid, dtype=bool)
     if erode > 0:
-        g = cv2.erode(g, np.ones((2 * erode + 1, 2 * erode + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        k = np.ones((2 * erode + 1, 2 * erode + 1), np.uint8)
+        g = cv2.erode(g.view(np.uint8), k, borderType=cv2.BORDER_REPLICATE).view(bool)
     h, w = shape
-    rows = np.minimum(np.arange(h) // stride, g.shape[0] - 1)
-    cols = np.minimum(np.arange(w) // stride, g.shape[1] - 1)
-    return g[rows[:, None], cols[None, :]].astype(bool)
+    full = np.repeat(np.repeat(g, stride, axis=0), stride, axis=1)[:h, :w]
+    if full.shape != (h, w):  # a grid shorter than the image: the last cell extends to the edge
+        full = np.pad(full, ((0, h - full.shape[0]), (0, w - full.shape[1])), mode="edge")
+    return np.ascontiguousarray(full)
