@@ -12,9 +12,11 @@ from typing import Any
 
 from ..presets import METHODS as PRESETS
 
-METHODS: tuple[str, ...] = tuple(PRESETS)
+METHODS: tuple[str, ...] = tuple(name for name, spec in PRESETS.items() if spec.fusion is None)
 """Method names offered in the GUI: every preset of the registry (``presets.METHODS``): an estimator of
-``core.estimators.registry.make_estimator`` with fixed options, an observation source and anchoring."""
+``core.estimators.registry.make_estimator`` with fixed options, an observation source and anchoring. Not the
+``*_fused`` presets: the app draws each frame's own r (its display frames keep r at the cloud's stride), so a
+fused preset would show its un-fused base under another name."""
 REGRESSOR_FAMILIES: tuple[str, ...] = ("poly2", "linear", "power", "rational", "log", "gaussian", "inverse_affine")
 """Regressor families offered in the GUI (``core.regressors.registry.get_regressor``)."""
 OBSERVATIONS: tuple[str, ...] = ("keypoints", "keypoints+plane", "plane", "surface")

@@ -58,10 +58,13 @@ elsewhere there is no goal."""
 
 def pick_method_names() -> tuple[str, ...]:
     """The names ``run_pick_place`` accepts before an optional ``+suffix`` of ``METHOD_VARIANTS``: every
-    ``presets.method_names()``, the goal-weighted ``GOAL_WEIGHTED`` and "oracle" (the ground-truth depth)."""
-    from ..presets import method_names
+    ``presets.method_names()`` but the ``*_fused`` presets, the goal-weighted ``GOAL_WEIGHTED`` and "oracle" (the
+    ground-truth depth). A fused preset's temporal fusion acts on the metric-depth map of the benchmark's scoring
+    loop only; the task lifts single pixels from the frame's own r, so it would run its un-fused base."""
+    from ..presets import METHODS, method_names
 
-    return (*method_names(), *GOAL_WEIGHTED, "oracle")
+    fused = {name for name, spec in METHODS.items() if spec.fusion is not None}
+    return (*(n for n in method_names() if n not in fused), *GOAL_WEIGHTED, "oracle")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -165,3 +165,22 @@ def test_with_the_anchor_static_grid_excludes_the_robot_and_the_estimator_fuses_
     err_raw = (r - d) / s - r0
     ratio = np.sqrt(np.mean(err_fused[far] ** 2)) / np.sqrt(np.mean(err_raw[far] ** 2))
     assert ratio == pytest.approx(1 / np.sqrt(30), rel=0.15)  # 30 frames: σ/√30 of the raw σ
+
+
+def test_fused_presets_are_benchmark_only():
+    """The app and pick-and-place draw single frames' r, so they do not offer a ``*_fused`` preset
+    (it would run its un-fused base under another name); the benchmark does."""
+    from kinedepth_viz.app.config import METHODS as APP_METHODS
+    from kinedepth_viz.pickplace.config import pick_method_names
+    from kinedepth_viz.presets import METHODS, default_methods
+
+    fused = {name for name, spec in METHODS.items() if spec.fusion is not None}
+    assert fused == {
+        "kf_disparity_anchored_fused",
+        "kf_disparity_plane_anchored_fused",
+        "kf_disparity_kp_plane_anchored_fused",
+    }
+    assert fused <= set(default_methods())
+    assert not fused & set(APP_METHODS)
+    assert not fused & set(pick_method_names())
+    assert {name[: -len("_fused")] for name in fused} <= set(APP_METHODS) & set(pick_method_names())
