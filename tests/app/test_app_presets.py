@@ -20,10 +20,12 @@ from kinedepth_viz.presets import METHODS as PRESETS
 
 
 def test_every_preset_is_offered():
-    assert set(METHODS) == set(PRESETS)
+    """All but the benchmark-only ``*_fused`` ones (app.config.METHODS)."""
+    assert set(METHODS) == {name for name, spec in PRESETS.items() if spec.fusion is None}
+    assert len(METHODS) < len(PRESETS)
 
 
-@pytest.mark.parametrize("name", list(PRESETS))
+@pytest.mark.parametrize("name", list(METHODS))
 def test_preset_options_reach_the_estimator(name):
     spec = PRESETS[name]
     cfg = EstimatorConfig(method=name).clamped()
@@ -75,7 +77,7 @@ def sim_session(tmp_path_factory):
     s.close()
 
 
-@pytest.mark.parametrize("name", [n for n in PRESETS if n not in ("lstm", "hybrid", "hybrid_anchored")])
+@pytest.mark.parametrize("name", [n for n in METHODS if n not in ("lstm", "hybrid", "hybrid_anchored")])
 def test_every_preset_steps_in_the_session(sim_session, name):
     from kinedepth_viz.app.config import DisplayConfig
 
@@ -105,7 +107,7 @@ def test_gui_offers_the_families_and_disables_fixed_controls(tiny_plane_recordin
     app = App(ReplaySession.open(tiny_plane_recording), port=0, robot_meshes="collision")
     try:
         c = app.controls
-        assert tuple(c.method.options) == tuple(PRESETS)
+        assert tuple(c.method.options) == METHODS
         assert tuple(c.regressor.options) == supported_regressors("kf")
         c.method.value = "kf_disparity_slow"  # as the browser would (callbacks run in this thread)
         assert app.state.config.method == "kf_disparity_slow"
