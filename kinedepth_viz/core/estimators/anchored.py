@@ -14,7 +14,8 @@ like any estimate:
 The covariance is A P Aᵀ plus the anchor's own uncertainty of (s, d) propagated through A.
 
 When the reference changes (``AnchorFit.epoch``: a re-anchoring after a camera bump, or the first
-reference after frames without one), the inner state is carried into the new coordinates:
+reference after frames without one), the state of an inner KF (``set_state``) is carried into the
+new coordinates:
 
 - on a re-anchoring with a **bridge** (``AnchorFit.bridge``: the old reference mapped to the new one
   by the static scene's quantiles, r_new ≈ s_b r_old + d_b), exactly: β_new = A(s_b, d_b) β_old and
@@ -26,10 +27,33 @@ reference after frames without one), the inner state is carried into the new coo
 
 On a re-anchoring the covariance is then widened by (``reanchor_frac`` · β)²: a camera that moved
 gives the depth model a new input, whose frozen errors are not the old ones (docs/simulator.md), so
-the keypoints must be able to move β. Inner estimators without ``set_state`` (the LSTM, the hybrid)
-are reset instead: their state is a network's weights and hidden state trained online on inputs in the
-old coordinates, which no affine map of β carries over. A frame without a usable anchor is stepped in
-the frame's own r (the estimator runs as without anchoring) and the next reference starts from there.
+the keypoints must be able to move β.
+
+Inner estimators without ``set_state`` (the LSTM, the hybrid) hold a network's weights, Adam moments,
+hidden states and keypoint histories, trained online on inputs in the coordinates of the reference they
+started in; no affine map of β carries those. They are kept in their **own** coordinates instead, and
+their inputs and outputs are mapped: a cumulative map (s_c, d_c) from the current reference to the
+inner's coordinates, r_inner = (r_ref - d_c) / s_c, identity at the start. At a bridged re-anchoring
+the old reference is r_old = (r_new - d_b) / s_b, so the map composes to
+
+    s_c <- s_b s_c,   d_c <- d_b + s_b d_c,
+
+the inner steps on r_inner = (r - d_t - s_t d_c) / (s_t s_c) and its β is returned in the frame's own r
+by A(s_t s_c, d_t + s_t d_c). The network never sees the re-anchoring: it goes on training, with its
+history, on inputs in the coordinates it was trained in (nothing is widened: the network has no
+covariance to widen, and the hybrid's default prior covariance is Σt each frame, not a carried P).
+The output is continuous across the bump exactly where the bridge is right. Without a bridge
+(the scene changed; the first reference after frames without an anchor) it is reset and (s_c, d_c)
+returns to identity, as there is no map to its old coordinates.
+
+The KF family keeps ``set_state`` (β_new = A β_old, P_new = A P Aᵀ), with (s_c, d_c) always the
+identity: a KF's options are specified in the reference's coordinates (its process noise Σt is added
+there each frame; kept in its old coordinates it would add Σt there, i.e. A Σt Aᵀ in the new
+reference's, a different filter from the preset), the widening needs a state to widen, and the no-bridge path needs
+``set_state`` anyway to start from the last output. For a linear-Gaussian filter both are the same
+change of variable except for Σt, so nothing is gained by switching; the KF path is bit-identical to
+before. A frame without a usable anchor is stepped in the frame's own r (the estimator runs as without
+anchoring) and the next reference starts from there.
 """
 
 from __future__ import annotations
@@ -73,7 +97,8 @@ class AnchoredEstimator:
         inner: the estimator stepped in reference coordinates (a family of ``ANCHORABLE_FAMILIES``).
         reanchor_frac: on a re-anchoring, P += diag((reanchor_frac · β)²) (0: no widening).
         use_bridge: carry the inner state through ``AnchorFit.bridge`` where the anchor gives one
-            (False: always the last output β, the behaviour before the bridge).
+            (False: always the last output β, the behaviour before the bridge; an inner without
+            ``set_state`` is then reset at every new reference).
     """
 
     def __init__(self, inner: Estimator, *, reanchor_frac: float = 0.1, use_bridge: bool = True) -> None:
@@ -95,6 +120,9 @@ class AnchoredEstimator:
         """Re-anchorings seen (camera moved or scene changed)."""
         self.num_unanchored = 0
         """Frames stepped without a usable anchor."""
+        self.inner_map = (1.0, 0.0)
+        """(s_c, d_c): r_inner = (r_ref - d_c) / s_c, the current reference in the coordinates of an inner
+        estimator without ``set_state`` (module doc); the identity for a KF."""
 
     def step(self, obs: Observation) -> BetaEstimate:
         """Step the inner estimator on this frame's keypoints in reference coordinates."""
@@ -112,21 +140,27 @@ class AnchoredEstimator:
             est = self.inner.step(dataclasses.replace(obs, anchor=None))
             self._last = est
             return est
-        est = self.inner.step(dataclasses.replace(obs, rel=fit.to_reference(obs.rel), anchor=None))
+        s_c, d_c = self.inner_map
+        est = self.inner.step(dataclasses.replace(obs, rel=(fit.to_reference(obs.rel) - d_c) / s_c, anchor=None))
         out = self._to_frame(est, fit)
         self._last = out
         return out
 
+    def _frame_map(self, scale: float, shift: float) -> tuple[float, float]:
+        """(S, D) with r_inner = (r - D) / S for a frame r = scale · r_ref + shift (module doc)."""
+        s_c, d_c = self.inner_map
+        return scale * s_c, shift + scale * d_c
+
     def _to_frame(self, est: BetaEstimate, fit: AnchorFit) -> BetaEstimate:
-        A = reparametrize(self.family, fit.scale, fit.shift)
+        A = reparametrize(self.family, *self._frame_map(fit.scale, fit.shift))
         mean = A @ est.mean
         cov = A @ est.cov @ A.T
         if np.all(np.isfinite(fit.cov)) and np.any(fit.cov):
-            # the anchor's uncertainty of (s, d), by central differences of A(s, d) β_ref
+            # the anchor's uncertainty of (s, d), by central differences of A(S(s, d), D(s, d)) β_inner
             J = np.empty((mean.shape[0], 2))
             for i, (ds, dd) in enumerate(((1e-6, 0.0), (0.0, 1e-6))):
-                hi = reparametrize(self.family, fit.scale + ds, fit.shift + dd) @ est.mean
-                lo = reparametrize(self.family, fit.scale - ds, fit.shift - dd) @ est.mean
+                hi = reparametrize(self.family, *self._frame_map(fit.scale + ds, fit.shift + dd)) @ est.mean
+                lo = reparametrize(self.family, *self._frame_map(fit.scale - ds, fit.shift - dd)) @ est.mean
                 J[:, i] = (hi - lo) / 2e-6
             cov = cov + J @ fit.cov @ J.T
         return BetaEstimate(mean=mean, cov=0.5 * (cov + cov.T), family=est.family, nis=est.nis, num_used=est.num_used)
@@ -140,10 +174,17 @@ class AnchoredEstimator:
         set_state = getattr(self.inner, "set_state", None)
         if last is None:
             return
+        bridged = widen and self.use_bridge and fit.bridge is not None and isinstance(self._epoch, int)
         if set_state is None:
-            self.inner.reset()
+            if bridged:  # keep the network in its own coordinates: r_old = (r_new - d_b) / s_b composed in
+                s_b, d_b = fit.bridge
+                s_c, d_c = self.inner_map
+                self.inner_map = (s_b * s_c, d_b + s_b * d_c)
+            else:
+                self.inner.reset()
+                self.inner_map = (1.0, 0.0)
             return
-        if widen and self.use_bridge and fit.bridge is not None and isinstance(self._epoch, int):
+        if bridged:
             # the inner state is in the old reference's coordinates; the bridge maps them to the new one
             A = reparametrize(self.family, *fit.bridge)
             mean, cov = A @ self.inner.beta, A @ self.inner.beta_cov @ A.T
