@@ -42,15 +42,15 @@ the inner steps on r_inner = (r - d_t - s_t d_c) / (s_t s_c) and its β is retur
 by A(s_t s_c, d_t + s_t d_c). The network never sees the re-anchoring: it goes on training, with its
 history, on inputs in the coordinates it was trained in (nothing is widened: the network has no
 covariance to widen, and the hybrid's default prior covariance is Σt each frame, not a carried P).
-The output is continuous across the bump exactly where the bridge is right. Without a bridge
-(the scene changed; the first reference after frames without an anchor) it is reset and (s_c, d_c)
-returns to identity, as there is no map to its old coordinates.
+Its output is as continuous across the bump as the bridge is right. Without a bridge (the scene
+changed; the first reference after frames without an anchor; a frame without an anchor, stepped in
+its own r) it is reset and (s_c, d_c) returns to the identity: there is no map to its old coordinates.
 
 The KF family keeps ``set_state`` (β_new = A β_old, P_new = A P Aᵀ), with (s_c, d_c) always the
 identity: a KF's options are specified in the reference's coordinates (its process noise Σt is added
 there each frame; kept in its old coordinates it would add Σt there, i.e. A Σt Aᵀ in the new
-reference's, a different filter from the preset), the widening needs a state to widen, and the no-bridge path needs
-``set_state`` anyway to start from the last output. For a linear-Gaussian filter both are the same
+reference's, a different filter from the preset), the widening needs a state to widen, and the
+no-bridge path needs ``set_state`` anyway to start from the last output. For a linear-Gaussian filter both are the same
 change of variable except for Σt, so nothing is gained by switching; the KF path is bit-identical to
 before. A frame without a usable anchor is stepped in the frame's own r (the estimator runs as without
 anchoring) and the next reference starts from there.
