@@ -86,8 +86,13 @@ class PartialHits:
 
     def rows(self, index: np.ndarray) -> RayHits:
         """Flat hits of the pixels ``index`` (sorted flat indices that include ``pixels``), as new arrays."""
-        out = self.base.rows(index)
+        return dataclasses.replace(self.base, **self.columns(index, _ARRAYS))
+
+    def columns(self, index: np.ndarray, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
+        """Some fields of :meth:`rows` (field name -> new array), for a consumer that reads only those."""
         at = np.searchsorted(index, self.pixels)
-        for f in _ARRAYS:
-            getattr(out, f)[at] = getattr(self.hits, f)
+        out = {}
+        for f in fields:
+            out[f] = getattr(self.base, f)[index]
+            out[f][at] = getattr(self.hits, f)
         return out

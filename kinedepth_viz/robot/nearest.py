@@ -103,9 +103,13 @@ class NearestHits:
     """(N, 3) float64 unit normal of the face hit, base frame, facing the camera; 0: no hit."""
 
 
+_CORNER_HI = np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)], dtype=bool)
+"""Which corners take ``hi`` per axis: the order of ``np.meshgrid(*zip(lo, hi), indexing="ij")``."""
+
+
 def _corners_cam(camera: PinholeCamera, lo: np.ndarray, hi: np.ndarray, T_base_box: np.ndarray | None) -> np.ndarray:
     """(8, 3) camera-frame corners of the box [lo, hi] posed by ``T_base_box``."""
-    corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
+    corners = np.where(_CORNER_HI, np.asarray(hi), np.asarray(lo))
     if T_base_box is not None:
         corners = corners @ T_base_box[:3, :3].T + T_base_box[:3, 3]
     return camera.to_camera(corners)
@@ -127,7 +131,11 @@ def image_rect(
     corners' images. None when the box straddles the camera plane (no bound); an empty rectangle
     when it lies wholly behind it (a ray has camera z = t > 0).
     """
-    p = _corners_cam(camera, lo, hi, T_base_box)
+    return _rect_of(camera, _corners_cam(camera, lo, hi, T_base_box))
+
+
+def _rect_of(camera: PinholeCamera, p: np.ndarray) -> tuple[float, float, float, float] | None:
+    """:func:`image_rect` of the camera-frame corners ``p`` (8, 3)."""
     if np.all(p[:, 2] <= 0):
         return math.inf, -math.inf, math.inf, -math.inf
     if not np.all(p[:, 2] > 1e-9):
@@ -167,7 +175,11 @@ def image_hull(
     Exact: that image is the convex hull of the corners' images, the box wholly in front of the camera. None
     where no bound applies (the box straddles the camera plane, or the hull is degenerate).
     """
-    p = _corners_cam(camera, lo, hi, T_base_box)
+    return _hull_of(camera, _corners_cam(camera, lo, hi, T_base_box))
+
+
+def _hull_of(camera: PinholeCamera, p: np.ndarray) -> np.ndarray | None:
+    """:func:`image_hull` of the camera-frame corners ``p`` (8, 3)."""
     if not np.all(p[:, 2] > 1e-9):
         return None
     u, v = _pixels(camera, p)
@@ -211,9 +223,10 @@ def group_rays(
     (:func:`image_hull`)."""
     out: list[np.ndarray | None] = []
     for g, T in groups:
-        idx = rays.in_rect(image_rect(camera, g.bvh.lo, g.bvh.hi, T))
+        corners = _corners_cam(camera, g.bvh.lo, g.bvh.hi, T)  # one pose of the corners for both bounds
+        idx = rays.in_rect(_rect_of(camera, corners))
         if rays.shape is not None and idx is not None and len(idx):
-            hull = image_hull(camera, g.bvh.lo, g.bvh.hi, T)
+            hull = _hull_of(camera, corners)
             if hull is not None:
                 idx = _rows_in_hull(rays, idx, hull)
         out.append(idx)

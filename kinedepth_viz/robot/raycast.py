@@ -21,6 +21,8 @@ triangles posed in the base frame (``MeshScene(bvh="merged")``; ``tests/robot/te
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import threading
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -36,6 +38,9 @@ if TYPE_CHECKING:
     from .model import RobotModel
 
 _DEFAULT_COLOR = np.array([180, 180, 180], dtype=np.uint8)
+_GRID_RAYS: dict[tuple, PixelRays] = {}  # process-wide: (camera, stride) -> read-only grid rays
+_GRID_RAYS_SIZE = 4
+_GRID_RAYS_LOCK = threading.Lock()
 
 
 @dataclasses.dataclass
@@ -174,6 +179,15 @@ class MeshScene:
         """Part names in insertion order (``RayHits.part_index`` indexes this)."""
         return tuple(self._parts)
 
+    def content_key(self) -> bytes:
+        """Digest of every part (name, seg id, pose, mesh, colours) and the BVH strategy: equal keys, equal casts."""
+        h = hashlib.blake2b(str(self._merged).encode(), digest_size=20)
+        for name, p in self._parts.items():
+            h.update(repr((name, p.seg_id, p.vertices.shape, p.faces.shape)).encode())
+            for a in (p.T_base_part, p.vertices, p.faces, p.face_colors):
+                h.update(np.ascontiguousarray(a).tobytes())
+        return h.digest()
+
     def pose(self, name: str) -> np.ndarray:
         """(4, 4) current ``T_base_part`` of a part (a copy)."""
         return self._get(name).T_base_part.copy()
@@ -237,7 +251,17 @@ class MeshScene:
         """Rays of every ``stride``-th pixel, cached for the last camera (renders repeat one camera)."""
         key = (camera.K.tobytes(), camera.T_cam_base.tobytes(), camera.width, camera.height, stride)
         if self._ray_cache is None or self._ray_cache[0] != key:
-            self._ray_cache = (key, PixelRays.grid(camera, stride))
+            with _GRID_RAYS_LOCK:  # shared by every scene of the process (each trial's scenes ask for the same)
+                rays = _GRID_RAYS.pop(key, None)
+            if rays is None:
+                rays = PixelRays.grid(camera, stride)
+                for a in (rays.uv, rays.d_base, rays.length, rays.unit32):
+                    a.setflags(write=False)
+            with _GRID_RAYS_LOCK:
+                _GRID_RAYS[key] = rays  # most recent last
+                while len(_GRID_RAYS) > _GRID_RAYS_SIZE:
+                    _GRID_RAYS.pop(next(iter(_GRID_RAYS)))
+            self._ray_cache = (key, rays)
         return self._ray_cache[1]
 
     def _nearest(self, camera: PinholeCamera, rays: PixelRays) -> NearestHits:

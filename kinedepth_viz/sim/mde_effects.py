@@ -61,6 +61,13 @@ class SmoothField:
         return cv2.resize(inner, (self._w, self._h), interpolation=cv2.INTER_LINEAR)
 
 
+def gain_factor(x: np.ndarray) -> np.ndarray:
+    """``np.maximum(1.0 + x, 0.2)`` of a float32 array computed in place in ``x`` (a temporary of the caller):
+    a multiplicative error that keeps the disparity positive, the same float32 operations without a copy."""
+    x += 1.0
+    return np.maximum(x, 0.2, out=x)
+
+
 def fill_transparent(
     d: np.ndarray, mask: np.ndarray, behind_depth_m: np.ndarray | None, *, strength: float, ring_px: int
 ) -> np.ndarray:
@@ -99,7 +106,7 @@ def fill_transparent(
             coef, *_ = np.linalg.lstsq(A, d[rr, rc].astype(np.float64), rcond=None)
             fill = coef[0] * cols + coef[1] * rows + coef[2]
             target[rows, cols] = np.maximum(fill, 0.0)
-    return np.where(mask, d + strength * (target - d), d).astype(np.float32)
+    return np.where(mask, d + strength * (target - d), d).astype(np.float32, copy=False)
 
 
 def thin_parts(seg: np.ndarray, kernel: np.ndarray) -> np.ndarray:
@@ -126,7 +133,7 @@ def smear_thin(
     thin = (d - opened) > rel_threshold * d
     if seg is not None:
         thin &= thin_parts(seg, kernel)
-    return np.where(thin, d + strength * (opened - d), d).astype(np.float32)
+    return np.where(thin, d + strength * (opened - d), d).astype(np.float32, copy=False)
 
 
 def textureless_weight(rgb: np.ndarray, *, window_px: int, contrast: float) -> np.ndarray:
@@ -145,7 +152,7 @@ def textureless_weight(rgb: np.ndarray, *, window_px: int, contrast: float) -> n
     k = (max(int(window_px), 1),) * 2
     mean = cv2.blur(lum, k)
     var = np.maximum(cv2.blur(lum * lum, k) - mean * mean, 0.0)
-    return np.clip(1.0 - np.sqrt(var) / contrast, 0.0, 1.0).astype(np.float32)
+    return np.clip(1.0 - np.sqrt(var) / contrast, 0.0, 1.0).astype(np.float32, copy=False)
 
 
 _DENSE_IDS = 1 << 16
@@ -215,10 +222,20 @@ class FrozenErrors:
         self.bias = SmoothField(h, w, bias_px, rho, rng)
         self.detail = self._draw_detail(np.random.default_rng([seed, 3]))
         self._gains: dict[int, float] = {}
+        self._detail_gain: tuple | None = None  # (detail, std, gain_factor(std * detail)) while both stay
 
     def _draw_detail(self, rng: np.random.Generator) -> np.ndarray:
         h, w, sigma = self._detail_shape
         return SmoothField(h, w, sigma, 1.0, rng).sample(advance=False)
+
+    def detail_gain(self, std: float) -> np.ndarray:
+        """(H, W) read-only ``gain_factor(std * detail)``: the detail error's factor, kept while it is frozen."""
+        kept = self._detail_gain
+        if kept is None or kept[0] is not self.detail or kept[1] != std:
+            gain = gain_factor(std * self.detail)
+            gain.setflags(write=False)
+            self._detail_gain = kept = (self.detail, std, gain)
+        return kept[2]
 
     def segment_gains(self, seg: np.ndarray) -> np.ndarray:
         """(H, W) float32 gain of each pixel's segment (:func:`segment_gains` of the current draw)."""

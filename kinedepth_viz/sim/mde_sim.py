@@ -33,7 +33,7 @@ import math
 import cv2
 import numpy as np
 
-from .mde_effects import FrozenErrors, SmoothField, fill_transparent, smear_thin, textureless_weight
+from .mde_effects import FrozenErrors, SmoothField, fill_transparent, gain_factor, smear_thin, textureless_weight
 
 
 class MdeParamError(ValueError):
@@ -334,7 +334,7 @@ class SimulatedMde:
         valid = np.isfinite(z) & (z > 0)
         void_d = 1.0 / p.void_depth_m if p.void_depth_m > 0 else 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            d = np.where(valid, 1.0 / z, np.float32(void_d)).astype(np.float32)
+            d = np.where(valid, 1.0 / z, np.float32(void_d)).astype(np.float32, copy=False)
 
         if transparent_mask is not None and p.transparent_strength > 0:
             mask = np.asarray(transparent_mask, dtype=bool)
@@ -354,7 +354,9 @@ class SimulatedMde:
             )
         if p.gamma != 1.0:
             d_ref = 1.0 / p.gamma_ref_depth_m
-            d = (d_ref * np.power(d / d_ref, p.gamma)).astype(np.float32)
+            d = d / d_ref  # then in place: the same float32 operations without temporaries
+            np.power(d, p.gamma, out=d)
+            d *= d_ref
         if p.near_bias_frac > 0:
             with np.errstate(divide="ignore"):
                 zd = 1.0 / np.maximum(d, 1e-6)
@@ -364,14 +366,14 @@ class SimulatedMde:
             d = d * (1.0 + bias.astype(np.float32))
         if p.segment_scale_std > 0 and seg is not None:
             gains = self._frozen.segment_gains(np.asarray(seg))
-            d = d * np.maximum(1.0 + p.segment_scale_std * gains, 0.2)
+            d *= gain_factor(p.segment_scale_std * gains)
         bias_field = self._frozen.bias.sample(advance=self._frame > 0) if p.bias_field_amp > 0 else None
         if bias_field is not None:
             amp: float | np.ndarray = p.bias_field_amp
             if p.textureless_gain > 0 and rgb is not None:
                 weight = textureless_weight(rgb, window_px=self._texture_window, contrast=p.textureless_contrast)
                 amp = p.bias_field_amp * (1.0 + p.textureless_gain * weight)
-            d = d * np.maximum(1.0 + amp * bias_field, 0.2)
+            d *= gain_factor(amp * bias_field)
         if self._grid is not None:
             # The network sees the image on a coarse patch grid: area-average down, bilinear up.
             d = cv2.resize(
@@ -380,15 +382,17 @@ class SimulatedMde:
                 interpolation=cv2.INTER_LINEAR,
             )
         if p.detail_std > 0:
-            d = d * np.maximum(1.0 + p.detail_std * self._frozen.detail, 0.2)
+            d *= self._frozen.detail_gain(p.detail_std)
         if p.noise_std > 0:
-            d = d * np.maximum(1.0 + p.noise_std * self._noise.sample(advance=True), 0.2)
+            d *= gain_factor(p.noise_std * self._noise.sample(advance=True))
         if void_d > 0:
             # No surface reads one far value (after gamma), as a uniform backdrop does: the smoothing
             # above has already mixed it into the silhouettes next to it.
             ref = p.gamma_ref_depth_m
             d = np.where(valid, d, np.float32((void_d * ref) ** p.gamma / ref))
         # scale and shift are python floats, so this is float32 arithmetic (NEP 50), not float64.
-        out = np.maximum(scale * d + shift, 0.0).astype(np.float32)
+        d *= scale
+        d += shift
+        out = np.maximum(d, 0.0, out=d)
         self.last_state = MdeState(frame_index=self._frame, scale=scale, shift=shift, jumped=jumped)
         return out

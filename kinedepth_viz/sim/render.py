@@ -17,6 +17,7 @@ while they and the camera stay, so each frame equals one rendered from scratch (
 from __future__ import annotations
 
 import dataclasses
+import types
 
 import numpy as np
 
@@ -27,6 +28,12 @@ from .scene import SimScene
 _BACKGROUND_TOP = np.array([0.55, 0.60, 0.68])
 _BACKGROUND_BOTTOM = np.array([0.78, 0.79, 0.80])
 _SRGB_TO_LINEAR = ((np.arange(256) / 255.0) ** 2.2).astype(np.float32)  # uint8 sRGB -> linear
+_STATIC_IMAGES: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+"""Process-wide :meth:`Renderer._static_image` results (read-only), keyed by all they depend on: the static
+hits (``SimScene.static_key``), the room's and table's textures, the lamp, the ambient term and the textured
+seg ids. Each trial of a pick-place worker shades the same table and room from the same camera."""
+_STATIC_IMAGES_SIZE = 4
+_SHADED_FIELDS = ("seg", "point_base", "normal_base", "color")  # the fields of RayHits that shading reads
 
 
 def _to_srgb(linear: np.ndarray) -> np.ndarray:
@@ -115,18 +122,35 @@ class Renderer:
         cam = self.scene.camera
         key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
         if self._static is None or self._static[0] != key:
-            hits = self.scene.static_hits()
-            s_seg = hits.seg.ravel()
-            ok = np.flatnonzero(s_seg > 0)
-            s_alb = np.zeros((len(s_seg), 3), dtype=np.float32)
-            s_col = np.zeros((len(s_seg), 3), dtype=np.float32)
-            point = hits.point_base.reshape(-1, 3)[ok]
-            s_alb[ok] = self._albedo_at(s_seg[ok], point, s_alb[ok])
-            s_col[ok] = (
-                s_alb[ok] * self._shade(hits.normal_base.reshape(-1, 3)[ok], self._to_cam(point), point)[:, None]
+            sc = self.scene.scenario
+            shared = (
+                self.scene.static_key(),
+                repr((sc.room, sc.table)),
+                self.light_position.tobytes(),
+                self.ambient,
+                self._ref_dist2,
+                tuple(self._textured.items()),
             )
-            self._static = (key, s_seg, s_alb, s_col)
+            image = _STATIC_IMAGES.pop(shared, None)
+            _STATIC_IMAGES[shared] = image = self._static_arrays() if image is None else image  # most recent last
+            while len(_STATIC_IMAGES) > _STATIC_IMAGES_SIZE:
+                _STATIC_IMAGES.pop(next(iter(_STATIC_IMAGES)))
+            self._static = (key, *image)
         return self._static[1:]
+
+    def _static_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_static_image` computed (read-only arrays)."""
+        hits = self.scene.static_hits()
+        s_seg = hits.seg.ravel()
+        ok = np.flatnonzero(s_seg > 0)
+        s_alb = np.zeros((len(s_seg), 3), dtype=np.float32)
+        s_col = np.zeros((len(s_seg), 3), dtype=np.float32)
+        point = hits.point_base.reshape(-1, 3)[ok]
+        s_alb[ok] = self._albedo_at(s_seg[ok], point, s_alb[ok])
+        s_col[ok] = s_alb[ok] * self._shade(hits.normal_base.reshape(-1, 3)[ok], self._to_cam(point), point)[:, None]
+        for a in (s_alb, s_col):
+            a.setflags(write=False)
+        return s_seg, s_alb, s_col
 
     def _albedo(self, pixel: np.ndarray, seg: np.ndarray, point: np.ndarray, albedo: np.ndarray) -> np.ndarray:
         """Textured albedo at flat pixel indices ``pixel`` (N,), showing ``seg`` (N,) at ``point`` (N, 3):
@@ -159,7 +183,8 @@ class Renderer:
             mask[pixel], mask[kept_see_through] = True, True
             pixel = np.flatnonzero(mask)
         depth, seg = part.image("depth_m"), part.image("seg")
-        color, see_flag, behind_full = self._colors(part.rows(pixel), pixel, depth, see_through=True)
+        shaded = types.SimpleNamespace(**part.columns(pixel, _SHADED_FIELDS))  # what _colors reads
+        color, see_flag, behind_full = self._colors(shaded, pixel, depth, see_through=True)
         rgb = kept_rgb.copy()
         rgb[pixel] = _to_srgb(color)
         see_through = np.zeros(seg.size, dtype=bool)

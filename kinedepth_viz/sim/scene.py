@@ -25,16 +25,24 @@ for the few pixels they cover.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import trimesh
 
 from ..core.camera import PinholeCamera
 from ..core.errors import one_line
 from ..robot.hits import PartialHits, RayHits
-from ..robot.model import RobotModel
+from ..robot.model import RobotModel, default_robot
 from ..robot.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
 from .room import room_parts
 from .scenario_spec import ObjectSpec, Scenario, ScenarioError
+
+_STATIC_HITS: dict[tuple, RayHits] = {}
+"""Process-wide: (static scene content, camera) -> its read-only hits. Every trial of a pick-place worker
+builds the same table and room and sees them from the same camera: they are cast once per process."""
+_STATIC_HITS_SIZE = 4
+_STATIC_LOCK = threading.Lock()
 
 # Panda-like palette for meshes without colours (the collision meshes): white links, light grey
 # alternating so neighbouring links stay distinct, dark fingers.
@@ -198,6 +206,7 @@ class SimScene:
             self.materials[part.name] = "diffuse"
             self.room_seg_ids[part.name] = next_id
         self._static_hits: tuple[tuple, RayHits] | None = None  # (camera key, hits)
+        self._static_content: bytes | None = None  # static_scene.content_key(), once
         self._base: tuple | None = None  # (moving scene's kept hits, static hits, their merge)
         self.object_seg_ids: dict[str, int] = {}
         for obj in scenario.objects:
@@ -228,8 +237,24 @@ class SimScene:
         cam = self.camera
         key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
         if self._static_hits is None or self._static_hits[0] != key:
-            self._static_hits = (key, self.static_scene.render(cam))
+            shared = self.static_key()
+            with _STATIC_LOCK:
+                hits = _STATIC_HITS.pop(shared, None)
+            if hits is None:
+                hits = self.static_scene.render(cam).read_only()
+            with _STATIC_LOCK:
+                _STATIC_HITS[shared] = hits  # most recent last
+                while len(_STATIC_HITS) > _STATIC_HITS_SIZE:
+                    _STATIC_HITS.pop(next(iter(_STATIC_HITS)))
+            self._static_hits = (key, hits)
         return self._static_hits[1]
+
+    def static_key(self) -> tuple:
+        """What :meth:`static_hits` depends on: the static scene's content and the camera (a process-wide key)."""
+        cam = self.camera
+        if self._static_content is None:  # the static scene never changes (as the hits kept per camera assume)
+            self._static_content = self.static_scene.content_key()
+        return (self._static_content, cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
 
     def render_hits(self) -> RayHits:
         """What every pixel of the camera sees now: the moving scene's hits merged with the static ones.
@@ -257,7 +282,8 @@ class SimScene:
         robot = self.robot
         if robot.mesh_kind != "collision":  # coarse meshes are enough behind glass, and cheap to re-pose
             urdf = self.scenario.resolve(self.scenario.robot.urdf) if self.scenario.robot.urdf else None
-            robot = RobotModel.load(urdf, mesh_kind="collision")
+            # the Panda's collision model is loaded once per process (read only here, as the visual one)
+            robot = default_robot("collision") if urdf is None else RobotModel.load(urdf, mesh_kind="collision")
         self._behind_robot = robot
         scene = MeshScene()
         add_robot(scene, robot, self.q)
@@ -288,7 +314,10 @@ class SimScene:
         if self.behind_scene is None:
             raise RuntimeError("the scene has no transparent or reflective objects")
         if getattr(self, "_behind_dirty", True):
-            update_robot(self.behind_scene, self._behind_robot, self.q)
+            # one URDF, one chain: the rendered model's FK of q (kept since set_state) poses the coarse links too
+            behind = self._behind_robot
+            T = (self.robot if behind.urdf_path == self.robot.urdf_path else behind).fk(self.q)
+            self.behind_scene.set_poses({link: T[link] for link in behind.link_meshes()})
             poses = {
                 k: v for k, v in (getattr(self, "_behind_poses", None) or {}).items() if k in self.behind_scene.names
             }
