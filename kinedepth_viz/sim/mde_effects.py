@@ -85,8 +85,13 @@ def fill_transparent(
         b = np.asarray(behind_depth_m, dtype=np.float32)
         if b.shape != d.shape:
             raise ValueError(f"behind_depth_m shape {b.shape} != image size {d.shape}")
+        # only the masked pixels change: the same float32 operations on them alone
+        m = np.asarray(mask, dtype=bool)
+        out, bm, dm = d.astype(np.float32), b[m], d[m]
         with np.errstate(divide="ignore"):
-            target = np.where(np.isfinite(b) & (b > 0), 1.0 / b, 0.0).astype(np.float32)
+            target_m = np.where(np.isfinite(bm) & (bm > 0), 1.0 / bm, 0.0).astype(np.float32, copy=False)
+        out[m] = dm + strength * (target_m - dm)
+        return out
     else:
         # A plane is affine in (u, v) in disparity, so an affine fit on the ring of surrounding
         # pixels is exactly the supporting plane when the object stands on one.
@@ -151,8 +156,14 @@ def textureless_weight(rgb: np.ndarray, *, window_px: int, contrast: float) -> n
     lum = (img[..., 0].astype(np.float32) + img[..., 1] + img[..., 2]) / 3 / 255.0
     k = (max(int(window_px), 1),) * 2
     mean = cv2.blur(lum, k)
-    var = np.maximum(cv2.blur(lum * lum, k) - mean * mean, 0.0)
-    return np.clip(1.0 - np.sqrt(var) / contrast, 0.0, 1.0).astype(np.float32, copy=False)
+    var = cv2.blur(lum * lum, k)  # then in place: the same float32 operations without temporaries
+    mean *= mean
+    var -= mean
+    np.maximum(var, 0.0, out=var)
+    np.sqrt(var, out=var)
+    var /= contrast
+    np.subtract(1.0, var, out=var)
+    return np.clip(var, 0.0, 1.0, out=var)
 
 
 _DENSE_IDS = 1 << 16

@@ -130,3 +130,26 @@ def test_box_corners_in_meshgrid_order() -> None:
     lo, hi = np.array([-0.1, 0.2, -0.3]), np.array([0.4, 0.25, 0.9])
     truth = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
     np.testing.assert_array_equal(np.where(nearest._CORNER_HI, hi, lo), truth)
+
+
+def test_mde_shortcuts_equal_the_full_frame_expressions() -> None:
+    import cv2
+
+    rng = np.random.default_rng(2)
+    d = rng.uniform(0.2, 3.0, (48, 64)).astype(np.float32)
+    mask = np.zeros(d.shape, bool)
+    mask[10:20, 5:30] = True
+    b = rng.uniform(0.3, 4.0, d.shape).astype(np.float32)
+    b[12, 6:9] = [np.inf, 0.0, np.nan]
+    with np.errstate(divide="ignore"):
+        target = np.where(np.isfinite(b) & (b > 0), 1.0 / b, 0.0).astype(np.float32)
+    truth = np.where(mask, d + 0.7 * (target - d), d).astype(np.float32)
+    got = mde_effects.fill_transparent(d, mask, b, strength=0.7, ring_px=3)
+    np.testing.assert_array_equal(got, truth)
+    rgb = rng.integers(0, 256, (48, 64, 3)).astype(np.uint8)
+    rgb[20:40, 20:50] = 128  # a flat patch
+    lum = rgb.astype(np.float32).mean(axis=2) / 255.0
+    mean = cv2.blur(lum, (5, 5))
+    var = np.maximum(cv2.blur(lum * lum, (5, 5)) - mean * mean, 0.0)
+    truth = np.clip(1.0 - np.sqrt(var) / 0.04, 0.0, 1.0).astype(np.float32)
+    np.testing.assert_array_equal(mde_effects.textureless_weight(rgb, window_px=5, contrast=0.04), truth)
