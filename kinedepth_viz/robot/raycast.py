@@ -82,7 +82,10 @@ def _check_T(T: npt.ArrayLike, name: str) -> np.ndarray:
 
 
 def _is_invertible(T: np.ndarray) -> bool:
-    return bool(np.linalg.cond(T[:3, :3]) < 1e8)
+    # a rotation (every link and placed object): R^T R within 1e-3 of I puts each singular value within 0.2 % of
+    # 1 (Gershgorin), so cond < 1e8 holds without the SVD
+    R = T[:3, :3]
+    return bool(np.abs(R.T @ R - np.eye(3)).max() < 1e-3 or np.linalg.cond(R) < 1e8)
 
 
 class MeshScene:
@@ -252,11 +255,9 @@ class MeshScene:
         key = (camera.K.tobytes(), camera.T_cam_base.tobytes(), camera.width, camera.height, stride)
         if self._ray_cache is None or self._ray_cache[0] != key:
             with _GRID_RAYS_LOCK:  # shared by every scene of the process (each trial's scenes ask for the same)
-                rays = _GRID_RAYS.pop(key, None)
-            if rays is None:
-                rays = PixelRays.grid(camera, stride)
-                for a in (rays.uv, rays.d_base, rays.length, rays.unit32):
-                    a.setflags(write=False)
+                rays = _GRID_RAYS.pop(key, None) or PixelRays.grid(camera, stride)
+            for a in (rays.uv, rays.d_base, rays.length, rays.unit32):
+                a.setflags(write=False)
             with _GRID_RAYS_LOCK:
                 _GRID_RAYS[key] = rays  # most recent last
                 while len(_GRID_RAYS) > _GRID_RAYS_SIZE:

@@ -238,7 +238,9 @@ class Renderer:
         if see_through and self.scene.behind_scene is not None and (mat > 0).any():
             flag[row_d] = mat > 0
             color, behind_full = self._see_through(pixel_d, mat, normal, to_cam, point, albedo, color, depth)
-        out = self._background.reshape(-1, 3)[pixel]
+        out = np.empty((len(pixel), 3), dtype=self._background.dtype)  # every row is written once:
+        sky = np.flatnonzero(hits.seg <= 0)  # the background where nothing is hit, the colours elsewhere
+        out[sky] = self._background.reshape(-1, 3)[pixel[sky]]
         out[row[static]] = s_col[pix[static]]
         out[row_d] = color
         return out, flag, behind_full

@@ -153,3 +153,14 @@ def test_mde_shortcuts_equal_the_full_frame_expressions() -> None:
     var = np.maximum(cv2.blur(lum * lum, (5, 5)) - mean * mean, 0.0)
     truth = np.clip(1.0 - np.sqrt(var) / 0.04, 0.0, 1.0).astype(np.float32)
     np.testing.assert_array_equal(mde_effects.textureless_weight(rgb, window_px=5, contrast=0.04), truth)
+
+
+def test_invertible_shortcut_agrees_with_the_condition_number() -> None:
+    import trimesh
+
+    rng = np.random.default_rng(4)
+    cases = [trimesh.transformations.random_rotation_matrix(rng.random(3)) for _ in range(20)]
+    for c in (np.diag([1.0, 1.0, 1e-9, 1.0]), np.diag([2.0, 0.5, 3.0, 1.0]), np.diag([1.0, 1.0, 0.0, 1.0])):
+        cases.append(c)
+    for T in cases:
+        assert raycast._is_invertible(T) == bool(np.linalg.cond(T[:3, :3]) < 1e8)
