@@ -68,6 +68,21 @@ def gain_factor(x: np.ndarray) -> np.ndarray:
     return np.maximum(x, 0.2, out=x)
 
 
+def near_bias_factor(d: np.ndarray, frac: float, ref_m: float, decay_m: float) -> np.ndarray:
+    """``1 + min(frac exp((ref_m - 1 / max(d, 1e-6)) / decay_m), 3 frac)`` of float32 disparities ``d`` (a new
+    array): the near-range bias's factor, the same float32 operations done in place in one temporary."""
+    bias = np.maximum(d, 1e-6)
+    with np.errstate(divide="ignore"):
+        np.divide(1.0, bias, out=bias)
+    np.subtract(ref_m, bias, out=bias)
+    bias /= decay_m
+    np.exp(bias, out=bias)
+    bias *= frac
+    np.minimum(bias, 3.0 * frac, out=bias)
+    bias += 1.0
+    return bias
+
+
 def fill_transparent(
     d: np.ndarray, mask: np.ndarray, behind_depth_m: np.ndarray | None, *, strength: float, ring_px: int
 ) -> np.ndarray:

@@ -33,6 +33,7 @@ import math
 import cv2
 import numpy as np
 
+from . import mde_effects
 from .mde_effects import FrozenErrors, SmoothField, fill_transparent, gain_factor, smear_thin, textureless_weight
 
 
@@ -358,12 +359,7 @@ class SimulatedMde:
             np.power(d, p.gamma, out=d)
             d *= d_ref
         if p.near_bias_frac > 0:
-            with np.errstate(divide="ignore"):
-                zd = 1.0 / np.maximum(d, 1e-6)
-            bias = np.minimum(
-                p.near_bias_frac * np.exp((p.near_bias_ref_m - zd) / p.near_bias_decay_m), 3.0 * p.near_bias_frac
-            )
-            d = d * (1.0 + bias.astype(np.float32))
+            d *= mde_effects.near_bias_factor(d, p.near_bias_frac, p.near_bias_ref_m, p.near_bias_decay_m)
         if p.segment_scale_std > 0 and seg is not None:
             gains = self._frozen.segment_gains(np.asarray(seg))
             d *= gain_factor(p.segment_scale_std * gains)

@@ -164,3 +164,15 @@ def test_invertible_shortcut_agrees_with_the_condition_number() -> None:
         cases.append(c)
     for T in cases:
         assert raycast._is_invertible(T) == bool(np.linalg.cond(T[:3, :3]) < 1e8)
+
+
+def test_near_bias_factor_equals_the_written_out_expression() -> None:
+    rng = np.random.default_rng(5)
+    d = rng.uniform(0.0, 4.0, (40, 50)).astype(np.float32)
+    d[0, :3] = [0.0, 1e-8, np.nan]
+    with np.errstate(divide="ignore"):
+        zd = 1.0 / np.maximum(d, 1e-6)
+    truth = 1.0 + np.minimum(0.04 * np.exp((0.6 - zd) / 0.25), 3.0 * 0.04).astype(np.float32)
+    got = mde_effects.near_bias_factor(d, 0.04, 0.6, 0.25)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, truth)
