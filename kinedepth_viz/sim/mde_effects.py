@@ -61,6 +61,28 @@ class SmoothField:
         return cv2.resize(inner, (self._w, self._h), interpolation=cv2.INTER_LINEAR)
 
 
+def gain_factor(x: np.ndarray) -> np.ndarray:
+    """``np.maximum(1.0 + x, 0.2)`` of a float32 array computed in place in ``x`` (a temporary of the caller):
+    a multiplicative error that keeps the disparity positive, the same float32 operations without a copy."""
+    x += 1.0
+    return np.maximum(x, 0.2, out=x)
+
+
+def near_bias_factor(d: np.ndarray, frac: float, ref_m: float, decay_m: float) -> np.ndarray:
+    """``1 + min(frac exp((ref_m - 1 / max(d, 1e-6)) / decay_m), 3 frac)`` of float32 disparities ``d`` (a new
+    array): the near-range bias's factor, the same float32 operations done in place in one temporary."""
+    bias = np.maximum(d, 1e-6)
+    with np.errstate(divide="ignore"):
+        np.divide(1.0, bias, out=bias)
+    np.subtract(ref_m, bias, out=bias)
+    bias /= decay_m
+    np.exp(bias, out=bias)
+    bias *= frac
+    np.minimum(bias, 3.0 * frac, out=bias)
+    bias += 1.0
+    return bias
+
+
 def fill_transparent(
     d: np.ndarray, mask: np.ndarray, behind_depth_m: np.ndarray | None, *, strength: float, ring_px: int
 ) -> np.ndarray:
@@ -78,8 +100,13 @@ def fill_transparent(
         b = np.asarray(behind_depth_m, dtype=np.float32)
         if b.shape != d.shape:
             raise ValueError(f"behind_depth_m shape {b.shape} != image size {d.shape}")
+        # only the masked pixels change: the same float32 operations on them alone
+        m = np.asarray(mask, dtype=bool)
+        out, bm, dm = d.astype(np.float32), b[m], d[m]
         with np.errstate(divide="ignore"):
-            target = np.where(np.isfinite(b) & (b > 0), 1.0 / b, 0.0).astype(np.float32)
+            target_m = np.where(np.isfinite(bm) & (bm > 0), 1.0 / bm, 0.0).astype(np.float32, copy=False)
+        out[m] = dm + strength * (target_m - dm)
+        return out
     else:
         # A plane is affine in (u, v) in disparity, so an affine fit on the ring of surrounding
         # pixels is exactly the supporting plane when the object stands on one.
@@ -99,7 +126,7 @@ def fill_transparent(
             coef, *_ = np.linalg.lstsq(A, d[rr, rc].astype(np.float64), rcond=None)
             fill = coef[0] * cols + coef[1] * rows + coef[2]
             target[rows, cols] = np.maximum(fill, 0.0)
-    return np.where(mask, d + strength * (target - d), d).astype(np.float32)
+    return np.where(mask, d + strength * (target - d), d).astype(np.float32, copy=False)
 
 
 def thin_parts(seg: np.ndarray, kernel: np.ndarray) -> np.ndarray:
@@ -126,7 +153,7 @@ def smear_thin(
     thin = (d - opened) > rel_threshold * d
     if seg is not None:
         thin &= thin_parts(seg, kernel)
-    return np.where(thin, d + strength * (opened - d), d).astype(np.float32)
+    return np.where(thin, d + strength * (opened - d), d).astype(np.float32, copy=False)
 
 
 def textureless_weight(rgb: np.ndarray, *, window_px: int, contrast: float) -> np.ndarray:
@@ -144,8 +171,14 @@ def textureless_weight(rgb: np.ndarray, *, window_px: int, contrast: float) -> n
     lum = (img[..., 0].astype(np.float32) + img[..., 1] + img[..., 2]) / 3 / 255.0
     k = (max(int(window_px), 1),) * 2
     mean = cv2.blur(lum, k)
-    var = np.maximum(cv2.blur(lum * lum, k) - mean * mean, 0.0)
-    return np.clip(1.0 - np.sqrt(var) / contrast, 0.0, 1.0).astype(np.float32)
+    var = cv2.blur(lum * lum, k)  # then in place: the same float32 operations without temporaries
+    mean *= mean
+    var -= mean
+    np.maximum(var, 0.0, out=var)
+    np.sqrt(var, out=var)
+    var /= contrast
+    np.subtract(1.0, var, out=var)
+    return np.clip(var, 0.0, 1.0, out=var)
 
 
 _DENSE_IDS = 1 << 16
@@ -215,10 +248,20 @@ class FrozenErrors:
         self.bias = SmoothField(h, w, bias_px, rho, rng)
         self.detail = self._draw_detail(np.random.default_rng([seed, 3]))
         self._gains: dict[int, float] = {}
+        self._detail_gain: tuple | None = None  # (detail, std, gain_factor(std * detail)) while both stay
 
     def _draw_detail(self, rng: np.random.Generator) -> np.ndarray:
         h, w, sigma = self._detail_shape
         return SmoothField(h, w, sigma, 1.0, rng).sample(advance=False)
+
+    def detail_gain(self, std: float) -> np.ndarray:
+        """(H, W) read-only ``gain_factor(std * detail)``: the detail error's factor, kept while it is frozen."""
+        kept = self._detail_gain
+        if kept is None or kept[0] is not self.detail or kept[1] != std:
+            gain = gain_factor(std * self.detail)
+            gain.setflags(write=False)
+            self._detail_gain = kept = (self.detail, std, gain)
+        return kept[2]
 
     def segment_gains(self, seg: np.ndarray) -> np.ndarray:
         """(H, W) float32 gain of each pixel's segment (:func:`segment_gains` of the current draw)."""
