@@ -87,11 +87,11 @@ def _summary(parts: dict[str, Part]) -> list[str]:
         for best in (b for b in bests if b is not None and "oracle_poly2" in err):
             why = f" ({EXTRA_ASSUMPTIONS[best]})" if best in EXTRA_ASSUMPTIONS else " (keypoints only, as the paper)"
             line = (
-                f"- Table I, scene error: `{best}`{why} {100 * err[best]:.1f} cm, "
-                f"{err[best] / err['oracle_poly2']:.2f}x the poly2 oracle ({100 * err['oracle_poly2']:.1f} cm)"
+                f"- Table I, scene error: `{best}`{why} {100 * err[best]:.2f} cm, "
+                f"{err[best] / err['oracle_poly2']:.3f}x the poly2 oracle ({100 * err['oracle_poly2']:.2f} cm)"
             )
             if "affine" in err:
-                line += f", {100 * (1 - err[best] / err['affine']):.0f} % below per-frame affine ({100 * err['affine']:.1f} cm)"
+                line += f", {100 * (1 - err[best] / err['affine']):.0f} % below per-frame affine ({100 * err['affine']:.2f} cm)"
             out.append(line + ".")
         paper = [m for m in ("kf", "lstm", "hybrid") if m in err]
         if paper and "affine" in err:

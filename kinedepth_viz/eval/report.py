@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..io.outputs import atomic_path, write_atomic
-from ..presets import PAPER_METHODS
+from ..presets import METHODS, PAPER_METHODS
 from .report_parts import breakdown_lines
 from .schema import BenchmarkResult
 
@@ -71,12 +71,11 @@ def _cm(x: float | None, s: float | None = None) -> str:
 
 EXTRA_ASSUMPTIONS: dict[str, str] = {
     "kf_disparity_prior": "its shift prior is fitted to the simulated depth model",
-    "kf_disparity_plane": "assumes the known table plane",
-    "kf_disparity_kp_plane": "assumes the known table plane",
-    "kf_disparity_plane_anchored": "assumes the known table plane",
-    "kf_disparity_kp_plane_anchored": "assumes the known table plane",
+    **{name: "assumes the known table plane" for name, spec in METHODS.items() if "plane" in spec.observation},
 }
-"""Presets that know more than the paper's method (robot keypoints, kinematics, calibrated camera): why."""
+"""Presets that know more than the paper's method (robot keypoints, kinematics, calibrated camera): why. Every
+preset observing the support plane (``MethodSpec.observation`` ``plane`` or ``keypoints+plane``: the
+``*_plane*`` presets, their anchored and fused versions) assumes the known table plane."""
 
 
 def best_method(result: BenchmarkResult, *, exclude: frozenset[str] | set[str] = frozenset()) -> str | None:

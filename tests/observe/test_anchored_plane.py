@@ -105,3 +105,12 @@ def test_recorded_plane_pixels_are_mapped_like_the_keypoints(tiny_sim_recording)
         ref = by_hand.step(dataclasses.replace(both, rel=(both.rel - fit.shift) / fit.scale, anchor=None))
         assert np.allclose(anchored.inner.beta, ref.mean, rtol=1e-12, atol=0)
     assert anchored.num_unanchored == 0
+
+
+def test_every_plane_preset_is_reported_with_its_assumption() -> None:
+    """The results page calls a method "keypoints only, as the paper" unless it is in EXTRA_ASSUMPTIONS: every
+    preset that observes the table plane (anchored, fused, any later one) must be there."""
+    plane = {name for name, spec in METHODS.items() if spec.observation in ("plane", "keypoints+plane")}
+    assert {"kf_disparity_kp_plane_anchored_fused", "kf_disparity_plane_anchored_fused"} <= plane
+    assert plane <= set(EXTRA_ASSUMPTIONS)
+    assert all(EXTRA_ASSUMPTIONS[name] == "assumes the known table plane" for name in plane)
