@@ -13,29 +13,14 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 
 from kinedepth_viz.robot import nearest, raycast
 from kinedepth_viz.robot.model import default_robot
-from kinedepth_viz.sim import mde_effects, render, scene
+from kinedepth_viz.sim import mde_effects
 from kinedepth_viz.sim.render import Renderer
-from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 from kinedepth_viz.sim.scene import SimScene
 
 _FIELDS = ("rgb", "depth_m", "seg", "see_through_mask", "behind_depth_m")
-
-
-def _scratch(sc, robot) -> Renderer:
-    """A renderer of ``sc`` made with no process cache to draw on."""
-    scene._STATIC_HITS.clear()
-    render._STATIC_IMAGES.clear()
-    raycast._GRID_RAYS.clear()
-    return Renderer(SimScene(sc, robot))
-
-
-@pytest.fixture(scope="module")
-def small():
-    return with_overrides(default_scenario(), width=160, height=120)
 
 
 def _qs(panda) -> list[np.ndarray]:
@@ -44,9 +29,9 @@ def _qs(panda) -> list[np.ndarray]:
     return list(np.linspace(panda.home_q, q1, 3))
 
 
-def test_second_trial_renders_as_from_scratch(small) -> None:
+def test_second_trial_renders_as_from_scratch(small, scratch) -> None:
     visual = default_robot("visual")  # as in pick-place: the see-through scene takes the coarse Panda
-    first = _scratch(small, visual)
+    first = scratch(small, visual)
     for q in _qs(visual):
         first.render(q)
     # the next trial's scene: the same table, room and camera; its marker moved this time
@@ -57,7 +42,7 @@ def test_second_trial_renders_as_from_scratch(small) -> None:
     assert not kept.scene.static_hits().depth_m.flags.writeable
     assert kept.scene._behind_robot is default_robot("collision")
     frames = [kept.render(q, {"marker": T}) for q in _qs(visual)]
-    fresh = _scratch(small, visual)
+    fresh = scratch(small, visual)
     assert fresh.scene.static_hits() is not first.scene.static_hits()
     for i, q in enumerate(_qs(visual)):
         b = fresh.render(q, {"marker": T})
@@ -66,21 +51,21 @@ def test_second_trial_renders_as_from_scratch(small) -> None:
             np.testing.assert_array_equal(getattr(frames[i], f), getattr(b, f), err_msg=f"frame {i}: {f}")
 
 
-def test_other_table_or_lamp_is_not_served_from_the_cache(panda, small) -> None:
+def test_other_table_or_lamp_is_not_served_from_the_cache(panda, small, scratch) -> None:
     q = _qs(panda)[1]
-    _scratch(small, panda).render(q)  # fills the caches for `small`
+    scratch(small, panda).render(q)  # fills the caches for `small`
     table = dataclasses.replace(small.table, color=(0.3, 0.5, 0.2))
     other = dataclasses.replace(small, table=table)
     a = Renderer(SimScene(other, panda)).render(q)
-    b = _scratch(other, panda).render(q)
+    b = scratch(other, panda).render(q)
     for f in _FIELDS:
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
-    _scratch(small, panda).render(q)
+    scratch(small, panda).render(q)
     lamp = Renderer(SimScene(small, panda), light_position_base=(0.2, 0.9, 2.0)).render(q)
-    lamp_fresh = _scratch(small, panda)
+    lamp_fresh = scratch(small, panda)
     lamp_fresh = Renderer(lamp_fresh.scene, light_position_base=(0.2, 0.9, 2.0)).render(q)
     np.testing.assert_array_equal(lamp.rgb, lamp_fresh.rgb)
-    assert not np.array_equal(lamp.rgb, _scratch(small, panda).render(q).rgb)
+    assert not np.array_equal(lamp.rgb, scratch(small, panda).render(q).rgb)
 
 
 def test_content_key_follows_every_part() -> None:

@@ -10,14 +10,11 @@ MDE's dense segment-gain table and integer channel mean are checked against the 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import trimesh
 
 from kinedepth_viz.core.camera import PinholeCamera
-from kinedepth_viz.robot import raycast
-from kinedepth_viz.sim import mde_effects, render, scene
+from kinedepth_viz.sim import mde_effects
 from kinedepth_viz.sim.render import Renderer
-from kinedepth_viz.sim.scenario import default_scenario, with_overrides
 from kinedepth_viz.sim.scene import SimScene
 
 
@@ -36,20 +33,7 @@ def _carry(T0: np.ndarray, k: int) -> np.ndarray:
     return T
 
 
-def _scratch(sc, robot) -> Renderer:
-    """A renderer for one frame alone: nothing kept, not even what the process keeps across trials."""
-    scene._STATIC_HITS.clear()
-    render._STATIC_IMAGES.clear()
-    raycast._GRID_RAYS.clear()
-    return Renderer(SimScene(sc, robot))
-
-
-@pytest.fixture(scope="module")
-def small():
-    return with_overrides(default_scenario(), width=160, height=120)
-
-
-def test_renderer_frames_equal_frames_rendered_from_scratch(panda, small) -> None:
+def test_renderer_frames_equal_frames_rendered_from_scratch(panda, small, scratch) -> None:
     kept = Renderer(SimScene(small, panda))
     marker = small.object("marker")
     sid = kept.scene.object_seg_ids["marker"]
@@ -58,7 +42,7 @@ def test_renderer_frames_equal_frames_rendered_from_scratch(panda, small) -> Non
     for i, q in enumerate(qs):
         T = marker.T_base_object() if i < picked_up else _carry(marker.T_base_object(), i - picked_up + 1)
         a = kept.render(q, {"marker": T})
-        b = _scratch(small, panda).render(q, {"marker": T})
+        b = scratch(small, panda).render(q, {"marker": T})
         for f in ("rgb", "depth_m", "seg", "see_through_mask", "behind_depth_m"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"frame {i}: {f}")
         assert (a.seg == sid).any(), f"frame {i}: the marker is in view"
@@ -71,7 +55,7 @@ def test_renderer_frames_equal_frames_rendered_from_scratch(panda, small) -> Non
     cam = kept.scene.camera
     T_bumped = cam.T_cam_base @ trimesh.transformations.rotation_matrix(0.02, [0, 1, 0])
     bumped = PinholeCamera(K=cam.K, width=cam.width, height=cam.height, T_cam_base=T_bumped)
-    fresh = _scratch(small, panda)
+    fresh = scratch(small, panda)
     T = _carry(marker.T_base_object(), 9)
     kept.scene.set_camera(bumped)
     fresh.scene.set_camera(bumped)
