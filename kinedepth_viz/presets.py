@@ -27,7 +27,8 @@ versions (docs/anchoring.md, "Anchoring with the known table plane").
 ``*_fused`` are ``kf_disparity_anchored`` and the two anchored plane presets with ``MethodSpec.fusion``: the
 metric-depth map of the static pixels from their r' averaged over the frames they stayed static
 (``core.fusion``), in the scoring loop of the benchmark and ``eval`` (``AnchoredEstimator.map_rel``); the app
-and pick-and-place map the frame's own r and do not offer them (docs/anchoring.md, "Temporal fusion of the static pixels").
+and pick-and-place map the frame's own r and do not offer them (docs/anchoring.md, "Temporal fusion of the static
+pixels").
 """
 
 from __future__ import annotations
