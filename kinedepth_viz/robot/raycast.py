@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import threading
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -30,6 +29,7 @@ import numpy.typing as npt
 import trimesh
 
 from ..core.camera import PinholeCamera
+from ..core.process_cache import ProcessCache
 from .bvh import TriangleBvh
 from .hits import PartialHits, RayHits
 from .nearest import BvhGroup, NearestHits, PixelRays, group_rays, nearest_hits, union_rays
@@ -38,9 +38,7 @@ if TYPE_CHECKING:
     from .model import RobotModel
 
 _DEFAULT_COLOR = np.array([180, 180, 180], dtype=np.uint8)
-_GRID_RAYS: dict[tuple, PixelRays] = {}  # process-wide: (camera, stride) -> read-only grid rays
-_GRID_RAYS_SIZE = 4
-_GRID_RAYS_LOCK = threading.Lock()
+_GRID_RAYS: ProcessCache[PixelRays] = ProcessCache(4)  # process-wide: (camera, stride) -> read-only grid rays
 
 
 @dataclasses.dataclass
@@ -254,15 +252,8 @@ class MeshScene:
         """Rays of every ``stride``-th pixel, cached for the last camera (renders repeat one camera)."""
         key = (camera.K.tobytes(), camera.T_cam_base.tobytes(), camera.width, camera.height, stride)
         if self._ray_cache is None or self._ray_cache[0] != key:
-            with _GRID_RAYS_LOCK:  # shared by every scene of the process (each trial's scenes ask for the same)
-                rays = _GRID_RAYS.pop(key, None) or PixelRays.grid(camera, stride)
-            for a in (rays.uv, rays.d_base, rays.length, rays.unit32):
-                a.setflags(write=False)
-            with _GRID_RAYS_LOCK:
-                _GRID_RAYS[key] = rays  # most recent last
-                while len(_GRID_RAYS) > _GRID_RAYS_SIZE:
-                    _GRID_RAYS.pop(next(iter(_GRID_RAYS)))
-            self._ray_cache = (key, rays)
+            # shared by every scene of the process (each trial's scenes ask for the same)
+            self._ray_cache = (key, _GRID_RAYS.get(key, lambda: _read_only_grid(camera, stride)))
         return self._ray_cache[1]
 
     def _nearest(self, camera: PinholeCamera, rays: PixelRays) -> NearestHits:
@@ -397,3 +388,10 @@ def update_robot(scene: MeshScene, robot: RobotModel, q: npt.ArrayLike, *, prefi
     if next(iter(T.values())).ndim != 2:
         raise ValueError("update_robot takes one configuration q of shape (J,)")
     scene.set_poses({prefix + link: T[link] for link in robot.link_meshes()})
+
+
+def _read_only_grid(camera: PinholeCamera, stride: int) -> PixelRays:
+    rays = PixelRays.grid(camera, stride)
+    for a in (rays.uv, rays.d_base, rays.length, rays.unit32):
+        a.setflags(write=False)
+    return rays

@@ -21,6 +21,7 @@ import types
 
 import numpy as np
 
+from ..core.process_cache import ProcessCache
 from ..robot.hits import PartialHits, RayHits
 from .room import surface_albedo
 from .scene import SimScene
@@ -28,11 +29,10 @@ from .scene import SimScene
 _BACKGROUND_TOP = np.array([0.55, 0.60, 0.68])
 _BACKGROUND_BOTTOM = np.array([0.78, 0.79, 0.80])
 _SRGB_TO_LINEAR = ((np.arange(256) / 255.0) ** 2.2).astype(np.float32)  # uint8 sRGB -> linear
-_STATIC_IMAGES: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_STATIC_IMAGES: ProcessCache[tuple[np.ndarray, np.ndarray, np.ndarray]] = ProcessCache(4)
 """Process-wide :meth:`Renderer._static_image` results (read-only), keyed by all they depend on: the static
 hits (``SimScene.static_key``), the room's and table's textures, the lamp, the ambient term and the textured
 seg ids. Each trial of a pick-place worker shades the same table and room from the same camera."""
-_STATIC_IMAGES_SIZE = 4
 _SHADED_FIELDS = ("seg", "point_base", "normal_base", "color")  # the fields of RayHits that shading reads
 
 
@@ -131,11 +131,7 @@ class Renderer:
                 self._ref_dist2,
                 tuple(self._textured.items()),
             )
-            image = _STATIC_IMAGES.pop(shared, None)
-            _STATIC_IMAGES[shared] = image = self._static_arrays() if image is None else image  # most recent last
-            while len(_STATIC_IMAGES) > _STATIC_IMAGES_SIZE:
-                _STATIC_IMAGES.pop(next(iter(_STATIC_IMAGES)))
-            self._static = (key, *image)
+            self._static = (key, *_STATIC_IMAGES.get(shared, self._static_arrays))
         return self._static[1:]
 
     def _static_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

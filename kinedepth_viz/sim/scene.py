@@ -25,24 +25,21 @@ for the few pixels they cover.
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import trimesh
 
 from ..core.camera import PinholeCamera
 from ..core.errors import one_line
+from ..core.process_cache import ProcessCache
 from ..robot.hits import PartialHits, RayHits
 from ..robot.model import RobotModel, default_robot
 from ..robot.raycast import MeshScene, add_robot, robot_seg_ids, update_robot
 from .room import room_parts
 from .scenario_spec import ObjectSpec, Scenario, ScenarioError
 
-_STATIC_HITS: dict[tuple, RayHits] = {}
+_STATIC_HITS: ProcessCache[RayHits] = ProcessCache(4)
 """Process-wide: (static scene content, camera) -> its read-only hits. Every trial of a pick-place worker
 builds the same table and room and sees them from the same camera: they are cast once per process."""
-_STATIC_HITS_SIZE = 4
-_STATIC_LOCK = threading.Lock()
 
 # Panda-like palette for meshes without colours (the collision meshes): white links, light grey
 # alternating so neighbouring links stay distinct, dark fingers.
@@ -237,15 +234,7 @@ class SimScene:
         cam = self.camera
         key = (cam.K.tobytes(), cam.T_cam_base.tobytes(), cam.width, cam.height)
         if self._static_hits is None or self._static_hits[0] != key:
-            shared = self.static_key()
-            with _STATIC_LOCK:
-                hits = _STATIC_HITS.pop(shared, None)
-            if hits is None:
-                hits = self.static_scene.render(cam).read_only()
-            with _STATIC_LOCK:
-                _STATIC_HITS[shared] = hits  # most recent last
-                while len(_STATIC_HITS) > _STATIC_HITS_SIZE:
-                    _STATIC_HITS.pop(next(iter(_STATIC_HITS)))
+            hits = _STATIC_HITS.get(self.static_key(), lambda: self.static_scene.render(cam).read_only())
             self._static_hits = (key, hits)
         return self._static_hits[1]
 
